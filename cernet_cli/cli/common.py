@@ -1,0 +1,82 @@
+"""What every command shares: options, the console, one readable error message."""
+
+from __future__ import annotations
+
+import enum
+import json
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+
+console = Console(stderr=True)
+out = Console()
+
+
+class Device(str, enum.Enum):
+    auto = "auto"
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+def resolve_device(d: "Device | str") -> str:
+    import torch
+    d = d.value if isinstance(d, Device) else d
+    if d == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if d == "cuda" and not torch.cuda.is_available():
+        raise typer.BadParameter("--device cuda but torch sees no GPU here; use --device cpu")
+    return d
+
+
+JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write a machine-readable summary (JSON) here.")]
+DeviceOpt = Annotated[Device, typer.Option(help="Where to compute: auto picks a GPU when torch sees one.")]
+ModelOpt = Annotated[Path, typer.Option("--model", "-m", help="A run folder from `cernet train` (its best seed) or a .safetensors checkpoint.")]
+SeedSelOpt = Annotated[Optional[int], typer.Option("--seed", help="Which seed of a run folder (default: the lowest-loss one).")]
+BackendOpt = Annotated[str, typer.Option("--backend", "-b", help="Robot or simulator (see `cernet backends`).")]
+BackendOptsOpt = Annotated[Optional[list[str]], typer.Option("--backend-opt", "-o", help="Backend option key=value (repeatable), e.g. -o host=127.0.0.1.")]
+
+
+def write_json(path: Path | None, data) -> None:
+    if path is None:
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+    console.print(f"[dim]wrote {path}[/]")
+
+
+def _json_default(o):
+    import numpy as np
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def user_errors():
+    """Exception types that are the user's to fix: shown as one line, exit code 2."""
+    from ..backend import BackendError
+    from ..checkpoint import CheckpointError
+    from ..dataset import DatasetError
+    return (DatasetError, CheckpointError, BackendError, FileNotFoundError, ValueError)
+
+
+@contextmanager
+def friendly_errors():
+    try:
+        yield
+    except KeyboardInterrupt:
+        console.print("[yellow]interrupted[/]")
+        raise typer.Exit(130)
+    except typer.Exit:
+        raise
+    except user_errors() as e:
+        console.print(f"[bold red]error:[/] {e}")
+        raise typer.Exit(2)
