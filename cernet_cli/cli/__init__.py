@@ -17,9 +17,23 @@ app = typer.Typer(
 
 # (command name, module, function) -- a module per command; groups are Typer sub-apps.
 COMMANDS = [
+    ("train", "train", "train"),
 ]
 GROUPS = [
 ]
+
+
+def _version(value: bool):
+    if value:
+        from .. import __version__
+        typer.echo(f"cernet {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")):
+    """A motor memory for robot arms (CERNet)."""
 
 
 def _register():

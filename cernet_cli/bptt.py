@@ -1,0 +1,154 @@
+"""Hand-written back-propagation through time for CERNet: the fast path for training and inference.
+
+Autograd records every small op of every time step and computes every weight gradient one
+step at a time.  Here the forward pass runs without a graph and stores what the backward pass
+needs; the backward recursion over time carries only state gradients, and every weight gradient
+is one large batched matmul over all T*B rows at the end.  The result is identical to autograd
+on ``CERNet.forward`` (tests/test_bptt.py checks every gradient), about 2-3x faster on a CPU.
+
+Notation as in model.py: a_n = f(h_q[n]_{t-1}), g_n = f(h_p[n]_t), d_n = f'(h_p[n]_t),
+S_n the error signal reaching layer n, e_n = alpha_n d_n S_n, and Q_n = dL/dh_q[n]_t.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .model import CERNet
+
+
+def _fprime_from_f(net: CERNet, a: torch.Tensor) -> torch.Tensor:
+    if net.cfg.activation == "tanh":
+        return 1.0 - a * a
+    from .model import LEAKY_SLOPE
+    return torch.where(a > 0, torch.ones_like(a), torch.full_like(a, LEAKY_SLOPE))
+
+
+@torch.no_grad()
+def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool = True,
+                   h0: list[torch.Tensor] | None = None, weight: torch.Tensor | float | None = None,
+                   want_params: bool = True, want_C: bool = False):
+    """Loss of Eq. 7 and its gradients.
+
+    C (E, B, K); y (E or 1, B, T, D) observations; ``feedback`` applies the posterior update at
+    every step (training regime) or not (open-loop regeneration: h_q = h_p, loss on eps only).
+    ``weight`` scales each step's loss (scalar or (T,) tensor); default 1/(B*T), i.e. the mean.
+    Returns (loss per member (E,), {param name: grad} or None, dL/dC or None, predictions (E,B,T,D)).
+    """
+    E, N = net.E, net.n_layers
+    B, T = C.shape[1], y.shape[2]
+    y = y.expand(E, B, T, y.shape[-1])
+    if weight is None:
+        weight = 1.0 / (B * T)
+    w_t = weight if torch.is_tensor(weight) else torch.full((T,), float(weight), device=C.device, dtype=C.dtype)
+    k = [float(v) for v in net.inv_tau]
+    al = [float(v) for v in net.alpha]
+    f = net.f
+    W_r = [W.mT for W in net.W_r]
+    W_hhT = [W.mT for W in net.W_hh]
+    W_oT = net.W_o.mT
+
+    q = [h.expand(E, B, -1) for h in h0] if h0 is not None else net.zero_state(B)
+    cd = torch.bmm(C, net.W_c.mT)
+    A = [[] for _ in range(N)]      # a_n per step
+    G = [[] for _ in range(N)]      # g_n per step
+    Sx = [[] for _ in range(N)]     # S_n per step
+    Ex = [[] for _ in range(N)]     # e_n per step
+    EPS, X = [], []
+    loss = torch.zeros(E, device=C.device, dtype=C.dtype)
+    for t in range(T):
+        p = [None] * N
+        g = [None] * N
+        for n in reversed(range(N)):
+            a = f(q[n])
+            td = cd if n == N - 1 else torch.bmm(g[n + 1], W_hhT[n])
+            u = torch.baddbmm(td, a, W_r[n]).add_(net.b_r[n].unsqueeze(1))
+            p[n] = torch.lerp(q[n], u, k[n])
+            g[n] = f(p[n])
+            A[n].append(a)
+            G[n].append(g[n])
+        x = torch.baddbmm(net.b_o.unsqueeze(1), g[0], W_oT)
+        eps = x - y[:, :, t]
+        X.append(x)
+        EPS.append(eps)
+        lt = eps.pow(2).sum((1, 2))
+        if feedback:
+            S = torch.bmm(eps, net.W_o)
+            for n in range(N):
+                e_n = (_fprime_from_f(net, g[n]) * S).mul_(al[n])
+                Sx[n].append(S)
+                Ex[n].append(e_n)
+                lt = lt + al[n] * e_n.pow(2).sum((1, 2))
+                q[n] = p[n] - e_n
+                if n + 1 < N:
+                    S = torch.bmm(e_n, net.W_hh[n])
+        else:
+            q = p
+        loss += 0.5 * w_t[t] * lt
+    pred = torch.stack(X, 2)
+    if not want_params and not want_C:
+        return loss, None, None, pred
+
+    # ---- backward through time ----
+    Q = [torch.zeros_like(qq) for qq in q]
+    DU = [[None] * T for _ in range(N)]
+    DS = [[None] * T for _ in range(N)]
+    DEPS = [None] * T
+    dcd = torch.zeros_like(cd)
+    tanh = net.cfg.activation == "tanh"
+    for t in reversed(range(T)):
+        wt = w_t[t]
+        g = [G[n][t] for n in range(N)]
+        d = [_fprime_from_f(net, g[n]) for n in range(N)]
+        dd = [None] * N
+        if feedback:
+            dS_up = None
+            for n in reversed(range(N)):
+                de = Ex[n][t] * (al[n] * wt) - Q[n]
+                if dS_up is not None:
+                    de = de + torch.bmm(dS_up, W_hhT[n])
+                dS = d[n] * de * al[n]
+                dd[n] = Sx[n][t] * de * al[n]
+                DS[n][t] = dS
+                dS_up = dS
+            deps = torch.baddbmm(EPS[t] * wt, dS_up, W_oT)
+        else:
+            deps = EPS[t] * wt
+        DEPS[t] = deps
+        dg = torch.bmm(deps, net.W_o)
+        for n in range(N):
+            dp = Q[n] + dg * d[n]
+            if feedback and tanh:
+                dp = dp - 2.0 * dd[n] * g[n] * d[n]
+            du = dp * k[n]
+            DU[n][t] = du
+            Q[n] = dp * (1.0 - k[n]) + torch.bmm(du, net.W_r[n]) * _fprime_from_f(net, A[n][t])
+            if n + 1 < N:
+                dg = torch.bmm(du, net.W_hh[n])
+            else:
+                dcd += du
+    dC = torch.bmm(dcd, net.W_c) if want_C else None
+    if not want_params:
+        return loss, None, dC, pred
+
+    def cat(lst):   # T x (E, B, H) -> (E, T*B, H)
+        return torch.stack(lst, 1).reshape(E, T * B, -1)
+
+    grads = {}
+    for n in range(N):
+        du = cat(DU[n])
+        grads[f"W_r.{n}"] = torch.bmm(du.mT, cat(A[n]))
+        grads[f"b_r.{n}"] = du.sum(1)
+        if n + 1 < N:
+            gW = torch.bmm(du.mT, cat(G[n + 1]))
+            if feedback:
+                gW += torch.bmm(cat(Ex[n]).mT, cat(DS[n + 1]))
+            grads[f"W_hh.{n}"] = gW
+    grads["W_c"] = torch.bmm(dcd.mT, C)
+    deps = cat(DEPS)
+    gWo = torch.bmm(deps.mT, cat(G[0]))
+    if feedback:
+        gWo += torch.bmm(cat(EPS).mT, cat(DS[0]))
+    grads["W_o"] = gWo
+    grads["b_o"] = deps.sum(1)
+    return loss, grads, dC, pred

@@ -1,0 +1,71 @@
+"""`cernet train`: train CERNet (several seeds side by side) on a trajectory dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from .. import constants as K
+from .common import DeviceOpt, JsonOpt, console, friendly_errors, resolve_device, write_json
+
+
+def train(
+    data: Annotated[str, typer.Option("--data", "-d", help="'builtin' (the built-in alphabet), a cernet .npz dataset, or a raw (K,T,3) .npy.")] = "builtin",
+    preset: Annotated[str, typer.Option("--preset", "-p", help="A-F or its name (F = multi-large); see the README table.")] = "F",
+    seeds: Annotated[int, typer.Option(help="How many seeds to train side by side (one batched computation).", min=1)] = 1,
+    epochs: Annotated[int, typer.Option(help="Training epochs (the paper: 10,000).", min=1)] = K.EPOCHS,
+    lr: Annotated[float, typer.Option(help="Adam learning rate (the paper gives none).")] = K.LEARNING_RATE,
+    out: Annotated[Path, typer.Option("--out", help="Run folder for checkpoints (seed_NN.safetensors + .json) and run.json.")] = Path("runs/train"),
+    nodes: Annotated[Optional[str], typer.Option(help="Custom layer sizes bottom->top, e.g. '120,40,20' (overrides the preset).")] = None,
+    tau: Annotated[Optional[str], typer.Option(help="Custom time constants, e.g. '10,20,40'.")] = None,
+    alpha: Annotated[Optional[str], typer.Option(help="Custom posterior rates, e.g. '1e-2,5e-4,5e-6'.")] = None,
+    activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
+    first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = None,
+):
+    """Train CERNet by BPTT on Eq. 7 (Adam, clipping 1.0, lowest-loss epoch kept).
+
+    Example: [bold]cernet train --data builtin --preset F --seeds 10 --epochs 10000 --out runs/F[/]
+
+    Ctrl-C stops early and still writes the best checkpoints so far.
+    """
+    from ..model import ModelConfig, n_params
+    from ..training import train as train_api
+
+    with friendly_errors():
+        if activation not in ("tanh", "leaky_relu"):
+            raise typer.BadParameter("--activation must be tanh or leaky_relu")
+        cfg = ModelConfig.from_preset(preset, activation=activation)
+        if nodes or tau or alpha:
+            def lst(s, default, typ):
+                return [typ(v) for v in s.split(",")] if s else list(default)
+            n = lst(nodes, cfg.nodes, int)
+            cfg = ModelConfig(n, lst(tau, cfg.tau[: len(n)], float), lst(alpha, cfg.alpha[: len(n)], float),
+                              activation=activation, preset=None)
+        dev = resolve_device(device)
+        console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
+                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}), lr {lr:g} -> {out}")
+        with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
+            task = bar.add_task("train", total=epochs, info="")
+
+            def progress(done, loss, best):
+                if done % 10 == 0 or done == epochs:
+                    bar.update(task, completed=done, info=f"loss {loss.mean():.2e}  best {best.min():.2e}")
+
+            res = train_api(data, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
+                            seed_offset=first_seed, progress=progress)
+        s = res.summary()
+        s["data"] = data
+        best = min(s["seeds"], key=lambda r: r["min_loss"])
+        if res.interrupted:
+            console.print(f"[yellow]interrupted after {res.epochs_done} epochs[/]; best checkpoints so far are in {out}")
+        console.print(f"best seed {best['seed']}: min loss {best['min_loss']:.3e} at epoch {best['best_epoch']} "
+                      f"({res.wall_s:.1f} s, {s['epochs_per_s']:.1f} epochs/s) -> {out}")
+        write_json(json_out, s)
+        if res.interrupted:
+            raise typer.Exit(130)
