@@ -1,0 +1,125 @@
+"""``sim``: a Pinocchio + PlaCo kinematic simulator of the Reachy 2021 left arm.
+
+Each tick: PlaCo IK (joint limits, bounded joint step) from the last joint goal towards the
+commanded tip position, then simulated joint motion tracking that goal (first-order lag,
+velocity limit, joint limits), and the observed tip position = FK of the simulated joints
+(+ optional sensor noise).  The prediction is never fed back: only the joints are measured.
+
+Time advances only in ``tick()``: as fast as possible unless ``realtime=true``.  When compliant,
+a built-in ``Demonstrator`` (the simulated person) can move the arm along a trajectory, and
+``push`` applies a physical disturbance.
+
+    cernet record --backend sim -o variation=high -o noise=0.001 --letters abc --out data/
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cernet_cli.backend import Backend, BackendError, Features, Option
+from cernet_cli.constants import DT
+
+from .arm import HOME_TIP, JOINTS, TIP_FRAME, URDF, SimArm
+from .demonstrator import VARIATIONS, Demonstrator, demonstrate, varied_path, variation_gain
+
+__all__ = ["SimBackend", "SimArm", "Demonstrator", "demonstrate", "varied_path", "VARIATIONS",
+           "URDF", "TIP_FRAME", "JOINTS", "HOME_TIP"]
+
+
+class SimBackend(Backend):
+    name = "sim"
+    description = "Reachy 2021 left arm, kinematic simulator (Pinocchio + PlaCo), no hardware"
+    features = Features(control_period=DT, can_move=True, can_compliant=True, simulated=True,
+                        can_push=True, can_demonstrate=True)
+    options = (
+        Option("lag", 0.03, "joint tracking time constant (s), first-order lag"),
+        Option("max_velocity", 3.0, "joint velocity limit (rad/s)"),
+        Option("max_joint_step", 0.2, "largest joint change per IK call (rad)"),
+        Option("ik_iters", 2, "PlaCo QP steps per tick"),
+        Option("noise", 0.0, "sensor noise on the measured tip position (m, one sd)"),
+        Option("variation", "human", f"demonstrator variation: {'|'.join(VARIATIONS)} or a gain"),
+        Option("seed", 0, "seed of the sensor noise and the demonstrations"),
+        Option("realtime", False, "pace ticks at the 20 Hz control period"),
+        Option("urdf", "", "arm description (default: the built-in Reachy 2021 left arm)"),
+    )
+    requires = ("placo", "pinocchio")
+
+    def __init__(self, **opts):
+        super().__init__(**opts)
+        variation_gain(self.opts["variation"])             # fail early on a bad level
+        for k in ("lag", "max_velocity", "max_joint_step", "noise"):
+            if not float(self.opts[k]) >= 0:
+                raise BackendError(f"sim option {k} must be >= 0, got {self.opts[k]!r}")
+        self.arm: SimArm | None = None
+        self.demo: Demonstrator | None = None
+        self._t = 0
+        self.n_ticks = 0
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def connect(self) -> None:
+        o = self.opts
+        self.arm = SimArm(o["urdf"] or URDF, TIP_FRAME, lag=float(o["lag"]), max_velocity=float(o["max_velocity"]),
+                          noise=float(o["noise"]), seed=int(o["seed"]))
+        self._demo_count = 0
+
+    def _need(self) -> SimArm:
+        if self.arm is None:
+            raise BackendError("sim backend is not connected (use it as `with backend:` or call connect())")
+        return self.arm
+
+    def close(self) -> None:
+        if self.arm is not None:
+            self.arm.set_compliant(False)      # a simulated arm is "safe" when holding
+        self.demo = None
+
+    def home(self) -> None:
+        arm = self._need()
+        arm.set_compliant(False)
+        arm.teleport(arm.home_q)
+
+    # --- sensing and acting ------------------------------------------------------------------
+    def observe(self) -> np.ndarray:
+        return self._need().tip_position()
+
+    def command(self, target) -> None:
+        arm = self._need()
+        if arm.compliant:
+            raise BackendError("the arm is compliant; stiffen it (set_compliant(False)) before commanding it")
+        q = arm.kin.ik(arm.q_goal, target, max_joint_step=float(self.opts["max_joint_step"]),
+                       iters=int(self.opts["ik_iters"]))
+        arm.set_joint_goals(q)
+
+    def set_compliant(self, on: bool) -> None:
+        self._need().set_compliant(on)
+        if not on:
+            self.demo = None
+
+    def push(self, offset) -> None:
+        self._need().apply_push(offset)
+
+    def tick(self) -> None:
+        arm = self._need()
+        if self.demo is not None and arm.compliant:
+            self.demo.drive(arm, self._t)
+        self._t += 1
+        arm.step(self.features.control_period)
+        self.n_ticks += 1
+        if self.opts["realtime"]:
+            super().tick()
+
+    def joint_positions(self) -> dict[str, float]:
+        arm = self._need()
+        return dict(zip(arm.joint_names, map(float, arm.q)))
+
+    # --- the simulated person ----------------------------------------------------------------
+    def start_demonstration(self, trajectory, variation=None, seed=None) -> Demonstrator:
+        """Make the arm compliant and have the simulated person bring it to the trajectory's start;
+        each later ``tick()`` moves it one step along the (varied) trajectory."""
+        arm = self._need()
+        if seed is None:
+            seed = int(self.opts["seed"]) * 100_003 + self._demo_count
+        self._demo_count += 1
+        self.demo = Demonstrator(trajectory, self.opts["variation"] if variation is None else variation, seed)
+        self.demo.start(arm)
+        self._t = 0
+        return self.demo
