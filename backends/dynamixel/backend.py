@@ -1,0 +1,258 @@
+"""DynamixelBackend: an arm of X-series Dynamixel servos (Protocol 2.0), over serial or CAN.
+
+The arm is a URDF plus a joint map (see ``config.py``); FK and IK come from Pinocchio/PlaCo
+through ``cernet_backends.kinematics.ArmKinematics``.  One tick = one read of every present
+position (serial: one sync read) and one write of every goal position (serial: one sync write).
+
+Torque policy:
+- ``connect`` changes no torque: it checks every servo answers, is in position mode, and sets
+  each goal to the present position so that turning torque on never makes the arm jump;
+- ``command`` turns torque on if it is off (goal = present first), then streams goals;
+- ``set_compliant(True)`` turns torque off (kinesthetic teaching), ``False`` back on, holding;
+- ``close`` (also on error and Ctrl-C, through the context manager) with ``on_close=release``
+  (default) stops the arm where it is, lowers the position P gain to 0 over ``release_s``
+  seconds so a gravity-loaded arm sinks slowly instead of dropping, turns torque off and
+  restores the gain; with ``on_close=hold`` it stops the arm and leaves it holding its pose.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from cernet_cli.backend import Backend, BackendError, Features, Option
+from cernet_cli.constants import DT
+
+from . import protocol as P
+from .config import ArmConfig, load_config
+from .transport import CanTransport, SerialTransport, ServoError, Transport
+
+TRANSPORTS = ("serial", "can")
+ON_CLOSE = ("release", "hold")
+
+
+class DynamixelBackend(Backend):
+    name = "dynamixel"
+    description = ("Dynamixel X-series arm (Protocol 2.0) over serial (dynamixel-sdk) or CAN "
+                   "(CAN2DYNAMIXEL bridge, python-can); arm = URDF + joint map TOML")
+    features = Features(control_period=DT, can_move=True, can_compliant=True)
+    options = (
+        Option("config", "reachy2021_left", "joint map TOML: a path, or a bundled one (reachy2021_left, small_arm)"),
+        Option("transport", "serial", "serial (dynamixel-sdk) or can (CAN2DYNAMIXEL via python-can)"),
+        Option("port", "/dev/ttyUSB0", "serial port of the U2D2/USB adapter (serial transport)"),
+        Option("baudrate", 0, "serial baud rate (0: the joint map's, default 1000000)"),
+        Option("can_interface", "socketcan", "python-can interface: socketcan, slcan, pcan, kvaser, virtual..."),
+        Option("can_channel", "can0", "python-can channel, e.g. can0, /dev/ttyACM0@1000000, PCAN_USBBUS1"),
+        Option("can_bitrate", 1_000_000, "CAN bit rate (interfaces that set it; socketcan is set with ip link)"),
+        Option("timeout_ms", 20.0, "CAN: wait for each reply at most this long (serial: the SDK's ~34 ms)"),
+        Option("retries", 1, "retries after a corrupted reply before giving up"),
+        Option("max_joint_step", 0.1, "largest joint move per tick (rad), on top of the loop's tip step"),
+        Option("ik_iters", 3, "PlaCo QP steps per tick"),
+        Option("on_close", "release", "release (torque off gently) or hold (keep holding the last pose)"),
+        Option("release_s", 0.5, "seconds over which on_close=release lowers the P gain before torque off"),
+        Option("emulate", False, "serve an emulated servo chain in-process instead of a real arm (try-out, tests)"),
+    )
+    extra = "dynamixel"
+
+    def __init__(self, **opts):
+        super().__init__(**opts)
+        o = self.opts
+        if o["transport"] not in TRANSPORTS:
+            raise BackendError(f"dynamixel: transport must be one of {', '.join(TRANSPORTS)}, not {o['transport']!r}")
+        if o["on_close"] not in ON_CLOSE:
+            raise BackendError(f"dynamixel: on_close must be one of {', '.join(ON_CLOSE)}, not {o['on_close']!r}")
+        self.cfg: ArmConfig = load_config(o["config"])
+        ws = self.cfg.workspace or type(self).features.workspace
+        step = self.cfg.max_step or type(self).features.max_step
+        self.features = replace(type(self).features, workspace=ws, max_step=step)
+        self.kin = None
+        self.transport: Transport | None = None
+        self.emulator = None                         # (chain, server) when emulate=true
+        self._q: np.ndarray | None = None            # last measured joint angles (rad)
+        self._q_goal: np.ndarray | None = None       # last commanded joint angles (rad)
+        self._torque = False
+        self.lower = self.cfg.lower
+        self.upper = self.cfg.upper
+
+    # --- lifecycle -------------------------------------------------------------------------------
+    def _make_transport(self) -> Transport:
+        o, label = self.opts, self.cfg.label
+        if o["transport"] == "serial":
+            return SerialTransport(str(o["port"]), int(o["baudrate"]) or self.cfg.baudrate,
+                                   label=label, retries=o["retries"])
+        return CanTransport(str(o["can_interface"]), str(o["can_channel"]), int(o["can_bitrate"]),
+                            timeout=float(o["timeout_ms"]) / 1000.0, label=label, retries=o["retries"])
+
+    def _start_emulator(self) -> None:
+        from .emulator import CanServer, PtyServer, ServoChain
+        home = {j.id: j.direction * (j.home or 0.0) + j.zero_offset for j in self.cfg.joints}
+        chain = ServoChain(self.cfg.ids, positions=home)
+        if self.opts["transport"] == "serial":
+            server = PtyServer(chain).start()
+            self.opts["port"] = server.port
+        else:
+            self.opts["can_interface"] = "virtual"
+            self.opts["can_channel"] = f"cernet-dxl-emulator-{id(chain)}"
+            server = CanServer(chain, "virtual", self.opts["can_channel"]).start()
+        self.emulator = (chain, server)
+
+    def connect(self) -> None:
+        from cernet_backends.kinematics import ArmKinematics
+        cfg = self.cfg
+        self.kin = ArmKinematics(cfg.urdf, cfg.tip_frame, joints=cfg.names)
+        # never command beyond the joint map's limits nor the URDF's
+        self.lower = np.maximum(cfg.lower, self.kin.lower)
+        self.upper = np.minimum(cfg.upper, self.kin.upper)
+        if self.opts["emulate"] and self.emulator is None:
+            self._start_emulator()
+        t = self._make_transport()
+        t.open()
+        self.transport = t
+        try:
+            t.ping(cfg.ids)
+            torque = []
+            for j in cfg.joints:
+                mode = t.read(j.id, P.ADDR_OPERATING_MODE, 1)
+                on = bool(t.read(j.id, P.ADDR_TORQUE_ENABLE, 1))
+                if mode not in (P.OPERATING_MODE_POSITION, P.OPERATING_MODE_EXTENDED_POSITION):
+                    if on:
+                        raise BackendError(f"{cfg.label(j.id)} is in operating mode {mode}, not position "
+                                           f"control (3), with torque on; turn its torque off so cernet can set it")
+                    t.write(j.id, P.ADDR_OPERATING_MODE, 1, P.OPERATING_MODE_POSITION)
+                torque.append(on)
+            self._read_q()
+            self._hold_here()                        # goal = present: enabling torque never jumps
+            self._torque = all(torque)
+            self._q_goal = self._q.copy() if self._torque else None
+        except BaseException:
+            self.transport = None
+            t.close()
+            raise
+
+    def _need(self) -> Transport:
+        if self.transport is None:
+            raise BackendError("dynamixel backend is not connected (call connect() first)")
+        return self.transport
+
+    # --- joints <-> ticks ------------------------------------------------------------------------
+    def _read_q(self) -> np.ndarray:
+        ticks = self._need().read_positions(self.cfg.ids)
+        self._q = np.array([j.from_ticks(ticks[j.id]) for j in self.cfg.joints])
+        return self._q
+
+    def _write_q(self, q: np.ndarray) -> None:
+        q = np.clip(q, self.lower, self.upper)       # the joint map's limits, always
+        self._need().write_goals({j.id: j.to_ticks(float(qi)) for j, qi in zip(self.cfg.joints, q)})
+        self._q_goal = q
+
+    def _hold_here(self) -> None:
+        """Goal = present position, unclipped ticks (an arm moved beyond a limit stays put)."""
+        ticks = self._need().read_positions(self.cfg.ids)
+        self._need().write_goals({i: ticks[i] for i in self.cfg.ids})
+        self._q = np.array([j.from_ticks(ticks[j.id]) for j in self.cfg.joints])
+
+    def _torque_on(self) -> None:
+        self._hold_here()
+        self._need().set_torque(self.cfg.ids, True)
+        self._torque = True
+        self._q_goal = np.clip(self._q, self.lower, self.upper)
+
+    # --- Backend API -----------------------------------------------------------------------------
+    def observe(self) -> np.ndarray:
+        return self.kin.fk(self._read_q())
+
+    def command(self, target: np.ndarray) -> None:
+        if not self._torque:
+            self._torque_on()
+        q0 = self._q_goal if self._q_goal is not None else self._q
+        q = self.kin.ik(q0, np.asarray(target, dtype=float), max_joint_step=float(self.opts["max_joint_step"]),
+                        iters=int(self.opts["ik_iters"]))
+        self._write_q(q)
+
+    def set_compliant(self, on: bool) -> None:
+        if on:
+            self._need().set_torque(self.cfg.ids, False)
+            self._torque = False
+            self._q_goal = None
+        else:
+            self._torque_on()
+
+    def home(self) -> None:
+        """Move smoothly (minimum jerk, bounded joint speed) to the joint map's home_deg pose."""
+        if all(j.home is None for j in self.cfg.joints):
+            return
+        if not self._torque:
+            self._torque_on()
+        q_start = self._read_q().copy()
+        q_home = np.array([q if j.home is None else j.home for j, q in zip(self.cfg.joints, q_start)])
+        q_home = np.clip(q_home, self.lower, self.upper)
+        n = max(1, int(np.ceil(np.max(np.abs(q_home - q_start)) / (0.5 * float(self.opts["max_joint_step"])))))
+        self.reset_clock()
+        for k in range(1, n + 1):
+            s = k / n
+            s = 10 * s**3 - 15 * s**4 + 6 * s**5
+            self._write_q(q_start + s * (q_home - q_start))
+            self.tick()
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            if np.max(np.abs(self._read_q() - q_home)) < 0.02:
+                break
+            time.sleep(self.features.control_period)
+
+    def joint_positions(self) -> dict[str, float] | None:
+        return None if self._q is None else dict(zip(self.cfg.names, map(float, self._q)))
+
+    def close(self) -> None:
+        t, self.transport = self.transport, None
+        try:
+            if t is not None:
+                self._leave_safe(t)
+        finally:
+            if t is not None:
+                t.close()
+            if self.emulator is not None:
+                self.emulator[1].stop()
+                self.emulator = None
+
+    def _leave_safe(self, t: Transport) -> None:
+        """Stop where it is; then hold, or sink gently and turn torque off.  Never raises."""
+        ids = self.cfg.ids
+        t.unlock()
+        try:
+            ticks = t.read_positions(ids)
+            t.write_goals(ticks)
+        except BackendError:
+            pass                                      # a lost servo: still release the others
+        if self.opts["on_close"] == "hold" or not self._torque:
+            if not self._torque:
+                self._all(t, lambda i: t.write(i, P.ADDR_TORQUE_ENABLE, 1, 0))
+            return
+        gains = {}
+        try:
+            for i in ids:
+                try:
+                    gains[i] = t.read(i, P.ADDR_POSITION_P_GAIN, 2)
+                except BackendError:
+                    pass
+            steps = 5
+            for k in range(1, steps + 1):
+                for i, g in gains.items():
+                    try:
+                        t.write(i, P.ADDR_POSITION_P_GAIN, 2, int(g * (1 - k / steps)))
+                    except BackendError:
+                        pass
+                time.sleep(float(self.opts["release_s"]) / steps)
+        finally:
+            self._all(t, lambda i: t.write(i, P.ADDR_TORQUE_ENABLE, 1, 0))
+            for i, g in gains.items():
+                self._all(t, lambda i=i, g=g: t.write(i, P.ADDR_POSITION_P_GAIN, 2, g), [i])
+            self._torque = False
+
+    def _all(self, t: Transport, fn, ids=None) -> None:
+        for i in ids or self.cfg.ids:
+            try:
+                fn(i)
+            except BackendError:
+                pass

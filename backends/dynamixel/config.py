@@ -1,0 +1,152 @@
+"""The joint map of a Dynamixel arm: a TOML file naming the URDF, the tip frame and, per joint,
+the servo ID, zero offset, direction, limits and protocol.
+
+    [arm]
+    urdf = "small_arm.urdf"          # relative to this file
+    tip_frame = "tip"
+    baudrate = 1000000               # optional
+    workspace = [[0.05, -0.25, -0.05], [0.40, 0.25, 0.35]]   # optional box (m), base frame
+    max_step = 0.02                  # optional, largest tip move per tick (m)
+
+    [joints.shoulder_pitch]
+    id = 2
+    zero_offset_deg = 0.0            # servo angle (0 = tick 2048) when the joint is at 0
+    direction = 1                    # +1, or -1 if the servo turns the other way
+    limits_deg = [-90, 90]           # must lie inside the URDF limits and the servo's range
+    protocol = 2.0                   # only Protocol 2.0 is spoken
+    home_deg = 0.0                   # optional, used by home()
+
+servo angle = direction * joint angle + zero offset;  ticks = 2048 + servo angle * 4096 / 2 pi.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cernet_cli.backend import BackendError
+
+from . import protocol as P
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+@dataclass(frozen=True)
+class JointMap:
+    name: str
+    id: int
+    zero_offset: float          # rad
+    direction: int              # +1 / -1
+    lower: float                # rad, joint space
+    upper: float
+    home: float | None = None   # rad
+
+    def to_ticks(self, q: float) -> int:
+        return P.rad_to_ticks(self.direction * q + self.zero_offset)
+
+    def from_ticks(self, ticks: int) -> float:
+        return (P.ticks_to_rad(ticks) - self.zero_offset) * self.direction
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    path: Path
+    urdf: Path
+    tip_frame: str
+    joints: tuple[JointMap, ...]
+    baudrate: int = 1_000_000
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    max_step: float | None = None
+
+    @property
+    def names(self) -> list[str]:
+        return [j.name for j in self.joints]
+
+    @property
+    def ids(self) -> list[int]:
+        return [j.id for j in self.joints]
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.array([j.lower for j in self.joints])
+
+    @property
+    def upper(self) -> np.ndarray:
+        return np.array([j.upper for j in self.joints])
+
+    def label(self, dxl_id: int) -> str:
+        for j in self.joints:
+            if j.id == dxl_id:
+                return f"servo ID {dxl_id} (joint {j.name})"
+        return f"servo ID {dxl_id}"
+
+
+def resolve(config: str | Path) -> Path:
+    """A path, or the name of a bundled config (``reachy2021_left``, ``small_arm``)."""
+    p = Path(config).expanduser()
+    if p.is_file():
+        return p
+    bundled = CONFIG_DIR / (str(config) if str(config).endswith(".toml") else f"{config}.toml")
+    if bundled.is_file():
+        return bundled
+    have = ", ".join(sorted(f.stem for f in CONFIG_DIR.glob("*.toml")))
+    raise BackendError(f"dynamixel joint map {config!r} not found (a TOML path, or a bundled one: {have})")
+
+
+def load_config(config: str | Path) -> ArmConfig:
+    path = resolve(config)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise BackendError(f"{path}: not valid TOML ({e})") from None
+    where = path.name
+    arm = doc.get("arm")
+    if not isinstance(arm, dict) or "urdf" not in arm or "tip_frame" not in arm:
+        raise BackendError(f"{where}: needs an [arm] table with urdf and tip_frame")
+    urdf = (path.parent / arm["urdf"]).resolve()
+    if not urdf.is_file():
+        raise BackendError(f"{where}: arm description {arm['urdf']!r} not found (looked at {urdf})")
+    raw = doc.get("joints")
+    if not isinstance(raw, dict) or not raw:
+        raise BackendError(f"{where}: needs [joints.<name>] tables (joint name -> servo ID ...)")
+    joints, seen = [], {}
+    for name, j in raw.items():
+        if not isinstance(j, dict) or "id" not in j:
+            raise BackendError(f"{where}: joint {name!r} needs an id")
+        dxl_id = j["id"]
+        if not isinstance(dxl_id, int) or not 0 <= dxl_id <= P.MAX_ID:
+            raise BackendError(f"{where}: joint {name!r}: id {dxl_id!r} must be an integer 0..{P.MAX_ID}")
+        if dxl_id in seen:
+            raise BackendError(f"{where}: joints {seen[dxl_id]!r} and {name!r} share servo ID {dxl_id}")
+        seen[dxl_id] = name
+        protocol = float(j.get("protocol", 2.0))
+        if protocol != 2.0:
+            raise BackendError(f"{where}: joint {name!r} uses Protocol {protocol}; cernet speaks Dynamixel "
+                               f"Protocol 2.0 only (flash 2.0 firmware with Dynamixel Wizard)")
+        direction = j.get("direction", 1)
+        if direction not in (1, -1):
+            raise BackendError(f"{where}: joint {name!r}: direction must be 1 or -1, not {direction!r}")
+        lim = j.get("limits_deg")
+        if not (isinstance(lim, list) and len(lim) == 2 and lim[0] < lim[1]):
+            raise BackendError(f"{where}: joint {name!r}: limits_deg must be [lower, upper] with lower < upper")
+        jm = JointMap(name, dxl_id, math.radians(float(j.get("zero_offset_deg", 0.0))), direction,
+                      math.radians(lim[0]), math.radians(lim[1]),
+                      math.radians(j["home_deg"]) if "home_deg" in j else None)
+        for q in (jm.lower, jm.upper):
+            t = jm.to_ticks(q)
+            if not P.POSITION_MIN_TICK <= t <= P.POSITION_MAX_TICK:
+                raise BackendError(f"{where}: joint {name!r}: limit {math.degrees(q):.1f} deg is tick {t}, "
+                                   f"outside the servo's 0..4095 position range; shift zero_offset_deg")
+        joints.append(jm)
+    ws = arm.get("workspace")
+    if ws is not None:
+        ws = np.asarray(ws, dtype=float)
+        if ws.shape != (2, 3) or not np.all(ws[0] < ws[1]):
+            raise BackendError(f"{where}: workspace must be [[xmin, ymin, zmin], [xmax, ymax, zmax]]")
+        ws = (tuple(ws[0].tolist()), tuple(ws[1].tolist()))
+    return ArmConfig(path, urdf, str(arm["tip_frame"]), tuple(joints), int(arm.get("baudrate", 1_000_000)),
+                     ws, float(arm["max_step"]) if "max_step" in arm else None)
