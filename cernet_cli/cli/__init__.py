@@ -18,6 +18,8 @@ app = typer.Typer(
 # (command name, module, function) -- a module per command; groups are Typer sub-apps.
 COMMANDS = [
     ("train", "train", "train"),
+    ("backends", "backends", "backends"),
+    ("record", "record", "record"),
 ]
 GROUPS = [
 ]

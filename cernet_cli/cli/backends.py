@@ -1,0 +1,62 @@
+"""`cernet backends`: every backend registered under the `cernet.backends` entry-point group."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+from rich.table import Table
+
+from .common import JsonOpt, console, friendly_errors, out, write_json
+
+
+def backend_info() -> list[dict]:
+    """What each discovered backend is, whether it works here, and what is missing if not."""
+    from ..backend import BackendError, discover, install_hint
+    rows = []
+    for name, entry in discover().items():
+        row = {"name": name, "entry_point": entry.value, "distribution": entry.dist, "usable": False,
+               "missing": [], "install": None, "description": "", "options": [], "features": {}}
+        try:
+            cls = entry.load()
+        except Exception as e:      # a broken plugin must not hide the others
+            row["error"] = str(e) if isinstance(e, BackendError) else f"{type(e).__name__}: {e}"
+            row["install"] = install_hint(name)
+            rows.append(row)
+            continue
+        miss = cls.missing()
+        row.update(description=cls.description, missing=miss, usable=not miss,
+                   features=asdict(cls.features),
+                   options=[{"name": o.name, "default": o.default, "help": o.help} for o in cls.options])
+        if miss:
+            row["install"] = (f"pip install 'cernet[{cls.extra}]'" if cls.extra else install_hint(name))
+        rows.append(row)
+    return rows
+
+
+def backends(json_out: JsonOpt = None):
+    """List the robot and simulator backends found (built-in and plugins), usable or not.
+
+    Example: [bold]cernet backends --json backends.json[/]
+
+    A backend is a Python entry point in the group [bold]cernet.backends[/]; pass its options as
+    [bold]--backend NAME -o key=value[/] to record, generate, perturb and infer.
+    """
+    with friendly_errors():
+        rows = backend_info()
+        t = Table(title="cernet backends")
+        for c in ("name", "usable", "what", "options", "features / missing"):
+            t.add_column(c)
+        for r in rows:
+            feats = r["features"]
+            if r["usable"]:
+                f = ", ".join(k.removeprefix("can_") for k in ("can_move", "can_compliant", "can_push", "can_demonstrate", "simulated")
+                              if feats.get(k)) + f"; {1 / feats['control_period']:.0f} Hz"
+            else:
+                f = "[red]" + (", ".join(r["missing"]) or r.get("error", "")) + f"[/] -> {r['install']}"
+            opts = ", ".join(o["name"] for o in r["options"])
+            t.add_row(r["name"], "[green]yes[/]" if r["usable"] else "[red]no[/]",
+                      r["description"] or r["entry_point"], opts, f)
+        out.print(t)
+        if not rows:
+            console.print("no backend registered (is cernet installed? `pip install -e .`)")
+        write_json(json_out, {"backends": rows})

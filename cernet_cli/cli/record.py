@@ -1,0 +1,73 @@
+"""`cernet record`: kinesthetic demonstrations (compliant arm, 20 Hz, 100 steps per letter)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+from .. import constants as K
+from .common import BackendOpt, BackendOptsOpt, JsonOpt, console, friendly_errors, write_json
+
+
+def record(
+    letters: Annotated[str, typer.Option("--letters", "-l", help="Which letters to record, e.g. 'abc' (default: a-z).")] = K.LETTERS,
+    out: Annotated[Path, typer.Option("--out", help="A .npz file, or a folder (then FOLDER/demonstrations.npz). Existing letters are kept and skipped.")] = Path("data/recorded"),
+    backend: BackendOpt = "sim",
+    backend_opt: BackendOptsOpt = None,
+    steps: Annotated[int, typer.Option(help="Samples per letter at the control period (paper: 100 at 20 Hz).", min=2)] = K.STEPS_PER_LETTER,
+    repeats: Annotated[int, typer.Option(help="Demonstrations per letter.", min=1)] = 1,
+    reference: Annotated[str, typer.Option(help="Simulator only: what the simulated person draws, 'builtin' or a dataset path.")] = "builtin",
+    countdown: Annotated[float, typer.Option(help="Seconds of countdown before each letter on a real robot (0: none).", min=0)] = 3.0,
+    fresh: Annotated[bool, typer.Option("--fresh", help="Overwrite the output instead of resuming it.")] = False,
+    json_out: JsonOpt = None,
+):
+    """Record demonstrations: for each letter the arm goes home, turns compliant, and its tip is
+    sampled while it is moved by hand; then it stiffens and goes home.  Each finished letter is
+    saved at once, so Ctrl-C keeps every finished letter and re-running resumes.
+
+    Example: [bold]cernet record --backend sim --letters abc --out data/sim_abc -o variation=human[/]
+
+    With [bold]--backend sim[/] the person is simulated (see `cernet backends` for its variation levels).
+    """
+    from ..backend import make_backend, parse_options
+    from ..loop import session
+    from ..recording import record as record_api, resolve_out
+
+    with friendly_errors():
+        be = make_backend(backend, parse_options(backend_opt))
+        path = resolve_out(out)
+        if fresh and path.exists():
+            path.unlink()
+        simulated = be.features.simulated
+        total = len(dict.fromkeys(letters)) * repeats
+        with session(be), Progress(TextColumn("[bold]record {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
+                                   console=console, transient=True) as bar:
+            task = bar.add_task("record", total=steps, letter="")
+
+            def on_letter(letter, k):
+                bar.reset(task, total=steps, letter=f"{letter} ({k + 1}/{repeats})")
+
+            def cd(letter, k):
+                if simulated or countdown <= 0:
+                    return
+                for s in range(int(round(countdown)), 0, -1):
+                    console.print(f"letter [bold]{letter}[/]: take the arm to the start; recording in {s} s")
+                    time.sleep(1.0)
+                console.print(f"[bold green]draw {letter}![/]")
+
+            res = record_api(be, letters, steps=steps, out=path, reference=reference if simulated else None,
+                             repeats=repeats, countdown=cd, on_letter=on_letter,
+                             on_step=lambda t, x: bar.update(task, completed=t + 1))
+        s = res.summary()
+        s.update(backend=backend, options=be.opts)
+        if res.skipped:
+            console.print(f"already recorded, skipped: {''.join(res.skipped)}")
+        console.print(f"recorded {''.join(res.recorded) or 'nothing'}; {s['trajectories']} trajectories in {res.path}")
+        write_json(json_out, s)
+        if res.interrupted:
+            console.print("[yellow]interrupted[/]: the finished letters are saved; run again to resume")
+            raise typer.Exit(130)
