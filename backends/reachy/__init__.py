@@ -1,0 +1,363 @@
+"""``reachy``: a Pollen Robotics Reachy 2021 arm through the unmodified reachy-sdk 0.7.0 (gRPC).
+
+    cernet record --backend reachy -o host=reachy.local --letters abc --out data/
+    cernet sim serve --as reachy &            # a simulated Reachy on 127.0.0.1:50055
+    cernet record --backend reachy -o host=127.0.0.1 ...
+
+- ``observe``: the SDK's ``forward_kinematics()`` of the present joint positions, translation (m,
+  torso frame);
+- ``command``: ``inverse_kinematics`` of the target with the home pose's orientation, chained from
+  the previous solution (``q0``; the server's default seed is the elbow-90° pose), then the 7 joint
+  ``goal_position``s;
+- ``home``: a minimum-jerk move (the SDK's interpolation) to the authors' home pose (SPEC §6.1);
+- ``set_compliant``: ``turn_off`` / ``turn_on`` of the arm;
+- ``close``: ``on_close=release`` (default) ``turn_off_smoothly`` (torque ramped to 0 over
+  ``release_s`` s, then compliant), ``on_close=hold`` leaves it stiff at its last goal.  Then the
+  SDK's background streams are stopped.  Safe to call twice.
+
+The SDK keeps the robot state in a background thread fed by four gRPC streams; if one fails the
+thread dies and every later joint write blocks forever (SPEC §6.2).  Here every SDK call runs in a
+guard thread with a timeout and the SDK thread's liveness is checked before each one, so a lost
+robot is a ``BackendError`` within ``timeout`` seconds, never a hang.
+
+``goto`` of ``reachy_sdk.trajectory`` is not used for ``home``: it writes from a non-daemon thread
+pool that would keep the process from exiting if the connection died mid-move; the same SDK
+minimum-jerk interpolation is streamed through the guarded writes instead.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from cernet_cli.backend import Backend, BackendError, Features, Option
+from cernet_cli.constants import DT, WORKSPACE_ABORT
+
+ARM_JOINTS = ("shoulder_pitch", "shoulder_roll", "arm_yaw", "elbow_pitch", "forearm_yaw",
+              "wrist_pitch", "wrist_roll")
+# The authors' home pose for the left arm (SPEC §6.1): tip pose in the torso frame, row-major.
+HOME_POSE_LEFT = np.array([[-0.029, 0.284, -0.959, 0.346],
+                           [0.024, 0.959, 0.283, 0.247],
+                           [0.999, -0.015, -0.035, -0.319],
+                           [0.0, 0.0, 0.0, 1.0]])
+MIRROR = np.diag([1.0, -1.0, 1.0, 1.0])     # left <-> right: y -> -y (a reflection of the torso frame)
+
+
+def home_pose(arm: str) -> np.ndarray:
+    """The home pose of ``arm``; the right arm's is the left one mirrored through y = 0."""
+    return HOME_POSE_LEFT.copy() if arm == "left" else MIRROR @ HOME_POSE_LEFT @ MIRROR
+
+
+# --- the SDK's background thread: record how it died instead of printing a traceback -----------
+_watched: dict[threading.Thread, "ReachyBackend"] = {}
+_previous_hook = None
+
+
+def _excepthook(args):
+    backend = _watched.get(args.thread)
+    if backend is None:
+        return _previous_hook(args)
+    backend._stream_error = args.exc_value
+
+
+def _watch(thread: threading.Thread, backend: "ReachyBackend") -> None:
+    global _previous_hook
+    if _previous_hook is None:
+        _previous_hook = threading.excepthook
+        threading.excepthook = _excepthook
+    _watched[thread] = backend
+
+
+class _Guard:
+    """Runs SDK calls on one daemon thread and waits for them at most ``timeout`` s.
+
+    A call that does not return in time leaves that thread stuck (it is a daemon: it does not keep
+    the process alive) and the guard refuses every later call.
+    """
+
+    def __init__(self):
+        self.jobs: queue.Queue = queue.Queue()
+        self.stuck: str | None = None
+        threading.Thread(target=self._run, name="reachy-guard", daemon=True).start()
+
+    def _run(self):
+        while True:
+            job = self.jobs.get()
+            if job is None:
+                return
+            fn, box, done = job
+            try:
+                box["value"] = fn()
+            except BaseException as e:           # handed back to the caller
+                box["error"] = e
+            done.set()
+
+    def call(self, fn, timeout: float, what: str):
+        if self.stuck is not None:
+            raise TimeoutError(f"an earlier call ({self.stuck}) never returned")
+        box, done = {}, threading.Event()
+        self.jobs.put((fn, box, done))
+        if not done.wait(timeout):
+            self.stuck = what
+            raise TimeoutError(f"{what} did not return within {timeout:g} s")
+        if "error" in box:
+            raise box["error"]
+        return box.get("value")
+
+    def close(self):
+        if self.stuck is None:
+            self.jobs.put(None)
+
+
+class ReachyBackend(Backend):
+    name = "reachy"
+    description = "Pollen Robotics Reachy 2021 arm through reachy-sdk 0.7.0 (gRPC, port 50055)"
+    features = Features(control_period=DT, can_move=True, can_compliant=True)
+    options = (
+        Option("host", "reachy.local", "the robot's address (127.0.0.1 for `cernet sim serve --as reachy`)"),
+        Option("port", 50055, "the SDK's gRPC port"),
+        Option("arm", "left", "left | right (the right arm's home pose and workspace mirror the left)"),
+        Option("timeout", 3.0, "seconds an SDK call may take before the robot is declared lost"),
+        Option("home_duration", 2.0, "seconds of the minimum-jerk move home"),
+        Option("on_close", "release", "release (turn_off_smoothly) | hold (stay stiff)"),
+        Option("release_s", 2.0, "seconds of the torque ramp of turn_off_smoothly on close"),
+        Option("max_joint_step", 30.0, "largest joint change (deg) one command may ask for"),
+    )
+    requires = ("reachy_sdk", "reachy_sdk_api", "grpc", "google.protobuf", "pyquaternion", "cv2")
+    extra = "reachy"
+
+    def __init__(self, **opts):
+        super().__init__(**opts)
+        o = self.opts
+        if o["arm"] not in ("left", "right"):
+            raise BackendError(f"reachy option arm must be left or right, got {o['arm']!r}")
+        if o["on_close"] not in ("release", "hold"):
+            raise BackendError(f"reachy option on_close must be release or hold, got {o['on_close']!r}")
+        for k in ("timeout", "home_duration", "release_s", "max_joint_step"):
+            try:
+                ok = float(o[k]) > 0 or (k == "release_s" and float(o[k]) == 0)
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise BackendError(f"reachy option {k} must be a positive number, got {o[k]!r}")
+        if not isinstance(o["port"], int) or not 0 < o["port"] < 65536:
+            raise BackendError(f"reachy option port must be a TCP port number, got {o['port']!r}")
+        self.side = o["arm"]
+        self.part = "l_arm" if self.side == "left" else "r_arm"
+        self.home_pose = home_pose(self.side)
+        if self.side == "right":             # the right arm's table area mirrors the left one's
+            (x0, y0, z0), (x1, y1, z1) = self.features.workspace
+            self.features = replace(self.features, workspace=((x0, -y1, z0), (x1, -y0, z1)))
+        self.timeout = float(o["timeout"])
+        self.sdk = None
+        self.arm = None
+        self.chain: list = []                  # the 7 joints of the kinematic chain (SDK Joint objects)
+        self._guard: _Guard | None = None
+        self._stream_error: BaseException | None = None
+        self._q: list[float] | None = None     # last IK solution (deg), the next IK's q0
+        self._closed = False
+
+    # --- the guarded SDK ----------------------------------------------------------------------
+    @property
+    def where(self) -> str:
+        return f"{self.opts['host']}:{self.opts['port']}"
+
+    def _lost(self, why: str) -> BackendError:
+        return BackendError(f"lost the connection to the Reachy at {self.where} ({why}); "
+                            "check the robot and the network, then run again")
+
+    def _check_alive(self) -> None:
+        if self.sdk is None:
+            raise BackendError("the Reachy backend is not connected (call connect() first)")
+        if self._stream_error is not None or not self.sdk._sync_thread.is_alive():
+            why = _describe(self._stream_error) if self._stream_error is not None else "its state stream stopped"
+            raise self._lost(why)
+
+    def _call(self, fn, what: str, timeout: float | None = None):
+        """Run ``fn`` (SDK calls) with a timeout, after checking the SDK is alive."""
+        self._check_alive()
+        import grpc
+        try:
+            return self._guard.call(fn, self.timeout if timeout is None else timeout, what)
+        except TimeoutError as e:
+            raise self._lost(str(e)) from None
+        except grpc.RpcError as e:
+            raise self._lost(_describe(e)) from None
+
+    # --- lifecycle ----------------------------------------------------------------------------
+    def connect(self) -> None:
+        if self.sdk is not None:
+            return
+        from .sdk import import_reachy_sdk
+        rs = import_reachy_sdk()
+        import grpc
+        self._guard = _Guard()
+        host, port = self.opts["host"], self.opts["port"]
+        try:
+            sdk = self._guard.call(lambda: rs.ReachySDK(host, sdk_port=port), self.timeout + 2.0, "ReachySDK()")
+        except TimeoutError:
+            raise BackendError(f"no Reachy answered at {self.where} within {self.timeout + 2:g} s "
+                               "(is the robot on and the host right? a simulator: cernet sim serve --as reachy)") from None
+        except grpc.RpcError as e:
+            raise BackendError(f"cannot reach the Reachy SDK server at {self.where} ({_describe(e)}); "
+                               "is the robot on and the host right? (a simulator: cernet sim serve --as reachy)") from None
+        _watch(sdk._sync_thread, self)
+        arm = getattr(sdk, self.part, None)
+        if arm is None:
+            _stop_sdk(sdk)
+            _watched.pop(sdk._sync_thread, None)
+            raise BackendError(f"the Reachy at {self.where} has no {self.side} arm "
+                               f"(its joints: {', '.join(sdk.joints.keys()) or 'none'})")
+        self.sdk, self.arm = sdk, arm
+        self.chain = list(arm.kinematics_chain.values())
+        self._closed = False
+        self.observe()                         # one FK round trip proves the kinematics service
+        self._q = self._present()
+
+    def close(self) -> None:
+        if self.sdk is None or self._closed:
+            return
+        self._closed = True
+        sdk = self.sdk
+        try:
+            if self.opts["on_close"] == "release":
+                r = float(self.opts["release_s"])
+                self._call(lambda: sdk.turn_off_smoothly(self.part, duration=r), "turn_off_smoothly",
+                           timeout=r + self.timeout)
+        except BackendError:
+            pass                                # the robot is gone: nothing more can be done from here
+        finally:
+            _stop_sdk(sdk)
+            _watched.pop(sdk._sync_thread, None)
+            if self._guard is not None:
+                self._guard.close()
+            self.sdk = self.arm = None
+            self.chain = []
+
+    # --- motion -------------------------------------------------------------------------------
+    def _present(self) -> list[float]:
+        return [float(j.present_position) for j in self.chain]
+
+    def _write_goals(self, q_deg) -> None:
+        chain = self.chain
+
+        def write():
+            for j, a in zip(chain, q_deg):
+                j.goal_position = float(a)
+        self._call(write, "goal_position write")
+
+    def _ik(self, pose: np.ndarray, q0) -> list[float]:
+        arm = self.arm
+
+        def solve():
+            try:
+                return arm.inverse_kinematics(pose, q0=list(q0))
+            except ValueError:
+                return None
+        q = self._call(solve, "inverse_kinematics")
+        if q is None:
+            raise BackendError(f"the Reachy found no joint solution for the tip at "
+                               f"{np.round(pose[:3, 3], 3).tolist()} m (out of the arm's reach?)")
+        return [float(a) for a in q]
+
+    def observe(self) -> np.ndarray:
+        arm = self.arm
+        self._check_alive()
+        T = self._call(lambda: arm.forward_kinematics(), "forward_kinematics")
+        return np.asarray(T, float)[:3, 3].copy()
+
+    def command(self, target) -> None:
+        try:
+            x = np.asarray(target, dtype=float).reshape(3)
+        except (TypeError, ValueError):
+            raise BackendError(f"a tip target is 3 numbers (x, y, z in m), got {target!r}") from None
+        if not np.all(np.isfinite(x)):
+            raise BackendError(f"tip target {x.tolist()} is not finite")
+        if np.abs(x).max() > WORKSPACE_ABORT:
+            raise BackendError(f"tip target {np.round(x, 3).tolist()} m is out of range "
+                               f"(every coordinate must be within ±{WORKSPACE_ABORT} m of the torso)")
+        pose = self.home_pose.copy()
+        pose[:3, 3] = x
+        q = self._ik(pose, self._q if self._q is not None else self._present())
+        step = np.abs(np.subtract(q, self._q if self._q is not None else self._present())).max()
+        if step > float(self.opts["max_joint_step"]):
+            raise BackendError(f"the IK solution for {np.round(x, 3).tolist()} m moves a joint by {step:.0f}° "
+                               f"in one tick (limit max_joint_step={self.opts['max_joint_step']}°); refusing")
+        self._write_goals(q)
+        self._q = q
+
+    def home(self) -> None:
+        """Minimum-jerk move (reachy_sdk's interpolation) to the home pose, sampled at 100 Hz."""
+        from reachy_sdk.trajectory.interpolation import InterpolationMode
+        sdk = self.sdk
+        self._check_alive()
+        if any(j.compliant for j in self.chain):
+            self._call(lambda: sdk.turn_on(self.part), "turn_on")
+        start = np.array(self._present())
+        goal = np.array(self._ik(self.home_pose, start))
+        duration = float(self.opts["home_duration"])
+        traj = InterpolationMode.MINIMUM_JERK(start, goal, duration)   # (an Enum of plain functions)
+        t0 = time.perf_counter()
+        while True:
+            t = time.perf_counter() - t0
+            self._write_goals(traj(min(t, duration)))
+            if t >= duration:
+                break
+            time.sleep(0.01)
+        self._q = goal.tolist()
+        self.reset_clock()
+
+    def set_compliant(self, on: bool) -> None:
+        sdk = self.sdk
+        self._check_alive()
+        if on:
+            self._call(lambda: sdk.turn_off(self.part), "turn_off")
+        else:
+            self._call(lambda: sdk.turn_on(self.part), "turn_on")   # holds where it is
+            self._q = self._present()
+
+    def joint_positions(self) -> dict[str, float] | None:
+        if self.sdk is None:
+            return None
+        return {j.name: float(np.deg2rad(j.present_position)) for j in self.chain}
+
+
+def _describe(e: BaseException) -> str:
+    code = getattr(e, "code", None)
+    details = getattr(e, "details", None)
+    if callable(code) and callable(details):
+        try:
+            return f"gRPC {code().name}: {details()}"
+        except Exception:
+            pass
+    return f"{type(e).__name__}: {e}"
+
+
+def _stop_sdk(sdk) -> None:
+    """Stop a ReachySDK's background streams (the SDK has no close): cancel its asyncio tasks,
+    so the server sees the streams end, and drop it from the SDK's exit flush list."""
+    loop = getattr(sdk._joints[0], "_loop", None) if sdk._joints else None
+    if loop is not None and sdk._sync_thread.is_alive():
+        def cancel_all():
+            import asyncio
+            for task in asyncio.all_tasks(loop):
+                task.cancel()
+        try:
+            loop.call_soon_threadsafe(cancel_all)
+        except RuntimeError:                      # loop already closed
+            pass
+        sdk._sync_thread.join(1.0)
+    try:
+        from reachy_sdk import reachy_sdk as _mod
+        if sdk in _mod._open_connection:
+            _mod._open_connection.remove(sdk)
+    except Exception:
+        pass
+    try:
+        sdk._grpc_channel.close()
+    except Exception:
+        pass

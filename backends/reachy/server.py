@@ -14,10 +14,11 @@ can be rehearsed, and tested, without a robot.  What it serves (SPEC §6.2):
 
 Cameras (port 50057) and the restart service (50059) are not served; the SDK does not need them.
 
-The joints are driven by a joint-level arm (``arm``): stiff joints track their goal positions
-with a first-order lag and a velocity limit, compliant joints follow a simulated person's hand
-(``set_hand``) when one is given and otherwise stay where they are.  Time is real time: a physics
-thread steps the arm at ``rate`` Hz.  ``stop()`` cuts every client off at once, as a robot that
+The joints are the simulator's joint-level arm (``cernet_backends.sim.arm.SimArm``): stiff
+joints track their goal positions with a first-order lag and a velocity limit, compliant joints
+follow a simulated person's hand (``Person``, set with ``set_person``) and otherwise stay where
+they are.  FK/IK are the project's ``ArmKinematics`` (Pinocchio/PlaCo).  Time is real time: a
+physics thread steps the arm at ``rate`` Hz.  ``stop()`` cuts every client off at once, as a robot that
 loses power or network would (the fault tests use it mid-recording).
 """
 
@@ -26,7 +27,6 @@ from __future__ import annotations
 import threading
 import time
 from concurrent import futures
-from typing import Callable, Optional
 
 import numpy as np
 
@@ -40,152 +40,68 @@ from reachy_sdk_api import (arm_kinematics_pb2 as akpb, arm_kinematics_pb2_grpc 
                             joint_pb2_grpc as jgrpc, kinematics_pb2 as kpb,
                             sensor_pb2 as spb, sensor_pb2_grpc as sgrpc)
 
-# --- the Reachy 2021 left arm (SPEC §6.1) -----------------------------------------------------
-ARM_JOINTS = ("l_shoulder_pitch", "l_shoulder_roll", "l_arm_yaw", "l_elbow_pitch",
-              "l_forearm_yaw", "l_wrist_pitch", "l_wrist_roll")
+from cernet_cli.constants import DT
+
+from ..sim.arm import ELBOW_90, JOINTS as ARM_JOINTS, SimArm
+from ..sim.demonstrator import varied_path
+
 GRIPPER = "l_gripper"
-# joint origin (xyz in the parent frame), axis, limits (deg); the fixed tip offset after the last
-_CHAIN = (
-    ((0, 0.19, 0), "y", (-150, 90)),
-    ((0, 0, 0), "x", (-10, 180)),
-    ((0, 0, 0), "z", (-90, 90)),
-    ((0, 0, -0.28), "y", (-125, 0)),
-    ((0, 0, 0), "z", (-100, 100)),
-    ((0, 0, -0.25), "y", (-45, 45)),
-    ((0, 0, -0.0325), "x", (-45, 45)),
-)
-TIP_OFFSET = np.array([0.0, 0.012, -0.085])
-LOWER = np.deg2rad([c[2][0] for c in _CHAIN])
-UPPER = np.deg2rad([c[2][1] for c in _CHAIN])
-# The SDK server's default IK seed is the elbow-90° pose (SPEC §6.2).
-IK_SEED = np.deg2rad([0, 0, 0, -90, 0, 0, 0])
-# The authors' home pose (SPEC §6.1).
+# The authors' home pose (SPEC §6.1): tip pose in the torso frame, row-major 4x4.
 HOME_POSE = np.array([[-0.029, 0.284, -0.959, 0.346],
                       [0.024, 0.959, 0.283, 0.247],
                       [0.999, -0.015, -0.035, -0.319],
                       [0.0, 0.0, 0.0, 1.0]])
+IK_TOL = 5e-3          # m: ComputeArmIK reports failure when the tip would end farther away
 
 
-def _rot(axis: str, a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    if axis == "x":
-        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    if axis == "y":
-        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+def solve_ik(kin, T: np.ndarray, q0=None, tol: float = IK_TOL) -> tuple[np.ndarray, bool]:
+    """Joint angles putting the tip at ``T[:3, 3]`` (PlaCo position IK from ``q0``).
 
-
-_AXES = {"x": np.array([1.0, 0, 0]), "y": np.array([0, 1.0, 0]), "z": np.array([0, 0, 1.0])}
-
-
-class ChainKinematics:
-    """FK/IK of the 7-joint chain of SPEC §6.1 in numpy (the server's own model).
-
-    ``ik`` is damped least squares on the position error plus a weakly weighted orientation
-    error, inside the joint limits; it reports failure when the tip ends more than ``tol`` m away.
+    Position only: the simulated server ignores the pose's rotation (a real Reachy solves the
+    whole pose).  Without ``q0`` it starts from the elbow-90° pose, as the Reachy server does.
     """
-
-    def __init__(self, orientation_weight: float = 0.05, tol: float = 5e-3):
-        self.w_rot = orientation_weight
-        self.tol = tol
-
-    def _frames(self, q):
-        R, p = np.eye(3), np.zeros(3)
-        joints = []
-        for (xyz, axis, _), qi in zip(_CHAIN, q):
-            p = p + R @ np.asarray(xyz, float)
-            joints.append((p.copy(), R @ _AXES[axis]))
-            R = R @ _rot(axis, qi)
-        return joints, R, p + R @ TIP_OFFSET
-
-    def fk_pose(self, q) -> np.ndarray:
-        _, R, p = self._frames(np.asarray(q, float))
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, p
-        return T
-
-    def fk(self, q) -> np.ndarray:
-        return self._frames(np.asarray(q, float))[2]
-
-    def ik(self, T: np.ndarray, q0=None, iters: int = 100) -> tuple[np.ndarray, bool]:
-        q = np.clip(np.asarray(IK_SEED if q0 is None else q0, float), LOWER, UPPER)
-        p_goal, R_goal = T[:3, 3], T[:3, :3]
-        lam = 1e-2
-        for _ in range(iters):
-            joints, R, p = self._frames(q)
-            e_p = p_goal - p
-            if np.linalg.norm(e_p) < 1e-4:
-                break
-            Re = R_goal @ R.T
-            e_r = 0.5 * np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
-            J = np.zeros((6, 7))
-            for i, (pj, aj) in enumerate(joints):
-                J[:3, i] = np.cross(aj, p - pj)
-                J[3:, i] = aj * self.w_rot
-            e = np.concatenate([e_p, e_r * self.w_rot])
-            dq = J.T @ np.linalg.solve(J @ J.T + lam * np.eye(6), e)
-            q = np.clip(q + dq, LOWER, UPPER)
-        ok = bool(np.linalg.norm(self.fk(q) - p_goal) < self.tol)
-        return q, ok
+    q = kin.clip(np.asarray(ELBOW_90 if q0 is None else q0, float))
+    target = np.asarray(T, float)[:3, 3]
+    for _ in range(20):
+        q = kin.ik(q, target, iters=10)
+        err = float(np.linalg.norm(kin.fk(q) - target))
+        if err < 1e-4:
+            break
+    return q, err < tol
 
 
-class MiniArm:
-    """The server's own joint-level arm (used when the simulator's SimArm is not installed).
+class Person:
+    """The simulated person of a rehearsal: each time the arm is made compliant, they take the
+    gripper and draw the next trajectory of ``trajectories`` (K, T, 3) (a varied copy, as the
+    sim's Demonstrator does), starting ``delay`` s later (the countdown) at ``dt`` s per sample;
+    before that they hold it at the first point, after it at the last."""
 
-    Stiff: each joint tracks its goal with a first-order lag ``tau`` and a velocity limit.
-    Compliant: the joints follow ``hand(t)`` (a tip position, t = seconds since the arm was made
-    compliant) through IK, as a person's hand would move them; with no hand they stay put.
-    """
+    def __init__(self, trajectories, variation: str | float = "human", seed: int = 0,
+                 delay: float = 0.0, dt: float = DT):
+        self.trajectories = np.asarray(trajectories, float).reshape(-1, *np.shape(trajectories)[-2:])
+        self.variation, self.seed, self.delay, self.dt = variation, seed, float(delay), float(dt)
+        self.count = 0                       # demonstrations started
+        self.path: np.ndarray | None = None
+        self.t = 0.0
 
-    def __init__(self, kin: ChainKinematics | None = None, tau: float = 0.04, vmax: float = 3.0):
-        self.kin = kin or ChainKinematics()
-        self.joint_names = ARM_JOINTS
-        self.q = np.clip(IK_SEED.copy(), LOWER, UPPER)
-        self.goal = self.q.copy()
-        self.compliant = False
-        self.tau, self.vmax = tau, vmax
-        self.hand: Optional[Callable[[float], Optional[np.ndarray]]] = None
-        self._t_compliant = 0.0
+    def begin(self) -> None:
+        k = self.count % len(self.trajectories)
+        self.path = varied_path(self.trajectories[k], self.variation, self.seed + self.count)
+        self.count += 1
+        self.t = 0.0
 
-    def set_joint_goals(self, q) -> None:
-        self.goal = np.clip(np.asarray(q, float), LOWER, UPPER)
-
-    def set_compliant(self, on: bool) -> None:
-        if on and not self.compliant:
-            self._t_compliant = 0.0
-        self.compliant = bool(on)
-
-    def step(self, dt: float) -> None:
-        if self.compliant:
-            self._t_compliant += dt
-            target = self.hand(self._t_compliant) if self.hand is not None else None
-            if target is not None:
-                T = self.kin.fk_pose(self.q)
-                T[:3, 3] = target
-                q, _ = self.kin.ik(T, self.q, iters=10)
-                self.q = q
-            return
-        dq = (self.goal - self.q) * min(1.0, dt / self.tau)
-        self.q = np.clip(self.q + np.clip(dq, -self.vmax * dt, self.vmax * dt), LOWER, UPPER)
-
-    def tip_position(self) -> np.ndarray:
-        return self.kin.fk(self.q)
-
-
-def letter_hand(traj: np.ndarray, dt: float = 0.05, delay: float = 0.0):
-    """A person's hand that draws ``traj`` (T, 3) at ``dt`` s per sample, starting ``delay`` s
-    after the arm is made compliant; before it the hand is at the first point, after it at the last."""
-    traj = np.asarray(traj, float)
-
-    def hand(t: float) -> np.ndarray:
-        i = (t - delay) / dt
+    def hand(self, dt: float) -> np.ndarray | None:
+        """Where the hand is after another ``dt`` seconds."""
+        if self.path is None:
+            return None
+        self.t += dt
+        i = (self.t - self.delay) / self.dt
         if i <= 0:
-            return traj[0]
-        if i >= len(traj) - 1:
-            return traj[-1]
+            return self.path[0]
+        if i >= len(self.path) - 1:
+            return self.path[-1]
         k = int(i)
-        return traj[k] + (i - k) * (traj[k + 1] - traj[k])
-    return hand
+        return self.path[k] + (i - k) * (self.path[k + 1] - self.path[k])
 
 
 # --- the gRPC services ------------------------------------------------------------------------
@@ -212,15 +128,16 @@ class _Joint:
 class ReachySimServer:
     """The simulated Reachy: ``with ReachySimServer(port=0) as srv: ReachySDK('127.0.0.1', sdk_port=srv.port)``.
 
-    ``port=0`` picks a free port.  ``arm`` is a joint-level arm with ``joint_names, q,
-    set_joint_goals, set_compliant, step, tip_position`` (default: ``MiniArm``).
+    ``port=0`` picks a free port.  ``arm`` is a ``SimArm`` (default: the Reachy 2021 left arm at
+    its home pose).  ``person`` moves the arm whenever it is compliant.
     """
 
-    def __init__(self, port: int = 50055, host: str = "127.0.0.1", arm=None, rate: float = 100.0,
-                 max_workers: int = 32, kinematics: ChainKinematics | None = None):
+    def __init__(self, port: int = 50055, host: str = "127.0.0.1", arm: SimArm | None = None,
+                 person: Person | None = None, rate: float = 100.0, max_workers: int = 32):
         self.host, self.requested_port = host, port
-        self.kin = kinematics or ChainKinematics()
-        self.arm = arm if arm is not None else MiniArm(self.kin)
+        self.arm = arm if arm is not None else SimArm()
+        self.kin = self.arm.kin
+        self.person = person
         self.rate = rate
         self.max_workers = max_workers
         self.lock = threading.RLock()
@@ -280,10 +197,10 @@ class ReachySimServer:
         return self._stop.is_set()
 
     # --- the simulated person ---
-    def set_hand(self, hand: Optional[Callable[[float], Optional[np.ndarray]]]) -> None:
-        """``hand(t) -> tip xyz`` moves the compliant arm (t = s since it was made compliant)."""
+    def set_person(self, person: Person | None) -> None:
+        """Who moves the arm when it is made compliant (None: nobody, it stays put)."""
         with self.lock:
-            self.arm.hand = hand
+            self.person = person
 
     # --- physics ---
     def _run_physics(self) -> None:
@@ -292,6 +209,10 @@ class ReachySimServer:
         while not self._stop.is_set():
             with self.lock:
                 q_before = np.array(self.arm.q, float)
+                if self.arm.compliant and self.person is not None:
+                    hand = self.person.hand(dt)
+                    if hand is not None:
+                        self.arm.move_hand(hand)
                 self.arm.step(dt)
                 q = np.array(self.arm.q, float)
                 for j, qi, qb in zip(self.joints, q, q_before):
@@ -389,8 +310,10 @@ class ReachySimServer:
             if compliance_changed:
                 # the joint-level arm is compliant as a whole when its first joint is
                 self.arm.set_compliant(arm[0].compliant)
+                if arm[0].compliant and self.person is not None:
+                    self.person.begin()
             if arm_changed:
-                goals = np.clip([j.goal_position for j in arm], LOWER, UPPER)
+                goals = self.kin.clip([j.goal_position for j in arm])
                 for j, g in zip(arm, goals):
                     j.goal_position = float(g)
                 self.arm.set_joint_goals(goals)
@@ -508,7 +431,8 @@ class _ArmKinematicsService(akgrpc.ArmKinematicsServicer):
         q = np.array(request.arm_position.positions.positions, float)
         if q.shape != (7,) or not np.all(np.isfinite(q)):
             return akpb.ArmFKSolution(success=False)
-        T = self.sim.kin.fk_pose(q)
+        with self.sim.lock:             # one Pinocchio/PlaCo model, shared with the physics thread
+            T = self.sim.kin.fk_pose(q)
         return akpb.ArmFKSolution(success=True, end_effector=akpb.ArmEndEffector(
             side=request.arm_position.side, pose=kpb.Matrix4x4(data=T.flatten().tolist())))
 
@@ -521,7 +445,8 @@ class _ArmKinematicsService(akgrpc.ArmKinematicsServicer):
         q0 = None
         if request.HasField("q0") and len(request.q0.positions) == 7:
             q0 = np.array(request.q0.positions, float)
-        q, ok = self.sim.kin.ik(T.reshape(4, 4), q0)
+        with self.sim.lock:
+            q, ok = solve_ik(self.sim.kin, T.reshape(4, 4), q0)
         if not ok:
             return akpb.ArmIKSolution(success=False)
         return akpb.ArmIKSolution(success=True, arm_position=akpb.ArmJointPosition(
@@ -529,10 +454,8 @@ class _ArmKinematicsService(akgrpc.ArmKinematicsServicer):
             positions=kpb.JointPosition(ids=self._chain_ids(), positions=q.tolist())))
 
 
-def serve(port: int = 50055, host: str = "127.0.0.1", hand=None) -> ReachySimServer:
+def serve(port: int = 50055, host: str = "127.0.0.1", person: Person | None = None) -> ReachySimServer:
     """Start a simulated Reachy and return it (call ``.stop()`` to end it)."""
-    srv = ReachySimServer(port=port, host=host)
-    if hand is not None:
-        srv.set_hand(hand)
+    srv = ReachySimServer(port=port, host=host, person=person)
     srv.start()
     return srv
