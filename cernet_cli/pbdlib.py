@@ -29,7 +29,7 @@ from . import alphabet
 from .constants import DT, FRAME, LETTERS, STEPS_PER_LETTER, TABLE_Z
 from .dataset import Dataset, DatasetError
 
-SCALE = 0.0075          # metres per PbDlib unit (the letters span about 16-19 units)
+SCALE = 0.0085          # metres per PbDlib unit (letters span 10-19 units: 9-16 cm)
 WRITE_S = 3.2           # seconds of writing per demonstration when framed with lifts
 
 

@@ -1,0 +1,168 @@
+"""`cernet data ...`: look at, describe and convert trajectory datasets."""
+
+from __future__ import annotations
+
+import enum
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .common import console, friendly_errors, out, write_json
+
+app = typer.Typer(help="Look at, describe and convert trajectory datasets (the built-in alphabet, "
+                       "the paper's Reachy .npy, PbDlib 2Dletters, cernet .npz).", no_args_is_help=True)
+
+SourceArg = Annotated[str, typer.Argument(help="'builtin', a cernet .npz, a raw (K, T, 3) .npy, or a PbDlib 2Dletters folder.")]
+LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Only these classes, e.g. 'abc'.")]
+
+
+class Format(str, enum.Enum):
+    auto = "auto"
+    npy = "npy"
+    pbdlib = "pbdlib"
+
+
+def load_source(src: str, fmt: Format = Format.auto, letters: str | None = None, steps: int | None = None):
+    """'builtin', a dataset file or a PbDlib folder -> Dataset (optionally only ``letters``)."""
+    from ..dataset import DatasetError, import_raw_npy, load_dataset
+
+    path = Path(src)
+    if fmt == Format.pbdlib or (fmt == Format.auto and src != "builtin" and path.is_dir()):
+        from ..pbdlib import import_pbdlib
+        ds = import_pbdlib(path, **({"steps": steps} if steps else {}), letters=letters)
+        return ds
+    if fmt == Format.npy:
+        if not path.is_file():
+            raise DatasetError(f"{path}: no such file")
+        ds = import_raw_npy(path)
+    elif src == "builtin" and steps:
+        from ..alphabet import builtin_alphabet
+        ds = builtin_alphabet(steps=steps)
+    else:
+        ds = load_dataset(src)
+    if steps and ds.steps != steps:
+        raise DatasetError(f"{src}: has {ds.steps} steps per trajectory; --steps only resamples "
+                           "the built-in alphabet and PbDlib folders")
+    if letters:
+        ds = ds.select(list(dict.fromkeys(letters)))
+    return ds
+
+
+def describe(ds) -> dict:
+    """The numbers `cernet data info` shows."""
+    import numpy as np
+
+    from ..plotting import pen_down, table_height
+
+    a = ds.trajectories.astype(np.float64)
+    down = pen_down(a)
+    heights = [float(np.ptp(t[d, 0])) if d.any() else 0.0 for t, d in zip(a, down)]
+    widths = [float(np.ptp(t[d, 1])) if d.any() else 0.0 for t, d in zip(a, down)]
+    table = table_height(a)
+    speed = np.linalg.norm(np.diff(a, axis=1), axis=2) / ds.dt
+    per_class = {c: ds.labels.count(c) for c in ds.classes}
+    return {
+        "trajectories": len(ds), "steps": ds.steps, "dt": ds.dt, "duration_s": (ds.steps - 1) * ds.dt,
+        "classes": ds.classes, "n_classes": len(ds.classes), "demos_per_class": per_class,
+        "bounds": {"min": a.reshape(-1, 3).min(0).round(4).tolist(), "max": a.reshape(-1, 3).max(0).round(4).tolist()},
+        "table_z": round(float(np.median(table)), 4),
+        "letter_height_m": {"min": round(min(heights), 4), "mean": round(float(np.mean(heights)), 4), "max": round(max(heights), 4)},
+        "letter_width_m": {"min": round(min(widths), 4), "mean": round(float(np.mean(widths)), 4), "max": round(max(widths), 4)},
+        "start_lift_m": round(float(np.mean(a[:, 0, 2] - table)), 4),
+        "end_lift_m": round(float(np.mean(a[:, -1, 2] - table)), 4),
+        "pen_down_fraction": round(float(down.mean()), 3),
+        "mean_speed_m_s": round(float(speed.mean()), 4), "max_speed_m_s": round(float(speed.max()), 4),
+        "metadata": ds.metadata,
+    }
+
+
+@app.command()
+def show(
+    src: SourceArg,
+    out_png: Annotated[Path, typer.Option("--out", "-O", help="PNG file to write.")] = Path("letters.png"),
+    letters: LettersOpt = None,
+    overlay: Annotated[Optional[str], typer.Option(help="A second dataset drawn on the same axes (e.g. generated vs training).")] = None,
+    title: Annotated[Optional[str], typer.Option(help="Figure title (default: the source).")] = None,
+):
+    """Draw every trajectory to a PNG, one panel per class, seen from above and upright.
+
+    Bold: pen on the table; faint: pen up; dot: start.  All panels share one scale.
+
+    Example: [bold]cernet data show builtin --out docs/alphabet.png[/]
+    """
+    from ..plotting import plot_letters
+
+    with friendly_errors():
+        ds = load_source(src, letters=letters)
+        ov = load_source(overlay, letters=letters) if overlay else None
+        path = plot_letters(ds, out_png, title=title if title is not None else src, overlay=ov,
+                            labels=(src, overlay or ""))
+        console.print(f"wrote {path} ({len(ds)} trajectories, {len(ds.classes)} classes)")
+
+
+@app.command()
+def info(
+    src: SourceArg,
+    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the summary as JSON here ('-': print it).")] = None,
+):
+    """Describe a dataset: K, T, dt, classes, demos per class, bounds, sizes, speed.
+
+    Also the table height, the pen lifts at start and end, and the metadata.
+
+    Example: [bold]cernet data info builtin --json -[/]
+    """
+    with friendly_errors():
+        d = describe(load_source(src))
+        if json_out is not None and str(json_out) == "-":
+            out.print_json(json.dumps(d))
+            return
+        from rich.table import Table
+        t = Table(title=src, show_header=False)
+        lo, hi = d["bounds"]["min"], d["bounds"]["max"]
+        per = sorted(set(d["demos_per_class"].values()))
+        rows = [
+            ("trajectories (K)", str(d["trajectories"])),
+            ("steps (T)", f"{d['steps']} at dt = {d['dt']:g} s ({d['duration_s']:.2f} s)"),
+            ("classes", f"{d['n_classes']}: {' '.join(d['classes'])}"),
+            ("demos per class", "-".join(map(str, (per[0], per[-1]))) if len(per) > 1 else str(per[0])),
+            ("x range (m)", f"{lo[0]:.3f} .. {hi[0]:.3f}"),
+            ("y range (m)", f"{lo[1]:.3f} .. {hi[1]:.3f}"),
+            ("z range (m)", f"{lo[2]:.3f} .. {hi[2]:.3f} (table {d['table_z']:.3f})"),
+            ("letter height (m)", "{min:.3f} / {mean:.3f} / {max:.3f} (min/mean/max)".format(**d["letter_height_m"])),
+            ("letter width (m)", "{min:.3f} / {mean:.3f} / {max:.3f}".format(**d["letter_width_m"])),
+            ("pen lift start/end (m)", f"{d['start_lift_m']:.3f} / {d['end_lift_m']:.3f}"),
+            ("speed mean/max (m/s)", f"{d['mean_speed_m_s']:.3f} / {d['max_speed_m_s']:.3f}"),
+            ("metadata", json.dumps(d["metadata"])),
+        ]
+        for k, v in rows:
+            t.add_row(k, v)
+        out.print(t)
+        write_json(json_out, d)
+
+
+@app.command("import")
+def import_(
+    src: Annotated[str, typer.Argument(help="A raw (K, T, 3) .npy (labels a-z in order), a PbDlib 2Dletters folder, or a .npz.")],
+    out_npz: Annotated[Path, typer.Option("--out", "-O", help="The cernet .npz dataset to write.")],
+    fmt: Annotated[Format, typer.Option("--format", "-f", help="What SRC is (auto: a folder is PbDlib, a file is read by its content).")] = Format.auto,
+    letters: LettersOpt = None,
+    steps: Annotated[Optional[int], typer.Option(help="PbDlib/builtin only: resample to this many steps (default 100).", min=10)] = None,
+    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write a summary (JSON) here.")] = None,
+):
+    """Convert a raw .npy or a PbDlib folder into a cernet .npz dataset.
+
+    The .npz holds trajectories (K, T, 3) float32 metres, labels, dt and JSON metadata.
+
+    Example: [bold]cernet data import ../shared/data/reachy_alphabet_26x100x3.npy --out data/reachy.npz[/]
+    Example: [bold]cernet data import ../shared/data/pbdlib_2Dletters --out data/pbdlib.npz[/]
+    """
+    from ..dataset import save_dataset
+
+    with friendly_errors():
+        ds = load_source(src, fmt, letters, steps)
+        path = save_dataset(ds, out_npz)
+        console.print(f"wrote {path}: {len(ds)} trajectories x {ds.steps} steps, classes {''.join(ds.classes)}")
+        write_json(json_out, {"out": str(path), "trajectories": len(ds), "steps": ds.steps,
+                              "classes": ds.classes, "metadata": ds.metadata})
