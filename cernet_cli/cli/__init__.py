@@ -22,6 +22,8 @@ COMMANDS = [
     ("record", "record", "record"),
 ]
 GROUPS = [
+    ("data", "data", "app"),
+    ("sim", "sim", "app"),
 ]
 
 
