@@ -1,0 +1,93 @@
+"""`record` on the sim backend: the real-robot code path, atomic per-letter saves, resume."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cernet_backends.sim import SimBackend
+from cernet_cli.backend import Backend, BackendError, Features
+from cernet_cli.cli import app
+from cernet_cli.dataset import Dataset, DatasetError, load_dataset
+from cernet_cli.loop import session
+from cernet_cli.recording import record, resolve_out
+
+
+def _reference():
+    t = np.linspace(0, 1, 100)[:, None]
+    base = np.array([0.3, 0.2, -0.4])
+    trajs = [base + np.hstack([0.08 * t, 0.03 * np.sin(6 * t * (k + 1)), 0 * t]) for k in range(4)]
+    return Dataset(np.stack(trajs), list("abcd"))
+
+
+def test_record_follows_the_reference_through_the_arm(tmp_path):
+    ref = _reference()
+    with session(SimBackend(variation="none")) as b:
+        res = record(b, "ab", out=tmp_path, reference=ref)
+    ds = load_dataset(tmp_path / "demonstrations.npz")
+    assert ds.labels == ["a", "b"] and ds.trajectories.shape == (2, 100, 3)
+    assert np.abs(ds.trajectories - ref.trajectories[:2]).max() < 2e-3
+    assert ds.metadata["robot"] == "sim" and abs(ds.dt - 0.05) < 1e-12
+    assert res.recorded == ["a", "b"] and not res.interrupted
+    with session(SimBackend(variation="human", seed=1)) as b:
+        varied = record(b, "a", reference=ref).dataset
+    assert 1e-3 < np.abs(varied.trajectories[0] - ref.trajectories[0]).max() < 0.15
+
+
+def test_interrupted_session_keeps_finished_letters_and_resumes(tmp_path):
+    ref = _reference()
+    calls = []
+
+    def on_step(t, x):
+        calls.append(t)
+        if len(calls) == 250:                 # during the third letter
+            raise KeyboardInterrupt
+
+    b = SimBackend()
+    with session(b):
+        res = record(b, "abcd", out=tmp_path / "demo.npz", reference=ref, on_step=on_step)
+    assert res.interrupted and res.recorded == ["a", "b"]
+    assert not b.arm.compliant                   # stiffened after the interruption
+    assert load_dataset(tmp_path / "demo.npz").labels == ["a", "b"]
+    with session(SimBackend()) as b:
+        res2 = record(b, "abcd", out=tmp_path / "demo.npz", reference=ref, repeats=2)
+    assert res2.skipped == [] and res2.recorded == list("abcd")
+    ds = load_dataset(tmp_path / "demo.npz")
+    assert sorted(ds.labels) == sorted("aabbccdd")
+
+
+def test_errors(tmp_path):
+    with session(SimBackend()) as b:
+        with pytest.raises(DatasetError, match="no letter"):
+            record(b, "az", reference=_reference())
+    with pytest.raises(DatasetError, match="folder or a .npz"):
+        resolve_out(tmp_path / "x.csv")
+
+    class Stiff(Backend):
+        name = "stiff"
+        features = Features(can_compliant=False)
+        def connect(self): ...
+        def observe(self): return np.zeros(3)
+        def command(self, t): ...
+        def close(self): ...
+    with pytest.raises(BackendError, match="cannot be made compliant"):
+        record(Stiff(), "a")
+
+
+def test_cli_record_and_backends(tmp_path):
+    ref = tmp_path / "ref.npz"
+    from cernet_cli.dataset import save_dataset
+    save_dataset(_reference(), ref)
+    r = CliRunner().invoke(app, ["record", "--backend", "sim", "--letters", "abc", "--out", str(tmp_path / "rec"),
+                                 "--reference", str(ref), "-o", "variation=low", "--json", str(tmp_path / "s.json")])
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["recorded"] == list("abc") and s["trajectories"] == 3
+    r = CliRunner().invoke(app, ["record", "--backend", "nope", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "unknown backend" in r.output
+    r = CliRunner().invoke(app, ["backends", "--json", str(tmp_path / "b.json")])
+    assert r.exit_code == 0, r.output
+    rows = {b["name"]: b for b in json.loads((tmp_path / "b.json").read_text())["backends"]}
+    assert rows["sim"]["usable"] and rows["sim"]["features"]["can_push"]
+    assert {"lag", "noise", "variation"} <= {o["name"] for o in rows["sim"]["options"]}
