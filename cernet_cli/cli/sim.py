@@ -1,0 +1,78 @@
+"""`cernet sim serve --as reachy`: the simulator behind a real robot's own protocol."""
+
+from __future__ import annotations
+
+import enum
+import time
+from typing import Annotated, Optional
+
+import typer
+
+from .common import JsonOpt, console, friendly_errors, write_json
+
+app = typer.Typer(help="Serve the simulator over a real robot's protocol, to rehearse a session without the robot.",
+                  no_args_is_help=True)
+
+
+class Robot(str, enum.Enum):
+    reachy = "reachy"
+
+
+@app.command()
+def serve(
+    as_: Annotated[Robot, typer.Option("--as", help="Which robot to impersonate.")] = Robot.reachy,
+    port: Annotated[int, typer.Option(help="TCP port (the Reachy SDK's default is 50055; 0 picks a free one).", min=0, max=65535)] = 50055,
+    host: Annotated[str, typer.Option(help="Address to listen on (keep 127.0.0.1 unless you mean to expose it).")] = "127.0.0.1",
+    person: Annotated[str, typer.Option(help="What the simulated person draws when the arm is made compliant: "
+                                              "'builtin', a dataset path, or 'none' (nobody moves the arm).")] = "builtin",
+    letters: Annotated[Optional[str], typer.Option("--letters", "-l", help="Which letters of --person, in the order they are drawn "
+                                                                        "(one per compliant period; default: all).")] = None,
+    delay: Annotated[float, typer.Option(help="Seconds the person waits after the arm turns compliant (match `record --countdown`).", min=0)] = 3.0,
+    variation: Annotated[str, typer.Option(help="How the person varies each demonstration: none|low|human|high or a gain.")] = "human",
+    seed: Annotated[int, typer.Option(help="Seed of the person's variations.")] = 0,
+    duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds (default: until Ctrl-C).", min=0)] = None,
+    json_out: JsonOpt = None,
+):
+    """Serve the simulated Reachy 2021 left arm over the Reachy SDK's gRPC API, so the unmodified
+    reachy-sdk (and `--backend reachy`) can drive it.  Ctrl-C stops it.
+
+    Example: [bold]cernet sim serve --as reachy --port 50055 --letters abc --delay 3[/]
+    then, in another shell: [bold]cernet record --backend reachy -o host=127.0.0.1 --letters abc --out data/rehearsal[/]
+    """
+    with friendly_errors():
+        from cernet_backends.reachy.sdk import import_reachy_sdk
+        import_reachy_sdk()                       # a clear message if the extra is missing
+        from cernet_backends.reachy.server import Person, ReachySimServer
+        from cernet_backends.sim.demonstrator import variation_gain
+        from ..dataset import load_dataset
+
+        variation_gain(variation)
+        who = None
+        if person.lower() != "none":
+            ds = load_dataset(person).first_per_class()
+            if letters:
+                ds = ds.select(list(letters))
+                trajs = [ds.trajectories[ds.classes.index(c)] for c in letters]
+            else:
+                trajs = list(ds.trajectories)
+            who = Person(trajs, variation=variation, seed=seed, delay=delay)
+        srv = ReachySimServer(port=port, host=host, person=who)
+        try:
+            bound = srv.start()
+        except (OSError, RuntimeError) as e:
+            raise ValueError(f"cannot serve on {host}:{port} ({e}); is another server on that port?") from None
+        console.print(f"simulated Reachy ({as_.value}) on [bold]{host}:{bound}[/] "
+                      f"- connect with: --backend reachy -o host={host} -o port={bound}   (Ctrl-C stops)")
+        t0 = time.monotonic()
+        try:
+            while duration is None or time.monotonic() - t0 < duration:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            srv.stop()
+        console.print(f"stopped after {time.monotonic() - t0:.1f} s; calls served: "
+                      + ", ".join(f"{k} {v}" for k, v in sorted(srv.counts.items())))
+        write_json(json_out, {"robot": as_.value, "host": host, "port": bound,
+                              "seconds": time.monotonic() - t0, "calls": srv.counts,
+                              "demonstrations": 0 if who is None else who.count})
