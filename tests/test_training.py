@@ -1,0 +1,130 @@
+"""Training: lowest-loss checkpoint kept, seeds batched exactly, checkpoints safe to load."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from cernet_cli.checkpoint import CheckpointError, Scaler, load_model
+from cernet_cli.dataset import Dataset
+from cernet_cli.training import train
+
+
+def toy_dataset(K=3, T=30):
+    t = np.linspace(0, 1, T)
+    trajs = np.stack([np.stack([0.3 + 0.05 * np.cos(2 * np.pi * (k + 1) * t),
+                                0.15 + 0.05 * np.sin(2 * np.pi * t * (k + 1)),
+                                -0.4 + 0.01 * t], -1) for k in range(K)])
+    return Dataset(trajs, list("abc"[:K]), 0.05, {"source": "toy"})
+
+
+def test_training_reduces_loss_and_keeps_the_best_epoch(tmp_path):
+    ds = toy_dataset()
+    res = train(ds, "A", seeds=2, epochs=60, lr=1e-2, out=tmp_path)
+    h = res.history
+    assert h.shape == (60, 2)
+    assert (h[-1] < 0.5 * h[0]).all()
+    for i in range(2):
+        assert res.best_epoch[i] == int(np.argmin(h[:, i]))
+        assert res.min_loss[i] == pytest.approx(float(h[:, i].min()))
+    meta = json.loads((tmp_path / "seed_01.json").read_text())
+    assert meta["best_epoch"] == res.best_epoch[1] and len(meta["loss_history"]) == 60
+    assert meta["classes"] == ["a", "b", "c"]
+    # the saved weights are the best epoch's: re-evaluating them gives the min loss
+    mem = load_model(tmp_path, seed=1)
+    x = torch.as_tensor(mem.to_norm(ds.trajectories.astype(np.float64)), dtype=torch.float32).unsqueeze(0)
+    _, terms, _ = mem.net(mem.one_hot(ds.labels).unsqueeze(0), x)
+    assert float(terms.mean().detach()) == pytest.approx(res.min_loss[1], rel=1e-4)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["params"] == 4003 - 23 * 50 and run["best_seed"] in (0, 1)
+
+
+def test_batched_seeds_equal_single_runs(tmp_path):
+    ds = toy_dataset()
+    both = train(ds, "D", seeds=[3, 4], epochs=15)
+    alone = train(ds, "D", seeds=[4], epochs=15)
+    np.testing.assert_allclose(both.history[:, 1], alone.history[:, 0], rtol=2e-4)
+
+
+def test_fast_bptt_matches_autograd_training():
+    ds = toy_dataset()
+    a = train(ds, "D", seeds=2, epochs=10, autograd=True)
+    b = train(ds, "D", seeds=2, epochs=10, autograd=False)
+    np.testing.assert_allclose(a.history, b.history, rtol=1e-4)
+
+
+def test_scaler_maps_to_plus_minus_0_9():
+    x = np.array([[[0.1, 0.2, -0.4], [0.3, 0.25, -0.38]]])
+    s = Scaler.fit(x)
+    z = s.to_norm(x)
+    assert z.min() == pytest.approx(-0.9) and z.max() == pytest.approx(0.9)
+    np.testing.assert_allclose(s.from_norm(z), x)
+
+
+def test_model_predicts_in_metres(tmp_path):
+    ds = toy_dataset()
+    train(ds, "A", seeds=1, epochs=200, lr=1e-2, out=tmp_path)
+    mem = load_model(tmp_path)
+    gen = mem.open_loop(["a", "b"], steps=30)
+    assert gen.shape == (2, 30, 3)
+    assert np.median(np.abs(gen[..., 2] + 0.4)) < 0.02       # near the table, in metres
+    step = mem.start(["a"])
+    x0 = step.predict()
+    rec = step.observe(ds.trajectories[0, 0][None])
+    np.testing.assert_allclose(rec["x"], x0)
+    assert rec["layer_error"].shape == (1, 1)
+    with pytest.raises(ValueError, match="unknown class"):
+        mem.start(["z"])
+
+
+def test_interrupt_keeps_best_checkpoint(tmp_path):
+    ds = toy_dataset()
+
+    def stop(done, loss, best):
+        if done == 7:
+            raise KeyboardInterrupt
+
+    res = train(ds, "A", seeds=1, epochs=100, out=tmp_path, progress=stop)
+    assert res.interrupted and res.epochs_done == 7
+    meta = json.loads((tmp_path / "seed_00.json").read_text())
+    assert meta["epochs_done"] == 7 and len(meta["loss_history"]) == 7
+    load_model(tmp_path)
+
+
+@pytest.fixture()
+def run_dir(tmp_path):
+    train(toy_dataset(), "A", seeds=1, epochs=3, out=tmp_path)
+    return tmp_path
+
+
+def test_truncated_weights_give_one_clear_error(run_dir):
+    f = run_dir / "seed_00.safetensors"
+    f.write_bytes(f.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_model(f)
+
+
+def test_garbage_config_gives_one_clear_error(run_dir):
+    (run_dir / "seed_00.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="readable"):
+        load_model(run_dir / "seed_00.safetensors")
+
+
+def test_mismatched_config_gives_one_clear_error(run_dir):
+    meta = json.loads((run_dir / "seed_00.json").read_text())
+    meta["model"]["nodes"] = [60]
+    (run_dir / "seed_00.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="do not match"):
+        load_model(run_dir / "seed_00.safetensors")
+
+
+def test_missing_model_and_seed(run_dir, tmp_path):
+    with pytest.raises(CheckpointError, match="no such model"):
+        load_model(tmp_path / "nope")
+    with pytest.raises(CheckpointError, match="no checkpoint for seed 5"):
+        load_model(run_dir, seed=5)
+    os.remove(run_dir / "seed_00.json")
+    with pytest.raises(CheckpointError, match="missing"):
+        load_model(run_dir / "seed_00.safetensors")
