@@ -53,20 +53,22 @@ def home_pose(arm: str) -> np.ndarray:
 
 
 # --- the SDK's background thread: record how it died instead of printing a traceback -----------
-_watched: dict[threading.Thread, "ReachyBackend"] = {}
-_previous_hook = None
+_watched: dict[threading.Thread, "ReachyBackend | None"] = {}
+_previous_hook = threading.excepthook
 
 
 def _excepthook(args):
-    backend = _watched.get(args.thread)
-    if backend is None:
+    if args.thread not in _watched:
         return _previous_hook(args)
-    backend._stream_error = args.exc_value
+    backend = _watched[args.thread]
+    if backend is not None:
+        backend._stream_error = args.exc_value
 
 
-def _watch(thread: threading.Thread, backend: "ReachyBackend") -> None:
+def _watch(thread: threading.Thread, backend: "ReachyBackend | None" = None) -> None:
+    """Route the death of an SDK sync thread to ``backend`` (None: just silence it)."""
     global _previous_hook
-    if _previous_hook is None:
+    if threading.excepthook is not _excepthook:     # (re)install: test runners swap the hook
         _previous_hook = threading.excepthook
         threading.excepthook = _excepthook
     _watched[thread] = backend
@@ -209,7 +211,6 @@ class ReachyBackend(Backend):
         arm = getattr(sdk, self.part, None)
         if arm is None:
             _stop_sdk(sdk)
-            _watched.pop(sdk._sync_thread, None)
             raise BackendError(f"the Reachy at {self.where} has no {self.side} arm "
                                f"(its joints: {', '.join(sdk.joints.keys()) or 'none'})")
         self.sdk, self.arm = sdk, arm
@@ -232,7 +233,6 @@ class ReachyBackend(Backend):
             pass                                # the robot is gone: nothing more can be done from here
         finally:
             _stop_sdk(sdk)
-            _watched.pop(sdk._sync_thread, None)
             if self._guard is not None:
                 self._guard.close()
             self.sdk = self.arm = None
@@ -339,18 +339,33 @@ def _describe(e: BaseException) -> str:
 
 def _stop_sdk(sdk) -> None:
     """Stop a ReachySDK's background streams (the SDK has no close): cancel its asyncio tasks,
-    so the server sees the streams end, and drop it from the SDK's exit flush list."""
+    so the server sees the streams end, let the cancelled tasks finish, close its channels and
+    drop it from the SDK's exit flush list."""
+    import asyncio
     loop = getattr(sdk._joints[0], "_loop", None) if sdk._joints else None
-    if loop is not None and sdk._sync_thread.is_alive():
+    thread = sdk._sync_thread
+    _watch(thread, _watched.get(thread))          # its CancelledError is expected: keep it quiet
+    if loop is not None and thread.is_alive():
         def cancel_all():
-            import asyncio
             for task in asyncio.all_tasks(loop):
                 task.cancel()
         try:
             loop.call_soon_threadsafe(cancel_all)
         except RuntimeError:                      # loop already closed
             pass
-        sdk._sync_thread.join(1.0)
+        thread.join(1.0)
+    if not thread.is_alive():
+        _watched.pop(thread, None)
+        if loop is not None and not loop.is_closed():
+            try:                                  # the SDK's leftover tasks: finish them quietly
+                pending = asyncio.all_tasks(loop)
+                for task in pending:
+                    task.cancel()
+                if pending:
+                    loop.run_until_complete(asyncio.wait(pending, timeout=0.5))
+                loop.close()
+            except Exception:
+                pass
     try:
         from reachy_sdk import reachy_sdk as _mod
         if sdk in _mod._open_connection:
