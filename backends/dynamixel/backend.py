@@ -46,8 +46,8 @@ class DynamixelBackend(Backend):
         Option("can_interface", "socketcan", "python-can interface: socketcan, slcan, pcan, kvaser, virtual..."),
         Option("can_channel", "can0", "python-can channel, e.g. can0, /dev/ttyACM0@1000000, PCAN_USBBUS1"),
         Option("can_bitrate", 1_000_000, "CAN bit rate (interfaces that set it; socketcan is set with ip link)"),
-        Option("timeout_ms", 20.0, "CAN: wait for each reply at most this long (serial: the SDK's ~34 ms)"),
-        Option("retries", 1, "retries after a corrupted reply before giving up"),
+        Option("timeout_ms", 0.0, "wait for a reply at most this long (0: CAN 20 ms; serial the SDK's ~34 ms at 1 Mbit/s)"),
+        Option("retries", 1, "retries after a missed or corrupted reply before giving up"),
         Option("max_joint_step", 0.1, "largest joint move per tick (rad), on top of the loop's tip step"),
         Option("ik_iters", 3, "PlaCo QP steps per tick"),
         Option("on_close", "release", "release (torque off gently) or hold (keep holding the last pose)"),
@@ -81,9 +81,10 @@ class DynamixelBackend(Backend):
         o, label = self.opts, self.cfg.label
         if o["transport"] == "serial":
             return SerialTransport(str(o["port"]), int(o["baudrate"]) or self.cfg.baudrate,
+                                   timeout=float(o["timeout_ms"]) / 1000.0 if o["timeout_ms"] else 0.0,
                                    label=label, retries=o["retries"])
         return CanTransport(str(o["can_interface"]), str(o["can_channel"]), int(o["can_bitrate"]),
-                            timeout=float(o["timeout_ms"]) / 1000.0, label=label, retries=o["retries"])
+                            timeout=float(o["timeout_ms"] or 20.0) / 1000.0, label=label, retries=o["retries"])
 
     def _start_emulator(self) -> None:
         from .emulator import CanServer, PtyServer, ServoChain

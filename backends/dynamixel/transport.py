@@ -68,7 +68,7 @@ class Transport(ABC):
     def _retry(self, fn, *args):
         for attempt in range(self.retries + 1):
             out = fn(*args)
-            if out[0] != "crc" or attempt == self.retries:
+            if out[0] not in ("crc", "timeout") or attempt == self.retries:
                 return out
         return out
 
@@ -134,16 +134,31 @@ class Transport(ABC):
 
 
 # --- serial, through ROBOTIS dynamixel-sdk ---------------------------------------------------------
+def _port_handler(sdk, name: str, timeout: float):
+    """dynamixel-sdk's PortHandler; with ``timeout`` > 0, its packet timeouts are at least that."""
+    if timeout <= 0:
+        return sdk.PortHandler(name)
+
+    class PortHandler(sdk.PortHandler):
+        def setPacketTimeout(self, packet_length):
+            super().setPacketTimeout(packet_length)
+            self.packet_timeout = max(self.packet_timeout, timeout * 1000.0)
+
+    return PortHandler(name)
+
+
 class SerialTransport(Transport):
     """Protocol 2.0 over a serial port (U2D2, USB2Dynamixel, or a pseudo-terminal) via dynamixel-sdk.
 
+    A reply missed (timeout) or corrupted is retried ``retries`` times before it is an error.
     Each tick is one GroupSyncWrite of goal positions (no reply) and one GroupSyncRead of present
     positions; the sync read's status packets are read one by one (as GroupSyncRead.rxPacket does)
     so that the failing servo is known and each status packet's error byte is checked.
     """
 
-    def __init__(self, port: str, baudrate: int = 1_000_000, **kw):
+    def __init__(self, port: str, baudrate: int = 1_000_000, timeout: float = 0.0, **kw):
         super().__init__(**kw)
+        self.timeout = float(timeout)        # s; 0: the SDK's own packet timeout
         try:
             import dynamixel_sdk as sdk
         except ImportError:
@@ -160,7 +175,7 @@ class SerialTransport(Transport):
 
     def open(self) -> None:
         sdk = self.sdk
-        self.port = sdk.PortHandler(self.port_name)
+        self.port = _port_handler(sdk, self.port_name, self.timeout)
         try:
             ok = self.port.openPort()
         except Exception as e:                      # serial.SerialException, PermissionError...
@@ -239,7 +254,7 @@ class SerialTransport(Transport):
                 out[i] = P.to_signed32(int.from_bytes(bytes(data[:4]), "little"))
             if failed is None:
                 return out
-            if failed[1] != "crc":
+            if failed[1] not in ("crc", "timeout"):
                 break
         self.check(failed[0], failed[1], failed[2], "sync read of present position")
         raise AssertionError("unreachable")

@@ -1,0 +1,323 @@
+"""DynamixelBackend end to end over both transports, against the emulated servo chain:
+connect, observe (FK of the read joints), command (IK -> goals -> servos move), compliance,
+joint limits, safe close, and every fault giving an error that names the servo and the joint."""
+
+import itertools
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cernet_cli.backend import BackendError, make_backend
+from cernet_cli.loop import ControlLoop, session
+from cernet_backends.dynamixel import DynamixelBackend
+from cernet_backends.dynamixel import protocol as P
+from cernet_backends.dynamixel.config import load_config
+from cernet_backends.dynamixel.emulator import CanServer, PtyServer, ServoChain
+from cernet_backends.dynamixel.transport import ServoError
+
+pytest.importorskip("dynamixel_sdk")
+pytest.importorskip("placo")
+
+REACHY = load_config("reachy2021_left")
+_n = itertools.count()
+
+
+def servo_angles(cfg, q_deg):
+    """joint angles (deg, by name) -> emulator start angles (rad, by servo ID)."""
+    return {j.id: j.direction * math.radians(q_deg.get(j.name, 0.0)) + j.zero_offset for j in cfg.joints}
+
+
+HOME_DEG = {j.name: math.degrees(j.home or 0.0) for j in REACHY.joints}
+
+
+class Rig:
+    """An emulated chain served over one transport, and the backend options to reach it."""
+
+    def __init__(self, transport, cfg=REACHY, ids=None, q_deg=None):
+        self.cfg = cfg
+        self.chain = ServoChain(ids if ids is not None else cfg.ids,
+                                positions=servo_angles(cfg, HOME_DEG if q_deg is None else q_deg))
+        if transport == "serial":
+            self.server = PtyServer(self.chain).start()
+            self.opts = {"transport": "serial", "port": self.server.port}
+        else:
+            channel = f"test-dxl-backend-{next(_n)}"
+            self.server = CanServer(self.chain, "virtual", channel).start()
+            self.opts = {"transport": "can", "can_interface": "virtual", "can_channel": channel}
+        self.opts["config"] = str(cfg.path)
+
+    def backend(self, **kw):
+        # generous reply timeouts: this test machine is shared and often heavily loaded
+        return DynamixelBackend(**{"timeout_ms": 100.0, **self.opts, **kw})
+
+    def joint(self, name):
+        """Present joint angle (rad) from the emulated servo."""
+        j = next(j for j in self.cfg.joints if j.name == name)
+        return (self.chain.angle(j.id) - j.zero_offset) * j.direction
+
+    def stop(self):
+        self.server.stop()
+
+
+@pytest.fixture(params=["serial", "can"])
+def rig(request):
+    r = Rig(request.param)
+    yield r
+    r.stop()
+
+
+def test_registered_entry_point_and_options():
+    b = make_backend("dynamixel", {"config": "small_arm"})
+    assert isinstance(b, DynamixelBackend)
+    assert b.features.workspace == ((0.08, -0.25, -0.05), (0.40, 0.25, 0.35)) and b.features.max_step == 0.02
+    with pytest.raises(BackendError, match="transport must be one of serial, can"):
+        DynamixelBackend(transport="usb")
+    with pytest.raises(BackendError, match="no option"):
+        DynamixelBackend(bogus=1)
+
+
+def test_observe_is_fk_of_the_read_joints(rig):
+    q_deg = {"l_shoulder_pitch": -20.0, "l_shoulder_roll": 15.0, "l_arm_yaw": 10.0, "l_elbow_pitch": -70.0,
+             "l_forearm_yaw": 5.0, "l_wrist_pitch": -10.0, "l_wrist_roll": 3.0}
+    for j in REACHY.joints:                               # through zero offsets and directions
+        rig.chain.move_by_hand(j.id, j.direction * math.radians(q_deg[j.name]) + j.zero_offset)
+    with rig.backend() as b:
+        x = b.observe()
+        q = np.radians([q_deg[n] for n in b.kin.joint_names])
+        np.testing.assert_allclose(x, b.kin.fk(q), atol=2e-3)     # 1 tick = 0.088 deg
+        got = b.joint_positions()
+        assert got["l_shoulder_roll"] == pytest.approx(math.radians(15.0), abs=2e-3)
+        # connect changed no torque and left every goal at the present position
+        assert not any(rig.chain.torque(i) for i in REACHY.ids)
+        assert all(abs(rig.chain.servos[i].goal - rig.chain.servos[i].position) <= 1 for i in REACHY.ids)
+
+
+def test_command_moves_the_servos_to_the_target(rig):
+    with rig.backend() as b:
+        loop = ControlLoop(b)
+        x0 = loop.observe()
+        target = x0 + np.array([0.04, -0.03, -0.05])
+        for _ in range(40):
+            loop.observe()
+            loop.move(target)
+        assert all(rig.chain.torque(i) for i in REACHY.ids)           # torque on to move
+        time.sleep(0.2)
+        x = b.observe()
+        assert np.linalg.norm(x - target) < 0.005, (x, target)
+        # the emulated joints really are where FK says
+        q = np.array([rig.joint(n) for n in b.kin.joint_names])
+        np.testing.assert_allclose(b.kin.fk(q), x, atol=2e-3)
+
+
+def test_compliant_and_back(rig):
+    with rig.backend() as b:
+        b.command(b.observe())
+        assert all(rig.chain.torque(i) for i in REACHY.ids)
+        b.set_compliant(True)
+        assert not any(rig.chain.torque(i) for i in REACHY.ids)
+        x0 = b.observe()
+        elbow = REACHY.joints[3]
+        rig.chain.move_by_hand(elbow.id, elbow.zero_offset + elbow.direction * math.radians(-40))
+        x1 = b.observe()
+        assert np.linalg.norm(x1 - x0) > 0.05                        # the hand moved it
+        assert b.joint_positions()["l_elbow_pitch"] == pytest.approx(math.radians(-40), abs=2e-3)
+        b.set_compliant(False)                                         # stiffen where the hand left it
+        assert all(rig.chain.torque(i) for i in REACHY.ids)
+        time.sleep(0.2)
+        np.testing.assert_allclose(b.observe(), x1, atol=1e-3)        # no jump
+
+
+def test_goals_never_beyond_the_joint_map_limits(rig):
+    with rig.backend() as b:
+        real_ik = b.kin.ik
+        b.kin.ik = lambda q0, x, **kw: real_ik(q0, x, **kw) + 10.0     # an IK gone mad
+        b.command(b.observe())
+        b.observe()               # a round trip: the (unanswered) sync write has been applied
+        for j in REACHY.joints:
+            lo, hi = sorted((j.to_ticks(j.lower), j.to_ticks(j.upper)))
+            assert lo <= rig.chain.servos[j.id].goal <= hi
+        assert b.joint_positions() is not None
+        b.kin.ik = real_ik
+        # an unreachable target: every goal stays within limits, joint steps stay bounded
+        prev = None
+        for _ in range(15):
+            b.command(np.array([2.0, 2.0, 2.0]))
+            b.observe()
+            g = {j.name: j.from_ticks(rig.chain.servos[j.id].goal) for j in REACHY.joints}
+            for j in REACHY.joints:
+                assert j.lower - 1e-3 <= g[j.name] <= j.upper + 1e-3
+            if prev is not None:
+                assert max(abs(g[n] - prev[n]) for n in g) <= 0.1 + 2e-3
+            prev = g
+
+
+@pytest.mark.parametrize("fault,kind,text", [("silent", "timeout", "stopped answering"),
+                                             ("crc", "crc", "corrupted reply"),
+                                             ("hardware", "hardware", "hardware error: overload")])
+def test_faults_name_the_servo_and_joint(rig, fault, kind, text):
+    b = rig.backend(release_s=0.05)
+    with b:
+        b.command(b.observe())
+        rig.chain.set_fault(23, fault)
+        t0 = time.monotonic()
+        with pytest.raises(ServoError, match=text) as e:
+            for _ in range(3):
+                b.observe()
+        assert time.monotonic() - t0 < 1.0                            # no hang
+        assert "servo ID 23 (joint l_elbow_pitch)" in str(e.value) and e.value.kind == kind
+        assert isinstance(e.value, BackendError)
+    # close after the fault still released the others
+    assert not any(rig.chain.torque(i) for i in REACHY.ids if i != 23)
+
+
+def test_missing_servo_at_connect(rig):
+    rig.stop()
+    r = Rig("serial" if rig.opts["transport"] == "serial" else "can", ids=[20, 21, 22, 23, 24, 25])
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(ServoError, match=r"servo ID 26 \(joint l_wrist_roll\) does not answer"):
+            r.backend().connect()
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        r.stop()
+
+
+def test_close_releases_gently_or_holds(rig):
+    b = rig.backend(release_s=0.1)
+    b.connect()
+    b.command(b.observe())
+    gains = [rig.chain.servos[i].table[P.ADDR_POSITION_P_GAIN] for i in REACHY.ids]
+    b.close()
+    b.close()                                                          # twice is fine
+    assert not any(rig.chain.torque(i) for i in REACHY.ids)
+    assert [rig.chain.servos[i].table[P.ADDR_POSITION_P_GAIN] for i in REACHY.ids] == gains   # restored
+    b = rig.backend(on_close="hold")
+    b.connect()
+    b.command(b.observe())
+    b.close()
+    assert all(rig.chain.torque(i) for i in REACHY.ids)
+
+
+def test_ctrl_c_leaves_the_arm_released(rig):
+    b = rig.backend(release_s=0.05)
+    with pytest.raises(KeyboardInterrupt):
+        with session(b):
+            b.command(b.observe())
+            assert all(rig.chain.torque(i) for i in REACHY.ids)
+            raise KeyboardInterrupt
+    assert not any(rig.chain.torque(i) for i in REACHY.ids)
+
+
+def test_home_goes_to_the_joint_map_home(rig):
+    for j in REACHY.joints:
+        rig.chain.move_by_hand(j.id, j.zero_offset)                    # all joints at 0
+    with rig.backend(max_joint_step=0.3) as b:
+        b.home()
+        for j in REACHY.joints:
+            assert rig.joint(j.name) == pytest.approx(j.home, abs=0.03)
+
+
+def test_cycle_time_fits_a_20hz_tick(rig, capsys):
+    with rig.backend() as b:
+        x = b.observe()
+        ts = []
+        for k in range(40):
+            t0 = time.perf_counter()
+            b.observe()
+            b.command(x + np.array([0.0, 0.01 * math.sin(k / 5), 0.0]))
+            ts.append(time.perf_counter() - t0)
+    med = float(np.median(ts)) * 1e3
+    with capsys.disabled():
+        print(f"\n[{rig.opts['transport']}] read+IK+write cycle, 7 servos: median {med:.2f} ms, "
+              f"max {max(ts) * 1e3:.2f} ms")
+    assert med < 50.0
+
+
+def test_small_arm_config_over_emulate_option():
+    for transport in ("serial", "can"):
+        with DynamixelBackend(config="small_arm", emulate=True, transport=transport, timeout_ms=100.0) as b:
+            x0 = b.observe()
+            target = x0 + np.array([0.03, 0.03, -0.02])
+            for _ in range(30):
+                b.observe()
+                b.command(target)
+                b.tick()
+            time.sleep(0.1)
+            assert np.linalg.norm(b.observe() - target) < 0.005
+
+
+def _write(tmp_path, text):
+    urdf = Path(load_config("small_arm").urdf)
+    p = tmp_path / "arm.toml"
+    p.write_text(f'[arm]\nurdf = "{urdf}"\ntip_frame = "tip"\n' + text)
+    return p
+
+
+@pytest.mark.parametrize("joints,msg", [
+    ('[joints.base_yaw]\nid = 1\nlimits_deg = [-10, 10]\nprotocol = 1.0\n', "Protocol 2.0 only"),
+    ('[joints.a]\nid = 1\nlimits_deg = [-10, 10]\n[joints.b]\nid = 1\nlimits_deg = [-10, 10]\n', "share servo ID 1"),
+    ('[joints.base_yaw]\nid = 1\nlimits_deg = [-10, 190]\n', "outside the servo's 0..4095"),
+    ('[joints.base_yaw]\nid = 1\nlimits_deg = [10, -10]\n', "lower < upper"),
+    ('[joints.base_yaw]\nid = 1\nlimits_deg = [-10, 10]\ndirection = 2\n', "direction must be 1 or -1"),
+    ('', "needs \\[joints"),
+])
+def test_joint_map_errors(tmp_path, joints, msg):
+    with pytest.raises(BackendError, match=msg):
+        load_config(_write(tmp_path, joints))
+
+
+def test_unknown_config_and_bad_port():
+    with pytest.raises(BackendError, match="bundled one: reachy2021_left, small_arm"):
+        DynamixelBackend(config="nope")
+    b = DynamixelBackend(config="small_arm", port="/dev/does-not-exist-cernet")
+    with pytest.raises(BackendError, match="cannot open serial port"):
+        b.connect()
+    b.close()
+
+
+# --- the cernet CLI over both transports ----------------------------------------------------------
+def _cli_opts(rig):
+    o = rig.opts
+    if o["transport"] == "serial":
+        return ["-o", f"config={o['config']}", "-o", f"port={o['port']}"]
+    return ["-o", f"config={o['config']}", "-o", "transport=can", "-o", "can_interface=virtual",
+            "-o", f"can_channel={o['can_channel']}"]
+
+
+def test_cli_record_over_the_transport(rig, tmp_path):
+    """`cernet record --backend dynamixel`: the compliant arm is moved by a (simulated) hand."""
+    from typer.testing import CliRunner
+    from cernet_cli.cli import app
+    from cernet_cli.dataset import load_dataset
+
+    stop = threading.Event()
+    elbow = REACHY.joints[3]
+
+    def hand():
+        a = math.radians(-87.0)
+        while not stop.is_set():
+            if not rig.chain.torque(elbow.id):
+                a += 0.01
+                rig.chain.move_by_hand(elbow.id, elbow.direction * a + elbow.zero_offset)
+            time.sleep(0.01)
+
+    th = threading.Thread(target=hand, daemon=True)
+    th.start()
+    try:
+        res = CliRunner().invoke(app, ["record", "--backend", "dynamixel", *_cli_opts(rig), "-o", "timeout_ms=100",
+                                       "--letters", "a",
+                                       "--steps", "12", "--countdown", "0", "--out", str(tmp_path / "rec"),
+                                       "--json", str(tmp_path / "rec.json")])
+    finally:
+        stop.set()
+        th.join()
+    assert res.exit_code == 0, res.output
+    ds = load_dataset(tmp_path / "rec" / "demonstrations.npz")
+    assert ds.trajectories.shape == (1, 12, 3) and ds.labels == ["a"]
+    path = np.linalg.norm(np.diff(ds.trajectories[0], axis=0), axis=1).sum()
+    assert path > 0.01                                                 # the hand's motion was recorded
+    assert not any(rig.chain.torque(i) for i in REACHY.ids)            # released at the end
