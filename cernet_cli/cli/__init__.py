@@ -20,6 +20,9 @@ COMMANDS = [
     ("train", "train", "train"),
     ("backends", "backends", "backends"),
     ("record", "record", "record"),
+    ("evaluate", "evaluate", "evaluate"),
+    ("generate", "generate", "generate"),
+    ("perturb", "perturb", "perturb"),
 ]
 GROUPS = [
     ("data", "data", "app"),

@@ -1,0 +1,104 @@
+"""`cernet evaluate`: the paper's Table II, Table III (simulation) and figures from trained runs."""
+
+from __future__ import annotations
+
+import enum
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from .common import BackendOpt, BackendOptsOpt, JsonOpt, console, friendly_errors, out as stdout, write_json
+
+
+class PerturbKind(str, enum.Enum):
+    offset = "offset"
+    push = "push"
+    none = "none"
+
+
+def expand_runs(paths: list[Path]) -> list[Path]:
+    """Run folders as given; a folder holding run folders (e.g. runs/ with A..F) stands for them."""
+    found: list[Path] = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir() and not any(p.glob("seed_*.json")):
+            subs = sorted(d for d in p.iterdir() if d.is_dir() and any(d.glob("seed_*.json")))
+            if not subs:
+                raise FileNotFoundError(f"{p}: neither a run folder (seed_*.json) nor a folder of run folders")
+            found += subs
+        else:
+            found.append(p)
+    return found
+
+
+def evaluate(
+    runs: Annotated[Optional[list[Path]], typer.Argument(help="More run folders (so `--runs runs/A runs/B ...` works).", show_default=False)] = None,
+    runs_opt: Annotated[Optional[list[Path]], typer.Option("--runs", "-r", help="Run folder of one preset from `cernet train` (several seeds), or a folder of such folders.")] = None,
+    data: Annotated[str, typer.Option("--data", "-d", help="The training data the runs learnt: 'builtin' or a dataset path.")] = "builtin",
+    backend: BackendOpt = "sim",
+    backend_opt: BackendOptsOpt = None,
+    out: Annotated[Path, typer.Option("--out", help="Report folder: report.md, the PNG figures, evaluation.json.")] = Path("reports/evaluate"),
+    dmp: Annotated[bool, typer.Option("--dmp/--no-dmp", help="The DMP peer (one DMP per letter, movement-primitives).")] = True,
+    promp: Annotated[bool, typer.Option("--promp/--no-promp", help="Also a ProMP peer (slow to fit: ~2 s per letter).")] = False,
+    dmp_weights: Annotated[int, typer.Option(help="Basis functions per axis of the DMP/ProMP peers.", min=2)] = 30,
+    perturb_kind: Annotated[PerturbKind, typer.Option("--perturb", help="Disturbance of the perturbation figure: offset (added to the observation, as in the paper), push (moves the arm) or none.")] = PerturbKind.offset,
+    perturb_size: Annotated[float, typer.Option(help="Disturbance size (m).", min=0)] = 0.03,
+    perturb_direction: Annotated[str, typer.Option(help="Disturbance direction: x, -y, z ... or 'dx,dy,dz'.")] = "x",
+    json_out: JsonOpt = None,
+):
+    """Evaluate trained runs: Table II (minimum loss), Table III (closed-loop DTW through the
+    backend, paper convention), single vs multi tests, DMP peer, figures and a Markdown report.
+
+    Example: [bold]cernet evaluate --runs runs/A runs/B runs/C runs/D runs/E runs/F --data builtin --backend sim --out reports/eval --json reports/eval.json[/]
+
+    Each run folder holds one preset (e.g. `cernet train --preset F --seeds 10 --out runs/F`);
+    every seed generates every letter in closed loop (measured positions fed back).
+    """
+    from ..backend import parse_options
+    from ..evaluation import evaluate as evaluate_api
+    from ..generation import Perturbation
+
+    with friendly_errors():
+        dirs = expand_runs(list(runs_opt or []) + list(runs or []))
+        if not dirs:
+            raise typer.BadParameter("give at least one run folder: --runs runs/F (or a folder of run folders)")
+        p = None if perturb_kind == PerturbKind.none else Perturbation(perturb_kind.value, perturb_size, perturb_direction)
+        command = "cernet " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
+        with Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                      TimeElapsedColumn(), console=console, transient=True) as bar:
+            task = bar.add_task("evaluate", total=None, info="")
+
+            def progress(msg):
+                bar.update(task, advance=1, info=msg)
+
+            res = evaluate_api(dirs, data, backend, parse_options(backend_opt), out, dmp=dmp, promp=promp,
+                               dmp_weights=dmp_weights, perturb=p is not None, perturbation=p,
+                               progress=progress, command=command)
+        show(res)
+        console.print(f"report: {res['report']}")
+        write_json(json_out, res)
+
+
+def show(res: dict) -> None:
+    t = Table(title="Table II: minimum training loss (x1e-3)  |  Table III: DTW in simulation (x1e-1)")
+    for c in ("preset", "seeds", "loss ours", "loss paper", "DTW closed loop", "DTW paper", "DTW open loop"):
+        t.add_column(c, justify="left" if c == "preset" else "right")
+    for k, v in res["table2"].items():
+        d = res["table3_sim"].get(k, {})
+        pm = lambda m, s, f: "–" if m is None else f"{m * f:.2f} ± {s * f:.2f}"
+        t.add_row(f"{k} {v['name']}", str(v["n_seeds"]), pm(v["mean"], v["sd"], 1e3), pm(v["paper_mean"], v["paper_sd"], 1e3),
+                  pm(d.get("mean"), d.get("sd"), 10), pm(d.get("paper_mean"), d.get("paper_sd"), 10),
+                  pm(d.get("open_loop_mean"), d.get("open_loop_sd"), 10))
+    for k, v in res["peers"].items():
+        t.add_row(f"{k.upper()} peer", "–", "–", "–", f"{v['mean'] * 10:.2f} ± {v['sd'] * 10:.2f}", "–",
+                  f"{v['open_mean'] * 10:.2f} ± {v['open_sd'] * 10:.2f}")
+    stdout.print(t)
+    for s in res["single_vs_multi"]:
+        stdout.print(f"{s['single']} vs {s['multi']}: multi {'better' if s['multi_better'] else 'worse'} "
+                     f"({s['mean_single'] * 10:.3f} vs {s['mean_multi'] * 10:.3f} x1e-1), Mann-Whitney U "
+                     f"{s['mannwhitney_u']:.0f} p {s['mannwhitney_p']:.2g}, Welch p {s['welch_p']:.2g}")
