@@ -1,0 +1,95 @@
+"""`cernet generate`: reproduce learned letters in closed loop on a robot or the simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+from rich.table import Table
+
+from .common import (BackendOpt, BackendOptsOpt, DeviceOpt, JsonOpt, ModelOpt, SeedSelOpt, console,
+                     friendly_errors, out as stdout, resolve_device, write_json)
+
+LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Letters to generate, e.g. 'abc' (default: every class of the model).")]
+ReferenceOpt = Annotated[str, typer.Option(help="Training trajectories to score DTW against: 'auto' (the model's training data if still on disk, else builtin), 'builtin' or a dataset path.")]
+RealtimeOpt = Annotated[bool, typer.Option("--realtime", help="Pace a simulator at the control period (robots always run in real time).")]
+MaxStepOpt = Annotated[Optional[float], typer.Option(help="Largest tip move per tick (m); default: the backend's.")]
+
+
+def letters_or_all(mem, letters: str | None) -> list[str]:
+    if not letters:
+        return list(mem.classes)
+    return list(dict.fromkeys(letters)) if all(len(c) == 1 for c in mem.classes) else letters.split(",")
+
+
+def generate(
+    model: ModelOpt,
+    backend: BackendOpt = "sim",
+    backend_opt: BackendOptsOpt = None,
+    letters: LettersOpt = None,
+    out: Annotated[Path, typer.Option("--out", help="Folder for generated.npz (dataset format) and steps.npz (per-step predictions, observations, commands, layer errors).")] = Path("runs/generate"),
+    open_loop: Annotated[bool, typer.Option("--open-loop", help="Play the model back without feedback (h_q = h_p), for comparison.")] = False,
+    reference: ReferenceOpt = "auto",
+    steps: Annotated[Optional[int], typer.Option(help="Steps per letter (default: the training length).", min=1)] = None,
+    realtime: RealtimeOpt = False,
+    max_step: MaxStepOpt = None,
+    seed: SeedSelOpt = None,
+    device: DeviceOpt = "cpu",
+    json_out: JsonOpt = None,
+):
+    """Closed-loop generation: the class vector is the letter's one-hot; each step the model
+    predicts, the robot moves there (bounded), and the measured position is fed back.
+
+    Example: [bold]cernet generate --model runs/F --backend sim --letters abc --out runs/gen --json gen.json[/]
+
+    DTW per letter is the paper's (dtaidistance per axis, metres, mean over axes).
+    """
+    from ..backend import make_backend, parse_options
+    from ..checkpoint import load_model
+    from ..generation import dtw_table, generate as generate_api, reference_array, reference_for
+    from ..loop import SafetyLimits, session
+    from ..dataset import save_dataset
+
+    with friendly_errors():
+        mem = load_model(model, seed=seed, device=resolve_device(device))
+        labels = letters_or_all(mem, letters)
+        mem.class_ids(labels)
+        ref = reference_for(mem, reference)
+        be = make_backend(backend, parse_options(backend_opt))
+        limits = SafetyLimits.from_features(be.features, max_step=max_step)
+        T = steps or mem.steps
+        with session(be), Progress(TextColumn("[bold]generate {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
+                                   console=console, transient=True) as bar:
+            task = bar.add_task("gen", total=len(labels) * T, letter="")
+            res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits, realtime=realtime,
+                               on_step=lambda l, t, r: bar.update(task, advance=1, letter=l))
+        R = reference_array(ref, res.labels, res.observed.shape[1])
+        full = [i for i, d in enumerate(res.steps_done) if d == T]
+        table = dtw_table(res.observed[full], R[full], [res.labels[i] for i in full])
+        out.mkdir(parents=True, exist_ok=True)
+        gen_path = save_dataset(res.dataset(be.features.control_period, {
+            "robot": be.name, "source": f"cernet generate --model {model}", "closed_loop": not open_loop}),
+            out / "generated.npz") if full else None
+        steps_path = res.save_steps(out / "steps.npz")
+        summary = {"model": str(model), "checkpoint": mem.meta.get("path"), "preset": mem.config.preset,
+                   "backend": be.name, "options": be.opts, "closed_loop": not open_loop, "letters": res.labels,
+                   "steps": T, "dtw": table, "clipping": res.clipping, "limits": limits.to_dict(),
+                   "reference": str((ref.metadata or {}).get("source", reference)), "interrupted": res.interrupted,
+                   "generated": str(gen_path) if gen_path else None, "steps_file": str(steps_path)}
+        t = Table(title=f"DTW per letter ({'closed' if not open_loop else 'open'} loop, m, x1e-1)")
+        for c in ("letter", "DTW x1e-1"):
+            t.add_column(c)
+        for l, v in table["per_letter"].items():
+            t.add_row(l, f"{v * 10:.3f}")
+        if table["mean"] is not None:
+            t.add_row("[bold]mean ± sd", f"[bold]{table['mean'] * 10:.3f} ± {table['sd'] * 10:.3f}")
+        stdout.print(t)
+        if res.clipping.get("clipped"):
+            console.print(f"[yellow]{res.clipping['clipped']} of {res.clipping['commands']} targets were clipped "
+                          f"(workspace or max step)[/]")
+        console.print(f"wrote {gen_path or '(no complete letter)'} and {steps_path}")
+        write_json(json_out, summary)
+        if res.interrupted:
+            raise typer.Exit(130)

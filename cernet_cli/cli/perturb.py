@@ -1,0 +1,102 @@
+"""`cernet perturb`: generation with a disturbance (steps 40-45), and how each model recovers."""
+
+from __future__ import annotations
+
+import enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.table import Table
+
+from .. import constants as K
+from .common import (BackendOpt, BackendOptsOpt, DeviceOpt, JsonOpt, ModelOpt, SeedSelOpt, console,
+                     friendly_errors, out as stdout, resolve_device, write_json)
+from .generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt, letters_or_all
+
+
+class Kind(str, enum.Enum):
+    push = "push"
+    offset = "offset"
+    both = "both"
+
+
+def perturb(
+    model: ModelOpt,
+    backend: BackendOpt = "sim",
+    backend_opt: BackendOptsOpt = None,
+    letters: LettersOpt = None,
+    kind: Annotated[Kind, typer.Option(help="push: move the arm (the simulator's external force); offset: add it to the observation the model sees (the paper); both: one after the other.")] = Kind.both,
+    size: Annotated[float, typer.Option(help="Disturbance size (m).", min=0)] = 0.03,
+    direction: Annotated[str, typer.Option(help="x, -x, y, -y, z, -z or 'dx,dy,dz' (torso frame).")] = "x",
+    start: Annotated[int, typer.Option(help="First disturbed step.", min=0)] = K.PERTURB_START,
+    end: Annotated[int, typer.Option(help="Last disturbed step (inclusive).", min=0)] = K.PERTURB_END,
+    tolerance: Annotated[float, typer.Option(help="Back within this distance (m) of the unperturbed run = recovered.", min=0)] = 0.005,
+    compare_model: Annotated[Optional[Path], typer.Option("--compare-model", help="A second run folder (e.g. a single-layer preset) run side by side.")] = None,
+    open_loop: Annotated[bool, typer.Option("--open-loop/--no-open-loop", help="Also play the main model back open loop (no feedback).")] = True,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the per-step runs (<kind>_<mode>_{clean,perturbed}.npz).")] = None,
+    reference: ReferenceOpt = "auto",
+    realtime: RealtimeOpt = False,
+    max_step: MaxStepOpt = None,
+    seed: SeedSelOpt = None,
+    device: DeviceOpt = "cpu",
+    json_out: JsonOpt = None,
+):
+    """Perturbation (paper Sec. 4.3): a disturbance during steps 40-45 while generating, and the
+    recovery: peak deviation from the unperturbed run, steps until back within --tolerance, DTW
+    after the disturbance; the model in closed loop beside its open-loop playback (and
+    --compare-model) in the same run.
+
+    Example: [bold]cernet perturb --model runs/F --compare-model runs/C --letters abc --kind both --size 0.03 --json p.json[/]
+    """
+    from ..backend import make_backend, parse_options
+    from ..checkpoint import load_model
+    from ..generation import Perturbation, perturb as perturb_api, reference_for
+    from ..loop import SafetyLimits, session
+
+    with friendly_errors():
+        dev = resolve_device(device)
+        mem = load_model(model, seed=seed, device=dev)
+        models = {"model": mem}
+        if compare_model is not None:
+            models["compare"] = load_model(compare_model, device=dev)
+        labels = letters_or_all(mem, letters)
+        for m in models.values():
+            m.class_ids(labels)
+        ref = reference_for(mem, reference)
+        kinds = ["push", "offset"] if kind == Kind.both else [kind.value]
+        perts = {k: Perturbation(k, size, direction, start, end) for k in kinds}
+        be = make_backend(backend, parse_options(backend_opt))
+        if "push" in kinds and not be.features.can_push:
+            raise ValueError(f"backend {backend!r} cannot be pushed; use --kind offset")
+        limits = SafetyLimits.from_features(be.features, max_step=max_step)
+        results = {}
+        with session(be):
+            for k, p in perts.items():
+                console.print(f"[bold]{k}[/] {size * 100:.1f} cm along {p.direction.round(3).tolist()}, steps {start}-{end}")
+                results[k] = perturb_api(models, be, labels, p, reference=ref, tolerance=tolerance, open_loop=open_loop,
+                                         limits=limits, realtime=realtime,
+                                         on_run=lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"))
+        summary = {"model": str(model), "compare_model": str(compare_model) if compare_model else None,
+                   "presets": {n: m.config.preset for n, m in models.items()}, "backend": be.name, "options": be.opts,
+                   "letters": labels, "tolerance": tolerance, "kinds": {}}
+        for k, r in results.items():
+            runs = r.pop("runs")
+            summary["kinds"][k] = r
+            if out is not None:
+                for mode, (clean, pert) in runs.items():
+                    clean.save_steps(out / f"{k}_{mode}_clean.npz")
+                    pert.save_steps(out / f"{k}_{mode}_perturbed.npz")
+            t = Table(title=f"perturbation: {k} {size * 100:.1f} cm, steps {start}-{end}")
+            for c in ("mode", "peak dev (cm)", "recovery (steps)", "not recovered", "DTW after x1e-1", "unperturbed DTW after x1e-1"):
+                t.add_column(c)
+            for mode, v in r["modes"].items():
+                s = v["summary"]
+                name = f"{mode} ({summary['presets'].get(mode, summary['presets']['model'])})" if mode != "open_loop" else "open loop"
+                t.add_row(name, f"{s['peak_deviation_mean'] * 100:.2f}",
+                          "-" if s["recovery_steps_mean"] is None else f"{s['recovery_steps_mean']:.1f}",
+                          str(s["not_recovered"]), f"{s['dtw_after_mean'] * 10:.3f}", f"{s['dtw_after_unperturbed_mean'] * 10:.3f}")
+            stdout.print(t)
+        if out is not None:
+            console.print(f"per-step runs in {out}")
+        write_json(json_out, summary)

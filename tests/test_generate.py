@@ -1,0 +1,209 @@
+"""Closed-loop generation and perturbation: what is fed back, the disturbances, the metrics."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cernet_backends.sim import SimBackend
+from cernet_cli.dataset import Dataset, load_dataset, save_dataset
+from cernet_cli.generation import (Perturbation, dtw_score, generate, parse_direction, perturb,
+                                   recovery_metrics)
+from cernet_cli.loop import session
+
+T = 100
+
+
+def _reference():
+    t = np.linspace(0, 1, T)[:, None]
+    base = np.array([0.33, 0.24, -0.34])
+    return np.stack([base + np.hstack([0.06 * t, 0.03 * np.sin(2 * np.pi * t * (k + 1)), 0 * t]) for k in range(3)])
+
+
+class FakeStepper:
+    """Predicts the reference, shifted by a fraction of the last prediction error (like a
+    posterior update), and remembers what it was fed."""
+
+    def __init__(self, ref, gain):
+        self.ref, self.gain, self.t, self.corr = ref, gain, 0, np.zeros(3)
+        self.fed = []
+
+    def predict(self):
+        return (self.ref[min(self.t, len(self.ref) - 1)] + self.corr)[None]
+
+    def observe(self, obs):
+        x = self.predict()[0]
+        self.fed.append(None if obs is None else np.array(obs[0]))
+        eps = np.zeros(3) if obs is None else x - obs[0]
+        self.corr = -self.gain * eps              # pulled towards where the arm really is
+        self.t += 1
+        return {"x": x[None], "eps": eps[None], "layer_error": np.array([[np.linalg.norm(eps), 0.0]])}
+
+
+class FakeMemory:
+    def __init__(self, gain=0.5):
+        self.ref = _reference()
+        self.classes = list("abc")
+        self.steps = T
+        self.gain = gain
+        self.config = type("Cfg", (), {"nodes": [10, 5], "preset": "fake"})()
+        self.meta = {}
+        self.steppers = []
+
+    def class_ids(self, labels):
+        bad = [l for l in labels if l not in self.classes]
+        if bad:
+            raise ValueError(f"unknown class(es) {bad}")
+        return [self.classes.index(l) for l in labels]
+
+    def start(self, labels):
+        s = FakeStepper(self.ref[self.classes.index(labels[0])], self.gain)
+        self.steppers.append(s)
+        return s
+
+
+def test_dtw_score_is_the_papers_convention():
+    g = np.zeros((T, 3))
+    r = np.tile([0.01, 0.02, 0.03], (T, 1))
+    assert dtw_score(g, r) == pytest.approx(0.02 * np.sqrt(T))
+    ref = _reference()[0]
+    assert dtw_score(ref, ref) == 0.0
+    from dtaidistance import dtw
+    shifted = np.roll(ref, 3, axis=0)
+    expect = np.mean([dtw.distance(shifted[:, d].copy(), ref[:, d].copy()) for d in range(3)])
+    assert dtw_score(shifted, ref) == pytest.approx(expect)
+    assert dtw_score(shifted, ref) < np.mean(np.sqrt(((shifted - ref) ** 2).sum(0)))   # warping helps
+
+
+def test_measured_position_is_fed_back_never_the_prediction():
+    mem = FakeMemory()
+    with session(SimBackend(lag=0.08, noise=0.0005, seed=1)) as b:
+        g = generate(mem, b, "ab")
+    assert g.observed.shape == (2, T, 3) and g.layer_error.shape == (2, T, 2)
+    for s, obs, pred in zip(mem.steppers, g.observed, g.predictions):
+        fed = np.array(s.fed)
+        np.testing.assert_allclose(fed, obs)                       # what the sensors measured
+        assert np.abs(fed - pred).max() > 1e-3                     # ... which is not the prediction
+    assert dtw_score(g.observed[0], mem.ref[0]) < 0.02             # and it still draws the letter
+    assert g.clipping["commands"] >= 2 * T
+
+
+def test_open_loop_gets_no_observation():
+    mem = FakeMemory()
+    with session(SimBackend()) as b:
+        g = generate(mem, b, "a", closed_loop=False)
+    assert all(f is None for f in mem.steppers[0].fed)
+    assert np.all(g.eps == 0)
+
+
+def test_offset_is_added_to_the_observation_only_during_the_window():
+    mem = FakeMemory()
+    p = Perturbation("offset", 0.03, "-y", 40, 45)
+    with session(SimBackend()) as b:
+        g = generate(mem, b, "a", perturbation=p)
+    fed = np.array(mem.steppers[0].fed)
+    diff = fed - g.observed[0]
+    np.testing.assert_allclose(diff[40:46], np.tile([0, -0.03, 0], (6, 1)), atol=1e-12)
+    assert np.abs(diff[:40]).max() == 0 and np.abs(diff[46:]).max() == 0
+
+
+def test_push_moves_the_arm_and_closed_loop_recovers():
+    p = Perturbation("push", 0.03, "z")
+    with session(SimBackend()) as b:
+        res = perturb({"model": FakeMemory()}, b, "ab", p, reference=Dataset(_reference(), list("abc")))
+    modes = res["modes"]
+    assert set(modes) == {"model", "open_loop"}
+    clean, pert = res["runs"]["model"]
+    dev = np.linalg.norm(pert.observed - clean.observed, axis=-1)
+    assert dev[:, :40].max() < 1e-9                               # nothing before the push
+    assert 0.03 - 1e-6 < dev[:, 40:46].max() < 0.06                # the model gives way a little
+    clean_ol, pert_ol = res["runs"]["open_loop"]                   # open loop: exactly the push
+    dev_ol = np.linalg.norm(pert_ol.observed - clean_ol.observed, axis=-1)
+    np.testing.assert_allclose(dev_ol[:, 40:46], 0.03, atol=1e-3)
+    assert dev_ol[:, 60:].max() < 1e-4
+    for mode in modes.values():
+        for v in mode["per_letter"].values():
+            assert 0.03 - 1e-6 < v["peak_deviation"] < 0.06
+            assert v["recovery_steps"] is not None and v["recovery_steps"] < 40
+    assert modes["model"]["summary"]["dtw_after_mean"] > modes["model"]["summary"]["dtw_after_unperturbed_mean"]
+
+
+def test_recovery_metrics():
+    clean = np.zeros((T, 3))
+    pert = clean.copy()
+    pert[40:46, 0] = 0.03
+    pert[46:50, 0] = [0.02, 0.01, 0.006, 0.004]
+    p = Perturbation("push", 0.03, "x")
+    m = recovery_metrics(pert, clean, clean, p, tolerance=0.005)
+    assert m["peak_deviation"] == pytest.approx(0.03) and m["peak_step"] == 40
+    assert m["recovery_steps"] == 3                                # 46, 47, 48 still out; 49 back
+    pert[-1, 0] = 0.01
+    assert recovery_metrics(pert, clean, clean, p)["recovery_steps"] is None
+    with pytest.raises(ValueError):
+        parse_direction("w")
+    np.testing.assert_allclose(parse_direction("1,1,0"), [2 ** -0.5, 2 ** -0.5, 0])
+    with pytest.raises(ValueError, match="kind"):
+        Perturbation("kick")
+
+
+def test_ctrl_c_keeps_the_steps_done():
+    mem = FakeMemory()
+
+    def on_step(label, t, rec):
+        if label == "b" and t == 30:
+            raise KeyboardInterrupt
+    with session(SimBackend()) as b:
+        g = generate(mem, b, "abc", on_step=on_step)
+    assert g.interrupted and g.labels == ["a", "b"] and g.steps_done == [T, 31]
+
+
+# --- the CLI, on a real (untrained) checkpoint ------------------------------------------------
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    from cernet_cli.checkpoint import Scaler, save_checkpoint
+    from cernet_cli.model import CERNet, ModelConfig
+    d = tmp_path_factory.mktemp("model")
+    ref = _reference()
+    ds = Dataset(ref, list("abc"))
+    save_dataset(ds, d / "train.npz")
+    torch.manual_seed(0)
+    sc = Scaler.fit(ref)
+    for name, preset in (("multi", "D"), ("single", "A")):
+        cfg = ModelConfig.from_preset(preset)
+        cfg.n_classes = 3
+        save_checkpoint(d / name / "seed_00", CERNet(cfg, 1), 0, {
+            "classes": list("abc"), "scaler": {"lo": sc.lo, "hi": sc.hi}, "dt": 0.05, "steps": T,
+            "data": {"source": str(d / "train.npz"), "n": 3}, "seed": 0, "min_loss": 1.0})
+    return d
+
+
+def test_cli_generate(model_dir, tmp_path):
+    from cernet_cli.cli import app
+    r = CliRunner().invoke(app, ["generate", "--model", str(model_dir / "multi"), "--letters", "ab",
+                                 "--out", str(tmp_path / "gen"), "--json", str(tmp_path / "g.json")])
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "g.json").read_text())
+    assert set(s["dtw"]["per_letter"]) == {"a", "b"} and s["closed_loop"]
+    ds = load_dataset(tmp_path / "gen" / "generated.npz")
+    assert ds.labels == ["a", "b"] and ds.trajectories.shape == (2, T, 3)
+    steps = np.load(tmp_path / "gen" / "steps.npz")
+    assert steps["layer_error"].shape == (2, T, 3) and steps["predictions"].shape == (2, T, 3)
+    r = CliRunner().invoke(app, ["generate", "--model", str(model_dir / "multi"), "--letters", "z", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "unknown class" in r.output
+
+
+def test_cli_perturb_side_by_side(model_dir, tmp_path):
+    from cernet_cli.cli import app
+    r = CliRunner().invoke(app, ["perturb", "--model", str(model_dir / "multi"), "--compare-model", str(model_dir / "single"),
+                                 "--letters", "a", "--kind", "both", "--size", "0.02", "--direction", "y",
+                                 "--out", str(tmp_path / "p"), "--json", str(tmp_path / "p.json")])
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "p.json").read_text())
+    assert set(s["kinds"]) == {"push", "offset"}
+    assert set(s["kinds"]["push"]["modes"]) == {"model", "open_loop", "compare"}
+    assert s["presets"] == {"model": "D", "compare": "A"}
+    assert (tmp_path / "p" / "offset_compare_perturbed.npz").exists()
+    # offsetting the observation cannot change an open-loop playback
+    assert s["kinds"]["offset"]["modes"]["open_loop"]["summary"]["peak_deviation_mean"] < 1e-9
