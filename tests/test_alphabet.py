@@ -14,7 +14,7 @@ from cernet_cli.plotting import pen_down, to_page_xy
 
 # sha256 of builtin_alphabet().trajectories.tobytes(); change it only on purpose (it pins
 # "same bytes on every machine": a new value means every trained model's data changed)
-GOLDEN = None
+GOLDEN = "cf77c7d7157eb62d827daa032be80a8e856136adc321a6b8aa6447e2fb411b29"
 
 
 @pytest.fixture(scope="module")
@@ -46,9 +46,7 @@ def test_deterministic_and_fresh(ds):
     recomputed = builtin_alphabet()
     assert time.perf_counter() - t0 < 1.0
     assert recomputed.trajectories.tobytes() == ds.trajectories.tobytes()
-    digest = hashlib.sha256(ds.trajectories.tobytes()).hexdigest()
-    if GOLDEN is not None:
-        assert digest == GOLDEN
+    assert hashlib.sha256(ds.trajectories.tobytes()).hexdigest() == GOLDEN
 
 
 def test_inside_the_recordings_workspace(ds):
