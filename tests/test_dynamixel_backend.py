@@ -212,6 +212,19 @@ def test_ctrl_c_leaves_the_arm_released(rig):
     assert not any(rig.chain.torque(i) for i in REACHY.ids)
 
 
+def test_close_after_interrupted_transaction_and_with_a_dead_servo(rig):
+    b = rig.backend(release_s=0.05)
+    b.connect()
+    b.command(b.observe())
+    if rig.opts["transport"] == "serial":
+        b.transport.port.is_using = True            # as if Ctrl-C hit inside an SDK call
+    rig.chain.set_fault(25, "silent")
+    t0 = time.monotonic()
+    b.close()
+    assert time.monotonic() - t0 < 1.5              # the dead servo costs one timeout, not one per write
+    assert not any(rig.chain.torque(i) for i in REACHY.ids if i != 25)
+
+
 def test_home_goes_to_the_joint_map_home(rig):
     for j in REACHY.joints:
         rig.chain.move_by_hand(j.id, j.zero_offset)                    # all joints at 0

@@ -218,42 +218,45 @@ class DynamixelBackend(Backend):
                 self.emulator = None
 
     def _leave_safe(self, t: Transport) -> None:
-        """Stop where it is; then hold, or sink gently and turn torque off.  Never raises."""
+        """Stop where it is; then hold, or sink gently and turn torque off.  Never raises.
+
+        A servo that does not answer is skipped from then on, so a dead one costs one timeout."""
         ids = self.cfg.ids
-        t.unlock()
-        try:
-            ticks = t.read_positions(ids)
-            t.write_goals(ticks)
-        except BackendError:
-            pass                                      # a lost servo: still release the others
-        if self.opts["on_close"] == "hold" or not self._torque:
-            if not self._torque:
-                self._all(t, lambda i: t.write(i, P.ADDR_TORQUE_ENABLE, 1, 0))
-            return
-        gains = {}
-        try:
-            for i in ids:
+        dead: set[int] = set()
+
+        def each(fn, only=None):
+            for i in (ids if only is None else only):
+                if i in dead:
+                    continue
                 try:
-                    gains[i] = t.read(i, P.ADDR_POSITION_P_GAIN, 2)
+                    fn(i)
+                except ServoError as e:
+                    if e.kind in ("timeout", "missing"):
+                        dead.add(i)
                 except BackendError:
                     pass
+
+        t.unlock()
+        try:
+            t.write_goals(t.read_positions(ids))
+        except ServoError as e:                      # a lost servo: stop and release the others
+            if e.kind in ("timeout", "missing"):
+                dead.add(e.dxl_id)
+            each(lambda i: t.write(i, P.ADDR_GOAL_POSITION, 4, t.read(i, P.ADDR_PRESENT_POSITION, 4)))
+        except BackendError:
+            pass
+        if self.opts["on_close"] == "hold" or not self._torque:
+            if not self._torque:
+                each(lambda i: t.write(i, P.ADDR_TORQUE_ENABLE, 1, 0))
+            return
+        gains: dict[int, int] = {}
+        try:
+            each(lambda i: gains.__setitem__(i, t.read(i, P.ADDR_POSITION_P_GAIN, 2)))
             steps = 5
             for k in range(1, steps + 1):
-                for i, g in gains.items():
-                    try:
-                        t.write(i, P.ADDR_POSITION_P_GAIN, 2, int(g * (1 - k / steps)))
-                    except BackendError:
-                        pass
+                each(lambda i: t.write(i, P.ADDR_POSITION_P_GAIN, 2, int(gains[i] * (1 - k / steps))), list(gains))
                 time.sleep(float(self.opts["release_s"]) / steps)
         finally:
-            self._all(t, lambda i: t.write(i, P.ADDR_TORQUE_ENABLE, 1, 0))
-            for i, g in gains.items():
-                self._all(t, lambda i=i, g=g: t.write(i, P.ADDR_POSITION_P_GAIN, 2, g), [i])
+            each(lambda i: t.write(i, P.ADDR_TORQUE_ENABLE, 1, 0))
+            each(lambda i: t.write(i, P.ADDR_POSITION_P_GAIN, 2, gains[i]), list(gains))
             self._torque = False
-
-    def _all(self, t: Transport, fn, ids=None) -> None:
-        for i in ids or self.cfg.ids:
-            try:
-                fn(i)
-            except BackendError:
-                pass
