@@ -8,7 +8,8 @@ z up).  What the recordings look like, and what we copy from them:
 - the letters lie flat on the table (z = -0.40 m), read upright from behind the robot: the
   letter's *up* is +x (forward) and its *right* is -y (the robot's right); see
   :func:`page_to_torso` and ``plotting.to_page_xy``;
-- each letter is 10-18 cm tall, its box centred near x = 0.305, y = 0.185;
+- each letter is 7-18 cm tall (mean 14) and 3-18 cm wide, its box centred near
+  x = 0.305, y = 0.185;
 - every recording starts hovering ~6.5 cm above the table near the authors' home pose
   (0.34, 0.245, -0.335), comes down onto the first point, writes, lifts the pen a few cm and
   holds still until step 100; the pen also lifts between strokes (i, j, t, x);
@@ -16,9 +17,10 @@ z up).  What the recordings look like, and what we copy from them:
 
 How a letter is written here: the font's strokes are chained (the script font leaves out the
 parts that a pen retraces, e.g. the up-stroke of an ``n``; we draw them pen-down), split at
-cusps, passed through a centripetal cubic spline, and then every piece -- approach, pen-down piece, pen-up transfer, final lift --
-is traversed with a minimum-jerk time law (zero velocity and acceleration at both ends), so the
-speed is smooth everywhere and drops to zero at cusps like a hand does.  Values are rounded to
+cusps and passed through a centripetal cubic spline; then every piece (approach, pen-down
+piece, pen-up transfer, final lift) is traversed with a minimum-jerk time law (zero velocity
+and acceleration at both ends), so the speed is smooth everywhere and drops to zero at cusps
+like a hand does.  Values are rounded to
 1 micrometre before the float32 cast, so the bytes are the same on every machine.
 """
 
@@ -42,7 +44,7 @@ SIZE_EXPONENT = 0.3                       # height ~ font height^0.3: small lett
 SQUEEZE = 0.85                            # handwriting is narrower than the font
 MAX_WIDTH = 0.17                          # wide letters (m, w) are shrunk to this width
 PEN_LIFT = 0.04                           # pen-up height between strokes
-END_LIFT = 0.06                           # pen-up height after the letter (and at the start)
+END_LIFT = 0.06                           # the pen lifts this much after the letter
 
 # timing (seconds)
 APPROACH_S = 0.7                          # from the start hover point down to the first point
