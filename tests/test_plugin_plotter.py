@@ -323,8 +323,9 @@ def test_generate_through_the_plotter(emu, model, letters):
         g = generate(model, b, ["l", "o"], steps=STEPS)
     assert g.observed.shape == (2, STEPS, 3) and np.isfinite(g.observed).all()
     # the plotter follows the bounded commands (one tick of lag at most a few mm)
-    lag = np.linalg.norm(g.observed[:, 1:] - g.commands[:, :-1], axis=-1)
-    assert np.median(lag) < 0.004
+    lag = np.linalg.norm(g.observed - g.commands, axis=-1)
+    move = np.linalg.norm(np.diff(g.commands, axis=1), axis=-1)
+    assert np.median(lag) < 0.004 and np.median(lag) < 0.6 * np.median(move)
     # and draws the right letters: each is closer to its own letter than to the other
     own = [dtw_score(g.observed[i], letters.trajectories[i]) for i in range(2)]
     other = [dtw_score(g.observed[i], letters.trajectories[1 - i]) for i in range(2)]
