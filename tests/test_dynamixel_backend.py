@@ -334,3 +334,61 @@ def test_cli_record_over_the_transport(rig, tmp_path):
     path = np.linalg.norm(np.diff(ds.trajectories[0], axis=0), axis=1).sum()
     assert path > 0.01                                                 # the hand's motion was recorded
     assert not any(rig.chain.torque(i) for i in REACHY.ids)            # released at the end
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    """A tiny model (preset A, 5 epochs) of two 50-step letters: enough to drive the arm."""
+    from typer.testing import CliRunner
+    from cernet_cli.cli import app
+    from cernet_cli.dataset import Dataset, load_dataset, save_dataset
+    tmp = tmp_path_factory.mktemp("dxl_model")
+    src = load_dataset("builtin").select(["a", "b"]).first_per_class()
+    t_old, t_new = np.linspace(0, 1, src.steps), np.linspace(0, 1, 50)
+    short = np.stack([np.stack([np.interp(t_new, t_old, tr[:, d]) for d in range(3)], 1) for tr in src.trajectories])
+    save_dataset(Dataset(short, src.labels, 0.05, {"source": "test"}), tmp / "ab50.npz")
+    r = CliRunner().invoke(app, ["train", "--data", str(tmp / "ab50.npz"), "--preset", "A", "--seeds", "1",
+                                 "--epochs", "5", "--out", str(tmp / "run")])
+    assert r.exit_code == 0, r.output
+    return tmp / "run"
+
+
+def test_cli_generate_over_the_transport(rig, model, tmp_path):
+    """`cernet generate --backend dynamixel`: predictions -> IK -> servo goals; measured fed back."""
+    import json
+    from typer.testing import CliRunner
+    from cernet_cli.cli import app
+    res = CliRunner().invoke(app, ["generate", "--model", str(model), "--backend", "dynamixel", *_cli_opts(rig),
+                                   "-o", "timeout_ms=100", "-o", "release_s=0.05", "--letters", "a",
+                                   "--steps", "20", "--out", str(tmp_path / "gen"),
+                                   "--json", str(tmp_path / "gen.json")])
+    assert res.exit_code == 0, res.output
+    s = json.loads((tmp_path / "gen.json").read_text())
+    assert s["backend"] == "dynamixel" and s["letters"] == ["a"] and not s["interrupted"]
+    gen = np.load(tmp_path / "gen" / "steps.npz")
+    obs, cmd = gen["observed"], gen["commands"]
+    assert obs.shape == (1, 20, 3) and np.all(np.isfinite(obs))
+    assert np.abs(obs - cmd).max() > 1e-5                  # measured, not the command echoed
+    # but following it: the tiny model asks for poses far from home (near the torso), so the
+    # arm lags behind by a few cm at the joint step bound; it is much closer than home is
+    home = DynamixelBackend(config="reachy2021_left").cfg
+    q_home = np.array([j.home for j in home.joints])
+    from cernet_backends.kinematics import ArmKinematics
+    x_home = ArmKinematics(home.urdf, home.tip_frame).fk(q_home)
+    lag = np.linalg.norm(obs[0, 1:] - cmd[0, :-1], axis=1).mean()
+    assert lag < 0.3 * np.linalg.norm(cmd[0] - x_home, axis=1).mean(), lag
+    assert not any(rig.chain.torque(i) for i in REACHY.ids)                  # released at the end
+
+
+def test_cli_generate_servo_lost(rig, model, tmp_path):
+    from typer.testing import CliRunner
+    from cernet_cli.cli import app
+    threading.Timer(0.6, rig.chain.set_fault, args=(24, "silent")).start()
+    t0 = time.monotonic()
+    res = CliRunner().invoke(app, ["generate", "--model", str(model), "--backend", "dynamixel", *_cli_opts(rig),
+                                   "-o", "timeout_ms=100", "-o", "release_s=0.05", "--letters", "ab",
+                                   "--out", str(tmp_path / "gen")])
+    assert res.exit_code == 2, res.output
+    assert "servo ID 24 (joint l_forearm_yaw) stopped answering" in " ".join(res.output.split())
+    assert time.monotonic() - t0 < 15
+    assert not any(rig.chain.torque(i) for i in REACHY.ids if i != 24)
