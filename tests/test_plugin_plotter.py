@@ -307,30 +307,47 @@ def test_cernet_record_through_the_plotter(plugin, letters, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def model(letters, tmp_path_factory):
-    from cernet_cli.checkpoint import load_model
+def model_dir(letters, tmp_path_factory):
     from cernet_cli.training import train
     out = tmp_path_factory.mktemp("plotter_model")
     train(letters, "A", seeds=1, epochs=150, lr=2e-2, out=out)
-    return load_model(out)
+    return out
 
 
-def test_generate_through_the_plotter(emu, model, letters):
-    """Closed-loop generation: the plotter's measured position is fed back to the model."""
-    from cernet_cli.generation import dtw_score, generate
-    from cernet_cli.loop import session
-    with session(_backend(emu.port)) as b:
-        g = generate(model, b, ["l", "o"], steps=STEPS)
-    assert g.observed.shape == (2, STEPS, 3) and np.isfinite(g.observed).all()
-    # the plotter follows the bounded commands (one tick of lag at most a few mm)
-    lag = np.linalg.norm(g.observed - g.commands, axis=-1)
-    move = np.linalg.norm(np.diff(g.commands, axis=1), axis=-1)
+@pytest.fixture(scope="module")
+def model(model_dir):
+    from cernet_cli.checkpoint import load_model
+    return load_model(model_dir)
+
+
+def test_cernet_generate_through_the_plotter(plugin, model_dir, letters, tmp_path):
+    """`cernet generate --backend plotter`: closed loop, the plotter's measured position fed back."""
+    from cernet_cli.dataset import load_dataset
+    from cernet_cli.generation import dtw_score
+    from cernet_plotter.emulator import PtyPlotter
+    with PtyPlotter() as e:
+        r = subprocess.run(CERNET + ["generate", "-m", str(model_dir), "--backend", "plotter", "-o", f"port={e.port}",
+                                     "--letters", "lo", "--steps", str(STEPS), "--out", str(tmp_path),
+                                     "--json", str(tmp_path / "g.json")],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert sum(l.startswith("G1") for l in e.plotter.log) >= 2 * STEPS
+        assert e.plotter.state == "Idle" and e.plotter.pos[2] == pytest.approx(20.0)   # left pen up
+    summary = json.loads((tmp_path / "g.json").read_text())
+    assert summary["backend"] == "plotter" and summary["letters"] == ["l", "o"]
+    steps = np.load(tmp_path / "steps.npz")
+    observed, commands = steps["observed"], steps["commands"]
+    assert observed.shape == (2, STEPS, 3) and np.isfinite(observed).all()
+    assert np.allclose(load_dataset(tmp_path / "generated.npz").trajectories, observed, atol=1e-6)
+    # the plotter follows the bounded commands: the measured position is close to the command sent
+    lag = np.linalg.norm(observed - commands, axis=-1)
+    move = np.linalg.norm(np.diff(commands, axis=1), axis=-1)
     assert np.median(lag) < 0.004 and np.median(lag) < 0.6 * np.median(move)
     # and draws the right letters: each is closer to its own letter than to the other
-    own = [dtw_score(g.observed[i], letters.trajectories[i]) for i in range(2)]
-    other = [dtw_score(g.observed[i], letters.trajectories[1 - i]) for i in range(2)]
+    own = [dtw_score(observed[i], letters.trajectories[i]) for i in range(2)]
+    other = [dtw_score(observed[i], letters.trajectories[1 - i]) for i in range(2)]
     assert own[0] < other[0] and own[1] < other[1], (own, other)
-    assert any(l.startswith("G1") for l in emu.plotter.log)
+    assert summary["dtw"]["per_letter"]["l"] == pytest.approx(own[0], rel=0.05)
 
 
 def test_infer_through_the_plotter(plugin, model, letters):

@@ -48,7 +48,7 @@ class PlotterBackend(Backend):
     name = "plotter"
     description = "2-D pen plotter (GRBL 1.1 G-code over serial); example third-party plugin"
     features = Features(control_period=DT, can_move=True, can_compliant=True, simulated=False,
-                        frame=FRAME, workspace=((0.15, 0.03, TABLE_Z - 0.005), (0.45, 0.33, TABLE_Z + 0.08)),
+                        frame=FRAME, workspace=((0.15, 0.03, TABLE_Z - 0.05), (0.45, 0.33, TABLE_Z + 0.08)),
                         max_step=0.02)
     options = (
         Option("port", "", "serial port of the plotter, e.g. /dev/ttyUSB0 (required)"),
@@ -92,7 +92,7 @@ class PlotterBackend(Backend):
         # the shared loop keeps every target on the bed and at most max_step from the pen
         self.features = Features(
             control_period=DT, can_move=True, can_compliant=True, simulated=False, frame=FRAME,
-            workspace=((self.origin[0], self.origin[1], self.table_z - 0.005),
+            workspace=((self.origin[0], self.origin[1], self.table_z - 0.05),   # below the paper = pen down
                        (hi_xy[0], hi_xy[1], self.table_z + max(top, 0.005))),
             max_step=0.02)
         self.grbl: GrblClient | None = None
