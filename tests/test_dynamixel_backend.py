@@ -186,6 +186,21 @@ def test_missing_servo_at_connect(rig):
         r.stop()
 
 
+def test_connect_checks_hardware_error_and_operating_mode(rig):
+    rig.chain.set_fault(22, "hardware")
+    with pytest.raises(ServoError, match=r"servo ID 22 \(joint l_arm_yaw\) reports a hardware error: overload"):
+        rig.backend().connect()
+    rig.chain.set_fault(22, None)
+    rig.chain.servos[21].table[P.ADDR_OPERATING_MODE] = 16          # PWM mode, torque off: fixed
+    with rig.backend() as b:
+        b.observe()
+    assert rig.chain.servos[21].table[P.ADDR_OPERATING_MODE] == P.OPERATING_MODE_POSITION
+    rig.chain.servos[21].table[P.ADDR_OPERATING_MODE] = 16
+    rig.chain.servos[21].table[P.ADDR_TORQUE_ENABLE] = 1               # ... torque on: refused
+    with pytest.raises(BackendError, match=r"servo ID 21 \(joint l_shoulder_roll\) is in operating mode 16"):
+        rig.backend().connect()
+
+
 def test_close_releases_gently_or_holds(rig):
     b = rig.backend(release_s=0.1)
     b.connect()
