@@ -134,7 +134,11 @@ def _read_npz(path: Path) -> Dataset:
             dt = float(z["dt"]) if "dt" in z.files else DT
             meta = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
         except ValueError as e:   # object arrays refuse to load without pickle
-            raise DatasetError(f"{path}: holds pickled Python objects, which cernet never loads ({e})") from None
+            if "pickle" in str(e):
+                raise DatasetError(f"{path}: holds pickled Python objects, which cernet never loads") from None
+            raise DatasetError(f"{path}: truncated or corrupt array inside the .npz ({e})") from None
+        except (zipfile.BadZipFile, OSError, EOFError) as e:
+            raise DatasetError(f"{path}: truncated or corrupt .npz file ({e})") from None
         except json.JSONDecodeError as e:
             raise DatasetError(f"{path}: metadata is not valid JSON ({e})") from None
     if labels.dtype.kind not in "US":
@@ -154,7 +158,9 @@ def import_raw_npy(path: str | os.PathLike, labels: list[str] | None = None, dt:
     try:
         a = np.load(path, allow_pickle=False)
     except ValueError as e:
-        raise DatasetError(f"{path}: holds pickled Python objects, which cernet never loads ({e})") from None
+        if "pickle" in str(e):
+            raise DatasetError(f"{path}: holds pickled Python objects, which cernet never loads") from None
+        raise DatasetError(f"{path}: truncated or corrupt .npy file ({e})") from None
     except (OSError, EOFError) as e:
         raise DatasetError(f"{path}: not a readable .npy file ({e})") from None
     if isinstance(a, np.lib.npyio.NpzFile):

@@ -95,7 +95,6 @@ def test_truncated_npy_is_a_dataset_error(tmp_path):
     _error(p)
 
 
-@pytest.mark.xfail(strict=True, reason="dataset.import_raw_npy reports a truncated .npy as 'pickled objects'")
 def test_truncated_npy_message_says_truncated(tmp_path):
     p = tmp_path / "t.npy"
     np.save(p, _traj(26, 100))
