@@ -148,3 +148,23 @@ def test_serial_transport_bad_port():
     t = SerialTransport("/dev/does-not-exist-cernet")
     with pytest.raises(BackendError, match="cannot open serial port /dev/does-not-exist-cernet"):
         t.open()
+
+
+def test_emulator_as_a_separate_process():
+    """`python -m cernet_backends.dynamixel.emulator --pty` serves the SDK from another process."""
+    import subprocess
+    import sys
+    p = subprocess.Popen([sys.executable, "-m", "cernet_backends.dynamixel.emulator", "--pty", "--ids", "5-6"],
+                         stdout=subprocess.PIPE, text=True)
+    try:
+        line = p.stdout.readline()
+        assert "Protocol 2.0 servos 5-6 on /dev/" in line, line
+        port = PortHandler(line.split()[-1])
+        assert port.openPort()
+        ph = PacketHandler(2.0)
+        assert ph.ping(port, 5)[1] == COMM_SUCCESS and ph.ping(port, 6)[1] == COMM_SUCCESS
+        assert ph.ping(port, 7)[1] == COMM_RX_TIMEOUT
+        port.closePort()
+    finally:
+        p.terminate()
+        p.wait(timeout=5)
