@@ -98,14 +98,20 @@ class _Guard:
                 box["error"] = e
             done.set()
 
-    def call(self, fn, timeout: float, what: str):
+    def call(self, fn, timeout: float, what: str, dead=None):
+        """``fn()``, or TimeoutError after ``timeout`` s or as soon as ``dead()`` turns true."""
         if self.stuck is not None:
             raise TimeoutError(f"an earlier call ({self.stuck}) never returned")
         box, done = {}, threading.Event()
         self.jobs.put((fn, box, done))
-        if not done.wait(timeout):
-            self.stuck = what
-            raise TimeoutError(f"{what} did not return within {timeout:g} s")
+        end = time.monotonic() + timeout
+        while not done.wait(min(0.05, max(0.0, end - time.monotonic()))):
+            if dead is not None and dead():
+                self.stuck = what
+                raise TimeoutError(f"{what} cannot complete: the SDK's state stream has stopped")
+            if time.monotonic() >= end:
+                self.stuck = what
+                raise TimeoutError(f"{what} did not return within {timeout:g} s")
         if "error" in box:
             raise box["error"]
         return box.get("value")
@@ -172,10 +178,13 @@ class ReachyBackend(Backend):
         return BackendError(f"lost the connection to the Reachy at {self.where} ({why}); "
                             "check the robot and the network, then run again")
 
+    def _dead(self) -> bool:
+        return self._stream_error is not None or not self.sdk._sync_thread.is_alive()
+
     def _check_alive(self) -> None:
         if self.sdk is None:
             raise BackendError("the Reachy backend is not connected (call connect() first)")
-        if self._stream_error is not None or not self.sdk._sync_thread.is_alive():
+        if self._dead():
             why = _describe(self._stream_error) if self._stream_error is not None else "its state stream stopped"
             raise self._lost(why)
 
@@ -184,9 +193,10 @@ class ReachyBackend(Backend):
         self._check_alive()
         import grpc
         try:
-            return self._guard.call(fn, self.timeout if timeout is None else timeout, what)
+            return self._guard.call(fn, self.timeout if timeout is None else timeout, what, self._dead)
         except TimeoutError as e:
-            raise self._lost(str(e)) from None
+            why = f"{e}: {_describe(self._stream_error)}" if self._stream_error is not None else str(e)
+            raise self._lost(why) from None
         except grpc.RpcError as e:
             raise self._lost(_describe(e)) from None
 

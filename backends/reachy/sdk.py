@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import os
 import sys
 
 from cernet_cli.backend import BackendError
@@ -30,6 +31,7 @@ def import_reachy_sdk():
             found = False
         if not found:
             raise BackendError(f"the Reachy backend needs the Python module {mod!r}, which is not installed; {INSTALL}")
+    os.environ.setdefault("GRPC_VERBOSITY", "ERROR")   # no gRPC info logs (GOAWAY...) on a lost robot
     if "mobile_base_sdk" not in sys.modules and importlib.util.find_spec("mobile_base_sdk") is None:
         from . import mobile_base_standin
         sys.modules["mobile_base_sdk"] = mobile_base_standin

@@ -24,15 +24,16 @@ loses power or network would (the fault tests use it mid-recording).
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from concurrent import futures
 
 import numpy as np
 
-import reachy_sdk_api  # noqa: F401  (puts the generated modules on sys.path, as the SDK expects)
+os.environ.setdefault("GRPC_VERBOSITY", "ERROR")
+import reachy_sdk_api  # noqa: F401,E402  (puts the generated modules on sys.path, as the SDK expects)
 import grpc
-from google.protobuf.empty_pb2 import Empty  # noqa: F401
 from google.protobuf.timestamp_pb2 import Timestamp
 from google.protobuf.wrappers_pb2 import BoolValue, FloatValue, UInt32Value
 from reachy_sdk_api import (arm_kinematics_pb2 as akpb, arm_kinematics_pb2_grpc as akgrpc,
