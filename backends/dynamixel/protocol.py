@@ -155,10 +155,10 @@ def crc16(data: bytes | bytearray, crc: int = 0) -> int:
 
 # --- byte stuffing -------------------------------------------------------------------------------
 def stuff(body: bytes) -> bytes:
-    """``FF FF FD`` -> ``FF FF FD FD`` inside INST+params.
+    """``FF FF FD`` -> ``FF FF FD FD`` inside INST+params (``body``), as the SDK does.
 
-    The header ``FF FF FD`` precedes the body, so a body starting with ``FD`` after ... cannot
-    form a header with it (the reserved byte and the ID sit in between).
+    Only bytes of the body are looked at: the two bytes before it are the length field, which
+    would need a 65 535-byte packet to read ``FF FF``.
     """
     out = bytearray()
     for b in body:
