@@ -23,6 +23,7 @@ COMMANDS = [
     ("evaluate", "evaluate", "evaluate"),
     ("generate", "generate", "generate"),
     ("perturb", "perturb", "perturb"),
+    ("doctor", "doctor", "doctor"),
 ]
 GROUPS = [
     ("data", "data", "app"),

@@ -1,0 +1,255 @@
+"""``cernet doctor``: is this environment ready, and if not, what to fix.
+
+Each check gives a status (OK / WARN / FAIL), what it found, and a fix when it is not OK.  A
+FAIL in an *essential* check (Python, torch, numpy, safetensors, the built-in alphabet, a tiny
+training run) means cernet cannot work here; everything else (simulator libraries, Rerun, the
+DTW C extension, each backend's extras) only limits what it can do.
+
+    from cernet_cli.doctor import run_checks
+    for c in run_checks():
+        print(c.status, c.name, c.detail, c.fix)
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata as md
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+OK, WARN, FAIL = "OK", "WARN", "FAIL"
+RERUN_VERSION = "0.41"
+TORCH_HINT = "pip install torch==2.13.0 (the CPU wheel; a bare `torch` requirement pulls a CUDA build)"
+
+
+@dataclass
+class Check:
+    name: str
+    status: str                  # OK, WARN or FAIL
+    detail: str                  # what was found
+    fix: str = ""                # what to do when not OK
+    essential: bool = False      # a FAIL here means cernet cannot run
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return md.version(dist)
+    except md.PackageNotFoundError:
+        return None
+
+
+def _major_minor(v: str) -> tuple[int, int]:
+    parts = (v.split("+")[0].split(".") + ["0", "0"])[:2]
+    return tuple(int("".join(ch for ch in p if ch.isdigit()) or 0) for p in parts)
+
+
+# --- the checks -------------------------------------------------------------------------------
+def check_python() -> Check:
+    v = platform.python_version()
+    if sys.version_info >= (3, 11):
+        return Check("python", OK, f"{v} ({sys.executable})", essential=True)
+    return Check("python", FAIL, f"{v}: cernet needs Python >= 3.11", "use Python 3.11 or newer", essential=True)
+
+
+def check_torch() -> Check:
+    try:
+        import torch
+    except ImportError as e:
+        return Check("torch", FAIL, f"not importable ({e})", TORCH_HINT, essential=True)
+    threads, cores = torch.get_num_threads(), os.cpu_count() or 1
+    if torch.cuda.is_available():
+        where = f"CUDA {torch.version.cuda}, {torch.cuda.get_device_name(0)}"
+    else:
+        where = "CPU only" + (" (CUDA build, no GPU seen)" if torch.version.cuda else "")
+    detail = f"{torch.__version__}, {where}, {threads} threads on {cores} cores"
+    if threads > cores:
+        return Check("torch", WARN, detail, f"set OMP_NUM_THREADS={cores} (more threads than cores slows training)",
+                     essential=True)
+    return Check("torch", OK, detail, essential=True)
+
+
+def check_numpy() -> Check:
+    try:
+        import numpy as np
+    except ImportError as e:
+        return Check("numpy", FAIL, f"not importable ({e})", "pip install 'numpy>=2'", essential=True)
+    if _major_minor(np.__version__) < (2, 0):
+        return Check("numpy", FAIL, f"{np.__version__}: cernet needs numpy >= 2", "pip install -U 'numpy>=2'",
+                     essential=True)
+    return Check("numpy", OK, np.__version__, essential=True)
+
+
+def check_safetensors() -> Check:
+    try:
+        import safetensors  # noqa: F401
+    except ImportError as e:
+        return Check("safetensors", FAIL, f"not importable ({e}); checkpoints cannot be written",
+                     "pip install safetensors", essential=True)
+    return Check("safetensors", OK, _version("safetensors") or "installed", essential=True)
+
+
+def _module_check(name: str, module: str, dist: str, needed_for: str) -> Check:
+    try:
+        importlib.import_module(module)
+    except Exception as e:                        # ImportError, or a broken binary wheel
+        return Check(name, WARN, f"not importable ({type(e).__name__}: {e}); needed for {needed_for}",
+                     f"pip install {dist}")
+    return Check(name, OK, _version(dist) or "installed")
+
+
+def check_placo() -> Check:
+    return _module_check("placo", "placo", "placo", "the simulator's inverse kinematics")
+
+
+def check_pinocchio() -> Check:
+    return _module_check("pinocchio (pin)", "pinocchio", "pin", "forward kinematics (sim, dynamixel)")
+
+
+def has_display() -> bool:
+    """Whether a native viewer window could open here (what ``rr.spawn()`` needs)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def check_rerun() -> list[Check]:
+    v = _version("rerun-sdk")
+    if v is None:
+        return [Check("rerun-sdk", WARN, "not installed: no live visualisation or .rrd recordings",
+                      f"pip install 'rerun-sdk=={RERUN_VERSION}.*'")]
+    try:
+        import rerun  # noqa: F401
+    except Exception as e:
+        return [Check("rerun-sdk", WARN, f"{v} installed but not importable ({e})",
+                      f"pip install --force-reinstall 'rerun-sdk=={RERUN_VERSION}.*'")]
+    out = []
+    if ".".join(v.split(".")[:2]) != RERUN_VERSION:
+        out.append(Check("rerun-sdk", WARN, f"{v}: cernet is written for {RERUN_VERSION} (the API changed a lot)",
+                         f"pip install 'rerun-sdk=={RERUN_VERSION}.*'"))
+    else:
+        out.append(Check("rerun-sdk", OK, v))
+    if has_display():
+        out.append(Check("display (viewer)", OK, "a display is available: the viewer can be spawned"))
+    else:
+        out.append(Check("display (viewer)", WARN,
+                         "no DISPLAY/WAYLAND_DISPLAY: spawning the viewer would silently drop the data",
+                         "save a .rrd recording and open it where there is a screen (`rerun file.rrd`), "
+                         "or stream to a viewer on another machine"))
+    return out
+
+
+def check_dtaidistance() -> Check:
+    try:
+        from dtaidistance import dtw
+    except ImportError as e:
+        return Check("dtaidistance", FAIL, f"not importable ({e}); DTW scores and the DTW peer need it",
+                     "pip install dtaidistance")
+    v = _version("dtaidistance") or "installed"
+    try:
+        c_ok = bool(dtw.try_import_c(verbose=False))
+    except Exception:
+        c_ok = False
+    if not c_ok:
+        return Check("dtaidistance", WARN, f"{v}, C extension missing: DTW falls back to slow Python",
+                     "pip install --force-reinstall --no-binary dtaidistance dtaidistance "
+                     "(needs a C compiler), or a wheel for this platform")
+    return Check("dtaidistance", OK, f"{v}, C extension available")
+
+
+def check_backends() -> list[Check]:
+    from .backend import BackendError, discover, install_hint
+    entries = discover()
+    if not entries:
+        return [Check("backends", FAIL, "no backend registered under the cernet.backends entry point",
+                      "reinstall cernet (pip install -e .) so its entry points are registered")]
+    out = []
+    for name, entry in entries.items():
+        label = f"backend {name}"
+        src = f"from {entry.dist}" if entry.dist else entry.value
+        try:
+            cls = entry.load()
+        except BackendError as e:
+            out.append(Check(label, WARN, f"{src}: cannot be loaded ({e})", install_hint(name)))
+            continue
+        except Exception as e:                     # a broken plugin must not break the doctor
+            out.append(Check(label, WARN, f"{src}: loading {entry.value} failed ({type(e).__name__}: {e})",
+                             f"fix or uninstall the package {entry.dist or ''}".strip()))
+            continue
+        miss = cls.missing()
+        if miss:
+            fix = f"pip install 'cernet[{cls.extra}]'" if cls.extra else install_hint(name)
+            out.append(Check(label, WARN, f"{src}: needs {', '.join(miss)}, not installed", fix))
+        else:
+            f = cls.features
+            what = ", ".join(k for k, on in (("simulated", f.simulated), ("move", f.can_move),
+                                             ("compliant", f.can_compliant)) if on)
+            out.append(Check(label, OK, f"{src}: usable ({what}; {1 / f.control_period:g} Hz)"))
+    return out
+
+
+def check_alphabet() -> Check:
+    import numpy as np
+    from .alphabet import builtin_alphabet
+    from .constants import N_CLASSES, STEPS_PER_LETTER
+    ds = builtin_alphabet()
+    a = ds.trajectories
+    if a.shape != (N_CLASSES, STEPS_PER_LETTER, 3) or not np.isfinite(a).all():
+        return Check("built-in alphabet", FAIL, f"unexpected shape {a.shape} or non-finite values",
+                     "reinstall cernet and Hershey-Fonts (pip install -e . Hershey-Fonts)", essential=True)
+    return Check("built-in alphabet", OK, f"{len(ds)} letters x {ds.steps} steps, "
+                 f"x {a[..., 0].min():.2f}..{a[..., 0].max():.2f} m", essential=True)
+
+
+def check_training(epochs: int = 20) -> Check:
+    """A tiny model (preset A, three letters) trains a few epochs and its loss goes down."""
+    import numpy as np
+    from .alphabet import builtin_alphabet
+    from .training import train
+    ds = builtin_alphabet(steps=30).select("abc")
+    t0 = time.perf_counter()
+    res = train(ds, "A", seeds=1, epochs=epochs, lr=1e-2, save_every=0)
+    wall = time.perf_counter() - t0
+    h = np.asarray(res.history)[:, 0]
+    if not np.isfinite(h).all() or not h[-1] < h[0]:
+        return Check("tiny training", FAIL, f"loss did not go down ({h[0]:.3g} -> {h[-1]:.3g})",
+                     "check the torch install (pip install --force-reinstall torch==2.13.0)", essential=True)
+    return Check("tiny training", OK, f"{epochs} epochs in {wall:.1f} s ({wall / epochs * 1e3:.0f} ms/epoch), "
+                 f"loss {h[0]:.3g} -> {h[-1]:.3g}", essential=True)
+
+
+def _guard(name: str, fn: Callable, essential: bool) -> list[Check]:
+    try:
+        r = fn()
+    except Exception as e:
+        return [Check(name, FAIL if essential else WARN, f"{type(e).__name__}: {e}",
+                      "see the message; reinstall cernet with pip install -e .", essential)]
+    return r if isinstance(r, list) else [r]
+
+
+def run_checks(train: bool = True, on_check: Callable[[Check], None] | None = None) -> list[Check]:
+    """Every check, in order (``train=False`` skips the tiny training run)."""
+    plan = [("python", check_python, True), ("torch", check_torch, True), ("numpy", check_numpy, True),
+            ("safetensors", check_safetensors, True), ("placo", check_placo, False),
+            ("pinocchio (pin)", check_pinocchio, False), ("rerun-sdk", check_rerun, False),
+            ("dtaidistance", check_dtaidistance, False), ("backends", check_backends, False),
+            ("built-in alphabet", check_alphabet, True)]
+    if train:
+        plan.append(("tiny training", check_training, True))
+    out = []
+    for name, fn, essential in plan:
+        for c in _guard(name, fn, essential):
+            out.append(c)
+            if on_check is not None:
+                on_check(c)
+    return out
+
+
+def essential_failures(checks: list[Check]) -> list[Check]:
+    return [c for c in checks if c.essential and c.status == FAIL]
