@@ -164,7 +164,7 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
     loop = ControlLoop(backend, limits, realtime=realtime)
     try:
         for b, label in enumerate(labels):
-            backend.home()
+            loop.home()
             if backend.features.can_compliant:
                 backend.set_compliant(False)
             stepper = mem.start([label])

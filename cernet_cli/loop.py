@@ -1,7 +1,10 @@
 """The control loop every backend goes through: safety bounds, pacing, and a safe stop.
 
 * ``SafetyLimits``: every commanded tip target is clipped to the workspace box and to at most
-  ``max_step`` metres from the last measured position (the arm can never be asked to jump).
+  ``max_step`` metres from the previous command (from the measured position for the first
+  command after ``home()``/``rebase()``, and whenever the arm is measured more than
+  2 x ``max_step`` away from that command), so the command stream never jumps, and an arm
+  pushed a little by hand is not dragged along by its own bound.
   Clipped targets are counted and reported; an out-of-bounds target is never sent.
 * Pacing: one ``backend.tick()`` per step: real time on robots (drift-free sleep at the control
   period), instant in a simulator unless ``realtime`` is asked for.
@@ -111,6 +114,7 @@ class ControlLoop:
         self.stats = ClipStats()
         self.t = 0
         self.last_obs: np.ndarray | None = None
+        self.last_cmd: np.ndarray | None = None
         self._next: float | None = None
 
     def observe(self) -> np.ndarray:
@@ -122,8 +126,12 @@ class ControlLoop:
 
     def bound(self, target) -> np.ndarray:
         """The target the backend will actually get (counted when clipped)."""
-        last = self.last_obs if self.last_obs is not None else self.observe()
+        obs = self.last_obs if self.last_obs is not None else self.observe()
+        last = self.last_cmd
+        if last is None or np.linalg.norm(obs - last) > 2 * self.limits.max_step:
+            last = obs                            # the arm is elsewhere (homed, moved by hand)
         out, reasons = self.limits.bound(target, last)
+        self.last_cmd = out
         self.stats.commands += 1
         if reasons:
             self.stats.clipped += 1
@@ -131,6 +139,16 @@ class ControlLoop:
             self.stats.by_workspace += "workspace" in reasons
             self.stats.steps.append(self.t)
         return out
+
+    def home(self) -> None:
+        """Send the backend home and bound the next command from where it then is."""
+        self.backend.home()
+        self.rebase()
+
+    def rebase(self) -> None:
+        """Bound the next command from the measured position (after a move the loop did not make)."""
+        self.last_cmd = None
+        self.last_obs = None
 
     def move(self, target) -> np.ndarray:
         """Send the bounded target, then let one control period pass.  Returns what was sent."""

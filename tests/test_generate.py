@@ -121,7 +121,7 @@ def test_push_moves_the_arm_and_closed_loop_recovers():
     assert 0.03 - 1e-6 < dev[:, 40:46].max() < 0.06                # the model gives way a little
     clean_ol, pert_ol = res["runs"]["open_loop"]                   # open loop: exactly the push
     dev_ol = np.linalg.norm(pert_ol.observed - clean_ol.observed, axis=-1)
-    np.testing.assert_allclose(dev_ol[:, 40:46], 0.03, atol=1e-3)
+    np.testing.assert_allclose(dev_ol[:, 40:46], 0.03, atol=1e-4)
     assert dev_ol[:, 60:].max() < 1e-4
     for mode in modes.values():
         for v in mode["per_letter"].values():

@@ -115,3 +115,20 @@ def test_sim_is_instant_unless_realtime():
         for _ in range(4):
             rt.tick()
         assert time.perf_counter() - t0 >= 0.14          # 4 x 50 ms (the first is immediate)
+
+
+def test_step_bound_is_from_the_last_command_until_the_arm_is_elsewhere():
+    arm = FakeArm()
+    loop = ControlLoop(arm, SafetyLimits([0, 0, 0], [1, 1, 1], 0.05))
+    loop.observe()
+    loop.move([0.54, 0.5, 0.5])
+    arm.x = np.array([0.5, 0.53, 0.5])            # pushed 3 cm by hand
+    loop.observe()
+    sent = loop.move([0.58, 0.5, 0.5])            # bounded from the command, not the pushed arm
+    np.testing.assert_allclose(sent, [0.58, 0.5, 0.5])
+    arm.x = np.array([0.2, 0.2, 0.2])             # far away (e.g. homed): bound from the arm
+    loop.observe()
+    sent = loop.move([0.58, 0.5, 0.5])
+    assert np.linalg.norm(sent - [0.2, 0.2, 0.2]) <= 0.05 + 1e-12
+    loop.home()
+    assert loop.last_cmd is None
