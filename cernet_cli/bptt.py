@@ -50,19 +50,22 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
 
     q = [h.expand(E, B, -1) for h in h0] if h0 is not None else net.zero_state(B)
     cd = torch.bmm(C, net.W_c.mT)
+    cdb = cd + net.b_r[N - 1].unsqueeze(1)      # the top layer's constant drive, bias included
     A = [[] for _ in range(N)]      # a_n per step
+    D_ = [[] for _ in range(N)]     # d_n = f'(h_p[n]) per step
     G = [[] for _ in range(N)]      # g_n per step
     Sx = [[] for _ in range(N)]     # S_n per step
     Ex = [[] for _ in range(N)]     # e_n per step
     EPS, X = [], []
-    loss = torch.zeros(E, device=C.device, dtype=C.dtype)
     for t in range(T):
         p = [None] * N
         g = [None] * N
         for n in reversed(range(N)):
             a = f(q[n])
-            td = cd if n == N - 1 else torch.bmm(g[n + 1], W_hhT[n])
-            u = torch.baddbmm(td, a, W_r[n]).add_(net.b_r[n].unsqueeze(1))
+            if n == N - 1:
+                u = torch.baddbmm(cdb, a, W_r[n])
+            else:
+                u = torch.baddbmm(torch.baddbmm(net.b_r[n].unsqueeze(1), g[n + 1], W_hhT[n]), a, W_r[n])
             p[n] = torch.lerp(q[n], u, k[n])
             g[n] = f(p[n])
             A[n].append(a)
@@ -71,21 +74,26 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
         eps = x - y[:, :, t]
         X.append(x)
         EPS.append(eps)
-        lt = eps.pow(2).sum((1, 2))
+        for n in range(N):
+            D_[n].append(_fprime_from_f(net, g[n]))
         if feedback:
             S = torch.bmm(eps, net.W_o)
             for n in range(N):
-                e_n = (_fprime_from_f(net, g[n]) * S).mul_(al[n])
+                e_n = (D_[n][t] * S).mul_(al[n])
                 Sx[n].append(S)
                 Ex[n].append(e_n)
-                lt = lt + al[n] * e_n.pow(2).sum((1, 2))
                 q[n] = p[n] - e_n
                 if n + 1 < N:
                     S = torch.bmm(e_n, net.W_hh[n])
         else:
             q = p
-        loss += 0.5 * w_t[t] * lt
+    # Eq. 7, reduced once over all steps: 0.5 * sum_t w_t (||eps||^2 + sum_n alpha_n ||e_n||^2)
     pred = torch.stack(X, 2)
+    sq = torch.stack(EPS, 0).pow(2).sum((2, 3))                   # (T, E)
+    if feedback:
+        for n in range(N):
+            sq = sq + al[n] * torch.stack(Ex[n], 0).pow(2).sum((2, 3))
+    loss = 0.5 * (w_t.unsqueeze(1) * sq).sum(0)
     if not want_params and not want_C:
         return loss, None, None, pred
 
@@ -99,16 +107,18 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
     for t in reversed(range(T)):
         wt = w_t[t]
         g = [G[n][t] for n in range(N)]
-        d = [_fprime_from_f(net, g[n]) for n in range(N)]
+        d = [D_[n][t] for n in range(N)]
         dd = [None] * N
         if feedback:
             dS_up = None
             for n in reversed(range(N)):
-                de = Ex[n][t] * (al[n] * wt) - Q[n]
-                if dS_up is not None:
-                    de = de + torch.bmm(dS_up, W_hhT[n])
-                dS = d[n] * de * al[n]
-                dd[n] = Sx[n][t] * de * al[n]
+                if dS_up is None:
+                    de = torch.sub(Ex[n][t] * (al[n] * wt), Q[n])
+                else:
+                    de = torch.baddbmm(torch.sub(Ex[n][t] * (al[n] * wt), Q[n]), dS_up, W_hhT[n])
+                de.mul_(al[n])                                    # alpha_n * dL/de_n
+                dS = d[n] * de
+                dd[n] = Sx[n][t] * de
                 DS[n][t] = dS
                 dS_up = dS
             deps = torch.baddbmm(EPS[t] * wt, dS_up, W_oT)
@@ -117,12 +127,13 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
         DEPS[t] = deps
         dg = torch.bmm(deps, net.W_o)
         for n in range(N):
-            dp = Q[n] + dg * d[n]
-            if feedback and tanh:
-                dp = dp - 2.0 * dd[n] * g[n] * d[n]
+            if feedback and tanh:                                 # d/dp of f'(p) = -2 f f'
+                dp = torch.addcmul(Q[n], torch.addcmul(dg, dd[n], g[n], value=-2.0), d[n])
+            else:
+                dp = torch.addcmul(Q[n], dg, d[n])
             du = dp * k[n]
             DU[n][t] = du
-            Q[n] = dp * (1.0 - k[n]) + torch.bmm(du, net.W_r[n]) * _fprime_from_f(net, A[n][t])
+            Q[n] = torch.addcmul(dp * (1.0 - k[n]), torch.bmm(du, net.W_r[n]), _fprime_from_f(net, A[n][t]))
             if n + 1 < N:
                 dg = torch.bmm(du, net.W_hh[n])
             else:

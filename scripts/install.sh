@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Install cernet into ./.venv (or into the virtual environment that is already active).
+#   bash scripts/install.sh            # the tool
+#   bash scripts/install.sh test       # the tool + everything the tests need
+# torch==2.13.0 goes in first: it is the CPU wheel; a bare `torch` requirement on an empty
+# environment would pull a multi-GB CUDA build.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+what="${1:-}"
+if [ -z "${VIRTUAL_ENV:-}" ]; then
+  [ -x .venv/bin/python ] || python3 -m venv .venv
+  # shellcheck disable=SC1091
+  source .venv/bin/activate
+fi
+pip() { python -m pip --disable-pip-version-check -q "$@"; }
+pip install torch==2.13.0
+if [ "$what" = "test" ]; then
+  pip install -e ".[test,dynamixel]"
+  bash scripts/install_reachy.sh
+  pip install -e plugins/cernet-plotter
+else
+  pip install -e .
+fi
+echo "cernet installed in ${VIRTUAL_ENV}: run 'source ${VIRTUAL_ENV}/bin/activate' to use it" >&2

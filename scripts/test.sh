@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# One command on a fresh machine: install cernet with its test extras and run the tests.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/install.sh test
+[ -n "${VIRTUAL_ENV:-}" ] || source .venv/bin/activate
+python -m pytest "$@"
