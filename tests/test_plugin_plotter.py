@@ -16,7 +16,7 @@ import subprocess
 import sys
 import sysconfig
 import time
-from importlib.metadata import entry_points
+from importlib.metadata import PackageNotFoundError, entry_points, version
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +38,14 @@ def _activate_editable_pth() -> None:
 @pytest.fixture(scope="session")
 def plugin():
     """Install plugins/cernet-plotter into this environment and check the entry point is live."""
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-                        "-e", str(PLUGIN)], capture_output=True, text=True, timeout=300)
+    # build with this environment's setuptools when it is new enough (no download), else isolated
+    try:
+        isolated = tuple(int(p) for p in version("setuptools").split(".")[:2]) < (77, 0)
+    except PackageNotFoundError:
+        isolated = True
+    cmd = [sys.executable, "-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-deps", "-e", str(PLUGIN)]
+    r = subprocess.run(cmd + ([] if isolated else ["--no-build-isolation"]), capture_output=True, text=True,
+                       timeout=300)
     assert r.returncode == 0, f"pip install of the plugin failed:\n{r.stdout}\n{r.stderr}"
     _activate_editable_pth()
     eps = {ep.name: ep for ep in entry_points(group="cernet.backends")}
