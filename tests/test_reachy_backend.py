@@ -130,6 +130,24 @@ def test_connect_home_observe_command_close(server):
         be.observe()
 
 
+def test_the_right_arm():
+    srv = ReachySimServer(port=0, right_arm=True)
+    srv.start()
+    try:
+        with backend(srv, arm="right") as be:
+            be.home()
+            np.testing.assert_allclose(be.observe(), HOME_TIP * [1, -1, 1], atol=3e-3)
+            x = be.observe()
+            for k in range(1, 11):
+                be.command(x + k * np.array([-0.003, -0.003, 0.0]))
+                be.tick()
+            assert wait_until(lambda: np.linalg.norm(be.observe() - (x + [-0.03, -0.03, 0])) < 3e-3)
+            assert list(be.joint_positions())[0] == "r_shoulder_pitch"
+        assert wait_until(lambda: srv.sides["right"].arm.compliant and not srv.sides["left"].arm.compliant)
+    finally:
+        srv.stop()
+
+
 def test_close_can_hold(server):
     with backend(server, on_close="hold") as be:
         be.set_compliant(False)

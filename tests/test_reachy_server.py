@@ -171,3 +171,33 @@ def test_a_closed_client_ends_its_streams():
             assert not r._sync_thread.is_alive()
     finally:
         srv.stop()
+
+
+def test_the_right_arm_is_the_left_one_mirrored():
+    srv = ReachySimServer(port=0, right_arm=True)
+    srv.start()
+    r = rs.ReachySDK("127.0.0.1", sdk_port=srv.port)
+    try:
+        assert hasattr(r, "l_arm") and hasattr(r, "r_arm")
+        assert [j.name for j in r.r_arm.kinematics_chain.values()][0] == "r_shoulder_pitch"
+        M = np.diag([1.0, -1.0, 1.0, 1.0])
+        sign = np.array([1, -1, -1, 1, -1, 1, -1])
+        q = np.array([10.0, 20.0, -15.0, -80.0, 10.0, 5.0, -10.0])
+        np.testing.assert_allclose(r.r_arm.forward_kinematics((sign * q).tolist()),
+                                   M @ r.l_arm.forward_kinematics(q.tolist()) @ M, atol=1e-9)
+        np.testing.assert_allclose(r.r_arm.forward_kinematics([0] * 7)[:3, 3], [0, -0.202, -0.6475], atol=1e-6)
+        # its limits are mirrored too: r_shoulder_roll goes -180..10 degrees
+        T = M @ HOME_POSE @ M
+        sol = r.r_arm.inverse_kinematics(T)
+        np.testing.assert_allclose(r.r_arm.forward_kinematics(sol)[:3, 3], T[:3, 3], atol=2e-3)
+        assert -180 <= sol[1] <= 10
+        # goals move the right arm only
+        r.turn_on("r_arm")
+        left_before = [j.present_position for j in chain(r)]
+        for j, a in zip(r.r_arm.kinematics_chain.values(), sol):
+            j.goal_position = a
+        assert wait_until(lambda: np.allclose([j.present_position for j in r.r_arm.kinematics_chain.values()], sol, atol=0.05))
+        np.testing.assert_allclose([j.present_position for j in chain(r)], left_before, atol=0.01)
+    finally:
+        _stop_sdk(r)
+        srv.stop()

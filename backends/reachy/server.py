@@ -13,6 +13,7 @@ can be rehearsed, and tested, without a robot.  What it serves (SPEC §6.2):
   pose a row-major 4x4 in the torso frame, metres).
 
 Cameras (port 50057) and the restart service (50059) are not served; the SDK does not need them.
+The right arm (``right_arm=True``) is the left one mirrored through the torso's y = 0 plane.
 
 The joints are the simulator's joint-level arm (``cernet_backends.sim.arm.SimArm``): stiff
 joints track their goal positions with a first-order lag and a velocity limit, compliant joints
@@ -47,6 +48,10 @@ from ..sim.arm import ELBOW_90, JOINTS as ARM_JOINTS, SimArm
 from ..sim.demonstrator import varied_path
 
 GRIPPER = "l_gripper"
+# The right arm is the left one mirrored through the torso's y = 0 plane: its pitch joints (y axis)
+# keep their sign, its roll and yaw joints (x and z axes) flip it, limits included.
+MIRROR_SIGN = np.array([1.0, -1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+MIRROR = np.diag([1.0, -1.0, 1.0, 1.0])
 # The authors' home pose (SPEC §6.1): tip pose in the torso frame, row-major 4x4.
 HOME_POSE = np.array([[-0.029, 0.284, -0.959, 0.346],
                       [0.024, 0.959, 0.283, 0.247],
@@ -126,27 +131,62 @@ class _Joint:
         self.temperature = 37.0
 
 
+class _Side:
+    """One arm of the robot: its 7 chain joints and gripper (registers), and the joint-level
+    ``SimArm`` that moves them.  The right arm's SimArm is a left arm in mirrored coordinates."""
+
+    def __init__(self, name: str, arm: SimArm, first_uid: int):
+        self.name, self.arm, self.kin = name, arm, arm.kin
+        self.sign = np.ones(7) if name == "left" else MIRROR_SIGN
+        prefix = name[0] + "_"
+        names = [prefix + n[2:] for n in ARM_JOINTS] + [prefix + "gripper"]
+        self.joints = [_Joint(n, first_uid + i) for i, n in enumerate(names)]
+        self.chain, self.gripper = self.joints[:7], self.joints[7]
+        for j, q in zip(self.chain, self.q()):
+            j.present_position = j.goal_position = float(q)
+
+    def q(self) -> np.ndarray:
+        """Present joint angles of this arm (rad)."""
+        return self.sign * np.asarray(self.arm.q, float)
+
+    def clip(self, q) -> np.ndarray:
+        return self.sign * self.kin.clip(self.sign * np.asarray(q, float))
+
+    def fk_pose(self, q) -> np.ndarray:
+        T = self.kin.fk_pose(self.sign * np.asarray(q, float))
+        return T if self.name == "left" else MIRROR @ T @ MIRROR
+
+    def ik(self, T, q0=None) -> tuple[np.ndarray, bool]:
+        T = np.asarray(T, float) if self.name == "left" else MIRROR @ T @ MIRROR
+        q, ok = solve_ik(self.kin, T, None if q0 is None else self.sign * np.asarray(q0, float))
+        return self.sign * q, ok
+
+
 class ReachySimServer:
     """The simulated Reachy: ``with ReachySimServer(port=0) as srv: ReachySDK('127.0.0.1', sdk_port=srv.port)``.
 
-    ``port=0`` picks a free port.  ``arm`` is a ``SimArm`` (default: the Reachy 2021 left arm at
-    its home pose).  ``person`` moves the arm whenever it is compliant.
+    ``port=0`` picks a free port.  ``arm`` is the left arm's ``SimArm`` (default: the Reachy 2021
+    left arm at its home pose); ``right_arm=True`` adds a right arm (the left one mirrored).
+    ``person`` moves the left arm whenever it is compliant.
     """
 
     def __init__(self, port: int = 50055, host: str = "127.0.0.1", arm: SimArm | None = None,
-                 person: Person | None = None, rate: float = 100.0, max_workers: int = 32):
+                 person: Person | None = None, rate: float = 100.0, max_workers: int = 32,
+                 right_arm: bool = False):
         self.host, self.requested_port = host, port
-        self.arm = arm if arm is not None else SimArm()
+        self.sides = {"left": _Side("left", arm if arm is not None else SimArm(), 0)}
+        if right_arm:
+            self.sides["right"] = _Side("right", SimArm(), 8)
+        self.arm = self.sides["left"].arm
         self.kin = self.arm.kin
         self.person = person
         self.rate = rate
         self.max_workers = max_workers
         self.lock = threading.RLock()
-        self.joints = [_Joint(n, i) for i, n in enumerate(tuple(ARM_JOINTS) + (GRIPPER,))]
+        self.joints = [j for side in self.sides.values() for j in side.joints]
         self.by_uid = {j.uid: j for j in self.joints}
         self.by_name = {j.name: j for j in self.joints}
-        for j, q in zip(self.joints, self.arm.q):
-            j.present_position = j.goal_position = float(q)
+        self._side_of = {j.name: side for side in self.sides.values() for j in side.joints}
         self.counts: dict[str, int] = {}          # RPC calls served, by method name
         self._stop = threading.Event()
         self._server: grpc.Server | None = None
@@ -209,21 +249,22 @@ class ReachySimServer:
         nxt = time.perf_counter()
         while not self._stop.is_set():
             with self.lock:
-                q_before = np.array(self.arm.q, float)
-                if self.arm.compliant and self.person is not None:
-                    hand = self.person.hand(dt)
-                    if hand is not None:
-                        self.arm.move_hand(hand)
-                self.arm.step(dt)
-                q = np.array(self.arm.q, float)
-                for j, qi, qb in zip(self.joints, q, q_before):
-                    j.present_position = float(qi)
-                    j.present_speed = float((qi - qb) / dt)
-                    if j.compliant:
-                        j.goal_position = float(qi)
-                g = self.by_name[GRIPPER]
-                if not g.compliant:
-                    g.present_position += (g.goal_position - g.present_position) * min(1.0, dt / 0.05)
+                for side in self.sides.values():
+                    arm = side.arm
+                    q_before = side.q()
+                    if side.name == "left" and arm.compliant and self.person is not None:
+                        hand = self.person.hand(dt)
+                        if hand is not None:
+                            arm.move_hand(hand)
+                    arm.step(dt)
+                    for j, qi, qb in zip(side.chain, side.q(), q_before):
+                        j.present_position = float(qi)
+                        j.present_speed = float((qi - qb) / dt)
+                        if j.compliant:
+                            j.goal_position = float(qi)
+                    g = side.gripper
+                    if not g.compliant:
+                        g.present_position += (g.goal_position - g.present_position) * min(1.0, dt / 0.05)
             nxt += dt
             delay = nxt - time.perf_counter()
             if delay > 0:
@@ -282,19 +323,20 @@ class ReachySimServer:
         """Apply joint commands (positions in radians).  Non-finite goals are refused."""
         ok = True
         with self.lock:
-            arm_changed = compliance_changed = False
+            moved, toggled = set(), set()          # sides whose goals / compliance changed
             for c in cmd.commands:
                 try:
                     j = self.resolve(c.id)
                 except KeyError:
                     ok = False
                     continue
+                side = self._side_of[j.name].name
                 if c.HasField("compliant") and c.compliant.value != j.compliant:
                     j.compliant = c.compliant.value
-                    compliance_changed = True
+                    toggled.add(side)
                     if not j.compliant:          # stiffening: hold where it is (as the robot does)
                         j.goal_position = j.present_position
-                        arm_changed = True
+                        moved.add(side)
                 if c.HasField("goal_position"):
                     v = c.goal_position.value
                     if not np.isfinite(v):
@@ -302,22 +344,24 @@ class ReachySimServer:
                         continue
                     if not j.compliant:
                         j.goal_position = float(v)
-                        arm_changed = True
+                        moved.add(side)
                 if c.HasField("speed_limit"):
                     j.speed_limit = c.speed_limit.value
                 if c.HasField("torque_limit"):
                     j.torque_limit = c.torque_limit.value
-            arm = [self.by_name[n] for n in ARM_JOINTS]
-            if compliance_changed:
+            for name in toggled:
                 # the joint-level arm is compliant as a whole when its first joint is
-                self.arm.set_compliant(arm[0].compliant)
-                if arm[0].compliant and self.person is not None:
+                side = self.sides[name]
+                on = side.chain[0].compliant
+                side.arm.set_compliant(on)
+                if on and name == "left" and self.person is not None:
                     self.person.begin()
-            if arm_changed:
-                goals = self.kin.clip([j.goal_position for j in arm])
-                for j, g in zip(arm, goals):
+            for name in moved:
+                side = self.sides[name]
+                goals = side.clip([j.goal_position for j in side.chain])
+                for j, g in zip(side.chain, goals):
                     j.goal_position = float(g)
-                self.arm.set_joint_goals(goals)
+                side.arm.set_joint_goals(side.sign * goals)
         return ok
 
     def wait_stream(self, context, period: float) -> bool:
@@ -419,27 +463,27 @@ class _ArmKinematicsService(akgrpc.ArmKinematicsServicer):
     def __init__(self, sim: ReachySimServer):
         self.sim = sim
 
-    def _check_side(self, side, context):
-        if side != akpb.ArmSide.LEFT:
-            context.abort(grpc.StatusCode.INVALID_ARGUMENT, "this simulated Reachy has only a left arm")
-
-    def _chain_ids(self):
-        return [jpb.JointId(uid=self.sim.by_name[n].uid) for n in ARM_JOINTS]
+    def _side(self, side, context) -> _Side:
+        name = "left" if side == akpb.ArmSide.LEFT else "right" if side == akpb.ArmSide.RIGHT else None
+        if name not in self.sim.sides:
+            context.abort(grpc.StatusCode.INVALID_ARGUMENT,
+                          f"this simulated Reachy has no {name or 'such'} arm (it has: {', '.join(self.sim.sides)})")
+        return self.sim.sides[name]
 
     def ComputeArmFK(self, request, context):
         self.sim.count("ComputeArmFK")
-        self._check_side(request.arm_position.side, context)
+        side = self._side(request.arm_position.side, context)
         q = np.array(request.arm_position.positions.positions, float)
         if q.shape != (7,) or not np.all(np.isfinite(q)):
             return akpb.ArmFKSolution(success=False)
-        with self.sim.lock:             # one Pinocchio/PlaCo model, shared with the physics thread
-            T = self.sim.kin.fk_pose(q)
+        with self.sim.lock:             # one Pinocchio/PlaCo model per arm, shared with the physics thread
+            T = side.fk_pose(q)
         return akpb.ArmFKSolution(success=True, end_effector=akpb.ArmEndEffector(
             side=request.arm_position.side, pose=kpb.Matrix4x4(data=T.flatten().tolist())))
 
     def ComputeArmIK(self, request, context):
         self.sim.count("ComputeArmIK")
-        self._check_side(request.target.side, context)
+        side = self._side(request.target.side, context)
         T = np.array(request.target.pose.data, float)
         if T.shape != (16,) or not np.all(np.isfinite(T)):
             return akpb.ArmIKSolution(success=False)
@@ -447,16 +491,17 @@ class _ArmKinematicsService(akgrpc.ArmKinematicsServicer):
         if request.HasField("q0") and len(request.q0.positions) == 7:
             q0 = np.array(request.q0.positions, float)
         with self.sim.lock:
-            q, ok = solve_ik(self.sim.kin, T.reshape(4, 4), q0)
+            q, ok = side.ik(T.reshape(4, 4), q0)
         if not ok:
             return akpb.ArmIKSolution(success=False)
         return akpb.ArmIKSolution(success=True, arm_position=akpb.ArmJointPosition(
             side=request.target.side,
-            positions=kpb.JointPosition(ids=self._chain_ids(), positions=q.tolist())))
+            positions=kpb.JointPosition(ids=[jpb.JointId(uid=j.uid) for j in side.chain], positions=q.tolist())))
 
 
-def serve(port: int = 50055, host: str = "127.0.0.1", person: Person | None = None) -> ReachySimServer:
+def serve(port: int = 50055, host: str = "127.0.0.1", person: Person | None = None,
+          right_arm: bool = False) -> ReachySimServer:
     """Start a simulated Reachy and return it (call ``.stop()`` to end it)."""
-    srv = ReachySimServer(port=port, host=host, person=person)
+    srv = ReachySimServer(port=port, host=host, person=person, right_arm=right_arm)
     srv.start()
     return srv

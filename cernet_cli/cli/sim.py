@@ -30,6 +30,7 @@ def serve(
     delay: Annotated[float, typer.Option(help="Seconds the person waits after the arm turns compliant (match `record --countdown`).", min=0)] = 3.0,
     variation: Annotated[str, typer.Option(help="How the person varies each demonstration: none|low|human|high or a gain.")] = "human",
     seed: Annotated[int, typer.Option(help="Seed of the person's variations.")] = 0,
+    right_arm: Annotated[bool, typer.Option("--right-arm", help="Also serve a right arm (the left one mirrored).")] = False,
     duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds (default: until Ctrl-C).", min=0)] = None,
     json_out: JsonOpt = None,
 ):
@@ -56,7 +57,7 @@ def serve(
             else:
                 trajs = list(ds.trajectories)
             who = Person(trajs, variation=variation, seed=seed, delay=delay)
-        srv = ReachySimServer(port=port, host=host, person=who)
+        srv = ReachySimServer(port=port, host=host, person=who, right_arm=right_arm)
         try:
             bound = srv.start()
         except (OSError, RuntimeError) as e:
