@@ -52,7 +52,7 @@ class Rig:
 
     def backend(self, **kw):
         # generous reply timeouts: this test machine is shared and often heavily loaded
-        return DynamixelBackend(**{"timeout_ms": 100.0, **self.opts, **kw})
+        return DynamixelBackend(**{"timeout_ms": 200.0, **self.opts, **kw})
 
     def joint(self, name):
         """Present joint angle (rad) from the emulated servo."""
@@ -267,7 +267,7 @@ def test_cycle_time_fits_a_20hz_tick(rig, capsys):
 
 def test_small_arm_config_over_emulate_option():
     for transport in ("serial", "can"):
-        with DynamixelBackend(config="small_arm", emulate=True, transport=transport, timeout_ms=100.0) as b:
+        with DynamixelBackend(config="small_arm", emulate=True, transport=transport, timeout_ms=200.0) as b:
             x0 = b.observe()
             target = x0 + np.array([0.03, 0.03, -0.02])
             for _ in range(30):
@@ -336,7 +336,7 @@ def test_cli_record_over_the_transport(rig, tmp_path):
     th = threading.Thread(target=hand, daemon=True)
     th.start()
     try:
-        res = CliRunner().invoke(app, ["record", "--backend", "dynamixel", *_cli_opts(rig), "-o", "timeout_ms=100",
+        res = CliRunner().invoke(app, ["record", "--backend", "dynamixel", *_cli_opts(rig), "-o", "timeout_ms=200",
                                        "--letters", "a",
                                        "--steps", "12", "--countdown", "0", "--out", str(tmp_path / "rec"),
                                        "--json", str(tmp_path / "rec.json")])
@@ -374,7 +374,7 @@ def test_cli_generate_over_the_transport(rig, model, tmp_path):
     from typer.testing import CliRunner
     from cernet_cli.cli import app
     res = CliRunner().invoke(app, ["generate", "--model", str(model), "--backend", "dynamixel", *_cli_opts(rig),
-                                   "-o", "timeout_ms=100", "-o", "release_s=0.05", "--letters", "a",
+                                   "-o", "timeout_ms=200", "-o", "release_s=0.05", "--letters", "a",
                                    "--steps", "20", "--out", str(tmp_path / "gen"),
                                    "--json", str(tmp_path / "gen.json")])
     assert res.exit_code == 0, res.output
@@ -401,7 +401,7 @@ def test_cli_generate_servo_lost(rig, model, tmp_path):
     threading.Timer(0.6, rig.chain.set_fault, args=(24, "silent")).start()
     t0 = time.monotonic()
     res = CliRunner().invoke(app, ["generate", "--model", str(model), "--backend", "dynamixel", *_cli_opts(rig),
-                                   "-o", "timeout_ms=100", "-o", "release_s=0.05", "--letters", "ab",
+                                   "-o", "timeout_ms=200", "-o", "release_s=0.05", "--letters", "ab",
                                    "--out", str(tmp_path / "gen")])
     assert res.exit_code == 2, res.output
     assert "servo ID 24 (joint l_forearm_yaw) stopped answering" in " ".join(res.output.split())

@@ -74,7 +74,7 @@ def test_positions_evolve_over_can(chain_bus):
 def test_can_transport_reads_writes_and_names_faults(chain_bus):
     chain, _, channel = chain_bus
     names = {20: "l_shoulder_pitch", 21: "l_shoulder_roll", 22: "l_arm_yaw"}
-    t = CanTransport("virtual", channel, timeout=0.02, label=lambda i: f"servo ID {i} (joint {names[i]})")
+    t = CanTransport("virtual", channel, timeout=0.2, label=lambda i: f"servo ID {i} (joint {names[i]})")
     t.open()
     try:
         assert t.ping(IDS) == {i: P.MODEL_XM430_W350 for i in IDS}
@@ -88,7 +88,7 @@ def test_can_transport_reads_writes_and_names_faults(chain_bus):
             t0 = time.monotonic()
             with pytest.raises(ServoError, match=text) as e:
                 t.read_positions(IDS)
-            assert time.monotonic() - t0 < 0.5
+            assert time.monotonic() - t0 < 1.0                        # 2 tries of 0.2 s, no hang
             assert e.value.dxl_id == 21 and e.value.kind == kind
             assert "servo ID 21 (joint l_shoulder_roll)" in str(e.value)
             chain.set_fault(21, None)

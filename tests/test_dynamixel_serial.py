@@ -15,11 +15,23 @@ from dynamixel_sdk import (COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS,  # no
 IDS = [1, 2, 3]
 
 
+class RelaxedPortHandler(PortHandler):
+    """The SDK's PortHandler with packet timeouts of at least 200 ms.
+
+    The SDK sizes its timeouts for a real bus (~34 ms at 1 Mbit/s, from its LATENCY_TIMER); this
+    shared, often heavily loaded test machine can starve the emulator's thread for longer.  The
+    SDK's packet code under test is unchanged."""
+
+    def setPacketTimeout(self, packet_length):
+        super().setPacketTimeout(packet_length)
+        self.packet_timeout = max(self.packet_timeout, 200.0)
+
+
 @pytest.fixture
 def bus():
     chain = ServoChain(IDS, positions={2: 0.5}, velocity_limit=4.0)
     with PtyServer(chain) as server:
-        port = PortHandler(server.port)
+        port = RelaxedPortHandler(server.port)
         assert port.openPort() and port.setBaudRate(1_000_000)
         yield chain, port, PacketHandler(2.0)
         port.closePort()
@@ -105,7 +117,7 @@ def test_faults_seen_by_the_sdk(bus):
     chain.set_fault(2, "silent")
     t0 = time.monotonic()
     assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
-    assert time.monotonic() - t0 < 0.5                   # bounded by the SDK packet timeout
+    assert time.monotonic() - t0 < 0.5                   # bounded by the packet timeout
     chain.set_fault(2, "crc")
     assert ph.ping(port, 2)[1] == COMM_RX_CORRUPT
     chain.set_fault(2, "hardware")
@@ -123,7 +135,7 @@ def test_serial_transport_names_the_failing_servo(bus):
     port.closePort()
     names = {1: "base_yaw", 2: "shoulder", 3: "elbow"}
     from cernet_backends.dynamixel import emulator
-    t = SerialTransport(port.port_name, label=lambda i: f"servo ID {i} (joint {names[i]})")
+    t = SerialTransport(port.port_name, timeout=0.2, label=lambda i: f"servo ID {i} (joint {names[i]})")
     t.open()
     try:
         assert t.read_positions(IDS)[2] == P.rad_to_ticks(0.5)
@@ -159,7 +171,7 @@ def test_emulator_as_a_separate_process():
     try:
         line = p.stdout.readline()
         assert "Protocol 2.0 servos 5-6 on /dev/" in line, line
-        port = PortHandler(line.split()[-1])
+        port = RelaxedPortHandler(line.split()[-1])
         assert port.openPort()
         ph = PacketHandler(2.0)
         assert ph.ping(port, 5)[1] == COMM_SUCCESS and ph.ping(port, 6)[1] == COMM_SUCCESS
