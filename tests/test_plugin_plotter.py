@@ -264,6 +264,39 @@ def test_compliant_lets_a_person_move_the_carriage(emu, release):
     assert ("$SLP" if release == "slp" else "M18") in emu.plotter.log
 
 
+def test_a_plotter_that_stops_answering_is_one_error_and_close_still_returns(plugin):
+    from cernet_cli.backend import BackendError
+    from cernet_plotter.emulator import PtyPlotter
+    e = PtyPlotter().start()
+    b = _backend(e.port, timeout=0.5)
+    b.connect()
+    b.observe()
+    e.plotter.silent = True                                       # powered off: no answer
+    with pytest.raises(BackendError, match="no status report from GRBL within 0.5 s"):
+        b.observe()
+    with pytest.raises(BackendError, match="no reply from GRBL to 'G1 X"):
+        b.command(np.array([0.2, 0.1, -0.4]))
+    e.stop()                                                      # unplugged
+    with pytest.raises(BackendError, match="still plugged in"):
+        b.observe()
+    t0 = time.monotonic()
+    b.close()
+    assert time.monotonic() - t0 < 5 and b.grbl is None
+
+
+def test_emulator_command_line(plugin):
+    p = subprocess.Popen([sys.executable, "-m", "cernet_plotter.emulator", "--max-rate", "6000"],
+                         stdout=subprocess.PIPE, text=True)
+    try:
+        port = p.stdout.readline().strip()
+        assert port.startswith("/dev/")
+        with _backend(port) as b:
+            assert b.observe()[2] == pytest.approx(-0.32)
+    finally:
+        p.send_signal(2)
+        assert p.wait(timeout=10) == 0
+
+
 def test_servo_pen_mode(emu):
     with _backend(emu.port, pen="m3", pen_s=700) as b:
         b.observe()
@@ -292,6 +325,7 @@ def _hand_paths(plugin, ds):
     return [np.array([b.to_machine(p)[0] for p in traj.astype(float)]) for traj in ds.trajectories]
 
 
+@pytest.mark.slow
 def test_cernet_record_through_the_plotter(plugin, letters, tmp_path):
     """`cernet record --backend plotter`: a (scripted) person draws l and o on the compliant plotter."""
     from cernet_cli.dataset import load_dataset
@@ -326,6 +360,7 @@ def model(model_dir):
     return load_model(model_dir)
 
 
+@pytest.mark.slow
 def test_cernet_generate_through_the_plotter(plugin, model_dir, letters, tmp_path):
     """`cernet generate --backend plotter`: closed loop, the plotter's measured position fed back."""
     from cernet_cli.dataset import load_dataset
@@ -356,6 +391,7 @@ def test_cernet_generate_through_the_plotter(plugin, model_dir, letters, tmp_pat
     assert summary["dtw"]["per_letter"]["l"] == pytest.approx(own[0], rel=0.05)
 
 
+@pytest.mark.slow
 def test_infer_through_the_plotter(plugin, model, letters):
     """Online inference while a (scripted) person draws on the compliant plotter."""
     from cernet_cli.loop import ControlLoop, session

@@ -68,6 +68,7 @@ class EmulatedPlotter:
         self._hand: np.ndarray | None = None
         self._hand_t0 = 0.0
         self.log: list[str] = []                    # every line received, for tests
+        self.silent = False                         # fault: receive everything, answer nothing
         self.lock = threading.RLock()
         self._dwell_left = 0.0
         self._current = None
@@ -352,6 +353,8 @@ class PtyPlotter:
                 try:
                     data = os.read(self.master, 4096)
                 except OSError:
+                    data = b""
+                if self.plotter.silent:
                     data = b""
                 for b in data:                          # real-time bytes act on arrival
                     if b in REALTIME:

@@ -161,7 +161,7 @@ class GrblClient:
             self.ser.write(data)
             self.ser.flush()
         except Exception as e:
-            raise GrblError(f"serial write failed: {e}") from None
+            raise GrblError(f"lost the serial port ({e}); is the plotter still plugged in and powered?") from None
 
     def realtime(self, byte: bytes) -> None:
         """Send a real-time command (``?``, ``!``, ``~``, ``0x18``): acts at once, no reply."""
@@ -172,6 +172,8 @@ class GrblClient:
         timeout = self.timeout if timeout is None else timeout
         with self._lock:
             self.raise_alarm()
+            while not self._inbox.replies.empty():         # a late reply to a line that timed out
+                self._inbox.replies.get_nowait()
             self.write(line.strip().encode("ascii") + b"\n")
             try:
                 reply = self._inbox.replies.get(timeout=timeout)
