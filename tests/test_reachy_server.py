@@ -201,3 +201,32 @@ def test_the_right_arm_is_the_left_one_mirrored():
     finally:
         _stop_sdk(r)
         srv.stop()
+
+
+def test_cernet_sim_serve_as_reachy(tmp_path):
+    """The command a user runs: serve, drive it with the SDK, Ctrl-C, a summary."""
+    import re
+    import signal
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-c", "from cernet_cli.cli import main; main()", "sim", "serve",
+                             "--as", "reachy", "--port", "0", "--person", "none", "--json", str(tmp_path / "s.json")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = ""
+        for line in proc.stdout:
+            if "127.0.0.1:" in line:
+                break
+        port = int(re.search(r"127\.0\.0\.1:(\d+)", line).group(1))
+        r = rs.ReachySDK("127.0.0.1", sdk_port=port)
+        np.testing.assert_allclose(r.l_arm.forward_kinematics([0] * 7)[:3, 3], [0, 0.202, -0.6475], atol=1e-6)
+        _stop_sdk(r)
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=20)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    import json
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["port"] == port and s["calls"]["ComputeArmFK"] == 1 and s["calls"]["GetAllJointsId"] == 1
