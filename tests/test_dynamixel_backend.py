@@ -407,3 +407,17 @@ def test_cli_generate_servo_lost(rig, model, tmp_path):
     assert "servo ID 24 (joint l_forearm_yaw) stopped answering" in " ".join(res.output.split())
     assert time.monotonic() - t0 < 15
     assert not any(rig.chain.torque(i) for i in REACHY.ids if i != 24)
+
+
+@pytest.mark.slow
+def test_cli_perturb_offset_over_the_transport(rig, model, tmp_path):
+    import json
+    from typer.testing import CliRunner
+    from cernet_cli.cli import app
+    res = CliRunner().invoke(app, ["perturb", "--model", str(model), "--backend", "dynamixel", *_cli_opts(rig),
+                                   "-o", "timeout_ms=200", "-o", "release_s=0.05", "--letters", "a",
+                                   "--kind", "offset", "--start", "20", "--end", "25", "--no-open-loop",
+                                   "--out", str(tmp_path / "p"), "--json", str(tmp_path / "p.json")])
+    assert res.exit_code == 0, res.output
+    assert "a" in json.dumps(json.loads((tmp_path / "p.json").read_text()))
+    assert not any(rig.chain.torque(i) for i in REACHY.ids)
