@@ -243,6 +243,16 @@ def test_server_stopped_mid_recording(server, tmp_path):
     ds = load_dataset(tmp_path / "rec.npz")            # the finished letter is kept
     assert ds.labels == ["a"] and ds.trajectories.shape == (1, 20, 3)
     print(f"lost connection detected {lost_after:.2f} s after the server stopped")
+    # the robot comes back (same port): the same backend reconnects and resumes the recording
+    srv = ReachySimServer(port=server.port, person=Person(person_letters("bc"), variation="none"))
+    srv.start()
+    try:
+        with be:
+            res = record(be, "abc", steps=20, out=tmp_path / "rec.npz")
+        assert res.skipped == ["a"] and res.recorded == ["b", "c"]
+        assert load_dataset(tmp_path / "rec.npz").labels == ["a", "b", "c"]
+    finally:
+        srv.stop()
 
 
 # --- through the command line ---------------------------------------------------------------------

@@ -208,6 +208,7 @@ class ReachyBackend(Backend):
         rs = import_reachy_sdk()
         import grpc
         self._guard = _Guard()
+        self._stream_error = None
         host, port = self.opts["host"], self.opts["port"]
         try:
             sdk = self._guard.call(lambda: rs.ReachySDK(host, sdk_port=port), self.timeout + 2.0, "ReachySDK()")
