@@ -192,7 +192,7 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
                 done = t + 1
                 if on_step is not None:
                     on_step(label, t, {"prediction": x_pred, "observed": obs, "fed": fed, "command": g.commands[b, t],
-                                       "eps": rec["eps"][0], "layer_error": rec["layer_error"][0]})
+                                       "eps": rec["eps"][0], "layer_error": rec["layer_error"][0], "stepper": stepper})
             g.steps_done.append(done)
     except KeyboardInterrupt:
         g.interrupted = True
@@ -280,7 +280,8 @@ def summarize_recovery(per_letter: dict) -> dict:
 
 def perturb(models: dict, backend: Backend, labels, perturbation: Perturbation, reference: Dataset | None = None,
             tolerance: float = 0.005, open_loop: bool = True, limits: SafetyLimits | None = None,
-            realtime: bool = False, on_run: Callable[[str, bool], None] | None = None) -> dict:
+            realtime: bool = False, on_run: Callable[[str, bool], None] | None = None,
+            on_step: Callable[[str, int, dict], None] | None = None) -> dict:
     """Side by side: each model in closed loop (and the first one open loop), unperturbed and
     perturbed, on the same backend.  ``models`` is {name: MotorMemory}, the first being the main.
     Returns {"modes": {mode: {"per_letter": ..., "summary": ...}}, "runs": {mode: (clean, pert)}}.
@@ -298,7 +299,8 @@ def perturb(models: dict, backend: Backend, labels, perturbation: Perturbation, 
         for pert in (None, perturbation):
             if on_run is not None:
                 on_run(mode, pert is not None)
-            g = generate(mem, backend, labels, closed_loop=closed, perturbation=pert, limits=limits, realtime=realtime)
+            g = generate(mem, backend, labels, closed_loop=closed, perturbation=pert, limits=limits, realtime=realtime,
+                         on_step=on_step)
             runs.append(g)
             if g.interrupted:
                 raise KeyboardInterrupt
