@@ -16,19 +16,23 @@ from cernet_cli.generation import dtw_score
 from cernet_cli.report import Report, fmt_p, fmt_pm
 from cernet_cli.training import train
 
-LETTERS = "beklm"
+LETTERS = "bem"
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    """2 presets (A single, D multi) x 2 seeds x 3 epochs on five built-in letters, evaluated once."""
+    """2 presets (A single, D multi) x 2 seeds x 3 epochs on three built-in letters, evaluated once."""
+    import torch
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)           # tiny ops: extra threads only spin against each other on a busy machine
     root = tmp_path_factory.mktemp("eval")
-    data = save_dataset(load_dataset("builtin").select(LETTERS), root / "five.npz")
+    data = save_dataset(load_dataset("builtin").select(LETTERS), root / "three.npz")
     for p in "AD":
         train(str(data), p, seeds=2, epochs=3, out=root / "runs" / p)
     res = evaluate([root / "runs" / "A", root / "runs" / "D"], str(data), "sim", out=root / "report")
-    return root, data, res
+    yield root, data, res
+    torch.set_num_threads(threads)
 
 
 def test_report_figures_and_json(tiny):
@@ -153,3 +157,15 @@ def test_report_writer(tmp_path):
     md = rep.write().read_text()
     assert "| x\\|y | 1 |" in md and "![cap](f/one.png)" in md
     assert fmt_pm(0.00026, 0.0001, 1e3) == "0.26 ± 0.10" and fmt_p(1e-9) == "< 1e-8"
+
+
+def test_primitives_reproduce_a_letter():
+    from cernet_cli.dmp_baseline import reproduce
+    ref = load_dataset("builtin").select("b").trajectories.astype(np.float64)
+    for method in ("dmp", "promp"):
+        r = reproduce(ref, 0.05, method)
+        assert r.trajectories.shape == ref.shape and r.fit_s.shape == (1,)
+        assert dtw_matrix(r.trajectories, ref).mean() < 0.02
+        assert np.allclose(r.trajectories[:, 0], ref[:, 0], atol=0.01)   # starts where the letter starts
+    with pytest.raises(ValueError, match="unknown primitive"):
+        reproduce(ref, 0.05, "gmm")

@@ -44,7 +44,7 @@ def evaluate(
     backend_opt: BackendOptsOpt = None,
     out: Annotated[Path, typer.Option("--out", help="Report folder: report.md, the PNG figures, evaluation.json.")] = Path("reports/evaluate"),
     dmp: Annotated[bool, typer.Option("--dmp/--no-dmp", help="The DMP peer (one DMP per letter, movement-primitives).")] = True,
-    promp: Annotated[bool, typer.Option("--promp/--no-promp", help="Also a ProMP peer (slow to fit: ~2 s per letter).")] = False,
+    promp: Annotated[bool, typer.Option("--promp/--no-promp", help="Also a ProMP peer (fitted by EM, ~0.1 s per letter).")] = False,
     dmp_weights: Annotated[int, typer.Option(help="Basis functions per axis of the DMP/ProMP peers.", min=2)] = 30,
     perturb_kind: Annotated[PerturbKind, typer.Option("--perturb", help="Disturbance of the perturbation figure: offset (added to the observation, as in the paper), push (moves the arm) or none.")] = PerturbKind.offset,
     perturb_size: Annotated[float, typer.Option(help="Disturbance size (m).", min=0)] = 0.03,
@@ -91,7 +91,7 @@ def show(res: dict) -> None:
     for k, v in res["table2"].items():
         d = res["table3_sim"].get(k, {})
         pm = lambda m, s, f: "–" if m is None else f"{m * f:.2f} ± {s * f:.2f}"
-        t.add_row(f"{k} {v['name']}", str(v["n_seeds"]), pm(v["mean"], v["sd"], 1e3), pm(v["paper_mean"], v["paper_sd"], 1e3),
+        t.add_row(k, str(v["n_seeds"]), pm(v["mean"], v["sd"], 1e3), pm(v["paper_mean"], v["paper_sd"], 1e3),
                   pm(d.get("mean"), d.get("sd"), 10), pm(d.get("paper_mean"), d.get("paper_sd"), 10),
                   pm(d.get("open_loop_mean"), d.get("open_loop_sd"), 10))
     for k, v in res["peers"].items():
