@@ -1,0 +1,616 @@
+"""Live visualisation in Rerun: what the paper's figures show, streamed while the arm moves.
+
+One small logger that every live loop calls once per step, independent of robots and models:
+
+    viz = open_viz("save:runs/gen.rrd", classes=mem.classes, arm_urdf=URDF, dt=0.05)
+    viz.begin("a", mode="closed loop")                 # a new letter / trial
+    for t in range(T):
+        viz.step(observed=x_obs, predicted=x_pred, future=fut, layer_errors=e,
+                 class_vector=C, top=["a", "d"], confidence=mse, disturbance=False,
+                 joints=backend.joint_positions())
+    viz.close()                                        # flushes
+
+Sinks (``--rerun`` on every live command):
+
+``off``            (default) a no-op logger: no recording stream exists, nothing accumulates.
+``save:PATH``      write an .rrd file (open it later with ``rerun PATH``), default blueprint included.
+``spawn``          start a local viewer; needs a display, and without one this is an error (Rerun
+                   itself would start a viewer with no window and silently drop the data).
+``connect[:URL]``  stream to a running viewer (default ``rerun+http://127.0.0.1:9876/proxy``);
+                   an error at once when nothing listens there.
+``serve[:PORT]``   serve the stream over gRPC from this process (memory bounded by
+                   ``SERVE_MEMORY_LIMIT``, oldest data dropped first); connect a viewer with
+                   ``rerun --connect rerun+http://HOST:PORT/proxy``.
+
+Timelines: ``step`` (sequence, counting every logged step of the session) and ``time``
+(duration, seconds since the logger opened).  Entity paths:
+
+    tip/{x,y,z}                        Scalars [observed, predicted], metres (torso frame)
+    world/observed, world/predicted    LineStrips3D, the path of the current letter so far
+    world/tip                          Points3D, observed (and predicted) tip now
+    world/disturbed                    Points3D, the observed tip during the disturbance window (red)
+    world/future                       LineStrips3D, the prediction of the next steps under the current C
+    world/past                         LineStrips3D, the past reconstruction over the inference window
+    world/reference                    LineStrips3D, the training trajectory of the letter (if given)
+    world/arm                          LineStrips3D, the arm as a stick figure (FK of the joints)
+    transforms                         Transform3D per joint (parent/child frames of the URDF)
+    <robot name>                       the arm description itself (log_file_from_path of the URDF)
+    arm/joints                         Scalars, joint angles (rad)
+    error/output                       Scalars, |predicted - observed| (m)
+    error/layers                       Scalars, |e^n| of every layer n = 0 (bottom) .. N-1
+    class/C                            Scalars, the class vector over time (one series per class)
+    class/vector                       BarChart, the class vector now (class names in class/names)
+    class/confidence                   Scalars, past-reconstruction MSE (lower = more confident)
+    class/top                          TextLog, running Top-1 / Top-2 and the confidence
+    perturb/active                     Scalars, 1 inside the disturbance window, else 0
+    log                                TextLog, letters / trials / modes as they start
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+
+APP_ID = "cernet"
+DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
+DEFAULT_SERVE_PORT = 9876
+SERVE_MEMORY_LIMIT = "512MiB"
+HISTORY = 1000                       # at most this many points of path per letter in the 3-D strips
+SINK_HELP = "off | save:PATH.rrd | spawn | connect[:URL] | serve[:PORT]"
+
+AXES = ("x", "y", "z")
+OBSERVED = (40, 120, 255)            # blue, as the paper's observed lines
+PREDICTED = (255, 140, 0)            # orange
+FUTURE = (60, 200, 90)
+PAST = (170, 90, 220)
+REFERENCE = (150, 150, 150)
+DISTURBED = (230, 30, 30)
+ARM = (200, 200, 210)
+
+
+class VizError(ValueError):
+    """A --rerun value that cannot work here (bad spec, no display, no viewer listening)."""
+
+
+# --- sink specs -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Sink:
+    kind: str                        # off | save | spawn | connect | serve
+    target: str | None = None        # path, URL or port
+
+    def __str__(self) -> str:
+        return self.kind if self.target is None else f"{self.kind}:{self.target}"
+
+
+def parse_sink(spec: "str | Sink | None") -> Sink:
+    """``off``, ``save:PATH``, ``spawn``, ``connect[:URL]``, ``serve[:PORT]`` -> a Sink."""
+    if isinstance(spec, Sink):
+        return spec
+    s = "" if spec is None else str(spec).strip()
+    kind, _, arg = s.partition(":")
+    kind, arg = kind.lower(), arg.strip()
+    if kind in ("", "off", "none", "no", "false"):
+        return Sink("off")
+    if kind == "save":
+        if not arg:
+            raise VizError("--rerun save needs a file: save:runs/session.rrd")
+        return Sink("save", arg)
+    if kind == "spawn":
+        if arg:
+            raise VizError("--rerun spawn takes no argument")
+        return Sink("spawn")
+    if kind == "connect":
+        url = arg or DEFAULT_CONNECT_URL
+        if "://" not in url:                         # connect:HOST:PORT
+            url = f"rerun+http://{url}/proxy"
+        return Sink("connect", url)
+    if kind == "serve":
+        if arg and not (arg.isdigit() and 0 < int(arg) < 65536):
+            raise VizError(f"--rerun serve:{arg}: the port must be a number 1-65535")
+        return Sink("serve", arg or str(DEFAULT_SERVE_PORT))
+    raise VizError(f"--rerun {s!r}: use one of {SINK_HELP}")
+
+
+def has_display() -> bool:
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True                                      # macOS / Windows always have a desktop session
+
+
+def _listening(url: str, timeout: float = 0.5) -> bool:
+    u = urlparse(url)
+    host, port = u.hostname or "127.0.0.1", u.port or 9876
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+# --- the no-op logger ---------------------------------------------------------------------
+class Viz:
+    """The logger interface; this base class does nothing (``--rerun off``)."""
+
+    enabled = False
+    sink = Sink("off")
+
+    def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
+        """A new letter or trial starts: its paths restart, ``reference`` (T, 3) is drawn."""
+
+    def step(self, t: int | None = None, *, observed=None, predicted=None, future=None, past=None,
+             layer_errors=None, class_vector=None, top=None, confidence=None, disturbance: bool | None = None,
+             joints: dict | None = None) -> None:
+        """Log one control step (every argument optional; metres, torso frame)."""
+
+    def text(self, message: str, level: str = "INFO") -> None:
+        """A line in the session log."""
+
+    def set_arm(self, urdf, tip_frame: str | None = None) -> None:
+        """Show this arm description (URDF) and its joints from now on."""
+
+    @property
+    def has_arm(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        """Flush and close the sink."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+NULL = Viz()
+
+
+def open_viz(spec: "str | Sink | None" = "off", app: str = APP_ID, classes=None, arm_urdf=None,
+             tip_frame: str | None = None, dt: float | None = None, title: str | None = None,
+             blueprint: bool = True, console=None) -> Viz:
+    """A logger for ``spec`` (see the module docstring).  ``off`` returns a no-op logger."""
+    sink = parse_sink(spec)
+    if sink.kind == "off":
+        return NULL
+    return RerunViz(sink, app=app, classes=classes, arm_urdf=arm_urdf, tip_frame=tip_frame, dt=dt,
+                    title=title, blueprint=blueprint, console=console)
+
+
+# --- the default blueprint -----------------------------------------------------------------
+def default_blueprint(n_classes: int | None = None):
+    """One view that reads like the paper's figures: the arm and the paths in 3-D, x/y/z of the tip
+    observed vs predicted over time, the per-layer prediction errors, and the class vector."""
+    import rerun.blueprint as rrb
+    tip = [rrb.TimeSeriesView(origin=f"tip/{a}", name=f"tip {a} (m): observed vs predicted") for a in AXES]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="/", contents=["world/**", "transforms", "+ /**"], name="arm and tip paths (3-D)"),
+                rrb.Horizontal(
+                    rrb.BarChartView(origin="class/vector", name="class vector C (now)"),
+                    rrb.TextLogView(origin="class/top", name="Top-1 / Top-2, confidence"),
+                    column_shares=[3, 2]),
+                row_shares=[3, 2]),
+            rrb.Vertical(
+                *tip,
+                rrb.TimeSeriesView(origin="error", contents=["error/**", "perturb/**"],
+                                   name="prediction error per layer, disturbance"),
+                rrb.TimeSeriesView(origin="class", contents=["class/C", "class/confidence"],
+                                   name="class vector C and past-reconstruction MSE"),
+                rrb.TextLogView(origin="log", name="session"),
+                row_shares=[2, 2, 2, 2, 2, 1]),
+            column_shares=[3, 2]),
+        collapse_panels=True,
+    )
+
+
+# --- arm kinematics for the stick figure and the joint transforms -----------------------------
+def _quat_mul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz])
+
+
+def _quat_rpy(r, p, y):
+    cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
+    return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
+
+
+class ArmModel:
+    """What the viewer needs of a URDF: frame names per joint and a stick figure from FK."""
+
+    def __init__(self, urdf: Path, tip_frame: str | None = None):
+        import rerun.urdf as ru
+        self.urdf = Path(urdf)
+        tree = ru.UrdfTree.from_file_path(self.urdf)
+        self.name = tree.name
+        self.joints = []                              # (name, parent, child, origin quat, xyz, axis, type)
+        for j in tree.joints():
+            self.joints.append((j.name, j.parent_link, j.child_link, _quat_rpy(*j.origin_rpy),
+                                np.array(j.origin_xyz, float), np.array(j.axis, float), j.joint_type))
+        self.moving = [j for j in self.joints if j[6] in ("revolute", "continuous", "prismatic")]
+        self.prismatic = any(j[6] == "prismatic" for j in self.moving)
+        self.pin = None
+        try:
+            import pinocchio as pin
+            model = pin.buildModelFromUrdf(str(self.urdf))
+            self.pin = (pin, model, model.createData())
+            names = [f.name for f in model.frames]
+            self.tip = model.getFrameId(tip_frame) if tip_frame and tip_frame in names else len(model.frames) - 1
+            self.q_names = [model.names[i] for i in range(1, model.njoints)]
+        except Exception:                             # no pinocchio, or a URDF it cannot read: no stick figure
+            self.pin = None
+
+    def transforms(self, joints: dict):
+        """(translations, quaternions xyzw, parents, children) of the moving joints at ``joints``."""
+        tr, qs, par, ch = [], [], [], []
+        for name, parent, child, q0, xyz, axis, kind in self.moving:
+            v = float(joints.get(name, 0.0))
+            if kind == "prismatic":
+                tr.append(xyz + axis * v)
+                qs.append(q0)
+            else:
+                n = np.linalg.norm(axis) or 1.0
+                s = np.sin(v / 2) / n
+                tr.append(xyz)
+                qs.append(_quat_mul(q0, np.array([axis[0] * s, axis[1] * s, axis[2] * s, np.cos(v / 2)])))
+            par.append(parent)
+            ch.append(child)
+        return np.array(tr), np.array(qs), par, ch
+
+    def stick(self, joints: dict) -> np.ndarray | None:
+        """(n, 3) positions from the base through every joint to the tip (serial arms)."""
+        if self.pin is None:
+            return None
+        pin, model, data = self.pin
+        q = np.array([float(joints.get(n, 0.0)) for n in self.q_names])
+        pin.framesForwardKinematics(model, data, q)
+        pts = [np.zeros(3)] + [data.oMi[i].translation.copy() for i in range(1, model.njoints)]
+        pts.append(data.oMf[self.tip].translation.copy())
+        return np.array(pts)
+
+
+# --- the Rerun logger ----------------------------------------------------------------------
+class RerunViz(Viz):
+    enabled = True
+
+    def __init__(self, sink: Sink, app: str = APP_ID, classes=None, arm_urdf=None, tip_frame=None, dt=None,
+                 title=None, blueprint: bool = True, console=None):
+        import rerun as rr
+        self.rr, self.sink, self.dt = rr, sink, dt
+        self.classes = [str(c) for c in classes] if classes is not None else None
+        self.bp = default_blueprint(len(self.classes) if self.classes else None) if blueprint else None
+        if sink.kind == "spawn" and not has_display():
+            raise VizError("--rerun spawn needs a display, and there is none here (no DISPLAY or WAYLAND_DISPLAY): "
+                           "the viewer would get no window and the data would be lost. Use --rerun save:FILE.rrd "
+                           "and open it with `rerun FILE.rrd`, or --rerun serve and connect a viewer from elsewhere.")
+        if sink.kind == "connect" and not _listening(sink.target):
+            raise VizError(f"--rerun connect: no Rerun viewer is listening at {sink.target}; start one with "
+                           f"`rerun` (it listens on port 9876), or use --rerun save:FILE.rrd")
+        # the sink is attached straight away: a stream with no sink buffers without bound
+        rec = rr.RecordingStream(app, make_default=False, make_thread_default=False)
+        self.rec = rec
+        self.url = None
+        try:
+            if sink.kind == "save":
+                path = Path(sink.target)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                rec.save(path, default_blueprint=self.bp)
+            elif sink.kind == "spawn":
+                rec.spawn(memory_limit="25%", default_blueprint=self.bp)
+            elif sink.kind == "connect":
+                rec.connect_grpc(sink.target, default_blueprint=self.bp)
+            elif sink.kind == "serve":
+                self.url = rec.serve_grpc(grpc_port=int(sink.target), default_blueprint=self.bp,
+                                          server_memory_limit=SERVE_MEMORY_LIMIT)
+                if console is not None:
+                    console.print(f"rerun: serving on {self.url} (connect a viewer: rerun --connect {self.url})")
+        except VizError:
+            raise
+        except Exception as e:
+            rec.disconnect()
+            raise VizError(f"--rerun {sink}: {e}") from None
+        self.t0 = time.perf_counter()
+        self.n = 0                                   # the `step` timeline: every step of the session
+        self.arm = None
+        self._tf_fixed = None
+        self._layers = None
+        self._disturbed = False
+        self._C = None
+        self._reset_paths()
+        self._static(title)
+        if arm_urdf:
+            self.set_arm(arm_urdf, tip_frame)
+
+    # static styling and names, logged once
+    def _static(self, title):
+        rr, rec = self.rr, self.rec
+        for a in AXES:
+            rec.log(f"tip/{a}", rr.SeriesLines(colors=[OBSERVED, PREDICTED], names=[f"{a} observed", f"{a} predicted"]),
+                    static=True)
+        for path, color, radius in (("world/observed", OBSERVED, 0.002), ("world/predicted", PREDICTED, 0.0015),
+                                    ("world/future", FUTURE, 0.0015), ("world/past", PAST, 0.0015),
+                                    ("world/reference", REFERENCE, 0.0015), ("world/arm", ARM, 0.01)):
+            rec.log(path, rr.LineStrips3D.from_fields(colors=[color], radii=[radius]), static=True)
+        rec.log("world/tip", rr.Points3D.from_fields(colors=[OBSERVED, PREDICTED], radii=[0.006]), static=True)
+        rec.log("world/disturbed", rr.Points3D.from_fields(colors=[DISTURBED], radii=[0.004]), static=True)
+        rec.log("error/output", rr.SeriesLines(colors=[PREDICTED], names=["|predicted - observed| (m)"]), static=True)
+        rec.log("perturb/active", rr.SeriesLines(colors=[DISTURBED], names=["disturbance"]), static=True)
+        rec.log("class/confidence", rr.SeriesLines(colors=[PAST], names=["past-reconstruction MSE"]), static=True)
+        if self.classes:
+            rec.log("class/C", rr.SeriesLines(names=self.classes), static=True)
+            rec.log("class/names", rr.TextDocument("\n".join(f"{i}: {c}" for i, c in enumerate(self.classes))),
+                    static=True)
+        if title:
+            rec.log("log", rr.TextLog(title), static=False)
+
+    @property
+    def has_arm(self) -> bool:
+        return self.arm is not None
+
+    def set_arm(self, urdf, tip_frame=None):
+        urdf = Path(urdf)
+        if not urdf.is_file():
+            raise VizError(f"arm description {urdf} not found")
+        self.arm = ArmModel(urdf, tip_frame)
+        self.rec.log_file_from_path(urdf, static=True)
+        self.rec.log("arm/joints", self.rr.SeriesLines(names=[j[0] for j in self.arm.moving]), static=True)
+
+    def _reset_paths(self):
+        self._obs = np.empty((HISTORY, 3))
+        self._pred = np.empty((HISTORY, 3))
+        self._n_obs = self._n_pred = 0
+        self._dist = []
+
+    @staticmethod
+    def _push(buf, n, x):
+        if n == len(buf):
+            buf[:-1] = buf[1:]
+            n -= 1
+        buf[n] = x
+        return n + 1
+
+    def _time(self):
+        self.rec.set_time("step", sequence=self.n)
+        self.rec.set_time("time", duration=time.perf_counter() - self.t0)
+
+    # --- the interface ---------------------------------------------------------------------
+    def text(self, message: str, level: str = "INFO") -> None:
+        self._time()
+        self.rec.log("log", self.rr.TextLog(message, level=level))
+
+    def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
+        rr, rec = self.rr, self.rec
+        self._reset_paths()
+        self._disturbed = False
+        self._C = None
+        self._time()
+        what = " ".join(p for p in (str(label), f"({mode})" if mode else "", note) if p)
+        rec.log("log", rr.TextLog(f"start {what}"))
+        for path in ("world/future", "world/past", "world/disturbed"):
+            rec.log(path, rr.Clear(recursive=False))
+        if reference is not None:
+            r = np.asarray(reference, dtype=np.float32).reshape(-1, 3)
+            rec.log("world/reference", rr.LineStrips3D([r]))
+        else:
+            rec.log("world/reference", rr.Clear(recursive=False))
+
+    def step(self, t: int | None = None, *, observed=None, predicted=None, future=None, past=None,
+             layer_errors=None, class_vector=None, top=None, confidence=None, disturbance: bool | None = None,
+             joints: dict | None = None) -> None:
+        rr, rec = self.rr, self.rec
+        self._time()
+        o = p = None
+        if observed is not None:
+            o = np.asarray(observed, dtype=np.float64).reshape(3)
+            self._n_obs = self._push(self._obs, self._n_obs, o)
+        if predicted is not None:
+            p = np.asarray(predicted, dtype=np.float64).reshape(3)
+            self._n_pred = self._push(self._pred, self._n_pred, p)
+        if o is not None or p is not None:
+            both = np.stack([o if o is not None else np.full(3, np.nan), p if p is not None else np.full(3, np.nan)], 1)
+            for a, v in zip(AXES, both if p is not None else both[:, :1]):
+                rec.log(f"tip/{a}", rr.Scalars(v))
+        if o is not None:
+            rec.log("world/observed", rr.LineStrips3D([self._obs[:self._n_obs]]))
+        if p is not None:
+            rec.log("world/predicted", rr.LineStrips3D([self._pred[:self._n_pred]]))
+            if o is not None:
+                rec.log("error/output", rr.Scalars(float(np.linalg.norm(p - o))))
+        if o is not None or p is not None:
+            rec.log("world/tip", rr.Points3D(both.T if p is not None else o[None]))
+        if future is not None and len(future):
+            rec.log("world/future", rr.LineStrips3D([np.asarray(future, dtype=np.float64).reshape(-1, 3)]))
+        if past is not None and len(past):
+            rec.log("world/past", rr.LineStrips3D([np.asarray(past, dtype=np.float64).reshape(-1, 3)]))
+        if layer_errors is not None:
+            e = np.asarray(layer_errors, dtype=np.float64).reshape(-1)
+            if self._layers != len(e):
+                self._layers = len(e)
+                names = [f"layer {n}" + (" (bottom)" if n == 0 and len(e) > 1 else " (top)" if n == len(e) - 1 and n else "")
+                         for n in range(len(e))]
+                rec.log("error/layers", rr.SeriesLines(names=names), static=True)
+            rec.log("error/layers", rr.Scalars(e))
+        if class_vector is not None:
+            c = np.asarray(class_vector, dtype=np.float64).reshape(-1)
+            if self._C is None or not np.array_equal(c, self._C):       # a fixed C (generation) is logged once
+                rec.log("class/C", rr.Scalars(c))
+                rec.log("class/vector", rr.BarChart(c.astype(np.float32), color=PAST))
+                self._C = c.copy()
+        if confidence is not None:
+            rec.log("class/confidence", rr.Scalars(float(confidence)))
+        if top is not None or confidence is not None:
+            parts = [f"t={self.n if t is None else t}"]
+            if top is not None:
+                names = [self._name(k) for k in list(top)[:2]]
+                parts.append(f"top-1 {names[0]}")
+                if len(names) > 1:
+                    parts.append(f"top-2 {names[1]}")
+            if confidence is not None:
+                parts.append(f"MSE {float(confidence):.3g}")
+            rec.log("class/top", rr.TextLog("  ".join(parts)))
+        if disturbance is not None:
+            d = bool(disturbance)
+            rec.log("perturb/active", rr.Scalars(1.0 if d else 0.0))
+            if d and o is not None:                 # the disturbed part of the path, in red
+                self._dist.append(o)
+                rec.log("world/disturbed", rr.Points3D(np.array(self._dist)))
+            if d != self._disturbed:
+                rec.log("log", rr.TextLog("disturbance on" if d else "disturbance off", level="WARN" if d else "INFO"))
+                self._disturbed = d
+        if joints:
+            self._log_joints(joints)
+        self.n += 1
+
+    def _name(self, k) -> str:
+        if isinstance(k, (int, np.integer)) and self.classes is not None:
+            return self.classes[int(k)]
+        return str(k)
+
+    def _log_joints(self, joints: dict):
+        rr, rec = self.rr, self.rec
+        if self.arm is None:
+            rec.log("arm/joints", rr.Scalars(np.array(list(joints.values()), dtype=np.float64)))
+            return
+        arm = self.arm
+        rec.log("arm/joints", rr.Scalars(np.array([float(joints.get(j[0], 0.0)) for j in arm.moving])))
+        tr, qs, par, ch = arm.transforms(joints)
+        n = len(par)
+        if self._tf_fixed is None or arm.prismatic:      # frames (and fixed translations) converted once
+            self._tf_fixed = list(rr.Transform3D.columns(translation=tr, parent_frame=par, child_frame=ch))
+        rec.send_columns("transforms",
+                         indexes=[rr.TimeColumn("step", sequence=[self.n] * n),
+                                  rr.TimeColumn("time", duration=[time.perf_counter() - self.t0] * n)],
+                         columns=self._tf_fixed + list(rr.Transform3D.columns(quaternion=qs)))
+        pts = arm.stick(joints)
+        if pts is not None:
+            rec.log("world/arm", rr.LineStrips3D([pts]))
+
+    def close(self) -> None:
+        rec = getattr(self, "rec", None)
+        if rec is None:
+            return
+        try:
+            rec.flush()
+        finally:
+            if self.sink.kind in ("save", "connect", "spawn"):
+                rec.disconnect()
+            self.rec = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+# --- hooks for the live loops ------------------------------------------------------------
+def find_arm(backend) -> tuple[Path, str | None] | None:
+    """(URDF, tip frame) of a connected backend, when it has one (sim, Dynamixel; Reachy -> the
+    built-in Reachy 2021 arm when its joint names match)."""
+    for kin in (getattr(backend, "kin", None), getattr(getattr(backend, "arm", None), "kin", None)):
+        if kin is not None and getattr(kin, "urdf_path", None):
+            return Path(kin.urdf_path), getattr(kin, "tip_frame", None)
+    try:
+        q = backend.joint_positions()
+    except Exception:
+        q = None
+    if q:
+        try:
+            from cernet_backends.sim.arm import JOINTS, TIP_FRAME, URDF
+        except Exception:
+            return None
+        if set(q) <= set(JOINTS):
+            return Path(URDF), TIP_FRAME
+    return None
+
+
+def _joints(backend):
+    if backend is None:
+        return None
+    try:
+        return backend.joint_positions()
+    except Exception:
+        return None
+
+
+def future_of(stepper, steps: int) -> np.ndarray | None:
+    """The next ``steps`` predictions (metres) under the stepper's class vector, open loop from
+    its current state (what the network expects to happen if nothing corrects it)."""
+    import torch
+    if steps <= 0:
+        return None
+    with torch.no_grad():
+        pred, _, _ = stepper.net(stepper.C.unsqueeze(0), steps=steps, h0=stepper.h)
+    return stepper.mem.scaler.from_norm(pred[0, 0].cpu().numpy().astype(np.float64))
+
+
+class LoopViz:
+    """Adapts the live loops' callbacks to a Viz (record, generate, perturb).
+
+    ``on_step`` matches ``generation.generate(on_step=...)`` (label, t, record), ``on_record_step``
+    and ``on_letter`` match ``recording.record``; ``on_run`` matches ``generation.perturb``.
+    ``horizon`` steps of future prediction are drawn every ``future_every`` steps.
+    ``reference`` (a Dataset) draws each letter's training trajectory.
+    """
+
+    def __init__(self, viz: Viz, backend=None, reference=None, perturbation=None, horizon: int = 20,
+                 future_every: int = 5, mode: str = ""):
+        self.viz, self.backend, self.reference = viz, backend, reference
+        self.perturbation = perturbation
+        self.horizon, self.future_every = int(horizon), max(1, int(future_every))
+        self.mode = mode
+        self._active = None                            # the perturbation of the current run
+        self._label = None
+        self._arm_checked = False
+
+    def _arm(self):
+        if not self._arm_checked and self.backend is not None and not self.viz.has_arm:
+            self._arm_checked = True
+            a = find_arm(self.backend)
+            if a is not None:
+                self.viz.set_arm(*a)
+
+    def _ref(self, label):
+        ds = self.reference
+        if ds is None or label not in getattr(ds, "classes", ()):
+            return None
+        return ds.trajectories[ds.classes.index(label)]
+
+    def on_run(self, mode: str, perturbed: bool) -> None:
+        self.mode = f"{mode}, {'perturbed' if perturbed else 'unperturbed'}"
+        self._active = self.perturbation if perturbed else None
+        self._label = None
+
+    def on_letter(self, letter: str, k: int = 0) -> None:
+        self._arm()
+        self.viz.begin(letter, self.mode or "record", reference=self._ref(letter), note=f"#{k + 1}" if k else "")
+
+    def on_record_step(self, t: int, x) -> None:
+        self.viz.step(t, observed=x, joints=_joints(self.backend))
+
+    def on_step(self, label: str, t: int, rec: dict) -> None:
+        if label != self._label or t == 0:
+            self._arm()
+            self._label = label
+            self.viz.begin(label, self.mode, reference=self._ref(label))
+        st = rec.get("stepper")
+        fut = None
+        if st is not None and self.horizon and t % self.future_every == 0:
+            fut = future_of(st, self.horizon)
+        p = self._active
+        self.viz.step(t, observed=rec.get("observed"), predicted=rec.get("prediction"), future=fut,
+                      layer_errors=rec.get("layer_error"),
+                      class_vector=None if st is None else st.C[0].cpu().numpy(),
+                      disturbance=None if p is None else p.active(t), joints=_joints(self.backend))

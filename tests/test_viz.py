@@ -1,0 +1,254 @@
+"""Live visualisation in Rerun: sinks, and what a saved recording holds when read back."""
+
+import socket
+
+import numpy as np
+import pytest
+import torch
+
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from cernet_cli import viz as V
+from cernet_cli.viz import NULL, LoopViz, Sink, VizError, open_viz, parse_sink
+
+
+# --- reading a saved .rrd back --------------------------------------------------------------
+class Rrd:
+    """The temporal rows of every entity of a saved recording, in `step` order."""
+
+    def __init__(self, path):
+        self.chunks = RrdReader(path).stream().to_chunks()
+        self.paths = {c.entity_path for c in self.chunks}
+
+    def rows(self, entity, component):
+        out = []
+        for c in self.chunks:
+            if c.entity_path != entity or c.is_static:
+                continue
+            rb = c.to_record_batch()
+            if component not in rb.schema.names:
+                continue
+            steps = rb.column("step").to_pylist() if "step" in rb.schema.names else [None] * rb.num_rows
+            out += [(s, v) for s, v in zip(steps, rb.column(component).to_pylist()) if v is not None]
+        return sorted(out, key=lambda r: (r[0] is None, r[0] or 0))
+
+    def values(self, entity, component):
+        return [v for _, v in self.rows(entity, component)]
+
+    def texts(self, entity):
+        return [v[0] for v in self.values(entity, "TextLog:text")]
+
+    def static(self, entity, component):
+        for c in self.chunks:
+            if c.entity_path == entity and c.is_static:
+                rb = c.to_record_batch()
+                if component in rb.schema.names:
+                    return rb.column(component).to_pylist()[-1]
+        return None
+
+
+# --- sink specs -----------------------------------------------------------------------------
+@pytest.mark.parametrize("spec, kind, target", [
+    (None, "off", None), ("off", "off", None), ("", "off", None),
+    ("save:runs/a.rrd", "save", "runs/a.rrd"), ("spawn", "spawn", None),
+    ("connect", "connect", V.DEFAULT_CONNECT_URL), ("connect:10.0.0.2:9877", "connect", "rerun+http://10.0.0.2:9877/proxy"),
+    ("connect:rerun+http://h:1/proxy", "connect", "rerun+http://h:1/proxy"),
+    ("serve", "serve", str(V.DEFAULT_SERVE_PORT)), ("serve:9999", "serve", "9999"),
+])
+def test_parse_sink(spec, kind, target):
+    assert parse_sink(spec) == Sink(kind, target)
+
+
+@pytest.mark.parametrize("spec", ["save", "save:", "spawn:x", "serve:abc", "serve:70000", "grpc", "file:x.rrd"])
+def test_parse_sink_rejects(spec):
+    with pytest.raises(VizError, match="--rerun"):
+        parse_sink(spec)
+
+
+def test_off_creates_no_stream(monkeypatch):
+    def boom(*a, **k):
+        raise AssertionError("a recording stream was created for --rerun off")
+    monkeypatch.setattr(rr, "RecordingStream", boom)
+    v = open_viz("off", classes=list("ab"))
+    assert v is NULL and not v.enabled
+    v.begin("a")
+    v.step(0, observed=[0, 0, 0], predicted=[1, 1, 1], class_vector=[1, 0], joints={"j": 0.0})
+    v.close()
+
+
+def test_spawn_without_display_is_an_error(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(V.sys, "platform", "linux")
+    spawned = []
+    monkeypatch.setattr(rr.RecordingStream, "spawn", lambda self, **k: spawned.append(k))
+    with pytest.raises(VizError, match="needs a display"):
+        open_viz("spawn")
+    assert not spawned
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_connect_with_no_viewer_is_an_error():
+    port = _free_port()
+    with pytest.raises(VizError, match="no Rerun viewer is listening"):
+        open_viz(f"connect:127.0.0.1:{port}")
+
+
+def test_serve_listens_with_a_memory_limit(monkeypatch):
+    seen = {}
+    real = rr.RecordingStream.serve_grpc
+
+    def spy(self, **k):
+        seen.update(k)
+        return real(self, **k)
+    monkeypatch.setattr(rr.RecordingStream, "serve_grpc", spy)
+    port = _free_port()
+    v = open_viz(f"serve:{port}", classes=list("ab"))
+    try:
+        assert seen["server_memory_limit"] == V.SERVE_MEMORY_LIMIT and seen["grpc_port"] == port
+        assert V._listening(f"rerun+http://127.0.0.1:{port}/proxy")
+        v.step(0, observed=[0.1, 0.2, 0.3])
+    finally:
+        v.close()
+
+
+# --- a known synthetic session, saved and read back ------------------------------------------
+def test_saved_session_reads_back(tmp_path):
+    from cernet_backends.sim.arm import JOINTS, TIP_FRAME, URDF
+    path = tmp_path / "s.rrd"
+    classes = list("abc")
+    rng = np.random.default_rng(0)
+    obs, pred = rng.uniform(-0.5, 0.5, (12, 3)), rng.uniform(-0.5, 0.5, (12, 3))
+    err = rng.uniform(0, 1, (12, 3))
+    C = rng.normal(size=(12, 3))
+    v = open_viz(f"save:{path}", classes=classes, arm_urdf=URDF, tip_frame=TIP_FRAME)
+    v.begin("b", mode="infer", reference=obs)
+    zero = dict.fromkeys(JOINTS, 0.0)
+    for t in range(12):
+        top = list(np.argsort(-C[t]))
+        v.step(t, observed=obs[t], predicted=pred[t], future=obs[t:t + 3], past=pred[:t + 1], layer_errors=err[t],
+               class_vector=C[t], top=top, confidence=0.01 * t, disturbance=4 <= t <= 6,
+               joints=zero if t < 11 else {**zero, "l_elbow_pitch": -np.pi / 2})
+    v.close()
+
+    r = Rrd(path)
+    for p in ["/tip/x", "/tip/y", "/tip/z", "/world/observed", "/world/predicted", "/world/tip", "/world/future",
+              "/world/past", "/world/reference", "/world/arm", "/world/disturbed", "/transforms", "/arm/joints",
+              "/error/output", "/error/layers", "/class/C", "/class/vector", "/class/confidence", "/class/top",
+              "/class/names", "/perturb/active", "/log", "/reachy2021_left_arm"]:
+        assert p in r.paths, p
+    # per-axis scalars: [observed, predicted] at steps 0..11
+    for i, a in enumerate("xyz"):
+        rows = r.rows(f"/tip/{a}", "Scalars:scalars")
+        assert [s for s, _ in rows] == list(range(12))
+        np.testing.assert_allclose(np.array([v for _, v in rows]), np.stack([obs[:, i], pred[:, i]], 1))
+    assert r.static("/tip/x", "SeriesLines:names") == ["x observed", "x predicted"]
+    np.testing.assert_allclose(r.values("/error/layers", "Scalars:scalars"), err)
+    np.testing.assert_allclose(np.ravel(r.values("/error/output", "Scalars:scalars")), np.linalg.norm(pred - obs, axis=1))
+    np.testing.assert_allclose(r.values("/class/C", "Scalars:scalars"), C)
+    assert r.static("/class/C", "SeriesLines:names") == classes
+    assert np.ravel(r.values("/perturb/active", "Scalars:scalars")).tolist() == [float(4 <= t <= 6) for t in range(12)]
+    texts = r.texts("/class/top")
+    assert len(texts) == 12
+    assert texts[3].startswith(f"t=3  top-1 {classes[np.argmax(C[3])]}  top-2 {classes[np.argsort(-C[3])[1]]}")
+    log = r.texts("/log")
+    assert log[0] == "start b (infer)" and "disturbance on" in log and "disturbance off" in log
+    # the 3-D path grows one point per step; the disturbed part is the observed tip at steps 4-6
+    strips = r.values("/world/observed", "LineStrips3D:strips")
+    assert [len(s[0]) for s in strips] == list(range(1, 13))
+    np.testing.assert_allclose(strips[-1][0], obs)
+    np.testing.assert_allclose(r.values("/world/disturbed", "Points3D:positions")[-1], obs[4:7])
+    # the stick figure ends at the tip: SPEC 6.1 checks (all joints 0, then elbow -90 deg)
+    arm = r.values("/world/arm", "LineStrips3D:strips")
+    assert len(arm) == 12
+    np.testing.assert_allclose(arm[0][0][-1], [0, 0.202, -0.6475], atol=1e-6)
+    np.testing.assert_allclose(arm[-1][0][-1], [0.3675, 0.202, -0.28], atol=1e-6)
+    # one joint transform per moving joint per step, with the URDF's frame names
+    par = [v[0] for v in r.values("/transforms", "Transform3D:parent_frame")]
+    ch = [v[0] for v in r.values("/transforms", "Transform3D:child_frame")]
+    quat = np.array([v[0] for v in r.values("/transforms", "Transform3D:quaternion")])
+    np.testing.assert_allclose(quat[:len(JOINTS)], [[0, 0, 0, 1]] * len(JOINTS), atol=1e-7)
+    elbow = 11 * len(JOINTS) + JOINTS.index("l_elbow_pitch")
+    np.testing.assert_allclose(quat[elbow], [0, -np.sqrt(0.5), 0, np.sqrt(0.5)], atol=1e-6)
+    assert len(ch) == 12 * len(JOINTS) and ch[:len(JOINTS)] == ["l_shoulder", "l_shoulder_x", "l_upper_arm",
+                                                                "l_forearm", "l_wrist", "l_wrist2hand", "l_gripper_thumb"]
+    assert par[0] == "torso"
+    bar = r.values("/class/vector", "BarChart:values")
+    assert len(bar) == 12
+
+
+def test_fixed_class_vector_is_logged_once(tmp_path):
+    path = tmp_path / "g.rrd"
+    v = open_viz(f"save:{path}", classes=list("ab"))
+    v.begin("a")
+    for t in range(5):
+        v.step(t, observed=[0, 0, t], class_vector=[1.0, 0.0])
+    v.begin("b")
+    for t in range(5):
+        v.step(t, observed=[0, 0, t], class_vector=[0.0, 1.0])
+    v.close()
+    r = Rrd(path)
+    assert [s for s, _ in r.rows("/class/C", "Scalars:scalars")] == [0, 5]
+    assert [len(s[0]) for s in r.values("/world/observed", "LineStrips3D:strips")] == [1, 2, 3, 4, 5] * 2   # restarts per letter
+    assert [s for s, _ in r.rows("/tip/z", "Scalars:scalars")] == list(range(10))
+
+
+# --- a real run: a tiny trained model generating on the simulator ----------------------------
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    from cernet_cli.checkpoint import load_model
+    from cernet_cli.dataset import load_dataset
+    from cernet_cli.training import train
+    torch.manual_seed(0)
+    ds = load_dataset("builtin").select(list("ab"))
+    out = tmp_path_factory.mktemp("tiny") / "run"
+    train(ds, "D", seeds=1, epochs=15, lr=3e-3, out=out)
+    return out, load_model(out), ds
+
+
+def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
+    from cernet_backends.sim import SimBackend
+    from cernet_cli.generation import Perturbation, generate
+    from cernet_cli.loop import session
+    _, mem, ds = tiny_model
+    path = tmp_path / "gen.rrd"
+    T = 30
+    p = Perturbation("offset", 0.03, "x", start=10, end=12)
+    v = open_viz(f"save:{path}", classes=mem.classes)
+    hook = LoopViz(v, reference=ds, perturbation=p, horizon=8, future_every=5)
+    with session(SimBackend()) as be:
+        hook.backend = be
+        hook.on_run("model", True)
+        g = generate(mem, be, ["a", "b"], steps=T, perturbation=p, on_step=hook.on_step)
+    v.close()
+    r = Rrd(path)
+    n = 2 * T
+    for a, i in zip("xyz", range(3)):
+        rows = r.rows(f"/tip/{a}", "Scalars:scalars")
+        assert [s for s, _ in rows] == list(range(n))
+        vals = np.array([v for _, v in rows])
+        np.testing.assert_allclose(vals[:, 0], g.observed[:, :, i].ravel())
+        np.testing.assert_allclose(vals[:, 1], g.predictions[:, :, i].ravel())
+    np.testing.assert_allclose(r.values("/error/layers", "Scalars:scalars"), g.layer_error.reshape(n, -1), rtol=1e-6)
+    assert np.array(r.values("/error/layers", "Scalars:scalars")).shape == (n, 3)       # preset D: 3 layers
+    # the class vector is the letter's one-hot, logged when it changes
+    assert [np.argmax(c) for c in r.values("/class/C", "Scalars:scalars")] == [0, 1]
+    act = np.ravel(r.values("/perturb/active", "Scalars:scalars")).reshape(2, T)
+    assert act[0].nonzero()[0].tolist() == [10, 11, 12] and act[1].nonzero()[0].tolist() == [10, 11, 12]
+    # future prediction every 5th step, 8 steps long, open loop from the state
+    fut = r.rows("/world/future", "LineStrips3D:strips")
+    assert [s for s, _ in fut] == [s for s in range(n) if s % T % 5 == 0] and all(len(f[0]) == 8 for _, f in fut)
+    # the arm in 3-D: the stick figure's tip is the measured tip (noise-free simulator)
+    arm = r.values("/world/arm", "LineStrips3D:strips")
+    assert len(arm) == n
+    np.testing.assert_allclose(np.array([s[0][-1] for s in arm]), g.observed.reshape(n, 3), atol=1e-9)
+    assert "/reachy2021_left_arm" in r.paths
+    log = r.texts("/log")
+    assert log[0] == "start a (model, perturbed)" and "start b (model, perturbed)" in log
+    np.testing.assert_allclose(r.values("/world/reference", "LineStrips3D:strips")[0][0], ds.trajectories[0], rtol=1e-6)
