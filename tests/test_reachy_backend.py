@@ -28,7 +28,7 @@ from cernet_cli.dataset import Dataset, load_dataset, save_dataset  # noqa: E402
 from cernet_cli.recording import record  # noqa: E402
 
 HOME_TIP = HOME_POSE[:3, 3]
-FAST = dict(host="127.0.0.1", home_duration=0.5, release_s=0.1, timeout=2.0)
+FAST = dict(host="127.0.0.1", home_duration=0.3, release_s=0.1, timeout=2.0)
 
 
 def wait_until(cond, timeout=3.0):
@@ -261,7 +261,7 @@ def cli(*args):
 
 
 def opts(srv):
-    return ["-o", "host=127.0.0.1", "-o", f"port={srv.port}", "-o", "home_duration=0.5",
+    return ["-o", "host=127.0.0.1", "-o", f"port={srv.port}", "-o", "home_duration=0.3",
             "-o", "release_s=0.1", "-o", "timeout=2"]
 
 
@@ -320,18 +320,18 @@ def test_cli_record_server_lost(server, tmp_path):
 
 
 def test_cli_generate(server, model, tmp_path):
-    r = cli("generate", "--model", model, "--backend", "reachy", *opts(server), "--letters", "ab",
+    r = cli("generate", "--model", model, "--backend", "reachy", *opts(server), "--letters", "ab", "--steps", 30,
             "--out", tmp_path / "gen", "--json", tmp_path / "gen.json")
     assert r.exit_code == 0, r.output
     s = json.loads((tmp_path / "gen.json").read_text())
     assert s["backend"] == "reachy" and s["letters"] == ["a", "b"] and not s["interrupted"]
     gen = np.load(tmp_path / "gen" / "steps.npz")
     obs, cmd = gen["observed"], gen["commands"]
-    assert obs.shape == (2, 50, 3) and np.all(np.isfinite(obs))
+    assert obs.shape == (2, 30, 3) and np.all(np.isfinite(obs))
     # measured, not commanded: the observation lags the command but tracks it
     assert np.abs(obs - cmd).max() > 1e-4
     assert np.linalg.norm(obs[:, 5:] - cmd[:, 4:-1], axis=2).mean() < 0.01
-    assert server.counts["ComputeArmIK"] >= 100
+    assert server.counts["ComputeArmIK"] >= 60          # one IK per generated step at least
 
 
 def test_server_stopped_mid_generation(server, model, tmp_path):
