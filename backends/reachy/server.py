@@ -1,4 +1,4 @@
-"""A simulated Reachy 2021 left arm, served over the Reachy SDK's own gRPC API.
+"""A simulated Reachy 2021 (its left arm; optionally a right one) served over the Reachy SDK's own gRPC API.
 
 The unmodified ``reachy-sdk`` 0.7.0 client connects to it exactly as it would to the robot
 (``ReachySDK('127.0.0.1', sdk_port=port)``), so ``cernet ... --backend reachy -o host=127.0.0.1``
@@ -188,6 +188,7 @@ class ReachySimServer:
         self.by_name = {j.name: j for j in self.joints}
         self._side_of = {j.name: side for side in self.sides.values() for j in side.joints}
         self.counts: dict[str, int] = {}          # RPC calls served, by method name
+        self._count_lock = threading.Lock()
         self._stop = threading.Event()
         self._server: grpc.Server | None = None
         self._physics: threading.Thread | None = None
@@ -274,7 +275,8 @@ class ReachySimServer:
 
     # --- registers ---
     def count(self, name: str) -> None:
-        self.counts[name] = self.counts.get(name, 0) + 1
+        with self._count_lock:
+            self.counts[name] = self.counts.get(name, 0) + 1
 
     def resolve(self, jid) -> _Joint:
         kind = jid.WhichOneof("id")
