@@ -288,7 +288,8 @@ class RerunViz(Viz):
     def __init__(self, sink: Sink, app: str = APP_ID, classes=None, arm_urdf=None, tip_frame=None, dt=None,
                  title=None, blueprint: bool = True, console=None):
         import rerun as rr
-        self.rr, self.sink, self.dt = rr, sink, dt
+        self.rr, self.sink, self.dt, self.console = rr, sink, dt, console
+        self.rec = None
         self.classes = [str(c) for c in classes] if classes is not None else None
         self.bp = default_blueprint(len(self.classes) if self.classes else None) if blueprint else None
         if sink.kind == "spawn" and not has_display():
@@ -507,6 +508,8 @@ class RerunViz(Viz):
             if self.sink.kind in ("save", "connect", "spawn"):
                 rec.disconnect()
             self.rec = None
+        if self.console is not None and self.sink.kind == "save":
+            self.console.print(f"rerun: wrote {self.sink.target} ({self.n} steps; view it with `rerun {self.sink.target}`)")
 
     def __del__(self):
         try:
@@ -516,6 +519,16 @@ class RerunViz(Viz):
 
 
 # --- hooks for the live loops ------------------------------------------------------------
+def chain(*fns):
+    """One callback calling every non-None one in turn (a progress bar and the viz hook)."""
+    fns = [f for f in fns if f is not None]
+
+    def call(*args):
+        for f in fns:
+            f(*args)
+    return call
+
+
 def find_arm(backend) -> tuple[Path, str | None] | None:
     """(URDF, tip frame) of a connected backend, when it has one (sim, Dynamixel; Reachy -> the
     built-in Reachy 2021 arm when its joint names match)."""

@@ -80,3 +80,7 @@ def friendly_errors():
     except user_errors() as e:
         console.print(f"[bold red]error:[/] {e}")
         raise typer.Exit(2)
+
+
+RerunOpt = Annotated[str, typer.Option("--rerun", help="Watch it live in Rerun: off | save:PATH.rrd | spawn | "
+                                                      "connect[:URL] | serve[:PORT] (see docs/rerun.md).")]

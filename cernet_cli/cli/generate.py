@@ -9,7 +9,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
-from .common import (BackendOpt, BackendOptsOpt, DeviceOpt, JsonOpt, ModelOpt, SeedSelOpt, console,
+from .common import (BackendOpt, BackendOptsOpt, DeviceOpt, JsonOpt, ModelOpt, RerunOpt, SeedSelOpt, console,
                      friendly_errors, out as stdout, resolve_device, write_json)
 
 LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Letters to generate, e.g. 'abc' (default: every class of the model).")]
@@ -37,6 +37,7 @@ def generate(
     max_step: MaxStepOpt = None,
     seed: SeedSelOpt = None,
     device: DeviceOpt = "cpu",
+    rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
 ):
     """Closed-loop generation: the class vector is the letter's one-hot; each step the model
@@ -51,6 +52,7 @@ def generate(
     from ..generation import dtw_table, generate as generate_api, reference_array, reference_for
     from ..loop import SafetyLimits, session
     from ..dataset import save_dataset
+    from ..viz import LoopViz, chain, open_viz
 
     with friendly_errors():
         mem = load_model(model, seed=seed, device=resolve_device(device))
@@ -60,11 +62,14 @@ def generate(
         be = make_backend(backend, parse_options(backend_opt))
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
         T = steps or mem.steps
-        with session(be), Progress(TextColumn("[bold]generate {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
+        vz = open_viz(rerun, classes=mem.classes, title=f"cernet generate --model {model}", console=console)
+        hook = LoopViz(vz, be, reference=ref, mode="open loop" if open_loop else "closed loop") if vz.enabled else None
+        with vz, session(be), Progress(TextColumn("[bold]generate {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
                                    console=console, transient=True) as bar:
             task = bar.add_task("gen", total=len(labels) * T, letter="")
             res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits, realtime=realtime,
-                               on_step=lambda l, t, r: bar.update(task, advance=1, letter=l))
+                               on_step=chain(lambda l, t, r: bar.update(task, advance=1, letter=l),
+                                             hook and hook.on_step))
         R = reference_array(ref, res.labels, res.observed.shape[1])
         full = [i for i, d in enumerate(res.steps_done) if d == T]
         table = dtw_table(res.observed[full], R[full], [res.labels[i] for i in full])
