@@ -80,6 +80,21 @@ def test_options_and_discovery():
     assert right.part == "r_arm"
 
 
+def test_cernet_backends_says_what_is_missing(monkeypatch):
+    import importlib.util as iu
+    from cernet_cli.backend import get_backend_class
+    from cernet_cli.cli.backends import backend_info
+    row = next(r for r in backend_info() if r["name"] == "reachy")
+    assert row["usable"] and row["missing"] == []
+    real = iu.find_spec
+    monkeypatch.setattr(iu, "find_spec", lambda name, *a: None if name in ("reachy_sdk", "grpc") else real(name, *a))
+    row = next(r for r in backend_info() if r["name"] == "reachy")
+    assert not row["usable"] and row["missing"] == ["reachy_sdk", "grpc"]
+    assert "cernet[reachy]" in row["install"]
+    with pytest.raises(BackendError, match=r"needs reachy_sdk, grpc.*cernet\[reachy\]"):
+        get_backend_class("reachy")
+
+
 def test_nothing_listening_is_a_quick_clear_error():
     be = ReachyBackend(host="127.0.0.1", port=free_port(), timeout=2.0)
     t0 = time.monotonic()
