@@ -10,7 +10,7 @@ import typer
 from rich.table import Table
 
 from .. import constants as K
-from .common import (BackendOpt, BackendOptsOpt, DeviceOpt, JsonOpt, ModelOpt, SeedSelOpt, console,
+from .common import (BackendOpt, BackendOptsOpt, DeviceOpt, JsonOpt, ModelOpt, RerunOpt, SeedSelOpt, console,
                      friendly_errors, out as stdout, resolve_device, write_json)
 from .generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt, letters_or_all
 
@@ -40,6 +40,7 @@ def perturb(
     max_step: MaxStepOpt = None,
     seed: SeedSelOpt = None,
     device: DeviceOpt = "cpu",
+    rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
 ):
     """Perturbation (paper Sec. 4.3): a disturbance during steps 40-45 while generating, and the
@@ -53,6 +54,7 @@ def perturb(
     from ..checkpoint import load_model
     from ..generation import Perturbation, perturb as perturb_api, reference_for
     from ..loop import SafetyLimits, session
+    from ..viz import LoopViz, chain, open_viz
 
     with friendly_errors():
         dev = resolve_device(device)
@@ -71,12 +73,18 @@ def perturb(
             raise ValueError(f"backend {backend!r} cannot be pushed; use --kind offset")
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
         results = {}
-        with session(be):
+        vz = open_viz(rerun, classes=mem.classes, title=f"cernet perturb --model {model}", console=console)
+        hook = LoopViz(vz, be, reference=ref) if vz.enabled else None
+        with vz, session(be):
             for k, p in perts.items():
+                if hook is not None:
+                    hook.perturbation = p
                 console.print(f"[bold]{k}[/] {size * 100:.1f} cm along {p.direction.round(3).tolist()}, steps {start}-{end}")
                 results[k] = perturb_api(models, be, labels, p, reference=ref, tolerance=tolerance, open_loop=open_loop,
                                          limits=limits, realtime=realtime,
-                                         on_run=lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"))
+                                         on_run=chain(lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
+                                                      hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert))),
+                                         on_step=hook and hook.on_step)
         summary = {"model": str(model), "compare_model": str(compare_model) if compare_model else None,
                    "presets": {n: m.config.preset for n, m in models.items()}, "backend": be.name, "options": be.opts,
                    "letters": labels, "tolerance": tolerance, "kinds": {}}
