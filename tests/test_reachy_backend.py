@@ -207,6 +207,22 @@ def test_a_joint_jump_is_refused(server):
             be.command(be.observe() + [0.0, -0.08, -0.05])
 
 
+def test_a_frozen_robot_is_a_timeout_not_a_hang(server):
+    """The network stalls without an error (streams alive, nothing answers): the call's timeout."""
+    be = backend(server, timeout=1.0)
+    be.connect()
+    try:
+        with server.lock:                             # the server's handlers all wait for this
+            t0 = time.monotonic()
+            with pytest.raises(BackendError, match="did not return within 1 s"):
+                be.observe()
+            assert time.monotonic() - t0 < 2.0
+        with pytest.raises(BackendError, match="never returned"):
+            be.observe()                              # and it stays refused: the robot is suspect
+    finally:
+        be.close()
+
+
 # --- recording with a simulated person ----------------------------------------------------------
 def person_letters(letters="ab", steps=100):
     ds = load_dataset("builtin").first_per_class()
