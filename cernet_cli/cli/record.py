@@ -10,7 +10,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
 from .. import constants as K
-from .common import BackendOpt, BackendOptsOpt, JsonOpt, console, friendly_errors, write_json
+from .common import BackendOpt, BackendOptsOpt, JsonOpt, RerunOpt, console, friendly_errors, write_json
 
 
 def record(
@@ -23,6 +23,7 @@ def record(
     reference: Annotated[str, typer.Option(help="Simulator only: what the simulated person draws, 'builtin' or a dataset path.")] = "builtin",
     countdown: Annotated[float, typer.Option(help="Seconds of countdown before each letter on a real robot (0: none).", min=0)] = 3.0,
     fresh: Annotated[bool, typer.Option("--fresh", help="Overwrite the output instead of resuming it.")] = False,
+    rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
 ):
     """Record demonstrations: for each letter the arm goes home, turns compliant, and its tip is
@@ -36,6 +37,7 @@ def record(
     from ..backend import make_backend, parse_options
     from ..loop import session
     from ..recording import record as record_api, resolve_out
+    from ..viz import LoopViz, chain, open_viz
 
     with friendly_errors():
         be = make_backend(backend, parse_options(backend_opt))
@@ -44,7 +46,9 @@ def record(
             path.unlink()
         simulated = be.features.simulated
         total = len(dict.fromkeys(letters)) * repeats
-        with session(be), Progress(TextColumn("[bold]record {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
+        vz = open_viz(rerun, title=f"cernet record --backend {backend}", console=console)
+        hook = LoopViz(vz, be) if vz.enabled else None
+        with vz, session(be), Progress(TextColumn("[bold]record {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
                                    console=console, transient=True) as bar:
             task = bar.add_task("record", total=steps, letter="")
 
@@ -60,8 +64,8 @@ def record(
                 console.print(f"[bold green]draw {letter}![/]")
 
             res = record_api(be, letters, steps=steps, out=path, reference=reference if simulated else None,
-                             repeats=repeats, countdown=cd, on_letter=on_letter,
-                             on_step=lambda t, x: bar.update(task, completed=t + 1))
+                             repeats=repeats, countdown=cd, on_letter=chain(on_letter, hook and hook.on_letter),
+                             on_step=chain(lambda t, x: bar.update(task, completed=t + 1), hook and hook.on_record_step))
         s = res.summary()
         s.update(backend=backend, options=be.opts)
         if res.skipped:
