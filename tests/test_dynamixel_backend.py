@@ -421,3 +421,41 @@ def test_cli_perturb_offset_over_the_transport(rig, model, tmp_path):
     assert res.exit_code == 0, res.output
     assert "a" in json.dumps(json.loads((tmp_path / "p.json").read_text()))
     assert not any(rig.chain.torque(i) for i in REACHY.ids)
+
+
+def test_cli_infer_live_over_the_transport(rig, model, tmp_path):
+    """`cernet infer --backend dynamixel`: a (simulated) hand moves the compliant arm, the model
+    recognises online from the measured tip."""
+    import json
+    from typer.testing import CliRunner
+    from cernet_cli.cli import COMMANDS, app
+    if "infer" not in [c[0] for c in COMMANDS]:
+        pytest.skip("cernet infer is not there yet")
+    stop = threading.Event()
+    elbow, yaw = REACHY.joints[3], REACHY.joints[2]
+
+    def hand():
+        k = 0
+        while not stop.is_set():
+            if not rig.chain.torque(elbow.id):
+                k += 1
+                rig.chain.move_by_hand(elbow.id, elbow.zero_offset + elbow.direction * math.radians(-87 + 0.5 * k))
+                rig.chain.move_by_hand(yaw.id, yaw.zero_offset + yaw.direction * math.radians(10 * math.sin(k / 10)))
+            time.sleep(0.01)
+
+    th = threading.Thread(target=hand, daemon=True)
+    th.start()
+    try:
+        res = CliRunner().invoke(app, ["infer", "--model", str(model), "--backend", "dynamixel", *_cli_opts(rig),
+                                       "-o", "timeout_ms=200", "-o", "release_s=0.05", "--iters", "2",
+                                       "--out", str(tmp_path / "inf"), "--json", str(tmp_path / "inf.json")])
+    finally:
+        stop.set()
+        th.join()
+    assert res.exit_code == 0, res.output
+    s = json.loads((tmp_path / "inf.json").read_text())
+    assert s["backend"] == "dynamixel" and s["steps"] == 50
+    assert s["top1"] in ("a", "b") and np.isfinite(s["mse"])
+    obs = np.load(tmp_path / "inf" / "live.npz")["observed"]
+    assert obs.shape == (50, 3) and np.linalg.norm(np.diff(obs, axis=0), axis=1).sum() > 0.02   # the hand's motion
+    assert not any(rig.chain.torque(i) for i in REACHY.ids)            # released at the end
