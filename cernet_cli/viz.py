@@ -26,8 +26,8 @@ Timelines: ``step`` (sequence, counting every logged step of the session) and ``
 (duration, seconds since the logger opened).  Entity paths:
 
     tip/{x,y,z}                        Scalars [observed, predicted], metres (torso frame)
-    world/observed, world/predicted    LineStrips3D, the path of the current letter so far
-    world/tip                          Points3D, observed (and predicted) tip now
+    world/paths                        LineStrips3D [observed, predicted]: the paths of the current letter
+                                       so far, and Points3D: the observed (and predicted) tip now
     world/disturbed                    Points3D, the observed tip during the disturbance window (red)
     world/future                       LineStrips3D, the prediction of the next steps under the current C
     world/past                         LineStrips3D, the past reconstruction over the inference window
@@ -35,9 +35,9 @@ Timelines: ``step`` (sequence, counting every logged step of the session) and ``
     world/arm                          LineStrips3D, the arm as a stick figure (FK of the joints)
     transforms                         Transform3D per joint (parent/child frames of the URDF)
     <robot name>                       the arm description itself (log_file_from_path of the URDF)
-    arm/joints                         Scalars, joint angles (rad)
-    error/output                       Scalars, |predicted - observed| (m)
-    error/layers                       Scalars, |e^n| of every layer n = 0 (bottom) .. N-1
+    arm/joints                         Scalars, joint angles (rad), when there is no arm description
+    error/prediction                   Scalars [|predicted - observed| (m), |e^n| of every layer n = 0
+                                       (bottom) .. N-1 (the network's units)]
     class/C                            Scalars, the class vector over time (one series per class)
     class/vector                       BarChart, the class vector now (class names in class/names)
     class/confidence                   Scalars, past-reconstruction MSE (lower = more confident)
@@ -73,6 +73,7 @@ PAST = (170, 90, 220)
 REFERENCE = (150, 150, 150)
 DISTURBED = (230, 30, 30)
 ARM = (200, 200, 210)
+LAYER_COLORS = [(220, 60, 60), (60, 160, 60), (60, 60, 220), (200, 160, 0), (0, 170, 170), (170, 0, 170)] * 4
 
 
 class VizError(ValueError):
@@ -192,7 +193,7 @@ def default_blueprint(n_classes: int | None = None):
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(origin="/", contents=["world/**", "transforms", "+ /**"], name="arm and tip paths (3-D)"),
+                rrb.Spatial3DView(origin="/", contents="/**", name="arm and tip paths (3-D)"),
                 rrb.Horizontal(
                     rrb.BarChartView(origin="class/vector", name="class vector C (now)"),
                     rrb.TextLogView(origin="class/top", name="Top-1 / Top-2, confidence"),
@@ -340,13 +341,12 @@ class RerunViz(Viz):
         for a in AXES:
             rec.log(f"tip/{a}", rr.SeriesLines(colors=[OBSERVED, PREDICTED], names=[f"{a} observed", f"{a} predicted"]),
                     static=True)
-        for path, color, radius in (("world/observed", OBSERVED, 0.002), ("world/predicted", PREDICTED, 0.0015),
-                                    ("world/future", FUTURE, 0.0015), ("world/past", PAST, 0.0015),
+        rec.log("world/paths", rr.LineStrips3D.from_fields(colors=[OBSERVED, PREDICTED], radii=[0.002, 0.0015]),
+                rr.Points3D.from_fields(colors=[OBSERVED, PREDICTED], radii=[0.006]), static=True)
+        for path, color, radius in (("world/future", FUTURE, 0.0015), ("world/past", PAST, 0.0015),
                                     ("world/reference", REFERENCE, 0.0015), ("world/arm", ARM, 0.01)):
             rec.log(path, rr.LineStrips3D.from_fields(colors=[color], radii=[radius]), static=True)
-        rec.log("world/tip", rr.Points3D.from_fields(colors=[OBSERVED, PREDICTED], radii=[0.006]), static=True)
         rec.log("world/disturbed", rr.Points3D.from_fields(colors=[DISTURBED], radii=[0.004]), static=True)
-        rec.log("error/output", rr.SeriesLines(colors=[PREDICTED], names=["|predicted - observed| (m)"]), static=True)
         rec.log("perturb/active", rr.SeriesLines(colors=[DISTURBED], names=["disturbance"]), static=True)
         rec.log("class/confidence", rr.SeriesLines(colors=[PAST], names=["past-reconstruction MSE"]), static=True)
         if self.classes:
@@ -366,7 +366,6 @@ class RerunViz(Viz):
             raise VizError(f"arm description {urdf} not found")
         self.arm = ArmModel(urdf, tip_frame)
         self.rec.log_file_from_path(urdf, static=True)
-        self.rec.log("arm/joints", self.rr.SeriesLines(names=[j[0] for j in self.arm.moving]), static=True)
 
     def _reset_paths(self):
         self._obs = np.empty((HISTORY, 3))
@@ -423,26 +422,26 @@ class RerunViz(Viz):
             both = np.stack([o if o is not None else np.full(3, np.nan), p if p is not None else np.full(3, np.nan)], 1)
             for a, v in zip(AXES, both if p is not None else both[:, :1]):
                 rec.log(f"tip/{a}", rr.Scalars(v))
-        if o is not None:
-            rec.log("world/observed", rr.LineStrips3D([self._obs[:self._n_obs]]))
-        if p is not None:
-            rec.log("world/predicted", rr.LineStrips3D([self._pred[:self._n_pred]]))
-            if o is not None:
-                rec.log("error/output", rr.Scalars(float(np.linalg.norm(p - o))))
-        if o is not None or p is not None:
-            rec.log("world/tip", rr.Points3D(both.T if p is not None else o[None]))
+            # one entity for the 3-D paths and the tip now: fewer log calls per step
+            strips = [self._obs[:self._n_obs] if o is not None else np.empty((0, 3))]
+            if p is not None:
+                strips.append(self._pred[:self._n_pred])
+            rec.log("world/paths", rr.LineStrips3D(strips), rr.Points3D(both.T if p is not None else o[None]))
         if future is not None and len(future):
             rec.log("world/future", rr.LineStrips3D([np.asarray(future, dtype=np.float64).reshape(-1, 3)]))
         if past is not None and len(past):
             rec.log("world/past", rr.LineStrips3D([np.asarray(past, dtype=np.float64).reshape(-1, 3)]))
-        if layer_errors is not None:
-            e = np.asarray(layer_errors, dtype=np.float64).reshape(-1)
+        out = float(np.linalg.norm(p - o)) if o is not None and p is not None else None
+        if layer_errors is not None or out is not None:
+            e = [] if layer_errors is None else np.asarray(layer_errors, dtype=np.float64).reshape(-1).tolist()
             if self._layers != len(e):
                 self._layers = len(e)
-                names = [f"layer {n}" + (" (bottom)" if n == 0 and len(e) > 1 else " (top)" if n == len(e) - 1 and n else "")
-                         for n in range(len(e))]
-                rec.log("error/layers", rr.SeriesLines(names=names), static=True)
-            rec.log("error/layers", rr.Scalars(e))
+                names = ["output |predicted - observed| (m)"] + [
+                    f"layer {n} |e|" + (" (bottom)" if n == 0 and len(e) > 1 else " (top)" if n == len(e) - 1 and n else "")
+                    for n in range(len(e))]
+                rec.log("error/prediction", rr.SeriesLines(names=names, colors=[PREDICTED] + LAYER_COLORS[:len(e)]),
+                        static=True)
+            rec.log("error/prediction", rr.Scalars([np.nan if out is None else out] + e))
         if class_vector is not None:
             c = np.asarray(class_vector, dtype=np.float64).reshape(-1)
             if self._C is None or not np.array_equal(c, self._C):       # a fixed C (generation) is logged once
@@ -485,14 +484,13 @@ class RerunViz(Viz):
             rec.log("arm/joints", rr.Scalars(np.array(list(joints.values()), dtype=np.float64)))
             return
         arm = self.arm
-        rec.log("arm/joints", rr.Scalars(np.array([float(joints.get(j[0], 0.0)) for j in arm.moving])))
         tr, qs, par, ch = arm.transforms(joints)
         n = len(par)
         if self._tf_fixed is None or arm.prismatic:      # frames (and fixed translations) converted once
             self._tf_fixed = list(rr.Transform3D.columns(translation=tr, parent_frame=par, child_frame=ch))
         rec.send_columns("transforms",
-                         indexes=[rr.TimeColumn("step", sequence=[self.n] * n),
-                                  rr.TimeColumn("time", duration=[time.perf_counter() - self.t0] * n)],
+                         indexes=[rr.TimeColumn("step", sequence=np.full(n, self.n)),
+                                  rr.TimeColumn("time", duration=np.full(n, time.perf_counter() - self.t0))],
                          columns=self._tf_fixed + list(rr.Transform3D.columns(quaternion=qs)))
         pts = arm.stick(joints)
         if pts is not None:
@@ -579,7 +577,7 @@ class LoopViz:
     """
 
     def __init__(self, viz: Viz, backend=None, reference=None, perturbation=None, horizon: int = 20,
-                 future_every: int = 5, mode: str = ""):
+                 future_every: int = 10, mode: str = ""):
         self.viz, self.backend, self.reference = viz, backend, reference
         self.perturbation = perturbation
         self.horizon, self.future_every = int(horizon), max(1, int(future_every))

@@ -138,9 +138,9 @@ def test_saved_session_reads_back(tmp_path):
     v.close()
 
     r = Rrd(path)
-    for p in ["/tip/x", "/tip/y", "/tip/z", "/world/observed", "/world/predicted", "/world/tip", "/world/future",
-              "/world/past", "/world/reference", "/world/arm", "/world/disturbed", "/transforms", "/arm/joints",
-              "/error/output", "/error/layers", "/class/C", "/class/vector", "/class/confidence", "/class/top",
+    for p in ["/tip/x", "/tip/y", "/tip/z", "/world/paths", "/world/future",
+              "/world/past", "/world/reference", "/world/arm", "/world/disturbed", "/transforms",
+              "/error/prediction", "/class/C", "/class/vector", "/class/confidence", "/class/top",
               "/class/names", "/perturb/active", "/log", "/reachy2021_left_arm"]:
         assert p in r.paths, p
     # per-axis scalars: [observed, predicted] at steps 0..11
@@ -149,8 +149,10 @@ def test_saved_session_reads_back(tmp_path):
         assert [s for s, _ in rows] == list(range(12))
         np.testing.assert_allclose(np.array([v for _, v in rows]), np.stack([obs[:, i], pred[:, i]], 1))
     assert r.static("/tip/x", "SeriesLines:names") == ["x observed", "x predicted"]
-    np.testing.assert_allclose(r.values("/error/layers", "Scalars:scalars"), err)
-    np.testing.assert_allclose(np.ravel(r.values("/error/output", "Scalars:scalars")), np.linalg.norm(pred - obs, axis=1))
+    e = np.array(r.values("/error/prediction", "Scalars:scalars"))
+    np.testing.assert_allclose(e[:, 1:], err)
+    np.testing.assert_allclose(e[:, 0], np.linalg.norm(pred - obs, axis=1))
+    assert r.static("/error/prediction", "SeriesLines:names")[1:] == ["layer 0 |e| (bottom)", "layer 1 |e|", "layer 2 |e| (top)"]
     np.testing.assert_allclose(r.values("/class/C", "Scalars:scalars"), C)
     assert r.static("/class/C", "SeriesLines:names") == classes
     assert np.ravel(r.values("/perturb/active", "Scalars:scalars")).tolist() == [float(4 <= t <= 6) for t in range(12)]
@@ -160,9 +162,11 @@ def test_saved_session_reads_back(tmp_path):
     log = r.texts("/log")
     assert log[0] == "start b (infer)" and "disturbance on" in log and "disturbance off" in log
     # the 3-D path grows one point per step; the disturbed part is the observed tip at steps 4-6
-    strips = r.values("/world/observed", "LineStrips3D:strips")
-    assert [len(s[0]) for s in strips] == list(range(1, 13))
+    strips = r.values("/world/paths", "LineStrips3D:strips")
+    assert [len(s[0]) for s in strips] == list(range(1, 13)) and [len(s[1]) for s in strips] == list(range(1, 13))
     np.testing.assert_allclose(strips[-1][0], obs)
+    np.testing.assert_allclose(strips[-1][1], pred)
+    np.testing.assert_allclose(r.values("/world/paths", "Points3D:positions")[5], [obs[5], pred[5]])
     np.testing.assert_allclose(r.values("/world/disturbed", "Points3D:positions")[-1], obs[4:7])
     # the stick figure ends at the tip: SPEC 6.1 checks (all joints 0, then elbow -90 deg)
     arm = r.values("/world/arm", "LineStrips3D:strips")
@@ -195,7 +199,7 @@ def test_fixed_class_vector_is_logged_once(tmp_path):
     v.close()
     r = Rrd(path)
     assert [s for s, _ in r.rows("/class/C", "Scalars:scalars")] == [0, 5]
-    assert [len(s[0]) for s in r.values("/world/observed", "LineStrips3D:strips")] == [1, 2, 3, 4, 5] * 2   # restarts per letter
+    assert [len(s[0]) for s in r.values("/world/paths", "LineStrips3D:strips")] == [1, 2, 3, 4, 5] * 2   # restarts per letter
     assert [s for s, _ in r.rows("/tip/z", "Scalars:scalars")] == list(range(10))
 
 
@@ -235,8 +239,10 @@ def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
         vals = np.array([v for _, v in rows])
         np.testing.assert_allclose(vals[:, 0], g.observed[:, :, i].ravel())
         np.testing.assert_allclose(vals[:, 1], g.predictions[:, :, i].ravel())
-    np.testing.assert_allclose(r.values("/error/layers", "Scalars:scalars"), g.layer_error.reshape(n, -1), rtol=1e-6)
-    assert np.array(r.values("/error/layers", "Scalars:scalars")).shape == (n, 3)       # preset D: 3 layers
+    e = np.array(r.values("/error/prediction", "Scalars:scalars"))
+    assert e.shape == (n, 4)                                                            # output + preset D's 3 layers
+    np.testing.assert_allclose(e[:, 1:], g.layer_error.reshape(n, -1), rtol=1e-6)
+    np.testing.assert_allclose(e[:, 0], np.linalg.norm(g.predictions - g.observed, axis=-1).ravel())
     # the class vector is the letter's one-hot, logged when it changes
     assert [np.argmax(c) for c in r.values("/class/C", "Scalars:scalars")] == [0, 1]
     act = np.ravel(r.values("/perturb/active", "Scalars:scalars")).reshape(2, T)
