@@ -392,28 +392,29 @@ def test_cernet_generate_through_the_plotter(plugin, model_dir, letters, tmp_pat
 
 
 @pytest.mark.slow
-def test_infer_through_the_plotter(plugin, model, letters):
-    """Online inference while a (scripted) person draws on the compliant plotter."""
-    from cernet_cli.loop import ControlLoop, session
-    inference = pytest.importorskip("cernet_cli.inference")
+def test_cernet_infer_through_the_plotter(plugin, model_dir, model, letters, tmp_path):
+    """`cernet infer --backend plotter`: online inference while a (scripted) person draws an o
+    on the compliant plotter (through the API when the command is not there)."""
+    from cernet_cli.cli import COMMANDS
     from cernet_plotter.emulator import PtyPlotter
     with PtyPlotter(hand_paths=_hand_paths(plugin, letters.select("o"))) as e:
-        with session(_backend(e.port)) as b:
-            rec = inference.Recogniser(model, inference.InferConfig(optimizer="adam", alpha_c=0.1, iters=5))
-            loop = ControlLoop(b)
-            b.set_compliant(True)
-            loop.reset_clock()
-            results, xs = [], []
-            for t in range(STEPS):
-                x = loop.observe()
-                xs.append(x)
-                results.append(rec.observe(x))
-                loop.tick()
-            b.set_compliant(False)
-    xs = np.array(xs)
+        if "infer" in [c[0] for c in COMMANDS]:
+            r = subprocess.run(CERNET + ["infer", "-m", str(model_dir), "--backend", "plotter", "-o", f"port={e.port}",
+                                         "--optimizer", "adam", "--alpha-c", "0.1", "--iters", "5",
+                                         "--out", str(tmp_path), "--json", str(tmp_path / "i.json")],
+                               capture_output=True, text=True, timeout=120)
+            assert r.returncode == 0, r.stdout + r.stderr
+            summary = json.loads((tmp_path / "i.json").read_text())
+            assert summary["backend"] == "plotter" and summary["steps"] == STEPS
+            xs, top1, mse = np.load(tmp_path / "live.npz")["observed"], summary["top1"], summary["mse"]
+        else:
+            from cernet_cli.inference import InferConfig, recognise_live
+            from cernet_cli.loop import session
+            with session(_backend(e.port)) as b:
+                xs, results = recognise_live(model, b, InferConfig(optimizer="adam", alpha_c=0.1, iters=5))
+            top1, mse = results[-1].top1, results[-1].mse
+        assert e.plotter.steppers                                 # stiff again afterwards
     # the plotter saw the hand's letter (it may skip a sample when inference is slower than 20 Hz)
     d = np.linalg.norm(xs[:, None, :] - letters.trajectories[1][None].astype(float), axis=-1).min(axis=1)
-    assert d.max() < 0.01
-    last = results[-1]
-    assert np.isfinite(last.mse)
-    assert last.top1 == "o", last.C
+    assert len(xs) == STEPS and d.max() < 0.01
+    assert np.isfinite(mse) and top1 == "o"
