@@ -184,7 +184,12 @@ def check_backends() -> list[Check]:
             continue
         miss = cls.missing()
         if miss:
-            fix = f"pip install 'cernet[{cls.extra}]'" if cls.extra else install_hint(name)
+            if cls.extra:
+                fix = f"pip install 'cernet[{cls.extra}]'"
+            elif entry.dist and entry.dist != "cernet":     # a plugin: its own dependencies
+                fix = f"pip install --force-reinstall {entry.dist} (it brings its dependencies)"
+            else:
+                fix = install_hint(name)
             out.append(Check(label, WARN, f"{src}: needs {', '.join(miss)}, not installed", fix))
         else:
             f = cls.features

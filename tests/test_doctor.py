@@ -86,11 +86,15 @@ def test_backend_extras_and_broken_plugins_are_warnings_with_fixes(monkeypatch):
     fake = {"needy": BackendEntry("needy", "x:Needy", "needy-dist", _EP(lambda: _NeedsExtras)),
             "broken": BackendEntry("broken", "y:Broken", "broken-dist", _EP(_boom)),
             "gone": BackendEntry("gone", "z:Gone", "gone-dist", _EP(lambda: __import__("no_such_module_cernet_x")))}
+    class _PluginNeeds(_NeedsExtras):
+        extra = None
+    fake["plugin"] = BackendEntry("plugin", "p:P", "cernet-someplugin", _EP(lambda: _PluginNeeds))
     monkeypatch.setattr(B, "discover", lambda: fake)
     rows = {c.name: c for c in D.check_backends()}
     assert rows["backend needy"].status == D.WARN
     assert "no_such_module_cernet_test" in rows["backend needy"].detail
     assert rows["backend needy"].fix == "pip install 'cernet[needy]'"
+    assert rows["backend plugin"].status == D.WARN and "pip install --force-reinstall cernet-someplugin" in rows["backend plugin"].fix
     assert rows["backend broken"].status == D.WARN and "plugin crashed" in rows["backend broken"].detail
     assert rows["backend gone"].status == D.WARN and "could not be imported" in rows["backend gone"].detail
     monkeypatch.setattr(B, "discover", lambda: {})
