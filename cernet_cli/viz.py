@@ -156,6 +156,11 @@ class Viz:
     def set_arm(self, urdf, tip_frame: str | None = None) -> None:
         """Show this arm description (URDF) and its joints from now on."""
 
+    def replay(self, label: str, observed, class_vector=None, confidence=None, mode: str = "",
+               reference=None, dt: float = 0.05) -> None:
+        """A whole finished trial at once (batched recognition): observed (T, 3), C (T, K),
+        MSE (T,), logged as columns on the same timelines, cheaper than T calls to step()."""
+
     @property
     def has_arm(self) -> bool:
         return False
@@ -473,6 +478,37 @@ class RerunViz(Viz):
             self._log_joints(joints)
         self.n += 1
 
+    def replay(self, label: str, observed, class_vector=None, confidence=None, mode: str = "",
+               reference=None, dt: float = 0.05) -> None:
+        rr, rec = self.rr, self.rec
+        self.begin(label, mode, reference=reference)
+        obs = np.asarray(observed, dtype=np.float64).reshape(-1, 3)
+        T = len(obs)
+        idx = [rr.TimeColumn("step", sequence=np.arange(self.n, self.n + T)),
+               rr.TimeColumn("time", duration=(time.perf_counter() - self.t0) + dt * np.arange(T))]
+        for i, a in enumerate(AXES):
+            rec.send_columns(f"tip/{a}", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i]))
+        texts = []
+        if class_vector is not None:
+            C = np.asarray(class_vector, dtype=np.float64).reshape(T, -1)
+            rec.send_columns("class/C", indexes=idx, columns=rr.Scalars.columns(scalars=C))
+            order = np.argsort(-C, axis=1)
+            texts = [f"t={t}  top-1 {self._name(int(order[t, 0]))}" + (f"  top-2 {self._name(int(order[t, 1]))}" if C.shape[1] > 1 else "")
+                     for t in range(T)]
+        if confidence is not None:
+            m = np.asarray(confidence, dtype=np.float64).reshape(T)
+            rec.send_columns("class/confidence", indexes=idx, columns=rr.Scalars.columns(scalars=m))
+            texts = [f"{s}  MSE {v:.3g}" for s, v in zip(texts, m)] if texts else [f"t={t}  MSE {v:.3g}" for t, v in enumerate(m)]
+        if texts:
+            rec.send_columns("class/top", indexes=idx, columns=rr.TextLog.columns(text=texts))
+        self.n += T - 1                                 # the last step: the 3-D path and the bar chart now
+        self._time()
+        rec.log("world/paths", rr.LineStrips3D([obs[-HISTORY:]]), rr.Points3D(obs[-1:]))
+        if class_vector is not None:
+            rec.log("class/vector", rr.BarChart(C[-1].astype(np.float32), color=PAST))
+            self._C = C[-1].copy()
+        self.n += 1
+
     def _name(self, k) -> str:
         if isinstance(k, (int, np.integer)) and self.classes is not None:
             return self.classes[int(k)]
@@ -610,6 +646,12 @@ class LoopViz:
 
     def on_record_step(self, t: int, x) -> None:
         self.viz.step(t, observed=x, joints=_joints(self.backend))
+
+    def on_infer_step(self, t: int, r) -> None:
+        """``inference.recognise_live(on_step=...)``: (t, StepResult)."""
+        self.viz.step(t, observed=getattr(r, "observed", None), future=getattr(r, "future", None),
+                      past=getattr(r, "past", None), class_vector=r.C, top=r.top, confidence=r.mse,
+                      joints=_joints(self.backend))
 
     def on_step(self, label: str, t: int, rec: dict) -> None:
         if label != self._label or t == 0:

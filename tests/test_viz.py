@@ -258,3 +258,36 @@ def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     log = r.texts("/log")
     assert log[0] == "start a (model, perturbed)" and "start b (model, perturbed)" in log
     np.testing.assert_allclose(r.values("/world/reference", "LineStrips3D:strips")[0][0], ds.trajectories[0], rtol=1e-6)
+
+
+def test_recognition_steps_and_replayed_trials(tmp_path):
+    from types import SimpleNamespace
+    path = tmp_path / "inf.rrd"
+    classes = list("abcd")
+    rng = np.random.default_rng(1)
+    v = open_viz(f"save:{path}", classes=classes)
+    hook = LoopViz(v, mode="infer")
+    hook.on_letter("c")
+    Cs = rng.normal(size=(6, 4))
+    for t in range(6):                                  # what recognise_live passes: (t, StepResult)
+        r = SimpleNamespace(C=Cs[t], top=list(np.argsort(-Cs[t])), mse=0.1 / (t + 1), future=rng.normal(size=(5, 3)),
+                            observed=rng.normal(size=3), past=rng.normal(size=(t + 1, 3)))
+        hook.on_infer_step(t, r)
+    # a batch of finished trials, replayed as columns after the live part
+    obs, C, mse = rng.normal(size=(2, 10, 3)), rng.normal(size=(2, 10, 4)), rng.uniform(size=(2, 10))
+    for b, label in enumerate("ab"):
+        v.replay(label, obs[b], C[b], mse[b], mode=f"trial {b + 1}")
+    v.close()
+    r = Rrd(path)
+    rows = r.rows("/class/C", "Scalars:scalars")
+    assert [s for s, _ in rows] == list(range(26))
+    np.testing.assert_allclose([v for _, v in rows], np.concatenate([Cs, C[0], C[1]]))
+    np.testing.assert_allclose(np.ravel(r.values("/class/confidence", "Scalars:scalars")),
+                               np.concatenate([0.1 / np.arange(1, 7), mse[0], mse[1]]))
+    np.testing.assert_allclose(np.array(r.values("/tip/y", "Scalars:scalars"))[6:, 0], obs[:, :, 1].ravel())
+    top = r.texts("/class/top")
+    assert len(top) == 26 and top[0].startswith(f"t=0  top-1 {classes[np.argmax(Cs[0])]}")
+    assert top[6 + 3].startswith(f"t=3  top-1 {classes[np.argmax(C[0, 3])]}  top-2 {classes[np.argsort(-C[0, 3])[1]]}")
+    assert [s for s, _ in r.rows("/class/vector", "BarChart:values")] == [0, 1, 2, 3, 4, 5, 15, 25]
+    assert r.texts("/log") == ["start c (infer)", "start a (trial 1)", "start b (trial 2)"]
+    assert len(r.values("/world/past", "LineStrips3D:strips")) == 6
