@@ -24,6 +24,7 @@ def train(
     alpha: Annotated[Optional[str], typer.Option(help="Custom posterior rates, e.g. '1e-2,5e-4,5e-6'.")] = None,
     activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
+    threads: Annotated[Optional[int], typer.Option(help="CPU threads for torch (default: torch's choice). On a busy shared machine 1 is often fastest: threads that wait for each other spin.", min=1)] = None,
     device: DeviceOpt = "auto",
     json_out: JsonOpt = None,
 ):
@@ -47,6 +48,9 @@ def train(
             cfg = ModelConfig(n, lst(tau, cfg.tau[: len(n)], float), lst(alpha, cfg.alpha[: len(n)], float),
                               activation=activation, preset=None)
         dev = resolve_device(device)
+        if threads:
+            import torch
+            torch.set_num_threads(threads)
         console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
                       f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}), lr {lr:g} -> {out}")
         with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
