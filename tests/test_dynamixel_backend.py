@@ -52,7 +52,8 @@ class Rig:
 
     def backend(self, **kw):
         # generous reply timeouts: this test machine is shared and often heavily loaded
-        return DynamixelBackend(**{"timeout_ms": 200.0, **self.opts, **kw})
+        # and a short gentle release, to keep the tests quick
+        return DynamixelBackend(**{"timeout_ms": 200.0, "release_s": 0.05, **self.opts, **kw})
 
     def joint(self, name):
         """Present joint angle (rad) from the emulated servo."""
@@ -101,7 +102,7 @@ def test_command_moves_the_servos_to_the_target(rig):
         loop = ControlLoop(b)
         x0 = loop.observe()
         target = x0 + np.array([0.04, -0.03, -0.05])
-        for _ in range(40):
+        for _ in range(25):
             loop.observe()
             loop.move(target)
         assert all(rig.chain.torque(i) for i in REACHY.ids)           # torque on to move
@@ -270,7 +271,7 @@ def test_small_arm_config_over_emulate_option():
         with DynamixelBackend(config="small_arm", emulate=True, transport=transport, timeout_ms=200.0) as b:
             x0 = b.observe()
             target = x0 + np.array([0.03, 0.03, -0.02])
-            for _ in range(30):
+            for _ in range(20):
                 b.observe()
                 b.command(target)
                 b.tick()
