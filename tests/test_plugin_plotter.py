@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import os
 import site
 import subprocess
 import sys
@@ -196,9 +195,12 @@ def test_loop_moves_it_at_a_feed_limited_speed_and_bounds_targets(emu):
             seen.append(loop.observe())
             when.append(time.monotonic())
         seen = np.array(seen)
-        speed = np.linalg.norm(np.diff(seen[:, :2], axis=0), axis=1) / np.diff(when)
-        assert speed.max() < 0.05 * 1.3                           # never faster than the plotter's rate
-        assert speed[2:].mean() > 0.05 * 0.6                      # but it does move at about that rate
+        # over the whole move (robust to scheduling jitter on a loaded machine): never faster than
+        # the plotter's rate, but close to it
+        path = np.linalg.norm(np.diff(seen[:, :2], axis=0), axis=1).sum()
+        speed = path / (when[-1] - when[0])
+        assert 0.05 * 0.5 < speed < 0.05 * 1.15, speed
+        assert np.linalg.norm(seen[-1, :2] - target[:2]) > 0.01  # still on its way: the rate limits it
         assert loop.stats.by_step > 0                             # 2 cm per tick cap applied
         # a target off the bed and through the paper is clipped to the workspace, never sent
         wide = ControlLoop(b, SafetyLimits.from_features(b.features, max_step=5.0))

@@ -283,9 +283,7 @@ class EmulatedPlotter:
                 k = int((time.monotonic() - self._hand_t0) / self.hand_period)
                 self.pos = np.clip(self._hand[min(k, len(self._hand) - 1)], 0, self.bed)
             if self.hold or self.sleeping or self.state == "Alarm":
-                if self.state == "Run" and self.hold:
-                    pass
-                return
+                return                                   # held, asleep or locked: nothing moves
             while dt > 0:
                 if self._current is None:
                     if not self.planner:
