@@ -667,3 +667,127 @@ class LoopViz:
                       layer_errors=rec.get("layer_error"),
                       class_vector=None if st is None else st.C[0].cpu().numpy(),
                       disturbance=None if p is None else p.active(t), joints=_joints(self.backend))
+
+
+# --- a still picture of a saved recording, for where no viewer runs ---------------------------
+def _read_rrd(path):
+    from rerun.chunk import RrdReader
+    rows: dict[tuple[str, str], list] = {}
+    static: dict[tuple[str, str], object] = {}
+    for c in RrdReader(path).stream().to_chunks():
+        rb = c.to_record_batch()
+        names = rb.schema.names
+        steps = rb.column("step").to_pylist() if "step" in names else None
+        for n in names:
+            if ":" not in n:
+                continue
+            vals = rb.column(n).to_pylist()
+            if c.is_static:
+                static[(c.entity_path, n)] = vals[-1]
+            elif steps is not None:
+                rows.setdefault((c.entity_path, n), []).extend((s, v) for s, v in zip(steps, vals) if v is not None)
+    for k in rows:
+        rows[k].sort(key=lambda r: r[0])
+    return rows, static
+
+
+def preview(rrd, png, title: str | None = None) -> Path:
+    """Render a saved recording as one matplotlib figure laid out like the default blueprint:
+    the 3-D paths and the arm at the last step, x/y/z observed vs predicted, the per-layer errors
+    with the disturbance window shaded, and the class vector at the end."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows, static = _read_rrd(rrd)
+
+    def series(entity, comp="Scalars:scalars"):
+        r = rows.get((entity, comp), [])
+        if not r:
+            return np.array([]), np.empty((0, 0))
+        w = max(len(v) for _, v in r)
+        return (np.array([s for s, _ in r]),
+                np.array([list(v) + [np.nan] * (w - len(v)) for _, v in r], dtype=float))
+
+    def last(entity, comp):
+        r = rows.get((entity, comp), [])
+        return r[-1][1] if r else None
+
+    fig = plt.figure(figsize=(15, 8.5))
+    gs = fig.add_gridspec(4, 2, width_ratios=[1.1, 1.4], hspace=0.45, wspace=0.15)
+    ax3 = fig.add_subplot(gs[:3, 0], projection="3d")
+    paths = last("/world/paths", "LineStrips3D:strips") or []
+    for strip, c, lab in zip(paths, (OBSERVED, PREDICTED), ("observed", "predicted")):
+        p = np.array(strip)
+        if len(p):
+            ax3.plot(p[:, 0], p[:, 1], p[:, 2], color=np.array(c) / 255, lw=2, label=lab)
+    for entity, c, lab, ls in (("/world/reference", REFERENCE, "training trajectory", "--"),
+                               ("/world/future", FUTURE, "future (current C)", "-"),
+                               ("/world/past", PAST, "past reconstruction", "-")):
+        s = last(entity, "LineStrips3D:strips")
+        if s:
+            p = np.array(s[0])
+            ax3.plot(p[:, 0], p[:, 1], p[:, 2], ls, color=np.array(c) / 255, lw=1.2, label=lab)
+    d = last("/world/disturbed", "Points3D:positions")
+    if d:
+        d = np.array(d)
+        ax3.scatter(d[:, 0], d[:, 1], d[:, 2], color=np.array(DISTURBED) / 255, s=14, label="disturbed")
+    arm = last("/world/arm", "LineStrips3D:strips")
+    if arm:
+        a = np.array(arm[0])
+        ax3.plot(a[:, 0], a[:, 1], a[:, 2], "-o", color="0.45", lw=4, ms=4, label="arm (FK of the joints)")
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.set_zlabel("z (m)")
+    ax3.set_title("arm and tip paths (3-D)")
+    ax3.legend(loc="upper left", fontsize=7)
+    ax3.set_box_aspect((1, 1, 1))
+    try:
+        ax3.set_aspect("equal")
+    except Exception:
+        pass
+    sp, act = series("/perturb/active")
+
+    def shade(ax):
+        if len(sp):
+            on = act[:, 0] > 0.5
+            for s in sp[on]:
+                ax.axvspan(s - 0.5, s + 0.5, color=np.array(DISTURBED) / 255, alpha=0.15, lw=0)
+
+    for i, a in enumerate(AXES):
+        ax = fig.add_subplot(gs[i, 1])
+        s, v = series(f"/tip/{a}")
+        if len(s):
+            ax.plot(s, v[:, 0], color=np.array(OBSERVED) / 255, lw=1.2, label="observed")
+            if v.shape[1] > 1:
+                ax.plot(s, v[:, 1], color=np.array(PREDICTED) / 255, lw=1.2, label="predicted")
+        shade(ax)
+        ax.set_ylabel(f"{a} (m)")
+        if i == 0:
+            ax.legend(loc="upper right", fontsize=7, ncol=2)
+            ax.set_title("tip position: observed vs predicted (step timeline)")
+    ax = fig.add_subplot(gs[3, 1])
+    s, e = series("/error/prediction")
+    names = static.get(("/error/prediction", "SeriesLines:names")) or []
+    if len(s):
+        for k in range(e.shape[1]):
+            ax.semilogy(s, np.abs(e[:, k]) + 1e-12, lw=1, label=names[k] if k < len(names) else f"series {k}")
+        ax.legend(fontsize=6, ncol=2, loc="upper right")
+    shade(ax)
+    ax.set_xlabel("step")
+    ax.set_title("prediction error per layer (disturbance shaded)", fontsize=9)
+    axb = fig.add_subplot(gs[3, 0])
+    bar = last("/class/vector", "BarChart:values")
+    doc = static.get(("/class/names", "TextDocument:text"))
+    classes = [ln.split(": ", 1)[1] for ln in doc[0].splitlines()] if doc else None
+    if bar:
+        b = np.asarray(bar[0]["buffer"] if isinstance(bar[0], dict) and "buffer" in bar[0] else bar, dtype=float).ravel()
+        axb.bar(range(len(b)), b, color=np.array(PAST) / 255)
+        if classes and len(classes) == len(b):
+            axb.set_xticks(range(len(b)), classes, fontsize=7)
+    axb.set_title("class vector C (last step)", fontsize=9)
+    fig.suptitle(title or f"cernet live view: {Path(rrd).name}")
+    png = Path(png)
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return png

@@ -291,3 +291,17 @@ def test_recognition_steps_and_replayed_trials(tmp_path):
     assert [s for s, _ in r.rows("/class/vector", "BarChart:values")] == [0, 1, 2, 3, 4, 5, 15, 25]
     assert r.texts("/log") == ["start c (infer)", "start a (trial 1)", "start b (trial 2)"]
     assert len(r.values("/world/past", "LineStrips3D:strips")) == 6
+
+
+def test_preview_draws_a_saved_recording(tmp_path):
+    import matplotlib.image as mpimg
+    path = tmp_path / "p.rrd"
+    v = open_viz(f"save:{path}", classes=list("ab"))
+    v.begin("a", reference=np.zeros((5, 3)))
+    for t in range(5):
+        v.step(t, observed=[0.3, 0.2, -0.4 + 0.01 * t], predicted=[0.3, 0.2, -0.4], layer_errors=[0.1, 0.01],
+               class_vector=[1.0, 0.0], disturbance=t == 2)
+    v.close()
+    png = V.preview(path, tmp_path / "p.png")
+    img = mpimg.imread(png)
+    assert img.shape[0] > 400 and img.shape[1] > 800 and img.std() > 0.05      # a drawn figure, not a blank page
