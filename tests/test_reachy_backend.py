@@ -404,3 +404,33 @@ def test_perturb_push_is_refused(server, model):
     r = cli("perturb", "--model", model, "--backend", "reachy", *opts(server), "--letters", "a",
             "--kind", "push", "--start", 20, "--end", 25, "--no-open-loop")
     assert r.exit_code == 2 and "cannot be pushed" in r.output, r.output
+
+
+def test_cli_infer_live(server, model, tmp_path):
+    """`cernet infer --backend reachy`: the arm is compliant, a (simulated) person draws 'a', the
+    measured tip goes to the recogniser at 20 Hz, the arm is stiffened after."""
+    ab = load_dataset(model.parent / "ab50.npz")
+    server.set_person(Person(ab.trajectories[:1], variation="none", delay=0.0))
+    r = cli("infer", "--model", model, "--backend", "reachy", *opts(server), "--letters", "a",
+            "--iters", 2, "--window", 10, "--out", tmp_path / "inf", "--json", tmp_path / "inf.json")
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "inf.json").read_text())
+    assert s["backend"] == "reachy" and s["steps"] == 50 and s["top1"] in ("a", "b")
+    obs = np.load(tmp_path / "inf" / "live.npz")["observed"]
+    assert obs.shape == (50, 3)
+    # what was observed is the person's letter (passive observation of the compliant arm)
+    d = np.linalg.norm(obs[10:] - ab.trajectories[0, 10:], axis=1)
+    assert d.mean() < 0.015, d.mean()
+    assert np.ptp(obs, axis=0).max() > 0.05
+    # made compliant twice: for the trial, and by the release on close (on_close=release)
+    assert server.person.count == 2 and wait_until(lambda: server.arm.compliant)
+
+
+def test_cli_infer_server_lost(server, model, tmp_path):
+    threading.Timer(2.0, server.stop).start()          # during the live trial
+    t0 = time.monotonic()
+    r = cli("infer", "--model", model, "--backend", "reachy", *opts(server), "--letters", "a",
+            "--iters", 2, "--window", 10)
+    assert r.exit_code == 2, r.output
+    assert "lost the connection to the Reachy" in r.output
+    assert time.monotonic() - t0 < 10
