@@ -206,9 +206,9 @@ def default_blueprint(n_classes: int | None = None):
                 row_shares=[3, 2]),
             rrb.Vertical(
                 *tip,
-                rrb.TimeSeriesView(origin="error", contents=["error/**", "perturb/**"],
+                rrb.TimeSeriesView(origin="error", contents=["/error/**", "/perturb/**"],
                                    name="prediction error per layer, disturbance"),
-                rrb.TimeSeriesView(origin="class", contents=["class/C", "class/confidence"],
+                rrb.TimeSeriesView(origin="class", contents=["/class/C", "/class/confidence"],
                                    name="class vector C and past-reconstruction MSE"),
                 rrb.TextLogView(origin="log", name="session"),
                 row_shares=[2, 2, 2, 2, 2, 1]),
@@ -359,7 +359,8 @@ class RerunViz(Viz):
             rec.log("class/names", rr.TextDocument("\n".join(f"{i}: {c}" for i, c in enumerate(self.classes))),
                     static=True)
         if title:
-            rec.log("log", rr.TextLog(title), static=False)
+            self._time()
+            rec.log("log", rr.TextLog(title))
 
     @property
     def has_arm(self) -> bool:

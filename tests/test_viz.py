@@ -185,6 +185,17 @@ def test_saved_session_reads_back(tmp_path):
     assert par[0] == "torso"
     bar = r.values("/class/vector", "BarChart:values")
     assert len(bar) == 12
+    # the default blueprint travels in the file: one view per figure of the layout
+    reader = RrdReader(path)
+    (bp,) = reader.blueprints()
+    origins = {}
+    for c in reader.stream(store=bp).to_chunks():
+        rb = c.to_record_batch()
+        if "ViewBlueprint:space_origin" in rb.schema.names:
+            origins[rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]] = rb.column("ViewBlueprint:space_origin").to_pylist()[-1][0]
+    assert origins["arm and tip paths (3-D)"] == "/" and origins["tip y (m): observed vs predicted"] == "tip/y"
+    assert origins["class vector C (now)"] == "class/vector" and origins["prediction error per layer, disturbance"] == "error"
+    assert len(origins) == 9
 
 
 def test_fixed_class_vector_is_logged_once(tmp_path):
@@ -305,3 +316,35 @@ def test_preview_draws_a_saved_recording(tmp_path):
     png = V.preview(path, tmp_path / "p.png")
     img = mpimg.imread(png)
     assert img.shape[0] > 400 and img.shape[1] > 800 and img.std() > 0.05      # a drawn figure, not a blank page
+
+
+# --- the commands ---------------------------------------------------------------------------
+def test_live_commands_take_rerun(tmp_path, tiny_model, monkeypatch):
+    from typer.testing import CliRunner
+    from cernet_cli.cli import app
+    run, mem, _ = tiny_model
+    cli = CliRunner()
+    res = cli.invoke(app, ["generate", "--model", str(run), "--letters", "b", "--steps", "15", "--out", str(tmp_path / "g"),
+                           "--rerun", f"save:{tmp_path / 'g.rrd'}"])
+    assert res.exit_code == 0, res.output
+    r = Rrd(tmp_path / "g.rrd")
+    assert len(r.rows("/tip/x", "Scalars:scalars")) == 15
+    assert r.texts("/log") == [f"cernet generate --model {run}", "start b (closed loop)"]
+    res = cli.invoke(app, ["record", "--letters", "a", "--steps", "12", "--out", str(tmp_path / "rec"),
+                           "--rerun", f"save:{tmp_path / 'r.rrd'}"])
+    assert res.exit_code == 0, res.output
+    r = Rrd(tmp_path / "r.rrd")
+    assert len(r.rows("/tip/z", "Scalars:scalars")) == 12 and len(r.values("/world/arm", "LineStrips3D:strips")) == 12
+    res = cli.invoke(app, ["perturb", "--model", str(run), "--letters", "a", "--kind", "offset", "--no-open-loop",
+                           "--rerun", f"save:{tmp_path / 'p.rrd'}"])
+    assert res.exit_code == 0, res.output
+    r = Rrd(tmp_path / "p.rrd")
+    assert [l for l in r.texts("/log") if l.startswith("start")] == ["start a (offset, model, unperturbed)",
+                                                                     "start a (offset, model, perturbed)"]
+    assert np.ravel(r.values("/perturb/active", "Scalars:scalars")).sum() == 6                # steps 40-45 of the perturbed run
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(V.sys, "platform", "linux")
+    for cmd in (["generate", "--model", str(run)], ["record"], ["perturb", "--model", str(run)]):
+        res = cli.invoke(app, cmd + ["--rerun", "spawn"])
+        assert res.exit_code == 2 and "needs a display" in res.output, res.output
