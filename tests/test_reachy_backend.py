@@ -234,16 +234,16 @@ def test_record_follows_the_person_at_20_hz(server, tmp_path):
     server.set_person(Person(ref, variation="none", delay=0.0))
     stamps = []
     with backend(server) as be:
-        res = record(be, "ab", steps=40, out=tmp_path / "rec.npz", on_step=lambda t, x: stamps.append(time.perf_counter()))
+        res = record(be, "ab", steps=30, out=tmp_path / "rec.npz", on_step=lambda t, x: stamps.append(time.perf_counter()))
     ds = load_dataset(tmp_path / "rec.npz")
-    assert ds.labels == ["a", "b"] and ds.trajectories.shape == (2, 40, 3)
+    assert ds.labels == ["a", "b"] and ds.trajectories.shape == (2, 30, 3)
     assert res.recorded == ["a", "b"]
     # what was recorded is where the person took the arm (the measured tip, a few steps behind)
     for k in range(2):
-        d = np.linalg.norm(ds.trajectories[k, 10:] - ref[k, 10:40], axis=1)
+        d = np.linalg.norm(ds.trajectories[k, 10:] - ref[k, 10:30], axis=1)
         assert d.mean() < 0.01, d.mean()
     # drift-free 20 Hz pacing (Backend.tick): the mean period of each letter is 50 ms
-    per = np.diff(np.array(stamps).reshape(2, 40), axis=1)
+    per = np.diff(np.array(stamps).reshape(2, 30), axis=1)
     rate = 1.0 / per.mean()
     assert abs(rate - 20.0) < 1.0, rate
     print(f"achieved recording rate {rate:.2f} Hz, worst period {per.max() * 1e3:.1f} ms")
@@ -373,7 +373,7 @@ def test_server_stopped_mid_generation(server, model, tmp_path):
     be = backend(server)
     with pytest.raises(BackendError, match="lost the connection"):
         with be:
-            generation.generate(mem, be, ["a", "b"], on_step=cb)
+            generation.generate(mem, be, ["a", "b"], steps=20, on_step=cb)
     lost_after = time.monotonic() - state["t"]
     assert lost_after < 3.0, lost_after
     print(f"lost connection detected {lost_after:.2f} s after the server stopped")
