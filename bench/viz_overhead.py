@@ -95,12 +95,13 @@ def main():
     n = len(labels) * args.steps
     print(f"generation loop on sim, {len(labels)} letters x {args.steps} steps, {args.reps} reps each, "
           f"preset {mem.config.preset}, --rerun {spec}")
-    print(f"  loop step, viz off : median {np.median(off):.3f} ms wall, mean {off.mean():.3f} ms; "
-          f"CPU of the process (all threads) {off_cpu.mean():.3f} ms")
-    print(f"  loop step, viz on  : median {np.median(on):.3f} ms wall, mean {on.mean():.3f} ms; "
-          f"CPU of the process (all threads) {on_cpu.mean():.3f} ms")
-    print(f"  difference         : median {np.median(on) - np.median(off):.3f} ms wall, mean {on.mean() - off.mean():.3f} ms; "
-          f"CPU {on_cpu.mean() - off_cpu.mean():.3f} ms  (goal < 2 ms)")
+    print(f"  loop step, viz off : wall median {np.median(off):.3f} ms, mean {off.mean():.3f} ms; "
+          f"CPU of the process (all threads) median {np.median(off_cpu):.3f} ms, mean {off_cpu.mean():.3f} ms")
+    print(f"  loop step, viz on  : wall median {np.median(on):.3f} ms, mean {on.mean():.3f} ms; "
+          f"CPU of the process (all threads) median {np.median(on_cpu):.3f} ms, mean {on_cpu.mean():.3f} ms")
+    print(f"  difference         : wall median {np.median(on) - np.median(off):.3f} ms, mean {on.mean() - off.mean():.3f} ms; "
+          f"CPU median {np.median(on_cpu) - np.median(off_cpu):.3f} ms, mean {on_cpu.mean() - off_cpu.mean():.3f} ms"
+          f"  (goal < 2 ms; the means include each run's one-time setup: URDF, arm model, first imports)")
     print(f"  inside the hook    : median {np.median(hw):.3f} ms wall, {np.median(hc):.3f} ms CPU of this thread; "
           f"p95 {np.percentile(hw, 95):.3f} ms wall (future prediction every {args.future_every} steps, "
           f"{args.horizon} long)")
