@@ -76,6 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reuse", action="store_true", help="skip presets whose run folder is already finished")
     ap.add_argument("--evaluate-only", action="store_true", help="no training: evaluate OUT/runs/* as they are")
     ap.add_argument("--no-dmp", action="store_true", help="leave out the DMP peer")
+    ap.add_argument("--promp", action="store_true", help="add the ProMP peer")
     ap.add_argument("--backend-opt", action="append", default=[], help="sim option key=value (repeatable)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
     ap.add_argument("--json", type=Path, default=None, help="also copy evaluation.json here")
@@ -105,7 +106,7 @@ def main(argv=None) -> int:
             print(f"{p}: trained {a.seeds} x {a.epochs} in {time.perf_counter() - t:.0f} s, "
                   f"min loss {np.mean(r.min_loss):.3e}", flush=True)
     runs = [r for r in runs if r.exists()]
-    res = evaluate(runs, a.data, "sim", parse_options(a.backend_opt), a.out / "report", dmp=not a.no_dmp,
+    res = evaluate(runs, a.data, "sim", parse_options(a.backend_opt), a.out / "report", dmp=not a.no_dmp, promp=a.promp,
                    progress=lambda m: print("  " + m, flush=True),
                    command="python bench/table2_table3.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     res["bench_wall_s"] = round(time.perf_counter() - t0, 1)
