@@ -528,10 +528,14 @@ def write_report(res: dict, out: Path, command: str | None = None) -> Path:
                  f"{p['start']}-{p['end']} on letters {''.join(pert['letters'])}; recovery = steps after the "
                  f"disturbance until the measured path stays within {pert['tolerance'] * 1000:.0f} mm of the "
                  "unperturbed one.")
+        if p["kind"] == "offset":
+            rep.text("The offset is added to the observation the model sees (as in the paper); the open-loop "
+                     "playback ignores observations, so it is the unaffected reference.")
         rows = []
+        first = next(iter(pert["modes"]))
         for k, v in pert["modes"].items():
             s = v["summary"]
-            rows.append([k, f"{s['peak_deviation_mean'] * 100:.2f}",
+            rows.append([f"{first} (open loop)" if k == "open_loop" else f"{k} (closed loop)", f"{s['peak_deviation_mean'] * 100:.2f}",
                          "–" if s["recovery_steps_mean"] is None else f"{s['recovery_steps_mean']:.1f}",
                          s["not_recovered"], f"{s['dtw_after_mean'] * 10:.3f}",
                          f"{s['dtw_after_unperturbed_mean'] * 10:.3f}", f"{v['dtw_unperturbed'] * 10:.3f}"])
