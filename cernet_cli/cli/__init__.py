@@ -24,6 +24,7 @@ COMMANDS = [
     ("generate", "generate", "generate"),
     ("perturb", "perturb", "perturb"),
     ("doctor", "doctor", "doctor"),
+    ("infer", "infer", "infer"),
 ]
 GROUPS = [
     ("data", "data", "app"),

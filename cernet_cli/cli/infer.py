@@ -1,0 +1,208 @@
+"""`cernet infer`: online class inference by past reconstruction, with its confidence signal."""
+
+from __future__ import annotations
+
+import enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import numpy as np
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from .. import constants as K
+from .common import (BackendOpt, BackendOptsOpt, JsonOpt, ModelOpt, SeedSelOpt, console, friendly_errors,
+                     out as stdout, write_json)
+
+
+class OptimizerChoice(str, enum.Enum):
+    sgd = "sgd"
+    adam = "adam"
+    norm = "norm"
+
+
+class RegenChoice(str, enum.Enum):
+    zero = "zero"
+    open = "open"
+    feedback = "feedback"
+
+
+class KernelChoice(str, enum.Enum):
+    torch = "torch"
+    numba = "numba"
+
+
+def _top_table(r, classes, k: int = 3):
+    from rich.table import Table
+    t = Table(title=f"step {r.t + 1}   past-reconstruction MSE {r.mse:.2e}   {r.step_ms:.0f} ms", expand=False)
+    t.add_column("rank")
+    t.add_column("class")
+    t.add_column("C", justify="right")
+    t.add_column("softmax(C)", justify="right")
+    for i in range(min(k, len(r.labels))):
+        t.add_row(str(i + 1), r.labels[i], f"{r.C[r.top[i]]:+.3f}", f"{r.scores[i]:.2f}")
+    return t
+
+
+def infer(
+    model: ModelOpt,
+    backend: BackendOpt = "sim",
+    backend_opt: BackendOptsOpt = None,
+    from_file: Annotated[Optional[Path], typer.Option("--from", help="Recognise the trajectories of a dataset file (.npz or raw .npy); labels, when they are classes of the model, are scored.")] = None,
+    letter_trials: Annotated[int, typer.Option("--letter-trials", "-n", help="Simulated trials per letter (sim backend): each a fresh random C start and a fresh demonstration.", min=1)] = 10,
+    letters: Annotated[Optional[str], typer.Option("--letters", "-l", help="Letters to run, e.g. 'abc' (default: every class).")] = None,
+    variation: Annotated[str, typer.Option(help="Simulated demonstrator variation: none|low|human|high or a gain on 'human'.")] = "human",
+    reference: Annotated[str, typer.Option(help="Trajectories the simulated person follows (and the DTW templates): 'auto' (the model's training data), 'builtin' or a dataset path.")] = "auto",
+    live: Annotated[bool, typer.Option("--live", help="One live trial through the control loop (default for every backend but sim).")] = False,
+    alpha_c: Annotated[float, typer.Option("--alpha-c", help="Step size on C (the paper: 2.5e-2 with sgd).")] = K.ALPHA_C,
+    window: Annotated[int, typer.Option(help="Past-reconstruction window W (steps).", min=1)] = K.WINDOW,
+    iters: Annotated[int, typer.Option(help="Iterations per step (n_iter).", min=1)] = K.N_ITER,
+    optimizer: Annotated[OptimizerChoice, typer.Option(help="sgd (paper) | adam | norm (normalised gradient).")] = OptimizerChoice.sgd,
+    regen: Annotated[RegenChoice, typer.Option(help="Window regeneration: zero (open loop from a zero state at t=0, the authors' code) | open (open loop from the stored online state) | feedback (from the stored state with posterior feedback).")] = RegenChoice.zero,
+    every: Annotated[int, typer.Option(help="Update C every k-th step (and at the last).", min=1)] = 1,
+    restarts: Annotated[int, typer.Option(help="Independent C starts per trial; the lowest-MSE one is reported.", min=1)] = 1,
+    kernel: Annotated[KernelChoice, typer.Option(help="torch (batched) or numba (single-trial kernel; needs numba).")] = KernelChoice.torch,
+    dtw: Annotated[bool, typer.Option("--dtw/--no-dtw", help="Also score the nearest-neighbour DTW peer on the same trials.")] = True,
+    seed: Annotated[int, typer.Option(help="Seed of the C starts and the simulated demonstrations.")] = 0,
+    model_seed: SeedSelOpt = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for trials.npz (final C, Top-1/Top-2, MSE, C history) and the figures.")] = None,
+    json_out: JsonOpt = None,
+):
+    """Recognise which class is being performed, online, with a confidence (past-reconstruction MSE).
+
+    Examples:
+      [bold]cernet infer --model runs/F --backend sim --letter-trials 10 --optimizer adam --alpha-c 0.05 --out runs/infer --json infer.json[/]
+      [bold]cernet infer --model runs/F --from my_recordings.npz[/]
+      [bold]cernet infer --model runs/F --backend reachy -o host=192.168.1.42[/]   (live: move the arm, watch the Top-3)
+    """
+    from ..checkpoint import load_model
+    from ..inference import InferConfig
+
+    with friendly_errors():
+        mem = load_model(model, seed=model_seed)
+        cfg = InferConfig(alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
+                          every=every, restarts=restarts, kernel=kernel.value, seed=seed)
+        if from_file is None and (live or backend != "sim"):
+            return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out)
+        return _batch(mem, model, backend, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
+                      out, json_out)
+
+
+def _select(mem, letters):
+    if not letters:
+        return list(mem.classes)
+    labels = list(dict.fromkeys(letters)) if all(len(c) == 1 for c in mem.classes) else letters.split(",")
+    mem.class_ids(labels)
+    return labels
+
+
+def _batch(mem, model, backend, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed, out, json_out):
+    from ..dataset import DatasetError, load_dataset
+    from ..generation import reference_array, reference_for
+    from ..inference import infer_batch
+    from ..recognition_report import summarise, write_figures
+
+    ref = reference_for(mem, reference)
+    if from_file is not None:
+        ds = load_dataset(from_file)
+        observed, labels = ds.trajectories.astype(np.float64), list(ds.labels)
+        source = str(from_file)
+    else:
+        if backend != "sim":
+            raise DatasetError("--letter-trials runs on the sim backend; use --live for a robot")
+        from cernet_backends.sim import demonstrate
+        labels = [l for l in _select(mem, letters) for _ in range(letter_trials)]
+        R = reference_array(ref, labels, mem.steps)
+        console.print(f"simulating {len(labels)} demonstrations (variation {variation}, seed {seed}) ...")
+        observed = demonstrate(R, variation, seed=seed)
+        source = f"sim demonstrator, variation {variation}"
+    known = all(l in mem.classes for l in labels)
+    console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps: {cfg.optimizer} alpha_c {cfg.alpha_c:g}, "
+                  f"W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}")
+    with Progress(TextColumn("[bold]infer"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=True) as bar:
+        task = bar.add_task("infer", total=observed.shape[1])
+        res = infer_batch(mem, observed, cfg, progress=lambda d, T: bar.update(task, completed=d))
+    top1 = [mem.classes[i] for i in res.top1]
+    top2 = [mem.classes[i] for i in res.top2]
+    summary = {"model": str(model), "source": source, "config": cfg.to_dict(), "trials": len(labels),
+               "wall_s": round(res.wall_s, 3), "ms_per_step_batch": float(np.mean(res.step_ms)),
+               "network_steps_evaluated": int(res.window_steps)}
+    stats = None
+    if known:
+        truth = np.array(mem.class_ids(labels))
+        stats = summarise(res.C_history, res.mse, truth, mem.classes)
+        summary.update(stats)
+        if dtw:
+            from ..dtw_baseline import evaluate
+            tl = list(ref.labels)
+            templates = ref.trajectories.astype(np.float64)
+            summary["dtw_nn"] = evaluate(observed, np.array(labels), templates, tl)
+    else:
+        console.print("[yellow]labels are not classes of this model: predictions only, no accuracy[/]")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        np.savez(out / "trials.npz", labels=np.array(labels, dtype=str), C=res.C, C_history=res.C_history,
+                 top1=np.array(top1, dtype=str), top2=np.array(top2, dtype=str), mse=res.mse,
+                 mse_history=res.mse_history, observed=observed.astype(np.float32), classes=np.array(mem.classes, dtype=str))
+        if stats is not None:
+            d = {r["fraction"]: r["top1"] for r in summary.get("dtw_nn", [])} or None
+            figs = write_figures(out, res.C_history, res.mse, truth, mem.classes, stats, d)
+            summary["figures"] = [str(p) for p in figs]
+        console.print(f"[dim]wrote {out / 'trials.npz'}[/]")
+    if stats is not None:
+        c = stats["confidence"]
+        mw = c["mann_whitney_u"]
+        stdout.print(f"Top-1 {stats['top1']:.3f}  Top-2 {stats['top2']:.3f}  (paper {K.PAPER_TOP1:.2f} / {K.PAPER_TOP2:.2f}), "
+                     f"{len(labels)} trials, {res.wall_s:.1f} s")
+        stdout.print("accuracy vs observed: " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}/{r['top2']:.2f}"
+                                                          for r in stats["accuracy_vs_fraction"]))
+        if "dtw_nn" in summary:
+            stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in summary["dtw_nn"]))
+        g = c["groups"]
+        stdout.print("MSE median: " + ", ".join(f"{k} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]))
+        stdout.print("Mann-Whitney U: " + ", ".join(f"{k} U={v['U']:.0f} p={v['p']:.2g}" for k, v in mw.items() if v["U"] is not None)
+                     + (f"; AUROC {c['auroc_top1_correct']:.3f}" if c["auroc_top1_correct"] is not None else ""))
+    else:
+        for l, a, b, m in zip(labels, top1, top2, res.mse):
+            stdout.print(f"{l}: Top-1 {a}  Top-2 {b}  MSE {m:.2e}")
+    summary["per_trial"] = [{"label": l, "top1": a, "top2": b, "mse": float(m)} for l, a, b, m in zip(labels, top1, top2, res.mse)]
+    write_json(json_out, summary)
+    return summary
+
+
+def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out):
+    from rich.live import Live
+
+    from ..backend import make_backend, parse_options
+    from ..generation import reference_array, reference_for
+    from ..inference import recognise_live
+    from ..loop import session
+
+    be = make_backend(backend, parse_options(backend_opt))
+    ref_traj = None
+    if be.features.can_demonstrate:                 # the simulated person writes the first letter asked
+        lab = _select(mem, letters)[0]
+        ref_traj = reference_array(reference_for(mem, reference), [lab], mem.steps)[0]
+        console.print(f"the simulated person writes {lab!r}")
+    else:
+        console.print("[bold]move the arm[/] along a letter; Ctrl-C stops")
+    with session(be), Live(console=console, refresh_per_second=10, transient=False) as view:
+        obs, results = recognise_live(mem, be, cfg, reference=ref_traj,
+                                      on_step=lambda t, r: view.update(_top_table(r, mem.classes)))
+    if not results:
+        console.print("[yellow]no step observed[/]")
+        return {}
+    last = results[-1]
+    ms = np.array([r.step_ms for r in results])
+    summary = {"backend": backend, "steps": len(results), "top1": last.top1, "top2": last.top2, "mse": last.mse,
+               "top3": last.labels[:3], "C": last.C.tolist(), "step_ms_p50": float(np.percentile(ms, 50)),
+               "step_ms_p99": float(np.percentile(ms, 99)), "config": cfg.to_dict()}
+    stdout.print(f"Top-1 {last.top1}  Top-2 {last.top2}  MSE {last.mse:.2e}  step p50 {summary['step_ms_p50']:.1f} ms "
+                 f"p99 {summary['step_ms_p99']:.1f} ms")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        np.savez(out / "live.npz", observed=obs, C_history=np.stack([r.C for r in results]),
+                 mse_history=np.array([r.mse for r in results]), step_ms=ms, classes=np.array(mem.classes, dtype=str))
+    write_json(json_out, summary)
+    return summary
