@@ -172,9 +172,10 @@ class BackendEntry:
 
 
 def install_hint(name: str) -> str:
-    builtin_extras = {"reachy": "reachy", "dynamixel": "dynamixel"}
-    if name in builtin_extras:
-        return f"install it with: pip install 'cernet[{builtin_extras[name]}]'"
+    if name == "reachy":   # reachy-sdk itself goes in with --no-deps (mobile-base-sdk pins numpy<=1.26)
+        return "install it with: bash scripts/install_reachy.sh (pip install 'cernet[reachy]' plus reachy-sdk==0.7.0 --no-deps)"
+    if name == "dynamixel":
+        return "install it with: pip install 'cernet[dynamixel]'"
     return "install the package that provides it"
 
 
@@ -219,8 +220,8 @@ def get_backend_class(name: str) -> type[Backend]:
     cls = entries[name].load()
     miss = cls.missing()
     if miss:
-        raise BackendError(f"backend {name!r} needs {', '.join(miss)}, which is not installed; "
-                           f"{install_hint(name) if cls.extra is None else f'install it with: pip install cernet[{cls.extra}]'}")
+        hint = install_hint(name) if cls.extra in (None, name) else f"install it with: pip install 'cernet[{cls.extra}]'"
+        raise BackendError(f"backend {name!r} needs {', '.join(miss)}, which is not installed; {hint}")
     return cls
 
 

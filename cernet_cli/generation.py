@@ -103,6 +103,14 @@ class Perturbation:
 
 
 # --- one run ------------------------------------------------------------------------------
+class GenerationAborted(BackendError):
+    """The robot failed mid-run; ``partial`` holds the letters and steps measured before it."""
+
+    def __init__(self, message: str, partial: "Generation"):
+        super().__init__(message)
+        self.partial = partial
+
+
 @dataclass
 class Generation:
     """What a generation run measured, letter by letter (all metres, (B, T, ...))."""
@@ -151,6 +159,7 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
     Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
     """
     labels = list(labels)
+    error = None
     mem.class_ids(labels)                                  # unknown letters: one clear error
     if not backend.features.can_move:
         raise BackendError(f"backend {backend.name!r} cannot follow targets")
@@ -194,8 +203,9 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
                     on_step(label, t, {"prediction": x_pred, "observed": obs, "fed": fed, "command": g.commands[b, t],
                                        "eps": rec["eps"][0], "layer_error": rec["layer_error"][0], "stepper": stepper})
             g.steps_done.append(done)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, BackendError) as e:     # keep what was measured before it
         g.interrupted = True
+        error = e
         k = len(g.steps_done)
         if k < B:                                          # keep the partial letter, marked by steps_done
             g.steps_done.append(int(np.isfinite(g.observed[k, :, 0]).sum()))
@@ -205,6 +215,8 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
         g.labels = [labels[i] for i in keep]
         g.steps_done = [g.steps_done[i] for i in keep]
     g.clipping = loop.stats.to_dict()
+    if isinstance(error, BackendError):
+        raise GenerationAborted(str(error), g) from error
     return g
 
 

@@ -90,7 +90,7 @@ def test_cernet_backends_says_what_is_missing(monkeypatch):
     monkeypatch.setattr(iu, "find_spec", lambda name, *a: None if name in ("reachy_sdk", "grpc") else real(name, *a))
     row = next(r for r in backend_info() if r["name"] == "reachy")
     assert not row["usable"] and row["missing"] == ["reachy_sdk", "grpc"]
-    assert "cernet[reachy]" in row["install"]
+    assert "cernet[reachy]" in row["install"] and "install_reachy.sh" in row["install"]
     with pytest.raises(BackendError, match=r"needs reachy_sdk, grpc.*cernet\[reachy\]"):
         get_backend_class("reachy")
 
@@ -387,6 +387,8 @@ def test_cli_generate_server_lost(server, model, tmp_path):
     assert r.exit_code == 2, r.output
     assert "lost the connection to the Reachy" in r.output
     assert time.monotonic() - t0 < 12
+    steps = np.load(tmp_path / "gen" / "steps.npz")      # what was measured before the loss is on disk
+    assert steps["steps_done"][0] > 0 and "saved in" in r.output
 
 
 @pytest.mark.slow

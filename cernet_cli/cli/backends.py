@@ -28,7 +28,7 @@ def backend_info() -> list[dict]:
                    features=asdict(cls.features),
                    options=[{"name": o.name, "default": o.default, "help": o.help} for o in cls.options])
         if miss:
-            row["install"] = (f"pip install 'cernet[{cls.extra}]'" if cls.extra else install_hint(name))
+            row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
         rows.append(row)
     return rows
 

@@ -49,7 +49,8 @@ def generate(
     """
     from ..backend import make_backend, parse_options
     from ..checkpoint import load_model
-    from ..generation import dtw_table, generate as generate_api, reference_array, reference_for
+    from ..backend import BackendError
+    from ..generation import GenerationAborted, dtw_table, generate as generate_api, reference_array, reference_for
     from ..loop import SafetyLimits, session
     from ..dataset import save_dataset
     from ..viz import LoopViz, chain, open_viz
@@ -67,9 +68,13 @@ def generate(
         with vz, session(be), Progress(TextColumn("[bold]generate {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
                                    console=console, transient=True) as bar:
             task = bar.add_task("gen", total=len(labels) * T, letter="")
-            res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits, realtime=realtime,
-                               on_step=chain(lambda l, t, r: bar.update(task, advance=1, letter=l),
-                                             hook and hook.on_step))
+            try:
+                res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits,
+                                   realtime=realtime, on_step=chain(lambda l, t, r: bar.update(task, advance=1, letter=l),
+                                                                    hook and hook.on_step))
+                error = None
+            except GenerationAborted as e:          # the robot failed: save what was measured, then say so
+                res, error = e.partial, e
         R = reference_array(ref, res.labels, res.observed.shape[1])
         full = [i for i, d in enumerate(res.steps_done) if d == T]
         table = dtw_table(res.observed[full], R[full], [res.labels[i] for i in full])
@@ -95,6 +100,9 @@ def generate(
             console.print(f"[yellow]{res.clipping['clipped']} of {res.clipping['commands']} targets were clipped "
                           f"(workspace or max step)[/]")
         console.print(f"wrote {gen_path or '(no complete letter)'} and {steps_path}")
+        summary["error"] = str(error) if error else None
         write_json(json_out, summary)
+        if error:
+            raise BackendError(f"{error} ({len(full)} finished letter(s) and the steps so far are saved in {out})")
         if res.interrupted:
             raise typer.Exit(130)
