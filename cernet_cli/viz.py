@@ -641,9 +641,10 @@ class LoopViz:
         self._active = self.perturbation if perturbed else None
         self._label = None
 
-    def on_letter(self, letter: str, k: int = 0) -> None:
+    def on_letter(self, letter: str, k: int = 0, reference=None) -> None:
         self._arm()
-        self.viz.begin(letter, self.mode or "record", reference=self._ref(letter), note=f"#{k + 1}" if k else "")
+        self.viz.begin(letter, self.mode or "record", reference=self._ref(letter) if reference is None else reference,
+                       note=f"#{k + 1}" if k else "")
 
     def on_record_step(self, t: int, x) -> None:
         self.viz.step(t, observed=x, joints=_joints(self.backend))

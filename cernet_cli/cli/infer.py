@@ -11,7 +11,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from .. import constants as K
-from .common import (BackendOpt, BackendOptsOpt, JsonOpt, ModelOpt, SeedSelOpt, console, friendly_errors,
+from .common import (BackendOpt, BackendOptsOpt, JsonOpt, ModelOpt, RerunOpt, SeedSelOpt, console, friendly_errors,
                      out as stdout, write_json)
 
 
@@ -66,6 +66,7 @@ def infer(
     seed: Annotated[int, typer.Option(help="Seed of the C starts and the simulated demonstrations.")] = 0,
     model_seed: SeedSelOpt = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for trials.npz (final C, Top-1/Top-2, MSE, C history) and the figures.")] = None,
+    rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
 ):
     """Recognise which class is being performed, online, with a confidence (past-reconstruction MSE).
@@ -83,9 +84,9 @@ def infer(
         cfg = InferConfig(alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
                           every=every, restarts=restarts, kernel=kernel.value, seed=seed)
         if from_file is None and (live or backend != "sim"):
-            return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out)
+            return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun=rerun)
         return _batch(mem, model, backend, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
-                      out, json_out)
+                      out, json_out, rerun=rerun)
 
 
 def _select(mem, letters):
@@ -96,7 +97,8 @@ def _select(mem, letters):
     return labels
 
 
-def _batch(mem, model, backend, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed, out, json_out):
+def _batch(mem, model, backend, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed, out, json_out,
+           rerun="off"):
     from ..dataset import DatasetError, load_dataset
     from ..generation import reference_array, reference_for
     from ..inference import infer_batch
@@ -119,10 +121,16 @@ def _batch(mem, model, backend, from_file, letter_trials, letters, variation, re
     known = all(l in mem.classes for l in labels)
     console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps: {cfg.optimizer} alpha_c {cfg.alpha_c:g}, "
                   f"W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}")
+    from ..viz import open_viz
+    vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer ({source})", console=console)
     with Progress(TextColumn("[bold]infer"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=True) as bar:
         task = bar.add_task("infer", total=observed.shape[1])
         res = infer_batch(mem, observed, cfg, progress=lambda d, T: bar.update(task, completed=d))
+    with vz:                                        # batched trials: replayed one after the other, as columns
+        for b in range(len(observed) if vz.enabled else 0):
+            r = ref.trajectories[ref.classes.index(labels[b])] if labels[b] in ref.classes else None
+            vz.replay(labels[b], observed[b], res.C_history[b], res.mse_history[b], mode=f"trial {b + 1}", reference=r)
     top1 = [mem.classes[i] for i in res.top1]
     top2 = [mem.classes[i] for i in res.top2]
     summary = {"model": str(model), "source": source, "config": cfg.to_dict(), "trials": len(labels),
@@ -171,7 +179,7 @@ def _batch(mem, model, backend, from_file, letter_trials, letters, variation, re
     return summary
 
 
-def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out):
+def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun="off"):
     from rich.live import Live
 
     from ..backend import make_backend, parse_options
@@ -187,9 +195,15 @@ def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out):
         console.print(f"the simulated person writes {lab!r}")
     else:
         console.print("[bold]move the arm[/] along a letter; Ctrl-C stops")
-    with session(be), Live(console=console, refresh_per_second=10, transient=False) as view:
+    from ..viz import LoopViz, chain, open_viz
+    vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer --live --backend {backend}", console=console)
+    hook = LoopViz(vz, be, mode="infer, live") if vz.enabled else None
+    with vz, session(be), Live(console=console, refresh_per_second=10, transient=False) as view:
+        if hook is not None:
+            hook.on_letter(lab if ref_traj is not None else "live", reference=ref_traj)
         obs, results = recognise_live(mem, be, cfg, reference=ref_traj,
-                                      on_step=lambda t, r: view.update(_top_table(r, mem.classes)))
+                                      on_step=chain(lambda t, r: view.update(_top_table(r, mem.classes)),
+                                                    hook and hook.on_infer_step))
     if not results:
         console.print("[yellow]no step observed[/]")
         return {}
