@@ -59,6 +59,7 @@ def _atomic_write(path: Path, write) -> None:
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -231,3 +232,9 @@ def load_model(path, seed: int | None = None, device: str = "cpu") -> MotorMemor
     """A run folder (its lowest-loss seed unless ``seed``) or a .safetensors checkpoint."""
     net, meta = load_checkpoint(Path(path), seed, device)
     return MotorMemory(net, meta)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -113,6 +113,7 @@ def save_dataset(ds: Dataset, path: str | os.PathLike) -> Path:
     try:
         np.savez(tmp, trajectories=ds.trajectories.astype(np.float32), labels=np.array(ds.labels, dtype=str),
                  dt=np.float64(ds.dt), metadata=np.array(json.dumps(meta)))
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -209,3 +210,9 @@ def load_dataset(spec: str | os.PathLike | Dataset) -> Dataset:
     if magic == b"\x93NUMPY":
         return import_raw_npy(path)
     raise DatasetError(f"{path}: neither a cernet .npz dataset nor a raw .npy array")
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -17,6 +17,7 @@ app = typer.Typer(
 
 # (command name, module, function) -- a module per command; groups are Typer sub-apps.
 COMMANDS = [
+    ("demo", "demo", "demo"),
     ("train", "train", "train"),
     ("backends", "backends", "backends"),
     ("record", "record", "record"),

@@ -1,0 +1,64 @@
+"""`cernet demo`: the main job on the built-in defaults, one report folder at the end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from .common import JsonOpt, console, friendly_errors, out as stdout, write_json
+
+
+def demo(
+    out: Annotated[Path, typer.Option("--out", help="Report folder (report.md, summary.json, demo.rrd, model/).")] = Path("runs/demo"),
+    preset: Annotated[str, typer.Option("--preset", "-p", help="Model preset A-F (the paper's best is F).")] = "E",
+    epochs: Annotated[int, typer.Option(help="Training epochs (the paper: 10,000).", min=1)] = 1200,
+    seeds: Annotated[int, typer.Option(help="Seeds trained side by side; the best one is used.", min=1)] = 1,
+    trials: Annotated[int, typer.Option("--letter-trials", help="Recognition trials per letter.", min=1)] = 2,
+    variation: Annotated[str, typer.Option(help="The simulated person's variation: none, low, human, high or a number.")] = "human",
+    data: Annotated[str, typer.Option(help="Training data: 'builtin' or a dataset file.")] = "builtin",
+    letters: Annotated[Optional[str], typer.Option(help="Only these letters (e.g. 'abc'); default all.")] = None,
+    paper: Annotated[bool, typer.Option("--paper", help="The paper's protocol: F, 10 seeds, 10,000 epochs, 10 trials per letter (hours on a CPU).")] = False,
+    rerun: Annotated[str, typer.Option(help="Rerun recording: 'save' (<out>/demo.rrd), 'off', or a --rerun spec (save:PATH, connect:URL, ...).")] = "save",
+    threads: Annotated[Optional[int], typer.Option(help="CPU threads for torch (default: torch's choice).", min=1)] = None,
+    json_out: JsonOpt = None,
+):
+    """Train, generate every letter in closed loop, perturb, recognise, and write a report — on the
+    simulator and the built-in alphabet, with no robot and no download.
+
+    Example: [bold]cernet demo[/]  (a few minutes);  [bold]cernet demo --paper --out runs/paper[/]  (hours)
+    """
+    from ..demo import DemoConfig, run_demo
+
+    with friendly_errors():
+        if threads:
+            import torch
+            torch.set_num_threads(threads)
+        kw = dict(out=out, data=data, letters=letters, variation=variation, rerun=rerun)
+        cfg = DemoConfig.paper(**kw) if paper else DemoConfig(preset=preset, epochs=epochs, seeds=seeds, trials=trials, **kw)
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                      TimeElapsedColumn(), console=console) as bar:
+            tasks = {}
+
+            def task(name, total):
+                if name not in tasks:
+                    tasks[name] = bar.add_task(name, total=total, info="")
+                return tasks[name]
+
+            def train_progress(done, loss, best):
+                if done % 10 == 0 or done == cfg.epochs:
+                    bar.update(task("train", cfg.epochs), completed=done, info=f"best loss {best.min():.2e}")
+
+            def step_progress(label, t):
+                bar.update(task("generate", len(letters or "abcdefghijklmnopqrstuvwxyz") * 100), advance=1,
+                           info=f"letter {label}")
+
+            summary = run_demo(cfg, log=lambda m: bar.console.print(m), train_progress=train_progress,
+                               step_progress=step_progress)
+        g, i = summary["generate"]["dtw"], summary["infer"]
+        stdout.print(f"closed-loop DTW {10 * g['mean']:.3f} ± {10 * g['sd']:.3f} (x1e-1);  recognition Top-1 "
+                     f"{i['top1']:.2f}, Top-2 {i['top2']:.2f} over {i['trials']} trials;  {summary['wall_s']:.0f} s")
+        write_json(json_out, summary)
+        stdout.print(f"[bold green]report:[/] {summary['report']}")

@@ -1,0 +1,204 @@
+"""The main job on built-in defaults: train, generate in closed loop, perturb, infer, report.
+
+``run_demo()`` is what ``cernet demo`` runs: everything on the built-in alphabet and the
+simulated Reachy arm, one report folder at the end (report.md with figures, summary.json, a
+Rerun recording).  The defaults take a few minutes on two cores; ``paper=True`` switches to the
+paper's protocol (multi-large, 10 seeds, 10,000 epochs, 10 trials per letter: hours on a CPU).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import constants as K
+
+
+@dataclass
+class DemoConfig:
+    out: Path = Path("runs/demo")
+    data: str = "builtin"
+    letters: str | None = None        # a subset of the classes (default: all)
+    preset: str = "E"
+    seeds: int = 1
+    epochs: int = 1200
+    lr: float = K.LEARNING_RATE
+    trials: int = 2                   # recognition trials per letter
+    variation: str = "human"          # the simulated person's variation (see cernet_backends.sim)
+    perturb_letters: str = "bekm"
+    perturb_size: float = 0.03
+    rerun: str | None = "save"        # "save": <out>/demo.rrd; "off"; or any --rerun spec
+    seed: int = 0
+
+    @classmethod
+    def paper(cls, **kw) -> "DemoConfig":
+        return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "trials": 10, **kw})
+
+
+def _stage(log, name):
+    log(f"[bold cyan]{name}[/]")
+
+
+def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
+             train_progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
+             step_progress: Callable[[str, int], None] | None = None) -> dict:
+    from cernet_backends.sim import demonstrate
+
+    from .checkpoint import load_model
+    from .dataset import load_dataset
+    from .evaluation import letters_figure, perturbation_figure
+    from .generation import Perturbation, dtw_table, generate, perturb, reference_array
+    from .inference import InferConfig, infer_batch
+    from .loop import open_backend, session
+    from .model import n_params
+    from .plotting import plot_letters
+    from .recognition_report import summarise, write_figures
+    from .report import Report, fmt_pm
+    from .training import train
+    from .viz import LoopViz, chain, open_viz
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    ds = load_dataset(cfg.data)
+    if cfg.letters:
+        ds = ds.select(list(cfg.letters))
+    summary: dict = {"config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}}
+    rep = Report("cernet demo", out)
+    rep.text(f"Built-in defaults: data `{cfg.data}` ({len(ds)} trajectories), the simulated Reachy 2021 left arm "
+             f"(`sim` backend), preset {cfg.preset}, {cfg.seeds} seed(s) x {cfg.epochs} epochs. "
+             "Every number below was measured in this run.")
+
+    # 1. train --------------------------------------------------------------------------------
+    _stage(log, f"1/4 train {cfg.preset} on {cfg.data}")
+    res = train(ds, cfg.preset, seeds=cfg.seeds, epochs=cfg.epochs, lr=cfg.lr, out=out / "model",
+                progress=train_progress, seed_offset=cfg.seed)
+    if res.interrupted:
+        raise KeyboardInterrupt
+    mem = load_model(out / "model")
+    s_train = res.summary()
+    summary["train"] = s_train
+    rep.heading("1. Training")
+    rep.table(["preset", "nodes", "params", "epochs", "min loss (best seed)", "best epoch", "wall (s)"],
+              [[cfg.preset, mem.config.nodes, n_params(mem.config), res.epochs_done, f"{min(res.min_loss):.3e}",
+                res.best_epoch[int(np.argmin(res.min_loss))], f"{res.wall_s:.1f}"]])
+    rep.text("Loss: Eq. 7 averaged over steps and sequences, in the scaled units ([-0.9, 0.9]).")
+
+    viz_spec = str(out / "demo.rrd") if cfg.rerun == "save" else (cfg.rerun or "off")
+    if viz_spec not in ("off",) and not viz_spec.split(":")[0] in ("spawn", "connect", "serve", "save"):
+        viz_spec = f"save:{viz_spec}"
+    vz = open_viz(viz_spec, classes=mem.classes, title="cernet demo")
+    labels = list(mem.classes)
+    R = reference_array(ds, labels, mem.steps)
+
+    with vz, session(open_backend("sim", {"seed": cfg.seed})) as robot:
+        # 2. generate -------------------------------------------------------------------------
+        _stage(log, f"2/4 generate {len(labels)} letters in closed loop on the simulator")
+        hook = LoopViz(vz, robot, reference=ds, mode="closed loop") if vz.enabled else None
+        g = generate(mem, robot, labels, on_step=chain(step_progress and (lambda l, t, r: step_progress(l, t)),
+                                                       hook and hook.on_step))
+        if g.interrupted:
+            raise KeyboardInterrupt
+        table = dtw_table(g.observed, R, labels)
+        open_loop = mem.open_loop(labels)
+        table_model = dtw_table(open_loop, R, labels)
+        summary["generate"] = {"dtw": table, "dtw_model_alone": table_model, "clipping": g.clipping}
+        from .dataset import save_dataset
+        save_dataset(g.dataset(robot.features.control_period, {"robot": "sim", "source": "cernet demo"}),
+                     out / "generated.npz")
+        fig_letters = plot_letters(ds, rep.figure_path("generated.png"),
+                                   title="closed-loop generation (orange) over the training letters (blue)",
+                                   overlay=g.dataset(robot.features.control_period))
+        rep.heading("2. Closed-loop generation")
+        rep.text("Each step the model predicts the next tip position, the simulated arm moves there through IK "
+                 "and its joint dynamics, and the **measured** position is fed back as the observation.")
+        rep.table(["", "DTW (x1e-1, mean ± sd over letters)", "paper (sim) for this preset"],
+                  [["closed loop on the simulator", fmt_pm(table["mean"], table["sd"], 10, 3),
+                    fmt_pm(*K.PAPER_DTW_SIM_E1.get(mem.config.preset or "", (None, None)), 1, 2)],
+                   ["the model alone (open loop, no robot)", fmt_pm(table_model["mean"], table_model["sd"], 10, 3), ""]])
+        rep.image(fig_letters, "generated letters over the training letters")
+
+        # 3. perturb --------------------------------------------------------------------------
+        pl = [l for l in cfg.perturb_letters if l in mem.classes] or labels[:3]
+        _stage(log, f"3/4 perturbation: a {cfg.perturb_size * 100:.0f} cm push over steps "
+                    f"{K.PERTURB_START}-{K.PERTURB_END} on {''.join(pl)}")
+        p = Perturbation(kind="push", size=cfg.perturb_size, direction="x")
+        pr = perturb({"closed_loop": mem}, robot, pl, p, reference=ds,
+                     on_step=hook.on_step if hook else None)
+        summary["perturb"] = {mode: {"summary": v["summary"], "dtw_unperturbed": v["dtw_unperturbed"]}
+                              for mode, v in pr["modes"].items()}
+        rep.heading("3. Perturbation")
+        rep.text(f"A push of {cfg.perturb_size * 100:.0f} cm along x during steps {K.PERTURB_START}-{K.PERTURB_END}, "
+                 "the model in closed loop beside open-loop playback of the same model.")
+        rows = []
+        for mode, v in pr["modes"].items():
+            s = v["summary"]
+            rows.append([mode, f"{100 * s['peak_deviation_mean']:.2f}",
+                         f"{s['recovery_steps_mean']:.1f}" if s["recovery_steps_mean"] is not None else "–",
+                         f"{s['not_recovered']} of {len(pl)}", f"{10 * s['dtw_after_mean']:.3f}",
+                         f"{10 * s['dtw_after_unperturbed_mean']:.3f}"])
+        rep.table(["mode", "peak deviation (cm)", "steps to recover", "not recovered", "DTW after (x1e-1)",
+                   "same, unperturbed"], rows)
+        clean, pert = pr["runs"]["closed_loop"]
+        i = 0
+        from .generation import Generation
+
+        def one(gen):
+            return Generation([gen.labels[i]], gen.observed[i:i + 1], gen.predictions[i:i + 1], gen.commands[i:i + 1],
+                              gen.eps[i:i + 1], gen.layer_error[i:i + 1], gen.closed_loop)
+        fig_p = perturbation_figure(one(clean), one(pert), R[labels.index(pl[0])], p,
+                                    rep.figure_path("perturbation.png"), title=f"letter {pl[0]}")
+        rep.image(fig_p, f"layer errors and path of letter {pl[0]}; the disturbance is shaded")
+
+    # 4. infer ----------------------------------------------------------------------------------
+    _stage(log, f"4/4 recognition: {len(labels)} letters x {cfg.trials} trials by the simulated person")
+    trial_labels = [l for l in labels for _ in range(cfg.trials)]
+    observed = demonstrate(reference_array(ds, trial_labels, mem.steps), cfg.variation, seed=cfg.seed)
+    icfg = InferConfig(seed=cfg.seed)
+    ir = infer_batch(mem, observed, icfg)
+    truth = np.array(mem.class_ids(trial_labels))
+    stats = summarise(ir.C_history, ir.mse, truth, mem.classes)
+    from .dtw_baseline import evaluate as dtw_nn
+    nn = dtw_nn(observed, np.array(trial_labels), R, labels)
+    figs = write_figures(out / "recognition", ir.C_history, ir.mse, truth, mem.classes, stats,
+                         {r["fraction"]: r["top1"] for r in nn})
+    summary["infer"] = {"config": icfg.to_dict(), "trials": len(trial_labels), "wall_s": ir.wall_s,
+                        "top1": stats["top1"], "top2": stats["top2"],
+                        "accuracy_vs_fraction": stats["accuracy_vs_fraction"], "confidence": stats["confidence"],
+                        "dtw_nn": nn}
+    rep.heading("4. Online recognition")
+    rep.text(f"The simulated person draws each letter {cfg.trials} time(s) with '{cfg.variation}' variation while the "
+             f"model only observes; C starts as N(0, 0.1²) noise and is updated by past reconstruction "
+             f"({icfg.optimizer}, alpha_c {icfg.alpha_c:g}, window {icfg.window}, {icfg.iters} iterations per step).")
+    rep.table(["", "Top-1", "Top-2"], [["CERNet (this run)", f"{stats['top1']:.2f}", f"{stats['top2']:.2f}"],
+                                       ["paper (Reachy, F, 260 trials)", f"{K.PAPER_TOP1:.2f}", f"{K.PAPER_TOP2:.2f}"]])
+    rep.table(["observed"] + [f"{r['fraction']:.0%}" for r in stats["accuracy_vs_fraction"]],
+              [["CERNet Top-1"] + [f"{r['top1']:.2f}" for r in stats["accuracy_vs_fraction"]],
+               ["DTW nearest neighbour Top-1"] + [f"{r['top1']:.2f}" for r in nn]])
+    for f in figs:
+        rep.image(f, f.stem.replace("_", " "))
+
+    wall = time.perf_counter() - t_start
+    summary["wall_s"] = wall
+    rep.heading("Files")
+    rep.bullets([f"`model/` — checkpoints (safetensors + JSON)", "`generated.npz` — the generated letters (dataset format)",
+                 "`summary.json` — every number above",
+                 f"`demo.rrd` — Rerun recording (`rerun {out / 'demo.rrd'}`)" if vz.enabled else "no Rerun recording (--rerun off)"])
+    rep.text(f"Total wall time {wall:.0f} s.")
+    path = rep.write()
+    summary["report"] = str(path)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_default))
+    return summary
+
+
+def _default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)

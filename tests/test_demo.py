@@ -1,0 +1,28 @@
+"""A smoke test of the whole pipeline: `cernet demo` on a few letters, tiny training."""
+
+import json
+
+from typer.testing import CliRunner
+
+from cernet_cli.cli import app
+
+
+def test_demo_writes_one_report_folder(tmp_path):
+    out = tmp_path / "demo"
+    r = CliRunner().invoke(app, ["demo", "--epochs", "40", "--letters", "bek", "--letter-trials", "1",
+                                 "--out", str(out), "--json", str(tmp_path / "s.json")])
+    assert r.exit_code == 0, r.output
+    assert "report:" in r.output
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert set(s["generate"]["dtw"]["per_letter"]) == set("bek")
+    assert 0 <= s["infer"]["top1"] <= s["infer"]["top2"] <= 1 and s["infer"]["trials"] == 3
+    assert s["train"]["epochs"] == 40 and (out / "model" / "seed_00.safetensors").exists()
+    md = (out / "report.md").read_text()
+    for fig in ("generated.png", "perturbation.png", "recognition/confusion.png"):
+        assert f"({fig})" in md and (out / fig).stat().st_size > 1000
+    assert (out / "demo.rrd").stat().st_size > 0 and (out / "summary.json").exists()
+
+
+def test_demo_rejects_unknown_letters(tmp_path):
+    r = CliRunner().invoke(app, ["demo", "--letters", "a!", "--epochs", "2", "--out", str(tmp_path / "d")])
+    assert r.exit_code == 2 and "unknown class" in r.output
