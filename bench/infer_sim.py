@@ -9,7 +9,7 @@ peer on the same trials.
     python bench/infer_sim.py --model runs/F --trials 10 --levels none,low,human,high \
         --configs "sgd:0.025:zero,adam:0.05:open" --every 1 --json bench/results/infer_sim.json
 
-A config is optimizer:alpha_c:regen[:restarts[:init]] (init noise | onehot).
+A config is optimizer:alpha_c:regen[:restarts[:init[:param]]] (init noise | onehot, param raw | softmax).
 """
 
 from __future__ import annotations
@@ -74,7 +74,8 @@ def main():
             opt, alpha, regen = parts[0], float(parts[1]), parts[2]
             restarts = int(parts[3]) if len(parts) > 3 else 1
             init = parts[4] if len(parts) > 4 else "noise"
-            cfg = InferConfig(alpha_c=alpha, optimizer=opt, regen=regen, restarts=restarts, init=init, every=a.every,
+            param = parts[5] if len(parts) > 5 else "raw"
+            cfg = InferConfig(alpha_c=alpha, optimizer=opt, regen=regen, restarts=restarts, init=init, param=param, every=a.every,
                               iters=a.iters, window=a.window, seed=a.seed)
             res = infer_batch(mem, obs, cfg)
             s = summarise(res.C_history, res.mse, truth, mem.classes)

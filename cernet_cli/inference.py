@@ -54,6 +54,9 @@ from . import constants as K
 from .bptt import loss_and_grads
 
 
+ONEHOT_LOGIT = 5.0
+
+
 class Optimizer(str, enum.Enum):
     sgd = "sgd"
     adam = "adam"
@@ -81,6 +84,9 @@ class InferConfig:
     every: int = 1                      # update C every k-th step (and always at the last)
     restarts: int = 1
     c_std: float = K.C_INIT_STD
+    param: str = "raw"                  # "raw": C itself is optimised (paper); "softmax": C = softmax(z),
+                                        # z optimised (z starts as the N(0, c_std^2) noise): C stays on the
+                                        # simplex spanned by the one-hot vectors the network was trained on
     init: str = "noise"                 # "noise": N(0, c_std^2) (paper); "onehot": K restarts, one per
                                         # class one-hot, each plus the N(0, c_std^2) noise
     horizon: int = 0                    # steps of future prediction per step (0 = none)
@@ -97,6 +103,8 @@ class InferConfig:
             setattr(self, name, int(getattr(self, name)))
         if not (math.isfinite(self.alpha_c) and self.alpha_c > 0):
             raise ValueError(f"alpha_c must be > 0, got {self.alpha_c}")
+        if self.param not in ("raw", "softmax"):
+            raise ValueError(f"param must be 'raw' or 'softmax', got {self.param!r}")
         if self.init not in ("noise", "onehot"):
             raise ValueError(f"init must be 'noise' or 'onehot', got {self.init!r}")
         if self.c_std < 0 or self.horizon < 0:
@@ -195,7 +203,9 @@ class PastReconstruction:
         g = torch.Generator().manual_seed(int(cfg.seed))
         C = torch.randn(self.B * self.R, Kc, generator=g, dtype=torch.float64) * cfg.c_std
         if cfg.init == "onehot":
-            C += torch.eye(Kc, dtype=torch.float64).repeat(cfg.restarts, 1).repeat(self.B, 1)
+            # a one-hot start per class (as a logit of ONEHOT_LOGIT with param='softmax': C ~ 0.85 one-hot)
+            gain = ONEHOT_LOGIT if cfg.param == "softmax" else 1.0
+            C += gain * torch.eye(Kc, dtype=torch.float64).repeat(cfg.restarts, 1).repeat(self.B, 1)
         self.C = C.to(self.device, self.dtype)
         self.opt = _Step(cfg, self.C.shape, self.device, self.dtype)
         self.y: list[torch.Tensor] = []               # observations (BR, D) per step, scaled
@@ -207,6 +217,10 @@ class PastReconstruction:
         self._numba = None
         if cfg.kernel == "numba":
             self._numba = NumbaWindow(self.net)
+
+    def c_net(self) -> torch.Tensor:
+        """The class vector the network sees (BR, K)."""
+        return torch.softmax(self.C, dim=-1) if self.cfg.param == "softmax" else self.C
 
     # the batch index of the best restart of each trial
     def best(self) -> torch.Tensor:
@@ -226,12 +240,15 @@ class PastReconstruction:
         w = torch.zeros(n, device=self.device, dtype=self.dtype)
         w[lo - start:] = 1.0 / L                                         # mean over the window
         self.window_steps += n * self.B * self.R
+        C = self.c_net()
         if self._numba is not None:
-            loss, dC, pred = self._numba.batch(self.C, y[0], None if h0 is None else [s[0] for s in h0], w, feedback)
+            loss, dC, pred = self._numba.batch(C, y[0], None if h0 is None else [s[0] for s in h0], w, feedback)
         else:
-            loss, _, dC, pred = loss_and_grads(self.net, self.C.unsqueeze(0), y, feedback=feedback, h0=h0,
+            loss, _, dC, pred = loss_and_grads(self.net, C.unsqueeze(0), y, feedback=feedback, h0=h0,
                                                weight=w, want_params=False, want_C=True)
             dC, pred = dC[0], pred[0]
+        if cfg.param == "softmax":                     # chain rule through C = softmax(z)
+            dC = C * (dC - (C * dC).sum(-1, keepdim=True))
         return dC, pred[:, lo - start:], y[0, :, lo - start:]
 
     @torch.no_grad()
@@ -251,7 +268,7 @@ class PastReconstruction:
                 self.mse = (pred - y).pow(2).mean(dim=(1, 2))
                 self.C = self.opt(self.C, dC)
         # advance the online state with the observation (posterior feedback) under the current C
-        cd = self.net.class_drive(self.C.unsqueeze(0))
+        cd = self.net.class_drive(self.c_net().unsqueeze(0))
         h_p, xp = self.net.predict([s.unsqueeze(0) for s in self.h], cd)
         h_q, _, _ = self.net.correct(h_p, xp, x.unsqueeze(0))
         self.h = [s[0] for s in h_q]
@@ -260,7 +277,7 @@ class PastReconstruction:
     @torch.no_grad()
     def future(self, steps: int) -> torch.Tensor:
         """Open-loop prediction of the next ``steps`` steps from the online state (BR, steps, D)."""
-        pred, _, _ = self.net(self.C.unsqueeze(0), steps=steps, h0=[s.unsqueeze(0) for s in self.h])
+        pred, _, _ = self.net(self.c_net().unsqueeze(0), steps=steps, h0=[s.unsqueeze(0) for s in self.h])
         return pred[0]
 
 
@@ -288,7 +305,7 @@ class Recogniser:
         x = np.asarray(x_metres, dtype=np.float64).reshape(1, 3)
         e.observe(torch.as_tensor(self.mem.scaler.to_norm(x)))
         i = int(e.best()[0])
-        C = e.C[i].cpu().numpy().astype(np.float64)
+        C = e.c_net()[i].cpu().numpy().astype(np.float64)
         fut = None
         if self.cfg.horizon:
             fut = self.mem.scaler.from_norm(e.future(self.cfg.horizon)[i].cpu().numpy().astype(np.float64))
@@ -316,7 +333,7 @@ def infer_batch(mem, trajectories_m: np.ndarray, cfg: InferConfig | None = None,
         ts = time.perf_counter()
         eng.observe(y[:, t])
         best = eng.best()
-        C_hist[:, t] = eng.C[best].cpu().numpy()
+        C_hist[:, t] = eng.c_net()[best].cpu().numpy()
         mse_hist[:, t] = eng.mse[best].cpu().numpy()
         step_ms[t] = (time.perf_counter() - ts) * 1e3
         if progress is not None:
