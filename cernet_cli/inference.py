@@ -125,6 +125,8 @@ class StepResult:
     mse: float                          # past-reconstruction MSE (scaled units): the confidence
     future: np.ndarray | None           # (horizon, 3) metres
     step_ms: float
+    observed: np.ndarray | None = None  # (3,) metres: this step's observation (for live views)
+    past: np.ndarray | None = None      # (L, 3) metres: the last past reconstruction over the window
 
     @property
     def top1(self) -> str:
@@ -214,6 +216,7 @@ class PastReconstruction:
         self.mse = torch.zeros(self.B * self.R, device=self.device, dtype=self.dtype)
         self.t = 0
         self.window_steps = 0
+        self.past_pred: torch.Tensor | None = None    # (BR, L, D) window predictions of the last iteration
         self._numba = None
         if cfg.kernel == "numba":
             self._numba = NumbaWindow(self.net)
@@ -267,6 +270,7 @@ class PastReconstruction:
                 dC, pred, y = self.window_grad(lo, t)
                 self.mse = (pred - y).pow(2).mean(dim=(1, 2))
                 self.C = self.opt(self.C, dC)
+            self.past_pred = pred
         # advance the online state with the observation (posterior feedback) under the current C
         cd = self.net.class_drive(self.c_net().unsqueeze(0))
         h_p, xp = self.net.predict([s.unsqueeze(0) for s in self.h], cd)
@@ -311,8 +315,9 @@ class Recogniser:
             fut = self.mem.scaler.from_norm(e.future(self.cfg.horizon)[i].cpu().numpy().astype(np.float64))
         order = list(np.argsort(-C))
         ms = (time.perf_counter() - t0) * 1e3
+        past = None if e.past_pred is None else self.mem.scaler.from_norm(e.past_pred[i].cpu().numpy().astype(np.float64))
         return StepResult(e.t - 1, C, order, [self.mem.classes[j] for j in order], _softmax(C)[order],
-                          float(e.mse[i]), fut, ms)
+                          float(e.mse[i]), fut, ms, observed=x[0], past=past)
 
 
 def infer_batch(mem, trajectories_m: np.ndarray, cfg: InferConfig | None = None, progress=None) -> InferResult:
