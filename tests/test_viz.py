@@ -348,3 +348,25 @@ def test_live_commands_take_rerun(tmp_path, tiny_model, monkeypatch):
     for cmd in (["generate", "--model", str(run)], ["record"], ["perturb", "--model", str(run)]):
         res = cli.invoke(app, cmd + ["--rerun", "spawn"])
         assert res.exit_code == 2 and "needs a display" in res.output, res.output
+
+
+def test_infer_takes_rerun(tmp_path, tiny_model):
+    from typer.testing import CliRunner
+    from cernet_cli.cli import app
+    run, mem, _ = tiny_model
+    cli = CliRunner()
+    res = cli.invoke(app, ["infer", "--model", str(run), "--live", "--letters", "b", "--iters", "1", "--window", "10",
+                           "--rerun", f"save:{tmp_path / 'live.rrd'}"])
+    assert res.exit_code == 0, res.output
+    r = Rrd(tmp_path / "live.rrd")
+    T = mem.steps
+    assert len(r.rows("/tip/x", "Scalars:scalars")) == T and len(r.rows("/class/C", "Scalars:scalars")) == T
+    past = r.values("/world/past", "LineStrips3D:strips")
+    assert len(past) == T and len(past[-1][0]) == 11                   # the window [t-W, t] of the last step
+    assert len(r.texts("/class/top")) == T and len(r.values("/world/arm", "LineStrips3D:strips")) == T
+    res = cli.invoke(app, ["infer", "--model", str(run), "--letters", "ab", "--letter-trials", "1", "--iters", "1",
+                           "--no-dtw", "--rerun", f"save:{tmp_path / 'batch.rrd'}"])
+    assert res.exit_code == 0, res.output
+    r = Rrd(tmp_path / "batch.rrd")
+    assert [s for s, _ in r.rows("/class/C", "Scalars:scalars")] == list(range(2 * T))
+    assert [l for l in r.texts("/log") if l.startswith("start")] == ["start a (trial 1)", "start b (trial 2)"]
