@@ -16,6 +16,7 @@ built-in alphabet (the network's quality does not change what logging costs).  G
 from __future__ import annotations
 
 import argparse
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -106,6 +107,7 @@ def main():
           f"p95 {np.percentile(hw, 95):.3f} ms wall (future prediction every {args.future_every} steps, "
           f"{args.horizon} long)")
     print(f"  close (flush)      : {np.mean(closes) * 1e3:.1f} ms per run of {n} steps")
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":
