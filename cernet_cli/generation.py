@@ -244,7 +244,7 @@ def reference_array(ref: Dataset, labels, steps: int) -> np.ndarray:
             t0, t1 = np.linspace(0, 1, len(r)), np.linspace(0, 1, steps)
             r = np.stack([np.interp(t1, t0, r[:, d]) for d in range(3)], axis=1)
         out.append(r)
-    return np.stack(out)
+    return np.stack(out) if out else np.zeros((0, steps, 3))
 
 
 def dtw_table(generated: np.ndarray, reference: np.ndarray, labels) -> dict:
