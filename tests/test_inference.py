@@ -146,31 +146,32 @@ def test_restarts_report_lowest_mse():
 
 def test_recogniser_online_api(trained):
     mem, ds = trained
-    rec = Recogniser(mem, InferConfig(optimizer="adam", alpha_c=0.05, iters=3, window=20, horizon=7))
+    rec = Recogniser(mem, InferConfig(optimizer="adam", alpha_c=0.1, param="softmax", iters=4, every=2, horizon=7))
     traj = ds.trajectories[ds.labels.index("o")]
     rng = np.random.default_rng(0)
     for x in traj + rng.normal(0, 0.003, traj.shape):
         r = rec.observe(x)
     assert r.t == len(traj) - 1 and r.C.shape == (5,) and sorted(r.top) == list(range(5))
+    assert abs(r.C.sum() - 1) < 1e-5 and r.C.min() >= 0          # softmax: C on the simplex
     assert r.future.shape == (7, 3) and np.all(np.abs(r.future) < 2)
     assert r.labels[0] == mem.classes[int(np.argmax(r.C))] and r.mse >= 0
     assert r.top1 == "o"
 
 
 def test_batch_recognises_noisy_training_letters(trained):
-    """Adam on C recognises noisy copies of the training letters; the paper's plain sgd with
-    alpha_c = 2.5e-2 barely moves C (SPEC Sec. 3 calibration)."""
+    """Adam on C = softmax(z) recognises noisy copies of the training letters; the paper's plain
+    sgd with alpha_c = 2.5e-2 barely moves C (SPEC Sec. 3 calibration)."""
     mem, ds = trained
     rng = np.random.default_rng(1)
     trials = np.repeat(ds.trajectories, 2, axis=0) + rng.normal(0, 0.01, (10, 100, 3))
     truth = np.repeat(np.arange(5), 2)
-    good = infer_batch(mem, trials, InferConfig(optimizer="adam", alpha_c=0.05, iters=4, every=2, regen="open"))
+    good = infer_batch(mem, trials, InferConfig(optimizer="adam", alpha_c=0.1, param="softmax", iters=4, every=2))
     assert np.mean(good.top1 == truth) >= 0.8
     assert good.C_history.shape == (10, 100, 5) and good.mse_history.shape == (10, 100)
     paper = infer_batch(mem, trials[:4], InferConfig(optimizer="sgd", alpha_c=2.5e-2, iters=4, every=5))
     moved = np.linalg.norm(paper.C - paper.C_history[:, 0], axis=1)
-    moved_good = np.linalg.norm(good.C[:4] - good.C_history[:4, 0], axis=1)
-    assert moved.mean() < 0.2 * moved_good.mean()
+    assert moved.mean() < 0.1                                   # C0 itself has norm ~0.2
+    assert np.all(good.C.max(axis=1) > 0.5)                     # Adam: C close to a one-hot
 
 
 def test_statistics_and_figures(tmp_path):
