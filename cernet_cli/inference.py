@@ -79,12 +79,12 @@ class InferConfig:
     alpha_c: float = K.ALPHA_C
     window: int = K.WINDOW
     iters: int = K.N_ITER
-    optimizer: str = "sgd"
+    optimizer: str = "adam"             # "sgd" is the paper's rule (see paper())
     regen: str = "zero"
     every: int = 1                      # update C every k-th step (and always at the last)
     restarts: int = 1
     c_std: float = K.C_INIT_STD
-    param: str = "raw"                  # "raw": C itself is optimised (paper); "softmax": C = softmax(z),
+    param: str = "softmax"              # "raw": C itself is optimised (paper); "softmax": C = softmax(z),
                                         # z optimised (z starts as the N(0, c_std^2) noise): C stays on the
                                         # simplex spanned by the one-hot vectors the network was trained on
     init: str = "noise"                 # "noise": N(0, c_std^2) (paper); "onehot": K restarts, one per
@@ -109,6 +109,11 @@ class InferConfig:
             raise ValueError(f"init must be 'noise' or 'onehot', got {self.init!r}")
         if self.c_std < 0 or self.horizon < 0:
             raise ValueError("c_std and horizon must be >= 0")
+
+    @classmethod
+    def paper(cls, **kw) -> "InferConfig":
+        """The paper's rule exactly: plain gradient descent on raw C, alpha_c 2.5e-2, W 50, 15 iterations."""
+        return cls(**{"optimizer": "sgd", "param": "raw", "regen": "zero", **kw})
 
     def to_dict(self) -> dict:
         return asdict(self)

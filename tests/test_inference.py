@@ -89,6 +89,8 @@ def test_config_checks():
     with pytest.raises(ValueError):
         InferConfig(alpha_c=-1)
     assert InferConfig().alpha_c == 2.5e-2 and InferConfig().window == 50 and InferConfig().iters == 15
+    p = InferConfig.paper()
+    assert (p.optimizer, p.param, p.regen, p.alpha_c) == ("sgd", "raw", "zero", 2.5e-2)
 
 
 def test_c_start_is_seeded_noise():
@@ -168,7 +170,7 @@ def test_batch_recognises_noisy_training_letters(trained):
     good = infer_batch(mem, trials, InferConfig(optimizer="adam", alpha_c=0.1, param="softmax", iters=4, every=2))
     assert np.mean(good.top1 == truth) >= 0.8
     assert good.C_history.shape == (10, 100, 5) and good.mse_history.shape == (10, 100)
-    paper = infer_batch(mem, trials[:4], InferConfig(optimizer="sgd", alpha_c=2.5e-2, iters=4, every=5))
+    paper = infer_batch(mem, trials[:4], InferConfig.paper(iters=4, every=5))
     moved = np.linalg.norm(paper.C - paper.C_history[:, 0], axis=1)
     assert moved.mean() < 0.1                                   # C0 itself has norm ~0.2
     assert np.all(good.C.max(axis=1) > 0.5)                     # Adam: C close to a one-hot

@@ -27,6 +27,16 @@ class RegenChoice(str, enum.Enum):
     feedback = "feedback"
 
 
+class ParamChoice(str, enum.Enum):
+    raw = "raw"
+    softmax = "softmax"
+
+
+class InitChoice(str, enum.Enum):
+    noise = "noise"
+    onehot = "onehot"
+
+
 class KernelChoice(str, enum.Enum):
     torch = "torch"
     numba = "numba"
@@ -57,7 +67,9 @@ def infer(
     alpha_c: Annotated[float, typer.Option("--alpha-c", help="Step size on C (the paper: 2.5e-2 with sgd).")] = K.ALPHA_C,
     window: Annotated[int, typer.Option(help="Past-reconstruction window W (steps).", min=1)] = K.WINDOW,
     iters: Annotated[int, typer.Option(help="Iterations per step (n_iter).", min=1)] = K.N_ITER,
-    optimizer: Annotated[OptimizerChoice, typer.Option(help="sgd (paper) | adam | norm (normalised gradient).")] = OptimizerChoice.sgd,
+    optimizer: Annotated[OptimizerChoice, typer.Option(help="adam | sgd (the paper's rule; with --param raw it is the paper exactly) | norm (normalised gradient).")] = OptimizerChoice.adam,
+    param: Annotated[ParamChoice, typer.Option(help="softmax: optimise z with C = softmax(z) (C stays on the simplex of the trained one-hots) | raw: optimise C itself (paper).")] = ParamChoice.softmax,
+    init: Annotated[InitChoice, typer.Option(help="noise: C0 ~ N(0, 0.1^2) (paper) | onehot: one restart per class, each one-hot + the noise (K times the work).")] = InitChoice.noise,
     regen: Annotated[RegenChoice, typer.Option(help="Window regeneration: zero (open loop from a zero state at t=0, the authors' code) | open (open loop from the stored online state) | feedback (from the stored state with posterior feedback).")] = RegenChoice.zero,
     every: Annotated[int, typer.Option(help="Update C every k-th step (and at the last).", min=1)] = 1,
     restarts: Annotated[int, typer.Option(help="Independent C starts per trial; the lowest-MSE one is reported.", min=1)] = 1,
@@ -72,7 +84,8 @@ def infer(
     """Recognise which class is being performed, online, with a confidence (past-reconstruction MSE).
 
     Examples:
-      [bold]cernet infer --model runs/F --backend sim --letter-trials 10 --optimizer adam --alpha-c 0.05 --out runs/infer --json infer.json[/]
+      [bold]cernet infer --model runs/F --backend sim --letter-trials 10 --out runs/infer --json infer.json[/]
+      [bold]cernet infer --model runs/F --letter-trials 10 --optimizer sgd --param raw[/]   (the paper's rule exactly)
       [bold]cernet infer --model runs/F --from my_recordings.npz[/]
       [bold]cernet infer --model runs/F --backend reachy -o host=192.168.1.42[/]   (live: move the arm, watch the Top-3)
     """
@@ -82,6 +95,7 @@ def infer(
     with friendly_errors():
         mem = load_model(model, seed=model_seed)
         cfg = InferConfig(alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
+                          param=param.value, init=init.value,
                           every=every, restarts=restarts, kernel=kernel.value, seed=seed)
         if from_file is None and (live or backend != "sim"):
             return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun=rerun)
