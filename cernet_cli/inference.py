@@ -371,17 +371,18 @@ def _numba_fn():
     except ImportError:
         raise ValueError("kernel 'numba' needs numba: pip install numba") from None
 
-    @numba.njit(cache=True, fastmath=False)
+    @numba.njit(cache=True, fastmath=True)
     def window(W_r, b_r, W_hh, W_c, W_o, b_o, k, al, C, y, h0, w, feedback):
         N = len(W_r)
         L, D = y.shape
+        one, two = np.float32(1.0), np.float32(2.0)
         cd = W_c @ C
-        A = [np.empty((L, W_r[n].shape[0]), dtype=np.float64) for n in range(N)]
-        G = [np.empty((L, W_r[n].shape[0]), dtype=np.float64) for n in range(N)]
-        Sx = [np.zeros((L, W_r[n].shape[0]), dtype=np.float64) for n in range(N)]
-        Ex = [np.zeros((L, W_r[n].shape[0]), dtype=np.float64) for n in range(N)]
-        EPS = np.empty((L, D), dtype=np.float64)
-        X = np.empty((L, D), dtype=np.float64)
+        A = [np.empty((L, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
+        G = [np.empty((L, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
+        Sx = [np.zeros((L, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
+        Ex = [np.zeros((L, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
+        EPS = np.empty((L, D), dtype=np.float32)
+        X = np.empty((L, D), dtype=np.float32)
         q = [h0[n].copy() for n in range(N)]
         loss = 0.0
         for t in range(L):
@@ -404,28 +405,28 @@ def _numba_fn():
                 S = eps @ W_o
                 for n in range(N):
                     g = G[n][t]
-                    e = al[n] * (1.0 - g * g) * S
+                    e = al[n] * (one - g * g) * S
                     Sx[n][t] = S
                     Ex[n][t] = e
                     lt += al[n] * np.sum(e * e)
                     q[n] = q[n] - e
                     if n + 1 < N:
                         S = e @ W_hh[n]
-            loss += 0.5 * w[t] * lt
+            loss += 0.5 * float(w[t]) * float(lt)
         # backward through time
-        Q = [np.zeros(W_r[n].shape[0], dtype=np.float64) for n in range(N)]
-        dcd = np.zeros(cd.shape[0], dtype=np.float64)
-        dd = [np.zeros(W_r[n].shape[0], dtype=np.float64) for n in range(N)]
+        Q = [np.zeros(W_r[n].shape[0], dtype=np.float32) for n in range(N)]
+        dcd = np.zeros(cd.shape[0], dtype=np.float32)
+        dd = [np.zeros(W_r[n].shape[0], dtype=np.float32) for n in range(N)]
         for t in range(L - 1, -1, -1):
             wt = w[t]
             if feedback:
-                dS_up = np.zeros(1, dtype=np.float64)
+                dS_up = np.zeros(1, dtype=np.float32)
                 for n in range(N - 1, -1, -1):
                     g = G[n][t]
                     de = Ex[n][t] * (al[n] * wt) - Q[n]
                     if n < N - 1:
                         de = de + W_hh[n] @ dS_up
-                    dS = (1.0 - g * g) * de * al[n]
+                    dS = (one - g * g) * de * al[n]
                     dd[n] = Sx[n][t] * de * al[n]
                     dS_up = dS
                 deps = EPS[t] * wt + W_o @ dS_up
@@ -434,13 +435,13 @@ def _numba_fn():
             dg = deps @ W_o
             for n in range(N):
                 g = G[n][t]
-                d = 1.0 - g * g
+                d = one - g * g
                 dp = Q[n] + dg * d
                 if feedback:
-                    dp = dp - 2.0 * dd[n] * g * d
+                    dp = dp - two * dd[n] * g * d
                 du = dp * k[n]
                 a = A[n][t]
-                Q[n] = dp * (1.0 - k[n]) + (du @ W_r[n]) * (1.0 - a * a)
+                Q[n] = dp * (one - k[n]) + (du @ W_r[n]) * (one - a * a)
                 if n + 1 < N:
                     dg = du @ W_hh[n]
                 else:
@@ -453,7 +454,7 @@ def _numba_fn():
 
 
 class NumbaWindow:
-    """Window loss, dL/dC and predictions per trial with the numba kernel (float64, tanh)."""
+    """Window loss, dL/dC and predictions per trial with the numba kernel (float32, tanh)."""
 
     def __init__(self, net):
         from numba.typed import List
@@ -462,30 +463,30 @@ class NumbaWindow:
         def lst(ps):
             out = List()
             for p in ps:
-                out.append(np.ascontiguousarray(p.detach()[0].cpu().numpy().astype(np.float64)))
+                out.append(np.ascontiguousarray(p.detach()[0].cpu().numpy().astype(np.float32)))
             return out
 
         self.fn = fn
         self.W_r, self.b_r = lst(net.W_r), lst(net.b_r)
         W_hh = lst(net.W_hh)
         if len(W_hh) == 0:                          # single layer: typed list needs a type
-            W_hh.append(np.zeros((1, 1), dtype=np.float64))
+            W_hh.append(np.zeros((1, 1), dtype=np.float32))
         self.W_hh = W_hh
-        self.W_c = np.ascontiguousarray(net.W_c.detach()[0].cpu().numpy().astype(np.float64))
-        self.W_o = np.ascontiguousarray(net.W_o.detach()[0].cpu().numpy().astype(np.float64))
-        self.b_o = np.ascontiguousarray(net.b_o.detach()[0].cpu().numpy().astype(np.float64))
-        self.k = np.array([float(v) for v in net.inv_tau], dtype=np.float64)
-        self.al = np.array([float(v) for v in net.alpha], dtype=np.float64)
+        self.W_c = np.ascontiguousarray(net.W_c.detach()[0].cpu().numpy().astype(np.float32))
+        self.W_o = np.ascontiguousarray(net.W_o.detach()[0].cpu().numpy().astype(np.float32))
+        self.b_o = np.ascontiguousarray(net.b_o.detach()[0].cpu().numpy().astype(np.float32))
+        self.k = np.array([float(v) for v in net.inv_tau], dtype=np.float32)
+        self.al = np.array([float(v) for v in net.alpha], dtype=np.float32)
         self.nodes = list(net.cfg.nodes)
 
     def one(self, C: np.ndarray, y: np.ndarray, h0, w: np.ndarray, feedback: bool):
         from numba.typed import List
         hl = List()
         for n, H in enumerate(self.nodes):
-            hl.append(np.zeros(H, dtype=np.float64) if h0 is None else np.ascontiguousarray(h0[n], dtype=np.float64))
+            hl.append(np.zeros(H, dtype=np.float32) if h0 is None else np.ascontiguousarray(h0[n], dtype=np.float32))
         return self.fn(self.W_r, self.b_r, self.W_hh, self.W_c, self.W_o, self.b_o, self.k, self.al,
-                       np.ascontiguousarray(C, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
-                       hl, np.ascontiguousarray(w, dtype=np.float64), bool(feedback))
+                       np.ascontiguousarray(C, dtype=np.float32), np.ascontiguousarray(y, dtype=np.float32),
+                       hl, np.ascontiguousarray(w, dtype=np.float32), bool(feedback))
 
     def batch(self, C: torch.Tensor, y: torch.Tensor, h0, w: torch.Tensor, feedback: bool):
         """C (B, K), y (B, L, D), h0 per layer (B, H) or None -> loss (B,), dC (B, K), pred (B, L, D)."""
