@@ -207,3 +207,22 @@ def test_cli_perturb_side_by_side(model_dir, tmp_path):
     assert (tmp_path / "p" / "offset_compare_perturbed.npz").exists()
     # offsetting the observation cannot change an open-loop playback
     assert s["kinds"]["offset"]["modes"]["open_loop"]["summary"]["peak_deviation_mean"] < 1e-9
+
+
+def test_cli_perturb_ctrl_c_keeps_the_finished_kinds(model_dir, tmp_path, monkeypatch):
+    import cernet_cli.generation as generation
+    from cernet_cli.cli import app
+    real = generation.perturb
+
+    def perturb(models, backend, labels, p, **kw):
+        if p.kind == "offset":                     # Ctrl-C during the second disturbance kind
+            raise KeyboardInterrupt
+        return real(models, backend, labels, p, **kw)
+
+    monkeypatch.setattr(generation, "perturb", perturb)
+    r = CliRunner().invoke(app, ["perturb", "--model", str(model_dir / "multi"), "--letters", "a", "--kind", "both",
+                                 "--no-open-loop", "--out", str(tmp_path / "p"), "--json", str(tmp_path / "p.json")])
+    assert r.exit_code == 130, r.output
+    s = json.loads((tmp_path / "p.json").read_text())
+    assert s["interrupted"] and set(s["kinds"]) == {"push"}
+    assert (tmp_path / "p" / "push_model_perturbed.npz").exists()

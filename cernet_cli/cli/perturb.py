@@ -75,19 +75,24 @@ def perturb(
         results = {}
         vz = open_viz(rerun, classes=mem.classes, title=f"cernet perturb --model {model}", console=console)
         hook = LoopViz(vz, be, reference=ref) if vz.enabled else None
+        interrupted = False
         with vz, session(be):
-            for k, p in perts.items():
-                if hook is not None:
-                    hook.perturbation = p
-                console.print(f"[bold]{k}[/] {size * 100:.1f} cm along {p.direction.round(3).tolist()}, steps {start}-{end}")
-                results[k] = perturb_api(models, be, labels, p, reference=ref, tolerance=tolerance, open_loop=open_loop,
-                                         limits=limits, realtime=realtime,
-                                         on_run=chain(lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
-                                                      hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert))),
-                                         on_step=hook and hook.on_step)
+            try:
+                for k, p in perts.items():
+                    if hook is not None:
+                        hook.perturbation = p
+                    console.print(f"[bold]{k}[/] {size * 100:.1f} cm along {p.direction.round(3).tolist()}, steps {start}-{end}")
+                    results[k] = perturb_api(models, be, labels, p, reference=ref, tolerance=tolerance, open_loop=open_loop,
+                                             limits=limits, realtime=realtime,
+                                             on_run=chain(lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
+                                                          hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert))),
+                                             on_step=hook and hook.on_step)
+            except KeyboardInterrupt:             # the arm is made safe by session(); keep the kinds done
+                interrupted = True
+                console.print(f"[yellow]interrupted[/]: keeping the finished disturbance kinds ({', '.join(results) or 'none'})")
         summary = {"model": str(model), "compare_model": str(compare_model) if compare_model else None,
                    "presets": {n: m.config.preset for n, m in models.items()}, "backend": be.name, "options": be.opts,
-                   "letters": labels, "tolerance": tolerance, "kinds": {}}
+                   "letters": labels, "tolerance": tolerance, "kinds": {}, "interrupted": interrupted}
         for k, r in results.items():
             runs = r.pop("runs")
             summary["kinds"][k] = r
@@ -108,3 +113,5 @@ def perturb(
         if out is not None:
             console.print(f"per-step runs in {out}")
         write_json(json_out, summary)
+        if interrupted:
+            raise typer.Exit(130)
