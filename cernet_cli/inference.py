@@ -373,6 +373,7 @@ def _numba_fn():
 
     @numba.njit(cache=True, fastmath=True)
     def window(W_r, b_r, W_hh, W_c, W_o, b_o, k, al, C, y, h0, w, feedback):
+        # element-wise work fused into loops around the BLAS matrix-vector products
         N = len(W_r)
         L, D = y.shape
         one, two = np.float32(1.0), np.float32(2.0)
@@ -387,15 +388,23 @@ def _numba_fn():
         loss = 0.0
         for t in range(L):
             for n in range(N - 1, -1, -1):
-                a = np.tanh(q[n])
-                A[n][t] = a
+                qn = q[n]
+                H = qn.shape[0]
+                a = A[n][t]
+                for i in range(H):
+                    a[i] = np.tanh(qn[i])
+                u = W_r[n] @ a
                 if n == N - 1:
-                    u = W_r[n] @ a + b_r[n] + cd
+                    td = cd
                 else:
-                    u = W_r[n] @ a + b_r[n] + W_hh[n] @ G[n + 1][t]
-                p = q[n] + k[n] * (u - q[n])
-                q[n] = p
-                G[n][t] = np.tanh(p)
+                    td = W_hh[n] @ G[n + 1][t]
+                g = G[n][t]
+                bn = b_r[n]
+                kn = k[n]
+                for i in range(H):
+                    pi = qn[i] + kn * (u[i] + bn[i] + td[i] - qn[i])
+                    qn[i] = pi
+                    g[i] = np.tanh(pi)
             x = W_o @ G[0][t] + b_o
             X[t] = x
             eps = x - y[t]
@@ -409,12 +418,13 @@ def _numba_fn():
                     Sx[n][t] = S
                     Ex[n][t] = e
                     lt += al[n] * np.sum(e * e)
-                    q[n] = q[n] - e
+                    q[n] -= e
                     if n + 1 < N:
                         S = e @ W_hh[n]
             loss += 0.5 * float(w[t]) * float(lt)
         # backward through time
         Q = [np.zeros(W_r[n].shape[0], dtype=np.float32) for n in range(N)]
+        du_buf = [np.zeros(W_r[n].shape[0], dtype=np.float32) for n in range(N)]
         dcd = np.zeros(cd.shape[0], dtype=np.float32)
         dd = [np.zeros(W_r[n].shape[0], dtype=np.float32) for n in range(N)]
         for t in range(L - 1, -1, -1):
@@ -435,13 +445,22 @@ def _numba_fn():
             dg = deps @ W_o
             for n in range(N):
                 g = G[n][t]
-                d = one - g * g
-                dp = Q[n] + dg * d
-                if feedback:
-                    dp = dp - two * dd[n] * g * d
-                du = dp * k[n]
                 a = A[n][t]
-                Q[n] = dp * (one - k[n]) + (du @ W_r[n]) * (one - a * a)
+                Qn = Q[n]
+                du = du_buf[n]
+                ddn = dd[n]
+                kn = k[n]
+                H = Qn.shape[0]
+                for i in range(H):
+                    d = one - g[i] * g[i]
+                    dp = Qn[i] + dg[i] * d
+                    if feedback:
+                        dp -= two * ddn[i] * g[i] * d
+                    du[i] = dp * kn
+                    Qn[i] = dp * (one - kn)
+                r = du @ W_r[n]
+                for i in range(H):
+                    Qn[i] += r[i] * (one - a[i] * a[i])
                 if n + 1 < N:
                     dg = du @ W_hh[n]
                 else:
