@@ -322,6 +322,18 @@ def evaluate(run_dirs, data: str | Path | Dataset = "builtin", backend: str = "s
 
     Returns every number as a JSON-ready dict (``"report"`` is the Markdown path).
     """
+    import torch
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)        # per-step ops are tiny: more threads only spin (6x slower on a busy 2-core box)
+    try:
+        return _evaluate(run_dirs, data, backend, backend_opts, out, dmp, promp, dmp_weights, perturb, perturbation,
+                         figure_letters, perturb_letter, progress, command)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _evaluate(run_dirs, data, backend, backend_opts, out, dmp, promp, dmp_weights, perturb, perturbation,
+              figure_letters, perturb_letter, progress, command) -> dict:
     from .backend import make_backend
     from .checkpoint import load_model
     from .dmp_baseline import DEFAULT_WEIGHTS, reproduce
