@@ -68,6 +68,7 @@ def main():
     ap.add_argument("--model", default=None, help="a trained run folder (default: untrained --preset)")
     ap.add_argument("--preset", default="F")
     ap.add_argument("--regen", default="open", help="zero | open | feedback")
+    ap.add_argument("--batch-regen", default="zero", help="regeneration of the batched run (default: zero)")
     ap.add_argument("--kernels", default="numba,torch")
     ap.add_argument("--trials", type=int, default=10, help="per letter for the batched run (0: skip it)")
     ap.add_argument("--batch-steps", type=int, default=100, help="steps of the batched run to time (extrapolated to 100)")
@@ -94,7 +95,7 @@ def main():
            "load_avg": os.getloadavg(), "live": {}}
     feedback = a.regen == "feedback"
     for kernel in a.kernels.split(","):
-        cfg = InferConfig(window=50, iters=15, every=1, regen=a.regen, optimizer="adam", alpha_c=0.05, kernel=kernel)
+        cfg = InferConfig(window=50, iters=15, every=1, regen=a.regen, optimizer="adam", alpha_c=0.025, kernel=kernel)
         if kernel == "numba":
             live_trial(mem, cfg, trajs[0][:3])                 # compile
         wall, cpu = live_trial(mem, cfg, trajs[1])
@@ -112,14 +113,14 @@ def main():
         labels = np.repeat(np.arange(26), a.trials)
         obs = trajs[labels] + np.random.default_rng(0).normal(0, 0.005, (len(labels), 100, 3))
         T = a.batch_steps
-        cfg = InferConfig(window=50, iters=15, every=1, regen=a.regen, optimizer="adam", alpha_c=0.05)
+        cfg = InferConfig(window=50, iters=15, every=1, regen=a.batch_regen, optimizer="adam", alpha_c=0.025)
         peak = matmul_peak()
         c0, t0 = time.process_time(), time.perf_counter()
         res = infer_batch(mem, obs[:, :T], cfg)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        flops = res.window_steps * flops_per_step(mem.config, feedback)
+        flops = res.window_steps * flops_per_step(mem.config, a.batch_regen == "feedback")
         floor = flops / peak
-        out["batch"] = {"trials": len(labels), "steps": T, "wall_s": wall, "cpu_s": cpu,
+        out["batch"] = {"trials": len(labels), "steps": T, "regen": a.batch_regen, "wall_s": wall, "cpu_s": cpu,
                         "network_steps": res.window_steps, "flops": flops, "matmul_peak_gflops": peak / 1e9,
                         "floor_s": floor, "wall_over_floor": wall / floor, "threads": a.threads}
         print(f"batched {len(labels)} trials x {T} steps: wall {wall:.1f} s (CPU {cpu:.1f} s); "
