@@ -17,6 +17,13 @@ import torch
 from .model import CERNet
 
 
+def _f_into(net: CERNet, x: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """f(x) written into ``out`` (a slice of a per-step buffer)."""
+    if net.cfg.activation == "tanh":
+        return torch.tanh(x, out=out)
+    return out.copy_(net.f(x))
+
+
 def _fprime_from_f(net: CERNet, a: torch.Tensor) -> torch.Tensor:
     if net.cfg.activation == "tanh":
         return 1.0 - a * a
@@ -51,25 +58,29 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
     q = [h.expand(E, B, -1) for h in h0] if h0 is not None else net.zero_state(B)
     cd = torch.bmm(C, net.W_c.mT)
     cdb = cd + net.b_r[N - 1].unsqueeze(1)      # the top layer's constant drive, bias included
-    A = [[] for _ in range(N)]      # a_n per step
+    H = net.cfg.nodes
+    # per-step tensors the weight gradients need live in (E, T, B, H) buffers, written in place
+    # step by step; buf.reshape(E, T*B, H) is then a free view for one matmul over all steps
+    def buf(h):
+        return torch.empty(E, T, B, h, device=C.device, dtype=C.dtype)
+
+    A = [buf(h) for h in H]         # a_n per step
     D_ = [[] for _ in range(N)]     # d_n = f'(h_p[n]) per step
-    G = [[] for _ in range(N)]      # g_n per step
+    G = [buf(h) for h in H]         # g_n per step
     Sx = [[] for _ in range(N)]     # S_n per step
-    Ex = [[] for _ in range(N)]     # e_n per step
+    Ex = [buf(h) for h in H]        # e_n per step
     EPS, X = [], []
     for t in range(T):
         p = [None] * N
         g = [None] * N
         for n in reversed(range(N)):
-            a = f(q[n])
+            a = _f_into(net, q[n], A[n][:, t])
             if n == N - 1:
                 u = torch.baddbmm(cdb, a, W_r[n])
             else:
                 u = torch.baddbmm(torch.baddbmm(net.b_r[n].unsqueeze(1), g[n + 1], W_hhT[n]), a, W_r[n])
             p[n] = torch.lerp(q[n], u, k[n])
-            g[n] = f(p[n])
-            A[n].append(a)
-            G[n].append(g[n])
+            g[n] = _f_into(net, p[n], G[n][:, t])
         x = torch.baddbmm(net.b_o.unsqueeze(1), g[0], W_oT)
         eps = x - y[:, :, t]
         X.append(x)
@@ -79,9 +90,8 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
         if feedback:
             S = torch.bmm(eps, net.W_o)
             for n in range(N):
-                e_n = (D_[n][t] * S).mul_(al[n])
+                e_n = torch.mul(D_[n][t], S, out=Ex[n][:, t]).mul_(al[n])
                 Sx[n].append(S)
-                Ex[n].append(e_n)
                 q[n] = p[n] - e_n
                 if n + 1 < N:
                     S = torch.bmm(e_n, net.W_hh[n])
@@ -92,34 +102,33 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
     sq = torch.stack(EPS, 0).pow(2).sum((2, 3))                   # (T, E)
     if feedback:
         for n in range(N):
-            sq = sq + al[n] * torch.stack(Ex[n], 0).pow(2).sum((2, 3))
+            sq = sq + al[n] * Ex[n].pow(2).sum((2, 3)).T
     loss = 0.5 * (w_t.unsqueeze(1) * sq).sum(0)
     if not want_params and not want_C:
         return loss, None, None, pred
 
     # ---- backward through time ----
     Q = [torch.zeros_like(qq) for qq in q]
-    DU = [[None] * T for _ in range(N)]
-    DS = [[None] * T for _ in range(N)]
+    DU = [buf(h) for h in H]
+    DS = [buf(h) for h in H]
     DEPS = [None] * T
     dcd = torch.zeros_like(cd)
     tanh = net.cfg.activation == "tanh"
     for t in reversed(range(T)):
         wt = w_t[t]
-        g = [G[n][t] for n in range(N)]
+        g = [G[n][:, t] for n in range(N)]
         d = [D_[n][t] for n in range(N)]
         dd = [None] * N
         if feedback:
             dS_up = None
             for n in reversed(range(N)):
                 if dS_up is None:
-                    de = torch.sub(Ex[n][t] * (al[n] * wt), Q[n])
+                    de = torch.sub(Ex[n][:, t] * (al[n] * wt), Q[n])
                 else:
-                    de = torch.baddbmm(torch.sub(Ex[n][t] * (al[n] * wt), Q[n]), dS_up, W_hhT[n])
+                    de = torch.baddbmm(torch.sub(Ex[n][:, t] * (al[n] * wt), Q[n]), dS_up, W_hhT[n])
                 de.mul_(al[n])                                    # alpha_n * dL/de_n
-                dS = d[n] * de
+                dS = torch.mul(d[n], de, out=DS[n][:, t])
                 dd[n] = Sx[n][t] * de
-                DS[n][t] = dS
                 dS_up = dS
             deps = torch.baddbmm(EPS[t] * wt, dS_up, W_oT)
         else:
@@ -131,9 +140,8 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
                 dp = torch.addcmul(Q[n], torch.addcmul(dg, dd[n], g[n], value=-2.0), d[n])
             else:
                 dp = torch.addcmul(Q[n], dg, d[n])
-            du = dp * k[n]
-            DU[n][t] = du
-            Q[n] = torch.addcmul(dp * (1.0 - k[n]), torch.bmm(du, net.W_r[n]), _fprime_from_f(net, A[n][t]))
+            du = torch.mul(dp, k[n], out=DU[n][:, t])
+            Q[n] = torch.addcmul(dp * (1.0 - k[n]), torch.bmm(du, net.W_r[n]), _fprime_from_f(net, A[n][:, t]))
             if n + 1 < N:
                 dg = torch.bmm(du, net.W_hh[n])
             else:
@@ -142,8 +150,8 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
     if not want_params:
         return loss, None, dC, pred
 
-    def cat(lst):   # T x (E, B, H) -> (E, T*B, H)
-        return torch.stack(lst, 1).reshape(E, T * B, -1)
+    def cat(x):     # (E, T, B, H) buffer (a view) or T x (E, B, H) list -> (E, T*B, H)
+        return x.reshape(E, T * B, -1) if torch.is_tensor(x) else torch.stack(x, 1).reshape(E, T * B, -1)
 
     grads = {}
     for n in range(N):
