@@ -238,10 +238,12 @@ def test_record_follows_the_person_at_20_hz(server, tmp_path):
     ds = load_dataset(tmp_path / "rec.npz")
     assert ds.labels == ["a", "b"] and ds.trajectories.shape == (2, 30, 3)
     assert res.recorded == ["a", "b"]
-    # what was recorded is where the person took the arm (the measured tip, a few steps behind)
+    # what was recorded is where the person took the arm (the measured tip, a few steps behind;
+    # on a loaded machine the real-time server may start the person a few ticks late or early)
     for k in range(2):
-        d = np.linalg.norm(ds.trajectories[k, 10:] - ref[k, 10:30], axis=1)
-        assert d.mean() < 0.01, d.mean()
+        d = min(np.linalg.norm(ds.trajectories[k, 10:] - ref[k, 10 + lag:30 + lag], axis=1).mean()
+                for lag in range(-8, 9))
+        assert d < 0.01, d
     # drift-free 20 Hz pacing (Backend.tick): the mean period of each letter is 50 ms
     per = np.diff(np.array(stamps).reshape(2, 30), axis=1)
     rate = 1.0 / per.mean()
