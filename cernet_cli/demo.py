@@ -191,7 +191,7 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
                  f"`demo.rrd` — Rerun recording (`rerun {out / 'demo.rrd'}`)" if vz.enabled else "no Rerun recording (--rerun off)"])
     rep.text(f"Total wall time {wall:.0f} s.")
     path = rep.write()
-    summary["report"] = str(path)
+    summary["report"] = str(path.resolve())
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_default))
     return summary
 
