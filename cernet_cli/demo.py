@@ -27,7 +27,7 @@ class DemoConfig:
     preset: str = "E"
     seeds: int = 1
     epochs: int = 1200
-    lr: float = K.LEARNING_RATE
+    lr: float = 1e-2                  # short runs: 1e-2 reaches a 2.5x lower loss than 3e-3 in 1,200 E epochs
     trials: int = 2                   # recognition trials per letter
     variation: str = "human"          # the simulated person's variation (see cernet_backends.sim)
     perturb_letters: str = "bekm"
@@ -37,7 +37,7 @@ class DemoConfig:
 
     @classmethod
     def paper(cls, **kw) -> "DemoConfig":
-        return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "trials": 10, **kw})
+        return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE, "trials": 10, **kw})
 
 
 def _stage(log, name):

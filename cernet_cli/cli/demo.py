@@ -16,6 +16,7 @@ def demo(
     preset: Annotated[str, typer.Option("--preset", "-p", help="Model preset A-F (the paper's best is F).")] = "E",
     epochs: Annotated[int, typer.Option(help="Training epochs (the paper: 10,000).", min=1)] = 1200,
     seeds: Annotated[int, typer.Option(help="Seeds trained side by side; the best one is used.", min=1)] = 1,
+    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate (default 1e-2 for the short demo run, 3e-3 with --paper).")] = None,
     trials: Annotated[int, typer.Option("--letter-trials", help="Recognition trials per letter.", min=1)] = 2,
     variation: Annotated[str, typer.Option(help="The simulated person's variation: none, low, human, high or a number.")] = "human",
     data: Annotated[str, typer.Option(help="Training data: 'builtin' or a dataset file.")] = "builtin",
@@ -37,6 +38,8 @@ def demo(
             import torch
             torch.set_num_threads(threads)
         kw = dict(out=out, data=data, letters=letters, variation=variation, rerun=rerun)
+        if lr is not None:
+            kw["lr"] = lr
         cfg = DemoConfig.paper(**kw) if paper else DemoConfig(preset=preset, epochs=epochs, seeds=seeds, trials=trials, **kw)
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeElapsedColumn(), console=console) as bar:
