@@ -183,8 +183,9 @@ def _batch(mem, model, backend, from_file, letter_trials, letters, variation, re
             stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in summary["dtw_nn"]))
         g = c["groups"]
         stdout.print("MSE median: " + ", ".join(f"{k} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]))
-        stdout.print("Mann-Whitney U: " + ", ".join(f"{k} U={v['U']:.0f} p={v['p']:.2g}" for k, v in mw.items() if v["U"] is not None)
-                     + (f"; AUROC {c['auroc_top1_correct']:.3f}" if c["auroc_top1_correct"] is not None else ""))
+        tests = ", ".join(f"{k} U={v['U']:.0f} p={v['p']:.2g}" for k, v in mw.items() if v["U"] is not None)
+        auc = f"AUROC {c['auroc_top1_correct']:.3f}" if c["auroc_top1_correct"] is not None else ""
+        stdout.print("Mann-Whitney U: " + ("; ".join(x for x in (tests, auc) if x) or "n/a (a group is empty)"))
     else:
         for l, a, b, m in zip(labels, top1, top2, res.mse):
             stdout.print(f"{l}: Top-1 {a}  Top-2 {b}  MSE {m:.2e}")

@@ -47,6 +47,8 @@ def train(
             n = lst(nodes, cfg.nodes, int)
             cfg = ModelConfig(n, lst(tau, cfg.tau[: len(n)], float), lst(alpha, cfg.alpha[: len(n)], float),
                               activation=activation, preset=None)
+        from ..dataset import load_dataset
+        ds = load_dataset(data)                      # bad data: one clear error before anything starts
         dev = resolve_device(device)
         if threads:
             import torch
@@ -61,7 +63,7 @@ def train(
                 if done % 10 == 0 or done == epochs:
                     bar.update(task, completed=done, info=f"loss {loss.mean():.2e}  best {best.min():.2e}")
 
-            res = train_api(data, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
+            res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
                             seed_offset=first_seed, progress=progress)
         s = res.summary()
         s["data"] = data
