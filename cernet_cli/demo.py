@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from . import constants as K
+from .report import json_default
 
 
 @dataclass
@@ -192,13 +193,6 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
     rep.text(f"Total wall time {wall:.0f} s.")
     path = rep.write()
     summary["report"] = str(path.resolve())
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_default))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default))
     return summary
 
-
-def _default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)

@@ -37,7 +37,7 @@ import numpy as np
 from . import constants as K
 from .dataset import Dataset, DatasetError, load_dataset
 from .generation import Perturbation, dtw_per_axis, generate, reference_array
-from .report import Report, fmt_p, fmt_pm
+from .report import Report, fmt_p, fmt_pm, json_default
 
 FIGURE_LETTERS = "beklm"          # the paper's Fig. 4 letters (b, e, k, l, m)
 PERTURB_LETTER = "b"
@@ -468,18 +468,9 @@ def _evaluate(run_dirs, data, backend, backend_opts, out, dmp, promp, dmp_weight
         "perturbation": perturb_out, "figures": figures, "wall_s": round(time.perf_counter() - t_start, 2),
     }
     result["report"] = str(write_report(result, out, command))
-    (out / "evaluation.json").write_text(json.dumps(result, indent=1, default=_json_default))
+    (out / "evaluation.json").write_text(json.dumps(result, indent=1, default=json_default))
     return result
 
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
 # --- the report -----------------------------------------------------------------------------

@@ -116,3 +116,15 @@ class Report:
         tmp.write_text(self.markdown())
         os.replace(tmp, self.path)
         return self.path
+
+
+def json_default(o):
+    """``json.dumps(default=...)`` for what results hold: numpy scalars and arrays, paths."""
+    import numpy as np
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
