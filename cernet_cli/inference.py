@@ -74,6 +74,16 @@ class Kernel(str, enum.Enum):
     numba = "numba"
 
 
+class Param(str, enum.Enum):
+    raw = "raw"
+    softmax = "softmax"
+
+
+class Init(str, enum.Enum):
+    noise = "noise"
+    onehot = "onehot"
+
+
 @dataclass
 class InferConfig:
     alpha_c: float = K.ALPHA_C
@@ -103,10 +113,11 @@ class InferConfig:
             setattr(self, name, int(getattr(self, name)))
         if not (math.isfinite(self.alpha_c) and self.alpha_c > 0):
             raise ValueError(f"alpha_c must be > 0, got {self.alpha_c}")
-        if self.param not in ("raw", "softmax"):
-            raise ValueError(f"param must be 'raw' or 'softmax', got {self.param!r}")
-        if self.init not in ("noise", "onehot"):
-            raise ValueError(f"init must be 'noise' or 'onehot', got {self.init!r}")
+        for name, kind in (("param", Param), ("init", Init)):
+            try:
+                setattr(self, name, kind(getattr(self, name)).value)
+            except ValueError:
+                raise ValueError(f"{name} must be one of {[k.value for k in kind]}, got {getattr(self, name)!r}") from None
         if self.c_std < 0 or self.horizon < 0:
             raise ValueError("c_std and horizon must be >= 0")
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -11,35 +10,9 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from .. import constants as K
+from ..inference import Init, Kernel, Optimizer, Param, Regen
 from .common import (BackendOpt, BackendOptsOpt, JsonOpt, ModelOpt, RerunOpt, SeedSelOpt, console, friendly_errors,
                      out as stdout, write_json)
-
-
-class OptimizerChoice(str, enum.Enum):
-    sgd = "sgd"
-    adam = "adam"
-    norm = "norm"
-
-
-class RegenChoice(str, enum.Enum):
-    zero = "zero"
-    open = "open"
-    feedback = "feedback"
-
-
-class ParamChoice(str, enum.Enum):
-    raw = "raw"
-    softmax = "softmax"
-
-
-class InitChoice(str, enum.Enum):
-    noise = "noise"
-    onehot = "onehot"
-
-
-class KernelChoice(str, enum.Enum):
-    torch = "torch"
-    numba = "numba"
 
 
 def _top_table(r, classes, k: int = 3):
@@ -67,13 +40,13 @@ def infer(
     alpha_c: Annotated[float, typer.Option("--alpha-c", help="Step size on C (the paper: 2.5e-2 with sgd).")] = K.ALPHA_C,
     window: Annotated[int, typer.Option(help="Past-reconstruction window W (steps).", min=1)] = K.WINDOW,
     iters: Annotated[int, typer.Option(help="Iterations per step (n_iter).", min=1)] = K.N_ITER,
-    optimizer: Annotated[OptimizerChoice, typer.Option(help="adam | sgd (the paper's rule; with --param raw it is the paper exactly) | norm (normalised gradient).")] = OptimizerChoice.adam,
-    param: Annotated[ParamChoice, typer.Option(help="softmax: optimise z with C = softmax(z) (C stays on the simplex of the trained one-hots) | raw: optimise C itself (paper).")] = ParamChoice.softmax,
-    init: Annotated[InitChoice, typer.Option(help="noise: C0 ~ N(0, 0.1^2) (paper) | onehot: one restart per class, each one-hot + the noise (K times the work).")] = InitChoice.noise,
-    regen: Annotated[RegenChoice, typer.Option(help="Window regeneration: zero (open loop from a zero state at t=0, the authors' code) | open (open loop from the stored online state) | feedback (from the stored state with posterior feedback).")] = RegenChoice.zero,
+    optimizer: Annotated[Optimizer, typer.Option(help="adam | sgd (the paper's rule; with --param raw it is the paper exactly) | norm (normalised gradient).")] = Optimizer.adam,
+    param: Annotated[Param, typer.Option(help="softmax: optimise z with C = softmax(z) (C stays on the simplex of the trained one-hots) | raw: optimise C itself (paper).")] = Param.softmax,
+    init: Annotated[Init, typer.Option(help="noise: C0 ~ N(0, 0.1^2) (paper) | onehot: one restart per class, each one-hot + the noise (K times the work).")] = Init.noise,
+    regen: Annotated[Regen, typer.Option(help="Window regeneration: zero (open loop from a zero state at t=0, the authors' code) | open (open loop from the stored online state) | feedback (from the stored state with posterior feedback).")] = Regen.zero,
     every: Annotated[int, typer.Option(help="Update C every k-th step (and at the last).", min=1)] = 1,
     restarts: Annotated[int, typer.Option(help="Independent C starts per trial; the lowest-MSE one is reported.", min=1)] = 1,
-    kernel: Annotated[KernelChoice, typer.Option(help="torch (batched) or numba (single-trial kernel; needs numba).")] = KernelChoice.torch,
+    kernel: Annotated[Kernel, typer.Option(help="torch (batched) or numba (single-trial kernel; needs numba).")] = Kernel.torch,
     dtw: Annotated[bool, typer.Option("--dtw/--no-dtw", help="Also score the nearest-neighbour DTW peer on the same trials.")] = True,
     seed: Annotated[int, typer.Option(help="Seed of the C starts and the simulated demonstrations.")] = 0,
     model_seed: SeedSelOpt = None,
