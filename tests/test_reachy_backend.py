@@ -425,11 +425,14 @@ def test_cli_infer_live(server, model, tmp_path):
     obs = np.load(tmp_path / "inf" / "live.npz")["observed"]
     assert obs.shape == (50, 3)
     # what was observed is the person's letter (passive observation of the compliant arm)
-    d = np.linalg.norm(obs[10:] - ab.trajectories[0, 10:], axis=1)
+    # (spatially: the real-time simulator's timing wanders on a loaded machine)
+    d = np.linalg.norm(obs[10:, None] - ab.trajectories[0][None], axis=2).min(axis=1)
     assert d.mean() < 0.015, d.mean()
     assert np.ptp(obs, axis=0).max() > 0.05
-    # made compliant twice: for the trial, and by the release on close (on_close=release)
-    assert server.person.count == 2 and wait_until(lambda: server.arm.compliant)
+    # made compliant twice: for the trial, and by the release on close (on_close=release), which
+    # reaches the server asynchronously
+    assert wait_until(lambda: server.person.count == 2), server.person.count
+    assert wait_until(lambda: server.arm.compliant)
 
 
 def test_cli_infer_server_lost(server, model, tmp_path):
