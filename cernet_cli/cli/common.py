@@ -37,7 +37,7 @@ def resolve_device(d: "Device | str") -> str:
 JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write a machine-readable summary (JSON) here.")]
 DeviceOpt = Annotated[Device, typer.Option(help="Where to compute: auto picks a GPU when torch sees one.")]
 ModelOpt = Annotated[Path, typer.Option("--model", "-m", help="A run folder from `cernet train` (its best seed) or a .safetensors checkpoint.")]
-SeedSelOpt = Annotated[Optional[int], typer.Option("--seed", help="Which seed of a run folder (default: the lowest-loss one).")]
+SeedSelOpt = Annotated[Optional[int], typer.Option("--model-seed", help="Which seed of a run folder (default: the lowest-loss one).")]
 BackendOpt = Annotated[str, typer.Option("--backend", "-b", help="Robot or simulator (see `cernet backends`).")]
 BackendOptsOpt = Annotated[Optional[list[str]], typer.Option("--backend-opt", "-o", help="Backend option key=value (repeatable), e.g. -o host=127.0.0.1.")]
 
