@@ -391,8 +391,9 @@ def _numba_fn():
         cd = W_c @ C
         A = [np.empty((L, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
         G = [np.empty((L, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
-        Sx = [np.zeros((L, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
-        Ex = [np.zeros((L, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
+        Lf = L if feedback else 1                   # posterior-feedback buffers only when used
+        Sx = [np.zeros((Lf, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
+        Ex = [np.zeros((Lf, W_r[n].shape[0]), dtype=np.float32) for n in range(N)]
         EPS = np.empty((L, D), dtype=np.float32)
         X = np.empty((L, D), dtype=np.float32)
         q = [h0[n].copy() for n in range(N)]
@@ -402,8 +403,11 @@ def _numba_fn():
                 qn = q[n]
                 H = qn.shape[0]
                 a = A[n][t]
-                for i in range(H):
-                    a[i] = np.tanh(qn[i])
+                if feedback or t == 0:
+                    for i in range(H):
+                        a[i] = np.tanh(qn[i])
+                else:                               # open loop: h_q = h_p, so tanh(h_q) is last step's g
+                    a[:] = G[n][t - 1]
                 u = W_r[n] @ a
                 if n == N - 1:
                     td = cd
