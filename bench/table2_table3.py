@@ -4,6 +4,9 @@ Paper protocol (hours on a 2-core machine):
     python bench/table2_table3.py --seeds 10 --epochs 10000 --out bench/out/paper
 Scaled down (what the issue note reports):
     python bench/table2_table3.py --seeds 2 --epochs 1500 --out /tmp/bench_t23
+The learning-rate / activation sweep of the hierarchy check (one OUT per setting):
+    python bench/table2_table3.py --seeds 2 --epochs 2000 --lr 1e-2 --no-dmp --out /tmp/t23_lr1e-2
+    python bench/table2_table3.py --seeds 2 --epochs 2000 --presets CF --activation leaky_relu --out /tmp/t23_leaky
 
 Training writes run folders OUT/runs/<preset> (``cernet train`` format); ``--reuse`` skips a preset
 whose folder already holds a finished run with the same seeds and epochs, so an interrupted
@@ -28,12 +31,14 @@ import numpy as np
 PAPER_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reachy_alphabet_26x100x3.npy"
 
 
-def finished(run: Path, seeds: int, epochs: int) -> bool:
+def finished(run: Path, seeds: int, epochs: int, lr: float, activation: str) -> bool:
+    """A finished run with the same seeds, epochs, learning rate and activation (run.json)."""
     try:
         s = json.loads((run / "run.json").read_text())
     except (OSError, ValueError):
         return False
-    return len(s.get("seeds", [])) == seeds and s.get("epochs") == epochs and not s.get("interrupted")
+    return (len(s.get("seeds", [])) == seeds and s.get("epochs") == epochs and not s.get("interrupted")
+            and s.get("lr") == lr and s.get("activation", "tanh") == activation)
 
 
 def print_tables(res: dict) -> None:
@@ -71,6 +76,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=10, help="seeds per preset (paper: 10)")
     ap.add_argument("--epochs", type=int, default=10_000, help="epochs (paper: 10,000)")
     ap.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the project's)")
+    ap.add_argument("--activation", default="tanh", choices=["tanh", "leaky_relu"],
+                    help="tanh (the paper) or leaky_relu (the authors' released code)")
     ap.add_argument("--data", default=str(PAPER_DATA), help="training data (default: the paper's Reachy letters)")
     ap.add_argument("--out", type=Path, default=Path("bench/out/table2_table3"))
     ap.add_argument("--reuse", action="store_true", help="skip presets whose run folder is already finished")
@@ -97,11 +104,12 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if not a.evaluate_only:
         for p, run in zip(presets, runs):
-            if a.reuse and finished(run, a.seeds, a.epochs):
+            lr = a.lr or K.LEARNING_RATE
+            if a.reuse and finished(run, a.seeds, a.epochs, lr, a.activation):
                 print(f"{p}: reusing {run}")
                 continue
             t = time.perf_counter()
-            r = train(a.data, p, seeds=a.seeds, epochs=a.epochs, lr=a.lr or K.LEARNING_RATE, out=run,
+            r = train(a.data, p, seeds=a.seeds, epochs=a.epochs, lr=lr, activation=a.activation, out=run,
                       progress=lambda d, l, b: (d % 500 == 0) and print(f"  {p} epoch {d}: best {b.min():.3e}", flush=True))
             print(f"{p}: trained {a.seeds} x {a.epochs} in {time.perf_counter() - t:.0f} s, "
                   f"min loss {np.mean(r.min_loss):.3e}", flush=True)

@@ -40,6 +40,7 @@ class TrainResult:
     wall_s: float
     interrupted: bool = False
     history: np.ndarray = field(default=None, repr=False)    # (epochs, seeds)
+    lr: float | None = None
 
     @property
     def best_seed(self) -> int:
@@ -48,7 +49,7 @@ class TrainResult:
     def summary(self) -> dict:
         return {
             "preset": self.config.preset, "nodes": self.config.nodes, "tau": self.config.tau,
-            "alpha": self.config.alpha, "activation": self.config.activation,
+            "alpha": self.config.alpha, "activation": self.config.activation, "lr": self.lr,
             "params": n_params(self.config), "epochs": self.epochs_done, "wall_s": round(self.wall_s, 2),
             "epochs_per_s": round(self.epochs_done / max(self.wall_s, 1e-9), 3),
             "interrupted": self.interrupted, "best_seed": self.best_seed,
@@ -164,7 +165,7 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     wall = time.perf_counter() - t0
     write(done)
     res = TrainResult(out, cfg, seed_list, [float(v) for v in best_loss], [int(v) for v in best_epoch],
-                      done, wall, interrupted, history[:done])
+                      done, wall, interrupted, history[:done], lr=float(lr))
     if out is not None:
         (out / "run.json").write_text(json.dumps(res.summary(), indent=2))
     return res

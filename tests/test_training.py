@@ -39,6 +39,7 @@ def test_training_reduces_loss_and_keeps_the_best_epoch(tmp_path):
     assert float(terms.mean().detach()) == pytest.approx(res.min_loss[1], rel=1e-4)
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["params"] == 4003 - 23 * 50 and run["best_seed"] in (0, 1)
+    assert run["lr"] == 1e-2 and run["activation"] == "tanh"     # what a rerun/--reuse compares
 
 
 def test_batched_seeds_equal_single_runs(tmp_path):
