@@ -52,6 +52,7 @@ import torch
 
 from . import constants as K
 from .bptt import loss_and_grads
+from .model import LEAKY_SLOPE
 
 
 ONEHOT_LOGIT = 5.0
@@ -70,8 +71,17 @@ class Regen(str, enum.Enum):
 
 
 class Kernel(str, enum.Enum):
+    auto = "auto"       # numba for a single trial (live use) when numba imports, else torch
     torch = "torch"
     numba = "numba"
+
+
+def _numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 class Param(str, enum.Enum):
@@ -100,7 +110,8 @@ class InferConfig:
     init: str = "noise"                 # "noise": N(0, c_std^2) (paper); "onehot": K restarts, one per
                                         # class one-hot, each plus the N(0, c_std^2) noise
     horizon: int = 0                    # steps of future prediction per step (0 = none)
-    kernel: str = "torch"               # "numba": the single-trial kernel (numba_kernel.py)
+    kernel: str = "auto"                # "numba": the single-trial kernel below (~7x faster than torch at
+                                        # batch 1); "torch": batched; "auto": numba for one trial, else torch
     seed: int = 0
 
     def __post_init__(self):
@@ -211,8 +222,6 @@ class PastReconstruction:
         self.cfg = cfg = cfg or InferConfig()
         if self.net.E != 1:
             raise ValueError("past reconstruction runs on one network (ensemble size 1)")
-        if cfg.kernel == "numba" and self.net.cfg.activation != "tanh":
-            raise ValueError("the numba kernel implements tanh only; use kernel='torch'")
         Kc = self.net.cfg.n_classes
         self.B, self.R = int(batch), (Kc * cfg.restarts if cfg.init == "onehot" else cfg.restarts)
         self.T = int(T or mem.steps)
@@ -234,7 +243,10 @@ class PastReconstruction:
         self.window_steps = 0
         self.past_pred: torch.Tensor | None = None    # (BR, L, D) window predictions of the last iteration
         self._numba = None
-        if cfg.kernel == "numba":
+        self.kernel = cfg.kernel
+        if self.kernel == "auto":
+            self.kernel = "numba" if self.B * self.R == 1 and _numba_available() else "torch"
+        if self.kernel == "numba":
             self._numba = NumbaWindow(self.net)
 
     def c_net(self) -> torch.Tensor:
@@ -367,7 +379,7 @@ def infer_batch(mem, trajectories_m: np.ndarray, cfg: InferConfig | None = None,
 # --- the numba kernel: one trial's window forward + backward, no torch op overhead ------------
 # At batch 1 torch is op-overhead bound (~3-7 us per op, ~60 ops per network step, ~750 network
 # steps per control step with W = 50 and 15 iterations).  This kernel computes exactly what
-# ``bptt.loss_and_grads(..., want_params=False, want_C=True)`` computes for one trial (tanh only),
+# ``bptt.loss_and_grads(..., want_params=False, want_C=True)`` computes for one trial (tanh or leaky ReLU),
 # with BLAS matrix-vector products called from compiled code.  numba is optional
 # (``pip install numba``); it is imported only when kernel="numba" is asked for.
 _NUMBA_FN = None
@@ -382,8 +394,29 @@ def _numba_fn():
     except ImportError:
         raise ValueError("kernel 'numba' needs numba: pip install numba") from None
 
+    slope = np.float32(LEAKY_SLOPE)
+
+    @numba.njit(cache=True, fastmath=True, inline="always")
+    def f(x, leaky):                                # the activation: tanh, or leaky ReLU
+        if leaky:
+            return x if x > 0 else slope * x
+        return np.tanh(x)
+
+    @numba.njit(cache=True, fastmath=True, inline="always")
+    def df(fx, leaky):                              # f'(x) from f(x): 1 - f^2, or 1 | slope
+        if leaky:
+            return np.float32(1.0) if fx > 0 else slope
+        return np.float32(1.0) - fx * fx
+
     @numba.njit(cache=True, fastmath=True)
-    def window(W_r, b_r, W_hh, W_c, W_o, b_o, k, al, C, y, h0, w, feedback):
+    def dfv(g, leaky):
+        out = np.empty_like(g)
+        for i in range(g.shape[0]):
+            out[i] = df(g[i], leaky)
+        return out
+
+    @numba.njit(cache=True, fastmath=True)
+    def window(W_r, b_r, W_hh, W_c, W_o, b_o, k, al, C, y, h0, w, feedback, leaky):
         # element-wise work fused into loops around the BLAS matrix-vector products
         N = len(W_r)
         L, D = y.shape
@@ -405,8 +438,8 @@ def _numba_fn():
                 a = A[n][t]
                 if feedback or t == 0:
                     for i in range(H):
-                        a[i] = np.tanh(qn[i])
-                else:                               # open loop: h_q = h_p, so tanh(h_q) is last step's g
+                        a[i] = f(qn[i], leaky)
+                else:                               # open loop: h_q = h_p, so f(h_q) is last step's g
                     a[:] = G[n][t - 1]
                 u = W_r[n] @ a
                 if n == N - 1:
@@ -419,7 +452,7 @@ def _numba_fn():
                 for i in range(H):
                     pi = qn[i] + kn * (u[i] + bn[i] + td[i] - qn[i])
                     qn[i] = pi
-                    g[i] = np.tanh(pi)
+                    g[i] = f(pi, leaky)
             x = W_o @ G[0][t] + b_o
             X[t] = x
             eps = x - y[t]
@@ -429,7 +462,7 @@ def _numba_fn():
                 S = eps @ W_o
                 for n in range(N):
                     g = G[n][t]
-                    e = al[n] * (one - g * g) * S
+                    e = al[n] * dfv(g, leaky) * S
                     Sx[n][t] = S
                     Ex[n][t] = e
                     lt += al[n] * np.sum(e * e)
@@ -451,7 +484,7 @@ def _numba_fn():
                     de = Ex[n][t] * (al[n] * wt) - Q[n]
                     if n < N - 1:
                         de = de + W_hh[n] @ dS_up
-                    dS = (one - g * g) * de * al[n]
+                    dS = dfv(g, leaky) * de * al[n]
                     dd[n] = Sx[n][t] * de * al[n]
                     dS_up = dS
                 deps = EPS[t] * wt + W_o @ dS_up
@@ -467,15 +500,15 @@ def _numba_fn():
                 kn = k[n]
                 H = Qn.shape[0]
                 for i in range(H):
-                    d = one - g[i] * g[i]
+                    d = df(g[i], leaky)
                     dp = Qn[i] + dg[i] * d
-                    if feedback:
+                    if feedback and not leaky:      # d f'(p)/dp = -2 f f' (tanh; 0 for leaky)
                         dp -= two * ddn[i] * g[i] * d
                     du[i] = dp * kn
                     Qn[i] = dp * (one - kn)
                 r = du @ W_r[n]
                 for i in range(H):
-                    Qn[i] += r[i] * (one - a[i] * a[i])
+                    Qn[i] += r[i] * df(a[i], leaky)
                 if n + 1 < N:
                     dg = du @ W_hh[n]
                 else:
@@ -488,7 +521,7 @@ def _numba_fn():
 
 
 class NumbaWindow:
-    """Window loss, dL/dC and predictions per trial with the numba kernel (float32, tanh)."""
+    """Window loss, dL/dC and predictions per trial with the numba kernel (float32, tanh or leaky ReLU)."""
 
     def __init__(self, net):
         from numba.typed import List
@@ -512,6 +545,7 @@ class NumbaWindow:
         self.k = np.array([float(v) for v in net.inv_tau], dtype=np.float32)
         self.al = np.array([float(v) for v in net.alpha], dtype=np.float32)
         self.nodes = list(net.cfg.nodes)
+        self.leaky = net.cfg.activation == "leaky_relu"
 
     def one(self, C: np.ndarray, y: np.ndarray, h0, w: np.ndarray, feedback: bool):
         from numba.typed import List
@@ -520,7 +554,7 @@ class NumbaWindow:
             hl.append(np.zeros(H, dtype=np.float32) if h0 is None else np.ascontiguousarray(h0[n], dtype=np.float32))
         return self.fn(self.W_r, self.b_r, self.W_hh, self.W_c, self.W_o, self.b_o, self.k, self.al,
                        np.ascontiguousarray(C, dtype=np.float32), np.ascontiguousarray(y, dtype=np.float32),
-                       hl, np.ascontiguousarray(w, dtype=np.float32), bool(feedback))
+                       hl, np.ascontiguousarray(w, dtype=np.float32), bool(feedback), self.leaky)
 
     def batch(self, C: torch.Tensor, y: torch.Tensor, h0, w: torch.Tensor, feedback: bool):
         """C (B, K), y (B, L, D), h0 per layer (B, H) or None -> loss (B,), dC (B, K), pred (B, L, D)."""

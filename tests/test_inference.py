@@ -32,8 +32,8 @@ def trained(tmp_path_factory):
     return load_model(out), ds
 
 
-def random_mem(preset="D", K=4):
-    cfg = ModelConfig.from_preset(preset, n_classes=K)
+def random_mem(preset="D", K=4, activation="tanh"):
+    cfg = ModelConfig.from_preset(preset, n_classes=K, activation=activation)
     net = CERNet(cfg, 1, generator=torch.Generator().manual_seed(1))
     meta = {"classes": list("abcdefghijklmnopqrstuvwxyz"[:K]), "scaler": {"lo": -0.5, "hi": 0.5}, "steps": 30}
     return MotorMemory(net, meta)
@@ -60,10 +60,11 @@ def test_window_gradient_matches_autograd():
         assert torch.allclose(dC, Cg.grad, rtol=1e-4, atol=1e-6), feedback
 
 
-def test_numba_kernel_matches_torch():
+@pytest.mark.parametrize("activation", ["tanh", "leaky_relu"])
+def test_numba_kernel_matches_torch(activation):
     pytest.importorskip("numba")
     from cernet_cli.inference import NumbaWindow
-    mem = random_mem("D")
+    mem = random_mem("D", activation=activation)
     net = mem.net
     g = torch.Generator().manual_seed(2)
     B, L = 2, 10
@@ -217,3 +218,13 @@ def test_dtw_nearest_neighbour_prefix_and_open_end():
     assert [r["fraction"] for r in res] == [0.25, 1.0] and res[1]["top1"] == 1.0
     with pytest.raises(ValueError):
         classify(trials, templates, ["a", "b", "c"], 0.5, "closed")
+
+
+def test_auto_kernel_is_numba_for_one_live_trial_and_torch_for_batches():
+    pytest.importorskip("numba")
+    mem = random_mem("D")
+    assert InferConfig().kernel == "auto"
+    assert PastReconstruction(mem, 1, InferConfig()).kernel == "numba"      # a live Recogniser
+    assert PastReconstruction(mem, 4, InferConfig()).kernel == "torch"
+    assert PastReconstruction(mem, 1, InferConfig(restarts=3)).kernel == "torch"
+    assert PastReconstruction(mem, 1, InferConfig(kernel="torch")).kernel == "torch"

@@ -46,7 +46,7 @@ def infer(
     regen: Annotated[Regen, typer.Option(help="Window regeneration: zero (open loop from a zero state at t=0, the authors' code) | open (open loop from the stored online state) | feedback (from the stored state with posterior feedback).")] = Regen.zero,
     every: Annotated[int, typer.Option(help="Update C every k-th step (and at the last).", min=1)] = 1,
     restarts: Annotated[int, typer.Option(help="Independent C starts per trial; the lowest-MSE one is reported.", min=1)] = 1,
-    kernel: Annotated[Kernel, typer.Option(help="torch (batched) or numba (single-trial kernel; needs numba).")] = Kernel.torch,
+    kernel: Annotated[Kernel, typer.Option(help="auto: numba for a single live trial, torch for batches | torch (batched) | numba (single-trial kernel, fits a 20 Hz loop with F).")] = Kernel.auto,
     dtw: Annotated[bool, typer.Option("--dtw/--no-dtw", help="Also score the nearest-neighbour DTW peer on the same trials.")] = True,
     seed: Annotated[int, typer.Option(help="Seed of the C starts and the simulated demonstrations.")] = 0,
     model_seed: SeedSelOpt = None,
