@@ -546,6 +546,11 @@ class NumbaWindow:
         self.al = np.array([float(v) for v in net.alpha], dtype=np.float32)
         self.nodes = list(net.cfg.nodes)
         self.leaky = net.cfg.activation == "leaky_relu"
+        # compile (or load from numba's cache) now, not at the first live step: a first-call JIT
+        # takes seconds, during which a person moving the arm would not be observed
+        for feedback in (False, True):
+            self.one(np.zeros(self.W_c.shape[1], np.float32), np.zeros((1, self.W_o.shape[0]), np.float32),
+                     None, np.ones(1, np.float32), feedback)
 
     def one(self, C: np.ndarray, y: np.ndarray, h0, w: np.ndarray, feedback: bool):
         from numba.typed import List
