@@ -112,6 +112,29 @@ def check_pinocchio() -> Check:
     return _module_check("pinocchio (pin)", "pinocchio", "pin", "forward kinematics (sim, dynamixel)")
 
 
+def check_numba() -> Check:
+    """The live-recognition kernel: numba imports, and the window kernel compiles and runs."""
+    try:
+        import numba  # noqa: F401
+    except Exception as e:
+        return Check("numba (live kernel)", WARN, f"not importable ({type(e).__name__}: {e}); live recognition "
+                     "falls back to torch, ~7x slower at batch 1 (too slow for 20 Hz with F)", "pip install 'numba>=0.61'")
+    import torch
+    from .inference import NumbaWindow
+    from .model import CERNet, ModelConfig
+    net = CERNet(ModelConfig.from_preset("D", n_classes=3), 1, generator=torch.Generator().manual_seed(0))
+    t0 = time.perf_counter()
+    nw = NumbaWindow(net)                          # compiles (first run) or loads numba's cache
+    ready = time.perf_counter() - t0
+    import numpy as np
+    loss, dC, _ = nw.one(np.full(3, 1 / 3, np.float32), np.zeros((20, 3), np.float32), None,
+                         np.full(20, 1 / 20, np.float32), False)
+    if not (np.isfinite(loss) and np.isfinite(dC).all()):
+        return Check("numba (live kernel)", WARN, "the window kernel returned non-finite values",
+                     "reinstall numba (pip install --force-reinstall 'numba>=0.61')")
+    return Check("numba (live kernel)", OK, f"{_version('numba') or 'installed'}, window kernel ready in {ready:.1f} s")
+
+
 def has_display() -> bool:
     """Whether a native viewer window could open here (what ``rr.spawn()`` needs)."""
     if sys.platform in ("darwin", "win32"):
@@ -243,7 +266,8 @@ def run_checks(train: bool = True, on_check: Callable[[Check], None] | None = No
     plan = [("python", check_python, True), ("torch", check_torch, True), ("numpy", check_numpy, True),
             ("safetensors", check_safetensors, True), ("placo", check_placo, False),
             ("pinocchio (pin)", check_pinocchio, False), ("rerun-sdk", check_rerun, False),
-            ("dtaidistance", check_dtaidistance, False), ("backends", check_backends, False),
+            ("dtaidistance", check_dtaidistance, False),
+            ("numba (live kernel)", check_numba, False), ("backends", check_backends, False),
             ("built-in alphabet", check_alphabet, True)]
     if train:
         plan.append(("tiny training", check_training, True))

@@ -129,3 +129,11 @@ def test_cli_table_json_and_exit_codes(monkeypatch, tmp_path):
 def test_registered_in_the_cli_with_an_example():
     r = subprocess.run([CERNET, "doctor", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "cernet doctor --json" in r.stdout
+
+
+def test_numba_kernel_check(monkeypatch):
+    c = D.check_numba()
+    assert c.status == D.OK and "window kernel ready" in c.detail
+    monkeypatch.setitem(sys.modules, "numba", None)                  # import numba -> ImportError
+    c = D.check_numba()
+    assert c.status == D.WARN and not c.essential and "numba" in c.fix
