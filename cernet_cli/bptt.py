@@ -34,14 +34,19 @@ def _fprime_from_f(net: CERNet, a: torch.Tensor) -> torch.Tensor:
 @torch.no_grad()
 def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool = True,
                    h0: list[torch.Tensor] | None = None, weight: torch.Tensor | float | None = None,
-                   want_params: bool = True, want_C: bool = False):
+                   want_params: bool = True, want_C: bool = False, truncate: int | None = None):
     """Loss of Eq. 7 and its gradients.
 
     C (E, B, K); y (E or 1, B, T, D) observations; ``feedback`` applies the posterior update at
     every step (training regime) or not (open-loop regeneration: h_q = h_p, loss on eps only).
     ``weight`` scales each step's loss (scalar or (T,) tensor); default 1/(B*T), i.e. the mean.
+    ``truncate`` K: truncated BPTT in chunks [0, K), [K, 2K), ...: no gradient flows from one
+    chunk into the states of the one before (K = 1: each step's error trains only through that
+    step, a learning rule local in time; None: full BPTT).
     Returns (loss per member (E,), {param name: grad} or None, dL/dC or None, predictions (E,B,T,D)).
     """
+    if truncate is not None and int(truncate) < 1:
+        raise ValueError(f"truncate must be >= 1 (or None for full BPTT), got {truncate}")
     E, N = net.E, net.n_layers
     B, T = C.shape[1], y.shape[2]
     y = y.expand(E, B, T, y.shape[-1])
@@ -146,6 +151,8 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
                 dg = torch.bmm(du, net.W_hh[n])
             else:
                 dcd += du
+        if truncate is not None and t % truncate == 0:        # a chunk starts at t: cut the flow back
+            Q = [torch.zeros_like(qq) for qq in Q]
     dC = torch.bmm(dcd, net.W_c) if want_C else None
     if not want_params:
         return loss, None, dC, pred

@@ -41,6 +41,7 @@ class TrainResult:
     interrupted: bool = False
     history: np.ndarray = field(default=None, repr=False)    # (epochs, seeds)
     lr: float | None = None
+    truncate: int | None = None
 
     @property
     def best_seed(self) -> int:
@@ -50,6 +51,7 @@ class TrainResult:
         return {
             "preset": self.config.preset, "nodes": self.config.nodes, "tau": self.config.tau,
             "alpha": self.config.alpha, "activation": self.config.activation, "lr": self.lr,
+            "truncate": self.truncate,
             "params": n_params(self.config), "epochs": self.epochs_done, "wall_s": round(self.wall_s, 2),
             "epochs_per_s": round(self.epochs_done / max(self.wall_s, 1e-9), 3),
             "interrupted": self.interrupted, "best_seed": self.best_seed,
@@ -87,12 +89,17 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
           epochs: int = K.EPOCHS, lr: float = K.LEARNING_RATE, out: str | Path | None = None,
           device: str = "cpu", activation: str = "tanh", seed_offset: int = 0,
           progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
-          save_every: int = 500, dtype: torch.dtype = torch.float32, autograd: bool = False) -> TrainResult:
+          save_every: int = 500, dtype: torch.dtype = torch.float32, autograd: bool = False,
+          truncate: int | None = None) -> TrainResult:
     """Train ``seeds`` networks of ``preset`` on ``data``; write checkpoints to ``out`` if given.
+
+    ``truncate`` K trains by truncated BPTT in chunks of K steps (None: full BPTT, the paper).
 
     On Ctrl-C the best checkpoints so far are written and the result is returned with
     ``interrupted=True`` (the caller decides whether to re-raise).
     """
+    if truncate is not None and autograd:
+        raise ValueError("truncate is implemented in the hand-written BPTT only (autograd=False)")
     ds = load_dataset(data)
     cfg = preset if isinstance(preset, ModelConfig) else ModelConfig.from_preset(preset, activation=activation)
     cfg.n_classes = len(ds.classes)
@@ -117,7 +124,7 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
             "data": {"source": ds.metadata.get("source"), "n": len(ds)},
             "training": {"lr": lr, "epochs": epochs, "betas": K.ADAM_BETAS, "adam_eps": K.ADAM_EPS,
                          "grad_clip": K.GRAD_CLIP, "loss": "mean over steps and sequences of Eq. 7",
-                         "device": device}}
+                         "device": device, "truncate": truncate}}
 
     def write(done: int):
         if out is None:
@@ -140,7 +147,7 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
                 opt.zero_grad(set_to_none=False)
                 per_seed.sum().backward()
             else:                                                # hand-written BPTT (bptt.py)
-                per_seed, grads, _, _ = loss_and_grads(net, C.expand(E, -1, -1), x)
+                per_seed, grads, _, _ = loss_and_grads(net, C.expand(E, -1, -1), x, truncate=truncate)
                 for name, p in named:
                     p.grad = grads[name]
             l = per_seed.detach().cpu().numpy()
@@ -165,7 +172,7 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     wall = time.perf_counter() - t0
     write(done)
     res = TrainResult(out, cfg, seed_list, [float(v) for v in best_loss], [int(v) for v in best_epoch],
-                      done, wall, interrupted, history[:done], lr=float(lr))
+                      done, wall, interrupted, history[:done], lr=float(lr), truncate=truncate)
     if out is not None:
         (out / "run.json").write_text(json.dumps(res.summary(), indent=2))
     return res

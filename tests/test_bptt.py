@@ -32,3 +32,46 @@ def test_manual_bptt_matches_autograd(activation, feedback, nodes):
     for name, p in net.named_parameters():
         torch.testing.assert_close(grads[name], p.grad, rtol=1e-8, atol=1e-11, msg=name)
     torch.testing.assert_close(dC, C.grad, rtol=1e-8, atol=1e-11)
+
+
+@pytest.mark.parametrize("K", [1, 4, 20])
+@pytest.mark.parametrize("nodes", [[6], [7, 5, 3]])
+def test_truncated_bptt_matches_autograd_on_detached_chunks(K, nodes):
+    """truncate=K == autograd through CERNet.forward run chunk by chunk, the state detached
+    between chunks [0, K), [K, 2K), ... (K >= T is full BPTT)."""
+    torch.manual_seed(1)
+    N = len(nodes)
+    cfg = ModelConfig(nodes, [2.0, 3.0, 5.0][:N], [0.3, 0.2, 0.1][:N], n_classes=4)
+    net = CERNet(cfg, ensemble=2).double()
+    B, T = 3, 9
+    C = torch.randn(2, B, 4, dtype=torch.float64)
+    y = torch.randn(1, B, T, 3, dtype=torch.float64)
+    h, terms = None, []
+    for lo in range(0, T, K):
+        _, tm, h = net(C, y[:, :, lo:lo + K], h0=h)
+        terms.append(tm)
+        h = [s.detach() for s in h]
+    ref_loss = torch.cat(terms, dim=2).mean(dim=(1, 2))
+    ref_loss.sum().backward()
+    loss, grads, _, _ = loss_and_grads(net, C, y, feedback=True, truncate=K)
+    torch.testing.assert_close(loss, ref_loss.detach(), rtol=1e-10, atol=1e-12)
+    for name, p in net.named_parameters():
+        torch.testing.assert_close(grads[name], p.grad, rtol=1e-8, atol=1e-11, msg=name)
+    if K < T:       # and it really differs from full BPTT
+        _, full, _, _ = loss_and_grads(net, C, y, feedback=True)
+        assert not torch.allclose(full["W_r.0"], grads["W_r.0"])
+
+
+def test_truncate_is_checked_and_recorded(tmp_path):
+    import json
+    from cernet_cli.alphabet import builtin_alphabet
+    from cernet_cli.training import train
+    net = CERNet(ModelConfig([4], [2.0], [0.1], n_classes=2), ensemble=1)
+    with pytest.raises(ValueError):
+        loss_and_grads(net, torch.zeros(1, 1, 2), torch.zeros(1, 1, 5, 3), truncate=0)
+    ds = builtin_alphabet(steps=20).select("ab")
+    train(ds, "A", epochs=2, truncate=1, out=tmp_path)
+    assert json.loads((tmp_path / "run.json").read_text())["truncate"] == 1
+    assert json.loads((tmp_path / "seed_00.json").read_text())["training"]["truncate"] == 1
+    with pytest.raises(ValueError):
+        train(ds, "A", epochs=1, truncate=1, autograd=True)

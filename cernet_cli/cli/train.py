@@ -23,6 +23,7 @@ def train(
     tau: Annotated[Optional[str], typer.Option(help="Custom time constants, e.g. '10,20,40'.")] = None,
     alpha: Annotated[Optional[str], typer.Option(help="Custom posterior rates, e.g. '1e-2,5e-4,5e-6'.")] = None,
     activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
+    truncate: Annotated[Optional[int], typer.Option(help="Truncated BPTT: no gradient crosses chunks of this many steps (1 = local in time). Default: full BPTT, as the paper.", min=1)] = None,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
     threads: Annotated[Optional[int], typer.Option(help="CPU threads for torch (default: torch's choice). On a busy shared machine 1 is often fastest: threads that wait for each other spin.", min=1)] = None,
     device: DeviceOpt = "auto",
@@ -54,7 +55,8 @@ def train(
             import torch
             torch.set_num_threads(threads)
         console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
-                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}), lr {lr:g} -> {out}")
+                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}), lr {lr:g}"
+                      + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
         with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
             task = bar.add_task("train", total=epochs, info="")
@@ -64,7 +66,7 @@ def train(
                     bar.update(task, completed=done, info=f"loss {loss.mean():.2e}  best {best.min():.2e}")
 
             res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
-                            seed_offset=first_seed, progress=progress)
+                            seed_offset=first_seed, progress=progress, truncate=truncate)
         s = res.summary()
         s["data"] = data
         best = min(s["seeds"], key=lambda r: r["min_loss"])
