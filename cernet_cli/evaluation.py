@@ -341,8 +341,8 @@ def _evaluate(run_dirs, data, backend, backend_opts, out, dmp, promp, dmp_weight
 
     say = progress or (lambda msg: None)
     out = Path(out)
+    runs = [load_run(d) for d in run_dirs]          # bad run folders fail before anything is written
     out.mkdir(parents=True, exist_ok=True)
-    runs = [load_run(d) for d in run_dirs]
     ids = [r.preset for r in runs]
     if len(set(ids)) != len(ids):
         raise ValueError(f"two run folders have the same preset ({', '.join(ids)}); give one folder per preset")

@@ -140,8 +140,9 @@ def test_cli_evaluate(tiny, tmp_path):
     j = json.loads((tmp_path / "e.json").read_text())
     assert set(j["table2"]) == {"A", "D"} and j["peers"] == {} and j["perturbation"] is None
     assert (out / "report.md").exists() and "perturbation" not in j["figures"]
-    bad = CliRunner().invoke(app, ["evaluate", "--runs", str(tmp_path / "missing")])
+    bad = CliRunner().invoke(app, ["evaluate", "--runs", str(tmp_path / "missing"), "--out", str(tmp_path / "rep")])
     assert bad.exit_code == 2 and "not a run folder" in " ".join(bad.output.split())
+    assert not (tmp_path / "rep").exists()                 # nothing written for a bad run folder
 
 
 def test_report_writer(tmp_path):
