@@ -115,20 +115,18 @@ class InferConfig:
     seed: int = 0
 
     def __post_init__(self):
-        self.optimizer = Optimizer(self.optimizer).value
-        self.regen = Regen(self.regen).value
-        self.kernel = Kernel(self.kernel).value
+        for name, kind in (("optimizer", Optimizer), ("regen", Regen), ("kernel", Kernel), ("param", Param),
+                           ("init", Init)):
+            try:
+                setattr(self, name, kind(getattr(self, name)).value)
+            except ValueError:
+                raise ValueError(f"{name} must be one of {[k.value for k in kind]}, got {getattr(self, name)!r}") from None
         for name in ("window", "iters", "every", "restarts"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
             setattr(self, name, int(getattr(self, name)))
         if not (math.isfinite(self.alpha_c) and self.alpha_c > 0):
             raise ValueError(f"alpha_c must be > 0, got {self.alpha_c}")
-        for name, kind in (("param", Param), ("init", Init)):
-            try:
-                setattr(self, name, kind(getattr(self, name)).value)
-            except ValueError:
-                raise ValueError(f"{name} must be one of {[k.value for k in kind]}, got {getattr(self, name)!r}") from None
         if self.c_std < 0 or self.horizon < 0:
             raise ValueError("c_std and horizon must be >= 0")
 
@@ -167,15 +165,23 @@ class StepResult:
 @dataclass
 class InferResult:
     """A batch of B trials observed for T steps."""
-    C: np.ndarray                       # (B, K) final C (best restart)
-    C_history: np.ndarray               # (B, T, K)
-    mse: np.ndarray                     # (B,) final past-reconstruction MSE
-    mse_history: np.ndarray             # (B, T)
+    C_history: np.ndarray               # (B, T, K) C of the best restart after every step
+    mse_history: np.ndarray             # (B, T) its past-reconstruction MSE
     classes: list[str]
     config: InferConfig
     wall_s: float
     step_ms: np.ndarray                 # (T,) wall time of each step for the whole batch
     window_steps: int = 0               # network steps evaluated (forward+backward), all trials
+
+    @property
+    def C(self) -> np.ndarray:
+        """(B, K) final C."""
+        return self.C_history[:, -1]
+
+    @property
+    def mse(self) -> np.ndarray:
+        """(B,) final past-reconstruction MSE (the confidence)."""
+        return self.mse_history[:, -1]
 
     @property
     def top1(self) -> np.ndarray:
@@ -214,6 +220,15 @@ class _Step:
 
 
 # --- the engine -----------------------------------------------------------------------------
+@dataclass
+class _Window:
+    first: int                          # index of the window's first step in y / w
+    h0: list | None                     # start state per layer (BR, H), None: zero
+    feedback: bool
+    y: torch.Tensor                     # (BR, L', D) observations from the start state on
+    w: torch.Tensor                     # (L',) loss weight per step: 1/L inside the window, 0 before
+
+
 class PastReconstruction:
     """B trials (x R restarts) observed step by step, in the network's scaled units."""
 
@@ -258,29 +273,32 @@ class PastReconstruction:
         m = self.mse.view(self.B, self.R)
         return m.argmin(dim=1) + torch.arange(self.B, device=self.device) * self.R
 
-    def window_grad(self, lo: int, hi: int):
-        """Loss, dL/dC (BR, K) and predictions (BR, L, D) of the window [lo, hi] with the current C."""
-        cfg = self.cfg
+    def window(self, lo: int, hi: int) -> "_Window":
+        """What every iteration over the window [lo, hi] regenerates from and is scored against."""
         L = hi - lo + 1
-        if cfg.regen == "zero":
+        if self.cfg.regen == "zero":
             start, h0, feedback = 0, None, False
         else:
-            start, h0, feedback = lo, [s.unsqueeze(0) for s in self.stored[lo]], cfg.regen == "feedback"
-        y = torch.stack(self.y[start:hi + 1], dim=1).unsqueeze(0)        # (1, BR, L', D)
-        n = hi - start + 1
-        w = torch.zeros(n, device=self.device, dtype=self.dtype)
+            start, h0, feedback = lo, list(self.stored[lo]), self.cfg.regen == "feedback"
+        y = torch.stack(self.y[start:hi + 1], dim=1)                    # (BR, L', D)
+        w = torch.zeros(hi - start + 1, device=self.device, dtype=self.dtype)
         w[lo - start:] = 1.0 / L                                         # mean over the window
-        self.window_steps += n * self.B * self.R
+        return _Window(lo - start, h0, feedback, y, w)
+
+    def window_grad(self, win: "_Window"):
+        """dL/dC (BR, K) and the window's predictions (BR, L, D) with the current C."""
+        self.window_steps += len(win.w) * self.B * self.R
         C = self.c_net()
         if self._numba is not None:
-            loss, dC, pred = self._numba.batch(C, y[0], None if h0 is None else [s[0] for s in h0], w, feedback)
+            _, dC, pred = self._numba.batch(C, win.y, win.h0, win.w, win.feedback)
         else:
-            loss, _, dC, pred = loss_and_grads(self.net, C.unsqueeze(0), y, feedback=feedback, h0=h0,
-                                               weight=w, want_params=False, want_C=True)
+            _, _, dC, pred = loss_and_grads(self.net, C.unsqueeze(0), win.y.unsqueeze(0), feedback=win.feedback,
+                                            h0=None if win.h0 is None else [s.unsqueeze(0) for s in win.h0],
+                                            weight=win.w, want_params=False, want_C=True)
             dC, pred = dC[0], pred[0]
-        if cfg.param == "softmax":                     # chain rule through C = softmax(z)
+        if self.cfg.param == "softmax":                # chain rule through C = softmax(z)
             dC = C * (dC - (C * dC).sum(-1, keepdim=True))
-        return dC, pred[:, lo - start:], y[0, :, lo - start:]
+        return dC, pred[:, win.first:]
 
     @torch.no_grad()
     def observe(self, x_norm: torch.Tensor, update: bool | None = None) -> None:
@@ -293,11 +311,12 @@ class PastReconstruction:
         if update is None:
             update = (t % cfg.every == 0) or (t == self.T - 1)
         if update:
-            lo = max(t - cfg.window, 0)
+            win = self.window(max(t - cfg.window, 0), t)
             for _ in range(cfg.iters):
-                dC, pred, y = self.window_grad(lo, t)
-                self.mse = (pred - y).pow(2).mean(dim=(1, 2))
+                dC, pred = self.window_grad(win)
                 self.C = self.opt(self.C, dC)
+            # the confidence: the last iteration's reconstruction (before its step on C)
+            self.mse = (pred - win.y[:, win.first:]).pow(2).mean(dim=(1, 2))
             self.past_pred = pred
         # advance the online state with the observation (posterior feedback) under the current C
         cd = self.net.class_drive(self.c_net().unsqueeze(0))
@@ -372,8 +391,7 @@ def infer_batch(mem, trajectories_m: np.ndarray, cfg: InferConfig | None = None,
         if progress is not None:
             progress(t + 1, T)
     wall = time.perf_counter() - t0
-    return InferResult(C_hist[:, -1].copy(), C_hist, mse_hist[:, -1].copy(), mse_hist, list(mem.classes),
-                       cfg, wall, step_ms, eng.window_steps)
+    return InferResult(C_hist, mse_hist, list(mem.classes), cfg, wall, step_ms, eng.window_steps)
 
 
 # --- the numba kernel: one trial's window forward + backward, no torch op overhead ------------
@@ -546,6 +564,9 @@ class NumbaWindow:
         self.al = np.array([float(v) for v in net.alpha], dtype=np.float32)
         self.nodes = list(net.cfg.nodes)
         self.leaky = net.cfg.activation == "leaky_relu"
+        self._zero = List()                         # the zero start state (the kernel only reads it)
+        for H in self.nodes:
+            self._zero.append(np.zeros(H, dtype=np.float32))
         # compile (or load from numba's cache) now, not at the first live step: a first-call JIT
         # takes seconds, during which a person moving the arm would not be observed
         for feedback in (False, True):
@@ -553,10 +574,13 @@ class NumbaWindow:
                      None, np.ones(1, np.float32), feedback)
 
     def one(self, C: np.ndarray, y: np.ndarray, h0, w: np.ndarray, feedback: bool):
-        from numba.typed import List
-        hl = List()
-        for n, H in enumerate(self.nodes):
-            hl.append(np.zeros(H, dtype=np.float32) if h0 is None else np.ascontiguousarray(h0[n], dtype=np.float32))
+        if h0 is None:
+            hl = self._zero
+        else:
+            from numba.typed import List
+            hl = List()
+            for s in h0:
+                hl.append(np.ascontiguousarray(s, dtype=np.float32))
         return self.fn(self.W_r, self.b_r, self.W_hh, self.W_c, self.W_o, self.b_o, self.k, self.al,
                        np.ascontiguousarray(C, dtype=np.float32), np.ascontiguousarray(y, dtype=np.float32),
                        hl, np.ascontiguousarray(w, dtype=np.float32), bool(feedback), self.leaky)
