@@ -55,7 +55,6 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
     w_t = weight if torch.is_tensor(weight) else torch.full((T,), float(weight), device=C.device, dtype=C.dtype)
     k = [float(v) for v in net.inv_tau]
     al = [float(v) for v in net.alpha]
-    f = net.f
     W_r = [W.mT for W in net.W_r]
     W_hhT = [W.mT for W in net.W_hh]
     W_oT = net.W_o.mT
@@ -152,7 +151,8 @@ def loss_and_grads(net: CERNet, C: torch.Tensor, y: torch.Tensor, feedback: bool
             else:
                 dcd += du
         if truncate is not None and t % truncate == 0:        # a chunk starts at t: cut the flow back
-            Q = [torch.zeros_like(qq) for qq in Q]
+            for qq in Q:
+                qq.zero_()
     dC = torch.bmm(dcd, net.W_c) if want_C else None
     if not want_params:
         return loss, None, dC, pred

@@ -10,8 +10,6 @@ and ``run.json``, the summary of the run.  ``load_model(DIR)`` takes the lowest-
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +19,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from .constants import SCALE_RANGE
+from .dataset import atomic_write
 from .model import CERNet, ModelConfig
 
 FORMAT = "cernet-checkpoint/1"
@@ -54,26 +53,14 @@ class Scaler:
         return (x + SCALE_RANGE) / self.gain + self.lo
 
 
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix + ".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def save_checkpoint(path: Path, net: CERNet, member: int, info: dict) -> Path:
     """Write member ``member`` of ``net`` to ``path`` (.safetensors) and its ``.json`` beside it."""
     path = Path(path).with_suffix(".safetensors")
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {name: p.detach()[member].cpu().contiguous() for name, p in net.named_parameters()}
     meta = {"format": FORMAT, "model": net.cfg.to_dict(), **info}
-    _atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata={"format": FORMAT}))
-    _atomic_write(path.with_suffix(".json"), lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=1)))
+    atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata={"format": FORMAT}))
+    atomic_write(path.with_suffix(".json"), lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=1)))
     return path
 
 
@@ -232,9 +219,3 @@ def load_model(path, seed: int | None = None, device: str = "cpu") -> MotorMemor
     """A run folder (its lowest-loss seed unless ``seed``) or a .safetensors checkpoint."""
     net, meta = load_checkpoint(Path(path), seed, device)
     return MotorMemory(net, meta)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

@@ -108,17 +108,25 @@ def save_dataset(ds: Dataset, path: str | os.PathLike) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"frame": FRAME, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
     meta.update(ds.metadata)
-    fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
+    atomic_write(path, lambda tmp: np.savez(tmp, trajectories=ds.trajectories.astype(np.float32),
+                                            labels=np.array(ds.labels, dtype=str), dt=np.float64(ds.dt),
+                                            metadata=np.array(json.dumps(meta))), suffix=".npz")
+    return path
+
+
+def atomic_write(path: Path, write, suffix: str | None = None) -> None:
+    """``write(tmp)`` into a temporary file beside ``path``, then rename it over ``path``: an
+    interrupted write never leaves half a file.  The file gets the usual umask permissions
+    (mkstemp would leave it 0600).  ``suffix`` of the temporary name (np.savez needs ".npz")."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix or path.suffix + ".tmp")
     os.close(fd)
     try:
-        np.savez(tmp, trajectories=ds.trajectories.astype(np.float32), labels=np.array(ds.labels, dtype=str),
-                 dt=np.float64(ds.dt), metadata=np.array(json.dumps(meta)))
+        write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    return path
 
 
 def _read_npz(path: Path) -> Dataset:

@@ -21,6 +21,8 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Callable
 
+from .viz import has_display
+
 OK, WARN, FAIL = "OK", "WARN", "FAIL"
 RERUN_VERSION = "0.41"
 TORCH_HINT = "pip install torch==2.13.0 (the CPU wheel; a bare `torch` requirement pulls a CUDA build)"
@@ -133,13 +135,6 @@ def check_numba() -> Check:
         return Check("numba (live kernel)", WARN, "the window kernel returned non-finite values",
                      "reinstall numba (pip install --force-reinstall 'numba>=0.61')")
     return Check("numba (live kernel)", OK, f"{_version('numba') or 'installed'}, window kernel ready in {ready:.1f} s")
-
-
-def has_display() -> bool:
-    """Whether a native viewer window could open here (what ``rr.spawn()`` needs)."""
-    if sys.platform in ("darwin", "win32"):
-        return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def check_rerun() -> list[Check]:

@@ -131,20 +131,13 @@ class Generation:
 
     def save_steps(self, path: str | Path) -> Path:
         """Per-step predictions, observations, commands and layer errors (.npz, atomic)."""
-        import os
-        import tempfile
+        from .dataset import atomic_write
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
-        os.close(fd)
-        try:
-            np.savez(tmp, labels=np.array(self.labels, dtype=str), observed=self.observed, predictions=self.predictions,
-                     commands=self.commands, eps=self.eps, layer_error=self.layer_error,
-                     steps_done=np.array(self.steps_done), closed_loop=np.bool_(self.closed_loop))
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        atomic_write(path, lambda tmp: np.savez(
+            tmp, labels=np.array(self.labels, dtype=str), observed=self.observed, predictions=self.predictions,
+            commands=self.commands, eps=self.eps, layer_error=self.layer_error,
+            steps_done=np.array(self.steps_done), closed_loop=np.bool_(self.closed_loop)), suffix=".npz")
         return path
 
 

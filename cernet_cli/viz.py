@@ -120,6 +120,7 @@ def parse_sink(spec: "str | Sink | None") -> Sink:
 
 
 def has_display() -> bool:
+    """Whether a native viewer window could open here (what ``rr.spawn()`` needs)."""
     if sys.platform.startswith("linux"):
         return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     return True                                      # macOS / Windows always have a desktop session

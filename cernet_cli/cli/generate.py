@@ -47,9 +47,8 @@ def generate(
 
     DTW per letter is the paper's (dtaidistance per axis, metres, mean over axes).
     """
-    from ..backend import make_backend, parse_options
+    from ..backend import BackendError, make_backend, parse_options
     from ..checkpoint import load_model
-    from ..backend import BackendError
     from ..generation import GenerationAborted, dtw_table, generate as generate_api, reference_array, reference_for
     from ..loop import SafetyLimits, session
     from ..dataset import save_dataset
