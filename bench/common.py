@@ -31,3 +31,25 @@ def train_flops_per_epoch(nodes, n_seq: int, steps: int, seeds: int, n_classes: 
     o = out_dim * nodes[0]
     mac = 3 * sq + 6 * hh + 6 * o                 # per step and sequence
     return 2.0 * mac * n_seq * steps * seeds + 4.0 * nodes[-1] * n_classes * n_seq * seeds
+
+
+def write_json(path, data) -> None:
+    """Write a benchmark's figures as JSON (``path`` None: nothing)."""
+    if not path:
+        return
+    import json
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(data, indent=1))
+
+
+def infer_config(spec: str, **kw):
+    """An InferConfig from ``optimizer:alpha_c:regen[:restarts[:init[:param]]]`` (param default raw)."""
+    from cernet_cli.inference import InferConfig
+    p = spec.split(":")
+    return InferConfig(optimizer=p[0], alpha_c=float(p[1]), regen=p[2], restarts=int(p[3]) if len(p) > 3 else 1,
+                       init=p[4] if len(p) > 4 else "noise", param=p[5] if len(p) > 5 else "raw", **kw)
+
+
+def fractions(rows, key: str = "top1") -> str:
+    """'25%:0.66 50%:0.96 ...' from accuracy-vs-fraction rows."""
+    return " ".join(f"{r['fraction']:.0%}:{r[key]:.2f}" for r in rows)

@@ -19,32 +19,24 @@ the (H_n H_{n+1} + D H_0) terms more in each direction.
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import PAPER_DATA, matmul_peak_gflops, write_json  # noqa: E402
+
 
 def flops_per_step(cfg, feedback: bool) -> float:
-    h, K, D = cfg.nodes, cfg.n_classes, cfg.output_dim
+    h, D = cfg.nodes, cfg.output_dim
     fwd = sum(n * n for n in h) + sum(a * b for a, b in zip(h[:-1], h[1:])) + D * h[0]      # C W_c^T: once per window, not counted
     if feedback:
         fwd += sum(a * b for a, b in zip(h[:-1], h[1:])) + D * h[0]
     return 2 * 2 * fwd          # forward + backward, 2 FLOPs per multiply-add
-
-
-def matmul_peak(seconds: float = 1.5) -> float:
-    n = 1024
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    reps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        a @ b
-        reps += 1
-    return 2 * n ** 3 * reps / (time.perf_counter() - t0)
 
 
 def live_trial(mem, cfg, traj):
@@ -88,12 +80,10 @@ def main():
         cfg = ModelConfig.from_preset(a.preset)
         mem = MotorMemory(CERNet(cfg, 1, generator=torch.Generator().manual_seed(0)),
                           {"classes": list("abcdefghijklmnopqrstuvwxyz"), "scaler": {"lo": -0.5, "hi": 0.5}, "steps": 100})
-    data = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reachy_alphabet_26x100x3.npy"
-    trajs = np.load(data) if data.exists() else np.random.default_rng(0).uniform(0.1, 0.4, (26, 100, 3))
+    trajs = np.load(PAPER_DATA) if PAPER_DATA.exists() else np.random.default_rng(0).uniform(0.1, 0.4, (26, 100, 3))
     out = {"model": a.model or f"untrained {a.preset}", "nodes": mem.config.nodes, "regen": a.regen,
            "window": 50, "iters": 15, "every": 1, "control_period_ms": 50.0, "paper_ms": 130.0,
            "load_avg": os.getloadavg(), "live": {}}
-    feedback = a.regen == "feedback"
     for kernel in a.kernels.split(","):
         cfg = InferConfig(window=50, iters=15, every=1, regen=a.regen, optimizer="adam", alpha_c=0.025, kernel=kernel)
         if kernel == "numba":
@@ -114,7 +104,7 @@ def main():
         obs = trajs[labels] + np.random.default_rng(0).normal(0, 0.005, (len(labels), 100, 3))
         T = a.batch_steps
         cfg = InferConfig(window=50, iters=15, every=1, regen=a.batch_regen, optimizer="adam", alpha_c=0.025)
-        peak = matmul_peak()
+        peak = matmul_peak_gflops() * 1e9
         c0, t0 = time.process_time(), time.perf_counter()
         res = infer_batch(mem, obs[:, :T], cfg)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -126,9 +116,7 @@ def main():
         print(f"batched {len(labels)} trials x {T} steps: wall {wall:.1f} s (CPU {cpu:.1f} s); "
               f"{flops / 1e12:.2f} TFLOP at the measured matmul peak {peak / 1e9:.0f} GFLOP/s = floor {floor:.1f} s "
               f"-> {wall / floor:.1f}x the floor", flush=True)
-    if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(out, indent=1))
+    write_json(a.json, out)
 
 
 if __name__ == "__main__":

@@ -15,14 +15,17 @@ A config is optimizer:alpha_c:regen[:restarts[:init[:param]]] as in bench/infer_
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-PBD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pbdlib_2Dletters"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import SHARED, fractions, infer_config, write_json  # noqa: E402
+
+PBD = SHARED / "data" / "pbdlib_2Dletters"
 
 
 def main():
@@ -44,7 +47,7 @@ def main():
     from cernet_cli.checkpoint import load_model
     from cernet_cli.dataset import Dataset
     from cernet_cli.dtw_baseline import evaluate as dtw_eval
-    from cernet_cli.inference import InferConfig, infer_batch
+    from cernet_cli.inference import infer_batch
     from cernet_cli.pbdlib import import_pbdlib
     from cernet_cli.recognition_report import summarise
     from cernet_cli.training import train
@@ -81,22 +84,16 @@ def main():
     out["dtw_nn_prefix"] = dtw_eval(obs, np.array(labels), templates, list(train_ds.labels), mode="prefix")
     out["dtw_nn_open_end"] = dtw_eval(obs, np.array(labels), templates, list(train_ds.labels), mode="open_end")
     for k in ("dtw_nn_prefix", "dtw_nn_open_end"):
-        print(f"{k:16s} Top-1 " + " ".join(f"{r['fraction']:.0%}:{r['top1']:.2f}" for r in out[k]) +
-              "  Top-2 " + " ".join(f"{r['fraction']:.0%}:{r['top2']:.2f}" for r in out[k]), flush=True)
+        print(f"{k:16s} Top-1 {fractions(out[k])}  Top-2 {fractions(out[k], 'top2')}", flush=True)
     for spec in a.configs.split(","):
-        p = spec.split(":")
-        cfg = InferConfig(optimizer=p[0], alpha_c=float(p[1]), regen=p[2], restarts=int(p[3]) if len(p) > 3 else 1,
-                          init=p[4] if len(p) > 4 else "noise", param=p[5] if len(p) > 5 else "raw",
-                          every=a.every, iters=a.iters)
+        cfg = infer_config(spec, every=a.every, iters=a.iters)
         res = infer_batch(mem, obs, cfg)
         s = summarise(res.C_history, res.mse, truth, mem.classes)
         out[spec] = {"accuracy_vs_fraction": s["accuracy_vs_fraction"], "confidence": s["confidence"], "wall_s": res.wall_s}
-        print(f"CERNet {spec:24s} Top-1 " + " ".join(f"{r['fraction']:.0%}:{r['top1']:.2f}" for r in s["accuracy_vs_fraction"]) +
-              "  Top-2 " + " ".join(f"{r['fraction']:.0%}:{r['top2']:.2f}" for r in s["accuracy_vs_fraction"]) +
+        acc = s["accuracy_vs_fraction"]
+        print(f"CERNet {spec:24s} Top-1 {fractions(acc)}  Top-2 {fractions(acc, 'top2')}"
               f"  AUROC {s['confidence']['auroc_top1_correct'] or float('nan'):.2f} ({res.wall_s:.0f} s)", flush=True)
-    if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(out, indent=1))
+    write_json(a.json, out)
 
 
 if __name__ == "__main__":

@@ -15,12 +15,15 @@ A config is optimizer:alpha_c:regen[:restarts[:init[:param]]] (init noise | oneh
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import fractions, infer_config, write_json  # noqa: E402
 
 
 def main():
@@ -43,7 +46,7 @@ def main():
     from cernet_cli.checkpoint import load_model
     from cernet_cli.dtw_baseline import evaluate as dtw_eval
     from cernet_cli.generation import reference_array, reference_for
-    from cernet_cli.inference import InferConfig, infer_batch
+    from cernet_cli.inference import infer_batch
     from cernet_cli.recognition_report import summarise
     from cernet_backends.sim import demonstrate
 
@@ -68,29 +71,21 @@ def main():
         row = {"mean_deviation_from_reference_m": dev,
                "dtw_nn": dtw_eval(obs, np.array(labels), ref.trajectories.astype(np.float64), list(ref.labels))}
         print(f"[{level}] mean |obs - ref| {dev * 100:.1f} cm; DTW NN Top-1 " +
-              " ".join(f"{r['fraction']:.0%}:{r['top1']:.2f}" for r in row["dtw_nn"]), flush=True)
+              fractions(row["dtw_nn"]), flush=True)
         for spec in a.configs.split(","):
-            parts = spec.split(":")
-            opt, alpha, regen = parts[0], float(parts[1]), parts[2]
-            restarts = int(parts[3]) if len(parts) > 3 else 1
-            init = parts[4] if len(parts) > 4 else "noise"
-            param = parts[5] if len(parts) > 5 else "raw"
-            cfg = InferConfig(alpha_c=alpha, optimizer=opt, regen=regen, restarts=restarts, init=init, param=param, every=a.every,
-                              iters=a.iters, window=a.window, seed=a.seed)
+            cfg = infer_config(spec, every=a.every, iters=a.iters, window=a.window, seed=a.seed)
             res = infer_batch(mem, obs, cfg)
             s = summarise(res.C_history, res.mse, truth, mem.classes)
             mw = s["confidence"]["mann_whitney_u"]
             row[spec] = {"top1": s["top1"], "top2": s["top2"], "accuracy_vs_fraction": s["accuracy_vs_fraction"],
                          "confidence": s["confidence"], "wall_s": res.wall_s}
             print(f"[{level}] {spec:22s} Top-1 {s['top1']:.3f} Top-2 {s['top2']:.3f}  vs observed " +
-                  " ".join(f"{r['fraction']:.0%}:{r['top1']:.2f}" for r in s["accuracy_vs_fraction"]) +
+                  fractions(s["accuracy_vs_fraction"]) +
                   f"  AUROC {s['confidence']['auroc_top1_correct'] or float('nan'):.2f}"
                   f"  p(1v2) {mw['top1_vs_top2']['p'] or float('nan'):.2g} p(1vI) {mw['top1_vs_incorrect']['p'] or float('nan'):.2g}"
                   f"  ({res.wall_s:.0f} s)", flush=True)
         out["levels"][level] = row
-    if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(out, indent=1))
+    write_json(a.json, out)
 
 
 if __name__ == "__main__":
