@@ -219,32 +219,19 @@ def default_blueprint(n_classes: int | None = None):
 
 
 # --- arm kinematics for the stick figure and the joint transforms -----------------------------
-def _quat_mul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz])
-
-
-def _quat_rpy(r, p, y):
-    cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
-    return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
-
-
 class ArmModel:
     """What the viewer needs of a URDF: frame names per joint and a stick figure from FK."""
 
     def __init__(self, urdf: Path, tip_frame: str | None = None):
         import rerun.urdf as ru
+        from scipy.spatial.transform import Rotation
+        self._R = Rotation
         self.urdf = Path(urdf)
         tree = ru.UrdfTree.from_file_path(self.urdf)
         self.name = tree.name
         self.joints = []                              # (name, parent, child, origin quat, xyz, axis, type)
         for j in tree.joints():
-            self.joints.append((j.name, j.parent_link, j.child_link, _quat_rpy(*j.origin_rpy),
+            self.joints.append((j.name, j.parent_link, j.child_link, Rotation.from_euler("xyz", j.origin_rpy),
                                 np.array(j.origin_xyz, float), np.array(j.axis, float), j.joint_type))
         self.moving = [j for j in self.joints if j[6] in ("revolute", "continuous", "prismatic")]
         self.prismatic = any(j[6] == "prismatic" for j in self.moving)
@@ -260,18 +247,19 @@ class ArmModel:
             self.pin = None
 
     def transforms(self, joints: dict):
-        """(translations, quaternions xyzw, parents, children) of the moving joints at ``joints``."""
+        """(translations, quaternions xyzw, parents, children) of the moving joints at ``joints``.
+
+        URDF: the joint frame is the origin (xyz, fixed-axis rpy) followed by the joint's motion
+        (a rotation by q about ``axis``, or a translation q * axis)."""
         tr, qs, par, ch = [], [], [], []
-        for name, parent, child, q0, xyz, axis, kind in self.moving:
+        for name, parent, child, r0, xyz, axis, kind in self.moving:
             v = float(joints.get(name, 0.0))
             if kind == "prismatic":
                 tr.append(xyz + axis * v)
-                qs.append(q0)
+                qs.append(r0.as_quat())
             else:
-                n = np.linalg.norm(axis) or 1.0
-                s = np.sin(v / 2) / n
                 tr.append(xyz)
-                qs.append(_quat_mul(q0, np.array([axis[0] * s, axis[1] * s, axis[2] * s, np.cos(v / 2)])))
+                qs.append((r0 * self._R.from_rotvec(axis / (np.linalg.norm(axis) or 1.0) * v)).as_quat())
             par.append(parent)
             ch.append(child)
         return np.array(tr), np.array(qs), par, ch
