@@ -172,6 +172,13 @@ class Stepper:
         self.t += 1
         return {"x": x_m, "eps": eps, "layer_error": e}
 
+    @torch.no_grad()
+    def future(self, steps: int) -> np.ndarray:
+        """The next ``steps`` predictions (B, steps, 3) metres under C, open loop from the current
+        state: what the network expects to happen if nothing corrects it."""
+        pred, _, _ = self.net(self.C.unsqueeze(0), steps=steps, h0=self.h)
+        return self.mem.scaler.from_norm(pred[0].cpu().numpy().astype(np.float64))
+
 
 class MotorMemory:
     """A trained network with its data scaling and class names: what the commands use."""

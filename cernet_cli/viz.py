@@ -582,17 +582,6 @@ def _joints(backend):
         return None
 
 
-def future_of(stepper, steps: int) -> np.ndarray | None:
-    """The next ``steps`` predictions (metres) under the stepper's class vector, open loop from
-    its current state (what the network expects to happen if nothing corrects it)."""
-    import torch
-    if steps <= 0:
-        return None
-    with torch.no_grad():
-        pred, _, _ = stepper.net(stepper.C.unsqueeze(0), steps=steps, h0=stepper.h)
-    return stepper.mem.scaler.from_norm(pred[0, 0].cpu().numpy().astype(np.float64))
-
-
 class LoopViz:
     """Adapts the live loops' callbacks to a Viz (record, generate, perturb).
 
@@ -652,7 +641,7 @@ class LoopViz:
         st = rec.get("stepper")
         fut = None
         if st is not None and self.horizon and t % self.future_every == 0:
-            fut = future_of(st, self.horizon)
+            fut = st.future(self.horizon)[0]
         p = self._active
         self.viz.step(t, observed=rec.get("observed"), predicted=rec.get("prediction"), future=fut,
                       layer_errors=rec.get("layer_error"),
