@@ -47,7 +47,7 @@ def _stage(log, name):
 
 def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
              train_progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
-             step_progress: Callable[[str, int], None] | None = None) -> dict:
+             step_progress: Callable[[str, int, int], None] | None = None) -> dict:
     from cernet_backends.sim import demonstrate
 
     from .checkpoint import load_model
@@ -101,7 +101,8 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
         # 2. generate -------------------------------------------------------------------------
         _stage(log, f"2/4 generate {len(labels)} letters in closed loop on the simulator")
         hook = LoopViz(vz, robot, reference=ds, mode="closed loop") if vz.enabled else None
-        g = generate(mem, robot, labels, on_step=chain(step_progress and (lambda l, t, r: step_progress(l, t)),
+        total = len(labels) * mem.steps
+        g = generate(mem, robot, labels, on_step=chain(step_progress and (lambda l, t, r: step_progress(l, t, total)),
                                                        hook and hook.on_step))
         if g.interrupted:
             raise KeyboardInterrupt

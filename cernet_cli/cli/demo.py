@@ -54,9 +54,8 @@ def demo(
                 if done % 10 == 0 or done == cfg.epochs:
                     bar.update(task("train", cfg.epochs), completed=done, info=f"best loss {best.min():.2e}")
 
-            def step_progress(label, t):
-                bar.update(task("generate", len(letters or "abcdefghijklmnopqrstuvwxyz") * 100), advance=1,
-                           info=f"letter {label}")
+            def step_progress(label, t, total):
+                bar.update(task("generate", total), advance=1, info=f"letter {label}")
 
             summary = run_demo(cfg, log=lambda m: bar.console.print(m), train_progress=train_progress,
                                step_progress=step_progress)
