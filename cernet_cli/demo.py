@@ -51,9 +51,10 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
     from cernet_backends.sim import demonstrate
 
     from .checkpoint import load_model
-    from .dataset import load_dataset
-    from .evaluation import letters_figure, perturbation_figure
-    from .generation import Perturbation, dtw_table, generate, perturb, reference_array
+    from .dataset import load_dataset, save_dataset
+    from .dtw_baseline import evaluate as dtw_nn
+    from .evaluation import perturbation_figure
+    from .generation import Generation, Perturbation, dtw_table, generate, perturb, reference_array
     from .inference import InferConfig, infer_batch
     from .loop import open_backend, session
     from .model import n_params
@@ -110,7 +111,6 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
         open_loop = mem.open_loop(labels)
         table_model = dtw_table(open_loop, R, labels)
         summary["generate"] = {"dtw": table, "dtw_model_alone": table_model, "clipping": g.clipping}
-        from .dataset import save_dataset
         save_dataset(g.dataset(robot.features.control_period, {"robot": "sim", "source": "cernet demo"}),
                      out / "generated.npz")
         fig_letters = plot_letters(ds, rep.figure_path("generated.png"),
@@ -148,7 +148,6 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
                    "same, unperturbed"], rows)
         clean, pert = pr["runs"]["closed_loop"]
         i = 0
-        from .generation import Generation
 
         def one(gen):
             return Generation([gen.labels[i]], gen.observed[i:i + 1], gen.predictions[i:i + 1], gen.commands[i:i + 1],
@@ -165,7 +164,6 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
     ir = infer_batch(mem, observed, icfg)
     truth = np.array(mem.class_ids(trial_labels))
     stats = summarise(ir.C_history, ir.mse, truth, mem.classes)
-    from .dtw_baseline import evaluate as dtw_nn
     nn = dtw_nn(observed, np.array(trial_labels), R, labels)
     figs = write_figures(out / "recognition", ir.C_history, ir.mse, truth, mem.classes, stats,
                          {r["fraction"]: r["top1"] for r in nn})
@@ -188,7 +186,7 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
     wall = time.perf_counter() - t_start
     summary["wall_s"] = wall
     rep.heading("Files")
-    rep.bullets([f"`model/` — checkpoints (safetensors + JSON)", "`generated.npz` — the generated letters (dataset format)",
+    rep.bullets(["`model/` — checkpoints (safetensors + JSON)", "`generated.npz` — the generated letters (dataset format)",
                  "`summary.json` — every number above",
                  f"`demo.rrd` — Rerun recording (`rerun {out / 'demo.rrd'}`)" if vz.enabled else "no Rerun recording (--rerun off)"])
     rep.text(f"Total wall time {wall:.0f} s.")

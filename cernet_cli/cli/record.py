@@ -45,7 +45,6 @@ def record(
         if fresh and path.exists():
             path.unlink()
         simulated = be.features.simulated
-        total = len(dict.fromkeys(letters)) * repeats
         vz = open_viz(rerun, title=f"cernet record --backend {backend}", console=console)
         hook = LoopViz(vz, be) if vz.enabled else None
         with vz, session(be), Progress(TextColumn("[bold]record {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
