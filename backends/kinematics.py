@@ -22,13 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from cernet_cli.backend import BackendError
+from cernet_cli.robot.backend import BackendError
 
 
 def _import_placo():
     try:
-        import placo  # noqa: F401  (needs pinocchio's shared libraries, loaded with it)
         import pinocchio
+        import placo  # noqa: F401  (needs pinocchio's shared libraries, loaded with it)
     except ImportError as e:    # a placo wheel built against another boost than pin's
         raise BackendError(f"PlaCo/Pinocchio cannot be imported ({e}); "
                            "install matching versions, e.g. pip install 'placo==0.10.2' (pins pin 3.8.0)") from None

@@ -44,7 +44,7 @@ def write_json(path, data) -> None:
 
 def infer_config(spec: str, **kw):
     """An InferConfig from ``optimizer:alpha_c:regen[:restarts[:init[:param]]]`` (param default raw)."""
-    from cernet_cli.inference import InferConfig
+    from cernet_cli.inference.config import InferConfig
     p = spec.split(":")
     return InferConfig(optimizer=p[0], alpha_c=float(p[1]), regen=p[2], restarts=int(p[3]) if len(p) > 3 else 1,
                        init=p[4] if len(p) > 4 else "noise", param=p[5] if len(p) > 5 else "raw", **kw)

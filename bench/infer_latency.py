@@ -40,7 +40,7 @@ def flops_per_step(cfg, feedback: bool) -> float:
 
 
 def live_trial(mem, cfg, traj):
-    from cernet_cli.inference import Recogniser
+    from cernet_cli.inference.engine import Recogniser
     rec = Recogniser(mem, cfg, T=len(traj))
     wall, cpu = [], []
     for x in traj:
@@ -70,9 +70,10 @@ def main():
     torch.set_num_threads(a.threads)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-    from cernet_cli.checkpoint import MotorMemory, load_model
-    from cernet_cli.inference import InferConfig, infer_batch
-    from cernet_cli.model import CERNet, ModelConfig
+    from cernet_cli.inference.config import InferConfig
+    from cernet_cli.inference.engine import infer_batch
+    from cernet_cli.model.memory import MotorMemory, load_model
+    from cernet_cli.model.network import CERNet, ModelConfig
 
     if a.model:
         mem = load_model(a.model)

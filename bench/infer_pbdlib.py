@@ -1,7 +1,7 @@
 """Recognition of real human handwriting (PbDlib 2Dletters), CERNet vs nearest-neighbour DTW.
 
 Train on ONE demonstration per letter (the first of each file), placed on the table in the
-Reachy frame (cernet_cli.pbdlib.import_pbdlib), then recognise every other demonstration at
+Reachy frame (cernet_cli.data.pbdlib.import_pbdlib), then recognise every other demonstration at
 25/50/75/100 % observed, side by side with the DTW NN peer (dtaidistance, prefix matching, the
 same single template per letter).
 
@@ -44,13 +44,13 @@ def main():
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
 
-    from cernet_cli.checkpoint import load_model
-    from cernet_cli.dataset import Dataset
-    from cernet_cli.dtw_baseline import evaluate as dtw_eval
-    from cernet_cli.inference import infer_batch
-    from cernet_cli.pbdlib import import_pbdlib
-    from cernet_cli.recognition_report import summarise
-    from cernet_cli.training import train
+    from cernet_cli.baselines.dtw_nn import evaluate as dtw_eval
+    from cernet_cli.data.dataset import Dataset
+    from cernet_cli.data.pbdlib import import_pbdlib
+    from cernet_cli.inference.engine import infer_batch
+    from cernet_cli.metrics.recognition import summarise
+    from cernet_cli.model.memory import load_model
+    from cernet_cli.training.bptt_adam import train
 
     ds = import_pbdlib(a.data)
     train_ds = ds.first_per_class()

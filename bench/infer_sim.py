@@ -43,12 +43,12 @@ def main():
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
 
-    from cernet_cli.checkpoint import load_model
-    from cernet_cli.dtw_baseline import evaluate as dtw_eval
-    from cernet_cli.generation import reference_array, reference_for
-    from cernet_cli.inference import infer_batch
-    from cernet_cli.recognition_report import summarise
     from cernet_backends.sim import demonstrate
+    from cernet_cli.baselines.dtw_nn import evaluate as dtw_eval
+    from cernet_cli.data.reference import reference_array, reference_for
+    from cernet_cli.inference.engine import infer_batch
+    from cernet_cli.metrics.recognition import summarise
+    from cernet_cli.model.memory import load_model
 
     mem = load_model(a.model)
     ref = reference_for(mem, a.reference)

@@ -34,7 +34,9 @@ def main():
     with SimBackend(ik_iters=args.ik_iters) as b:
         b.home()
         for x in path[:200]:                               # warm up
-            b.command(x); b.tick(); b.observe()
+            b.command(x)
+            b.tick()
+            b.observe()
         b.home()
         per = np.empty(len(path))
         err = np.empty(len(path))

@@ -10,7 +10,7 @@ The learning-rate / activation sweep of the hierarchy check (one OUT per setting
 
 Training writes run folders OUT/runs/<preset> (``cernet train`` format); ``--reuse`` skips a preset
 whose folder already holds a finished run with the same seeds and epochs, so an interrupted
-protocol resumes.  Then ``cernet_cli.evaluation.evaluate`` measures Table II, Table III's
+protocol resumes.  Then ``cernet_cli.experiments.tables.evaluate`` measures Table II, Table III's
 simulation column (closed loop through the ``sim`` backend), single-vs-multi tests and the DMP
 peer, and writes OUT/report/report.md + evaluation.json.  The tables are printed at the end.
 
@@ -92,9 +92,9 @@ def main(argv=None) -> int:
     import torch
     torch.set_num_threads(a.threads)
     from cernet_cli import constants as K
-    from cernet_cli.backend import parse_options
-    from cernet_cli.evaluation import evaluate
-    from cernet_cli.training import train
+    from cernet_cli.experiments.tables import evaluate
+    from cernet_cli.robot.registry import parse_options
+    from cernet_cli.training.bptt_adam import train
 
     if not Path(a.data).exists() and a.data != "builtin":
         print(f"no data at {a.data}; pass --data builtin or a dataset path", file=sys.stderr)

@@ -20,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import PAPER_DATA, matmul_peak_gflops, train_flops_per_epoch  # noqa: E402
 
 from cernet_cli.constants import get_preset  # noqa: E402
-from cernet_cli.dataset import import_raw_npy  # noqa: E402
-from cernet_cli.training import train  # noqa: E402
+from cernet_cli.data.dataset import import_raw_npy
+from cernet_cli.training.bptt_adam import train
 
 
 def main():

@@ -25,11 +25,12 @@ import numpy as np
 import torch
 
 from cernet_backends.sim import SimBackend
-from cernet_cli.checkpoint import load_model
-from cernet_cli.dataset import load_dataset
-from cernet_cli.generation import generate
-from cernet_cli.loop import session
-from cernet_cli.viz import LoopViz, open_viz
+from cernet_cli.data.dataset import load_dataset
+from cernet_cli.experiments.generate import generate
+from cernet_cli.model.memory import load_model
+from cernet_cli.robot.loop import session
+from cernet_cli.viz.logger import open_viz
+from cernet_cli.viz.loop import LoopViz
 
 
 def one_run(mem, labels, steps, spec, reference, horizon, future_every):
@@ -71,7 +72,7 @@ def main():
     torch.set_num_threads(1)
     tmp = Path(tempfile.mkdtemp(prefix="cernet-viz-bench-"))
     if args.model is None:
-        from cernet_cli.training import train
+        from cernet_cli.training.bptt_adam import train
         print("training a small E-preset model (5 epochs) on the built-in alphabet ...")
         train("builtin", "E", seeds=1, epochs=5, out=tmp / "model")
         args.model = tmp / "model"

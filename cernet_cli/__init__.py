@@ -2,27 +2,58 @@
 
 The CLI (``cernet ...``) is a thin layer over this API::
 
-    from cernet_cli import load_dataset, train, load_model
+    from cernet_cli import load_dataset, train, load_model, make_backend, session, generate
     ds = load_dataset("builtin")
     run = train(ds, preset="E", seeds=2, epochs=300, out="runs/e")
     mem = load_model("runs/e")
+    with session(make_backend("sim")) as robot:
+        g = generate(mem, robot, list("abc"))
+
+Where things live (one home each; see CONTRIBUTING.md):
+
+    model/        the network (network.py: the paper's equations), BPTT, the numba kernel, checkpoints
+    data/         the dataset format and file I/O, the built-in alphabet, importers, references
+    robot/        the backend interface, the registry of backends, the control loop and its safety limits
+    training/     training rules (BPTT + Adam)
+    inference/    online class inference by past reconstruction
+    experiments/  record, generate, perturb, recognise, the paper's tables, the demo: each returns a result
+    metrics/      DTW, recovery after a disturbance, recognition statistics
+    baselines/    peers: DMP/ProMP reproduction, DTW nearest-neighbour recognition
+    report/       Markdown reports and matplotlib figures
+    viz/          live Rerun logging (sinks, blueprint, logger, arm, loop adapter, preview)
+    cli/          the `cernet` command: option parsing and printing only
+
+Importing ``cernet_cli`` is light: every name below is imported on first use, so the CLI starts
+without torch, pinocchio, rerun or numba.
 """
 
-from .constants import PRESETS, get_preset
-from .model import CERNet, ModelConfig, n_params
+from importlib import import_module
 
 __version__ = "0.1.0"
 
-__all__ = ["CERNet", "ModelConfig", "n_params", "PRESETS", "get_preset", "__version__"]
+# public name -> module that defines it (imported on first access)
+_API = {
+    "PRESETS": "constants", "get_preset": "constants",
+    "CERNet": "model.network", "ModelConfig": "model.network", "n_params": "model.network",
+    "Dataset": "data.dataset", "load_dataset": "data.dataset", "save_dataset": "data.dataset",
+    "train": "training.bptt_adam", "TrainResult": "training.bptt_adam",
+    "load_model": "model.memory", "MotorMemory": "model.memory",
+    "Backend": "robot.backend", "BackendError": "robot.backend", "Features": "robot.backend",
+    "make_backend": "robot.registry", "session": "robot.loop", "ControlLoop": "robot.loop",
+    "SafetyLimits": "robot.safety",
+    "generate": "experiments.generate", "Perturbation": "experiments.generate", "perturb": "experiments.perturb",
+    "record": "experiments.record",
+    "InferConfig": "inference.config", "Recogniser": "inference.engine", "infer_batch": "inference.engine",
+}
+
+__all__ = sorted(_API) + ["__version__"]
 
 
-def __getattr__(name):   # lazy, so `import cernet_cli` stays light
-    from importlib import import_module
-    lazy = {
-        "Dataset": "dataset", "load_dataset": "dataset", "save_dataset": "dataset",
-        "train": "training", "TrainResult": "training",
-        "load_model": "checkpoint", "MotorMemory": "checkpoint",
-    }
-    if name in lazy:
-        return getattr(import_module(f".{lazy[name]}", __name__), name)
-    raise AttributeError(name)
+def __getattr__(name):
+    if name in _API:
+        return getattr(import_module(f".{_API[name]}", __name__), name)
+    raise AttributeError(f"module 'cernet_cli' has no attribute {name!r}")
+
+
+def __dir__():
+    return __all__

@@ -21,7 +21,7 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Callable
 
-from .viz import has_display
+from cernet_cli.viz.sinks import has_display
 
 OK, WARN, FAIL = "OK", "WARN", "FAIL"
 RERUN_VERSION = "0.41"
@@ -122,8 +122,9 @@ def check_numba() -> Check:
         return Check("numba (live kernel)", WARN, f"not importable ({type(e).__name__}: {e}); live recognition "
                      "falls back to torch, ~7x slower at batch 1 (too slow for 20 Hz with F)", "pip install 'numba>=0.61'")
     import torch
-    from .inference import NumbaWindow
-    from .model import CERNet, ModelConfig
+
+    from cernet_cli.model.kernels import NumbaWindow
+    from cernet_cli.model.network import CERNet, ModelConfig
     net = CERNet(ModelConfig.from_preset("D", n_classes=3), 1, generator=torch.Generator().manual_seed(0))
     t0 = time.perf_counter()
     nw = NumbaWindow(net)                          # compiles (first run) or loads numba's cache
@@ -182,7 +183,8 @@ def check_dtaidistance() -> Check:
 
 
 def check_backends() -> list[Check]:
-    from .backend import BackendError, discover, install_hint
+    from cernet_cli.robot.backend import BackendError
+    from cernet_cli.robot.registry import discover, install_hint
     entries = discover()
     if not entries:
         return [Check("backends", FAIL, "no backend registered under the cernet.backends entry point",
@@ -219,8 +221,9 @@ def check_backends() -> list[Check]:
 
 def check_alphabet() -> Check:
     import numpy as np
-    from .alphabet import builtin_alphabet
-    from .constants import N_CLASSES, STEPS_PER_LETTER
+
+    from cernet_cli.constants import N_CLASSES, STEPS_PER_LETTER
+    from cernet_cli.data.alphabet import builtin_alphabet
     ds = builtin_alphabet()
     a = ds.trajectories
     if a.shape != (N_CLASSES, STEPS_PER_LETTER, 3) or not np.isfinite(a).all():
@@ -233,8 +236,9 @@ def check_alphabet() -> Check:
 def check_training(epochs: int = 20) -> Check:
     """A tiny model (preset A, three letters) trains a few epochs and its loss goes down."""
     import numpy as np
-    from .alphabet import builtin_alphabet
-    from .training import train
+
+    from cernet_cli.data.alphabet import builtin_alphabet
+    from cernet_cli.training.bptt_adam import train
     ds = builtin_alphabet(steps=30).select("abc")
     t0 = time.perf_counter()
     res = train(ds, "A", seeds=1, epochs=epochs, lr=1e-2, save_every=0)

@@ -20,10 +20,10 @@ import argparse
 
 import numpy as np
 
-from cernet_cli.backend import Backend, BackendError, Features, Option
-from cernet_cli.dataset import load_dataset
-from cernet_cli.loop import ControlLoop, session
-from cernet_cli.recording import record_one
+from cernet_cli.data.dataset import load_dataset
+from cernet_cli.experiments.record import record_one
+from cernet_cli.robot.backend import Backend, BackendError, Features, Option
+from cernet_cli.robot.loop import ControlLoop, session
 
 
 class PointArm(Backend):

@@ -14,13 +14,14 @@ import tempfile
 
 import numpy as np
 
-from cernet_cli.backend import make_backend
-from cernet_cli.checkpoint import load_model
-from cernet_cli.dataset import load_dataset
-from cernet_cli.inference import InferConfig, infer_batch
-from cernet_cli.loop import session
-from cernet_cli.recording import record
-from cernet_cli.training import train
+from cernet_cli.data.dataset import load_dataset
+from cernet_cli.experiments.record import record
+from cernet_cli.inference.config import InferConfig
+from cernet_cli.inference.engine import infer_batch
+from cernet_cli.model.memory import load_model
+from cernet_cli.robot.loop import session
+from cernet_cli.robot.registry import make_backend
+from cernet_cli.training.bptt_adam import train
 
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 ap.add_argument("--model", help="a run folder from `cernet train` or a .safetensors checkpoint")

@@ -9,12 +9,13 @@ The same as `cernet train` then `cernet generate --backend sim`, in a few lines 
 import argparse
 import tempfile
 
-from cernet_cli.backend import make_backend
-from cernet_cli.checkpoint import load_model
-from cernet_cli.dataset import load_dataset
-from cernet_cli.generation import dtw_score, generate
-from cernet_cli.loop import session
-from cernet_cli.training import train
+from cernet_cli.data.dataset import load_dataset
+from cernet_cli.experiments.generate import generate
+from cernet_cli.metrics.dtw import dtw_score
+from cernet_cli.model.memory import load_model
+from cernet_cli.robot.loop import session
+from cernet_cli.robot.registry import make_backend
+from cernet_cli.training.bptt_adam import train
 
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 ap.add_argument("--quick", action="store_true", help="a tiny model on 3 letters (for tests)")

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from cernet_cli.bptt import loss_and_grads
-from cernet_cli.model import CERNet, ModelConfig
+from cernet_cli.model.bptt import loss_and_grads
+from cernet_cli.model.network import CERNet, ModelConfig
 
 
 @pytest.mark.parametrize("activation", ["tanh", "leaky_relu"])
@@ -64,8 +64,9 @@ def test_truncated_bptt_matches_autograd_on_detached_chunks(K, nodes):
 
 def test_truncate_is_checked_and_recorded(tmp_path):
     import json
-    from cernet_cli.alphabet import builtin_alphabet
-    from cernet_cli.training import train
+
+    from cernet_cli.data.alphabet import builtin_alphabet
+    from cernet_cli.training.bptt_adam import train
     net = CERNet(ModelConfig([4], [2.0], [0.1], n_classes=2), ensemble=1)
     with pytest.raises(ValueError):
         loss_and_grads(net, torch.zeros(1, 1, 2), torch.zeros(1, 1, 5, 3), truncate=0)

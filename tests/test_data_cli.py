@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 from cernet_cli.cli import app
 from cernet_cli.constants import LETTERS
-from cernet_cli.dataset import load_dataset
+from cernet_cli.data.dataset import load_dataset
 
 runner = CliRunner()
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from cernet_cli.constants import LETTERS
-from cernet_cli.dataset import Dataset, DatasetError, import_raw_npy, load_dataset, save_dataset
+from cernet_cli.data.dataset import Dataset, DatasetError, import_raw_npy, load_dataset, save_dataset
 
 
 def _traj(k=3, t=20, seed=0):
@@ -133,8 +133,8 @@ def _pbdlib_folder(tmp_path, letters="AB", n=3, length=200):
 
 
 def test_pbdlib_synthetic(tmp_path):
-    from cernet_cli.pbdlib import SCALE, import_pbdlib
     from cernet_cli.constants import TABLE_Z
+    from cernet_cli.data.pbdlib import SCALE, import_pbdlib
     ds = import_pbdlib(_pbdlib_folder(tmp_path), steps=60)
     assert ds.trajectories.shape == (3 + 4, 60, 3)
     assert ds.labels == ["a"] * 3 + ["b"] * 4
@@ -151,7 +151,7 @@ def test_pbdlib_synthetic(tmp_path):
 
 
 def test_pbdlib_bad_folders(tmp_path):
-    from cernet_cli.pbdlib import import_pbdlib
+    from cernet_cli.data.pbdlib import import_pbdlib
     with pytest.raises(DatasetError, match="no such folder"):
         import_pbdlib(tmp_path / "absent")
     f = tmp_path / "file.mat"
@@ -184,8 +184,9 @@ def test_pbdlib_bad_folders(tmp_path):
 
 def test_pbdlib_real(shared):
     import scipy.io
+
     from cernet_cli.constants import TABLE_Z
-    from cernet_cli.pbdlib import import_pbdlib
+    from cernet_cli.data.pbdlib import import_pbdlib
     folder = shared / "data" / "pbdlib_2Dletters"
     ds = import_pbdlib(folder, letters="abz")
     n = {c: scipy.io.loadmat(folder / f"{c.upper()}.mat")["demos"].shape[1] for c in "abz"}

@@ -11,7 +11,8 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from cernet_cli import doctor as D
-from cernet_cli.backend import Backend, BackendEntry
+from cernet_cli.robot.backend import Backend
+from cernet_cli.robot.registry import BackendEntry
 
 CERNET = str(Path(sys.executable).with_name("cernet"))
 
@@ -81,7 +82,7 @@ def _boom():
 
 
 def test_backend_extras_and_broken_plugins_are_warnings_with_fixes(monkeypatch):
-    import cernet_cli.backend as B
+    import cernet_cli.robot.registry as B
     fake = {"needy": BackendEntry("needy", "x:Needy", "needy-dist", _EP(lambda: _NeedsExtras)),
             "broken": BackendEntry("broken", "y:Broken", "broken-dist", _EP(_boom)),
             "gone": BackendEntry("gone", "z:Gone", "gone-dist", _EP(lambda: __import__("no_such_module_cernet_x")))}

@@ -11,13 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cernet_cli.backend import BackendError, make_backend
-from cernet_cli.loop import ControlLoop, session
 from cernet_backends.dynamixel import DynamixelBackend
 from cernet_backends.dynamixel import protocol as P
 from cernet_backends.dynamixel.config import load_config
 from cernet_backends.dynamixel.emulator import CanServer, PtyServer, ServoChain
 from cernet_backends.dynamixel.transport import ServoError
+from cernet_cli.robot.backend import BackendError
+from cernet_cli.robot.loop import ControlLoop, session
+from cernet_cli.robot.registry import make_backend
 
 pytest.importorskip("dynamixel_sdk")
 pytest.importorskip("placo")
@@ -250,20 +251,22 @@ def test_home_goes_to_the_joint_map_home(rig):
             assert rig.joint(j.name) == pytest.approx(j.home, abs=0.03)
 
 
-def test_cycle_time_fits_a_20hz_tick(rig, capsys):
+def test_a_control_cycle_follows_the_targets(rig, capsys):
+    """40 observe + command cycles (the timing is bench/backend_cycle.py's business)."""
     with rig.backend() as b:
         x = b.observe()
-        ts = []
+        ts, seen = [], []
         for k in range(40):
             t0 = time.perf_counter()
-            b.observe()
+            seen.append(b.observe())
             b.command(x + np.array([0.0, 0.01 * math.sin(k / 5), 0.0]))
             ts.append(time.perf_counter() - t0)
     med = float(np.median(ts)) * 1e3
     with capsys.disabled():
         print(f"\n[{rig.opts['transport']}] read+IK+write cycle, 7 servos: median {med:.2f} ms, "
               f"max {max(ts) * 1e3:.2f} ms")
-    assert med < 50.0
+    seen = np.array(seen)
+    assert np.isfinite(seen).all() and np.abs(seen - x).max() < 0.03     # it follows the 1 cm wave, no jump
 
 
 def test_small_arm_config_over_emulate_option():
@@ -320,8 +323,9 @@ def _cli_opts(rig):
 def test_cli_record_over_the_transport(rig, tmp_path):
     """`cernet record --backend dynamixel`: the compliant arm is moved by a (simulated) hand."""
     from typer.testing import CliRunner
+
     from cernet_cli.cli import app
-    from cernet_cli.dataset import load_dataset
+    from cernet_cli.data.dataset import load_dataset
 
     stop = threading.Event()
     elbow = REACHY.joints[3]
@@ -356,8 +360,9 @@ def test_cli_record_over_the_transport(rig, tmp_path):
 def model(tmp_path_factory):
     """A tiny model (preset A, 5 epochs) of two 50-step letters: enough to drive the arm."""
     from typer.testing import CliRunner
+
     from cernet_cli.cli import app
-    from cernet_cli.dataset import Dataset, load_dataset, save_dataset
+    from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
     tmp = tmp_path_factory.mktemp("dxl_model")
     src = load_dataset("builtin").select(["a", "b"]).first_per_class()
     t_old, t_new = np.linspace(0, 1, src.steps), np.linspace(0, 1, 50)
@@ -372,7 +377,9 @@ def model(tmp_path_factory):
 def test_cli_generate_over_the_transport(rig, model, tmp_path):
     """`cernet generate --backend dynamixel`: predictions -> IK -> servo goals; measured fed back."""
     import json
+
     from typer.testing import CliRunner
+
     from cernet_cli.cli import app
     res = CliRunner().invoke(app, ["generate", "--model", str(model), "--backend", "dynamixel", *_cli_opts(rig),
                                    "-o", "timeout_ms=200", "-o", "release_s=0.05", "--letters", "a",
@@ -398,6 +405,7 @@ def test_cli_generate_over_the_transport(rig, model, tmp_path):
 
 def test_cli_generate_servo_lost(rig, model, tmp_path):
     from typer.testing import CliRunner
+
     from cernet_cli.cli import app
     threading.Timer(0.6, rig.chain.set_fault, args=(24, "silent")).start()
     t0 = time.monotonic()
@@ -413,7 +421,9 @@ def test_cli_generate_servo_lost(rig, model, tmp_path):
 @pytest.mark.slow
 def test_cli_perturb_offset_over_the_transport(rig, model, tmp_path):
     import json
+
     from typer.testing import CliRunner
+
     from cernet_cli.cli import app
     res = CliRunner().invoke(app, ["perturb", "--model", str(model), "--backend", "dynamixel", *_cli_opts(rig),
                                    "-o", "timeout_ms=200", "-o", "release_s=0.05", "--letters", "a",
@@ -428,7 +438,9 @@ def test_cli_infer_live_over_the_transport(rig, model, tmp_path):
     """`cernet infer --backend dynamixel`: a (simulated) hand moves the compliant arm, the model
     recognises online from the measured tip."""
     import json
+
     from typer.testing import CliRunner
+
     from cernet_cli.cli import COMMANDS, app
     if "infer" not in [c[0] for c in COMMANDS]:
         pytest.skip("cernet infer is not there yet")

@@ -104,7 +104,7 @@ def test_can_transport_reads_writes_and_names_faults(chain_bus):
 
 
 def test_can_transport_unknown_interface():
-    from cernet_cli.backend import BackendError
+    from cernet_cli.robot.backend import BackendError
     t = CanTransport("no-such-interface", "x")
     with pytest.raises(BackendError, match="cannot open CAN bus no-such-interface:x"):
         t.open()

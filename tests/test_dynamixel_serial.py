@@ -9,8 +9,15 @@ from cernet_backends.dynamixel.emulator import PtyServer, ServoChain
 from cernet_backends.dynamixel.transport import SerialTransport, ServoError
 
 sdk = pytest.importorskip("dynamixel_sdk")
-from dynamixel_sdk import (COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS,  # noqa: E402
-                           GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler)
+from dynamixel_sdk import (  # noqa: E402
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
 
 IDS = [1, 2, 3]
 
@@ -156,7 +163,7 @@ def test_serial_transport_names_the_failing_servo(bus):
 
 
 def test_serial_transport_bad_port():
-    from cernet_cli.backend import BackendError
+    from cernet_cli.robot.backend import BackendError
     t = SerialTransport("/dev/does-not-exist-cernet")
     with pytest.raises(BackendError, match="cannot open serial port /dev/does-not-exist-cernet"):
         t.open()

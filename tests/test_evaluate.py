@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cernet_cli.dataset import load_dataset
-from cernet_cli.dataset import save_dataset
-from cernet_cli.evaluation import compare, dtw_matrix, evaluate, load_run, loss_table
-from cernet_cli.generation import dtw_score
-from cernet_cli.report import Report, fmt_p, fmt_pm
-from cernet_cli.training import train
+from cernet_cli.data.dataset import load_dataset, save_dataset
+from cernet_cli.experiments.tables import compare, evaluate, load_run
+from cernet_cli.metrics.dtw import dtw_matrix, dtw_score
+from cernet_cli.report.markdown import Report, fmt_p, fmt_pm
+from cernet_cli.training.bptt_adam import train
 
 LETTERS = "bem"
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -161,7 +160,7 @@ def test_report_writer(tmp_path):
 
 
 def test_primitives_reproduce_a_letter():
-    from cernet_cli.dmp_baseline import reproduce
+    from cernet_cli.baselines.dmp import reproduce
     ref = load_dataset("builtin").select("b").trajectories.astype(np.float64)
     for method in ("dmp", "promp"):
         r = reproduce(ref, 0.05, method)

@@ -8,10 +8,12 @@ import torch
 from typer.testing import CliRunner
 
 from cernet_backends.sim import SimBackend
-from cernet_cli.dataset import Dataset, load_dataset, save_dataset
-from cernet_cli.generation import (Perturbation, dtw_score, generate, parse_direction, perturb,
-                                   recovery_metrics)
-from cernet_cli.loop import session
+from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
+from cernet_cli.experiments.generate import Perturbation, generate, parse_direction
+from cernet_cli.experiments.perturb import perturb
+from cernet_cli.metrics.dtw import dtw_score
+from cernet_cli.metrics.recovery import recovery_metrics
+from cernet_cli.robot.loop import session
 
 T = 100
 
@@ -162,8 +164,8 @@ def test_ctrl_c_keeps_the_steps_done():
 # --- the CLI, on a real (untrained) checkpoint ------------------------------------------------
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory):
-    from cernet_cli.checkpoint import Scaler, save_checkpoint
-    from cernet_cli.model import CERNet, ModelConfig
+    from cernet_cli.model.checkpoint import Scaler, save_checkpoint
+    from cernet_cli.model.network import CERNet, ModelConfig
     d = tmp_path_factory.mktemp("model")
     ref = _reference()
     ds = Dataset(ref, list("abc"))
@@ -210,7 +212,7 @@ def test_cli_perturb_side_by_side(model_dir, tmp_path):
 
 
 def test_cli_perturb_ctrl_c_keeps_the_finished_kinds(model_dir, tmp_path, monkeypatch):
-    import cernet_cli.generation as generation
+    import cernet_cli.experiments.perturb as generation
     from cernet_cli.cli import app
     real = generation.perturb
 

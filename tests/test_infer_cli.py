@@ -21,8 +21,8 @@ def model(tmp_path_factory):
     """A small preset-D model on 3 letters (saved with the paper data as its source)."""
     if not DATA.exists():
         pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
-    from cernet_cli.dataset import import_raw_npy, save_dataset
-    from cernet_cli.training import train
+    from cernet_cli.data.dataset import import_raw_npy, save_dataset
+    from cernet_cli.training.bptt_adam import train
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("infer_cli")
     ds = import_raw_npy(DATA).select("aco")
@@ -56,7 +56,7 @@ def test_sim_letter_trials_outputs(model):
 
 
 def test_from_file_with_and_without_labels(model, tmp_path):
-    from cernet_cli.dataset import Dataset, load_dataset, save_dataset
+    from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
     ds = load_dataset(model / "train.npz")
     js = tmp_path / "a.json"
     r = runner.invoke(app, ["infer", "--model", str(model / "model"), "--from", str(model / "train.npz"),

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from cernet_cli.bptt import loss_and_grads
-from cernet_cli.checkpoint import MotorMemory, load_model
-from cernet_cli.inference import InferConfig, PastReconstruction, Recogniser, infer_batch
-from cernet_cli.model import CERNet, ModelConfig
+from cernet_cli.inference.config import InferConfig
+from cernet_cli.inference.engine import PastReconstruction, Recogniser, infer_batch
+from cernet_cli.model.bptt import loss_and_grads
+from cernet_cli.model.memory import MotorMemory, load_model
+from cernet_cli.model.network import CERNet, ModelConfig
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reachy_alphabet_26x100x3.npy"
 LETTERS = "abcdo"
@@ -23,8 +24,8 @@ def trained(tmp_path_factory):
     """A small model (preset D) trained on 5 letters of the paper data, cached for the session."""
     if not DATA.exists():
         pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
-    from cernet_cli.dataset import import_raw_npy
-    from cernet_cli.training import train
+    from cernet_cli.data.dataset import import_raw_npy
+    from cernet_cli.training.bptt_adam import train
     torch.set_num_threads(1)
     ds = import_raw_npy(DATA).select(LETTERS)
     out = tmp_path_factory.mktemp("infer_model")
@@ -63,7 +64,7 @@ def test_window_gradient_matches_autograd():
 @pytest.mark.parametrize("activation", ["tanh", "leaky_relu"])
 def test_numba_kernel_matches_torch(activation):
     pytest.importorskip("numba")
-    from cernet_cli.inference import NumbaWindow
+    from cernet_cli.model.kernels import NumbaWindow
     mem = random_mem("D", activation=activation)
     net = mem.net
     g = torch.Generator().manual_seed(2)
@@ -178,7 +179,8 @@ def test_batch_recognises_noisy_training_letters(trained):
 
 
 def test_statistics_and_figures(tmp_path):
-    from cernet_cli.recognition_report import accuracy, auroc, groups, summarise, write_figures
+    from cernet_cli.metrics.recognition import accuracy, auroc, groups, summarise
+    from cernet_cli.report.recognition_figures import write_figures
     rng = np.random.default_rng(0)
     K, B, T = 4, 40, 10
     truth = np.arange(B) % K
@@ -205,7 +207,7 @@ def test_statistics_and_figures(tmp_path):
 
 
 def test_dtw_nearest_neighbour_prefix_and_open_end():
-    from cernet_cli.dtw_baseline import classify, evaluate
+    from cernet_cli.baselines.dtw_nn import classify, evaluate
     t = np.linspace(0, 1, 60)[:, None]
     templates = np.stack([np.hstack([t, 0 * t, 0 * t]), np.hstack([t, t, 0 * t]), np.hstack([0 * t, t ** 2, t])])
     rng = np.random.default_rng(0)

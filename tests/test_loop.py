@@ -5,8 +5,9 @@ import time
 import numpy as np
 import pytest
 
-from cernet_cli.backend import Backend, BackendError, Features
-from cernet_cli.loop import ControlLoop, SafetyLimits, session
+from cernet_cli.robot.backend import Backend, BackendError, Features
+from cernet_cli.robot.loop import ControlLoop, session
+from cernet_cli.robot.safety import SafetyLimits
 
 
 class FakeArm(Backend):
@@ -99,16 +100,19 @@ def test_session_closes_on_error_and_ctrl_c_keeps_data():
     assert arm2.closed == 1
 
 
-def test_sim_is_instant_unless_realtime():
+def test_sim_is_instant_unless_realtime(monkeypatch):
     from cernet_backends.sim import SimBackend
     with session(SimBackend()) as b:
         b.home()
         loop = ControlLoop(b)
-        t0 = time.perf_counter()
+        slept = []
+        real_sleep = time.sleep
+        monkeypatch.setattr(time, "sleep", lambda s: slept.append(s))
         for _ in range(20):
             loop.observe()
             loop.move(b.observe())
-        assert time.perf_counter() - t0 < 0.5
+        monkeypatch.setattr(time, "sleep", real_sleep)
+        assert slept == []                                # a simulator is never paced unless asked
         rt = ControlLoop(b, realtime=True)
         rt.reset_clock()
         t0 = time.perf_counter()

@@ -1,11 +1,10 @@
 """The equations of SPEC Sec. 2, pinned down."""
 
-import numpy as np
 import pytest
 import torch
 
 from cernet_cli.constants import PRESETS, get_preset
-from cernet_cli.model import CERNet, ModelConfig, n_params
+from cernet_cli.model.network import CERNet, ModelConfig, n_params
 
 SPEC_COUNTS = {"A": 4003, "B": 27003, "C": 99003, "D": 4036, "E": 23063, "F": 88313}
 

@@ -63,13 +63,14 @@ def emu(plugin):
 
 
 def _backend(port, **kw):
-    from cernet_cli.backend import make_backend
+    from cernet_cli.robot.registry import make_backend
     return make_backend("plotter", {"port": port, **kw})
 
 
 # --- discovery ----------------------------------------------------------------------------------
 def test_discovered_as_a_third_party_backend(plugin):
-    from cernet_cli.backend import Backend, discover, get_backend_class
+    from cernet_cli.robot.backend import Backend
+    from cernet_cli.robot.registry import discover, get_backend_class
     entry = discover()["plotter"]
     assert entry.dist == "cernet-plotter" and entry.value == "cernet_plotter:PlotterBackend"
     cls = get_backend_class("plotter")
@@ -108,7 +109,7 @@ def test_frame_mapping_round_trip_and_pen(plugin):
 
 
 def test_bad_options_and_ports_are_one_clear_error(plugin):
-    from cernet_cli.backend import BackendError
+    from cernet_cli.robot.backend import BackendError
     with pytest.raises(BackendError, match="pen must be one of"):
         _backend("x", pen="laser")
     with pytest.raises(BackendError, match="no option"):
@@ -170,7 +171,7 @@ def test_grbl_client_over_the_pty(emu):
 
 # --- the backend ------------------------------------------------------------------------------------
 def test_connect_unlocks_and_sets_millimetres_absolute(plugin):
-    from cernet_cli.backend import BackendError
+    from cernet_cli.robot.backend import BackendError
     from cernet_plotter.emulator import PtyPlotter
     with PtyPlotter(alarm_at_start=True) as e:
         with _backend(e.port) as b:
@@ -183,7 +184,8 @@ def test_connect_unlocks_and_sets_millimetres_absolute(plugin):
 
 
 def test_loop_moves_it_at_a_feed_limited_speed_and_bounds_targets(emu):
-    from cernet_cli.loop import ControlLoop, SafetyLimits, session
+    from cernet_cli.robot.loop import ControlLoop, session
+    from cernet_cli.robot.safety import SafetyLimits
     emu.plotter.max_rate = 3000.0                                 # 50 mm/s = 2.5 mm per tick
     with session(_backend(emu.port)) as b:
         loop = ControlLoop(b)
@@ -232,7 +234,7 @@ def test_close_stops_a_move_and_lifts_the_pen(emu):
 
 
 def test_ctrl_c_in_the_loop_leaves_the_plotter_safe(emu):
-    from cernet_cli.loop import ControlLoop, session
+    from cernet_cli.robot.loop import ControlLoop, session
     emu.plotter.max_rate = 600.0
     with pytest.raises(KeyboardInterrupt):
         with session(_backend(emu.port)) as b:
@@ -247,7 +249,7 @@ def test_ctrl_c_in_the_loop_leaves_the_plotter_safe(emu):
 
 @pytest.mark.parametrize("release", ["slp", "m18"])
 def test_compliant_lets_a_person_move_the_carriage(emu, release):
-    from cernet_cli.backend import BackendError
+    from cernet_cli.robot.backend import BackendError
     with _backend(emu.port, release=release) as b:
         b.set_compliant(True)
         assert not emu.plotter.steppers
@@ -267,7 +269,7 @@ def test_compliant_lets_a_person_move_the_carriage(emu, release):
 
 
 def test_a_plotter_that_stops_answering_is_one_error_and_close_still_returns(plugin):
-    from cernet_cli.backend import BackendError
+    from cernet_cli.robot.backend import BackendError
     from cernet_plotter.emulator import PtyPlotter
     e = PtyPlotter().start()
     b = _backend(e.port, timeout=0.5)
@@ -318,7 +320,7 @@ STEPS = 40
 
 @pytest.fixture(scope="module")
 def letters():
-    from cernet_cli.alphabet import builtin_alphabet
+    from cernet_cli.data.alphabet import builtin_alphabet
     return builtin_alphabet(steps=STEPS).select("lo")
 
 
@@ -330,7 +332,7 @@ def _hand_paths(plugin, ds):
 @pytest.mark.slow
 def test_cernet_record_through_the_plotter(plugin, letters, tmp_path):
     """`cernet record --backend plotter`: a (scripted) person draws l and o on the compliant plotter."""
-    from cernet_cli.dataset import load_dataset
+    from cernet_cli.data.dataset import load_dataset
     from cernet_plotter.emulator import PtyPlotter
     with PtyPlotter(hand_paths=_hand_paths(plugin, letters)) as e:
         out = tmp_path / "rec.npz"
@@ -350,7 +352,7 @@ def test_cernet_record_through_the_plotter(plugin, letters, tmp_path):
 
 @pytest.fixture(scope="module")
 def model_dir(letters, tmp_path_factory):
-    from cernet_cli.training import train
+    from cernet_cli.training.bptt_adam import train
     out = tmp_path_factory.mktemp("plotter_model")
     train(letters, "A", seeds=1, epochs=150, lr=2e-2, out=out)
     return out
@@ -358,15 +360,15 @@ def model_dir(letters, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def model(model_dir):
-    from cernet_cli.checkpoint import load_model
+    from cernet_cli.model.memory import load_model
     return load_model(model_dir)
 
 
 @pytest.mark.slow
 def test_cernet_generate_through_the_plotter(plugin, model_dir, letters, tmp_path):
     """`cernet generate --backend plotter`: closed loop, the plotter's measured position fed back."""
-    from cernet_cli.dataset import load_dataset
-    from cernet_cli.generation import dtw_score
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.metrics.dtw import dtw_score
     from cernet_plotter.emulator import PtyPlotter
     with PtyPlotter() as e:
         r = subprocess.run(CERNET + ["generate", "-m", str(model_dir), "--backend", "plotter", "-o", f"port={e.port}",
@@ -410,8 +412,9 @@ def test_cernet_infer_through_the_plotter(plugin, model_dir, model, letters, tmp
             assert summary["backend"] == "plotter" and summary["steps"] == STEPS
             xs, top1, mse = np.load(tmp_path / "live.npz")["observed"], summary["top1"], summary["mse"]
         else:
-            from cernet_cli.inference import InferConfig, recognise_live
-            from cernet_cli.loop import session
+            from cernet_cli.inference.config import InferConfig
+            from cernet_cli.inference.live import recognise_live
+            from cernet_cli.robot.loop import session
             with session(_backend(e.port)) as b:
                 xs, results = recognise_live(model, b, InferConfig(optimizer="adam", alpha_c=0.1, iters=5))
             top1, mse = results[-1].top1, results[-1].mse

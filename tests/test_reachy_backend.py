@@ -22,10 +22,11 @@ from typer.testing import CliRunner  # noqa: E402
 
 from cernet_backends.reachy import ReachyBackend, home_pose  # noqa: E402
 from cernet_backends.reachy.server import HOME_POSE, Person, ReachySimServer  # noqa: E402
-from cernet_cli.backend import BackendError, make_backend  # noqa: E402
 from cernet_cli.cli import app  # noqa: E402
-from cernet_cli.dataset import Dataset, load_dataset, save_dataset  # noqa: E402
-from cernet_cli.recording import record  # noqa: E402
+from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
+from cernet_cli.experiments.record import record
+from cernet_cli.robot.backend import BackendError
+from cernet_cli.robot.registry import make_backend
 
 HOME_TIP = HOME_POSE[:3, 3]
 FAST = dict(host="127.0.0.1", home_duration=0.3, release_s=0.1, timeout=2.0)
@@ -82,8 +83,9 @@ def test_options_and_discovery():
 
 def test_cernet_backends_says_what_is_missing(monkeypatch):
     import importlib.util as iu
-    from cernet_cli.backend import get_backend_class
+
     from cernet_cli.cli.backends import backend_info
+    from cernet_cli.robot.registry import get_backend_class
     row = next(r for r in backend_info() if r["name"] == "reachy")
     assert row["usable"] and row["missing"] == []
     real = iu.find_spec
@@ -332,7 +334,7 @@ def test_cli_record(server, tmp_path):
 def test_cli_record_server_lost(server, tmp_path):
     server.set_person(Person(person_letters("ab"), variation="none"))
     # the server dies 1.5 s into the second letter's 20-step (1 s) recording... of 3 letters
-    import cernet_cli.recording as recording
+    import cernet_cli.experiments.record as recording
     orig = recording.record_one
     calls = {"n": 0}
 
@@ -370,8 +372,8 @@ def test_cli_generate(server, model, tmp_path):
 
 
 def test_server_stopped_mid_generation(server, model, tmp_path):
-    import cernet_cli.generation as generation
-    from cernet_cli.checkpoint import load_model
+    import cernet_cli.experiments.generate as generation
+    from cernet_cli.model.memory import load_model
     mem = load_model(model)
     cb, state = stop_after(server, lambda label, t, rec: label == "b" and t == 10)
     be = backend(server)

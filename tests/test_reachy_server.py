@@ -13,9 +13,8 @@ pytest.importorskip("grpc")
 pytest.importorskip("placo")
 if importlib.util.find_spec("reachy_sdk") is None:
     pytest.skip("reachy-sdk is not installed (scripts/install_reachy.sh)", allow_module_level=True)
-from cernet_backends.reachy.sdk import import_reachy_sdk  # noqa: E402
-
 from cernet_backends.reachy import _stop_sdk, _watch  # noqa: E402
+from cernet_backends.reachy.sdk import import_reachy_sdk  # noqa: E402
 from cernet_backends.reachy.server import GRIPPER, HOME_POSE, Person, ReachySimServer  # noqa: E402
 from cernet_backends.sim.arm import JOINTS  # noqa: E402
 

@@ -7,11 +7,11 @@ import pytest
 from typer.testing import CliRunner
 
 from cernet_backends.sim import SimBackend
-from cernet_cli.backend import Backend, BackendError, Features
 from cernet_cli.cli import app
-from cernet_cli.dataset import Dataset, DatasetError, load_dataset
-from cernet_cli.loop import session
-from cernet_cli.recording import record, resolve_out
+from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset
+from cernet_cli.experiments.record import record, resolve_out
+from cernet_cli.robot.backend import Backend, BackendError, Features
+from cernet_cli.robot.loop import session
 
 
 def _reference():
@@ -77,7 +77,7 @@ def test_errors(tmp_path):
 
 def test_cli_record_and_backends(tmp_path):
     ref = tmp_path / "ref.npz"
-    from cernet_cli.dataset import save_dataset
+    from cernet_cli.data.dataset import save_dataset
     save_dataset(_reference(), ref)
     r = CliRunner().invoke(app, ["record", "--backend", "sim", "--letters", "abc", "--out", str(tmp_path / "rec"),
                                  "--reference", str(ref), "-o", "variation=low", "--json", str(tmp_path / "s.json")])

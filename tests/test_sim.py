@@ -1,6 +1,5 @@
 """The `sim` backend: simulated joint motion, compliance, the demonstrator, pushes."""
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +7,8 @@ import pytest
 
 from cernet_backends.sim import HOME_TIP, SimArm, SimBackend, demonstrate, varied_path
 from cernet_backends.sim.demonstrator import variation_gain
-from cernet_cli.backend import BackendError, get_backend_class
+from cernet_cli.robot.backend import BackendError
+from cernet_cli.robot.registry import get_backend_class
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 DATA = SHARED / "data" / "reachy_alphabet_26x100x3.npy"
@@ -127,19 +127,6 @@ def test_demonstrator_levels_seeded_and_measured():
     assert batch.shape == (2, 100, 3) and not np.allclose(batch[0], batch[1])
     np.testing.assert_allclose(batch[0], demonstrate(ref, "human", seed=0))
 
-
-def test_tick_is_fast():
-    with SimBackend() as b:
-        b.home()
-        ref = _letter()
-        b.command(ref[0]); b.tick()
-        t0 = time.perf_counter()
-        for x in np.tile(ref, (3, 1)):
-            b.command(x)
-            b.tick()
-            b.observe()
-        per_tick = (time.perf_counter() - t0) / 300
-    assert per_tick < 1e-3, f"{per_tick * 1e3:.3f} ms per tick"
 
 
 def test_bad_options():

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from cernet_cli.checkpoint import CheckpointError, Scaler, load_model
-from cernet_cli.dataset import Dataset
-from cernet_cli.training import train
+from cernet_cli.data.dataset import Dataset
+from cernet_cli.model.checkpoint import CheckpointError, Scaler
+from cernet_cli.model.memory import load_model
+from cernet_cli.training.bptt_adam import train
 
 
 def toy_dataset(K=3, T=30):

@@ -1,16 +1,19 @@
 """Live visualisation in Rerun: sinks, and what a saved recording holds when read back."""
 
 import socket
+import sys
 
 import numpy as np
 import pytest
-import torch
-
 import rerun as rr
+import torch
 from rerun.chunk import RrdReader
 
 from cernet_cli import viz as V
-from cernet_cli.viz import NULL, LoopViz, Sink, VizError, open_viz, parse_sink
+from cernet_cli.viz import sinks as S
+from cernet_cli.viz.logger import NULL, open_viz
+from cernet_cli.viz.loop import LoopViz
+from cernet_cli.viz.sinks import Sink, VizError, parse_sink
 
 
 # --- reading a saved .rrd back --------------------------------------------------------------
@@ -80,7 +83,7 @@ def test_off_creates_no_stream(monkeypatch):
 def test_spawn_without_display_is_an_error(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    monkeypatch.setattr(V.sys, "platform", "linux")
+    monkeypatch.setattr(sys, "platform", "linux")
     spawned = []
     monkeypatch.setattr(rr.RecordingStream, "spawn", lambda self, **k: spawned.append(k))
     with pytest.raises(VizError, match="needs a display"):
@@ -112,7 +115,7 @@ def test_serve_listens_with_a_memory_limit(monkeypatch):
     v = open_viz(f"serve:{port}", classes=list("ab"))
     try:
         assert seen["server_memory_limit"] == V.SERVE_MEMORY_LIMIT and seen["grpc_port"] == port
-        assert V._listening(f"rerun+http://127.0.0.1:{port}/proxy")
+        assert S._listening(f"rerun+http://127.0.0.1:{port}/proxy")
         v.step(0, observed=[0.1, 0.2, 0.3])
     finally:
         v.close()
@@ -217,9 +220,9 @@ def test_fixed_class_vector_is_logged_once(tmp_path):
 # --- a real run: a tiny trained model generating on the simulator ----------------------------
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
-    from cernet_cli.checkpoint import load_model
-    from cernet_cli.dataset import load_dataset
-    from cernet_cli.training import train
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.model.memory import load_model
+    from cernet_cli.training.bptt_adam import train
     torch.manual_seed(0)
     ds = load_dataset("builtin").select(list("ab"))
     out = tmp_path_factory.mktemp("tiny") / "run"
@@ -229,8 +232,8 @@ def tiny_model(tmp_path_factory):
 
 def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     from cernet_backends.sim import SimBackend
-    from cernet_cli.generation import Perturbation, generate
-    from cernet_cli.loop import session
+    from cernet_cli.experiments.generate import Perturbation, generate
+    from cernet_cli.robot.loop import session
     _, mem, ds = tiny_model
     path = tmp_path / "gen.rrd"
     T = 30
@@ -321,6 +324,7 @@ def test_preview_draws_a_saved_recording(tmp_path):
 # --- the commands ---------------------------------------------------------------------------
 def test_live_commands_take_rerun(tmp_path, tiny_model, monkeypatch):
     from typer.testing import CliRunner
+
     from cernet_cli.cli import app
     run, mem, _ = tiny_model
     cli = CliRunner()
@@ -344,7 +348,7 @@ def test_live_commands_take_rerun(tmp_path, tiny_model, monkeypatch):
     assert np.ravel(r.values("/perturb/active", "Scalars:scalars")).sum() == 6                # steps 40-45 of the perturbed run
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    monkeypatch.setattr(V.sys, "platform", "linux")
+    monkeypatch.setattr(sys, "platform", "linux")
     for cmd in (["generate", "--model", str(run)], ["record"], ["perturb", "--model", str(run)]):
         res = cli.invoke(app, cmd + ["--rerun", "spawn"])
         assert res.exit_code == 2 and "needs a display" in res.output, res.output
@@ -352,6 +356,7 @@ def test_live_commands_take_rerun(tmp_path, tiny_model, monkeypatch):
 
 def test_infer_takes_rerun(tmp_path, tiny_model):
     from typer.testing import CliRunner
+
     from cernet_cli.cli import app
     run, mem, _ = tiny_model
     cli = CliRunner()

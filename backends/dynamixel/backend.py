@@ -22,8 +22,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from cernet_cli.backend import Backend, BackendError, Features, Option
 from cernet_cli.constants import DT
+from cernet_cli.robot.backend import Backend, BackendError, Features, Option
 
 from . import protocol as P
 from .config import ArmConfig, load_config

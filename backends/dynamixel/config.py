@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cernet_cli.backend import BackendError
+from cernet_cli.robot.backend import BackendError
 
 from . import protocol as P
 

@@ -16,7 +16,7 @@ import time
 from abc import ABC, abstractmethod
 from typing import Callable
 
-from cernet_cli.backend import BackendError
+from cernet_cli.robot.backend import BackendError
 
 from . import protocol as P
 

@@ -34,23 +34,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from cernet_cli.backend import Backend, BackendError, Features, Option
 from cernet_cli.constants import DT, WORKSPACE_ABORT
+from cernet_cli.robot.backend import ArmDescription, Backend, BackendError, Features, Option
+
+from ..reachy2021 import TABLE_WORKSPACE, TIP_FRAME, URDF, home_pose, mirror_workspace
 
 ARM_JOINTS = ("shoulder_pitch", "shoulder_roll", "arm_yaw", "elbow_pitch", "forearm_yaw",
               "wrist_pitch", "wrist_roll")
-# The authors' home pose for the left arm (SPEC §6.1): tip pose in the torso frame, row-major.
-HOME_POSE_LEFT = np.array([[-0.029, 0.284, -0.959, 0.346],
-                           [0.024, 0.959, 0.283, 0.247],
-                           [0.999, -0.015, -0.035, -0.319],
-                           [0.0, 0.0, 0.0, 1.0]])
-MIRROR = np.diag([1.0, -1.0, 1.0, 1.0])     # left <-> right: y -> -y (a reflection of the torso frame)
-
-
-def home_pose(arm: str) -> np.ndarray:
-    """The home pose of ``arm``; the right arm's is the left one mirrored through y = 0."""
-    return HOME_POSE_LEFT.copy() if arm == "left" else MIRROR @ HOME_POSE_LEFT @ MIRROR
-
 
 # --- the SDK's background thread: record how it died instead of printing a traceback -----------
 _watched: dict[threading.Thread, "ReachyBackend | None"] = {}
@@ -124,7 +114,7 @@ class _Guard:
 class ReachyBackend(Backend):
     name = "reachy"
     description = "Pollen Robotics Reachy 2021 arm through reachy-sdk 0.7.0 (gRPC, port 50055)"
-    features = Features(control_period=DT, can_move=True, can_compliant=True)
+    features = Features(control_period=DT, can_move=True, can_compliant=True, workspace=TABLE_WORKSPACE)
     options = (
         Option("host", "reachy.local", "the robot's address (127.0.0.1 for `cernet sim serve --as reachy`)"),
         Option("port", 50055, "the SDK's gRPC port"),
@@ -137,6 +127,8 @@ class ReachyBackend(Backend):
     )
     requires = ("reachy_sdk", "reachy_sdk_api", "grpc", "google.protobuf", "pyquaternion", "cv2")
     extra = "reachy"
+    # reachy-sdk itself goes in with --no-deps (mobile-base-sdk pins numpy<=1.26)
+    install = "bash scripts/install_reachy.sh (pip install 'cernet[reachy]' plus reachy-sdk==0.7.0 --no-deps)"
 
     def __init__(self, **opts):
         super().__init__(**opts)
@@ -158,8 +150,7 @@ class ReachyBackend(Backend):
         self.part = "l_arm" if self.side == "left" else "r_arm"
         self.home_pose = home_pose(self.side)
         if self.side == "right":             # the right arm's table area mirrors the left one's
-            (x0, y0, z0), (x1, y1, z1) = self.features.workspace
-            self.features = replace(self.features, workspace=((x0, -y1, z0), (x1, -y0, z1)))
+            self.features = replace(self.features, workspace=mirror_workspace(self.features.workspace))
         self.timeout = float(o["timeout"])
         self.sdk = None
         self.arm = None
@@ -335,6 +326,22 @@ class ReachyBackend(Backend):
         if self.sdk is None:
             return None
         return {j.name: float(np.deg2rad(j.present_position)) for j in self.chain}
+
+    @classmethod
+    def simulation_server(cls, host, port, trajectories, variation="human", seed=0, delay=3.0, right_arm=False):
+        """The simulated Reachy 2021 behind the SDK's gRPC API (``cernet sim serve --as reachy``)."""
+        from cernet_backends.sim.demonstrator import variation_gain
+
+        from .sdk import import_reachy_sdk
+        from .server import Person, ReachySimServer
+        import_reachy_sdk()                       # a clear message if the extra is missing
+        variation_gain(variation)
+        who = None if trajectories is None else Person(list(trajectories), variation=variation, seed=seed, delay=delay)
+        return ReachySimServer(port=port, host=host, person=who, right_arm=right_arm)
+
+    def arm_description(self) -> ArmDescription | None:
+        """The project's Reachy 2021 left-arm model (the 3-D view draws the left arm only)."""
+        return ArmDescription(URDF, TIP_FRAME) if self.side == "left" else None
 
 
 def _describe(e: BaseException) -> str:

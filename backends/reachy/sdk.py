@@ -15,7 +15,7 @@ import importlib.util
 import os
 import sys
 
-from cernet_cli.backend import BackendError
+from cernet_cli.robot.backend import BackendError
 
 INSTALL = "install it with: pip install 'cernet[reachy]' && pip install --no-deps reachy-sdk==0.7.0 (or scripts/install_reachy.sh)"
 

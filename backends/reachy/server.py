@@ -33,30 +33,34 @@ from concurrent import futures
 import numpy as np
 
 os.environ.setdefault("GRPC_VERBOSITY", "ERROR")
-import reachy_sdk_api  # noqa: F401,E402  (puts the generated modules on sys.path, as the SDK expects)
 import grpc
+import reachy_sdk_api  # noqa: F401,E402  (puts the generated modules on sys.path, as the SDK expects)
 from google.protobuf.timestamp_pb2 import Timestamp
 from google.protobuf.wrappers_pb2 import BoolValue, FloatValue, UInt32Value
-from reachy_sdk_api import (arm_kinematics_pb2 as akpb, arm_kinematics_pb2_grpc as akgrpc,
-                            fan_pb2 as fanpb, fan_pb2_grpc as fangrpc, joint_pb2 as jpb,
-                            joint_pb2_grpc as jgrpc, kinematics_pb2 as kpb,
-                            sensor_pb2 as spb, sensor_pb2_grpc as sgrpc)
+from reachy_sdk_api import arm_kinematics_pb2 as akpb
+from reachy_sdk_api import arm_kinematics_pb2_grpc as akgrpc
+from reachy_sdk_api import fan_pb2 as fanpb
+from reachy_sdk_api import fan_pb2_grpc as fangrpc
+from reachy_sdk_api import joint_pb2 as jpb
+from reachy_sdk_api import joint_pb2_grpc as jgrpc
+from reachy_sdk_api import kinematics_pb2 as kpb
+from reachy_sdk_api import sensor_pb2 as spb
+from reachy_sdk_api import sensor_pb2_grpc as sgrpc
 
 from cernet_cli.constants import DT
 
-from ..sim.arm import ELBOW_90, JOINTS as ARM_JOINTS, SimArm
+# the authors' home pose (SPEC §6.1) and the left <-> right reflection
+from ..reachy2021 import HOME_POSE_LEFT as HOME_POSE  # noqa: F401 (HOME_POSE re-exported)
+from ..reachy2021 import MIRROR
+from ..sim.arm import ELBOW_90, SimArm
+from ..sim.arm import JOINTS as ARM_JOINTS
 from ..sim.demonstrator import varied_path
 
 GRIPPER = "l_gripper"
 # The right arm is the left one mirrored through the torso's y = 0 plane: its pitch joints (y axis)
 # keep their sign, its roll and yaw joints (x and z axes) flip it, limits included.
 MIRROR_SIGN = np.array([1.0, -1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
-MIRROR = np.diag([1.0, -1.0, 1.0, 1.0])
-# The authors' home pose (SPEC §6.1): tip pose in the torso frame, row-major 4x4.
-HOME_POSE = np.array([[-0.029, 0.284, -0.959, 0.346],
-                      [0.024, 0.959, 0.283, 0.247],
-                      [0.999, -0.015, -0.035, -0.319],
-                      [0.0, 0.0, 0.0, 1.0]])
+
 IK_TOL = 5e-3          # m: ComputeArmIK reports failure when the tip would end farther away
 
 

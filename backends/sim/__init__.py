@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from cernet_cli.backend import Backend, BackendError, Features, Option
 from cernet_cli.constants import DT
+from cernet_cli.robot.backend import ArmDescription, Backend, BackendError, Features, Option
 
+from ..reachy2021 import TABLE_WORKSPACE
 from .arm import HOME_TIP, JOINTS, TIP_FRAME, URDF, SimArm
-from .demonstrator import VARIATIONS, Demonstrator, demonstrate, varied_path, variation_gain
+from .demonstrator import VARIATIONS, Demonstrator, demonstrate, variation_gain, varied_path
 
 __all__ = ["SimBackend", "SimArm", "Demonstrator", "demonstrate", "varied_path", "VARIATIONS",
            "URDF", "TIP_FRAME", "JOINTS", "HOME_TIP"]
@@ -30,7 +31,7 @@ class SimBackend(Backend):
     name = "sim"
     description = "Reachy 2021 left arm, kinematic simulator (Pinocchio + PlaCo), no hardware"
     features = Features(control_period=DT, can_move=True, can_compliant=True, simulated=True,
-                        can_push=True, can_demonstrate=True)
+                        can_push=True, can_demonstrate=True, workspace=TABLE_WORKSPACE)
     options = (
         Option("lag", 0.03, "joint tracking time constant (s), first-order lag"),
         Option("max_velocity", 3.0, "joint velocity limit (rad/s)"),
@@ -110,6 +111,18 @@ class SimBackend(Backend):
     def joint_positions(self) -> dict[str, float]:
         arm = self._need()
         return dict(zip(arm.joint_names, map(float, arm.q)))
+
+    def arm_description(self) -> ArmDescription:
+        kin = self.arm.kin if self.arm is not None else None
+        if kin is not None:
+            return ArmDescription(kin.urdf_path, kin.tip_frame)
+        return ArmDescription(self.opts["urdf"] or URDF, TIP_FRAME)
+
+    def simulate_demonstrations(self, trajectories, variation="human", seed=None):
+        """The simulated person performs each trajectory on a fresh simulated arm (``SimArm``'s
+        default dynamics, this backend's sensor ``noise``); the measured tip positions, same shape."""
+        return demonstrate(trajectories, variation, seed=seed, dt=self.features.control_period,
+                           noise=float(self.opts["noise"]))
 
     # --- the simulated person ----------------------------------------------------------------
     def start_demonstration(self, trajectory, variation=None, seed=None) -> Demonstrator:

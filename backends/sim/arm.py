@@ -24,13 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from ..kinematics import ArmKinematics
+from ..reachy2021 import HOME_POSE_LEFT, JOINTS, TIP_FRAME, URDF  # noqa: F401 (JOINTS re-exported)
 
-URDF = Path(__file__).with_name("reachy2021_left_arm.urdf")
-TIP_FRAME = "left_tip"
-JOINTS = ["l_shoulder_pitch", "l_shoulder_roll", "l_arm_yaw", "l_elbow_pitch",
-          "l_forearm_yaw", "l_wrist_pitch", "l_wrist_roll"]
 # tip position of the authors' home pose (SPEC Sec. 6.1), torso frame
-HOME_TIP = np.array([0.346, 0.247, -0.319])
+HOME_TIP = HOME_POSE_LEFT[:3, 3].copy()
 ELBOW_90 = np.array([0.0, 0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0])
 
 

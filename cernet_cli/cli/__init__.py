@@ -35,7 +35,7 @@ GROUPS = [
 
 def _version(value: bool):
     if value:
-        from .. import __version__
+        from cernet_cli import __version__
         typer.echo(f"cernet {__version__}")
         raise typer.Exit()
 

@@ -6,12 +6,13 @@ from dataclasses import asdict
 
 from rich.table import Table
 
-from .common import JsonOpt, console, friendly_errors, out, write_json
+from cernet_cli.cli.common import JsonOpt, console, friendly_errors, out, write_json
 
 
 def backend_info() -> list[dict]:
     """What each discovered backend is, whether it works here, and what is missing if not."""
-    from ..backend import BackendError, discover, install_hint
+    from cernet_cli.robot.backend import BackendError
+    from cernet_cli.robot.registry import discover, install_hint
     rows = []
     for name, entry in discover().items():
         row = {"name": name, "entry_point": entry.value, "distribution": entry.dist, "usable": False,

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import enum
 import json
-import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Optional
@@ -12,7 +11,7 @@ from typing import Annotated, Optional
 import typer
 from rich.console import Console
 
-from ..report import json_default
+from cernet_cli.report.markdown import json_default
 
 console = Console(stderr=True)
 out = Console()
@@ -34,6 +33,10 @@ def resolve_device(d: "Device | str") -> str:
     return d
 
 
+ThreadsOpt = Annotated[Optional[int], typer.Option(
+    "--threads", min=1, help="CPU threads for torch. Default: 1, or all free cores for a large batch (e.g. F x 10 seeds) "
+                             "on an otherwise idle machine; intra-op threads on a busy machine only wait for each other "
+                             "(10-19x slower measured). OMP_NUM_THREADS / CERNET_THREADS also set it.")]
 JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write a machine-readable summary (JSON) here.")]
 DeviceOpt = Annotated[Device, typer.Option(help="Where to compute: auto picks a GPU when torch sees one.")]
 ModelOpt = Annotated[Path, typer.Option("--model", "-m", help="A run folder from `cernet train` (its best seed) or a .safetensors checkpoint.")]
@@ -54,9 +57,9 @@ def write_json(path: Path | None, data) -> None:
 
 def user_errors():
     """Exception types that are the user's to fix: shown as one line, exit code 2."""
-    from ..backend import BackendError
-    from ..checkpoint import CheckpointError
-    from ..dataset import DatasetError
+    from cernet_cli.data.dataset import DatasetError
+    from cernet_cli.model.checkpoint import CheckpointError
+    from cernet_cli.robot.backend import BackendError
     return (DatasetError, CheckpointError, BackendError, FileNotFoundError, ValueError)
 
 

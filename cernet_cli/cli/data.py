@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, friendly_errors, out, write_json
+from cernet_cli.cli.common import console, friendly_errors, out, write_json
 
 app = typer.Typer(help="Look at, describe and convert trajectory datasets (the built-in alphabet, "
                        "the paper's Reachy .npy, PbDlib 2Dletters, cernet .npz).", no_args_is_help=True)
@@ -26,11 +26,11 @@ class Format(str, enum.Enum):
 
 def load_source(src: str, fmt: Format = Format.auto, letters: str | None = None, steps: int | None = None):
     """'builtin', a dataset file or a PbDlib folder -> Dataset (optionally only ``letters``)."""
-    from ..dataset import DatasetError, import_raw_npy, load_dataset
+    from cernet_cli.data.dataset import DatasetError, import_raw_npy, load_dataset
 
     path = Path(src)
     if fmt == Format.pbdlib or (fmt == Format.auto and src != "builtin" and path.is_dir()):
-        from ..pbdlib import import_pbdlib
+        from cernet_cli.data.pbdlib import import_pbdlib
         ds = import_pbdlib(path, **({"steps": steps} if steps else {}), letters=letters)
         return ds
     if fmt == Format.npy:
@@ -38,7 +38,7 @@ def load_source(src: str, fmt: Format = Format.auto, letters: str | None = None,
             raise DatasetError(f"{path}: no such file")
         ds = import_raw_npy(path)
     elif src == "builtin" and steps:
-        from ..alphabet import builtin_alphabet
+        from cernet_cli.data.alphabet import builtin_alphabet
         ds = builtin_alphabet(steps=steps)
     else:
         ds = load_dataset(src)
@@ -54,7 +54,7 @@ def describe(ds) -> dict:
     """The numbers `cernet data info` shows."""
     import numpy as np
 
-    from ..plotting import pen_down, table_height
+    from cernet_cli.report.figures import pen_down, table_height
 
     a = ds.trajectories.astype(np.float64)
     down = pen_down(a)
@@ -92,7 +92,7 @@ def show(
 
     Example: [bold]cernet data show builtin --out docs/alphabet.png[/]
     """
-    from ..plotting import plot_letters
+    from cernet_cli.report.figures import plot_letters
 
     with friendly_errors():
         ds = load_source(src, letters=letters)
@@ -158,7 +158,7 @@ def import_(
     Example: [bold]cernet data import ../shared/data/reachy_alphabet_26x100x3.npy --out data/reachy.npz[/]
     Example: [bold]cernet data import ../shared/data/pbdlib_2Dletters --out data/pbdlib.npz[/]
     """
-    from ..dataset import save_dataset
+    from cernet_cli.data.dataset import save_dataset
 
     with friendly_errors():
         ds = load_source(src, fmt, letters, steps)

@@ -8,7 +8,8 @@ from typing import Annotated, Optional
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .common import JsonOpt, console, friendly_errors, out as stdout, write_json
+from cernet_cli.cli.common import JsonOpt, ThreadsOpt, console, friendly_errors, write_json
+from cernet_cli.cli.common import out as stdout
 
 
 def demo(
@@ -23,7 +24,7 @@ def demo(
     letters: Annotated[Optional[str], typer.Option(help="Only these letters (e.g. 'abc'); default all.")] = None,
     paper: Annotated[bool, typer.Option("--paper", help="The paper's protocol: F, 10 seeds, 10,000 epochs, 10 trials per letter (hours on a CPU).")] = False,
     rerun: Annotated[str, typer.Option(help="Rerun recording: 'save' (<out>/demo.rrd), 'off', or a --rerun spec (save:PATH, connect:URL, ...).")] = "save",
-    threads: Annotated[Optional[int], typer.Option(help="CPU threads for torch (default: torch's choice).", min=1)] = None,
+    threads: ThreadsOpt = None,
     json_out: JsonOpt = None,
 ):
     """Train, generate every letter in closed loop, perturb, recognise, and write a report — on the
@@ -31,12 +32,11 @@ def demo(
 
     Example: [bold]cernet demo[/]  (a few minutes);  [bold]cernet demo --paper --out runs/paper[/]  (hours)
     """
-    from ..demo import DemoConfig, run_demo
+    from cernet_cli.experiments.demo import DemoConfig, run_demo
 
     with friendly_errors():
-        if threads:
-            import torch
-            torch.set_num_threads(threads)
+        from cernet_cli.compute import apply_threads
+        apply_threads(0, threads)
         kw = dict(out=out, data=data, letters=letters, variation=variation, rerun=rerun)
         if lr is not None:
             kw["lr"] = lr

@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from .common import JsonOpt, console, friendly_errors, out, write_json
+from cernet_cli.cli.common import JsonOpt, console, friendly_errors, out, write_json
 
 STYLE = {"OK": "green", "WARN": "yellow", "FAIL": "bold red"}
 
@@ -24,7 +24,7 @@ def doctor(
 
     Exit code 0 unless an essential check fails (then 1): WARN rows only limit what cernet can do.
     """
-    from ..doctor import FAIL, essential_failures, run_checks
+    from cernet_cli.doctor import FAIL, essential_failures, run_checks
 
     with friendly_errors():
         with console.status("checking...") as status:

@@ -12,7 +12,8 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from .common import BackendOpt, BackendOptsOpt, JsonOpt, console, friendly_errors, out as stdout, write_json
+from cernet_cli.cli.common import BackendOpt, BackendOptsOpt, JsonOpt, console, friendly_errors, write_json
+from cernet_cli.cli.common import out as stdout
 
 
 class PerturbKind(str, enum.Enum):
@@ -59,9 +60,9 @@ def evaluate(
     Each run folder holds one preset (e.g. `cernet train --preset F --seeds 10 --out runs/F`);
     every seed generates every letter in closed loop (measured positions fed back).
     """
-    from ..backend import parse_options
-    from ..evaluation import evaluate as evaluate_api
-    from ..generation import Perturbation
+    from cernet_cli.experiments.generate import Perturbation
+    from cernet_cli.experiments.tables import evaluate as evaluate_api
+    from cernet_cli.robot.registry import parse_options
 
     with friendly_errors():
         dirs = expand_runs(list(runs_opt or []) + list(runs or []))
@@ -90,7 +91,8 @@ def show(res: dict) -> None:
         t.add_column(c, justify="left" if c == "preset" else "right")
     for k, v in res["table2"].items():
         d = res["table3_sim"].get(k, {})
-        pm = lambda m, s, f: "–" if m is None else f"{m * f:.2f} ± {s * f:.2f}"
+        def pm(m, s, f):
+            return "–" if m is None else f"{m * f:.2f} ± {s * f:.2f}"
         t.add_row(k, str(v["n_seeds"]), pm(v["mean"], v["sd"], 1e3), pm(v["paper_mean"], v["paper_sd"], 1e3),
                   pm(d.get("mean"), d.get("sd"), 10), pm(d.get("paper_mean"), d.get("paper_sd"), 10),
                   pm(d.get("open_loop_mean"), d.get("open_loop_sd"), 10))

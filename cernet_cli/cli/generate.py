@@ -9,8 +9,20 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
-from .common import (BackendOpt, BackendOptsOpt, DeviceOpt, JsonOpt, ModelOpt, RerunOpt, SeedSelOpt, console,
-                     friendly_errors, out as stdout, resolve_device, write_json)
+from cernet_cli.cli.common import (
+    BackendOpt,
+    BackendOptsOpt,
+    DeviceOpt,
+    JsonOpt,
+    ModelOpt,
+    RerunOpt,
+    SeedSelOpt,
+    console,
+    friendly_errors,
+    resolve_device,
+    write_json,
+)
+from cernet_cli.cli.common import out as stdout
 
 LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Letters to generate, e.g. 'abc' (default: every class of the model).")]
 ReferenceOpt = Annotated[str, typer.Option(help="Training trajectories to score DTW against: 'auto' (the model's training data if still on disk, else builtin), 'builtin' or a dataset path.")]
@@ -47,14 +59,15 @@ def generate(
 
     DTW per letter is the paper's (dtaidistance per axis, metres, mean over axes).
     """
-    from ..backend import BackendError, make_backend, parse_options
-    from ..checkpoint import load_model
-    from ..generation import GenerationAborted, dtw_table, generate as generate_api, reference_array, reference_for
-    from ..loop import SafetyLimits, session
-    from ..dataset import save_dataset
-    from ..viz import LoopViz, chain, open_viz
+    from cernet_cli.compute import apply_threads
+    from cernet_cli.data.reference import reference_for
+    from cernet_cli.model.memory import load_model
+    from cernet_cli.robot.backend import BackendError
+    from cernet_cli.robot.registry import make_backend, parse_options
+    from cernet_cli.robot.safety import SafetyLimits
 
     with friendly_errors():
+        apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=seed, device=resolve_device(device))
         labels = letters_or_all(mem, letters)
         mem.class_ids(labels)
@@ -62,26 +75,9 @@ def generate(
         be = make_backend(backend, parse_options(backend_opt))
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
         T = steps or mem.steps
-        vz = open_viz(rerun, classes=mem.classes, title=f"cernet generate --model {model}", console=console)
-        hook = LoopViz(vz, be, reference=ref, mode="open loop" if open_loop else "closed loop") if vz.enabled else None
-        with vz, session(be), Progress(TextColumn("[bold]generate {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
-                                   console=console, transient=True) as bar:
-            task = bar.add_task("gen", total=len(labels) * T, letter="")
-            try:
-                res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits,
-                                   realtime=realtime, on_step=chain(lambda l, t, r: bar.update(task, advance=1, letter=l),
-                                                                    hook and hook.on_step))
-                error = None
-            except GenerationAborted as e:          # the robot failed: save what was measured, then say so
-                res, error = e.partial, e
-        R = reference_array(ref, res.labels, res.observed.shape[1])
-        full = [i for i, d in enumerate(res.steps_done) if d == T]
-        table = dtw_table(res.observed[full], R[full], [res.labels[i] for i in full])
-        out.mkdir(parents=True, exist_ok=True)
-        gen_path = save_dataset(res.dataset(be.features.control_period, {
-            "robot": be.name, "source": f"cernet generate --model {model}", "closed_loop": not open_loop}),
-            out / "generated.npz") if full else None
-        steps_path = res.save_steps(out / "steps.npz")
+        res, error = _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model)
+        table = res.score(ref)
+        gen_path, steps_path = _save(res, be, model, open_loop, out)
         summary = {"model": str(model), "checkpoint": mem.meta.get("path"), "preset": mem.config.preset,
                    "backend": be.name, "options": be.opts, "closed_loop": not open_loop, "letters": res.labels,
                    "steps": T, "dtw": table, "clipping": res.clipping, "limits": limits.to_dict(),
@@ -102,6 +98,38 @@ def generate(
         summary["error"] = str(error) if error else None
         write_json(json_out, summary)
         if error:
-            raise BackendError(f"{error} ({len(full)} finished letter(s) and the steps so far are saved in {out})")
+            raise BackendError(f"{error} ({len(res.finished)} finished letter(s) and the steps so far are saved in {out})")
         if res.interrupted:
             raise typer.Exit(130)
+
+
+def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model):
+    """The live part: every letter through the backend, with progress and the Rerun view."""
+    from cernet_cli.experiments.generate import GenerationAborted
+    from cernet_cli.experiments.generate import generate as generate_api
+    from cernet_cli.robot.loop import session
+    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.loop import LoopViz, chain
+
+    vz = open_viz(rerun, classes=mem.classes, title=f"cernet generate --model {model}", console=console)
+    hook = LoopViz(vz, be, reference=ref, mode="open loop" if open_loop else "closed loop") if vz.enabled else None
+    with vz, session(be), Progress(TextColumn("[bold]generate {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
+                                   console=console, transient=True) as bar:
+        task = bar.add_task("gen", total=len(labels) * T, letter="")
+        try:
+            res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits,
+                               realtime=realtime, on_step=chain(lambda l, t, r: bar.update(task, advance=1, letter=l),
+                                                                hook and hook.on_step))
+            return res, None
+        except GenerationAborted as e:          # the robot failed: save what was measured, then say so
+            return e.partial, e
+
+
+def _save(res, be, model, open_loop, out):
+    """generated.npz (finished letters, dataset format) and steps.npz (every step)."""
+    from cernet_cli.data.dataset import save_dataset
+    out.mkdir(parents=True, exist_ok=True)
+    gen_path = save_dataset(res.dataset(be.features.control_period, {
+        "robot": be.name, "source": f"cernet generate --model {model}", "closed_loop": not open_loop}),
+        out / "generated.npz") if res.finished else None
+    return gen_path, res.save_steps(out / "steps.npz")

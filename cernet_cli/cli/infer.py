@@ -9,10 +9,20 @@ import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .. import constants as K
-from ..inference import Init, Kernel, Optimizer, Param, Regen
-from .common import (BackendOpt, BackendOptsOpt, JsonOpt, ModelOpt, RerunOpt, SeedSelOpt, console, friendly_errors,
-                     out as stdout, write_json)
+from cernet_cli import constants as K
+from cernet_cli.cli.common import (
+    BackendOpt,
+    BackendOptsOpt,
+    JsonOpt,
+    ModelOpt,
+    RerunOpt,
+    SeedSelOpt,
+    console,
+    friendly_errors,
+    write_json,
+)
+from cernet_cli.cli.common import out as stdout
+from cernet_cli.inference.config import Init, Kernel, Optimizer, Param, Regen
 
 
 def _top_table(r, classes, k: int = 3):
@@ -62,17 +72,19 @@ def infer(
       [bold]cernet infer --model runs/F --from my_recordings.npz[/]
       [bold]cernet infer --model runs/F --backend reachy -o host=192.168.1.42[/]   (live: move the arm, watch the Top-3)
     """
-    from ..checkpoint import load_model
-    from ..inference import InferConfig
+    from cernet_cli.inference.config import InferConfig
+    from cernet_cli.model.memory import load_model
 
     with friendly_errors():
+        from cernet_cli.compute import apply_threads
+        apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=model_seed)
         cfg = InferConfig(alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
                           param=param.value, init=init.value,
                           every=every, restarts=restarts, kernel=kernel.value, seed=seed)
         if from_file is None and (live or backend != "sim"):
             return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun=rerun)
-        return _batch(mem, model, backend, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
+        return _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
                       out, json_out, rerun=rerun)
 
 
@@ -84,96 +96,81 @@ def _select(mem, letters):
     return labels
 
 
-def _batch(mem, model, backend, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed, out, json_out,
-           rerun="off"):
-    from ..dataset import DatasetError, load_dataset
-    from ..generation import reference_array, reference_for
-    from ..inference import infer_batch
-    from ..recognition_report import summarise, write_figures
+def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
+           out, json_out, rerun="off"):
+    from cernet_cli.data.dataset import DatasetError, load_dataset
+    from cernet_cli.data.reference import reference_for
+    from cernet_cli.experiments.recognise import recognise, recorded_trials, simulated_trials
+    from cernet_cli.robot.registry import make_backend, parse_options
 
     ref = reference_for(mem, reference)
     if from_file is not None:
-        ds = load_dataset(from_file)
-        observed, labels = ds.trajectories.astype(np.float64), list(ds.labels)
-        source = str(from_file)
+        trials = recorded_trials(load_dataset(from_file), str(from_file))
     else:
-        if backend != "sim":
-            raise DatasetError("--letter-trials runs on the sim backend; use --live for a robot")
-        from cernet_backends.sim import demonstrate
+        robot = make_backend(backend, parse_options(backend_opt))
+        if not robot.features.can_demonstrate:
+            raise DatasetError(f"--letter-trials needs a backend with a built-in demonstrator (sim), not {backend!r}; "
+                               "use --live for a robot or --from a recording")
         labels = [l for l in _select(mem, letters) for _ in range(letter_trials)]
-        R = reference_array(ref, labels, mem.steps)
         console.print(f"simulating {len(labels)} demonstrations (variation {variation}, seed {seed}) ...")
-        observed = demonstrate(R, variation, seed=seed)
-        source = f"sim demonstrator, variation {variation}"
-    known = all(l in mem.classes for l in labels)
+        trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
+    observed, labels = trials.observed, trials.labels
     console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps: {cfg.optimizer} alpha_c {cfg.alpha_c:g}, "
                   f"W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}")
-    from ..viz import open_viz
-    vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer ({source})", console=console)
     with Progress(TextColumn("[bold]infer"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=True) as bar:
         task = bar.add_task("infer", total=observed.shape[1])
-        res = infer_batch(mem, observed, cfg, progress=lambda d, T: bar.update(task, completed=d))
-    with vz:                                        # batched trials: replayed one after the other, as columns
-        for b in range(len(observed) if vz.enabled else 0):
-            r = ref.trajectories[ref.classes.index(labels[b])] if labels[b] in ref.classes else None
-            vz.replay(labels[b], observed[b], res.C_history[b], res.mse_history[b], mode=f"trial {b + 1}", reference=r)
-    top1 = [mem.classes[i] for i in res.top1]
-    top2 = [mem.classes[i] for i in res.top2]
-    summary = {"model": str(model), "source": source, "config": cfg.to_dict(), "trials": len(labels),
-               "wall_s": round(res.wall_s, 3), "ms_per_step_batch": float(np.mean(res.step_ms)),
-               "network_steps_evaluated": int(res.window_steps)}
-    stats = None
-    if known:
-        truth = np.array(mem.class_ids(labels))
-        stats = summarise(res.C_history, res.mse, truth, mem.classes)
-        summary.update(stats)
-        if dtw:
-            from ..dtw_baseline import evaluate
-            tl = list(ref.labels)
-            templates = ref.trajectories.astype(np.float64)
-            summary["dtw_nn"] = evaluate(observed, np.array(labels), templates, tl)
-    else:
+        rec = recognise(mem, trials, cfg, reference=ref, dtw=dtw,
+                        progress=lambda d, T: bar.update(task, completed=d))
+    _replay(rerun, mem, rec, ref)
+    if rec.stats is None:
         console.print("[yellow]labels are not classes of this model: predictions only, no accuracy[/]")
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        np.savez(out / "trials.npz", labels=np.array(labels, dtype=str), C=res.C, C_history=res.C_history,
-                 top1=np.array(top1, dtype=str), top2=np.array(top2, dtype=str), mse=res.mse,
-                 mse_history=res.mse_history, observed=observed.astype(np.float32), classes=np.array(mem.classes, dtype=str))
-        if stats is not None:
-            d = {r["fraction"]: r["top1"] for r in summary.get("dtw_nn", [])} or None
-            figs = write_figures(out, res.C_history, res.mse, truth, mem.classes, stats, d)
-            summary["figures"] = [str(p) for p in figs]
-        console.print(f"[dim]wrote {out / 'trials.npz'}[/]")
-    if stats is not None:
-        c = stats["confidence"]
-        mw = c["mann_whitney_u"]
-        stdout.print(f"Top-1 {stats['top1']:.3f}  Top-2 {stats['top2']:.3f}  (paper {K.PAPER_TOP1:.2f} / {K.PAPER_TOP2:.2f}), "
-                     f"{len(labels)} trials, {res.wall_s:.1f} s")
-        stdout.print("accuracy vs observed: " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}/{r['top2']:.2f}"
-                                                          for r in stats["accuracy_vs_fraction"]))
-        if "dtw_nn" in summary:
-            stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in summary["dtw_nn"]))
-        g = c["groups"]
-        stdout.print("MSE median: " + ", ".join(f"{k} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]))
-        tests = ", ".join(f"{k} U={v['U']:.0f} p={v['p']:.2g}" for k, v in mw.items() if v["U"] is not None)
-        auc = f"AUROC {c['auroc_top1_correct']:.3f}" if c["auroc_top1_correct"] is not None else ""
-        stdout.print("Mann-Whitney U: " + ("; ".join(x for x in (tests, auc) if x) or "n/a (a group is empty)"))
-    else:
-        for l, a, b, m in zip(labels, top1, top2, res.mse):
-            stdout.print(f"{l}: Top-1 {a}  Top-2 {b}  MSE {m:.2e}")
-    summary["per_trial"] = [{"label": l, "top1": a, "top2": b, "mse": float(m)} for l, a, b, m in zip(labels, top1, top2, res.mse)]
+        console.print(f"[dim]wrote {rec.save(out)}[/]")
+    summary = {"model": str(model), "config": cfg.to_dict(), **rec.summary()}
+    _print_batch(rec)
     write_json(json_out, summary)
     return summary
+
+
+def _replay(rerun, mem, rec, ref):
+    """Batched trials, replayed into Rerun one after the other."""
+    from cernet_cli.viz.logger import open_viz
+    vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer ({rec.trials.source})", console=console)
+    with vz:
+        for b, label in enumerate(rec.trials.labels if vz.enabled else []):
+            r = ref.trajectories[ref.classes.index(label)] if label in ref.classes else None
+            vz.replay(label, rec.trials.observed[b], rec.result.C_history[b], rec.result.mse_history[b],
+                      mode=f"trial {b + 1}", reference=r)
+
+
+def _print_batch(rec):
+    stats, labels = rec.stats, rec.trials.labels
+    if stats is None:
+        for l, a, b, m in zip(labels, rec.top1, rec.top2, rec.result.mse):
+            stdout.print(f"{l}: Top-1 {a}  Top-2 {b}  MSE {m:.2e}")
+        return
+    c = stats["confidence"]
+    stdout.print(f"Top-1 {stats['top1']:.3f}  Top-2 {stats['top2']:.3f}  (paper {K.PAPER_TOP1:.2f} / {K.PAPER_TOP2:.2f}), "
+                 f"{len(labels)} trials, {rec.result.wall_s:.1f} s")
+    stdout.print("accuracy vs observed: " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}/{r['top2']:.2f}"
+                                                      for r in stats["accuracy_vs_fraction"]))
+    if rec.dtw_nn:
+        stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in rec.dtw_nn))
+    g = c["groups"]
+    stdout.print("MSE median: " + ", ".join(f"{k} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]))
+    tests = ", ".join(f"{k} U={v['U']:.0f} p={v['p']:.2g}" for k, v in c["mann_whitney_u"].items() if v["U"] is not None)
+    auc = f"AUROC {c['auroc_top1_correct']:.3f}" if c["auroc_top1_correct"] is not None else ""
+    stdout.print("Mann-Whitney U: " + ("; ".join(x for x in (tests, auc) if x) or "n/a (a group is empty)"))
 
 
 def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun="off"):
     from rich.live import Live
 
-    from ..backend import make_backend, parse_options
-    from ..generation import reference_array, reference_for
-    from ..inference import recognise_live
-    from ..loop import session
+    from cernet_cli.data.reference import reference_array, reference_for
+    from cernet_cli.inference.live import recognise_live
+    from cernet_cli.robot.loop import session
+    from cernet_cli.robot.registry import make_backend, parse_options
 
     be = make_backend(backend, parse_options(backend_opt))
     ref_traj = None
@@ -183,7 +180,8 @@ def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rer
         console.print(f"the simulated person writes {lab!r}")
     else:
         console.print("[bold]move the arm[/] along a letter; Ctrl-C stops")
-    from ..viz import LoopViz, chain, open_viz
+    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.loop import LoopViz, chain
     vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer --live --backend {backend}", console=console)
     hook = LoopViz(vz, be, mode="infer, live") if vz.enabled else None
     with vz, session(be), Live(console=console, refresh_per_second=10, transient=False) as view:

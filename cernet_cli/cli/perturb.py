@@ -9,10 +9,22 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from .. import constants as K
-from .common import (BackendOpt, BackendOptsOpt, DeviceOpt, JsonOpt, ModelOpt, RerunOpt, SeedSelOpt, console,
-                     friendly_errors, out as stdout, resolve_device, write_json)
-from .generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt, letters_or_all
+from cernet_cli import constants as K
+from cernet_cli.cli.common import (
+    BackendOpt,
+    BackendOptsOpt,
+    DeviceOpt,
+    JsonOpt,
+    ModelOpt,
+    RerunOpt,
+    SeedSelOpt,
+    console,
+    friendly_errors,
+    resolve_device,
+    write_json,
+)
+from cernet_cli.cli.common import out as stdout
+from cernet_cli.cli.generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt, letters_or_all
 
 
 class Kind(str, enum.Enum):
@@ -50,13 +62,15 @@ def perturb(
 
     Example: [bold]cernet perturb --model runs/F --compare-model runs/C --letters abc --kind both --size 0.03 --json p.json[/]
     """
-    from ..backend import make_backend, parse_options
-    from ..checkpoint import load_model
-    from ..generation import Perturbation, perturb as perturb_api, reference_for
-    from ..loop import SafetyLimits, session
-    from ..viz import LoopViz, chain, open_viz
+    from cernet_cli.data.reference import reference_for
+    from cernet_cli.experiments.generate import Perturbation
+    from cernet_cli.model.memory import load_model
+    from cernet_cli.robot.registry import make_backend, parse_options
+    from cernet_cli.robot.safety import SafetyLimits
 
     with friendly_errors():
+        from cernet_cli.compute import apply_threads
+        apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         dev = resolve_device(device)
         mem = load_model(model, seed=seed, device=dev)
         models = {"model": mem}
@@ -72,24 +86,8 @@ def perturb(
         if "push" in kinds and not be.features.can_push:
             raise ValueError(f"backend {backend!r} cannot be pushed; use --kind offset")
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
-        results = {}
-        vz = open_viz(rerun, classes=mem.classes, title=f"cernet perturb --model {model}", console=console)
-        hook = LoopViz(vz, be, reference=ref) if vz.enabled else None
-        interrupted = False
-        with vz, session(be):
-            try:
-                for k, p in perts.items():
-                    if hook is not None:
-                        hook.perturbation = p
-                    console.print(f"[bold]{k}[/] {size * 100:.1f} cm along {p.direction.round(3).tolist()}, steps {start}-{end}")
-                    results[k] = perturb_api(models, be, labels, p, reference=ref, tolerance=tolerance, open_loop=open_loop,
-                                             limits=limits, realtime=realtime,
-                                             on_run=chain(lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
-                                                          hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert))),
-                                             on_step=hook and hook.on_step)
-            except KeyboardInterrupt:             # the arm is made safe by session(); keep the kinds done
-                interrupted = True
-                console.print(f"[yellow]interrupted[/]: keeping the finished disturbance kinds ({', '.join(results) or 'none'})")
+        results, interrupted = _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, realtime,
+                                          rerun, model)
         summary = {"model": str(model), "compare_model": str(compare_model) if compare_model else None,
                    "presets": {n: m.config.preset for n, m in models.items()}, "backend": be.name, "options": be.opts,
                    "letters": labels, "tolerance": tolerance, "kinds": {}, "interrupted": interrupted}
@@ -115,3 +113,32 @@ def perturb(
         write_json(json_out, summary)
         if interrupted:
             raise typer.Exit(130)
+
+
+def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, realtime, rerun, model):
+    """Each disturbance kind in turn on one connected backend; Ctrl-C keeps the kinds done."""
+    from cernet_cli.experiments.perturb import perturb as perturb_api
+    from cernet_cli.robot.loop import session
+    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.loop import LoopViz, chain
+
+    mem = models["model"]
+    results = {}
+    vz = open_viz(rerun, classes=mem.classes, title=f"cernet perturb --model {model}", console=console)
+    hook = LoopViz(vz, be, reference=ref) if vz.enabled else None
+    interrupted = False
+    with vz, session(be):
+        try:
+            for k, p in perts.items():
+                if hook is not None:
+                    hook.perturbation = p
+                console.print(f"[bold]{k}[/] {p.size * 100:.1f} cm along {p.direction.round(3).tolist()}, steps {p.start}-{p.end}")
+                results[k] = perturb_api(models, be, labels, p, reference=ref, tolerance=tolerance, open_loop=open_loop,
+                                         limits=limits, realtime=realtime,
+                                         on_run=chain(lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
+                                                      hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert))),
+                                         on_step=hook and hook.on_step)
+        except KeyboardInterrupt:             # the arm is made safe by session(); keep the kinds done
+            interrupted = True
+            console.print(f"[yellow]interrupted[/]: keeping the finished disturbance kinds ({', '.join(results) or 'none'})")
+    return results, interrupted

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-from .. import constants as K
-from .common import BackendOpt, BackendOptsOpt, JsonOpt, RerunOpt, console, friendly_errors, write_json
+from cernet_cli import constants as K
+from cernet_cli.cli.common import BackendOpt, BackendOptsOpt, JsonOpt, RerunOpt, console, friendly_errors, write_json
 
 
 def record(
@@ -34,10 +34,12 @@ def record(
 
     With [bold]--backend sim[/] the person is simulated (see `cernet backends` for its variation levels).
     """
-    from ..backend import make_backend, parse_options
-    from ..loop import session
-    from ..recording import record as record_api, resolve_out
-    from ..viz import LoopViz, chain, open_viz
+    from cernet_cli.experiments.record import record as record_api
+    from cernet_cli.experiments.record import resolve_out
+    from cernet_cli.robot.loop import session
+    from cernet_cli.robot.registry import make_backend, parse_options
+    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.loop import LoopViz, chain
 
     with friendly_errors():
         be = make_backend(backend, parse_options(backend_opt))

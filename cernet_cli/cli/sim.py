@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import JsonOpt, console, friendly_errors, write_json
+from cernet_cli.cli.common import JsonOpt, console, friendly_errors, write_json
 
 app = typer.Typer(help="Serve the simulator over a real robot's protocol, to rehearse a session without the robot.",
                   no_args_is_help=True)
@@ -41,14 +41,10 @@ def serve(
     then, in another shell: [bold]cernet record --backend reachy -o host=127.0.0.1 --letters abc --out data/rehearsal[/]
     """
     with friendly_errors():
-        from cernet_backends.reachy.sdk import import_reachy_sdk
-        import_reachy_sdk()                       # a clear message if the extra is missing
-        from cernet_backends.reachy.server import Person, ReachySimServer
-        from cernet_backends.sim.demonstrator import variation_gain
-        from ..dataset import load_dataset
+        from cernet_cli.data.dataset import load_dataset
+        from cernet_cli.robot.registry import discover
 
-        variation_gain(variation)
-        who = None
+        trajs = None
         if person.lower() != "none":
             ds = load_dataset(person).first_per_class()
             if letters:
@@ -56,8 +52,8 @@ def serve(
                 trajs = [ds.trajectories[ds.classes.index(c)] for c in letters]
             else:
                 trajs = list(ds.trajectories)
-            who = Person(trajs, variation=variation, seed=seed, delay=delay)
-        srv = ReachySimServer(port=port, host=host, person=who, right_arm=right_arm)
+        cls = discover()[as_.value].load()       # the class only: serving needs no connection to a robot
+        srv = cls.simulation_server(host, port, trajs, variation=variation, seed=seed, delay=delay, right_arm=right_arm)
         try:
             bound = srv.start()
         except (OSError, RuntimeError) as e:
@@ -76,4 +72,4 @@ def serve(
                       + ", ".join(f"{k} {v}" for k, v in sorted(srv.counts.items())))
         write_json(json_out, {"robot": as_.value, "host": host, "port": bound,
                               "seconds": time.monotonic() - t0, "calls": srv.counts,
-                              "demonstrations": 0 if who is None else who.count})
+                              "demonstrations": 0 if srv.person is None else srv.person.count})

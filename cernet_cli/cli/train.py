@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from .. import constants as K
-from .common import DeviceOpt, JsonOpt, console, friendly_errors, resolve_device, write_json
+from cernet_cli import constants as K
+from cernet_cli.cli.common import DeviceOpt, JsonOpt, ThreadsOpt, console, friendly_errors, resolve_device, write_json
 
 
 def train(
@@ -25,7 +25,7 @@ def train(
     activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
     truncate: Annotated[Optional[int], typer.Option(help="Truncated BPTT: no gradient crosses chunks of this many steps (1 = local in time). Default: full BPTT, as the paper.", min=1)] = None,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
-    threads: Annotated[Optional[int], typer.Option(help="CPU threads for torch (default: torch's choice). On a busy shared machine 1 is often fastest: threads that wait for each other spin.", min=1)] = None,
+    threads: ThreadsOpt = None,
     device: DeviceOpt = "auto",
     json_out: JsonOpt = None,
 ):
@@ -35,8 +35,9 @@ def train(
 
     Ctrl-C stops early and still writes the best checkpoints so far.
     """
-    from ..model import ModelConfig, n_params
-    from ..training import train as train_api
+    from cernet_cli.compute import choose_threads, model_work
+    from cernet_cli.model.network import ModelConfig, n_params
+    from cernet_cli.training.bptt_adam import train as train_api
 
     with friendly_errors():
         if activation not in ("tanh", "leaky_relu"):
@@ -48,14 +49,12 @@ def train(
             n = lst(nodes, cfg.nodes, int)
             cfg = ModelConfig(n, lst(tau, cfg.tau[: len(n)], float), lst(alpha, cfg.alpha[: len(n)], float),
                               activation=activation, preset=None)
-        from ..dataset import load_dataset
+        from cernet_cli.data.dataset import load_dataset
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
         dev = resolve_device(device)
-        if threads:
-            import torch
-            torch.set_num_threads(threads)
+        nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
         console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
-                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}), lr {lr:g}"
+                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
                       + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
         with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
@@ -66,7 +65,7 @@ def train(
                     bar.update(task, completed=done, info=f"loss {loss.mean():.2e}  best {best.min():.2e}")
 
             res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
-                            seed_offset=first_seed, progress=progress, truncate=truncate)
+                            seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads)
         s = res.summary()
         s["data"] = data
         best = min(s["seeds"], key=lambda r: r["min_loss"])

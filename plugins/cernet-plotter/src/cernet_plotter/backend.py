@@ -35,8 +35,8 @@ import time
 
 import numpy as np
 
-from cernet_cli.backend import Backend, BackendError, Features, Option
 from cernet_cli.constants import DT, FRAME, TABLE_Z
+from cernet_cli.robot.backend import Backend, BackendError, Features, Option
 
 from .grbl import FEED_HOLD, GrblClient, GrblError
 

@@ -97,7 +97,7 @@ class GrblClient:
     """Talk to GRBL on ``port``.  ``serial_factory`` lets tests pass a ready stream."""
 
     def __init__(self, port: str, baudrate: int = 115200, timeout: float = 2.0):
-        import serial                                      # pyserial, imported only when used
+        import serial  # pyserial, imported only when used
         self.timeout = float(timeout)
         try:
             self.ser = serial.Serial(port, baudrate=baudrate, timeout=0.02, write_timeout=self.timeout)

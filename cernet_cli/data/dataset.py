@@ -1,0 +1,226 @@
+"""The one trajectory dataset format, its importers and its checks.
+
+A dataset is an ``.npz`` file holding
+  trajectories  (K, T, 3) float32, metres, in the robot's base frame
+  labels        (K,) unicode strings (class name of each trajectory; classes may repeat)
+  dt            () float, seconds per step
+  metadata      () unicode: a JSON object (robot, frame, source, date, ...)
+and is always read with ``allow_pickle=False``.  Importers turn the paper's raw ``(K, T, 3)``
+``.npy`` (labels a-z) and folders of several demonstrations per class into this format.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cernet_cli.constants import DT, FRAME, LETTERS
+
+
+class DatasetError(ValueError):
+    """A trajectory file that cannot be used; the message says why and what to do."""
+
+
+@dataclass
+class Dataset:
+    trajectories: np.ndarray                 # (K, T, 3) float32, metres
+    labels: list[str]
+    dt: float = DT
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.trajectories = validate_trajectories(self.trajectories)
+        self.labels = [str(l) for l in self.labels]
+        if len(self.labels) != len(self.trajectories):
+            raise DatasetError(f"{len(self.labels)} labels for {len(self.trajectories)} trajectories")
+        if not all(self.labels):
+            raise DatasetError("empty label")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise DatasetError(f"dt must be a positive number of seconds, got {self.dt}")
+
+    # classes in first-appearance order; index of each trajectory's class
+    @property
+    def classes(self) -> list[str]:
+        return list(dict.fromkeys(self.labels))
+
+    @property
+    def class_index(self) -> np.ndarray:
+        idx = {c: i for i, c in enumerate(self.classes)}
+        return np.array([idx[l] for l in self.labels], dtype=np.int64)
+
+    def __len__(self):
+        return len(self.trajectories)
+
+    @property
+    def steps(self) -> int:
+        return self.trajectories.shape[1]
+
+    def select(self, labels) -> "Dataset":
+        """The trajectories whose label is in ``labels`` (unknown labels are an error)."""
+        labels = list(labels)
+        unknown = [l for l in labels if l not in set(self.labels)]
+        if unknown:
+            raise DatasetError(f"unknown class(es) {', '.join(unknown)}; the dataset has "
+                               f"{''.join(self.classes) if all(len(c) == 1 for c in self.classes) else self.classes}")
+        keep = [i for i, l in enumerate(self.labels) if l in set(labels)]
+        return Dataset(self.trajectories[keep], [self.labels[i] for i in keep], self.dt, dict(self.metadata))
+
+    def first_per_class(self) -> "Dataset":
+        """One trajectory per class (the first demonstration of each)."""
+        seen, keep = set(), []
+        for i, l in enumerate(self.labels):
+            if l not in seen:
+                seen.add(l)
+                keep.append(i)
+        return Dataset(self.trajectories[keep], [self.labels[i] for i in keep], self.dt, dict(self.metadata))
+
+
+def validate_trajectories(a) -> np.ndarray:
+    a = np.asarray(a)
+    if a.dtype == object:
+        raise DatasetError("trajectories are Python objects, not numbers")
+    if not np.issubdtype(a.dtype, np.floating) and not np.issubdtype(a.dtype, np.integer):
+        raise DatasetError(f"trajectories must be numbers, got dtype {a.dtype}")
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise DatasetError(f"trajectories must have shape (K, T, 3) (K sequences of T xyz points), got {a.shape}")
+    if a.shape[0] < 1 or a.shape[1] < 2:
+        raise DatasetError(f"need at least one trajectory of at least 2 steps, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise DatasetError(f"trajectories contain NaN or infinity (first at trajectory {bad[0]}, step {bad[1]})")
+    if np.abs(a).max() > 10:
+        raise DatasetError(f"trajectories must be in metres; values up to {np.abs(a).max():.3g} look like another unit")
+    return a.astype(np.float32)
+
+
+def save_dataset(ds: Dataset, path: str | os.PathLike) -> Path:
+    """Write atomically (temp file + rename) so an interrupted save never leaves half a file."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"frame": FRAME, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    meta.update(ds.metadata)
+    atomic_write(path, lambda tmp: np.savez(tmp, trajectories=ds.trajectories.astype(np.float32),
+                                            labels=np.array(ds.labels, dtype=str), dt=np.float64(ds.dt),
+                                            metadata=np.array(json.dumps(meta))), suffix=".npz")
+    return path
+
+
+def atomic_write(path: Path, write, suffix: str | None = None) -> None:
+    """``write(tmp)`` into a temporary file beside ``path``, then rename it over ``path``: an
+    interrupted write never leaves half a file.  The file gets the usual umask permissions
+    (mkstemp would leave it 0600).  ``suffix`` of the temporary name (np.savez needs ".npz")."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix or path.suffix + ".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _read_npz(path: Path) -> Dataset:
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise DatasetError(f"{path}: not a readable .npz file ({e})") from None
+    with z:
+        missing = [k for k in ("trajectories", "labels") if k not in z.files]
+        if missing:
+            raise DatasetError(f"{path}: missing {' and '.join(missing)} (a cernet dataset has trajectories, labels, dt, metadata)")
+        try:
+            traj, labels = z["trajectories"], z["labels"]
+            dt = float(z["dt"]) if "dt" in z.files else DT
+            meta = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
+        except ValueError as e:   # object arrays refuse to load without pickle
+            if "pickle" in str(e):
+                raise DatasetError(f"{path}: holds pickled Python objects, which cernet never loads") from None
+            raise DatasetError(f"{path}: truncated or corrupt array inside the .npz ({e})") from None
+        except (zipfile.BadZipFile, OSError, EOFError) as e:
+            raise DatasetError(f"{path}: truncated or corrupt .npz file ({e})") from None
+        except json.JSONDecodeError as e:
+            raise DatasetError(f"{path}: metadata is not valid JSON ({e})") from None
+    if labels.dtype.kind not in "US":
+        raise DatasetError(f"{path}: labels must be strings, got dtype {labels.dtype}")
+    if labels.ndim != 1:
+        raise DatasetError(f"{path}: labels must be a 1-D list of strings, got shape {labels.shape}")
+    try:
+        return Dataset(traj, labels.tolist(), dt, meta if isinstance(meta, dict) else {})
+    except DatasetError as e:
+        raise DatasetError(f"{path}: {e}") from None
+
+
+def import_raw_npy(path: str | os.PathLike, labels: list[str] | None = None, dt: float = DT,
+                   source: str | None = None) -> Dataset:
+    """The paper's raw (K, T, 3) float array (labels a-z in order unless given)."""
+    path = Path(path)
+    try:
+        a = np.load(path, allow_pickle=False)
+    except ValueError as e:
+        if "pickle" in str(e):
+            raise DatasetError(f"{path}: holds pickled Python objects, which cernet never loads") from None
+        raise DatasetError(f"{path}: truncated or corrupt .npy file ({e})") from None
+    except (OSError, EOFError) as e:
+        raise DatasetError(f"{path}: not a readable .npy file ({e})") from None
+    if isinstance(a, np.lib.npyio.NpzFile):
+        raise DatasetError(f"{path}: is an .npz archive; name it .npz")
+    try:
+        a = validate_trajectories(a)
+    except DatasetError as e:
+        raise DatasetError(f"{path}: {e}") from None
+    if labels is None:
+        if a.shape[0] > len(LETTERS):
+            raise DatasetError(f"{path}: {a.shape[0]} trajectories but no labels; pass labels "
+                               "(a raw .npy is read as letters a-z in order)")
+        labels = list(LETTERS[: a.shape[0]])
+    return Dataset(a, labels, dt, {"source": source or str(path), "robot": "reachy2021", "frame": FRAME})
+
+
+def import_demos(arrays: dict[str, list[np.ndarray]], dt: float = DT, metadata: dict | None = None) -> Dataset:
+    """Several demonstrations per class: {label: [ (T, 3), ... ]} -> K = classes x demos."""
+    trajs, labels = [], []
+    for label, demos in arrays.items():
+        for d in demos:
+            trajs.append(np.asarray(d, dtype=np.float64))
+            labels.append(label)
+    lengths = {t.shape for t in trajs}
+    if len(lengths) != 1:
+        raise DatasetError(f"demonstrations have different shapes {sorted(lengths)}; resample them to one length")
+    return Dataset(np.stack(trajs), labels, dt, dict(metadata or {}))
+
+
+def load_dataset(spec: str | os.PathLike | Dataset) -> Dataset:
+    """``builtin`` (the project's own alphabet), a cernet ``.npz``, or a raw ``(K, T, 3)`` ``.npy``."""
+    if isinstance(spec, Dataset):
+        return spec
+    if str(spec) == "builtin":
+        from cernet_cli.data.alphabet import builtin_alphabet
+        return builtin_alphabet()
+    path = Path(spec)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such file (use 'builtin' for the built-in alphabet)")
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a folder, expected a .npz or .npy file")
+    with open(path, "rb") as fh:
+        magic = fh.read(6)
+    if magic.startswith(b"PK"):
+        return _read_npz(path)
+    if magic == b"\x93NUMPY":
+        return import_raw_npy(path)
+    raise DatasetError(f"{path}: neither a cernet .npz dataset nor a raw .npy array")
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -1,0 +1,37 @@
+"""The reference a model is scored against: its training letters (or a given dataset), by label.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset
+
+
+# --- references and scores ------------------------------------------------------------------
+def reference_for(mem, reference: str | Path | Dataset | None = None) -> Dataset:
+    """The training trajectories to compare with: ``reference``, else the model's training data
+    (its recorded source, when that file still exists), else the built-in alphabet."""
+    if reference is None or str(reference) == "auto":
+        src = (mem.meta.get("data") or {}).get("source")
+        reference = src if src and Path(str(src)).is_file() else "builtin"
+    ds = load_dataset(reference).first_per_class()
+    missing = [c for c in mem.classes if c not in ds.classes]
+    if missing and len(missing) == len(mem.classes):
+        raise DatasetError(f"the reference has none of the model's classes ({''.join(mem.classes)[:30]})")
+    return ds
+
+
+def reference_array(ref: Dataset, labels, steps: int) -> np.ndarray:
+    out = []
+    for l in labels:
+        if l not in ref.classes:
+            raise DatasetError(f"the reference has no class {l!r}")
+        r = ref.trajectories[ref.classes.index(l)].astype(np.float64)
+        if len(r) != steps:
+            t0, t1 = np.linspace(0, 1, len(r)), np.linspace(0, 1, steps)
+            r = np.stack([np.interp(t1, t0, r[:, d]) for d in range(3)], axis=1)
+        out.append(r)
+    return np.stack(out) if out else np.zeros((0, steps, 3))

@@ -1,0 +1,225 @@
+"""The main job on built-in defaults: train, generate in closed loop, perturb, infer, report.
+
+``run_demo()`` is what ``cernet demo`` runs: everything on the built-in alphabet and the
+simulated Reachy arm, one report folder at the end (report.md with figures, summary.json, a
+Rerun recording).  The defaults take a few minutes on two cores; ``paper=True`` switches to the
+paper's protocol (multi-large, 10 seeds, 10,000 epochs, 10 trials per letter: hours on a CPU).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from cernet_cli import constants as K
+from cernet_cli.report.markdown import json_default
+
+
+@dataclass
+class DemoConfig:
+    out: Path = Path("runs/demo")
+    data: str = "builtin"
+    letters: str | None = None        # a subset of the classes (default: all)
+    preset: str = "E"
+    seeds: int = 1
+    epochs: int = 1200
+    lr: float = 1e-2                  # short runs: 1e-2 reaches a 2.5x lower loss than 3e-3 in 1,200 E epochs
+    trials: int = 2                   # recognition trials per letter
+    variation: str = "human"          # the simulated person's variation (see cernet_backends.sim)
+    perturb_letters: str = "bekm"
+    perturb_size: float = 0.03
+    rerun: str | None = "save"        # "save": <out>/demo.rrd; "off"; or any --rerun spec
+    seed: int = 0
+
+    @classmethod
+    def paper(cls, **kw) -> "DemoConfig":
+        return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE, "trials": 10, **kw})
+
+
+def _stage(log, name):
+    log(f"[bold cyan]{name}[/]")
+
+
+def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
+             train_progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
+             step_progress: Callable[[str, int, int], None] | None = None) -> dict:
+    """Train, generate, perturb, recognise, report; returns the summary (also in summary.json)."""
+    from cernet_cli.robot.loop import session
+    from cernet_cli.robot.registry import make_backend
+    from cernet_cli.viz.logger import open_viz
+
+    d = _Demo(cfg, log)
+    mem = d.train(train_progress)
+    viz_spec = str(d.out / "demo.rrd") if cfg.rerun == "save" else (cfg.rerun or "off")
+    if viz_spec not in ("off",) and viz_spec.split(":")[0] not in ("spawn", "connect", "serve", "save"):
+        viz_spec = f"save:{viz_spec}"
+    vz = open_viz(viz_spec, classes=mem.classes, title="cernet demo")
+    with vz, session(make_backend("sim", {"seed": cfg.seed})) as robot:
+        d.generate(mem, robot, vz, step_progress)
+        d.perturb(mem, robot)
+    d.recognise(mem)
+    return d.finish(vz.enabled)
+
+
+class _Demo:
+    """The demo's stages, each adding its section to the report and its numbers to the summary."""
+
+    def __init__(self, cfg: DemoConfig, log):
+        from cernet_cli.data.dataset import load_dataset
+        from cernet_cli.report.markdown import Report
+        self.cfg, self.log = cfg, log
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.t_start = time.perf_counter()
+        self.ds = load_dataset(cfg.data)
+        if cfg.letters:
+            self.ds = self.ds.select(list(cfg.letters))
+        self.summary: dict = {"config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}}
+        self.rep = Report("cernet demo", self.out)
+        self.rep.text(f"Built-in defaults: data `{cfg.data}` ({len(self.ds)} trajectories), the simulated Reachy 2021 "
+                      f"left arm (`sim` backend), preset {cfg.preset}, {cfg.seeds} seed(s) x {cfg.epochs} epochs. "
+                      "Every number below was measured in this run.")
+        self.hook = None
+
+    def train(self, progress):
+        from cernet_cli.model.memory import load_model
+        from cernet_cli.model.network import n_params
+        from cernet_cli.training.bptt_adam import train
+        cfg, rep = self.cfg, self.rep
+        _stage(self.log, f"1/4 train {cfg.preset} on {cfg.data}")
+        res = train(self.ds, cfg.preset, seeds=cfg.seeds, epochs=cfg.epochs, lr=cfg.lr, out=self.out / "model",
+                    progress=progress, seed_offset=cfg.seed)
+        if res.interrupted:
+            raise KeyboardInterrupt
+        mem = load_model(self.out / "model")
+        self.summary["train"] = res.summary()
+        rep.heading("1. Training")
+        rep.table(["preset", "nodes", "params", "epochs", "min loss (best seed)", "best epoch", "wall (s)"],
+                  [[cfg.preset, mem.config.nodes, n_params(mem.config), res.epochs_done, f"{min(res.min_loss):.3e}",
+                    res.best_epoch[int(np.argmin(res.min_loss))], f"{res.wall_s:.1f}"]])
+        rep.text("Loss: Eq. 7 averaged over steps and sequences, in the scaled units ([-0.9, 0.9]).")
+        self.labels = list(mem.classes)
+        from cernet_cli.data.reference import reference_array
+        self.R = reference_array(self.ds, self.labels, mem.steps)
+        return mem
+
+    def generate(self, mem, robot, vz, step_progress):
+        from cernet_cli.data.dataset import save_dataset
+        from cernet_cli.experiments.generate import generate
+        from cernet_cli.metrics.dtw import dtw_table
+        from cernet_cli.report.figures import plot_letters
+        from cernet_cli.report.markdown import fmt_pm
+        from cernet_cli.viz.loop import LoopViz, chain
+        ds, rep, summary, labels, R, out, log = self.ds, self.rep, self.summary, self.labels, self.R, self.out, self.log
+        # 2. generate -------------------------------------------------------------------------
+        _stage(log, f"2/4 generate {len(labels)} letters in closed loop on the simulator")
+        self.hook = hook = LoopViz(vz, robot, reference=ds, mode="closed loop") if vz.enabled else None
+        total = len(labels) * mem.steps
+        g = generate(mem, robot, labels, on_step=chain(step_progress and (lambda l, t, r: step_progress(l, t, total)),
+                                                       hook and hook.on_step))
+        if g.interrupted:
+            raise KeyboardInterrupt
+        table = dtw_table(g.observed, R, labels)
+        open_loop = mem.open_loop(labels)
+        table_model = dtw_table(open_loop, R, labels)
+        summary["generate"] = {"dtw": table, "dtw_model_alone": table_model, "clipping": g.clipping}
+        save_dataset(g.dataset(robot.features.control_period, {"robot": "sim", "source": "cernet demo"}),
+                     out / "generated.npz")
+        fig_letters = plot_letters(ds, rep.figure_path("generated.png"),
+                                   title="closed-loop generation (orange) over the training letters (blue)",
+                                   overlay=g.dataset(robot.features.control_period))
+        rep.heading("2. Closed-loop generation")
+        rep.text("Each step the model predicts the next tip position, the simulated arm moves there through IK "
+                 "and its joint dynamics, and the **measured** position is fed back as the observation.")
+        rep.table(["", "DTW (x1e-1, mean ± sd over letters)", "paper (sim) for this preset"],
+                  [["closed loop on the simulator", fmt_pm(table["mean"], table["sd"], 10, 3),
+                    fmt_pm(*K.PAPER_DTW_SIM_E1.get(mem.config.preset or "", (None, None)), 1, 2)],
+                   ["the model alone (open loop, no robot)", fmt_pm(table_model["mean"], table_model["sd"], 10, 3), ""]])
+        rep.image(fig_letters, "generated letters over the training letters")
+
+
+    def perturb(self, mem, robot):
+        from cernet_cli.experiments.generate import Generation, Perturbation
+        from cernet_cli.experiments.perturb import perturb
+        from cernet_cli.report.figures import perturbation_figure
+        cfg, ds, rep, summary, labels, R, log = self.cfg, self.ds, self.rep, self.summary, self.labels, self.R, self.log
+        # 3. perturb --------------------------------------------------------------------------
+        pl = [l for l in cfg.perturb_letters if l in mem.classes] or labels[:3]
+        _stage(log, f"3/4 perturbation: a {cfg.perturb_size * 100:.0f} cm push over steps "
+                    f"{K.PERTURB_START}-{K.PERTURB_END} on {''.join(pl)}")
+        p = Perturbation(kind="push", size=cfg.perturb_size, direction="x")
+        pr = perturb({"closed_loop": mem}, robot, pl, p, reference=ds,
+                     on_step=self.hook.on_step if self.hook else None)
+        summary["perturb"] = {mode: {"summary": v["summary"], "dtw_unperturbed": v["dtw_unperturbed"]}
+                              for mode, v in pr["modes"].items()}
+        rep.heading("3. Perturbation")
+        rep.text(f"A push of {cfg.perturb_size * 100:.0f} cm along x during steps {K.PERTURB_START}-{K.PERTURB_END}, "
+                 "the model in closed loop beside open-loop playback of the same model.")
+        rows = []
+        for mode, v in pr["modes"].items():
+            s = v["summary"]
+            rows.append([mode, f"{100 * s['peak_deviation_mean']:.2f}",
+                         f"{s['recovery_steps_mean']:.1f}" if s["recovery_steps_mean"] is not None else "–",
+                         f"{s['not_recovered']} of {len(pl)}", f"{10 * s['dtw_after_mean']:.3f}",
+                         f"{10 * s['dtw_after_unperturbed_mean']:.3f}"])
+        rep.table(["mode", "peak deviation (cm)", "steps to recover", "not recovered", "DTW after (x1e-1)",
+                   "same, unperturbed"], rows)
+        clean, pert = pr["runs"]["closed_loop"]
+        i = 0
+
+        def one(gen):
+            return Generation([gen.labels[i]], gen.observed[i:i + 1], gen.predictions[i:i + 1], gen.commands[i:i + 1],
+                              gen.eps[i:i + 1], gen.layer_error[i:i + 1], gen.closed_loop)
+        fig_p = perturbation_figure(one(clean), one(pert), R[labels.index(pl[0])], p,
+                                    rep.figure_path("perturbation.png"), title=f"letter {pl[0]}")
+        rep.image(fig_p, f"layer errors and path of letter {pl[0]}; the disturbance is shaded")
+
+
+    def recognise(self, mem):
+        from cernet_cli.experiments.recognise import recognise, simulated_trials
+        from cernet_cli.inference.config import InferConfig
+        from cernet_cli.robot.registry import make_backend
+        cfg, ds, rep, summary, labels, out, log = self.cfg, self.ds, self.rep, self.summary, self.labels, self.out, self.log
+        # 4. infer ----------------------------------------------------------------------------------
+        _stage(log, f"4/4 recognition: {len(labels)} letters x {cfg.trials} trials by the simulated person")
+        trial_labels = [l for l in labels for _ in range(cfg.trials)]
+        icfg = InferConfig(seed=cfg.seed)
+        trials = simulated_trials(mem, ds, trial_labels, make_backend("sim"), cfg.variation, seed=cfg.seed)
+        rec = recognise(mem, trials, icfg, reference=ds)
+        rec.save(out / "recognition")
+        stats, nn, figs = rec.stats, rec.dtw_nn, rec.figures
+        summary["infer"] = {"config": icfg.to_dict(), "trials": len(trial_labels), "wall_s": rec.result.wall_s,
+                            "top1": stats["top1"], "top2": stats["top2"],
+                            "accuracy_vs_fraction": stats["accuracy_vs_fraction"], "confidence": stats["confidence"],
+                            "dtw_nn": nn}
+        rep.heading("4. Online recognition")
+        rep.text(f"The simulated person draws each letter {cfg.trials} time(s) with '{cfg.variation}' variation while the "
+                 f"model only observes; C starts as N(0, 0.1²) noise and is updated by past reconstruction "
+                 f"({icfg.optimizer}, alpha_c {icfg.alpha_c:g}, window {icfg.window}, {icfg.iters} iterations per step).")
+        rep.table(["", "Top-1", "Top-2"], [["CERNet (this run)", f"{stats['top1']:.2f}", f"{stats['top2']:.2f}"],
+                                           ["paper (Reachy, F, 260 trials)", f"{K.PAPER_TOP1:.2f}", f"{K.PAPER_TOP2:.2f}"]])
+        rep.table(["observed"] + [f"{r['fraction']:.0%}" for r in stats["accuracy_vs_fraction"]],
+                  [["CERNet Top-1"] + [f"{r['top1']:.2f}" for r in stats["accuracy_vs_fraction"]],
+                   ["DTW nearest neighbour Top-1"] + [f"{r['top1']:.2f}" for r in nn]])
+        for f in figs:
+            rep.image(f, f.stem.replace("_", " "))
+
+
+    def finish(self, rerun: bool) -> dict:
+        rep, summary, out, t_start = self.rep, self.summary, self.out, self.t_start
+        wall = time.perf_counter() - t_start
+        summary["wall_s"] = wall
+        rep.heading("Files")
+        rep.bullets(["`model/` — checkpoints (safetensors + JSON)", "`generated.npz` — the generated letters (dataset format)",
+                     "`summary.json` — every number above",
+                     f"`demo.rrd` — Rerun recording (`rerun {out / 'demo.rrd'}`)" if rerun else "no Rerun recording (--rerun off)"])
+        rep.text(f"Total wall time {wall:.0f} s.")
+        path = rep.write()
+        summary["report"] = str(path.resolve())
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default))
+        return summary

@@ -1,0 +1,208 @@
+"""Closed-loop generation and perturbation on a backend (paper Sec. 4.2-4.3, SPEC Sec. 4).
+
+Generation, one letter at a time: C is the letter's one-hot vector; every step the model predicts
+x_t (its prior), the shared loop bounds it (workspace, max step) and the backend moves towards
+it for one control period, then the **measured** tip position is fed back as the observation
+(posterior update of the hidden states).  The prediction is never fed back.  ``closed_loop=False``
+plays the model back open loop (h_q = h_p) on the same robot, for comparison.
+
+Perturbation (steps 40-45 by default, inclusive): ``push`` physically displaces the arm
+(``backend.push``, the simulator's external force), ``offset`` adds the offset to the
+observation the model sees, as in the paper.  Metrics against the unperturbed run of the same
+model and mode: peak deviation, steps from the end of the disturbance until the trajectory is
+back within a tolerance (and stays), DTW after the disturbance.
+
+DTW (``dtw_score``) is the paper's: dtaidistance ``dtw.distance`` per axis in metres between the
+generated and the training trajectory, averaged over the axes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from cernet_cli.constants import PERTURB_END, PERTURB_START
+from cernet_cli.data.dataset import Dataset
+from cernet_cli.robot.backend import Backend, BackendError
+from cernet_cli.robot.loop import ControlLoop
+from cernet_cli.robot.safety import SafetyLimits
+
+# --- one run ------------------------------------------------------------------------------
+AXES = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}
+
+
+def parse_direction(direction) -> np.ndarray:
+    """``x``, ``-y``, ``z`` or ``dx,dy,dz`` -> a unit vector."""
+    if isinstance(direction, str):
+        s = direction.strip().lower()
+        sign = -1.0 if s.startswith("-") else 1.0
+        key = s.lstrip("+-")
+        if key in AXES:
+            v = sign * np.array(AXES[key], dtype=float)
+        else:
+            try:
+                v = np.array([float(p) for p in s.split(",")], dtype=float)
+            except ValueError:
+                raise ValueError(f"direction {direction!r}: use x, -y, z ... or three numbers 'dx,dy,dz'") from None
+    else:
+        v = np.asarray(direction, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
+        raise ValueError(f"direction {direction!r} must be a non-zero 3-vector")
+    return v / np.linalg.norm(v)
+
+
+@dataclass
+class Perturbation:
+    kind: str = "push"                 # "push" (move the arm) or "offset" (added to the observation)
+    size: float = 0.03                 # metres
+    direction: np.ndarray | str = "x"
+    start: int = PERTURB_START
+    end: int = PERTURB_END             # inclusive
+
+    def __post_init__(self):
+        if self.kind not in ("push", "offset"):
+            raise ValueError(f"perturbation kind must be 'push' or 'offset', not {self.kind!r}")
+        if not (np.isfinite(self.size) and self.size >= 0):
+            raise ValueError(f"perturbation size must be >= 0 m, got {self.size}")
+        if not 0 <= self.start <= self.end:
+            raise ValueError(f"perturbation steps must satisfy 0 <= start <= end, got {self.start}..{self.end}")
+        self.direction = parse_direction(self.direction)
+
+    @property
+    def offset(self) -> np.ndarray:
+        return self.size * self.direction
+
+    def active(self, t: int) -> bool:
+        return self.start <= t <= self.end
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "size": self.size, "direction": self.direction.tolist(),
+                "start": self.start, "end": self.end}
+
+
+class GenerationAborted(BackendError):
+    """The robot failed mid-run; ``partial`` holds the letters and steps measured before it."""
+
+    def __init__(self, message: str, partial: "Generation"):
+        super().__init__(message)
+        self.partial = partial
+
+
+@dataclass
+class Generation:
+    """What a generation run measured, letter by letter (all metres, (B, T, ...))."""
+    labels: list[str]
+    observed: np.ndarray               # measured tip positions (what the model was fed, before any offset)
+    predictions: np.ndarray            # the model's prior predictions x_t
+    commands: np.ndarray               # the bounded targets the backend got
+    eps: np.ndarray                    # prediction error (normalised units), zero in open loop
+    layer_error: np.ndarray            # |e^n| per layer (B, T, N)
+    closed_loop: bool = True
+    perturbation: dict | None = None
+    clipping: dict = field(default_factory=dict)
+    interrupted: bool = False
+    steps_done: list[int] = field(default_factory=list)
+
+    def dataset(self, dt: float, metadata: dict | None = None) -> Dataset:
+        return Dataset(self.observed, self.labels, dt, dict(metadata or {}))
+
+    @property
+    def finished(self) -> list[int]:
+        """Indices of the letters that ran to the end (a stop part-way leaves one unfinished)."""
+        T = self.observed.shape[1]
+        return [i for i, d in enumerate(self.steps_done or [T] * len(self.labels)) if d == T]
+
+    def score(self, reference: Dataset) -> dict:
+        """The paper's DTW of every finished letter against its reference (metrics.dtw.dtw_table)."""
+        from cernet_cli.data.reference import reference_array
+        from cernet_cli.metrics.dtw import dtw_table
+        full = self.finished
+        labels = [self.labels[i] for i in full]
+        R = reference_array(reference, labels, self.observed.shape[1])
+        return dtw_table(self.observed[full], R, labels)
+
+    def save_steps(self, path: str | Path) -> Path:
+        """Per-step predictions, observations, commands and layer errors (.npz, atomic)."""
+        from cernet_cli.data.dataset import atomic_write
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda tmp: np.savez(
+            tmp, labels=np.array(self.labels, dtype=str), observed=self.observed, predictions=self.predictions,
+            commands=self.commands, eps=self.eps, layer_error=self.layer_error,
+            steps_done=np.array(self.steps_done), closed_loop=np.bool_(self.closed_loop)), suffix=".npz")
+        return path
+
+
+def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loop: bool = True,
+             perturbation: Perturbation | None = None, limits: SafetyLimits | None = None,
+             realtime: bool = False, approach_steps: int = 20,
+             on_step: Callable[[str, int, dict], None] | None = None) -> Generation:
+    """Generate ``labels`` one after the other on a connected ``backend`` with the model ``mem``.
+
+    Before each letter the arm goes home, then towards the model's first prediction for up to
+    ``approach_steps`` ticks (bounded moves, the model not stepped), as a robot would.
+    Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
+    """
+    labels = list(labels)
+    error = None
+    mem.class_ids(labels)                                  # unknown letters: one clear error
+    if not backend.features.can_move:
+        raise BackendError(f"backend {backend.name!r} cannot follow targets")
+    if perturbation is not None and perturbation.kind == "push" and not backend.features.can_push:
+        raise BackendError(f"backend {backend.name!r} cannot be pushed; use the 'offset' perturbation")
+    T = int(steps or mem.steps)
+    B, N = len(labels), mem.config.nodes.__len__()
+    g = Generation(labels, np.full((B, T, 3), np.nan), np.full((B, T, 3), np.nan), np.full((B, T, 3), np.nan),
+                   np.zeros((B, T, 3)), np.zeros((B, T, N)), closed_loop,
+                   perturbation.to_dict() if perturbation else None)
+    loop = ControlLoop(backend, limits, realtime=realtime)
+    try:
+        for b, label in enumerate(labels):
+            loop.home()
+            if backend.features.can_compliant:
+                backend.set_compliant(False)
+            stepper = mem.start([label])
+            x0 = stepper.predict()[0]
+            loop.observe()
+            for _ in range(approach_steps):
+                if np.linalg.norm(loop.last_obs - x0) < 1e-3:
+                    break
+                loop.move(x0)
+                loop.observe()
+            loop.reset_clock()
+            done = 0
+            for t in range(T):
+                x_pred = stepper.predict()[0]
+                if perturbation is not None and perturbation.kind == "push" and perturbation.active(t):
+                    backend.push(perturbation.offset)
+                g.commands[b, t] = loop.move(x_pred)
+                obs = loop.observe()
+                fed = obs
+                if perturbation is not None and perturbation.kind == "offset" and perturbation.active(t):
+                    fed = obs + perturbation.offset
+                rec = stepper.observe(fed[None] if closed_loop else None)
+                g.predictions[b, t], g.observed[b, t] = x_pred, obs
+                g.eps[b, t], g.layer_error[b, t] = rec["eps"][0], rec["layer_error"][0]
+                done = t + 1
+                if on_step is not None:
+                    on_step(label, t, {"prediction": x_pred, "observed": obs, "fed": fed, "command": g.commands[b, t],
+                                       "eps": rec["eps"][0], "layer_error": rec["layer_error"][0], "stepper": stepper})
+            g.steps_done.append(done)
+    except (KeyboardInterrupt, BackendError) as e:     # keep what was measured before it
+        g.interrupted = True
+        error = e
+        k = len(g.steps_done)
+        if k < B:                                          # keep the partial letter, marked by steps_done
+            g.steps_done.append(int(np.isfinite(g.observed[k, :, 0]).sum()))
+        keep = [i for i, d in enumerate(g.steps_done) if d > 0]
+        for name in ("observed", "predictions", "commands", "eps", "layer_error"):
+            setattr(g, name, getattr(g, name)[keep])
+        g.labels = [labels[i] for i in keep]
+        g.steps_done = [g.steps_done[i] for i in keep]
+    g.clipping = loop.stats.to_dict()
+    if isinstance(error, BackendError):
+        raise GenerationAborted(str(error), g) from error
+    return g

@@ -1,0 +1,60 @@
+"""The perturbation experiment (paper Sec. 4.3): generate with a disturbance over steps 40-45,
+beside the unperturbed run and open-loop playback, and measure the recovery.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from cernet_cli.data.dataset import Dataset
+from cernet_cli.data.reference import reference_array, reference_for
+from cernet_cli.experiments.generate import Perturbation, generate
+from cernet_cli.metrics.dtw import dtw_table
+from cernet_cli.metrics.recovery import recovery_metrics, summarize_recovery
+from cernet_cli.robot.backend import Backend
+from cernet_cli.robot.safety import SafetyLimits
+
+# --- perturbation ---------------------------------------------------------------------------
+
+
+
+
+
+
+
+
+
+def perturb(models: dict, backend: Backend, labels, perturbation: Perturbation, reference: Dataset | None = None,
+            tolerance: float = 0.005, open_loop: bool = True, limits: SafetyLimits | None = None,
+            realtime: bool = False, on_run: Callable[[str, bool], None] | None = None,
+            on_step: Callable[[str, int, dict], None] | None = None) -> dict:
+    """Side by side: each model in closed loop (and the first one open loop), unperturbed and
+    perturbed, on the same backend.  ``models`` is {name: MotorMemory}, the first being the main.
+    Returns {"modes": {mode: {"per_letter": ..., "summary": ...}}, "runs": {mode: (clean, pert)}}.
+    """
+    labels = list(labels)
+    names = list(models)
+    modes = [(n, models[n], True) for n in names]
+    if open_loop:
+        modes.insert(1, ("open_loop", models[names[0]], False))
+    main = models[names[0]]
+    ref = reference if reference is not None else reference_for(main)
+    out = {"perturbation": perturbation.to_dict(), "tolerance": tolerance, "modes": {}, "runs": {}}
+    for mode, mem, closed in modes:
+        runs = []
+        for pert in (None, perturbation):
+            if on_run is not None:
+                on_run(mode, pert is not None)
+            g = generate(mem, backend, labels, closed_loop=closed, perturbation=pert, limits=limits, realtime=realtime,
+                         on_step=on_step)
+            runs.append(g)
+            if g.interrupted:
+                raise KeyboardInterrupt
+        clean, pert = runs
+        R = reference_array(ref, labels, clean.observed.shape[1])
+        per = {l: recovery_metrics(pert.observed[i], clean.observed[i], R[i], perturbation, tolerance)
+               for i, l in enumerate(labels)}
+        out["modes"][mode] = {"closed_loop": closed, "per_letter": per, "summary": summarize_recovery(per),
+                              "dtw_unperturbed": dtw_table(clean.observed, R, labels)["mean"]}
+        out["runs"][mode] = (clean, pert)
+    return out

@@ -1,0 +1,114 @@
+"""The recognition experiment (paper Sec. 4.4): trials of known letters recognised by past
+reconstruction, scored, beside the DTW nearest-neighbour peer on the same trials.
+
+``cernet infer --letter-trials N`` / ``--from FILE`` and the demo's recognition stage both run it:
+
+    trials = simulated_trials(mem, ref, labels, backend=make_backend("sim"), variation="human", seed=0)
+    rec = recognise(mem, trials, InferConfig(), reference=ref)
+    rec.summary()["top1"], rec.save("out/")
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from cernet_cli.data.dataset import Dataset
+from cernet_cli.data.reference import reference_array
+from cernet_cli.inference.config import InferConfig, InferResult
+
+
+@dataclass
+class Trials:
+    """What the recogniser observes: (B, T, 3) tip positions in metres, with their true labels."""
+    observed: np.ndarray
+    labels: list[str]
+    source: str
+
+
+@dataclass
+class Recognition:
+    trials: Trials
+    result: InferResult
+    classes: list[str]
+    stats: dict | None = None              # accuracy, confidence statistics (labels known to the model)
+    dtw_nn: list[dict] | None = None       # the DTW nearest-neighbour peer, Top-1 by fraction observed
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def top1(self) -> list[str]:
+        return [self.classes[i] for i in self.result.top1]
+
+    @property
+    def top2(self) -> list[str]:
+        return [self.classes[i] for i in self.result.top2]
+
+    @property
+    def truth(self) -> np.ndarray | None:
+        if self.stats is None:
+            return None
+        return np.array([self.classes.index(l) for l in self.trials.labels])
+
+    def summary(self) -> dict:
+        r = self.result
+        s = {"source": self.trials.source, "trials": len(self.trials.labels), "wall_s": round(r.wall_s, 3),
+             "ms_per_step_batch": float(np.mean(r.step_ms)), "network_steps_evaluated": int(r.window_steps)}
+        if self.stats is not None:
+            s.update(self.stats)
+        if self.dtw_nn is not None:
+            s["dtw_nn"] = self.dtw_nn
+        if self.figures:
+            s["figures"] = [str(p) for p in self.figures]
+        s["per_trial"] = [{"label": l, "top1": a, "top2": b, "mse": float(m)}
+                          for l, a, b, m in zip(self.trials.labels, self.top1, self.top2, r.mse)]
+        return s
+
+    def save(self, out: str | Path, figures: bool = True) -> Path:
+        """trials.npz (and the figures, when the labels are the model's classes) in ``out``."""
+        from cernet_cli.report.recognition_figures import write_figures
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        r = self.result
+        np.savez(out / "trials.npz", labels=np.array(self.trials.labels, dtype=str), C=r.C, C_history=r.C_history,
+                 top1=np.array(self.top1, dtype=str), top2=np.array(self.top2, dtype=str), mse=r.mse,
+                 mse_history=r.mse_history, observed=self.trials.observed.astype(np.float32),
+                 classes=np.array(self.classes, dtype=str))
+        if figures and self.stats is not None:
+            peer = {x["fraction"]: x["top1"] for x in self.dtw_nn} if self.dtw_nn else None
+            self.figures = write_figures(out, r.C_history, r.mse, self.truth, self.classes, self.stats, peer)
+        return out / "trials.npz"
+
+
+def simulated_trials(mem, reference: Dataset, labels: list[str], backend, variation="human",
+                     seed: int | None = 0) -> Trials:
+    """The backend's built-in demonstrator (a simulated person) performs each label's reference."""
+    R = reference_array(reference, labels, mem.steps)
+    observed = backend.simulate_demonstrations(R, variation, seed=seed)
+    return Trials(np.asarray(observed, dtype=np.float64), list(labels), f"{backend.name} demonstrator, variation {variation}")
+
+
+def recorded_trials(ds: Dataset, source: str) -> Trials:
+    return Trials(ds.trajectories.astype(np.float64), list(ds.labels), source)
+
+
+def recognise(mem, trials: Trials, cfg: InferConfig | None = None, reference: Dataset | None = None,
+              dtw: bool = True, progress: Callable[[int, int], None] | None = None) -> Recognition:
+    """Recognise every trial (batched), score it when its labels are the model's classes, and run
+    the DTW nearest-neighbour peer against ``reference`` on the same trials."""
+    from cernet_cli.baselines.dtw_nn import evaluate as dtw_nn
+    from cernet_cli.inference.engine import infer_batch
+    from cernet_cli.metrics.recognition import summarise
+
+    cfg = cfg or InferConfig()
+    res = infer_batch(mem, trials.observed, cfg, progress=progress)
+    rec = Recognition(trials, res, list(mem.classes))
+    if all(l in mem.classes for l in trials.labels):
+        truth = np.array(mem.class_ids(trials.labels))
+        rec.stats = summarise(res.C_history, res.mse, truth, mem.classes)
+        if dtw and reference is not None:
+            rec.dtw_nn = dtw_nn(trials.observed, np.array(trials.labels), reference.trajectories.astype(np.float64),
+                                list(reference.labels))
+    return rec

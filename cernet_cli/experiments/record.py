@@ -1,0 +1,154 @@
+"""Kinesthetic recording (paper Sec. 4.1), the same code path on every backend.
+
+For each letter: home -> compliant -> countdown (the person takes the arm to the start; the
+simulator's demonstrator does it here) -> ``steps`` samples of ``observe()`` at the control
+period (20 Hz), the arm moved by hand -> stiffen (hold) -> home.  Every finished letter is
+written to disk at once (atomically, ``save_dataset``), so an interrupted session keeps all the
+finished letters and a second run resumes where it stopped.
+
+On a simulator with a demonstrator (``features.can_demonstrate``), the person is simulated: it
+moves the arm along the ``reference`` alphabet with the backend's variation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from cernet_cli.constants import STEPS_PER_LETTER
+from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
+from cernet_cli.robot.backend import Backend, BackendError
+from cernet_cli.robot.loop import ControlLoop
+
+DEFAULT_NAME = "demonstrations.npz"
+
+
+def resolve_out(out: str | Path) -> Path:
+    """``out`` a .npz file, or a folder (then ``folder/demonstrations.npz``)."""
+    out = Path(out)
+    if out.suffix == ".npz":
+        return out
+    if out.suffix and not out.is_dir():
+        raise DatasetError(f"{out}: the output is a folder or a .npz file, not {out.suffix}")
+    return out / DEFAULT_NAME
+
+
+@dataclass
+class RecordResult:
+    path: Path | None
+    dataset: Dataset | None
+    recorded: list[str] = field(default_factory=list)     # letters recorded in this session
+    skipped: list[str] = field(default_factory=list)      # already on disk (resume)
+    interrupted: bool = False
+
+    def summary(self) -> dict:
+        return {"path": str(self.path) if self.path else None, "recorded": self.recorded, "skipped": self.skipped,
+                "interrupted": self.interrupted, "trajectories": 0 if self.dataset is None else len(self.dataset),
+                "classes": [] if self.dataset is None else self.dataset.classes,
+                "steps": None if self.dataset is None else self.dataset.steps}
+
+
+def record_one(backend: Backend, steps: int = STEPS_PER_LETTER, reference: np.ndarray | None = None,
+               countdown: Callable[[], None] | None = None, on_step: Callable[[int, np.ndarray], None] | None = None,
+               loop: ControlLoop | None = None) -> np.ndarray:
+    """One kinesthetic demonstration: (steps, 3) measured tip positions (m).  Ctrl-C propagates."""
+    loop = loop or ControlLoop(backend)
+    if not backend.features.can_compliant:
+        raise BackendError(f"backend {backend.name!r} cannot be made compliant, so it cannot record")
+    backend.home()
+    if reference is not None and backend.features.can_demonstrate:
+        backend.start_demonstration(reference)       # compliant + the simulated person at the start
+    else:
+        backend.set_compliant(True)
+    if countdown is not None:
+        countdown()
+    out = np.empty((steps, 3))
+    loop.reset_clock()
+    try:
+        for t in range(steps):
+            out[t] = loop.observe()
+            if on_step is not None:
+                on_step(t, out[t])
+            loop.tick()
+    finally:
+        backend.set_compliant(False)                 # stiffen: hold where the hand left it
+    backend.home()
+    return out
+
+
+def record(backend: Backend, letters, steps: int = STEPS_PER_LETTER, out: str | Path | None = None,
+           reference: str | Path | Dataset | None = None, repeats: int = 1, resume: bool = True,
+           countdown: Callable[[str, int], None] | None = None,
+           on_letter: Callable[[str, int], None] | None = None,
+           on_step: Callable[[int, np.ndarray], None] | None = None,
+           metadata: dict | None = None) -> RecordResult:
+    """Record ``repeats`` demonstrations of each letter on a connected ``backend``.
+
+    ``reference`` (``builtin``, a dataset path or a Dataset): what the simulated person draws;
+    needed on a simulator, ignored on a real robot (the person there is real).  With ``out``,
+    each finished demonstration is saved at once and existing ones are kept (``resume``).
+    Ctrl-C stops after saving every finished letter (``interrupted`` in the result).
+    """
+    letters = list(dict.fromkeys(letters))
+    if not letters:
+        raise DatasetError("no letters to record")
+    if repeats < 1 or steps < 2:
+        raise DatasetError("need repeats >= 1 and steps >= 2")
+    ref = None
+    if backend.features.can_demonstrate:
+        if reference is None:
+            reference = "builtin"
+        ref = load_dataset(reference).first_per_class()
+        missing = [l for l in letters if l not in ref.classes]
+        if missing:
+            raise DatasetError(f"the reference has no letter(s) {''.join(missing)}; it has {''.join(ref.classes)}")
+    path = resolve_out(out) if out is not None else None
+    trajs: list[np.ndarray] = []
+    labels: list[str] = []
+    meta = {"robot": backend.name, "source": f"cernet record --backend {backend.name}",
+            "dt": backend.features.control_period, **(metadata or {})}
+    if path is not None and path.exists() and resume:
+        old = load_dataset(path)
+        if old.steps != steps:
+            raise DatasetError(f"{path} holds {old.steps}-step trajectories, not {steps}; use another --out")
+        trajs, labels = list(old.trajectories.astype(np.float64)), list(old.labels)
+        meta = {**old.metadata, **meta}
+    result = RecordResult(path, None)
+    loop = ControlLoop(backend)
+
+    def save():
+        if not trajs:
+            return None
+        ds = Dataset(np.stack(trajs), labels, backend.features.control_period, meta)
+        result.dataset = ds
+        if path is not None:
+            save_dataset(ds, path)
+        return ds
+
+    save()
+    try:
+        for letter in letters:
+            have = labels.count(letter)
+            if have >= repeats:
+                result.skipped.append(letter)
+                continue
+            for k in range(have, repeats):
+                if on_letter is not None:
+                    on_letter(letter, k)
+                r = None if ref is None else ref.trajectories[ref.classes.index(letter)].astype(np.float64)
+                if r is not None and len(r) != steps:
+                    t_old, t_new = np.linspace(0, 1, len(r)), np.linspace(0, 1, steps)
+                    r = np.stack([np.interp(t_new, t_old, r[:, d]) for d in range(3)], axis=1)
+                cd = None if countdown is None else (lambda l=letter, i=k: countdown(l, i))
+                traj = record_one(backend, steps, r, cd, on_step, loop)
+                trajs.append(traj)
+                labels.append(letter)
+                save()
+            result.recorded.append(letter)
+    except KeyboardInterrupt:
+        result.interrupted = True
+    meta["clipped"] = loop.stats.clipped
+    return result

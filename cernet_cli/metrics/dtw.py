@@ -1,0 +1,41 @@
+"""DTW as the paper computes it: dtaidistance's ``dtw.distance`` per axis, in metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+# --- DTW, the paper's convention ------------------------------------------------------------
+def dtw_score(generated, reference) -> float:
+    """Mean over the 3 axes of dtaidistance ``dtw.distance`` (metres) between two (T, 3) paths."""
+    from dtaidistance import dtw
+    g = np.ascontiguousarray(generated, dtype=np.double)
+    r = np.ascontiguousarray(reference, dtype=np.double)
+    if g.ndim != 2 or r.ndim != 2 or g.shape[1] != r.shape[1]:
+        raise ValueError(f"dtw_score needs two (T, D) arrays with the same D, got {g.shape} and {r.shape}")
+    return float(np.mean([dtw.distance(np.ascontiguousarray(g[:, d]), np.ascontiguousarray(r[:, d]), use_c=True)
+                          for d in range(g.shape[1])]))
+
+
+def dtw_per_axis(generated, reference) -> np.ndarray:
+    from dtaidistance import dtw
+    g, r = np.asarray(generated, np.double), np.asarray(reference, np.double)
+    return np.array([dtw.distance(np.ascontiguousarray(g[:, d]), np.ascontiguousarray(r[:, d]), use_c=True)
+                     for d in range(g.shape[1])])
+
+
+def dtw_table(generated: np.ndarray, reference: np.ndarray, labels) -> dict:
+    per = {l: dtw_score(g, r) for l, g, r in zip(labels, generated, reference)}
+    v = np.array(list(per.values()))
+    return {"per_letter": per, "mean": float(v.mean()) if len(v) else None,
+            "sd": float(v.std()) if len(v) else None}
+
+
+# --- DTW ------------------------------------------------------------------------------------
+def dtw_matrix(generated: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(K, 3) paper DTW of each letter and axis (``generation.dtw_per_axis``), metres."""
+    generated, reference = np.asarray(generated), np.asarray(reference)
+    if generated.shape[0] != reference.shape[0]:
+        raise ValueError(f"{generated.shape[0]} generated letters for {reference.shape[0]} references")
+    return np.stack([dtw_per_axis(g, r) for g, r in zip(generated, reference)])

@@ -1,0 +1,240 @@
+"""Matplotlib figures of trajectories: letters on the page (top view), generated beside training
+letters, training losses, a perturbation and its recovery.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from cernet_cli.experiments.generate import Perturbation
+    from cernet_cli.experiments.tables import Run
+import os
+
+
+# --- figures --------------------------------------------------------------------------------
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _draw_path(ax, traj, color, lw, label=None, alpha=1.0):
+    u, v = to_page_xy(traj)
+    down = pen_down(traj)
+    ax.plot(u, v, color=color, lw=0.6, alpha=0.3 * alpha)
+    ax.plot(np.where(down, u, np.nan), v, color=color, lw=lw, alpha=alpha, label=label, solid_capstyle="round")
+    ax.plot(u[0], v[0], "o", color=color, ms=2.5, alpha=alpha)
+
+
+def letters_figure(rows: dict[str, np.ndarray], reference: np.ndarray, letters: str, path: Path,
+                   title: str = "") -> Path:
+    """A grid: one row per preset (``rows`` = {label: (L, T, 3) generated}), one column per letter,
+    training letter in blue, generated in orange; top view, upright, one scale for every panel."""
+    from cernet_cli.report.figures import to_page_xy
+    plt = _plt()
+    everything = np.concatenate([reference.reshape(-1, 3)] + [g.reshape(-1, 3) for g in rows.values()])
+    u, v = to_page_xy(everything)
+    span = max(np.ptp(u), np.ptp(v)) / 2 + 0.01
+    cu, cv = (u.min() + u.max()) / 2, (v.min() + v.max()) / 2
+    R, L = len(rows), len(letters)
+    fig, axes = plt.subplots(R, L, figsize=(1.6 * L + 0.6, 1.6 * R + 0.5), squeeze=False)
+    for i, (name, gen) in enumerate(rows.items()):
+        for j, letter in enumerate(letters):
+            ax = axes[i, j]
+            _draw_path(ax, reference[j], "C0", 1.8, "training" if (i, j) == (0, 0) else None)
+            _draw_path(ax, gen[j], "C1", 1.2, "generated" if (i, j) == (0, 0) else None, 0.9)
+            ax.set_xlim(cu - span, cu + span)
+            ax.set_ylim(cv - span, cv + span)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if i == 0:
+                ax.set_title(letter, fontsize=11)
+            if j == 0:
+                ax.set_ylabel(name, fontsize=9)
+    fig.legend(loc="lower right", fontsize=8, frameon=False, ncol=2)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.text(0.01, 0.005, f"top view, {2 * span * 100:.0f} cm per panel; bold = pen down", fontsize=7, color="0.4")
+    fig.tight_layout(rect=(0, 0.02, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def loss_figure(runs: list[Run], path: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, r in enumerate(runs):
+        n = min(len(h) for h in r.histories)
+        if n == 0:
+            continue
+        H = np.stack([h[:n] for h in r.histories])
+        ep = np.arange(1, n + 1)
+        ax.plot(ep, H.mean(0), color=f"C{i}", lw=1.2, label=f"{r.preset} {r.name}",
+                ls="-" if r.is_multi else "--")
+        ax.fill_between(ep, H.min(0), H.max(0), color=f"C{i}", alpha=0.15, lw=0)
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("training loss (Eq. 7, mean per step)")
+    ax.set_title("loss curves: mean over seeds, band = min..max")
+    ax.legend(fontsize=8, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def perturbation_figure(clean, pert, reference: np.ndarray, p: Perturbation, path: Path, title: str = "",
+                        others: dict | None = None) -> Path:
+    """Layer errors |e^n| over time (disturbance shaded) and the path, for one letter.
+
+    ``clean``/``pert``: ``generation.Generation`` of one letter, unperturbed and perturbed.
+    ``others``: {label: (clean, pert)} of further models, drawn in the path panel.
+    """
+    from cernet_cli.report.figures import to_page_xy
+    plt = _plt()
+    fig, (a0, a1, a2) = plt.subplots(1, 3, figsize=(14, 3.8), gridspec_kw={"width_ratios": [1.3, 1.3, 1.1]})
+    T = pert.layer_error.shape[1]
+    t = np.arange(T)
+    for n in range(pert.layer_error.shape[2]):
+        a0.plot(t, pert.layer_error[0, :, n], color=f"C{n}", label=f"layer {n} (perturbed)")
+        a0.plot(t, clean.layer_error[0, :, n], color=f"C{n}", ls=":", lw=0.9, label=f"layer {n} (clean)")
+    a0.set_yscale("log")
+    a0.set_xlabel("step")
+    a0.set_ylabel("|e^n| (posterior correction)")
+    a0.set_title("layer errors")
+    a0.legend(fontsize=7)
+    dev = np.linalg.norm(pert.observed[0] - clean.observed[0], axis=-1)
+    a1.plot(t, 100 * dev, color="C3", label="|perturbed - clean| measured")
+    eps = np.linalg.norm(pert.eps[0], axis=-1)
+    a1b = a1.twinx()
+    a1b.plot(t, eps, color="0.4", lw=0.9, label="|eps| (scaled units)")
+    a1b.set_ylabel("|eps|", color="0.4")
+    a1.set_xlabel("step")
+    a1.set_ylabel("deviation (cm)")
+    a1.set_title("deviation from the clean run")
+    a1.legend(fontsize=7, loc="upper right")
+    for ax in (a0, a1):
+        ax.axvspan(p.start, p.end + 1, color="0.6", alpha=0.3, lw=0)
+        ax.grid(alpha=0.3)
+    for label, traj, c, ls in [("training", reference, "C0", "-"), ("clean", clean.observed[0], "C2", "-"),
+                               ("perturbed", pert.observed[0], "C3", "-")]:
+        u, v = to_page_xy(traj)
+        a2.plot(u, v, color=c, ls=ls, lw=1.4 if label != "clean" else 1.0, label=label)
+    for i, (label, (_, op)) in enumerate((others or {}).items()):
+        u, v = to_page_xy(op.observed[0])
+        a2.plot(u, v, color=f"C{4 + i}", lw=0.9, ls="--", label=f"{label} perturbed")
+    u, v = to_page_xy(pert.observed[0])
+    a2.plot(u[p.start:p.end + 1], v[p.start:p.end + 1], color="k", lw=3, alpha=0.5, label=f"steps {p.start}-{p.end}")
+    a2.set_aspect("equal", adjustable="datalim")
+    a2.set_title("path (top view)")
+    a2.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+    a2.set_xticks([])
+    a2.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+PEN_TOL = 0.012      # metres above the table that still count as pen-down (the Reachy pen is
+
+
+                     # compliant: its contact height wanders by ~1 cm within one letter)
+
+
+def to_page_xy(traj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 3) torso-frame points -> (u, v) page coordinates in metres: u = -y, v = x."""
+    traj = np.asarray(traj)
+    return -traj[..., 1], traj[..., 0]
+
+
+def table_height(trajectories: np.ndarray) -> np.ndarray:
+    """Per-trajectory table height (K,): the 5th percentile of z, capped near the dataset's."""
+    z = np.asarray(trajectories)[..., 2]
+    if z.ndim == 1:
+        z = z[None]
+    per = np.percentile(z, 5, axis=1)
+    return np.minimum(per, np.percentile(z, 5) + 0.02)   # a letter never touching stays pen-up
+
+
+def pen_down(trajectories: np.ndarray, tol: float = PEN_TOL) -> np.ndarray:
+    """Boolean (K, T) (or (T,) for one trajectory): the pen is on the table."""
+    a = np.asarray(trajectories)
+    one = a.ndim == 2
+    a = a[None] if one else a
+    m = a[..., 2] <= table_height(a)[:, None] + tol
+    return m[0] if one else m
+
+
+def _draw(ax, traj, color, down_lw, alpha=1.0, start=True):
+    u, v = to_page_xy(traj)
+    down = pen_down(traj)
+    ax.plot(u, v, color=color, lw=0.6, alpha=0.25 * alpha)                # pen-up, faint
+    ax.plot(np.where(down, u, np.nan), v, color=color, lw=down_lw, alpha=alpha,     # pen-down, bold
+            solid_capstyle="round")
+    if start:
+        ax.plot(u[0], v[0], "o", color=color, ms=2.5, alpha=alpha)
+
+
+def plot_letters(ds, path: str | os.PathLike, title: str | None = None, overlay=None,
+                 labels=("data", "overlay")) -> Path:
+    """A grid with one panel per class holding every trajectory of that class (top view, upright).
+
+    Pen-down parts are bold, pen-up parts faint, a dot marks the start.  ``overlay`` (a second
+    Dataset, matched by label) is drawn on the same axes in another colour, e.g. generated vs
+    training.  All panels share one scale, so sizes and placement compare across letters.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    classes = ds.classes + [c for c in (overlay.classes if overlay is not None else []) if c not in ds.classes]
+    n = len(classes)
+    cols = min(n, 7 if n <= 28 else 10)
+    rows = int(np.ceil(n / cols))
+    everything = [ds.trajectories] + ([overlay.trajectories] if overlay is not None else [])
+    u, v = to_page_xy(np.concatenate([a.reshape(-1, 3) for a in everything]))
+    pad = 0.01
+    span = max(np.ptp(u), np.ptp(v)) / 2 + pad
+    cu, cv = (u.min() + u.max()) / 2, (v.min() + v.max()) / 2
+
+    fig, axes = plt.subplots(rows, cols, figsize=(1.7 * cols, 1.8 * rows + (0.4 if title else 0)),
+                             squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    for ax, c in zip(axes.flat, classes):
+        for j, i in enumerate(np.where(np.array(ds.labels) == c)[0]):
+            _draw(ax, ds.trajectories[i], "C0", 2.0 if j == 0 else 0.8, 1.0 if j == 0 else 0.5, j == 0)
+        if overlay is not None:
+            for i in np.where(np.array(overlay.labels) == c)[0]:
+                _draw(ax, overlay.trajectories[i], "C1", 1.4, 0.9)
+        ax.set_xlim(cu - span, cu + span)
+        ax.set_ylim(cv - span, cv + span)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(c, fontsize=11)
+    if overlay is not None:
+        from matplotlib.lines import Line2D
+        fig.legend([Line2D([], [], color="C0", lw=2), Line2D([], [], color="C1", lw=2)], list(labels),
+                   loc="lower right", fontsize=9, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=12)
+    fig.text(0.01, 0.005, f"top view, {2 * span * 100:.0f} cm per panel; bold = pen on the table, "
+                          "faint = pen up, dot = start", fontsize=7, color="0.4")
+    fig.tight_layout(rect=(0, 0.02, 1, 1))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

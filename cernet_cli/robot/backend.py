@@ -1,0 +1,193 @@
+"""The robot backend interface (entry-point group ``cernet.backends``; see registry.py for discovery).
+
+A backend knows its robot and nothing of the model.  It moves the end effector towards a tip
+target and reports the measured tip position, both in metres in the robot's base frame.  The
+shared control loop (``cernet_cli.robot.loop``) adds what every robot needs: workspace bounds, a
+maximum step per tick, pacing, and leaving the arm safe on error or Ctrl-C.
+
+Writing one::
+
+    class MyArm(Backend):
+        name = "myarm"
+        features = Features(control_period=0.05, can_move=True, can_compliant=True)
+        def connect(self): ...
+        def observe(self): return np.array([x, y, z])
+        def command(self, target): ...
+        def set_compliant(self, on): ...
+        def close(self): ...
+
+and register it in your package's ``pyproject.toml``::
+
+    [project.entry-points."cernet.backends"]
+    myarm = "my_package:MyArm"
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from cernet_cli.constants import DT, FRAME
+
+NEUTRAL_WORKSPACE = ((-0.5, -0.5, -0.5), (0.5, 0.5, 0.5))   # m, around the base frame's origin
+
+
+class BackendError(RuntimeError):
+    """A robot problem the user can act on (not reachable, lost, refused a command...)."""
+
+
+@dataclass(frozen=True)
+class Features:
+    """What a backend is and can do, as data."""
+    control_period: float = DT          # seconds per control tick
+    can_move: bool = True               # can follow tip targets (generate, perturb)
+    can_compliant: bool = True          # can be made compliant for kinesthetic teaching
+    simulated: bool = False             # time advances only when tick() is called
+    can_push: bool = False              # can apply a physical push (perturb --kind push)
+    can_demonstrate: bool = False       # has a built-in demonstrator that moves the compliant arm
+    frame: str = FRAME                  # base frame of observations and targets
+    # default box (m), neutral: 1 m around the base frame's origin.  Every real backend should
+    # declare its own (the Reachy arms use their table area, a Dynamixel arm its joint map's box).
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]] = NEUTRAL_WORKSPACE
+    max_step: float = 0.03              # default largest tip move per tick (m)
+
+
+@dataclass(frozen=True)
+class ArmDescription:
+    """What the 3-D view needs to draw the arm: a URDF and the frame of the end effector."""
+    urdf: Path
+    tip_frame: str | None = None
+
+
+@dataclass(frozen=True)
+class Option:
+    """One backend option, for --help, `cernet backends` and checking --backend-opt."""
+    name: str
+    default: Any
+    help: str = ""
+
+
+class Backend(ABC):
+    """Base class of every robot, simulator or plugin.
+
+    Lifecycle: ``connect`` (no prompts: interactive steps belong to the command), then any of
+    ``home / observe / command / set_compliant / tick``, then ``close`` which must leave the arm
+    safe (stopped, holding or smoothly compliant) and may be called more than once.  Use it as a
+    context manager so ``close`` runs on every error and on Ctrl-C.
+    """
+
+    name: ClassVar[str] = "backend"
+    description: ClassVar[str] = ""
+    features: ClassVar[Features] = Features()
+    options: ClassVar[tuple[Option, ...]] = ()
+    requires: ClassVar[tuple[str, ...]] = ()   # importable modules it needs
+    extra: ClassVar[str | None] = None         # `pip install cernet[extra]` that brings them
+    install: ClassVar[str | None] = None       # how to install them, when it is more than the extra
+
+    def __init__(self, **opts):
+        known = {o.name: o.default for o in self.options}
+        unknown = sorted(set(opts) - set(known))
+        if unknown:
+            have = ", ".join(known) or "none"
+            raise BackendError(f"backend {self.name!r} has no option {', '.join(unknown)} (options: {have})")
+        self.opts = {**known, **opts}
+        self._next_tick: float | None = None
+
+    # --- what every backend implements -----------------------------------------------------
+    @abstractmethod
+    def connect(self) -> None: ...
+
+    @abstractmethod
+    def observe(self) -> np.ndarray:
+        """Measured tip position (3,) in metres, base frame."""
+
+    @abstractmethod
+    def command(self, target: np.ndarray) -> None:
+        """Move the tip towards ``target`` (3,) m.  Called once per tick with an already-bounded target."""
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+    # --- optional ----------------------------------------------------------------------------
+    def set_compliant(self, on: bool) -> None:
+        if on:
+            raise BackendError(f"backend {self.name!r} cannot be made compliant")
+
+    def home(self) -> None:
+        """Go to the home pose smoothly (default: nothing to do)."""
+
+    def tick(self) -> None:
+        """Let one control period pass.  Real robots: drift-free sleep.  Simulators: integrate."""
+        period = self.features.control_period
+        now = time.perf_counter()
+        if self._next_tick is None:
+            self._next_tick = now
+        self._next_tick += period
+        delay = self._next_tick - now
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -period:           # fell behind by more than a tick: resynchronise
+            self._next_tick = now
+
+    def reset_clock(self) -> None:
+        self._next_tick = None
+
+    def push(self, offset: np.ndarray) -> None:
+        """Physically push the tip by ``offset`` (m); only where features.can_push."""
+        raise BackendError(f"backend {self.name!r} cannot be pushed; use --kind offset")
+
+    def joint_positions(self) -> dict[str, float] | None:
+        """Joint angles (rad) by name, when known (for visualisation)."""
+        return None
+
+    def arm_description(self) -> ArmDescription | None:
+        """The arm's URDF and tip frame for the 3-D view, when the backend has one."""
+        return None
+
+    # --- a built-in demonstrator (only where features.can_demonstrate) ------------------------
+    def start_demonstration(self, trajectory: np.ndarray, variation=None, seed: int | None = None) -> Any:
+        """Make the arm compliant and have a built-in demonstrator move it along ``trajectory``
+        (T, 3) m, one step per ``tick()``: a simulated person for record and live infer."""
+        raise BackendError(f"backend {self.name!r} has no built-in demonstrator; move the arm by hand")
+
+    def simulate_demonstrations(self, trajectories: np.ndarray, variation="human", seed: int | None = None) -> np.ndarray:
+        """What the arm's sensors measure while the demonstrator performs each of ``trajectories``
+        (B, T, 3) m, as fast as possible, without connecting (``infer --letter-trials``)."""
+        raise BackendError(f"backend {self.name!r} cannot simulate demonstrations; use --from a recording or --live")
+
+    # --- context manager -----------------------------------------------------------------
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    @classmethod
+    def missing(cls) -> list[str]:
+        """Modules this backend needs that are not installed here."""
+        return [m for m in cls.requires if importlib.util.find_spec(m.split(".")[0]) is None]
+
+    @classmethod
+    def simulation_server(cls, host: str, port: int, trajectories: list | None, variation="human", seed: int = 0,
+                          delay: float = 3.0, **options) -> Any:
+        """A server that speaks this robot's own protocol with the simulator behind it, for
+        ``cernet sim serve --as NAME``: an object with ``start() -> port``, ``stop()`` and ``counts``.
+        ``trajectories`` are what a simulated person draws whenever the arm is made compliant."""
+        raise BackendError(f"backend {cls.name!r} has no simulated server")
+
+    @classmethod
+    def install_hint(cls) -> str:
+        """How to install what ``missing()`` lists."""
+        if cls.install:
+            return f"install it with: {cls.install}"
+        if cls.extra:
+            return f"install it with: pip install 'cernet[{cls.extra}]'"
+        return "install the package that provides it"

@@ -1,0 +1,142 @@
+"""The control loop every backend goes through: safety bounds, pacing, and a safe stop.
+
+* ``SafetyLimits``: every commanded tip target is clipped to the workspace box and to at most
+  ``max_step`` metres from the previous command (from the measured position for the first
+  command after ``home()``/``rebase()``, and whenever the arm is measured more than
+  2 x ``max_step`` away from that command), so the command stream never jumps, and an arm
+  pushed a little by hand is not dragged along by its own bound.
+  Clipped targets are counted and reported; an out-of-bounds target is never sent.
+* Pacing: one ``backend.tick()`` per step: real time on robots (drift-free sleep at the control
+  period), instant in a simulator unless ``realtime`` is asked for.
+* Safety: ``session(backend)`` connects and always closes (on errors and Ctrl-C too); ``run``
+  turns a Ctrl-C into a clean stop that keeps the steps done so far.
+
+    with session(make_backend("sim")) as backend:
+        loop = ControlLoop(backend)
+        def step(t):
+            x = loop.observe()
+            loop.move(target_for(t, x))
+        result = loop.run(100, step)
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from cernet_cli.robot.backend import Backend, BackendError
+from cernet_cli.robot.safety import ClipStats, SafetyLimits
+
+
+@dataclass
+class LoopResult:
+    steps: int                      # steps completed
+    interrupted: bool = False       # stopped by Ctrl-C
+
+
+class ControlLoop:
+    """Bounded commands and paced ticks on a connected backend."""
+
+    def __init__(self, backend: Backend, limits: SafetyLimits | None = None, realtime: bool = False):
+        self.backend = backend
+        self.limits = limits or SafetyLimits.from_features(backend.features)
+        self.simulated = backend.features.simulated
+        self.realtime = bool(realtime)
+        self.period = backend.features.control_period
+        self.stats = ClipStats()
+        self.t = 0
+        self.last_obs: np.ndarray | None = None
+        self.last_cmd: np.ndarray | None = None
+        self._next: float | None = None
+
+    def observe(self) -> np.ndarray:
+        x = np.asarray(self.backend.observe(), dtype=float).reshape(3)
+        if not np.all(np.isfinite(x)):
+            raise BackendError(f"backend {self.backend.name!r} measured a non-finite position {x}")
+        self.last_obs = x
+        return x
+
+    def bound(self, target) -> np.ndarray:
+        """The target the backend will actually get (counted when clipped)."""
+        obs = self.last_obs if self.last_obs is not None else self.observe()
+        last = self.last_cmd
+        if last is None or np.linalg.norm(obs - last) > 2 * self.limits.max_step:
+            last = obs                            # the arm is elsewhere (homed, moved by hand)
+        out, reasons = self.limits.bound(target, last)
+        self.last_cmd = out
+        self.stats.commands += 1
+        if reasons:
+            self.stats.clipped += 1
+            self.stats.by_step += "step" in reasons
+            self.stats.by_workspace += "workspace" in reasons
+            self.stats.steps.append(self.t)
+        return out
+
+    def home(self) -> None:
+        """Send the backend home and bound the next command from where it then is."""
+        self.backend.home()
+        self.rebase()
+
+    def rebase(self) -> None:
+        """Bound the next command from the measured position (after a move the loop did not make)."""
+        self.last_cmd = None
+        self.last_obs = None
+
+    def move(self, target) -> np.ndarray:
+        """Send the bounded target, then let one control period pass.  Returns what was sent."""
+        out = self.bound(target)
+        self.backend.command(out)
+        self.tick()
+        return out
+
+    def tick(self) -> None:
+        self.backend.tick()
+        self.t += 1
+        if self.simulated and self.realtime:
+            self._pace()
+
+    def _pace(self) -> None:
+        now = time.perf_counter()
+        if self._next is None:
+            self._next = now
+        self._next += self.period
+        if self._next > now:
+            time.sleep(self._next - now)
+        else:
+            self._next = now
+
+    def reset_clock(self) -> None:
+        self._next = None
+        self.backend.reset_clock()
+
+    def run(self, steps: int, step_fn: Callable[[int], None], progress: Callable[[int], None] | None = None) -> LoopResult:
+        """Call ``step_fn(t)`` for t = 0..steps-1; Ctrl-C stops cleanly (the caller keeps its data)."""
+        self.reset_clock()
+        done = 0
+        try:
+            for t in range(steps):
+                step_fn(t)
+                done = t + 1
+                if progress is not None:
+                    progress(done)
+        except KeyboardInterrupt:
+            return LoopResult(done, interrupted=True)
+        return LoopResult(done)
+
+
+@contextmanager
+def session(backend: Backend):
+    """Connect ``backend`` and always close it (errors, Ctrl-C): the arm is left safe."""
+    try:
+        backend.connect()
+        yield backend
+    finally:
+        try:
+            backend.close()
+        except Exception as e:   # never hide the original error behind a close failure
+            import sys
+            print(f"warning: closing backend {backend.name!r} failed: {e}", file=sys.stderr)

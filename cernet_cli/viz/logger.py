@@ -1,0 +1,334 @@
+"""The Rerun logger: one ``step()`` per control tick (see the package docstring for entity paths)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cernet_cli.viz.arm import ArmModel
+from cernet_cli.viz.blueprint import default_blueprint
+from cernet_cli.viz.sinks import APP_ID, SERVE_MEMORY_LIMIT, Sink, VizError, _listening, has_display, parse_sink
+from cernet_cli.viz.style import ARM, AXES, DISTURBED, FUTURE, HISTORY, LAYER_COLORS, OBSERVED, PAST, PREDICTED, REFERENCE
+
+
+# --- the no-op logger ---------------------------------------------------------------------
+class Viz:
+    """The logger interface; this base class does nothing (``--rerun off``)."""
+
+    enabled = False
+    sink = Sink("off")
+
+    def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
+        """A new letter or trial starts: its paths restart, ``reference`` (T, 3) is drawn."""
+
+    def step(self, t: int | None = None, *, observed=None, predicted=None, future=None, past=None,
+             layer_errors=None, class_vector=None, top=None, confidence=None, disturbance: bool | None = None,
+             joints: dict | None = None) -> None:
+        """Log one control step (every argument optional; metres, torso frame)."""
+
+    def text(self, message: str, level: str = "INFO") -> None:
+        """A line in the session log."""
+
+    def set_arm(self, urdf, tip_frame: str | None = None) -> None:
+        """Show this arm description (URDF) and its joints from now on."""
+
+    def replay(self, label: str, observed, class_vector=None, confidence=None, mode: str = "",
+               reference=None, dt: float = 0.05) -> None:
+        """A whole finished trial at once (batched recognition): observed (T, 3), C (T, K),
+        MSE (T,), logged as columns on the same timelines, cheaper than T calls to step()."""
+
+    @property
+    def has_arm(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        """Flush and close the sink."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+NULL = Viz()
+
+
+# --- the Rerun logger ----------------------------------------------------------------------
+class RerunViz(Viz):
+    enabled = True
+
+    def __init__(self, sink: Sink, app: str = APP_ID, classes=None, arm_urdf=None, tip_frame=None, dt=None,
+                 title=None, blueprint: bool = True, console=None):
+        import rerun as rr
+        self.rr, self.sink, self.dt, self.console = rr, sink, dt, console
+        self.rec = None
+        self.classes = [str(c) for c in classes] if classes is not None else None
+        self.bp = default_blueprint(len(self.classes) if self.classes else None) if blueprint else None
+        if sink.kind == "spawn" and not has_display():
+            raise VizError("--rerun spawn needs a display, and there is none here (no DISPLAY or WAYLAND_DISPLAY): "
+                           "the viewer would get no window and the data would be lost. Use --rerun save:FILE.rrd "
+                           "and open it with `rerun FILE.rrd`, or --rerun serve and connect a viewer from elsewhere.")
+        if sink.kind == "connect" and not _listening(sink.target):
+            raise VizError(f"--rerun connect: no Rerun viewer is listening at {sink.target}; start one with "
+                           f"`rerun` (it listens on port 9876), or use --rerun save:FILE.rrd")
+        # the sink is attached straight away: a stream with no sink buffers without bound
+        rec = rr.RecordingStream(app, make_default=False, make_thread_default=False)
+        self.rec = rec
+        self.url = None
+        try:
+            if sink.kind == "save":
+                path = Path(sink.target)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                rec.save(path, default_blueprint=self.bp)
+            elif sink.kind == "spawn":
+                rec.spawn(memory_limit="25%", default_blueprint=self.bp)
+            elif sink.kind == "connect":
+                rec.connect_grpc(sink.target, default_blueprint=self.bp)
+            elif sink.kind == "serve":
+                self.url = rec.serve_grpc(grpc_port=int(sink.target), default_blueprint=self.bp,
+                                          server_memory_limit=SERVE_MEMORY_LIMIT)
+                if console is not None:
+                    console.print(f"rerun: serving on {self.url} (connect a viewer: rerun --connect {self.url})")
+        except VizError:
+            raise
+        except Exception as e:
+            rec.disconnect()
+            raise VizError(f"--rerun {sink}: {e}") from None
+        self.t0 = time.perf_counter()
+        self.n = 0                                   # the `step` timeline: every step of the session
+        self.arm = None
+        self._tf_fixed = None
+        self._layers = None
+        self._disturbed = False
+        self._C = None
+        self._reset_paths()
+        self._static(title)
+        if arm_urdf:
+            self.set_arm(arm_urdf, tip_frame)
+
+    # static styling and names, logged once
+    def _static(self, title):
+        rr, rec = self.rr, self.rec
+        for a in AXES:
+            rec.log(f"tip/{a}", rr.SeriesLines(colors=[OBSERVED, PREDICTED], names=[f"{a} observed", f"{a} predicted"]),
+                    static=True)
+        rec.log("world/paths", rr.LineStrips3D.from_fields(colors=[OBSERVED, PREDICTED], radii=[0.002, 0.0015]),
+                rr.Points3D.from_fields(colors=[OBSERVED, PREDICTED], radii=[0.006]), static=True)
+        for path, color, radius in (("world/future", FUTURE, 0.0015), ("world/past", PAST, 0.0015),
+                                    ("world/reference", REFERENCE, 0.0015), ("world/arm", ARM, 0.01)):
+            rec.log(path, rr.LineStrips3D.from_fields(colors=[color], radii=[radius]), static=True)
+        rec.log("world/disturbed", rr.Points3D.from_fields(colors=[DISTURBED], radii=[0.004]), static=True)
+        rec.log("perturb/active", rr.SeriesLines(colors=[DISTURBED], names=["disturbance"]), static=True)
+        rec.log("class/confidence", rr.SeriesLines(colors=[PAST], names=["past-reconstruction MSE"]), static=True)
+        if self.classes:
+            rec.log("class/C", rr.SeriesLines(names=self.classes), static=True)
+            rec.log("class/names", rr.TextDocument("\n".join(f"{i}: {c}" for i, c in enumerate(self.classes))),
+                    static=True)
+        if title:
+            self._time()
+            rec.log("log", rr.TextLog(title))
+
+    @property
+    def has_arm(self) -> bool:
+        return self.arm is not None
+
+    def set_arm(self, urdf, tip_frame=None):
+        urdf = Path(urdf)
+        if not urdf.is_file():
+            raise VizError(f"arm description {urdf} not found")
+        self.arm = ArmModel(urdf, tip_frame)
+        self.rec.log_file_from_path(urdf, static=True)
+
+    def _reset_paths(self):
+        self._obs = np.empty((HISTORY, 3))
+        self._pred = np.empty((HISTORY, 3))
+        self._n_obs = self._n_pred = 0
+        self._dist = []
+
+    @staticmethod
+    def _push(buf, n, x):
+        if n == len(buf):
+            buf[:-1] = buf[1:]
+            n -= 1
+        buf[n] = x
+        return n + 1
+
+    def _time(self):
+        self.rec.set_time("step", sequence=self.n)
+        self.rec.set_time("time", duration=time.perf_counter() - self.t0)
+
+    # --- the interface ---------------------------------------------------------------------
+    def text(self, message: str, level: str = "INFO") -> None:
+        self._time()
+        self.rec.log("log", self.rr.TextLog(message, level=level))
+
+    def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
+        rr, rec = self.rr, self.rec
+        self._reset_paths()
+        self._disturbed = False
+        self._C = None
+        self._time()
+        what = " ".join(p for p in (str(label), f"({mode})" if mode else "", note) if p)
+        rec.log("log", rr.TextLog(f"start {what}"))
+        for path in ("world/future", "world/past", "world/disturbed"):
+            rec.log(path, rr.Clear(recursive=False))
+        if reference is not None:
+            r = np.asarray(reference, dtype=np.float32).reshape(-1, 3)
+            rec.log("world/reference", rr.LineStrips3D([r]))
+        else:
+            rec.log("world/reference", rr.Clear(recursive=False))
+
+    def step(self, t: int | None = None, *, observed=None, predicted=None, future=None, past=None,
+             layer_errors=None, class_vector=None, top=None, confidence=None, disturbance: bool | None = None,
+             joints: dict | None = None) -> None:
+        rr, rec = self.rr, self.rec
+        self._time()
+        o = p = None
+        if observed is not None:
+            o = np.asarray(observed, dtype=np.float64).reshape(3)
+            self._n_obs = self._push(self._obs, self._n_obs, o)
+        if predicted is not None:
+            p = np.asarray(predicted, dtype=np.float64).reshape(3)
+            self._n_pred = self._push(self._pred, self._n_pred, p)
+        if o is not None or p is not None:
+            both = np.stack([o if o is not None else np.full(3, np.nan), p if p is not None else np.full(3, np.nan)], 1)
+            for a, v in zip(AXES, both if p is not None else both[:, :1]):
+                rec.log(f"tip/{a}", rr.Scalars(v))
+            # one entity for the 3-D paths and the tip now: fewer log calls per step
+            strips = [self._obs[:self._n_obs] if o is not None else np.empty((0, 3))]
+            if p is not None:
+                strips.append(self._pred[:self._n_pred])
+            rec.log("world/paths", rr.LineStrips3D(strips), rr.Points3D(both.T if p is not None else o[None]))
+        if future is not None and len(future):
+            rec.log("world/future", rr.LineStrips3D([np.asarray(future, dtype=np.float64).reshape(-1, 3)]))
+        if past is not None and len(past):
+            rec.log("world/past", rr.LineStrips3D([np.asarray(past, dtype=np.float64).reshape(-1, 3)]))
+        out = float(np.linalg.norm(p - o)) if o is not None and p is not None else None
+        if layer_errors is not None or out is not None:
+            e = [] if layer_errors is None else np.asarray(layer_errors, dtype=np.float64).reshape(-1).tolist()
+            if self._layers != len(e):
+                self._layers = len(e)
+                names = ["output |predicted - observed| (m)"] + [
+                    f"layer {n} |e|" + (" (bottom)" if n == 0 and len(e) > 1 else " (top)" if n == len(e) - 1 and n else "")
+                    for n in range(len(e))]
+                rec.log("error/prediction", rr.SeriesLines(names=names, colors=[PREDICTED] + LAYER_COLORS[:len(e)]),
+                        static=True)
+            rec.log("error/prediction", rr.Scalars([np.nan if out is None else out] + e))
+        if class_vector is not None:
+            c = np.asarray(class_vector, dtype=np.float64).reshape(-1)
+            if self._C is None or not np.array_equal(c, self._C):       # a fixed C (generation) is logged once
+                rec.log("class/C", rr.Scalars(c))
+                rec.log("class/vector", rr.BarChart(c.astype(np.float32), color=PAST))
+                self._C = c.copy()
+        if confidence is not None:
+            rec.log("class/confidence", rr.Scalars(float(confidence)))
+        if top is not None or confidence is not None:
+            parts = [f"t={self.n if t is None else t}"]
+            if top is not None:
+                names = [self._name(k) for k in list(top)[:2]]
+                parts.append(f"top-1 {names[0]}")
+                if len(names) > 1:
+                    parts.append(f"top-2 {names[1]}")
+            if confidence is not None:
+                parts.append(f"MSE {float(confidence):.3g}")
+            rec.log("class/top", rr.TextLog("  ".join(parts)))
+        if disturbance is not None:
+            d = bool(disturbance)
+            rec.log("perturb/active", rr.Scalars(1.0 if d else 0.0))
+            if d and o is not None:                 # the disturbed part of the path, in red
+                self._dist.append(o)
+                rec.log("world/disturbed", rr.Points3D(np.array(self._dist)))
+            if d != self._disturbed:
+                rec.log("log", rr.TextLog("disturbance on" if d else "disturbance off", level="WARN" if d else "INFO"))
+                self._disturbed = d
+        if joints:
+            self._log_joints(joints)
+        self.n += 1
+
+    def replay(self, label: str, observed, class_vector=None, confidence=None, mode: str = "",
+               reference=None, dt: float = 0.05) -> None:
+        rr, rec = self.rr, self.rec
+        self.begin(label, mode, reference=reference)
+        obs = np.asarray(observed, dtype=np.float64).reshape(-1, 3)
+        T = len(obs)
+        idx = [rr.TimeColumn("step", sequence=np.arange(self.n, self.n + T)),
+               rr.TimeColumn("time", duration=(time.perf_counter() - self.t0) + dt * np.arange(T))]
+        for i, a in enumerate(AXES):
+            rec.send_columns(f"tip/{a}", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i]))
+        texts = []
+        if class_vector is not None:
+            C = np.asarray(class_vector, dtype=np.float64).reshape(T, -1)
+            rec.send_columns("class/C", indexes=idx, columns=rr.Scalars.columns(scalars=C))
+            order = np.argsort(-C, axis=1)
+            texts = [f"t={t}  top-1 {self._name(int(order[t, 0]))}" + (f"  top-2 {self._name(int(order[t, 1]))}" if C.shape[1] > 1 else "")
+                     for t in range(T)]
+        if confidence is not None:
+            m = np.asarray(confidence, dtype=np.float64).reshape(T)
+            rec.send_columns("class/confidence", indexes=idx, columns=rr.Scalars.columns(scalars=m))
+            texts = [f"{s}  MSE {v:.3g}" for s, v in zip(texts, m)] if texts else [f"t={t}  MSE {v:.3g}" for t, v in enumerate(m)]
+        if texts:
+            rec.send_columns("class/top", indexes=idx, columns=rr.TextLog.columns(text=texts))
+        self.n += T - 1                                 # the last step: the 3-D path and the bar chart now
+        self._time()
+        rec.log("world/paths", rr.LineStrips3D([obs[-HISTORY:]]), rr.Points3D(obs[-1:]))
+        if class_vector is not None:
+            rec.log("class/vector", rr.BarChart(C[-1].astype(np.float32), color=PAST))
+            self._C = C[-1].copy()
+        self.n += 1
+
+    def _name(self, k) -> str:
+        if isinstance(k, (int, np.integer)) and self.classes is not None:
+            return self.classes[int(k)]
+        return str(k)
+
+    def _log_joints(self, joints: dict):
+        rr, rec = self.rr, self.rec
+        if self.arm is None:
+            rec.log("arm/joints", rr.Scalars(np.array(list(joints.values()), dtype=np.float64)))
+            return
+        arm = self.arm
+        tr, qs, par, ch = arm.transforms(joints)
+        n = len(par)
+        if self._tf_fixed is None or arm.prismatic:      # frames (and fixed translations) converted once
+            self._tf_fixed = list(rr.Transform3D.columns(translation=tr, parent_frame=par, child_frame=ch))
+        rec.send_columns("transforms",
+                         indexes=[rr.TimeColumn("step", sequence=np.full(n, self.n)),
+                                  rr.TimeColumn("time", duration=np.full(n, time.perf_counter() - self.t0))],
+                         columns=self._tf_fixed + list(rr.Transform3D.columns(quaternion=qs)))
+        pts = arm.stick(joints)
+        if pts is not None:
+            rec.log("world/arm", rr.LineStrips3D([pts]))
+
+    def close(self) -> None:
+        rec = getattr(self, "rec", None)
+        if rec is None:
+            return
+        try:
+            rec.flush()
+        finally:
+            if self.sink.kind in ("save", "connect", "spawn"):
+                rec.disconnect()
+            self.rec = None
+        if self.console is not None and self.sink.kind == "save":
+            self.console.print(f"rerun: wrote {self.sink.target} ({self.n} steps; view it with `rerun {self.sink.target}`)")
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def open_viz(spec: "str | Sink | None" = "off", app: str = APP_ID, classes=None, arm_urdf=None,
+             tip_frame: str | None = None, dt: float | None = None, title: str | None = None,
+             blueprint: bool = True, console=None) -> Viz:
+    """A logger for ``spec`` (see the module docstring).  ``off`` returns a no-op logger."""
+    sink = parse_sink(spec)
+    if sink.kind == "off":
+        return NULL
+    return RerunViz(sink, app=app, classes=classes, arm_urdf=arm_urdf, tip_frame=tip_frame, dt=dt,
+                    title=title, blueprint=blueprint, console=console)
+

@@ -1,0 +1,85 @@
+"""The adapter between a live loop's per-step callback and the logger.
+"""
+
+from __future__ import annotations
+
+from cernet_cli.viz.arm import _joints, find_arm
+from cernet_cli.viz.logger import Viz
+
+
+# --- hooks for the live loops ------------------------------------------------------------
+def chain(*fns):
+    """One callback calling every non-None one in turn (a progress bar and the viz hook)."""
+    fns = [f for f in fns if f is not None]
+
+    def call(*args):
+        for f in fns:
+            f(*args)
+    return call
+
+
+class LoopViz:
+    """Adapts the live loops' callbacks to a Viz (record, generate, perturb).
+
+    ``on_step`` matches ``generation.generate(on_step=...)`` (label, t, record), ``on_record_step``
+    and ``on_letter`` match ``recording.record``; ``on_run`` matches ``generation.perturb``.
+    ``horizon`` steps of future prediction are drawn every ``future_every`` steps.
+    ``reference`` (a Dataset) draws each letter's training trajectory.
+    """
+
+    def __init__(self, viz: Viz, backend=None, reference=None, perturbation=None, horizon: int = 20,
+                 future_every: int = 10, mode: str = ""):
+        self.viz, self.backend, self.reference = viz, backend, reference
+        self.perturbation = perturbation
+        self.horizon, self.future_every = int(horizon), max(1, int(future_every))
+        self.mode = mode
+        self._active = None                            # the perturbation of the current run
+        self._label = None
+        self._arm_checked = False
+
+    def _arm(self):
+        if not self._arm_checked and self.backend is not None and not self.viz.has_arm:
+            self._arm_checked = True
+            a = find_arm(self.backend)
+            if a is not None:
+                self.viz.set_arm(*a)
+
+    def _ref(self, label):
+        ds = self.reference
+        if ds is None or label not in getattr(ds, "classes", ()):
+            return None
+        return ds.trajectories[ds.classes.index(label)]
+
+    def on_run(self, mode: str, perturbed: bool) -> None:
+        self.mode = f"{mode}, {'perturbed' if perturbed else 'unperturbed'}"
+        self._active = self.perturbation if perturbed else None
+        self._label = None
+
+    def on_letter(self, letter: str, k: int = 0, reference=None) -> None:
+        self._arm()
+        self.viz.begin(letter, self.mode or "record", reference=self._ref(letter) if reference is None else reference,
+                       note=f"#{k + 1}" if k else "")
+
+    def on_record_step(self, t: int, x) -> None:
+        self.viz.step(t, observed=x, joints=_joints(self.backend))
+
+    def on_infer_step(self, t: int, r) -> None:
+        """``inference.recognise_live(on_step=...)``: (t, StepResult)."""
+        self.viz.step(t, observed=getattr(r, "observed", None), future=getattr(r, "future", None),
+                      past=getattr(r, "past", None), class_vector=r.C, top=r.top, confidence=r.mse,
+                      joints=_joints(self.backend))
+
+    def on_step(self, label: str, t: int, rec: dict) -> None:
+        if label != self._label or t == 0:
+            self._arm()
+            self._label = label
+            self.viz.begin(label, self.mode, reference=self._ref(label))
+        st = rec.get("stepper")
+        fut = None
+        if st is not None and self.horizon and t % self.future_every == 0:
+            fut = st.future(self.horizon)[0]
+        p = self._active
+        self.viz.step(t, observed=rec.get("observed"), predicted=rec.get("prediction"), future=fut,
+                      layer_errors=rec.get("layer_error"),
+                      class_vector=None if st is None else st.C[0].cpu().numpy(),
+                      disturbance=None if p is None else p.active(t), joints=_joints(self.backend))
