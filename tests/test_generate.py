@@ -13,6 +13,7 @@ from cernet_cli.experiments.generate import Perturbation, generate, parse_direct
 from cernet_cli.experiments.perturb import perturb
 from cernet_cli.metrics.dtw import dtw_score
 from cernet_cli.metrics.recovery import recovery_metrics
+from cernet_cli.model.memory import StepOutput
 from cernet_cli.robot.loop import session
 
 T = 100
@@ -41,7 +42,7 @@ class FakeStepper:
         eps = np.zeros(3) if obs is None else x - obs[0]
         self.corr = -self.gain * eps              # pulled towards where the arm really is
         self.t += 1
-        return {"x": x[None], "eps": eps[None], "layer_error": np.array([[np.linalg.norm(eps), 0.0]])}
+        return StepOutput(x[None], eps[None], np.array([[np.linalg.norm(eps), 0.0]]))
 
 
 class FakeMemory:

@@ -75,8 +75,8 @@ def test_model_predicts_in_metres(tmp_path):
     step = mem.start(["a"])
     x0 = step.predict()
     rec = step.observe(ds.trajectories[0, 0][None])
-    np.testing.assert_allclose(rec["x"], x0)
-    assert rec["layer_error"].shape == (1, 1)
+    np.testing.assert_allclose(rec.x, x0)
+    assert rec.layer_error.shape == (1, 1)
     with pytest.raises(ValueError, match="unknown class"):
         mem.start(["z"])
 

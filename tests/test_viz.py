@@ -243,7 +243,7 @@ def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     with session(SimBackend()) as be:
         hook.backend = be
         hook.on_run("model", True)
-        g = generate(mem, be, ["a", "b"], steps=T, perturbation=p, on_step=hook.on_step)
+        g = generate(mem, be, ["a", "b"], steps=T, perturbation=p, on_step=hook.on_step, **hook.future)
     v.close()
     r = Rrd(path)
     n = 2 * T

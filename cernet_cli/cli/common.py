@@ -45,6 +45,16 @@ BackendOpt = Annotated[str, typer.Option("--backend", "-b", help="Robot or simul
 BackendOptsOpt = Annotated[Optional[list[str]], typer.Option("--backend-opt", "-o", help="Backend option key=value (repeatable), e.g. -o host=127.0.0.1.")]
 
 
+def letters_or_all(mem, letters: str | None) -> list[str]:
+    """``--letters``: 'abc' (single-character classes) or 'a,b,c'; default every class of the model.
+    Unknown letters: one clear error naming the model's classes."""
+    if not letters:
+        return list(mem.classes)
+    labels = list(dict.fromkeys(letters)) if all(len(c) == 1 for c in mem.classes) else letters.split(",")
+    mem.class_ids(labels)
+    return labels
+
+
 def write_json(path: Path | None, data) -> None:
     if path is None:
         return

@@ -19,6 +19,7 @@ from cernet_cli.cli.common import (
     SeedSelOpt,
     console,
     friendly_errors,
+    letters_or_all,
     resolve_device,
     write_json,
 )
@@ -28,12 +29,6 @@ LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Lett
 ReferenceOpt = Annotated[str, typer.Option(help="Training trajectories to score DTW against: 'auto' (the model's training data if still on disk, else builtin), 'builtin' or a dataset path.")]
 RealtimeOpt = Annotated[bool, typer.Option("--realtime", help="Pace a simulator at the control period (robots always run in real time).")]
 MaxStepOpt = Annotated[Optional[float], typer.Option(help="Largest tip move per tick (m); default: the backend's.")]
-
-
-def letters_or_all(mem, letters: str | None) -> list[str]:
-    if not letters:
-        return list(mem.classes)
-    return list(dict.fromkeys(letters)) if all(len(c) == 1 for c in mem.classes) else letters.split(",")
 
 
 def generate(
@@ -70,7 +65,6 @@ def generate(
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=seed, device=resolve_device(device))
         labels = letters_or_all(mem, letters)
-        mem.class_ids(labels)
         ref = reference_for(mem, reference)
         be = make_backend(backend, parse_options(backend_opt))
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
@@ -119,7 +113,7 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model):
         try:
             res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits,
                                realtime=realtime, on_step=chain(lambda l, t, r: bar.update(task, advance=1, letter=l),
-                                                                hook and hook.on_step))
+                                                                hook and hook.on_step), **(hook.future if hook else {}))
             return res, None
         except GenerationAborted as e:          # the robot failed: save what was measured, then say so
             return e.partial, e

@@ -19,6 +19,7 @@ from cernet_cli.cli.common import (
     SeedSelOpt,
     console,
     friendly_errors,
+    letters_or_all,
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
@@ -88,14 +89,6 @@ def infer(
                       out, json_out, rerun=rerun)
 
 
-def _select(mem, letters):
-    if not letters:
-        return list(mem.classes)
-    labels = list(dict.fromkeys(letters)) if all(len(c) == 1 for c in mem.classes) else letters.split(",")
-    mem.class_ids(labels)
-    return labels
-
-
 def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
            out, json_out, rerun="off"):
     from cernet_cli.data.dataset import DatasetError, load_dataset
@@ -111,7 +104,7 @@ def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, 
         if not robot.features.can_demonstrate:
             raise DatasetError(f"--letter-trials needs a backend with a built-in demonstrator (sim), not {backend!r}; "
                                "use --live for a robot or --from a recording")
-        labels = [l for l in _select(mem, letters) for _ in range(letter_trials)]
+        labels = [l for l in letters_or_all(mem, letters) for _ in range(letter_trials)]
         console.print(f"simulating {len(labels)} demonstrations (variation {variation}, seed {seed}) ...")
         trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
     observed, labels = trials.observed, trials.labels
@@ -175,7 +168,7 @@ def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rer
     be = make_backend(backend, parse_options(backend_opt))
     ref_traj = None
     if be.features.can_demonstrate:                 # the simulated person writes the first letter asked
-        lab = _select(mem, letters)[0]
+        lab = letters_or_all(mem, letters)[0]
         ref_traj = reference_array(reference_for(mem, reference), [lab], mem.steps)[0]
         console.print(f"the simulated person writes {lab!r}")
     else:

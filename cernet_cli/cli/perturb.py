@@ -20,11 +20,12 @@ from cernet_cli.cli.common import (
     SeedSelOpt,
     console,
     friendly_errors,
+    letters_or_all,
     resolve_device,
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
-from cernet_cli.cli.generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt, letters_or_all
+from cernet_cli.cli.generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt
 
 
 class Kind(str, enum.Enum):
@@ -137,7 +138,7 @@ def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, rea
                                          limits=limits, realtime=realtime,
                                          on_run=chain(lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
                                                       hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert))),
-                                         on_step=hook and hook.on_step)
+                                         on_step=hook and hook.on_step, **(hook.future if hook else {}))
         except KeyboardInterrupt:             # the arm is made safe by session(); keep the kinds done
             interrupted = True
             console.print(f"[yellow]interrupted[/]: keeping the finished disturbance kinds ({', '.join(results) or 'none'})")

@@ -121,7 +121,7 @@ class _Demo:
         self.hook = hook = LoopViz(vz, robot, reference=ds, mode="closed loop") if vz.enabled else None
         total = len(labels) * mem.steps
         g = generate(mem, robot, labels, on_step=chain(step_progress and (lambda l, t, r: step_progress(l, t, total)),
-                                                       hook and hook.on_step))
+                                                       hook and hook.on_step), **(hook.future if hook else {}))
         if g.interrupted:
             raise KeyboardInterrupt
         table = dtw_table(g.observed, R, labels)
@@ -154,7 +154,7 @@ class _Demo:
                     f"{K.PERTURB_START}-{K.PERTURB_END} on {''.join(pl)}")
         p = Perturbation(kind="push", size=cfg.perturb_size, direction="x")
         pr = perturb({"closed_loop": mem}, robot, pl, p, reference=ds,
-                     on_step=self.hook.on_step if self.hook else None)
+                     on_step=self.hook.on_step if self.hook else None, **(self.hook.future if self.hook else {}))
         summary["perturb"] = {mode: {"summary": v["summary"], "dtw_unperturbed": v["dtw_unperturbed"]}
                               for mode, v in pr["modes"].items()}
         rep.heading("3. Perturbation")

@@ -83,6 +83,21 @@ class Perturbation:
                 "start": self.start, "end": self.end}
 
 
+@dataclass
+class GenStep:
+    """One step of a generation run, as the loop hands it to ``on_step`` (and so to the viewer)."""
+    label: str
+    t: int
+    prediction: np.ndarray             # (3,) m, the prior prediction the arm was sent towards
+    observed: np.ndarray               # (3,) m, the measured tip
+    fed: np.ndarray                    # (3,) m, what the model was fed (observed + any offset)
+    command: np.ndarray                # (3,) m, the bounded target the backend got
+    eps: np.ndarray                    # (3,) prediction error, normalised units
+    layer_error: np.ndarray            # (N,) |e^n| per layer
+    C: np.ndarray                      # (K,) the class vector the network was given
+    future: np.ndarray | None = None   # (H, 3) m, open-loop prediction of the next steps, when asked
+
+
 class GenerationAborted(BackendError):
     """The robot failed mid-run; ``partial`` holds the letters and steps measured before it."""
 
@@ -136,14 +151,23 @@ class Generation:
         return path
 
 
+def _class_vector(stepper) -> np.ndarray:
+    C = getattr(stepper, "C", None)
+    return np.zeros(0) if C is None else np.asarray(C[0].cpu().numpy() if hasattr(C, "cpu") else C[0])
+
+
 def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loop: bool = True,
              perturbation: Perturbation | None = None, limits: SafetyLimits | None = None,
              realtime: bool = False, approach_steps: int = 20,
-             on_step: Callable[[str, int, dict], None] | None = None) -> Generation:
+             on_step: Callable[[str, int, GenStep], None] | None = None,
+             future_horizon: int = 0, future_every: int = 10) -> Generation:
     """Generate ``labels`` one after the other on a connected ``backend`` with the model ``mem``.
 
     Before each letter the arm goes home, then towards the model's first prediction for up to
     ``approach_steps`` ticks (bounded moves, the model not stepped), as a robot would.
+    ``on_step(label, t, GenStep)`` after every step; with ``future_horizon`` H > 0 the step
+    record carries, every ``future_every`` steps, the open-loop prediction of the next H steps
+    (extra forward passes inside the tick: only ask when something shows them).
     Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
     """
     labels = list(labels)
@@ -185,11 +209,12 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
                     fed = obs + perturbation.offset
                 rec = stepper.observe(fed[None] if closed_loop else None)
                 g.predictions[b, t], g.observed[b, t] = x_pred, obs
-                g.eps[b, t], g.layer_error[b, t] = rec["eps"][0], rec["layer_error"][0]
+                g.eps[b, t], g.layer_error[b, t] = rec.eps[0], rec.layer_error[0]
                 done = t + 1
                 if on_step is not None:
-                    on_step(label, t, {"prediction": x_pred, "observed": obs, "fed": fed, "command": g.commands[b, t],
-                                       "eps": rec["eps"][0], "layer_error": rec["layer_error"][0], "stepper": stepper})
+                    future = stepper.future(future_horizon)[0] if future_horizon and t % future_every == 0 else None
+                    on_step(label, t, GenStep(label, t, x_pred, obs, fed, g.commands[b, t], rec.eps[0],
+                                              rec.layer_error[0], _class_vector(stepper), future))
             g.steps_done.append(done)
     except (KeyboardInterrupt, BackendError) as e:     # keep what was measured before it
         g.interrupted = True

@@ -8,7 +8,7 @@ from typing import Callable
 
 from cernet_cli.data.dataset import Dataset
 from cernet_cli.data.reference import reference_array, reference_for
-from cernet_cli.experiments.generate import Perturbation, generate
+from cernet_cli.experiments.generate import GenStep, Perturbation, generate
 from cernet_cli.metrics.dtw import dtw_table
 from cernet_cli.metrics.recovery import recovery_metrics, summarize_recovery
 from cernet_cli.robot.backend import Backend
@@ -27,7 +27,8 @@ from cernet_cli.robot.safety import SafetyLimits
 def perturb(models: dict, backend: Backend, labels, perturbation: Perturbation, reference: Dataset | None = None,
             tolerance: float = 0.005, open_loop: bool = True, limits: SafetyLimits | None = None,
             realtime: bool = False, on_run: Callable[[str, bool], None] | None = None,
-            on_step: Callable[[str, int, dict], None] | None = None) -> dict:
+            on_step: Callable[[str, int, GenStep], None] | None = None, future_horizon: int = 0,
+            future_every: int = 10) -> dict:
     """Side by side: each model in closed loop (and the first one open loop), unperturbed and
     perturbed, on the same backend.  ``models`` is {name: MotorMemory}, the first being the main.
     Returns {"modes": {mode: {"per_letter": ..., "summary": ...}}, "runs": {mode: (clean, pert)}}.
@@ -46,7 +47,7 @@ def perturb(models: dict, backend: Backend, labels, perturbation: Perturbation, 
             if on_run is not None:
                 on_run(mode, pert is not None)
             g = generate(mem, backend, labels, closed_loop=closed, perturbation=pert, limits=limits, realtime=realtime,
-                         on_step=on_step)
+                         on_step=on_step, future_horizon=future_horizon, future_every=future_every)
             runs.append(g)
             if g.interrupted:
                 raise KeyboardInterrupt

@@ -20,7 +20,8 @@ import numpy as np
 
 from cernet_cli.constants import STEPS_PER_LETTER
 from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
-from cernet_cli.robot.backend import Backend, BackendError
+from cernet_cli.data.reference import reference_array
+from cernet_cli.robot.backend import Backend
 from cernet_cli.robot.loop import ControlLoop
 
 DEFAULT_NAME = "demonstrations.npz"
@@ -56,25 +57,13 @@ def record_one(backend: Backend, steps: int = STEPS_PER_LETTER, reference: np.nd
                loop: ControlLoop | None = None) -> np.ndarray:
     """One kinesthetic demonstration: (steps, 3) measured tip positions (m).  Ctrl-C propagates."""
     loop = loop or ControlLoop(backend)
-    if not backend.features.can_compliant:
-        raise BackendError(f"backend {backend.name!r} cannot be made compliant, so it cannot record")
-    backend.home()
-    if reference is not None and backend.features.can_demonstrate:
-        backend.start_demonstration(reference)       # compliant + the simulated person at the start
-    else:
-        backend.set_compliant(True)
-    if countdown is not None:
-        countdown()
     out = np.empty((steps, 3))
-    loop.reset_clock()
-    try:
+    with loop.handed_over(reference, countdown, "record"):
         for t in range(steps):
             out[t] = loop.observe()
             if on_step is not None:
                 on_step(t, out[t])
             loop.tick()
-    finally:
-        backend.set_compliant(False)                 # stiffen: hold where the hand left it
     backend.home()
     return out
 
@@ -138,10 +127,7 @@ def record(backend: Backend, letters, steps: int = STEPS_PER_LETTER, out: str | 
             for k in range(have, repeats):
                 if on_letter is not None:
                     on_letter(letter, k)
-                r = None if ref is None else ref.trajectories[ref.classes.index(letter)].astype(np.float64)
-                if r is not None and len(r) != steps:
-                    t_old, t_new = np.linspace(0, 1, len(r)), np.linspace(0, 1, steps)
-                    r = np.stack([np.interp(t_new, t_old, r[:, d]) for d in range(3)], axis=1)
+                r = None if ref is None else reference_array(ref, [letter], steps)[0]
                 cd = None if countdown is None else (lambda l=letter, i=k: countdown(l, i))
                 traj = record_one(backend, steps, r, cd, on_step, loop)
                 trajs.append(traj)

@@ -19,33 +19,21 @@ def recognise_live(mem, backend, cfg: InferConfig | None = None, steps: int | No
     the measured tip goes to the ``Recogniser``; the arm is stiffened again on exit, Ctrl-C
     included (the steps done so far are returned).
     """
-    from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.loop import ControlLoop
     T = int(steps or mem.steps)
     loop = ControlLoop(backend)
-    if not backend.features.can_compliant:
-        raise BackendError(f"backend {backend.name!r} cannot be made compliant, so a person cannot move it")
     rec = Recogniser(mem, cfg, T)
-    backend.home()
-    if reference is not None and backend.features.can_demonstrate:
-        backend.start_demonstration(reference)
-    else:
-        backend.set_compliant(True)
-    if countdown is not None:
-        countdown()
     obs, results = [], []
-    loop.reset_clock()
     try:
-        for t in range(T):
-            x = loop.observe()
-            r = rec.observe(x)
-            obs.append(x)
-            results.append(r)
-            if on_step is not None:
-                on_step(t, r)
-            loop.tick()
+        with loop.handed_over(reference, countdown, "recognise what a person draws"):
+            for t in range(T):
+                x = loop.observe()
+                r = rec.observe(x)
+                obs.append(x)
+                results.append(r)
+                if on_step is not None:
+                    on_step(t, r)
+                loop.tick()
     except KeyboardInterrupt:
         pass
-    finally:
-        backend.set_compliant(False)
     return np.asarray(obs).reshape(-1, 3), results

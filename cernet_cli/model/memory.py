@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,14 @@ import torch
 
 from cernet_cli.model.checkpoint import Scaler, load_checkpoint
 from cernet_cli.model.network import CERNet, ModelConfig
+
+
+@dataclass
+class StepOutput:
+    """What one closed-loop step of the network gives (metres for x, normalised units for eps)."""
+    x: np.ndarray              # (B, 3) the prior prediction of this step
+    eps: np.ndarray            # (B, 3) prediction error x - x_obs (zeros in open loop)
+    layer_error: np.ndarray    # (B, N) |e^n| per layer, bottom first
 
 
 class Stepper:
@@ -35,7 +44,7 @@ class Stepper:
         return self.mem.scaler.from_norm(self._pending[1][0].cpu().numpy().astype(np.float64))
 
     @torch.no_grad()
-    def observe(self, obs: np.ndarray | None) -> dict:
+    def observe(self, obs: np.ndarray | None) -> StepOutput:
         """Advance one step. Returns the prediction, eps (normalised units) and per-layer |e|."""
         x_m = self.predict()
         h_p, x = self._pending
@@ -52,7 +61,7 @@ class Stepper:
             eps = eps_t[0].cpu().numpy()
             e = torch.stack([en[0].norm(dim=-1) for en in e_t], dim=-1).cpu().numpy()
         self.t += 1
-        return {"x": x_m, "eps": eps, "layer_error": e}
+        return StepOutput(x_m, eps, e)
 
     @torch.no_grad()
     def future(self, steps: int) -> np.ndarray:

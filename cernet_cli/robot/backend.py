@@ -65,6 +65,29 @@ class ArmDescription:
     tip_frame: str | None = None
 
 
+class Pacer:
+    """Drift-free real-time pacing at a fixed period: ``wait()`` returns one period after the last
+    one did (the first returns at once); fallen behind by more than a period, it resynchronises."""
+
+    def __init__(self, period: float):
+        self.period = float(period)
+        self._next: float | None = None
+
+    def reset(self) -> None:
+        self._next = None
+
+    def wait(self) -> None:
+        now = time.perf_counter()
+        if self._next is None:
+            self._next = now
+        self._next += self.period
+        delay = self._next - now
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -self.period:
+            self._next = now
+
+
 @dataclass(frozen=True)
 class Option:
     """One backend option, for --help, `cernet backends` and checking --backend-opt."""
@@ -97,7 +120,7 @@ class Backend(ABC):
             have = ", ".join(known) or "none"
             raise BackendError(f"backend {self.name!r} has no option {', '.join(unknown)} (options: {have})")
         self.opts = {**known, **opts}
-        self._next_tick: float | None = None
+        self._pacer = Pacer(self.features.control_period)
 
     # --- what every backend implements -----------------------------------------------------
     @abstractmethod
@@ -124,19 +147,11 @@ class Backend(ABC):
 
     def tick(self) -> None:
         """Let one control period pass.  Real robots: drift-free sleep.  Simulators: integrate."""
-        period = self.features.control_period
-        now = time.perf_counter()
-        if self._next_tick is None:
-            self._next_tick = now
-        self._next_tick += period
-        delay = self._next_tick - now
-        if delay > 0:
-            time.sleep(delay)
-        elif delay < -period:           # fell behind by more than a tick: resynchronise
-            self._next_tick = now
+        self._pacer.period = self.features.control_period      # a backend may set its features in connect()
+        self._pacer.wait()
 
     def reset_clock(self) -> None:
-        self._next_tick = None
+        self._pacer.reset()
 
     def push(self, offset: np.ndarray) -> None:
         """Physically push the tip by ``offset`` (m); only where features.can_push."""

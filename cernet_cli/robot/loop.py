@@ -21,14 +21,13 @@
 
 from __future__ import annotations
 
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from cernet_cli.robot.backend import Backend, BackendError
+from cernet_cli.robot.backend import Backend, BackendError, Pacer
 from cernet_cli.robot.safety import ClipStats, SafetyLimits
 
 
@@ -51,7 +50,7 @@ class ControlLoop:
         self.t = 0
         self.last_obs: np.ndarray | None = None
         self.last_cmd: np.ndarray | None = None
-        self._next: float | None = None
+        self._pacer = Pacer(self.period)     # a simulator paced at the control period (--realtime)
 
     def observe(self) -> np.ndarray:
         x = np.asarray(self.backend.observe(), dtype=float).reshape(3)
@@ -97,20 +96,31 @@ class ControlLoop:
         self.backend.tick()
         self.t += 1
         if self.simulated and self.realtime:
-            self._pace()
+            self._pacer.wait()
 
-    def _pace(self) -> None:
-        now = time.perf_counter()
-        if self._next is None:
-            self._next = now
-        self._next += self.period
-        if self._next > now:
-            time.sleep(self._next - now)
+    @contextmanager
+    def handed_over(self, reference=None, countdown=None, why: str = "record"):
+        """The arm handed to a person for the with-block: home, then compliant (or, on a backend
+        with a built-in demonstrator and a ``reference`` (T, 3), the simulated person takes it),
+        the clock restarted; stiffened again on leaving, on errors and Ctrl-C too."""
+        b = self.backend
+        if not b.features.can_compliant:
+            raise BackendError(f"backend {b.name!r} cannot be made compliant, so it cannot {why}")
+        b.home()
+        if reference is not None and b.features.can_demonstrate:
+            b.start_demonstration(reference)       # compliant + the simulated person at the start
         else:
-            self._next = now
+            b.set_compliant(True)
+        if countdown is not None:
+            countdown()
+        self.reset_clock()
+        try:
+            yield self
+        finally:
+            b.set_compliant(False)                 # stiffen: hold where the hand left it
 
     def reset_clock(self) -> None:
-        self._next = None
+        self._pacer.reset()
         self.backend.reset_clock()
 
     def run(self, steps: int, step_fn: Callable[[int], None], progress: Callable[[int], None] | None = None) -> LoopResult:

@@ -23,7 +23,8 @@ class LoopViz:
 
     ``on_step`` matches ``generation.generate(on_step=...)`` (label, t, record), ``on_record_step``
     and ``on_letter`` match ``recording.record``; ``on_run`` matches ``generation.perturb``.
-    ``horizon`` steps of future prediction are drawn every ``future_every`` steps.
+    ``horizon`` steps of future prediction every ``future_every`` steps are what it asks the
+    generation loop for (``generate(..., **hook.future)``); the loop computes them, the hook only logs.
     ``reference`` (a Dataset) draws each letter's training trajectory.
     """
 
@@ -69,17 +70,18 @@ class LoopViz:
                       past=getattr(r, "past", None), class_vector=r.C, top=r.top, confidence=r.mse,
                       joints=_joints(self.backend))
 
-    def on_step(self, label: str, t: int, rec: dict) -> None:
+    @property
+    def future(self) -> dict:
+        """What to ask the generation loop for: ``generate(..., **hook.future)``."""
+        return {"future_horizon": self.horizon, "future_every": self.future_every}
+
+    def on_step(self, label: str, t: int, rec) -> None:
+        """``generate(on_step=...)``: (label, t, GenStep); logs only, computes nothing."""
         if label != self._label or t == 0:
             self._arm()
             self._label = label
             self.viz.begin(label, self.mode, reference=self._ref(label))
-        st = rec.get("stepper")
-        fut = None
-        if st is not None and self.horizon and t % self.future_every == 0:
-            fut = st.future(self.horizon)[0]
         p = self._active
-        self.viz.step(t, observed=rec.get("observed"), predicted=rec.get("prediction"), future=fut,
-                      layer_errors=rec.get("layer_error"),
-                      class_vector=None if st is None else st.C[0].cpu().numpy(),
+        self.viz.step(t, observed=rec.observed, predicted=rec.prediction, future=rec.future,
+                      layer_errors=rec.layer_error, class_vector=rec.C if len(rec.C) else None,
                       disturbance=None if p is None else p.active(t), joints=_joints(self.backend))
