@@ -26,6 +26,7 @@ like a hand does.  Values are rounded to
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
 
 import numpy as np
@@ -199,7 +200,7 @@ def _along(p: np.ndarray, frac: np.ndarray) -> np.ndarray:
 def write_letter(pieces: list[np.ndarray], steps: int = STEPS_PER_LETTER, dt: float = DT) -> np.ndarray:
     """Turn pen-down pieces (torso x, y) into a (steps, 3) trajectory: approach, write, lift, hold."""
     table = TABLE_Z
-    segs = []                                   # (duration weight, tau in [0, 1] -> (n, 3) points)
+    segs: list[tuple[float, Callable[..., np.ndarray]]] = []  # (duration weight, tau in [0, 1] -> (n, 3) points)
     for i, p in enumerate(pieces):
         if i > 0:
             a, b = pieces[i - 1][-1], p[0]

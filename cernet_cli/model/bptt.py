@@ -12,6 +12,8 @@ S_n the error signal reaching layer n, e_n = alpha_n d_n S_n, and Q_n = dL/dh_q[
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
 from cernet_cli.model.network import CERNet
@@ -47,11 +49,16 @@ class _Tape:
         self.buf = lambda h: torch.empty(E, T, B, h, device=C.device, dtype=C.dtype)  # noqa: E731
         H = net.cfg.nodes
         self.A = [self.buf(h) for h in H]          # a_n = f(h_q[n]_{t-1}) per step
-        self.D = [[] for _ in H]                   # d_n = f'(h_p[n]_t) per step
+        self.D: list[list[torch.Tensor]] = [[] for _ in H]   # d_n = f'(h_p[n]_t) per step
         self.G = [self.buf(h) for h in H]          # g_n = f(h_p[n]_t) per step
-        self.S = [[] for _ in H]                   # S_n, the error signal reaching layer n
+        self.S: list[list[torch.Tensor]] = [[] for _ in H]   # S_n, the error signal reaching layer n
         self.Ex = [self.buf(h) for h in H]         # e_n = alpha_n d_n S_n per step
-        self.EPS, self.X = [], []
+        self.EPS: list[torch.Tensor] = []
+        self.X: list[torch.Tensor] = []
+        # filled by the backward pass: dL/du_n, dL/dS_n per step, dL/deps per step
+        self.DU: list[torch.Tensor] = []
+        self.DS: list[torch.Tensor] = []
+        self.DEPS: list[Any] = []
 
     def cat(self, x):     # (E, T, B, H) buffer (a view) or T x (E, B, H) list -> (E, T*B, H)
         E, TB = self.E, self.T * self.B
@@ -64,7 +71,8 @@ def _forward(net: CERNet, tp: _Tape, C, y, q, feedback: bool):
     cd = torch.bmm(C, net.W_c.mT)
     cdb = cd + net.b_r[N - 1].unsqueeze(1)      # the top layer's constant drive, bias included
     for t in range(tp.T):
-        p, g = [None] * N, [None] * N
+        p: list[Any] = [None] * N
+        g: list[Any] = [None] * N
         for n in reversed(range(N)):             # priors, top layer first
             a = _f_into(net, q[n], tp.A[n][:, t])
             if n == N - 1:
@@ -106,9 +114,9 @@ def _backward(net: CERNet, tp: _Tape, q, cd, w_t, feedback: bool, truncate: int 
         wt = w_t[t]
         g = [tp.G[n][:, t] for n in range(N)]
         d = [tp.D[n][t] for n in range(N)]
-        dd = [None] * N
+        dd: list[Any] = [None] * N
         if feedback:
-            dS_up = None
+            dS_up: Any = None
             for n in reversed(range(N)):
                 de = torch.sub(tp.Ex[n][:, t] * (al[n] * wt), Q[n])
                 if dS_up is not None:

@@ -35,19 +35,22 @@ class Stepper:
         self.cd = self.net.class_drive(C.unsqueeze(0))
         self.h = self.net.zero_state(C.shape[0])
         self.t = 0
-        self._pending = None
+        self._pending: tuple[list[torch.Tensor], torch.Tensor] | None = None    # (h_p, x) of this step
+
+    def _prior(self) -> tuple[list[torch.Tensor], torch.Tensor]:
+        if self._pending is None:
+            self._pending = self.net.predict(self.h, self.cd)
+        return self._pending
 
     @torch.no_grad()
     def predict(self) -> np.ndarray:
-        if self._pending is None:
-            self._pending = self.net.predict(self.h, self.cd)
-        return self.mem.scaler.from_norm(self._pending[1][0].cpu().numpy().astype(np.float64))
+        return self.mem.scaler.from_norm(self._prior()[1][0].cpu().numpy().astype(np.float64))
 
     @torch.no_grad()
     def observe(self, obs: np.ndarray | None) -> StepOutput:
         """Advance one step. Returns the prediction, eps (normalised units) and per-layer |e|."""
         x_m = self.predict()
-        h_p, x = self._pending
+        h_p, x = self._prior()
         self._pending = None
         B, N = x.shape[1], self.net.n_layers
         if obs is None:

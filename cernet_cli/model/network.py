@@ -83,6 +83,12 @@ class StepOut:
 
 
 class CERNet(nn.Module):
+    W_r: nn.ParameterList             # recurrent weights per layer, bottom first (E, h_n, h_n)
+    b_r: nn.ParameterList
+    W_hh: nn.ParameterList            # top-down weights from layer n+1 into layer n (E, h_n, h_n+1)
+    inv_tau: torch.Tensor
+    alpha: torch.Tensor
+
     def __init__(self, cfg: ModelConfig, ensemble: int = 1, generator: torch.Generator | None = None):
         super().__init__()
         self.cfg, self.E = cfg, int(ensemble)
@@ -169,7 +175,9 @@ class CERNet(nn.Module):
         regime); obs_mask (T,) bool limits that to some steps.
         """
         B = C.shape[-2]
-        T = x_obs.shape[2] if x_obs is not None else int(steps)
+        if x_obs is None and steps is None:
+            raise ValueError("give x_obs or steps")
+        T = x_obs.shape[2] if x_obs is not None else int(steps or 0)
         h = h0 if h0 is not None else self.zero_state(B)
         cd = self.class_drive(C)
         xs, losses = [], []
@@ -180,6 +188,7 @@ class CERNet(nn.Module):
             out = self.step(h, cd, obs)
             xs.append(out.x)
             if obs is not None:
+                assert out.eps is not None
                 l = 0.5 * (out.eps ** 2).sum(-1)
                 for n, e_n in enumerate(out.e):
                     l = l + 0.5 * self.alpha[n] * (e_n ** 2).sum(-1)

@@ -45,7 +45,7 @@ def install_hint(name: str) -> str:
 
 def discover() -> dict[str, BackendEntry]:
     """Every backend registered under ``cernet.backends`` (nothing is imported)."""
-    found = {}
+    found: dict[str, BackendEntry] = {}
     for ep in entry_points(group=GROUP):
         dist = getattr(getattr(ep, "dist", None), "name", None)
         found.setdefault(ep.name, BackendEntry(ep.name, ep.value, dist, ep))

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -12,8 +13,8 @@ from cernet_cli.robot.backend import BackendError, Features
 
 @dataclass
 class SafetyLimits:
-    workspace_min: np.ndarray
-    workspace_max: np.ndarray
+    workspace_min: np.ndarray | Sequence[float]     # stored as a (3,) array
+    workspace_max: np.ndarray | Sequence[float]
     max_step: float
 
     def __post_init__(self):
@@ -58,7 +59,7 @@ class SafetyLimits:
         return out, reasons
 
     def to_dict(self) -> dict:
-        return {"workspace_min": self.workspace_min.tolist(), "workspace_max": self.workspace_max.tolist(),
+        return {"workspace_min": np.asarray(self.workspace_min).tolist(), "workspace_max": np.asarray(self.workspace_max).tolist(),
                 "max_step": self.max_step}
 
 
