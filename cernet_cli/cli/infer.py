@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Optional
 
-import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -187,6 +186,7 @@ def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rer
         console.print("[yellow]no step observed[/]")
         return {}
     last = results[-1]
+    import numpy as np
     ms = np.array([r.step_ms for r in results])
     summary = {"backend": backend, "steps": len(results), "top1": last.top1, "top2": last.top2, "mse": last.mse,
                "top3": last.labels[:3], "C": last.C.tolist(), "step_ms_p50": float(np.percentile(ms, 50)),

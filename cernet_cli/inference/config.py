@@ -7,8 +7,10 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:                  # numpy is imported where it computes: `cernet --help` stays light
+    import numpy as np
 
 from cernet_cli import constants as K
 
@@ -142,12 +144,15 @@ class InferResult:
 
     @property
     def top1(self) -> np.ndarray:
+        import numpy as np
         return np.argsort(-self.C, axis=1)[:, 0]
 
     @property
     def top2(self) -> np.ndarray:
+        import numpy as np
         return np.argsort(-self.C, axis=1)[:, 1]
 
     def top_history(self, k: int = 2) -> np.ndarray:
         """(B, T, k) class indices at every step."""
+        import numpy as np
         return np.argsort(-self.C_history, axis=2)[:, :, :k]
