@@ -5,6 +5,12 @@ A dataset is an ``.npz`` file holding
   labels        (K,) unicode strings (class name of each trajectory; classes may repeat)
   dt            () float, seconds per step
   metadata      () unicode: a JSON object (robot, frame, source, date, ...)
+and, optionally (written by ``cernet record`` and read back when present; older files without
+them still load):
+  joints        (K, T, J) float32, radians: the joint positions measured with each sample
+  joint_names   (J,) unicode: the backend's joint names, unique, in the order of ``joints``
+  commands      (K, T, 3) float32, metres: the commanded tip target at each step, where one was sent
+  timestamps    (K, T) float64, seconds since each trajectory's first sample, non-decreasing
 and is always read with ``allow_pickle=False``.  Importers turn the paper's raw ``(K, T, 3)``
 ``.npy`` (labels a-z) and folders of several demonstrations per class into this format.
 """
@@ -34,9 +40,15 @@ class Dataset:
     labels: list[str]
     dt: float = DT
     metadata: dict = field(default_factory=dict)
+    # optional per-step arrays (see the module docstring); None where not recorded
+    joints: np.ndarray | None = None          # (K, T, J) float32, rad
+    joint_names: list[str] | None = None      # (J,)
+    commands: np.ndarray | None = None        # (K, T, 3) float32, m
+    timestamps: np.ndarray | None = None      # (K, T) float64, s since each trajectory's first sample
 
     def __post_init__(self):
         self.trajectories = validate_trajectories(self.trajectories)
+        validate_extras(self)
         self.labels = [str(l) for l in self.labels]
         if len(self.labels) != len(self.trajectories):
             raise DatasetError(f"{len(self.labels)} labels for {len(self.trajectories)} trajectories")
@@ -70,7 +82,7 @@ class Dataset:
             raise DatasetError(f"unknown class(es) {', '.join(unknown)}; the dataset has "
                                f"{''.join(self.classes) if all(len(c) == 1 for c in self.classes) else self.classes}")
         keep = [i for i, l in enumerate(self.labels) if l in set(labels)]
-        return Dataset(self.trajectories[keep], [self.labels[i] for i in keep], self.dt, dict(self.metadata))
+        return self.take(keep)
 
     def first_per_class(self) -> "Dataset":
         """One trajectory per class (the first demonstration of each)."""
@@ -79,7 +91,53 @@ class Dataset:
             if l not in seen:
                 seen.add(l)
                 keep.append(i)
-        return Dataset(self.trajectories[keep], [self.labels[i] for i in keep], self.dt, dict(self.metadata))
+        return self.take(keep)
+
+    def take(self, keep) -> "Dataset":
+        """The trajectories at indices ``keep``, with their optional per-step arrays."""
+        keep = list(keep)
+        part = {k: None if getattr(self, k) is None else getattr(self, k)[keep] for k in EXTRAS}
+        return Dataset(self.trajectories[keep], [self.labels[i] for i in keep], self.dt, dict(self.metadata),
+                       joint_names=self.joint_names, **part)
+
+
+EXTRAS = ("joints", "commands", "timestamps")       # the optional (K, T, ...) arrays
+
+
+def _finite_numbers(a, name: str, shape: tuple) -> np.ndarray:
+    """``a`` as a float array of ``shape`` (None: any size there), finite."""
+    a = np.asarray(a)
+    if a.dtype.kind not in "fiu":
+        raise DatasetError(f"{name} must be numbers, got dtype {a.dtype}")
+    if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
+        want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+        raise DatasetError(f"{name} must have shape {want} (one per trajectory and step), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise DatasetError(f"{name} contain NaN or infinity (first at trajectory {bad[0]}, step {bad[1]})")
+    return a
+
+
+def validate_extras(ds: "Dataset") -> None:
+    """Check (and convert) the optional per-step arrays of ``ds`` against its trajectories."""
+    K, T = ds.trajectories.shape[:2]
+    if ds.joints is not None:
+        ds.joints = _finite_numbers(ds.joints, "joints", (K, T, None)).astype(np.float32)
+        names = [str(n) for n in (ds.joint_names if ds.joint_names is not None else [])]
+        if len(names) != ds.joints.shape[2]:
+            raise DatasetError(f"{ds.joints.shape[2]} joints but {len(names)} joint_names; name every joint")
+        if not all(names) or len(set(names)) != len(names):
+            raise DatasetError(f"joint_names must be unique and non-empty, got {names}")
+        ds.joint_names = names
+    elif ds.joint_names is not None:
+        raise DatasetError("joint_names without joints")
+    if ds.commands is not None:
+        ds.commands = _finite_numbers(ds.commands, "commands", (K, T, 3)).astype(np.float32)
+    if ds.timestamps is not None:
+        ds.timestamps = _finite_numbers(ds.timestamps, "timestamps", (K, T)).astype(np.float64)
+        if np.any(np.diff(ds.timestamps, axis=1) < 0):
+            k = int(np.argwhere(np.diff(ds.timestamps, axis=1) < 0)[0, 0])
+            raise DatasetError(f"timestamps go backwards in trajectory {k}")
 
 
 def validate_trajectories(a) -> np.ndarray:
@@ -108,9 +166,12 @@ def save_dataset(ds: Dataset, path: str | os.PathLike) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"frame": FRAME, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
     meta.update(ds.metadata)
+    extras = {k: getattr(ds, k) for k in EXTRAS if getattr(ds, k) is not None}
+    if ds.joint_names is not None:
+        extras["joint_names"] = np.array(ds.joint_names, dtype=str)
     atomic_write(path, lambda tmp: np.savez(tmp, trajectories=ds.trajectories.astype(np.float32),
                                             labels=np.array(ds.labels, dtype=str), dt=np.float64(ds.dt),
-                                            metadata=np.array(json.dumps(meta))), suffix=".npz")
+                                            metadata=np.array(json.dumps(meta)), **extras), suffix=".npz")
     return path
 
 
@@ -142,6 +203,7 @@ def _read_npz(path: Path) -> Dataset:
             traj, labels = z["trajectories"], z["labels"]
             dt = float(z["dt"]) if "dt" in z.files else DT
             meta = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
+            extras = {k: z[k] for k in (*EXTRAS, "joint_names") if k in z.files}
         except ValueError as e:   # object arrays refuse to load without pickle
             if "pickle" in str(e):
                 raise DatasetError(f"{path}: holds pickled Python objects, which cernet never loads") from None
@@ -154,8 +216,12 @@ def _read_npz(path: Path) -> Dataset:
         raise DatasetError(f"{path}: labels must be strings, got dtype {labels.dtype}")
     if labels.ndim != 1:
         raise DatasetError(f"{path}: labels must be a 1-D list of strings, got shape {labels.shape}")
+    names = extras.pop("joint_names", None)
+    if names is not None and (names.dtype.kind not in "US" or names.ndim != 1):
+        raise DatasetError(f"{path}: joint_names must be a 1-D list of strings, got {names.dtype} {names.shape}")
     try:
-        return Dataset(traj, labels.tolist(), dt, meta if isinstance(meta, dict) else {})
+        return Dataset(traj, labels.tolist(), dt, meta if isinstance(meta, dict) else {},
+                       joint_names=None if names is None else names.tolist(), **extras)
     except DatasetError as e:
         raise DatasetError(f"{path}: {e}") from None
 
