@@ -8,10 +8,16 @@ finished letters and a second run resumes where it stopped.
 
 On a simulator with a demonstrator (``features.can_demonstrate``), the person is simulated: it
 moves the arm along the ``reference`` alphabet with the backend's variation.
+
+Beside the tip positions, every sample keeps the joint positions (``backend.joint_positions()``,
+where the backend reports them) and its timestamp (seconds since the letter's first sample:
+the simulated clock on a simulator, the wall clock on a robot): the dataset's optional
+``joints``/``joint_names``/``timestamps`` (see ``cernet_cli.data.dataset``).
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -53,8 +59,11 @@ class RecordResult:
 
 def record_one(backend: Backend, steps: int = STEPS_PER_LETTER, reference: np.ndarray | None = None,
                countdown: Callable[[], None] | None = None, on_step: Callable[[int, np.ndarray], None] | None = None,
-               loop: ControlLoop | None = None) -> np.ndarray:
-    """One kinesthetic demonstration: (steps, 3) measured tip positions (m).  Ctrl-C propagates."""
+               loop: ControlLoop | None = None, log: dict | None = None) -> np.ndarray:
+    """One kinesthetic demonstration: (steps, 3) measured tip positions (m).  Ctrl-C propagates.
+
+    ``log`` (a dict) receives ``joints`` (a list of name -> rad dicts, or None) and ``timestamps``
+    (s since the first sample), one per sample."""
     loop = loop or ControlLoop(backend)
     if not backend.features.can_compliant:
         raise BackendError(f"backend {backend.name!r} cannot be made compliant, so it cannot record")
@@ -67,9 +76,12 @@ def record_one(backend: Backend, steps: int = STEPS_PER_LETTER, reference: np.nd
         countdown()
     out = np.empty((steps, 3))
     loop.reset_clock()
+    start = time.perf_counter()
     try:
         for t in range(steps):
             out[t] = loop.observe()
+            if log is not None:
+                log_sample(log, backend, t, start)
             if on_step is not None:
                 on_step(t, out[t])
             loop.tick()
@@ -77,6 +89,50 @@ def record_one(backend: Backend, steps: int = STEPS_PER_LETTER, reference: np.nd
         backend.set_compliant(False)                 # stiffen: hold where the hand left it
     backend.home()
     return out
+
+
+def log_sample(log: dict, backend: Backend, t: int, start: float) -> None:
+    """Append the joint positions and the timestamp of sample ``t`` to ``log``."""
+    log.setdefault("joints", []).append(backend.joint_positions())
+    simulated = backend.features.simulated           # its clock: one control period per tick
+    stamp = t * backend.features.control_period if simulated else time.perf_counter() - start
+    log.setdefault("timestamps", []).append(stamp)
+
+
+def logged_arrays(log: dict) -> tuple[list[str] | None, np.ndarray | None, np.ndarray | None]:
+    """(joint names, (T, J) joint positions, (T,) timestamps) of a ``log``; None where missing."""
+    q = log.get("joints") or []
+    names = list(q[0]) if q and q[0] else None
+    if names is None or any(not s or list(s) != names for s in q):
+        names = None
+    joints = None if names is None else np.array([[s[n] for n in names] for s in q], dtype=float)
+    stamps = np.asarray(log["timestamps"], dtype=float) if log.get("timestamps") else None
+    return names, joints, stamps
+
+
+class _Extras:
+    """The optional per-step arrays of a recording session, kept only while every trajectory has them."""
+
+    def __init__(self, old: Dataset | None = None):
+        self.names = None if old is None else old.joint_names
+        self.joints = [] if old is None or old.joints is None else list(old.joints)
+        self.stamps = [] if old is None or old.timestamps is None else list(old.timestamps)
+        self.n = 0 if old is None else len(old)
+
+    def add(self, log: dict) -> None:
+        names, joints, stamps = logged_arrays(log)
+        if joints is not None and (self.n == 0 or names == self.names):
+            self.names = names
+            self.joints.append(joints)
+        if stamps is not None:
+            self.stamps.append(stamps)
+        self.n += 1
+
+    def arrays(self) -> dict:
+        full = len(self.joints) == self.n
+        return {"joints": np.stack(self.joints) if full and self.n else None,
+                "joint_names": self.names if full and self.n else None,
+                "timestamps": np.stack(self.stamps) if len(self.stamps) == self.n and self.n else None}
 
 
 def record(backend: Backend, letters, steps: int = STEPS_PER_LETTER, out: str | Path | None = None,
@@ -116,13 +172,16 @@ def record(backend: Backend, letters, steps: int = STEPS_PER_LETTER, out: str | 
             raise DatasetError(f"{path} holds {old.steps}-step trajectories, not {steps}; use another --out")
         trajs, labels = list(old.trajectories.astype(np.float64)), list(old.labels)
         meta = {**old.metadata, **meta}
+        extras = _Extras(old)
+    else:
+        extras = _Extras()
     result = RecordResult(path, None)
     loop = ControlLoop(backend)
 
     def save():
         if not trajs:
             return None
-        ds = Dataset(np.stack(trajs), labels, backend.features.control_period, meta)
+        ds = Dataset(np.stack(trajs), labels, backend.features.control_period, meta, **extras.arrays())
         result.dataset = ds
         if path is not None:
             save_dataset(ds, path)
@@ -143,7 +202,9 @@ def record(backend: Backend, letters, steps: int = STEPS_PER_LETTER, out: str | 
                     t_old, t_new = np.linspace(0, 1, len(r)), np.linspace(0, 1, steps)
                     r = np.stack([np.interp(t_new, t_old, r[:, d]) for d in range(3)], axis=1)
                 cd = None if countdown is None else (lambda l=letter, i=k: countdown(l, i))
-                traj = record_one(backend, steps, r, cd, on_step, loop)
+                log: dict = {}
+                traj = record_one(backend, steps, r, cd, on_step, loop, log=log)
+                extras.add(log)
                 trajs.append(traj)
                 labels.append(letter)
                 save()
