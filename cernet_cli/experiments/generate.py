@@ -105,6 +105,8 @@ class Generation:
     clipping: dict = field(default_factory=dict)
     interrupted: bool = False
     steps_done: list[int] = field(default_factory=list)
+    # per letter with at least one measured step, in order: {"joints": [...], "timestamps": [...]} (log_step)
+    joint_log: dict[int, dict] = field(default_factory=dict)
 
     def dataset(self, dt: float, metadata: dict | None = None) -> Dataset:
         return Dataset(self.observed, self.labels, dt, dict(metadata or {}))
@@ -124,15 +126,49 @@ class Generation:
         R = reference_array(reference, labels, self.observed.shape[1])
         return dtw_table(self.observed[full], R, labels)
 
+    def log_step(self, b: int, t: int, backend: Backend) -> None:
+        """Keep the joint positions and the timestamp of step ``t`` of letter ``b`` (for save_steps)."""
+        import time
+
+        from cernet_cli.experiments.record import log_sample
+        log = self.joint_log.setdefault(b, {})
+        if t == 0:
+            log["start"] = time.perf_counter()
+        log_sample(log, backend, t, log["start"])
+
+    def joint_arrays(self) -> dict:
+        """``joints`` (B, T, J) rad, ``joint_names``, ``timestamps`` (B, T) s, NaN after the last
+        logged step; the joint arrays only where the backend reported joints at every step."""
+        from cernet_cli.experiments.record import logged_arrays
+        B, T = self.observed.shape[:2]
+        per = [logged_arrays(self.joint_log[b]) for b in sorted(self.joint_log)][:B]
+        if len(per) != B or not B:
+            return {}
+        stamps = np.full((B, T), np.nan)
+        for b, (_, _, st) in enumerate(per):
+            if st is not None:
+                stamps[b, :len(st)] = st
+        out: dict = {"timestamps": stamps}
+        names = per[0][0]
+        if names is not None and all(p[0] == names and p[1] is not None for p in per):
+            q = np.full((B, T, len(names)), np.nan)
+            for b, (_, j, _) in enumerate(per):
+                if j is not None:
+                    q[b, :len(j)] = j
+            out.update(joints=q, joint_names=np.array(names, dtype=str))
+        return out
+
     def save_steps(self, path: str | Path) -> Path:
-        """Per-step predictions, observations, commands and layer errors (.npz, atomic)."""
+        """Per-step predictions, observations, commands and layer errors (.npz, atomic); and, where
+        the run logged them, joint positions (``joints``, ``joint_names``) and ``timestamps``."""
         from cernet_cli.data.dataset import atomic_write
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
+        extra = self.joint_arrays()
         atomic_write(path, lambda tmp: np.savez(
             tmp, labels=np.array(self.labels, dtype=str), observed=self.observed, predictions=self.predictions,
             commands=self.commands, eps=self.eps, layer_error=self.layer_error,
-            steps_done=np.array(self.steps_done), closed_loop=np.bool_(self.closed_loop)), suffix=".npz")
+            steps_done=np.array(self.steps_done), closed_loop=np.bool_(self.closed_loop), **extra), suffix=".npz")
         return path
 
 
@@ -185,6 +221,7 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
                     fed = obs + perturbation.offset
                 rec = stepper.observe(fed[None] if closed_loop else None)
                 g.predictions[b, t], g.observed[b, t] = x_pred, obs
+                g.log_step(b, t, backend)
                 g.eps[b, t], g.layer_error[b, t] = rec["eps"][0], rec["layer_error"][0]
                 done = t + 1
                 if on_step is not None:
