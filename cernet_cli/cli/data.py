@@ -12,9 +12,10 @@ import typer
 from cernet_cli.cli.common import console, friendly_errors, out, write_json
 
 app = typer.Typer(help="Look at, describe and convert trajectory datasets (the built-in alphabet, "
-                       "the paper's Reachy .npy, PbDlib 2Dletters, cernet .npz).", no_args_is_help=True)
+                       "the paper's Reachy .npy, PbDlib 2Dletters, cernet .npz, LeRobot v3 folders).", no_args_is_help=True)
 
-SourceArg = Annotated[str, typer.Argument(help="'builtin', a cernet .npz, a raw (K, T, 3) .npy, or a PbDlib 2Dletters folder.")]
+SourceArg = Annotated[str, typer.Argument(help="'builtin', a cernet .npz, a raw (K, T, 3) .npy, a PbDlib 2Dletters folder, "
+                                                  "or a LeRobot dataset folder.")]
 LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Only these classes, e.g. 'abc'.")]
 
 
@@ -22,13 +23,28 @@ class Format(str, enum.Enum):
     auto = "auto"
     npy = "npy"
     pbdlib = "pbdlib"
+    lerobot = "lerobot"
 
 
-def load_source(src: str, fmt: Format = Format.auto, letters: str | None = None, steps: int | None = None):
-    """'builtin', a dataset file or a PbDlib folder -> Dataset (optionally only ``letters``)."""
+class ExportFormat(str, enum.Enum):
+    lerobot = "lerobot"
+
+
+def load_source(src: str, fmt: Format = Format.auto, letters: str | None = None, steps: int | None = None,
+                lerobot: dict | None = None):
+    """'builtin', a dataset file, a generation's steps.npz, a PbDlib or LeRobot folder -> Dataset
+    (optionally only ``letters``); ``lerobot``: import_lerobot's options."""
     from cernet_cli.data.dataset import DatasetError, import_raw_npy, load_dataset
 
     path = Path(src)
+    if fmt == Format.lerobot or (fmt == Format.auto and (path / "meta" / "info.json").is_file()):
+        from cernet_cli.data.lerobot import import_lerobot
+        ds = import_lerobot(path, steps=steps, **(lerobot or {}))
+        return ds.select(list(dict.fromkeys(letters))) if letters else ds
+    from cernet_cli.data.lerobot import dataset_from_steps, is_steps_file
+    if fmt == Format.auto and is_steps_file(path):
+        ds = dataset_from_steps(path)
+        return ds.select(list(dict.fromkeys(letters))) if letters else ds
     if fmt == Format.pbdlib or (fmt == Format.auto and src != "builtin" and path.is_dir()):
         from cernet_cli.data.pbdlib import import_pbdlib
         ds = import_pbdlib(path, **({"steps": steps} if steps else {}), letters=letters)
@@ -144,25 +160,64 @@ def info(
 
 @app.command("import")
 def import_(
-    src: Annotated[str, typer.Argument(help="A raw (K, T, 3) .npy (labels a-z in order), a PbDlib 2Dletters folder, or a .npz.")],
+    src: Annotated[str, typer.Argument(help="A raw (K, T, 3) .npy (labels a-z in order), a PbDlib 2Dletters folder, "
+                                            "a LeRobot v3.0/v2.1 dataset folder, or a .npz.")],
     out_npz: Annotated[Path, typer.Option("--out", "-O", help="The cernet .npz dataset to write.")],
-    fmt: Annotated[Format, typer.Option("--format", "-f", help="What SRC is (auto: a folder is PbDlib, a file is read by its content).")] = Format.auto,
+    fmt: Annotated[Format, typer.Option("--format", "-f", help="What SRC is (auto: a folder with meta/info.json is LeRobot, "
+                                                               "another folder PbDlib, a file is read by its content).")] = Format.auto,
     letters: LettersOpt = None,
-    steps: Annotated[Optional[int], typer.Option(help="PbDlib/builtin only: resample to this many steps (default 100).", min=10)] = None,
+    steps: Annotated[Optional[int], typer.Option(help="PbDlib/builtin/LeRobot: resample to this many steps (default 100; "
+                                                      "LeRobot: the episodes' length when they all have one).", min=10)] = None,
+    ee_key: Annotated[Optional[str], typer.Option("--ee-key", help="LeRobot: the (x, y, z) feature in metres (default observation.ee_pos).")] = None,
+    urdf: Annotated[Optional[Path], typer.Option(help="LeRobot: compute the tip from observation.state with this URDF.")] = None,
+    tip_frame: Annotated[Optional[str], typer.Option("--tip-frame", help="LeRobot with --urdf: the URDF frame of the end effector.")] = None,
+    degrees: Annotated[bool, typer.Option("--degrees", help="LeRobot with --urdf: the joint states are in degrees.")] = False,
+    label_key: Annotated[Optional[str], typer.Option("--label-key", help="LeRobot: labels from this episode or frame column, not the tasks.")] = None,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write a summary (JSON) here.")] = None,
 ):
-    """Convert a raw .npy or a PbDlib folder into a cernet .npz dataset.
+    """Convert a raw .npy, a PbDlib folder or a LeRobot dataset into a cernet .npz dataset.
 
-    The .npz holds trajectories (K, T, 3) float32 metres, labels, dt and JSON metadata.
+    The .npz holds trajectories (K, T, 3) float32 metres, labels, dt and JSON metadata (and joints,
+    commands and timestamps where the source has them).  See docs/lerobot.md.
 
     Example: [bold]cernet data import ../shared/data/reachy_alphabet_26x100x3.npy --out data/reachy.npz[/]
     Example: [bold]cernet data import ../shared/data/pbdlib_2Dletters --out data/pbdlib.npz[/]
+    Example: [bold]cernet data import my_lerobot_ds --urdf arm.urdf --tip-frame tip --out data/mine.npz[/]
     """
     from cernet_cli.data.dataset import save_dataset
 
+    opts = {"ee_key": ee_key, "urdf": urdf, "tip_frame": tip_frame, "label_key": label_key, "degrees": degrees}
     with friendly_errors():
-        ds = load_source(src, fmt, letters, steps)
+        ds = load_source(src, fmt, letters, steps, lerobot=opts)
         path = save_dataset(ds, out_npz)
         console.print(f"wrote {path}: {len(ds)} trajectories x {ds.steps} steps, classes {''.join(ds.classes)}")
         write_json(json_out, {"out": str(path), "trajectories": len(ds), "steps": ds.steps,
                               "classes": ds.classes, "metadata": ds.metadata})
+
+
+@app.command("export")
+def export(
+    src: SourceArg,
+    out_dir: Annotated[Path, typer.Option("--out", "-O", help="The folder to write (new or empty).")],
+    fmt: Annotated[ExportFormat, typer.Option("--format", "-f", help="The format to write.")] = ExportFormat.lerobot,
+    letters: LettersOpt = None,
+    robot_type: Annotated[Optional[str], typer.Option("--robot-type", help="info.json's robot_type (default: the dataset's robot).")] = None,
+    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write a summary (JSON) here.")] = None,
+):
+    """Write a dataset (a recording, a generation's steps.npz, ...) as a LeRobotDataset v3.0 folder.
+
+    One episode per trajectory, its task the class; observation.ee_pos, and observation.state,
+    action and observation.sample_time where recorded.  The Rerun viewer opens the folder.
+
+    Example: [bold]cernet data export data/demonstrations.npz --format lerobot --out lerobot/letters[/]
+    """
+    from cernet_cli.data.lerobot import export_lerobot
+
+    with friendly_errors():
+        ds = load_source(src, letters=letters)
+        path = export_lerobot(ds, out_dir, robot_type=robot_type)
+        extra = [k for k in ("joints", "commands", "timestamps") if getattr(ds, k) is not None]
+        console.print(f"wrote {path}: {len(ds)} episodes x {ds.steps} frames, {len(ds.classes)} tasks"
+                      + (f" (with {', '.join(extra)})" if extra else ""))
+        write_json(json_out, {"out": str(path), "format": fmt.value, "episodes": len(ds), "frames": ds.steps,
+                              "tasks": ds.classes, "extras": extra})
