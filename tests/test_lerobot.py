@@ -97,6 +97,23 @@ def test_record_resume_keeps_the_extras(tmp_path):
     assert res.dataset.joints is None and len(res.dataset) == 2
 
 
+def test_record_on_a_robot_without_joints_uses_the_wall_clock():
+    from cernet_cli.robot.backend import Backend, Features
+
+    class Plain(Backend):                     # a real-time robot that reports no joints
+        name = "plain"
+        features = Features(control_period=0.01, simulated=False)
+        def connect(self): ...
+        def observe(self): return np.array([0.3, 0.2, -0.4])
+        def command(self, t): ...
+        def set_compliant(self, on): ...
+        def close(self): ...
+    ds = record(Plain(), "a", steps=6).dataset
+    assert ds.joints is None and ds.joint_names is None
+    d = np.diff(ds.timestamps[0])
+    assert ds.timestamps[0, 0] < 0.005 and np.all(d > 0.005)      # paced at 10 ms by the wall clock
+
+
 def test_extras_round_trip_select_and_old_files(tmp_path):
     ds = _ref()
     K, T = ds.trajectories.shape[:2]
@@ -367,6 +384,7 @@ HOSTILE = {
     "no ee at all": (lambda r: _edit_info(r, features={k: v for k, v in json.loads(
         (r / "meta/info.json").read_text())["features"].items() if k != "observation.ee_pos"}), {}, "--ee-key"),
     "fewer frames": (lambda r: _rewrite_data(r, lambda t: t.slice(0, 100)), {}, "episode 2: 20 frames in the data files"),
+    "no tasks": (lambda r: (r / "meta/tasks.parquet").unlink(), {}, "tasks.parquet: missing"),
     "no tip frame": (lambda r: None, {"urdf": URDF, "tip_frame": "nowhere"}, "no frame 'nowhere'"),
 }
 
