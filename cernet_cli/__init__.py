@@ -43,6 +43,7 @@ _API = {
     "SafetyLimits": "robot.safety",
     "generate": "experiments.generate", "Perturbation": "experiments.generate", "perturb": "experiments.perturb",
     "record": "experiments.record",
+    "export_lerobot": "data.lerobot", "import_lerobot": "data.lerobot",
     "InferConfig": "inference.config", "Recogniser": "inference.engine", "infer_batch": "inference.engine",
 }
 
