@@ -16,6 +16,8 @@ import importlib
 import importlib.metadata as md
 import os
 import platform
+import shutil
+import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -26,6 +28,11 @@ from cernet_cli.viz.sinks import has_display
 OK, WARN, FAIL = "OK", "WARN", "FAIL"
 RERUN_VERSION = "0.41"
 TORCH_HINT = "pip install torch==2.13.0 (the CPU wheel; a bare `torch` requirement pulls a CUDA build)"
+CPU_INDEX = "https://download.pytorch.org/whl/cpu"
+CPU_WHEEL_FIX = (f"pip install --force-reinstall --no-deps torch==2.13.0 --index-url {CPU_INDEX}, then "
+                 "pip uninstall the nvidia-* packages (README, Install): saves several GB")
+CUDA_WHEEL_FIX = ("to train on the GPU (--device cuda): pip install --force-reinstall torch==2.13.0 "
+                  "--index-url https://download.pytorch.org/whl/cu128 (pick the CUDA version nvidia-smi shows)")
 
 
 @dataclass
@@ -75,6 +82,59 @@ def check_torch() -> Check:
         return Check("torch", WARN, detail, f"set OMP_NUM_THREADS={cores} (more threads than cores slows training)",
                      essential=True)
     return Check("torch", OK, detail, essential=True)
+
+
+def gpu_on_machine() -> str | None:
+    """An NVIDIA GPU on this machine, whatever torch can use: its name (nvidia-smi) or 'NVIDIA driver'."""
+    smi = shutil.which("nvidia-smi")
+    if smi:
+        try:
+            r = subprocess.run([smi, "--query-gpu=name", "--format=csv,noheader"], capture_output=True, text=True,
+                               timeout=10)
+            names = [line.strip() for line in r.stdout.splitlines() if line.strip()]
+            if r.returncode == 0 and names:
+                return names[0]
+        except (OSError, subprocess.SubprocessError):
+            pass
+    if os.path.exists("/proc/driver/nvidia/version"):
+        return "NVIDIA driver"
+    return None
+
+
+def _nvidia_libs_mb() -> float:
+    """Size of the NVIDIA wheels next to torch (site-packages/nvidia), in MB."""
+    import torch
+    root = os.path.join(os.path.dirname(os.path.dirname(torch.__file__)), "nvidia")
+    total = 0
+    for d, _, files in os.walk(root):
+        total += sum(os.path.getsize(os.path.join(d, f)) for f in files if not os.path.islink(os.path.join(d, f)))
+    return total / 1e6
+
+
+def torch_build_check(cuda_build: str | None, torch_sees_gpu: bool, gpu: str | None, libs_mb: float = 0.0) -> Check:
+    """Does the installed torch build (CPU, or CUDA x.y) match this machine (a GPU or not)?"""
+    name = "torch build"
+    if cuda_build is None:
+        if gpu:
+            return Check(name, WARN, f"CPU build, but this machine has a GPU ({gpu}): training and inference run on "
+                         "the CPU (fine at these sizes; the GPU is unused)", CUDA_WHEEL_FIX)
+        return Check(name, OK, "CPU build, and this machine has no GPU: they match")
+    libs = f" ({libs_mb / 1e3:.1f} GB of NVIDIA libraries)" if libs_mb > 50 else ""
+    if torch_sees_gpu:
+        return Check(name, OK, f"CUDA {cuda_build} build{libs}, and torch sees the GPU: they match")
+    if gpu:
+        return Check(name, WARN, f"CUDA {cuda_build} build{libs} and a GPU ({gpu}), but torch cannot use it "
+                     "(driver older than CUDA " + cuda_build + "?)",
+                     "update the NVIDIA driver, or install the torch build for the CUDA version nvidia-smi shows")
+    return Check(name, WARN, f"CUDA {cuda_build} build{libs} on a machine with no GPU: the CUDA part is never used",
+                 CPU_WHEEL_FIX)
+
+
+def check_torch_build() -> Check:
+    import torch
+    cuda = torch.version.cuda
+    return torch_build_check(cuda, bool(cuda) and torch.cuda.is_available(), gpu_on_machine(),
+                             _nvidia_libs_mb() if cuda else 0.0)
 
 
 def check_numpy() -> Check:
@@ -260,9 +320,18 @@ def _guard(name: str, fn: Callable, essential: bool) -> list[Check]:
     return r if isinstance(r, list) else [r]
 
 
-def run_checks(train: bool = True, on_check: Callable[[Check], None] | None = None) -> list[Check]:
-    """Every check, in order (``train=False`` skips the tiny training run)."""
-    plan = [("python", check_python, True), ("torch", check_torch, True), ("numpy", check_numpy, True),
+# what the slow checks are doing, for the progress line
+SLOW = {"numba (live kernel)": "compiling the live kernel (about 20 s the first time, then cached)",
+        "tiny training": "training a tiny model for a few epochs", "placo": "importing placo",
+        "rerun-sdk": "importing rerun"}
+
+
+def run_checks(train: bool = True, on_check: Callable[[Check], None] | None = None,
+               on_start: Callable[[str], None] | None = None) -> list[Check]:
+    """Every check, in order (``train=False`` skips the tiny training run).  ``on_start(name)`` is
+    called before each check, ``on_check(check)`` after each result."""
+    plan = [("python", check_python, True), ("torch", check_torch, True), ("torch build", check_torch_build, False),
+            ("numpy", check_numpy, True),
             ("safetensors", check_safetensors, True), ("placo", check_placo, False),
             ("pinocchio (pin)", check_pinocchio, False), ("rerun-sdk", check_rerun, False),
             ("dtaidistance", check_dtaidistance, False),
@@ -272,6 +341,8 @@ def run_checks(train: bool = True, on_check: Callable[[Check], None] | None = No
         plan.append(("tiny training", check_training, True))
     out = []
     for name, fn, essential in plan:
+        if on_start is not None:
+            on_start(name)
         for c in _guard(name, fn, essential):
             out.append(c)
             if on_check is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+from rich.markup import escape
 from rich.table import Table
 
 from cernet_cli.cli.common import JsonOpt, console, friendly_errors, out, write_json
@@ -44,20 +45,28 @@ def backends(json_out: JsonOpt = None):
     """
     with friendly_errors():
         rows = backend_info()
-        t = Table(title="cernet backends")
-        for c in ("name", "usable", "what", "options", "features / missing"):
-            t.add_column(c)
-        for r in rows:
-            feats = r["features"]
-            if r["usable"]:
-                f = ", ".join(k.removeprefix("can_") for k in ("can_move", "can_compliant", "can_push", "can_demonstrate", "simulated")
-                              if feats.get(k)) + f"; {1 / feats['control_period']:.0f} Hz"
-            else:
-                f = "[red]" + (", ".join(r["missing"]) or r.get("error", "")) + f"[/] -> {r['install']}"
-            opts = ", ".join(o["name"] for o in r["options"])
-            t.add_row(r["name"], "[green]yes[/]" if r["usable"] else "[red]no[/]",
-                      r["description"] or r["entry_point"], opts, f)
+        t = backends_table(rows)
         out.print(t)
         if not rows:
             console.print("no backend registered (is cernet installed? `pip install -e .`)")
         write_json(json_out, {"backends": rows})
+
+
+def backends_table(rows: list[dict]) -> Table:
+    """One row per backend; every string escaped (install hints hold [extras]) and folded, never cut."""
+    t = Table(title="cernet backends")
+    for c in ("name", "usable", "what", "options", "features / missing"):
+        t.add_column(c, overflow="fold", no_wrap=c == "usable")
+    for r in rows:
+        feats = r["features"]
+        if r["usable"]:
+            f = escape(", ".join(k.removeprefix("can_") for k in ("can_move", "can_compliant", "can_push",
+                                                                  "can_demonstrate", "simulated") if feats.get(k))
+                       + f"; {1 / feats['control_period']:.0f} Hz")
+        else:
+            f = ("[red]" + escape(", ".join(r["missing"]) or r.get("error", "")) + "[/] -> "
+                 + escape(str(r["install"])))
+        opts = escape(", ".join(o["name"] for o in r["options"]))
+        t.add_row(escape(r["name"]), "[green]yes[/]" if r["usable"] else "[red]no[/]",
+                  escape(r["description"] or r["entry_point"]), opts, f)
+    return t

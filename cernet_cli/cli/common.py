@@ -10,6 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from cernet_cli.report.markdown import json_default
 
@@ -51,7 +52,7 @@ def write_json(path: Path | None, data) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2, default=json_default) + "\n")
-    console.print(f"[dim]wrote {path}[/]")
+    console.print(f"[dim]wrote {escape(str(path))}[/]")
 
 
 
@@ -73,7 +74,7 @@ def friendly_errors():
     except typer.Exit:
         raise
     except user_errors() as e:
-        console.print(f"[bold red]error:[/] {e}")
+        console.print(f"[bold red]error:[/] {escape(str(e))}", soft_wrap=True)
         raise typer.Exit(2)
 
 

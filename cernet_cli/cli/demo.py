@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.markup import escape
 
 from cernet_cli.cli.common import JsonOpt, ThreadsOpt, console, friendly_errors, write_json
 from cernet_cli.cli.common import out as stdout
@@ -33,6 +33,7 @@ def demo(
     Example: [bold]cernet demo[/]  (a few minutes);  [bold]cernet demo --paper --out runs/paper[/]  (hours)
     """
     from cernet_cli.experiments.demo import DemoConfig, run_demo
+    from cernet_cli.progress import Reporter
 
     with friendly_errors():
         from cernet_cli.compute import apply_threads
@@ -41,26 +42,11 @@ def demo(
         if lr is not None:
             kw["lr"] = lr
         cfg = DemoConfig.paper(**kw) if paper else DemoConfig(preset=preset, epochs=epochs, seeds=seeds, trials=trials, **kw)
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                      TimeElapsedColumn(), console=console) as bar:
-            tasks = {}
-
-            def task(name, total):
-                if name not in tasks:
-                    tasks[name] = bar.add_task(name, total=total, info="")
-                return tasks[name]
-
-            def train_progress(done, loss, best):
-                if done % 10 == 0 or done == cfg.epochs:
-                    bar.update(task("train", cfg.epochs), completed=done, info=f"best loss {best.min():.2e}")
-
-            def step_progress(label, t, total):
-                bar.update(task("generate", total), advance=1, info=f"letter {label}")
-
-            summary = run_demo(cfg, log=lambda m: bar.console.print(m), train_progress=train_progress,
-                               step_progress=step_progress)
+        summary = run_demo(cfg, reporter=Reporter(console))
         g, i = summary["generate"]["dtw"], summary["infer"]
-        stdout.print(f"closed-loop DTW {10 * g['mean']:.3f} ± {10 * g['sd']:.3f} (x1e-1);  recognition Top-1 "
-                     f"{i['top1']:.2f}, Top-2 {i['top2']:.2f} over {i['trials']} trials;  {summary['wall_s']:.0f} s")
+        stdout.print(f"closed-loop DTW {10 * g['mean']:.3f} ± {10 * g['sd']:.3f} (x1e-1)")
+        stdout.print(f"recognition Top-1 {i['top1']:.2f}, Top-2 {i['top2']:.2f} ({i['trials']} trials); "
+                     f"{summary['wall_s']:.0f} s")
         write_json(json_out, summary)
-        stdout.print(f"[bold green]report:[/] {summary['report']}")
+        stdout.print("[bold green]report:[/]")
+        stdout.print(escape(summary["report"]), soft_wrap=True)

@@ -6,18 +6,49 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from cernet_cli import constants as K
 from cernet_cli.cli.common import DeviceOpt, JsonOpt, ThreadsOpt, console, friendly_errors, resolve_device, write_json
+from cernet_cli.progress import StepProgress, fmt_time, train_callback
+
+# a bare `cernet train` (minutes on two cores) and --paper (the paper's protocol, hours)
+DEFAULT_PRESET, DEFAULT_SEEDS, DEFAULT_EPOCHS = "E", 1, 1500
+SHORT_RUN_LR, SHORT_RUN_EPOCHS = 1e-2, 2000     # 1e-2 is better up to ~2,000 epochs (README "Training")
+PROJECT_AFTER_S, PROJECT_AFTER_EPOCHS = 3.0, 20
+
+
+def train_defaults(preset, seeds, epochs, lr, paper: bool):
+    """(preset, seeds, epochs, lr): what was given, else the bare default or --paper's protocol."""
+    preset = preset or ("F" if paper else DEFAULT_PRESET)
+    seeds = seeds or (K.SEEDS if paper else DEFAULT_SEEDS)
+    epochs = epochs or (K.EPOCHS if paper else DEFAULT_EPOCHS)
+    if lr is None:
+        lr = SHORT_RUN_LR if epochs <= SHORT_RUN_EPOCHS and not paper else K.LEARNING_RATE
+    return preset, seeds, epochs, lr
+
+
+def projected_progress(bar: StepProgress, epochs: int):
+    """The progress callback, which also prints the projected time once a few epochs are timed."""
+    import time
+    inner, state = train_callback(bar), {"t0": time.perf_counter(), "said": False}
+
+    def progress(done, loss, best):
+        inner(done, loss, best)
+        el = time.perf_counter() - state["t0"]
+        if not state["said"] and done < epochs and (el >= PROJECT_AFTER_S or done >= PROJECT_AFTER_EPOCHS):
+            state["said"] = True
+            bar.print(f"projected: {epochs:,} epochs in about {fmt_time(el / done * epochs)} "
+                      f"({el / done:.3g} s/epoch over the first {done} epochs)")
+    return progress
 
 
 def train(
     data: Annotated[str, typer.Option("--data", "-d", help="'builtin' (the built-in alphabet), a cernet .npz dataset, or a raw (K,T,3) .npy.")] = "builtin",
-    preset: Annotated[str, typer.Option("--preset", "-p", help="A-F or its name (F = multi-large); see the README table.")] = "F",
-    seeds: Annotated[int, typer.Option(help="How many seeds to train side by side (one batched computation).", min=1)] = 1,
-    epochs: Annotated[int, typer.Option(help="Training epochs (the paper: 10,000).", min=1)] = K.EPOCHS,
-    lr: Annotated[float, typer.Option(help="Adam learning rate (the paper gives none).")] = K.LEARNING_RATE,
+    preset: Annotated[Optional[str], typer.Option("--preset", "-p", help="A-F or its name (F = multi-large). Default E, or F with --paper.")] = None,
+    seeds: Annotated[Optional[int], typer.Option(help="Seeds trained side by side. Default 1, or 10 with --paper.", min=1)] = None,
+    epochs: Annotated[Optional[int], typer.Option(help="Training epochs. Default 1,500, or 10,000 with --paper.", min=1)] = None,
+    paper: Annotated[bool, typer.Option("--paper", help="The paper's protocol: F, 10 seeds, 10,000 epochs (hours on a CPU).")] = False,
+    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate. Default 1e-2 up to 2,000 epochs, else 3e-3.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Run folder for checkpoints (seed_NN.safetensors + .json) and run.json.")] = Path("runs/train"),
     nodes: Annotated[Optional[str], typer.Option(help="Custom layer sizes bottom->top, e.g. '120,40,20' (overrides the preset).")] = None,
     tau: Annotated[Optional[str], typer.Option(help="Custom time constants, e.g. '10,20,40'.")] = None,
@@ -31,7 +62,10 @@ def train(
 ):
     """Train CERNet by BPTT on Eq. 7 (Adam, clipping 1.0, lowest-loss epoch kept).
 
-    Example: [bold]cernet train --data builtin --preset F --seeds 10 --epochs 10000 --out runs/F[/]
+    A bare [bold]cernet train[/] trains E, 1 seed, 1,500 epochs (minutes); [bold]--paper[/] is
+    the paper's protocol (F, 10 seeds, 10,000 epochs). Options given override either.
+
+    Example: [bold]cernet train --paper --out runs/F[/]
 
     Ctrl-C stops early and still writes the best checkpoints so far.
     """
@@ -40,6 +74,7 @@ def train(
     from cernet_cli.training.bptt_adam import train as train_api
 
     with friendly_errors():
+        preset, seeds, epochs, lr = train_defaults(preset, seeds, epochs, lr, paper)
         if activation not in ("tanh", "leaky_relu"):
             raise typer.BadParameter("--activation must be tanh or leaky_relu")
         cfg = ModelConfig.from_preset(preset, activation=activation)
@@ -56,14 +91,8 @@ def train(
         console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
                       f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
                       + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
-        with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                      TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
-            task = bar.add_task("train", total=epochs, info="")
-
-            def progress(done, loss, best):
-                if done % 10 == 0 or done == epochs:
-                    bar.update(task, completed=done, info=f"loss {loss.mean():.2e}  best {best.min():.2e}")
-
+        with StepProgress("train", epochs, console) as bar:
+            progress = projected_progress(bar, epochs)
             res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
                             seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads)
         s = res.summary()

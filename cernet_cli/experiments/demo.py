@@ -32,6 +32,7 @@ class DemoConfig:
     trials: int = 2                   # recognition trials per letter
     variation: str = "human"          # the simulated person's variation (see cernet_backends.sim)
     perturb_letters: str = "bekm"
+    perturb_kind: str = "offset"      # an observation offset: where closed-loop feedback shows (see _PUSH_NOTE)
     perturb_size: float = 0.03
     rerun: str | None = "save"        # "save": <out>/demo.rrd; "off"; or any --rerun spec
     seed: int = 0
@@ -41,26 +42,41 @@ class DemoConfig:
         return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE, "trials": 10, **kw})
 
 
+# Why a push barely separates closed loop from open loop on the simulator (issue 16).
+_PUSH_NOTE = ("Why an observation offset and not a push: the simulated arm tracks its commanded target within "
+              "about one control period, so after a push it is back on the model's command almost at once, in "
+              "closed loop and in open-loop playback alike; the arm's own position control does the recovering, "
+              "and both modes score nearly the same (`cernet perturb --kind push` shows it). An observation offset "
+              "changes only what the model sees: open-loop playback ignores observations, so it is untouched by "
+              "construction, while in closed loop the posterior pulls the hidden states towards the wrong "
+              "observation. That is where the feedback shows: in the layer errors during the offset, and in how "
+              "fast the letter returns to its learned path once the offset ends.")
+
+
 def _stage(log, name):
     log(f"[bold cyan]{name}[/]")
 
 
-def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
-             train_progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
-             step_progress: Callable[[str, int, int], None] | None = None) -> dict:
-    """Train, generate, perturb, recognise, report; returns the summary (also in summary.json)."""
+def run_demo(cfg: DemoConfig, log: Callable[[str], None] | None = None, reporter=None) -> dict:
+    """Train, generate, perturb, recognise, report; returns the summary (also in summary.json).
+
+    ``reporter`` (a ``cernet_cli.progress.Reporter``) shows the progress of every stage; by default
+    it goes to ``logging`` (logger ``cernet.progress``), quiet unless logging is configured.
+    """
+    from cernet_cli.progress import Reporter
     from cernet_cli.robot.loop import session
     from cernet_cli.robot.registry import make_backend
     from cernet_cli.viz.logger import open_viz
 
-    d = _Demo(cfg, log)
-    mem = d.train(train_progress)
+    reporter = reporter or Reporter()
+    d = _Demo(cfg, log or reporter.log, reporter)
+    mem = d.train()
     viz_spec = str(d.out / "demo.rrd") if cfg.rerun == "save" else (cfg.rerun or "off")
     if viz_spec not in ("off",) and viz_spec.split(":")[0] not in ("spawn", "connect", "serve", "save"):
         viz_spec = f"save:{viz_spec}"
     vz = open_viz(viz_spec, classes=mem.classes, title="cernet demo")
     with vz, session(make_backend("sim", {"seed": cfg.seed})) as robot:
-        d.generate(mem, robot, vz, step_progress)
+        d.generate(mem, robot, vz)
         d.perturb(mem, robot)
     d.recognise(mem)
     return d.finish(vz.enabled)
@@ -69,10 +85,10 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] = print,
 class _Demo:
     """The demo's stages, each adding its section to the report and its numbers to the summary."""
 
-    def __init__(self, cfg: DemoConfig, log):
+    def __init__(self, cfg: DemoConfig, log, reporter):
         from cernet_cli.data.dataset import load_dataset
         from cernet_cli.report.markdown import Report
-        self.cfg, self.log = cfg, log
+        self.cfg, self.log, self.reporter = cfg, log, reporter
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.t_start = time.perf_counter()
@@ -86,14 +102,16 @@ class _Demo:
                       "Every number below was measured in this run.")
         self.hook = None
 
-    def train(self, progress):
+    def train(self):
         from cernet_cli.model.memory import load_model
         from cernet_cli.model.network import n_params
+        from cernet_cli.progress import train_callback
         from cernet_cli.training.bptt_adam import train
         cfg, rep = self.cfg, self.rep
         _stage(self.log, f"1/4 train {cfg.preset} on {cfg.data}")
-        res = train(self.ds, cfg.preset, seeds=cfg.seeds, epochs=cfg.epochs, lr=cfg.lr, out=self.out / "model",
-                    progress=progress, seed_offset=cfg.seed)
+        with self.reporter.steps("train", cfg.epochs) as bar:
+            res = train(self.ds, cfg.preset, seeds=cfg.seeds, epochs=cfg.epochs, lr=cfg.lr, out=self.out / "model",
+                        progress=train_callback(bar), seed_offset=cfg.seed)
         if res.interrupted:
             raise KeyboardInterrupt
         mem = load_model(self.out / "model")
@@ -108,7 +126,7 @@ class _Demo:
         self.R = reference_array(self.ds, self.labels, mem.steps)
         return mem
 
-    def generate(self, mem, robot, vz, step_progress):
+    def generate(self, mem, robot, vz):
         from cernet_cli.data.dataset import save_dataset
         from cernet_cli.experiments.generate import generate
         from cernet_cli.metrics.dtw import dtw_table
@@ -119,9 +137,9 @@ class _Demo:
         # 2. generate -------------------------------------------------------------------------
         _stage(log, f"2/4 generate {len(labels)} letters in closed loop on the simulator")
         self.hook = hook = LoopViz(vz, robot, reference=ds, mode="closed loop") if vz.enabled else None
-        total = len(labels) * mem.steps
-        g = generate(mem, robot, labels, on_step=chain(step_progress and (lambda l, t, r: step_progress(l, t, total)),
-                                                       hook and hook.on_step))
+        with self.reporter.steps("generate", len(labels) * mem.steps) as bar:
+            g = generate(mem, robot, labels, on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"),
+                                                           hook and hook.on_step))
         if g.interrupted:
             raise KeyboardInterrupt
         table = dtw_table(g.observed, R, labels)
@@ -131,8 +149,9 @@ class _Demo:
         save_dataset(g.dataset(robot.features.control_period, {"robot": "sim", "source": "cernet demo"}),
                      out / "generated.npz")
         fig_letters = plot_letters(ds, rep.figure_path("generated.png"),
-                                   title="closed-loop generation (orange) over the training letters (blue)",
-                                   overlay=g.dataset(robot.features.control_period))
+                                   title="closed-loop generation on the simulated arm over the training letters",
+                                   overlay=g.dataset(robot.features.control_period),
+                                   labels=("training letter", "generated (closed loop)"))
         rep.heading("2. Closed-loop generation")
         rep.text("Each step the model predicts the next tip position, the simulated arm moves there through IK "
                  "and its joint dynamics, and the **measured** position is fed back as the observation.")
@@ -140,35 +159,58 @@ class _Demo:
                   [["closed loop on the simulator", fmt_pm(table["mean"], table["sd"], 10, 3),
                     fmt_pm(*K.PAPER_DTW_SIM_E1.get(mem.config.preset or "", (None, None)), 1, 2)],
                    ["the model alone (open loop, no robot)", fmt_pm(table_model["mean"], table_model["sd"], 10, 3), ""]])
-        rep.image(fig_letters, "generated letters over the training letters")
+        rep.image(fig_letters, "Every letter as the simulated arm drew it in closed loop (orange) over the letter the "
+                               "model was trained on (blue), seen from above, all panels at one scale. Look for orange "
+                               "lying on blue: same shape, same size, same start (the dot). Bold strokes are the pen on "
+                               "the table; a letter that drifts or shrinks is where the DTW above is large.",
+                  alt="generated letters over the training letters")
 
 
     def perturb(self, mem, robot):
-        from cernet_cli.experiments.generate import Generation, Perturbation
+        from cernet_cli.experiments.generate import Perturbation
         from cernet_cli.experiments.perturb import perturb
-        from cernet_cli.report.figures import perturbation_figure
-        cfg, ds, rep, summary, labels, R, log = self.cfg, self.ds, self.rep, self.summary, self.labels, self.R, self.log
+        cfg, ds, rep, summary, labels, log = self.cfg, self.ds, self.rep, self.summary, self.labels, self.log
         # 3. perturb --------------------------------------------------------------------------
         pl = [l for l in cfg.perturb_letters if l in mem.classes] or labels[:3]
-        _stage(log, f"3/4 perturbation: a {cfg.perturb_size * 100:.0f} cm push over steps "
+        what = "push" if cfg.perturb_kind == "push" else "observation offset"
+        _stage(log, f"3/4 perturbation: a {cfg.perturb_size * 100:.0f} cm {what} over steps "
                     f"{K.PERTURB_START}-{K.PERTURB_END} on {''.join(pl)}")
-        p = Perturbation(kind="push", size=cfg.perturb_size, direction="x")
-        pr = perturb({"closed_loop": mem}, robot, pl, p, reference=ds,
-                     on_step=self.hook.on_step if self.hook else None)
-        summary["perturb"] = {mode: {"summary": v["summary"], "dtw_unperturbed": v["dtw_unperturbed"]}
-                              for mode, v in pr["modes"].items()}
+        p = Perturbation(kind=cfg.perturb_kind, size=cfg.perturb_size, direction="x")
+        # closed loop and open loop, each unperturbed and perturbed: 4 runs of every letter
+        with self.reporter.steps("perturb", 4 * len(pl) * mem.steps) as bar:
+            tick = (lambda l, t, r: (bar.update(advance=1, info=f"letter {l}"), self.hook and self.hook.on_step(l, t, r)))
+            pr = perturb({"closed_loop": mem}, robot, pl, p, reference=ds, on_step=tick)
+        summary["perturb"] = {"perturbation": p.to_dict(),
+                              **{mode: {"summary": v["summary"], "dtw_unperturbed": v["dtw_unperturbed"]}
+                                 for mode, v in pr["modes"].items()}}
+        self._perturb_report(mem, pl, p, pr)
+
+    def _perturb_report(self, mem, pl, p, pr):
+        from cernet_cli.experiments.generate import Generation
+        from cernet_cli.report.figures import perturbation_figure
+        rep, labels, R = self.rep, self.labels, self.R
         rep.heading("3. Perturbation")
-        rep.text(f"A push of {cfg.perturb_size * 100:.0f} cm along x during steps {K.PERTURB_START}-{K.PERTURB_END}, "
-                 "the model in closed loop beside open-loop playback of the same model.")
+        size = f"{p.size * 100:.0f} cm along x during steps {p.start}-{p.end}"
+        rep.text((f"An observation offset of {size}: the model is fed the measured position plus the offset, "
+                  "the arm is not touched." if p.kind == "offset" else f"A push of {size}.")
+                 + " The model in closed loop beside open-loop playback of the same model, each against its own "
+                   f"unperturbed run, on {len(pl)} letters ({''.join(pl)}).")
         rows = []
         for mode, v in pr["modes"].items():
             s = v["summary"]
-            rows.append([mode, f"{100 * s['peak_deviation_mean']:.2f}",
+            rows.append([mode.replace("_", " "), f"{100 * s['peak_deviation_mean']:.2f}",
                          f"{s['recovery_steps_mean']:.1f}" if s["recovery_steps_mean"] is not None else "–",
                          f"{s['not_recovered']} of {len(pl)}", f"{10 * s['dtw_after_mean']:.3f}",
                          f"{10 * s['dtw_after_unperturbed_mean']:.3f}"])
         rep.table(["mode", "peak deviation (cm)", "steps to recover", "not recovered", "DTW after (x1e-1)",
                    "same, unperturbed"], rows)
+        m = {mode: 100 * v["summary"]["peak_deviation_mean"] for mode, v in pr["modes"].items()}
+        rep.text("Peak deviation and recovery are measured against the same mode's unperturbed run; "
+                 "'steps to recover' counts from the end of the disturbance until the path is back within "
+                 "5 mm and stays there (a path that never leaves 5 mm counts 0).", _PUSH_NOTE,
+                 f"In this run the {p.size * 100:.0f} cm {'offset' if p.kind == 'offset' else 'push'} moved the "
+                 f"closed-loop path by {m.get('closed_loop', float('nan')):.2f} cm at most (mean over the letters) "
+                 f"and the open-loop one by {m.get('open_loop', float('nan')):.2f} cm.")
         clean, pert = pr["runs"]["closed_loop"]
         i = 0
 
@@ -176,39 +218,64 @@ class _Demo:
             return Generation([gen.labels[i]], gen.observed[i:i + 1], gen.predictions[i:i + 1], gen.commands[i:i + 1],
                               gen.eps[i:i + 1], gen.layer_error[i:i + 1], gen.closed_loop)
         fig_p = perturbation_figure(one(clean), one(pert), R[labels.index(pl[0])], p,
-                                    rep.figure_path("perturbation.png"), title=f"letter {pl[0]}")
-        rep.image(fig_p, f"layer errors and path of letter {pl[0]}; the disturbance is shaded")
-
+                                    rep.figure_path("perturbation.png"),
+                                    title=f"letter {pl[0]}, closed loop: {p.size * 100:.0f} cm "
+                                          f"{'observation offset' if p.kind == 'offset' else 'push'}, "
+                                          f"steps {p.start}-{p.end} (shaded)")
+        rep.image(fig_p, f"Letter {pl[0]} in closed loop with and without the disturbance (shaded steps). Left: the "
+                         "posterior correction |e^n| of each layer; solid is the perturbed run, dotted the clean one. "
+                         "Look for the layers jumping during the disturbance and rejoining the dotted curves after it. "
+                         "Middle: how far the measured path is from the clean run (cm, red; note the scale) and the "
+                         "prediction error |eps| (grey, right axis), which jumps while the model is fed the wrong "
+                         "position. Right: the path seen from above, the disturbed steps drawn thick.",
+                  alt=f"layer errors and path of letter {pl[0]} under the disturbance")
 
     def recognise(self, mem):
+        from cernet_cli.baselines.dtw_nn import evaluate as dtw_nn
         from cernet_cli.experiments.recognise import recognise, simulated_trials
         from cernet_cli.inference.config import InferConfig
         from cernet_cli.robot.registry import make_backend
-        cfg, ds, rep, summary, labels, out, log = self.cfg, self.ds, self.rep, self.summary, self.labels, self.out, self.log
+        cfg, ds, summary, labels, out, log = self.cfg, self.ds, self.summary, self.labels, self.out, self.log
         # 4. infer ----------------------------------------------------------------------------------
         _stage(log, f"4/4 recognition: {len(labels)} letters x {cfg.trials} trials by the simulated person")
         trial_labels = [l for l in labels for _ in range(cfg.trials)]
         icfg = InferConfig(seed=cfg.seed)
-        trials = simulated_trials(mem, ds, trial_labels, make_backend("sim"), cfg.variation, seed=cfg.seed)
-        rec = recognise(mem, trials, icfg, reference=ds)
-        rec.save(out / "recognition")
-        stats, nn, figs = rec.stats, rec.dtw_nn, rec.figures
+        with self.reporter.busy(f"recognition: the simulated person draws {len(trial_labels)} trials"):
+            trials = simulated_trials(mem, ds, trial_labels, make_backend("sim"), cfg.variation, seed=cfg.seed)
+        with self.reporter.steps("recognise", mem.steps) as bar:
+            rec = recognise(mem, trials, icfg, reference=ds, dtw=False,
+                            progress=lambda d, T: bar.update(d, info=f"{len(trial_labels)} trials, step {d}/{T}"))
+        with self.reporter.busy("recognition: DTW nearest-neighbour peer and figures"):
+            rec.dtw_nn = dtw_nn(trials.observed, np.array(trials.labels), ds.trajectories.astype(np.float64),
+                                list(ds.labels))
+            rec.save(out / "recognition")
+        stats, nn = rec.stats, rec.dtw_nn
         summary["infer"] = {"config": icfg.to_dict(), "trials": len(trial_labels), "wall_s": rec.result.wall_s,
                             "top1": stats["top1"], "top2": stats["top2"],
                             "accuracy_vs_fraction": stats["accuracy_vs_fraction"], "confidence": stats["confidence"],
                             "dtw_nn": nn}
+        self._recognise_report(rec, icfg, len(trial_labels))
+
+    def _recognise_report(self, rec, icfg, n_trials):
+        from cernet_cli.metrics.recognition import small_sample_notes
+        from cernet_cli.report.recognition_figures import captions
+        cfg, rep, stats, nn = self.cfg, self.rep, rec.stats, rec.dtw_nn
         rep.heading("4. Online recognition")
         rep.text(f"The simulated person draws each letter {cfg.trials} time(s) with '{cfg.variation}' variation while the "
                  f"model only observes; C starts as N(0, 0.1²) noise and is updated by past reconstruction "
                  f"({icfg.optimizer}, alpha_c {icfg.alpha_c:g}, window {icfg.window}, {icfg.iters} iterations per step).")
-        rep.table(["", "Top-1", "Top-2"], [["CERNet (this run)", f"{stats['top1']:.2f}", f"{stats['top2']:.2f}"],
-                                           ["paper (Reachy, F, 260 trials)", f"{K.PAPER_TOP1:.2f}", f"{K.PAPER_TOP2:.2f}"]])
+        rep.table(["", "Top-1", "Top-2", "trials"],
+                  [["CERNet (this run)", f"{stats['top1']:.2f}", f"{stats['top2']:.2f}", n_trials],
+                   ["paper (Reachy, F)", f"{K.PAPER_TOP1:.2f}", f"{K.PAPER_TOP2:.2f}", 260]])
         rep.table(["observed"] + [f"{r['fraction']:.0%}" for r in stats["accuracy_vs_fraction"]],
                   [["CERNet Top-1"] + [f"{r['top1']:.2f}" for r in stats["accuracy_vs_fraction"]],
                    ["DTW nearest neighbour Top-1"] + [f"{r['top1']:.2f}" for r in nn]])
-        for f in figs:
-            rep.image(f, f.stem.replace("_", " "))
-
+        notes = small_sample_notes(stats["confidence"])
+        if notes:
+            rep.text("**Small samples:** " + " ".join(notes))
+        caps = captions(stats, n_trials)
+        for f in rec.figures:
+            rep.image(f, caps.get(f.stem, ""), alt=f.stem.replace("_", " "))
 
     def finish(self, rerun: bool) -> dict:
         rep, summary, out, t_start = self.rep, self.summary, self.out, self.t_start

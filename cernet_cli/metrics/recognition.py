@@ -8,6 +8,10 @@
   (``scipy.stats.mannwhitneyu``) and the boxplot (PNG, as Fig. 5),
 * AUROC of the confidence signal (low MSE = confident) for Top-1 correct vs not, which is
   U / (n1 n2) of the same Mann-Whitney test.
+
+Small samples: every test carries its group sizes ``n``, and ``enough`` is False when a group has
+fewer than ``MIN_GROUP_N`` trials (``small_sample_notes`` says it in words); callers print such a
+statistic as "n/a" or with that warning, never as a bare number.
 """
 
 from __future__ import annotations
@@ -18,6 +22,9 @@ FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
 
 GROUPS = ("top1_correct", "top2_correct", "incorrect")
+GROUP_NAMES = {"top1_correct": "Top-1 correct", "top2_correct": "Top-2 correct", "incorrect": "incorrect",
+               "top1": "Top-1 correct", "top2": "Top-2 correct"}
+MIN_GROUP_N = 5       # fewer trials than this in a group: a Mann-Whitney p or an AUROC says little
 
 
 def ranks(C: np.ndarray) -> np.ndarray:
@@ -80,16 +87,41 @@ def confidence_stats(mse: np.ndarray, C: np.ndarray, truth: np.ndarray) -> dict:
     for a, b in [(0, 1), (0, 2), (1, 2)]:
         va, vb = mse[g == a], mse[g == b]
         key = f"{GROUPS[a].replace('_correct', '')}_vs_{GROUPS[b].replace('_correct', '')}"
+        n = [int(va.size), int(vb.size)]
         if va.size and vb.size:
             r = mannwhitneyu(va, vb, alternative="two-sided")
-            tests[key] = {"U": float(r.statistic), "p": float(r.pvalue), "n": [int(va.size), int(vb.size)]}
+            tests[key] = {"U": float(r.statistic), "p": float(r.pvalue), "n": n, "enough": min(n) >= MIN_GROUP_N}
         else:
-            tests[key] = {"U": None, "p": None, "n": [int(va.size), int(vb.size)]}
+            tests[key] = {"U": None, "p": None, "n": n, "enough": False}
     out["mann_whitney_u"] = tests
     correct = g == 0
     # confidence = -MSE: AUROC that a correct trial is more confident than an incorrect one
     out["auroc_top1_correct"] = auroc(-mse[correct], -mse[~correct])
+    out["auroc_n"] = [int(correct.sum()), int((~correct).sum())]
+    out["auroc_enough"] = min(out["auroc_n"]) >= MIN_GROUP_N
+    out["min_group_n"] = MIN_GROUP_N
     return out
+
+
+def pair_label(key: str) -> str:
+    """'top1_vs_incorrect' -> 'Top-1 correct vs incorrect'."""
+    a, b = key.split("_vs_")
+    return f"{GROUP_NAMES.get(a, a)} vs {GROUP_NAMES.get(b, b)}"
+
+
+def small_sample_notes(conf: dict) -> list[str]:
+    """Plain sentences for each statistic whose groups are below ``MIN_GROUP_N`` trials."""
+    m = conf.get("min_group_n", MIN_GROUP_N)
+    notes = []
+    for key, t in conf.get("mann_whitney_u", {}).items():
+        if not t.get("enough", min(t["n"]) >= m):
+            notes.append(f"{pair_label(key)}: n = {t['n'][0]} and {t['n'][1]}, below {m} per group, "
+                         "so its Mann-Whitney p is not meaningful (n/a).")
+    n = conf.get("auroc_n")
+    if n is not None and not conf.get("auroc_enough", min(n) >= m):
+        notes.append(f"AUROC (Top-1 correct vs not): n = {n[0]} and {n[1]}, below {m} per group (n/a); "
+                     "more trials per letter (--letter-trials) give it meaning.")
+    return notes
 
 
 def summarise(C_history: np.ndarray, mse: np.ndarray, truth: np.ndarray, classes: list[str]) -> dict:

@@ -100,7 +100,7 @@ def perturbation_figure(clean, pert, reference: np.ndarray, p: Perturbation, pat
     """
     from cernet_cli.report.figures import to_page_xy
     plt = _plt()
-    fig, (a0, a1, a2) = plt.subplots(1, 3, figsize=(14, 3.8), gridspec_kw={"width_ratios": [1.3, 1.3, 1.1]})
+    fig, (a0, a1, a2) = plt.subplots(1, 3, figsize=(14, 4.3), gridspec_kw={"width_ratios": [1.3, 1.3, 1.1]})
     T = pert.layer_error.shape[1]
     t = np.arange(T)
     for n in range(pert.layer_error.shape[2]):
@@ -109,18 +109,20 @@ def perturbation_figure(clean, pert, reference: np.ndarray, p: Perturbation, pat
     a0.set_yscale("log")
     a0.set_xlabel("step")
     a0.set_ylabel("|e^n| (posterior correction)")
-    a0.set_title("layer errors")
-    a0.legend(fontsize=7)
+    a0.set_title("layer errors (solid: perturbed, dotted: clean)", fontsize=10)
+    a0.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
     dev = np.linalg.norm(pert.observed[0] - clean.observed[0], axis=-1)
     a1.plot(t, 100 * dev, color="C3", label="|perturbed - clean| measured")
     eps = np.linalg.norm(pert.eps[0], axis=-1)
     a1b = a1.twinx()
-    a1b.plot(t, eps, color="0.4", lw=0.9, label="|eps| (scaled units)")
+    a1b.plot(t, eps, color="0.4", lw=0.9, label="|eps| prediction error (scaled units, right axis)")
     a1b.set_ylabel("|eps|", color="0.4")
     a1.set_xlabel("step")
     a1.set_ylabel("deviation (cm)")
-    a1.set_title("deviation from the clean run")
-    a1.legend(fontsize=7, loc="upper right")
+    a1.set_title("deviation from the clean run", fontsize=10)
+    h1, l1 = a1.get_legend_handles_labels()
+    h2, l2 = a1b.get_legend_handles_labels()
+    a1.legend(h1 + h2, l1 + l2, fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
     for ax in (a0, a1):
         ax.axvspan(p.start, p.end + 1, color="0.6", alpha=0.3, lw=0)
         ax.grid(alpha=0.3)
@@ -135,7 +137,7 @@ def perturbation_figure(clean, pert, reference: np.ndarray, p: Perturbation, pat
     a2.plot(u[p.start:p.end + 1], v[p.start:p.end + 1], color="k", lw=3, alpha=0.5, label=f"steps {p.start}-{p.end}")
     a2.set_aspect("equal", adjustable="datalim")
     a2.set_title("path (top view)")
-    a2.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+    a2.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.04), frameon=False)
     a2.set_xticks([])
     a2.set_yticks([])
     if title:

@@ -93,14 +93,15 @@ class Report:
         p.parent.mkdir(parents=True, exist_ok=True)
         return p
 
-    def image(self, path: str | os.PathLike, caption: str = "") -> "Report":
-        """Embed an image (a path written by :meth:`figure_path` or any other file)."""
+    def image(self, path: str | os.PathLike, caption: str = "", alt: str | None = None) -> "Report":
+        """Embed an image (a path written by :meth:`figure_path` or any other file), with a caption
+        below it (what it shows, what to look for) and a short ``alt`` text (default: the caption)."""
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"figure {path} does not exist (save it before embedding it)")
         rel = os.path.relpath(path.resolve(), self.out_dir.resolve())
         self.figures.append(path)
-        self.parts += [f"![{caption}]({Path(rel).as_posix()})", ""]
+        self.parts += [f"![{caption if alt is None else alt}]({Path(rel).as_posix()})", ""]
         if caption:
             self.parts += [f"*{caption}*", ""]
         return self

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cernet_cli.metrics.recognition import groups, ranks
+from cernet_cli.metrics.recognition import MIN_GROUP_N, groups, pair_label, ranks
 
 
 # --- figures ----------------------------------------------------------------------------------
@@ -21,14 +21,18 @@ def _plt():
 def plot_confusion(matrix, classes, path: Path, title: str = "Top-1 confusion") -> Path:
     plt = _plt()
     m = np.asarray(matrix)
+    from matplotlib.ticker import MaxNLocator
     fig, ax = plt.subplots(figsize=(7, 6))
-    im = ax.imshow(m, cmap="Blues")
+    top = max(int(m.max()), 1)
+    im = ax.imshow(m, cmap="Blues", vmin=0, vmax=top)
     ax.set_xticks(range(len(classes)), classes, fontsize=7)
     ax.set_yticks(range(len(classes)), classes, fontsize=7)
     ax.set_xlabel("predicted (Top-1)")
     ax.set_ylabel("true class")
-    ax.set_title(title)
-    fig.colorbar(im, ax=ax, shrink=0.8)
+    ax.set_title(f"{title} ({int(m.sum())} trials; the diagonal is correct)")
+    cb = fig.colorbar(im, ax=ax, shrink=0.8, label="trials")
+    cb.locator = MaxNLocator(integer=True, nbins=min(top, 6))
+    cb.update_ticks()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -46,10 +50,13 @@ def plot_mse_boxplot(mse, C, truth, path: Path, stats: dict | None = None) -> Pa
                               f"incorrect\n(n={data[2].size})"])
     ax.set_ylabel("final past-reconstruction MSE")
     ax.set_yscale("log")
+    title = "final MSE by recognition outcome (Mann-Whitney U)"
     if stats:
-        t = stats.get("mann_whitney_u", {})
-        lines = [f"{k}: p={v['p']:.2g}" for k, v in t.items() if v.get("p") is not None]
-        ax.set_title("; ".join(lines), fontsize=7)
+        lines = [f"{pair_label(k)}: " + (f"p = {v['p']:.2g}" if v.get("enough") and v.get("p") is not None
+                                          else f"n/a (n = {v['n'][0]}, {v['n'][1]}; needs {MIN_GROUP_N} each)")
+                 for k, v in stats.get("mann_whitney_u", {}).items()]
+        title += "\n" + "\n".join(lines)
+    ax.set_title(title, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -74,11 +81,35 @@ def plot_accuracy_curve(C_history, truth, path: Path, dtw: dict | None = None) -
     ax.set_xlabel("fraction of the trajectory observed")
     ax.set_ylabel("accuracy")
     ax.set_ylim(0, 1.02)
-    ax.legend(fontsize=8)
+    ax.set_title(f"recognition accuracy while the letter is drawn ({len(tr)} trials)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def captions(stats: dict, n_trials: int) -> dict[str, str]:
+    """What each figure of ``write_figures`` shows and what to look for, by file stem."""
+    conf = stats.get("confidence", {})
+    g = {k: v["n"] for k, v in conf.get("groups", {}).items()}
+    few = [k for k, n in g.items() if n < MIN_GROUP_N]
+    return {
+        "confusion": f"Which letter was recognised (column) for each letter drawn (row), over {n_trials} trials, "
+                     "from the class vector C at the last step. A perfect recogniser fills only the diagonal; "
+                     "off-diagonal cells show which letters are confused with which (e.g. letters that share "
+                     "strokes).",
+        "mse_boxplot": "How well the model could reconstruct the observed past (final past-reconstruction MSE), "
+                       "split by outcome: Top-1 correct, true class second (Top-2), incorrect; as the paper's Fig. 5. "
+                       "If the MSE works as a confidence signal, the correct group sits lowest. "
+                       f"Groups: n = {g.get('top1_correct', 0)}, {g.get('top2_correct', 0)}, {g.get('incorrect', 0)}"
+                       + (f"; a group under {MIN_GROUP_N} trials gives no meaningful test (n/a)." if few else "."),
+        "accuracy_vs_fraction": "Top-1 and Top-2 accuracy against how much of the letter had been observed when C "
+                                "was read. Look for how early the curves rise: recognition is useful online when the "
+                                "letter is known before it is finished. The dashed points are the DTW nearest-neighbour "
+                                "peer on the same trials.",
+    }
 
 
 def write_figures(out: Path, C_history, mse, truth, classes, stats: dict, dtw: dict | None = None) -> list[Path]:
