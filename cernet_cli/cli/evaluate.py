@@ -9,11 +9,12 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.markup import escape
 from rich.table import Table
 
 from cernet_cli.cli.common import BackendOpt, BackendOptsOpt, JsonOpt, console, friendly_errors, write_json
 from cernet_cli.cli.common import out as stdout
+from cernet_cli.progress import heartbeat
 
 
 class PerturbKind(str, enum.Enum):
@@ -70,18 +71,15 @@ def evaluate(
             raise typer.BadParameter("give at least one run folder: --runs runs/F (or a folder of run folders)")
         p = None if perturb_kind == PerturbKind.none else Perturbation(perturb_kind.value, perturb_size, perturb_direction)
         command = "cernet " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
-        with Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                      TimeElapsedColumn(), console=console, transient=True) as bar:
-            task = bar.add_task("evaluate", total=None, info="")
-
-            def progress(msg):
-                bar.update(task, advance=1, info=msg)
+        with heartbeat("evaluate: starting", console=console) as say:
+            def progress(msg):               # each step by name; a plain line every ~10 s when not a terminal
+                say(f"evaluate: {msg}")
 
             res = evaluate_api(dirs, data, backend, parse_options(backend_opt), out, dmp=dmp, promp=promp,
                                dmp_weights=dmp_weights, perturb=p is not None, perturbation=p,
                                progress=progress, command=command)
         show(res)
-        console.print(f"report: {res['report']}")
+        console.print("report:", escape(str(res["report"])), soft_wrap=True)
         write_json(json_out, res)
 
 

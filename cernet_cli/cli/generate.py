@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from cernet_cli.cli.common import (
@@ -23,6 +22,7 @@ from cernet_cli.cli.common import (
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
+from cernet_cli.progress import StepProgress
 
 LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Letters to generate, e.g. 'abc' (default: every class of the model).")]
 ReferenceOpt = Annotated[str, typer.Option(help="Training trajectories to score DTW against: 'auto' (the model's training data if still on disk, else builtin), 'builtin' or a dataset path.")]
@@ -91,9 +91,7 @@ def generate(
         if table["mean"] is not None:
             t.add_row("[bold]mean ± sd", f"[bold]{table['mean'] * 10:.3f} ± {table['sd'] * 10:.3f}")
         stdout.print(t)
-        if res.clipping.get("clipped"):
-            console.print(f"[yellow]{res.clipping['clipped']} of {res.clipping['commands']} targets were clipped "
-                          f"(workspace or max step)[/]")
+        summary["clipping_explained"] = _explain(res, limits, ref, open_loop, out)
         console.print(f"wrote {gen_path or '(no complete letter)'} and {steps_path}")
         summary["error"] = str(error) if error else None
         write_json(json_out, summary)
@@ -113,12 +111,10 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model):
 
     vz = open_viz(rerun, classes=mem.classes, title=f"cernet generate --model {model}", console=console)
     hook = LoopViz(vz, be, reference=ref, mode="open loop" if open_loop else "closed loop") if vz.enabled else None
-    with vz, session(be), Progress(TextColumn("[bold]generate {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
-                                   console=console, transient=True) as bar:
-        task = bar.add_task("gen", total=len(labels) * T, letter="")
+    with vz, session(be), StepProgress("generate", len(labels) * T, console, transient=True) as bar:
         try:
             res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits,
-                               realtime=realtime, on_step=chain(lambda l, t, r: bar.update(task, advance=1, letter=l),
+                               realtime=realtime, on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"),
                                                                 hook and hook.on_step))
             return res, None
         except GenerationAborted as e:          # the robot failed: save what was measured, then say so
@@ -133,3 +129,24 @@ def _save(res, be, model, open_loop, out):
         "robot": be.name, "source": f"cernet generate --model {model}", "closed_loop": not open_loop}),
         out / "generated.npz") if res.finished else None
     return gen_path, res.save_steps(out / "steps.npz")
+
+
+def _explain(res, limits, ref, open_loop, out):
+    """Say why targets were clipped and whether it matters; draw the letters over the reference."""
+    from rich.markup import escape
+
+    from cernet_cli.report.clipping import explain_clipping
+    from cernet_cli.report.figures import plot_letters
+    info = explain_clipping(res.predictions, res.commands, res.clipping, limits)
+    if info["clipped_total"]:
+        console.print(escape(" ".join(info["lines"])), style="yellow" if info["matters"] else None)
+    if res.finished:
+        from cernet_cli.data.dataset import Dataset
+        done = Dataset(res.observed[res.finished], [res.labels[i] for i in res.finished], 1.0, {})
+        known = [l for l in dict.fromkeys(done.labels) if l in ref.classes]
+        fig = plot_letters(ref.select(known), out / "generated.png", overlay=done,
+                           title=f"{'open' if open_loop else 'closed'}-loop generation over the training letters",
+                           labels=("training letter", f"generated ({'open' if open_loop else 'closed'} loop)"))
+        info["figure"] = str(fig)
+        console.print(f"[dim]figure {escape(str(fig))}[/]")
+    return info

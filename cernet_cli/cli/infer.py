@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.markup import escape
 
 from cernet_cli import constants as K
 from cernet_cli.cli.common import (
@@ -23,6 +23,7 @@ from cernet_cli.cli.common import (
 )
 from cernet_cli.cli.common import out as stdout
 from cernet_cli.inference.config import Init, Kernel, Optimizer, Param, Regen
+from cernet_cli.progress import StepProgress
 
 
 def _top_table(r, classes, k: int = 3):
@@ -117,11 +118,8 @@ def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, 
     observed, labels = trials.observed, trials.labels
     console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps: {cfg.optimizer} alpha_c {cfg.alpha_c:g}, "
                   f"W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}")
-    with Progress(TextColumn("[bold]infer"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console, transient=True) as bar:
-        task = bar.add_task("infer", total=observed.shape[1])
-        rec = recognise(mem, trials, cfg, reference=ref, dtw=dtw,
-                        progress=lambda d, T: bar.update(task, completed=d))
+    with StepProgress("infer", observed.shape[1], console, transient=True) as bar:
+        rec = recognise(mem, trials, cfg, reference=ref, dtw=dtw, progress=lambda d, T: bar.update(d))
     _replay(rerun, mem, rec, ref)
     if rec.stats is None:
         console.print("[yellow]labels are not classes of this model: predictions only, no accuracy[/]")
@@ -157,11 +155,25 @@ def _print_batch(rec):
                                                       for r in stats["accuracy_vs_fraction"]))
     if rec.dtw_nn:
         stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in rec.dtw_nn))
+    _print_confidence(c)
+
+
+def _print_confidence(c):
+    """Medians, tests and AUROC, each with its n; "n/a" and a plain warning below the minimum n."""
+    from cernet_cli.metrics.recognition import GROUP_NAMES, MIN_GROUP_N, pair_label, small_sample_notes
     g = c["groups"]
-    stdout.print("MSE median: " + ", ".join(f"{k} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]))
-    tests = ", ".join(f"{k} U={v['U']:.0f} p={v['p']:.2g}" for k, v in c["mann_whitney_u"].items() if v["U"] is not None)
-    auc = f"AUROC {c['auroc_top1_correct']:.3f}" if c["auroc_top1_correct"] is not None else ""
-    stdout.print("Mann-Whitney U: " + ("; ".join(x for x in (tests, auc) if x) or "n/a (a group is empty)"))
+    stdout.print("MSE median: " + ", ".join(f"{GROUP_NAMES[k]} {v['median']:.2e} (n={v['n']})"
+                                            for k, v in g.items() if v["n"]))
+    for k, v in c["mann_whitney_u"].items():
+        ok = v.get("enough", min(v["n"]) >= MIN_GROUP_N) and v["U"] is not None
+        stdout.print(f"Mann-Whitney U, {pair_label(k)} (n={v['n'][0]}, {v['n'][1]}): "
+                     + (f"U={v['U']:.0f} p={v['p']:.2g}" if ok else "n/a"))
+    n = c.get("auroc_n", [0, 0])
+    ok = c["auroc_top1_correct"] is not None and c.get("auroc_enough", min(n) >= MIN_GROUP_N)
+    stdout.print(f"AUROC, Top-1 correct vs not (n={n[0]}, {n[1]}): "
+                 + (f"{c['auroc_top1_correct']:.3f}" if ok else "n/a"))
+    for note in small_sample_notes(c):
+        console.print(f"[yellow]small sample:[/] {escape(note)}", soft_wrap=True)
 
 
 def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun="off"):

@@ -99,8 +99,9 @@ def perturb(
                     clean.save_steps(out / f"{k}_{mode}_clean.npz")
                     pert.save_steps(out / f"{k}_{mode}_perturbed.npz")
             t = Table(title=f"perturbation: {k} {size * 100:.1f} cm, steps {start}-{end}")
-            for c in ("mode", "peak dev (cm)", "recovery (steps)", "not recovered", "DTW after x1e-1", "unperturbed DTW after x1e-1"):
-                t.add_column(c)
+            for c in ("mode", "peak dev\n(cm)", "recovery\n(steps)", "not\nrecovered", "DTW after\nx1e-1",
+                      "same,\nunperturbed"):
+                t.add_column(c, overflow="fold")
             for mode, v in r["modes"].items():
                 s = v["summary"]
                 name = f"{mode} ({summary['presets'].get(mode, summary['presets']['model'])})" if mode != "open_loop" else "open loop"

@@ -43,8 +43,9 @@ class DemoConfig:
 
 
 # Why a push barely separates closed loop from open loop on the simulator (issue 16).
-_PUSH_NOTE = ("Why an observation offset and not a push: the simulated arm tracks its commanded target within "
-              "about one control period, so after a push it is back on the model's command almost at once, in "
+_PUSH_NOTE = ("Why an observation offset and not a push: the simulated arm tracks its commanded target with a "
+              "30 ms joint lag against a 50 ms control period, so once a push is released the arm is back on the "
+              "model's command within a tick or two, in "
               "closed loop and in open-loop playback alike; the arm's own position control does the recovering, "
               "and both modes score nearly the same (`cernet perturb --kind push` shows it). An observation offset "
               "changes only what the model sees: open-loop playback ignores observations, so it is untouched by "

@@ -229,12 +229,13 @@ def plot_letters(ds, path: str | os.PathLike, title: str | None = None, overlay=
     if overlay is not None:
         from matplotlib.lines import Line2D
         fig.legend([Line2D([], [], color="C0", lw=2), Line2D([], [], color="C1", lw=2)], list(labels),
-                   loc="lower right", fontsize=9, frameon=False)
+                   loc="lower right", fontsize=9, frameon=False, ncol=2)
     if title:
         fig.suptitle(title, fontsize=12)
     fig.text(0.01, 0.005, f"top view, {2 * span * 100:.0f} cm per panel; bold = pen on the table, "
                           "faint = pen up, dot = start", fontsize=7, color="0.4")
-    fig.tight_layout(rect=(0, 0.02, 1, 1))
+    foot = 0.35 / fig.get_figheight() if overlay is not None else 0.02     # room for the legend row
+    fig.tight_layout(rect=(0, foot, 1, 1))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
