@@ -14,8 +14,8 @@ set -euo pipefail
 
 PY="${1:-python}"
 # the SDK's runtime needs = the `reachy` extra of cernet (pip install 'cernet[reachy]')
-"$PY" -m pip install "grpcio>=1.37" "protobuf>=3.20" "pyquaternion" "opencv-python-headless"
-"$PY" -m pip install --no-deps "reachy-sdk-api==0.7.3" "reachy-sdk==0.7.0"
+"$PY" -m pip install -q "grpcio>=1.37" "protobuf>=3.20" "pyquaternion" "opencv-python-headless"
+"$PY" -m pip install -q --no-deps "reachy-sdk-api==0.7.3" "reachy-sdk==0.7.0"
 
 # numpy must still be 2.x, and the SDK must import (through cernet, which adds the stand-in)
 "$PY" - <<'EOF'
