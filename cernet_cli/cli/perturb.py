@@ -33,6 +33,9 @@ class Kind(str, enum.Enum):
     both = "both"
 
 
+# two-line headers: at 80 columns they wrap instead of being cut ("unperturb…")
+HEADERS = ("mode", "peak dev\n(cm)", "recovery\n(steps)", "not\nrecovered", "DTW after\nx1e-1", "same,\nunperturbed")
+
 def perturb(
     model: ModelOpt,
     backend: BackendOpt = "sim",
@@ -99,8 +102,7 @@ def perturb(
                     clean.save_steps(out / f"{k}_{mode}_clean.npz")
                     pert.save_steps(out / f"{k}_{mode}_perturbed.npz")
             t = Table(title=f"perturbation: {k} {size * 100:.1f} cm, steps {start}-{end}")
-            for c in ("mode", "peak dev\n(cm)", "recovery\n(steps)", "not\nrecovered", "DTW after\nx1e-1",
-                      "same,\nunperturbed"):
+            for c in HEADERS:
                 t.add_column(c, overflow="fold")
             for mode, v in r["modes"].items():
                 s = v["summary"]

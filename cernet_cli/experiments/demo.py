@@ -170,7 +170,8 @@ class _Demo:
     def perturb(self, mem, robot):
         from cernet_cli.experiments.generate import Perturbation
         from cernet_cli.experiments.perturb import perturb
-        cfg, ds, rep, summary, labels, log = self.cfg, self.ds, self.rep, self.summary, self.labels, self.log
+        from cernet_cli.viz.loop import chain
+        cfg, ds, summary, labels, log = self.cfg, self.ds, self.summary, self.labels, self.log
         # 3. perturb --------------------------------------------------------------------------
         pl = [l for l in cfg.perturb_letters if l in mem.classes] or labels[:3]
         what = "push" if cfg.perturb_kind == "push" else "observation offset"
@@ -179,8 +180,9 @@ class _Demo:
         p = Perturbation(kind=cfg.perturb_kind, size=cfg.perturb_size, direction="x")
         # closed loop and open loop, each unperturbed and perturbed: 4 runs of every letter
         with self.reporter.steps("perturb", 4 * len(pl) * mem.steps) as bar:
-            tick = (lambda l, t, r: (bar.update(advance=1, info=f"letter {l}"), self.hook and self.hook.on_step(l, t, r)))
-            pr = perturb({"closed_loop": mem}, robot, pl, p, reference=ds, on_step=tick)
+            pr = perturb({"closed_loop": mem}, robot, pl, p, reference=ds,
+                         on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"),
+                                       self.hook and self.hook.on_step))
         summary["perturb"] = {"perturbation": p.to_dict(),
                               **{mode: {"summary": v["summary"], "dtw_unperturbed": v["dtw_unperturbed"]}
                                  for mode, v in pr["modes"].items()}}
