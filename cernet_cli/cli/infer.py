@@ -23,7 +23,7 @@ from cernet_cli.cli.common import (
 )
 from cernet_cli.cli.common import out as stdout
 from cernet_cli.inference.config import Init, Kernel, Optimizer, Param, Regen
-from cernet_cli.progress import StepProgress
+from cernet_cli.progress import StepProgress, heartbeat
 
 
 def _top_table(r, classes, k: int = 3):
@@ -114,7 +114,8 @@ def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, 
                                "use --live for a robot or --from a recording")
         labels = [l for l in _select(mem, letters) for _ in range(letter_trials)]
         console.print(f"simulating {len(labels)} demonstrations (variation {variation}, seed {seed}) ...")
-        trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
+        with heartbeat("simulating demonstrations", console=console):
+            trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
     observed, labels = trials.observed, trials.labels
     console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps: {cfg.optimizer} alpha_c {cfg.alpha_c:g}, "
                   f"W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}")
