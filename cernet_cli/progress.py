@@ -102,7 +102,7 @@ class StepProgress:
         if is_terminal(console):
             from rich.markup import escape
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-            self.bar = Progress(TextColumn(f"[bold]{escape(label)}"), BarColumn(bar_width=24), MofNCompleteColumn(),
+            self.bar = Progress(TextColumn(f"[bold]{escape(label)}"), BarColumn(bar_width=20), MofNCompleteColumn(),
                                 TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
                                 console=console, transient=transient)
             self.task = self.bar.add_task(label, total=total, info="")
@@ -184,7 +184,7 @@ def train_callback(p: StepProgress | PlainLines, every_epochs: int = 10) -> Call
     def cb(done, loss, best) -> None:
         total = getattr(p, "total", None)
         if done % every_epochs == 0 or done == total:
-            p.update(done, info=f"loss {float(loss.mean()):.2e}  best {float(best.min()):.2e}")
+            p.update(done, info=f"loss {float(loss.mean()):.2e} best {float(best.min()):.2e}")
     return cb
 
 

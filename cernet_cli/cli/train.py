@@ -28,17 +28,24 @@ def train_defaults(preset, seeds, epochs, lr, paper: bool):
 
 
 def projected_progress(bar: StepProgress, epochs: int):
-    """The progress callback, which also prints the projected time once a few epochs are timed."""
+    """The progress callback, which also prints the projected time once a few epochs are timed
+    (the first epoch is left out of the rate: it pays for warm-up)."""
     import time
-    inner, state = train_callback(bar), {"t0": time.perf_counter(), "said": False}
+    inner, state = train_callback(bar), {"t1": None, "said": False}
 
     def progress(done, loss, best):
         inner(done, loss, best)
-        el = time.perf_counter() - state["t0"]
-        if not state["said"] and done < epochs and (el >= PROJECT_AFTER_S or done >= PROJECT_AFTER_EPOCHS):
+        now = time.perf_counter()
+        if done == 1:
+            state["t1"] = now
+        if state["said"] or state["t1"] is None or done >= epochs:
+            return
+        timed = now - state["t1"]
+        if done - 1 >= PROJECT_AFTER_EPOCHS or (timed >= PROJECT_AFTER_S and done >= 3):
             state["said"] = True
-            bar.print(f"projected: {epochs:,} epochs in about {fmt_time(el / done * epochs)} "
-                      f"({el / done:.3g} s/epoch over the first {done} epochs)")
+            per = timed / (done - 1)
+            bar.print(f"projected: {epochs:,} epochs in about {fmt_time(per * epochs)} "
+                      f"({per:.3g} s/epoch, timed over epochs 2-{done})")
     return progress
 
 
