@@ -111,6 +111,8 @@ def test_bare_train_is_a_short_run_and_paper_is_the_papers_protocol(monkeypatch,
     assert (K.SEEDS, K.EPOCHS) == (10, 10_000)
     mixed = _train_args(monkeypatch, ["--paper", "--seeds", "2", "--lr", "1e-3", *out])
     assert (mixed["preset"], mixed["seeds"], mixed["epochs"], mixed["lr"]) == ("F", 2, 10_000, 1e-3)
+    explicit = _train_args(monkeypatch, ["--preset", "C", "--epochs", "2000", *out])   # as before: 3e-3
+    assert (explicit["preset"], explicit["seeds"], explicit["epochs"], explicit["lr"]) == ("C", 1, 2000, K.LEARNING_RATE)
 
 
 # --- install hints keep their extras -----------------------------------------------------------------

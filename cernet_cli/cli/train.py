@@ -13,17 +13,18 @@ from cernet_cli.progress import StepProgress, fmt_time, train_callback
 
 # a bare `cernet train` (minutes on two cores) and --paper (the paper's protocol, hours)
 DEFAULT_PRESET, DEFAULT_SEEDS, DEFAULT_EPOCHS = "E", 1, 1500
-SHORT_RUN_LR, SHORT_RUN_EPOCHS = 1e-2, 2000     # 1e-2 is better up to ~2,000 epochs (README "Training")
+SHORT_RUN_LR = 1e-2        # better than 3e-3 up to ~2,000 epochs (README "Training"); explicit --epochs keep 3e-3
 PROJECT_AFTER_S, PROJECT_AFTER_EPOCHS = 3.0, 20
 
 
 def train_defaults(preset, seeds, epochs, lr, paper: bool):
     """(preset, seeds, epochs, lr): what was given, else the bare default or --paper's protocol."""
+    short = epochs is None and not paper           # the bare default's short run: a faster rate
     preset = preset or ("F" if paper else DEFAULT_PRESET)
     seeds = seeds or (K.SEEDS if paper else DEFAULT_SEEDS)
     epochs = epochs or (K.EPOCHS if paper else DEFAULT_EPOCHS)
     if lr is None:
-        lr = SHORT_RUN_LR if epochs <= SHORT_RUN_EPOCHS and not paper else K.LEARNING_RATE
+        lr = SHORT_RUN_LR if short else K.LEARNING_RATE
     return preset, seeds, epochs, lr
 
 
@@ -55,7 +56,7 @@ def train(
     seeds: Annotated[Optional[int], typer.Option(help="Seeds trained side by side. Default 1, or 10 with --paper.", min=1)] = None,
     epochs: Annotated[Optional[int], typer.Option(help="Training epochs. Default 1,500, or 10,000 with --paper.", min=1)] = None,
     paper: Annotated[bool, typer.Option("--paper", help="The paper's protocol: F, 10 seeds, 10,000 epochs (hours on a CPU).")] = False,
-    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate. Default 1e-2 up to 2,000 epochs, else 3e-3.")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate. Default 3e-3, or 1e-2 for the bare default's 1,500 epochs.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Run folder for checkpoints (seed_NN.safetensors + .json) and run.json.")] = Path("runs/train"),
     nodes: Annotated[Optional[str], typer.Option(help="Custom layer sizes bottom->top, e.g. '120,40,20' (overrides the preset).")] = None,
     tau: Annotated[Optional[str], typer.Option(help="Custom time constants, e.g. '10,20,40'.")] = None,
