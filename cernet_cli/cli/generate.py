@@ -144,9 +144,11 @@ def _explain(res, limits, ref, open_loop, out):
         from cernet_cli.data.dataset import Dataset
         done = Dataset(res.observed[res.finished], [res.labels[i] for i in res.finished], 1.0, {})
         known = [l for l in dict.fromkeys(done.labels) if l in ref.classes]
+        mode = "open" if open_loop else "closed"
         fig = plot_letters(ref.select(known), out / "generated.png", overlay=done,
-                           title=f"{'open' if open_loop else 'closed'}-loop generation over the training letters",
-                           labels=("training letter", f"generated ({'open' if open_loop else 'closed'} loop)"))
+                           title=f"{mode}-loop generation over the training letters",
+                           labels=("training letter", f"generated ({mode} loop)")) if known else \
+            plot_letters(done, out / "generated.png", title=f"{mode}-loop generation")
         info["figure"] = str(fig)
         console.print(f"[dim]figure {escape(str(fig))}[/]")
     return info
