@@ -7,7 +7,6 @@ from typing import Annotated, Optional
 
 import numpy as np
 import typer
-from rich.markup import escape
 
 from cernet_cli import constants as K
 from cernet_cli.cli.common import (
@@ -152,10 +151,11 @@ def _print_batch(rec):
     c = stats["confidence"]
     stdout.print(f"Top-1 {stats['top1']:.3f}  Top-2 {stats['top2']:.3f}  (paper {K.PAPER_TOP1:.2f} / {K.PAPER_TOP2:.2f}), "
                  f"{len(labels)} trials, {rec.result.wall_s:.1f} s")
-    stdout.print("accuracy vs observed: " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}/{r['top2']:.2f}"
-                                                      for r in stats["accuracy_vs_fraction"]))
+    stdout.print("Top-1/Top-2 by fraction observed: " + "  ".join(
+        f"{r['fraction']:.0%} {r['top1']:.2f}/{r['top2']:.2f}" for r in stats["accuracy_vs_fraction"]))
     if rec.dtw_nn:
-        stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in rec.dtw_nn))
+        stdout.print("DTW NN Top-1 by fraction observed: " + "  ".join(f"{r['fraction']:.0%} {r['top1']:.2f}"
+                                                                 for r in rec.dtw_nn))
     _print_confidence(c)
 
 
@@ -173,8 +173,9 @@ def _print_confidence(c):
     ok = c["auroc_top1_correct"] is not None and c.get("auroc_enough", min(n) >= MIN_GROUP_N)
     stdout.print(f"AUROC, Top-1 correct vs not (n={n[0]}, {n[1]}): "
                  + (f"{c['auroc_top1_correct']:.3f}" if ok else "n/a"))
-    for note in small_sample_notes(c):
-        console.print(f"[yellow]small sample:[/] {escape(note)}", soft_wrap=True)
+    if small_sample_notes(c):
+        console.print(f"[yellow]small sample:[/] n/a marks a statistic with a group under {MIN_GROUP_N} trials; "
+                      "more --letter-trials give it meaning.")
 
 
 def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun="off"):
