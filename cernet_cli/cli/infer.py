@@ -151,10 +151,10 @@ def _print_batch(rec):
     c = stats["confidence"]
     stdout.print(f"Top-1 {stats['top1']:.3f}  Top-2 {stats['top2']:.3f}  (paper {K.PAPER_TOP1:.2f} / {K.PAPER_TOP2:.2f}), "
                  f"{len(labels)} trials, {rec.result.wall_s:.1f} s")
-    stdout.print("Top-1/Top-2 by fraction observed: " + "  ".join(
+    stdout.print("Top-1/2 observed " + "  ".join(
         f"{r['fraction']:.0%} {r['top1']:.2f}/{r['top2']:.2f}" for r in stats["accuracy_vs_fraction"]))
     if rec.dtw_nn:
-        stdout.print("DTW NN Top-1 by fraction observed: " + "  ".join(f"{r['fraction']:.0%} {r['top1']:.2f}"
+        stdout.print("DTW NN Top-1     " + "  ".join(f"{r['fraction']:.0%} {r['top1']:.2f}"
                                                                  for r in rec.dtw_nn))
     _print_confidence(c)
 
