@@ -153,6 +153,9 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     ``interrupted=True`` (the caller decides whether to re-raise).
     """
     from cernet_cli.compute import apply_threads, model_work
+    if progress is None:                  # the API logs through `logging` (logger cernet.progress, quiet by default)
+        from cernet_cli.progress import log_progress, train_callback
+        progress = train_callback(log_progress("train", epochs))
     if truncate is not None and autograd:
         raise ValueError("truncate is implemented in the hand-written BPTT only (autograd=False)")
     ds = load_dataset(data)
