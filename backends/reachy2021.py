@@ -24,6 +24,8 @@ MIRROR = np.diag([1.0, -1.0, 1.0, 1.0])     # left <-> right: y -> -y (a reflect
 
 # the left arm's table area (m, torso frame): every command is clipped to it
 TABLE_WORKSPACE = ((0.0, -0.2, -0.6), (0.6, 0.6, 0.1))
+# hard bound of any workspace (m): a box around what the 0.6 m arm reaches from its shoulder
+REACH_ENVELOPE = ((-0.3, -0.9, -0.9), (0.9, 0.9, 0.6))
 
 
 def home_pose(arm: str = "left") -> np.ndarray:

@@ -24,12 +24,14 @@ import numpy as np
 
 from cernet_cli.constants import DT
 from cernet_cli.robot.backend import Backend, BackendError, Features, Option
+from cernet_cli.robot.safety import check_limits
 
 from . import protocol as P
 from .config import ArmConfig, load_config
-from .transport import CanTransport, SerialTransport, ServoError, Transport
+from .transport import CanTransport, LinkError, SerialTransport, ServoError, Transport
 
 TRANSPORTS = ("serial", "can")
+MAX_JOINT_STEP = 0.5          # rad per 50 ms tick (10 rad/s): the hard bound of max_joint_step
 ON_CLOSE = ("release", "hold")
 
 
@@ -37,21 +39,27 @@ class DynamixelBackend(Backend):
     name = "dynamixel"
     description = ("Dynamixel X-series arm (Protocol 2.0) over serial (dynamixel-sdk) or CAN "
                    "(CAN2DYNAMIXEL bridge, python-can); arm = URDF + joint map TOML")
-    features = Features(control_period=DT, can_move=True, can_compliant=True)
+    # hard limits (robot.safety): no joint map, option or --max-step goes beyond them
+    features = Features(control_period=DT, can_move=True, can_compliant=True,
+                        envelope=((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), max_step_limit=0.05)
     options = (
         Option("config", "reachy2021_left", "joint map TOML: a path, or a bundled one (reachy2021_left, small_arm)"),
         Option("transport", "serial", "serial (dynamixel-sdk) or can (CAN2DYNAMIXEL via python-can)"),
         Option("port", "/dev/ttyUSB0", "serial port of the U2D2/USB adapter (serial transport)"),
-        Option("baudrate", 0, "serial baud rate (0: the joint map's, default 1000000)"),
+        Option("baudrate", 0, "serial baud rate (0: the joint map's, default 1000000)", min=0, integer=True),
         Option("can_interface", "socketcan", "python-can interface: socketcan, slcan, pcan, kvaser, virtual..."),
         Option("can_channel", "can0", "python-can channel, e.g. can0, /dev/ttyACM0@1000000, PCAN_USBBUS1"),
-        Option("can_bitrate", 1_000_000, "CAN bit rate (interfaces that set it; socketcan is set with ip link)"),
-        Option("timeout_ms", 0.0, "wait for a reply at most this long (0: CAN 20 ms; serial the SDK's ~34 ms at 1 Mbit/s)"),
-        Option("retries", 1, "retries after a missed or corrupted reply before giving up"),
-        Option("max_joint_step", 0.1, "largest joint move per tick (rad), on top of the loop's tip step"),
-        Option("ik_iters", 3, "PlaCo QP steps per tick"),
+        Option("can_bitrate", 1_000_000, "CAN bit rate (interfaces that set it; socketcan is set with ip link)",
+               min=1, integer=True),
+        Option("timeout_ms", 0.0, "wait for a reply at most this long (0: CAN 20 ms; serial the SDK's ~34 ms at 1 Mbit/s)",
+               min=0, max=10_000),
+        Option("retries", 1, "retries after a missed or corrupted reply before giving up", min=0, max=100, integer=True),
+        Option("max_joint_step", 0.1, "largest joint move per tick (rad), on top of the loop's tip step",
+               min=1e-4, max=MAX_JOINT_STEP),
+        Option("ik_iters", 3, "PlaCo QP steps per tick", min=1, max=1000, integer=True),
         Option("on_close", "release", "release (torque off gently) or hold (keep holding the last pose)"),
-        Option("release_s", 0.5, "seconds over which on_close=release lowers the P gain before torque off"),
+        Option("release_s", 0.5, "seconds over which on_close=release lowers the P gain before torque off",
+               min=0, max=30),
         Option("emulate", False, "serve an emulated servo chain in-process instead of a real arm (try-out, tests)"),
     )
     extra = "dynamixel"
@@ -66,6 +74,10 @@ class DynamixelBackend(Backend):
         self.cfg: ArmConfig = load_config(o["config"])
         ws = self.cfg.workspace or type(self).features.workspace
         step = self.cfg.max_step or type(self).features.max_step
+        try:                                          # a joint map cannot switch the limits off
+            check_limits(ws, step, type(self).features, where=self.cfg.path.name)
+        except ValueError as e:
+            raise BackendError(str(e)) from None
         self.features = replace(type(self).features, workspace=ws, max_step=step)
         self.kin = None
         self.transport: Transport | None = None
@@ -207,15 +219,22 @@ class DynamixelBackend(Backend):
 
     def close(self) -> None:
         t, self.transport = self.transport, None
+        lost = None
         try:
             if t is not None:
-                self._leave_safe(t)
+                try:
+                    self._leave_safe(t)
+                except LinkError as e:               # nothing reaches the servos any more
+                    lost = e
         finally:
             if t is not None:
                 t.close()
             if self.emulator is not None:
                 self.emulator[1].stop()
                 self.emulator = None
+        if lost is not None:
+            raise BackendError(f"could not release or hold the arm: {lost}; the servos keep their last "
+                               f"state (cut their power if they hold torque)")
 
     def _leave_safe(self, t: Transport) -> None:
         """Stop where it is; then hold, or sink gently and turn torque off.  Never raises.
@@ -233,6 +252,8 @@ class DynamixelBackend(Backend):
                 except ServoError as e:
                     if e.kind in ("timeout", "missing"):
                         dead.add(i)
+                except LinkError:
+                    raise
                 except BackendError:
                     pass
 
@@ -243,6 +264,8 @@ class DynamixelBackend(Backend):
             if e.kind in ("timeout", "missing"):
                 dead.add(e.dxl_id)
             each(lambda i: t.write(i, P.ADDR_GOAL_POSITION, 4, t.read(i, P.ADDR_PRESENT_POSITION, 4)))
+        except LinkError:
+            raise
         except BackendError:
             pass
         if self.opts["on_close"] == "hold" or not self._torque:

@@ -30,6 +30,29 @@ class ServoError(BackendError):
         self.kind = kind
 
 
+class LinkError(BackendError):
+    """The link itself is gone (the serial adapter unplugged, the port closed under us: EIO)."""
+
+
+def _link(fn):
+    """A serial primitive whose OS-level failure (termios.error, OSError: EIO...) is a LinkError
+    naming the port, and after which every call fails at once (no timeout per servo)."""
+    import functools
+    import termios
+
+    @functools.wraps(fn)
+    def wrapper(self, *args, **kw):
+        if self.dead is not None:
+            raise LinkError(self.dead)
+        try:
+            return fn(self, *args, **kw)
+        except (OSError, termios.error) as e:
+            detail = e.args[-1] if getattr(e, "args", None) else e
+            self.dead = f"the serial link on {self.port_name} is gone ({detail}); check the cable and the adapter"
+            raise LinkError(self.dead) from None
+    return wrapper
+
+
 class Transport(ABC):
     """Base class: turns raw results into :class:`ServoError` with a readable message."""
 
@@ -168,6 +191,7 @@ class SerialTransport(Transport):
         self.baudrate = int(baudrate)
         self.where = f"{port} at {self.baudrate} baud"
         self.port = None
+        self.dead: str | None = None         # why the link died (then every call fails at once)
         self.ph = sdk.PacketHandler(2.0)
         self._sync_write = None
         self._sync_read = None
@@ -196,6 +220,7 @@ class SerialTransport(Transport):
                 pass
             self.port = None
 
+    @_link
     def unlock(self) -> None:
         """After an interrupted transaction (Ctrl-C inside the SDK), make the port usable again."""
         if self.port is not None:
@@ -215,10 +240,12 @@ class SerialTransport(Transport):
             return "crc"
         return self.ph.getTxRxResult(result) or f"result {result}"
 
+    @_link
     def _ping(self, dxl_id):
         model, result, error = self.ph.ping(self.port, dxl_id)
         return self._status(result), error, model
 
+    @_link
     def _read(self, dxl_id, addr, size):
         fn = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}[size]
         value, result, error = fn(self.port, dxl_id, addr)
@@ -226,11 +253,13 @@ class SerialTransport(Transport):
             value = P.to_signed32(value)
         return self._status(result), error, value
 
+    @_link
     def _write(self, dxl_id, addr, size, value):
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[size]
         result, error = fn(self.port, dxl_id, addr, int(value) & ((1 << (8 * size)) - 1))
         return self._status(result), error
 
+    @_link
     def read_positions(self, ids):
         sr = self._sync_read
         if ids != self._read_ids:
@@ -259,6 +288,7 @@ class SerialTransport(Transport):
         self.check(failed[0], failed[1], failed[2], "sync read of present position")
         raise AssertionError("unreachable")
 
+    @_link
     def write_goals(self, goals):
         sw = self._sync_write
         for i, ticks in goals.items():

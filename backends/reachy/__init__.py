@@ -37,7 +37,7 @@ import numpy as np
 from cernet_cli.constants import DT, WORKSPACE_ABORT
 from cernet_cli.robot.backend import ArmDescription, Backend, BackendError, Features, Option
 
-from ..reachy2021 import TABLE_WORKSPACE, TIP_FRAME, URDF, home_pose, mirror_workspace
+from ..reachy2021 import REACH_ENVELOPE, TABLE_WORKSPACE, TIP_FRAME, URDF, home_pose, mirror_workspace
 
 ARM_JOINTS = ("shoulder_pitch", "shoulder_roll", "arm_yaw", "elbow_pitch", "forearm_yaw",
               "wrist_pitch", "wrist_roll")
@@ -114,16 +114,17 @@ class _Guard:
 class ReachyBackend(Backend):
     name = "reachy"
     description = "Pollen Robotics Reachy 2021 arm through reachy-sdk 0.7.0 (gRPC, port 50055)"
-    features = Features(control_period=DT, can_move=True, can_compliant=True, workspace=TABLE_WORKSPACE)
+    features = Features(control_period=DT, can_move=True, can_compliant=True, workspace=TABLE_WORKSPACE,
+                        envelope=REACH_ENVELOPE, max_step_limit=0.05)
     options = (
         Option("host", "reachy.local", "the robot's address (127.0.0.1 for `cernet sim serve --as reachy`)"),
-        Option("port", 50055, "the SDK's gRPC port"),
+        Option("port", 50055, "the SDK's gRPC port", min=1, max=65535, integer=True),
         Option("arm", "left", "left | right (the right arm's home pose and workspace mirror the left)"),
-        Option("timeout", 3.0, "seconds an SDK call may take before the robot is declared lost"),
-        Option("home_duration", 2.0, "seconds of the minimum-jerk move home"),
+        Option("timeout", 3.0, "seconds an SDK call may take before the robot is declared lost", min=0.01, max=60),
+        Option("home_duration", 2.0, "seconds of the minimum-jerk move home", min=0.1, max=60),
         Option("on_close", "release", "release (turn_off_smoothly) | hold (stay stiff)"),
-        Option("release_s", 2.0, "seconds of the torque ramp of turn_off_smoothly on close"),
-        Option("max_joint_step", 30.0, "largest joint change (deg) one command may ask for"),
+        Option("release_s", 2.0, "seconds of the torque ramp of turn_off_smoothly on close", min=0, max=30),
+        Option("max_joint_step", 30.0, "largest joint change (deg) one command may ask for", min=0.01, max=90),
     )
     requires = ("reachy_sdk", "reachy_sdk_api", "grpc", "google.protobuf", "pyquaternion", "cv2")
     extra = "reachy"

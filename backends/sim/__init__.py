@@ -19,7 +19,7 @@ import numpy as np
 from cernet_cli.constants import DT
 from cernet_cli.robot.backend import ArmDescription, Backend, BackendError, Features, Option
 
-from ..reachy2021 import TABLE_WORKSPACE
+from ..reachy2021 import REACH_ENVELOPE, TABLE_WORKSPACE
 from .arm import HOME_TIP, JOINTS, TIP_FRAME, URDF, SimArm
 from .demonstrator import VARIATIONS, Demonstrator, demonstrate, variation_gain, varied_path
 
@@ -31,15 +31,16 @@ class SimBackend(Backend):
     name = "sim"
     description = "Reachy 2021 left arm, kinematic simulator (Pinocchio + PlaCo), no hardware"
     features = Features(control_period=DT, can_move=True, can_compliant=True, simulated=True,
-                        can_push=True, can_demonstrate=True, workspace=TABLE_WORKSPACE)
+                        can_push=True, can_demonstrate=True, workspace=TABLE_WORKSPACE,
+                        envelope=REACH_ENVELOPE, max_step_limit=0.05)
     options = (
-        Option("lag", 0.03, "joint tracking time constant (s), first-order lag"),
-        Option("max_velocity", 3.0, "joint velocity limit (rad/s)"),
-        Option("max_joint_step", 0.2, "largest joint change per IK call (rad)"),
-        Option("ik_iters", 2, "PlaCo QP steps per tick"),
-        Option("noise", 0.0, "sensor noise on the measured tip position (m, one sd)"),
+        Option("lag", 0.03, "joint tracking time constant (s), first-order lag", min=0, max=10),
+        Option("max_velocity", 3.0, "joint velocity limit (rad/s)", min=0, max=100),
+        Option("max_joint_step", 0.2, "largest joint change per IK call (rad)", min=1e-6, max=1.0),
+        Option("ik_iters", 2, "PlaCo QP steps per tick", min=1, max=1000, integer=True),
+        Option("noise", 0.0, "sensor noise on the measured tip position (m, one sd)", min=0, max=0.05),
         Option("variation", "human", f"demonstrator variation: {'|'.join(VARIATIONS)} or a gain"),
-        Option("seed", 0, "seed of the sensor noise and the demonstrations"),
+        Option("seed", 0, "seed of the sensor noise and the demonstrations", min=0, integer=True),
         Option("realtime", False, "pace ticks at the 20 Hz control period"),
         Option("urdf", "", "arm description (default: the built-in Reachy 2021 left arm)"),
     )

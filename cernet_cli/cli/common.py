@@ -10,6 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from cernet_cli.report.markdown import json_default
 
@@ -37,7 +38,19 @@ ThreadsOpt = Annotated[Optional[int], typer.Option(
     "--threads", min=1, help="CPU threads for torch. Default: 1, or all free cores for a large batch (e.g. F x 10 seeds) "
                              "on an otherwise idle machine; intra-op threads on a busy machine only wait for each other "
                              "(10-19x slower measured). OMP_NUM_THREADS / CERNET_THREADS also set it.")]
-JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write a machine-readable summary (JSON) here.")]
+def _check_json_path(path: Optional[Path]) -> Optional[Path]:
+    """--json is checked before any work: not a folder, its folder writable."""
+    if path is None or str(path) == "-":
+        return path
+    try:
+        check_output_file(Path(path))
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    return path
+
+
+JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write a machine-readable summary (JSON) here.",
+                                                 callback=_check_json_path)]
 DeviceOpt = Annotated[Device, typer.Option(help="Where to compute: auto picks a GPU when torch sees one.")]
 ModelOpt = Annotated[Path, typer.Option("--model", "-m", help="A run folder from `cernet train` (its best seed) or a .safetensors checkpoint.")]
 SeedSelOpt = Annotated[Optional[int], typer.Option("--model-seed", help="Which seed of a run folder (default: the lowest-loss one).")]
@@ -48,33 +61,114 @@ BackendOptsOpt = Annotated[Optional[list[str]], typer.Option("--backend-opt", "-
 def write_json(path: Path | None, data) -> None:
     if path is None:
         return
+    from cernet_cli.data.dataset import atomic_write
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, default=json_default) + "\n")
-    console.print(f"[dim]wrote {path}[/]")
+    text = json.dumps(data, indent=2, default=json_default) + "\n"
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+    console.print(f"[dim]wrote {escape(str(path))}[/]")
 
 
 
 def user_errors():
-    """Exception types that are the user's to fix: shown as one line, exit code 2."""
+    """Exception types that are the user's to fix: shown as one line, exit code 2.  OSError covers
+    a full disk, a read-only folder or a missing file: the environment, not a bug."""
     from cernet_cli.data.dataset import DatasetError
     from cernet_cli.model.checkpoint import CheckpointError
     from cernet_cli.robot.backend import BackendError
-    return (DatasetError, CheckpointError, BackendError, FileNotFoundError, ValueError)
+    return (DatasetError, CheckpointError, BackendError, OSError, ValueError)
 
 
 @contextmanager
 def friendly_errors():
-    try:
-        yield
-    except KeyboardInterrupt:
-        console.print("[yellow]interrupted[/]")
-        raise typer.Exit(130)
-    except typer.Exit:
-        raise
-    except user_errors() as e:
-        console.print(f"[bold red]error:[/] {e}")
-        raise typer.Exit(2)
+    """One line and exit 2 for the user's errors; Ctrl-C, SIGTERM and SIGHUP stop the same way
+    (cernet_cli.robot.signals): finished work is kept by the command, exit 130 / 143 / 129."""
+    from cernet_cli.robot import signals
+    with signals.handle_stops():
+        try:
+            yield
+        except KeyboardInterrupt as e:
+            console.print(f"[yellow]{'interrupted' if not isinstance(e, signals.Stopped) else e}[/]", soft_wrap=True)
+            raise typer.Exit(signals.exit_code(e)) from None
+        except typer.Exit:
+            raise
+        except user_errors() as e:
+            console.print(f"[bold red]error:[/] {escape(str(e))}".replace("\n", " "), soft_wrap=True)
+            raise typer.Exit(2) from None
+        if signals.pending() is not None:              # a stop held back while the arm was made safe
+            raise typer.Exit(signals.exit_code())
+
+
+def stopped_exit() -> typer.Exit:
+    """The exit of a command that stopped cleanly on Ctrl-C / SIGTERM / SIGHUP (130 / 143 / 129)."""
+    from cernet_cli.robot import signals
+    return typer.Exit(signals.exit_code())
+
+
+def check_output_file(path: Path) -> None:
+    """Before any work: ``path`` can be written as a file (not a folder, its folder writable)."""
+    import os
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder; give a file name")
+    if path.exists() and not path.is_file():
+        raise ValueError(f"{path} is not a regular file")
+    parent = _existing_parent(path.parent)
+    if not parent.is_dir():
+        raise ValueError(f"{path}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ValueError(f"{path}: not writable here")
+
+
+def check_output_dir(path: Path, need_bytes: int = 0) -> None:
+    """Before any work: ``path`` is (or can become) a writable folder with ``need_bytes`` free."""
+    import os
+    import shutil
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {path} is an existing file; give a folder")
+    parent = _existing_parent(path)
+    if not parent.is_dir():
+        raise ValueError(f"--out {path}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {path}: {parent} is not writable")
+    free = shutil.disk_usage(parent).free
+    if need_bytes and free < need_bytes:
+        raise ValueError(f"--out {path}: only {free / 1e6:.1f} MB free there, the results need about "
+                         f"{need_bytes / 1e6:.1f} MB")
+
+
+RUN_FILES = ("seed_*.safetensors", "seed_*.json", "run.json", "*.tmp", "tmp*.safetensors", "tmp*.json", ".cernet.lock")
+
+
+@contextmanager
+def run_folder(out: Path, overwrite: bool = False, what: str = "run folder"):
+    """``out`` as the folder of one run, locked while it runs: a second run into it is refused
+    (another process holds it) and so is a folder holding an earlier run, unless ``overwrite``
+    (which clears that run's files; a folder holding anything else is never cleared)."""
+    import fnmatch
+
+    from cernet_cli.data.dataset import output_lock
+    check_output_dir(out)
+    with output_lock(Path(out) / ".cernet.lock", f"{what} {out}"):
+        present = [p for p in Path(out).iterdir() if p.name != ".cernet.lock"]
+        if present and not overwrite:
+            raise ValueError(f"--out {out} already holds a run ({len(present)} file(s)); a run folder is one run: "
+                             f"give a new folder, or --overwrite to replace it (resuming a run is not supported)")
+        foreign = [p.name for p in present if p.is_dir() or not any(fnmatch.fnmatch(p.name, g) for g in RUN_FILES)]
+        if foreign:
+            raise ValueError(f"--out {out} holds files that are not a cernet run ({', '.join(foreign[:3])}); "
+                             f"--overwrite clears only run folders: give another --out")
+        for p in present:
+            p.unlink()
+        yield Path(out)
+
+
+def _existing_parent(p: Path) -> Path:
+    p = Path(p).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
 
 
 RerunOpt = Annotated[str, typer.Option("--rerun", help="Watch it live in Rerun: off | save:PATH.rrd | spawn | "

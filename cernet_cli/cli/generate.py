@@ -59,14 +59,15 @@ def generate(
 
     DTW per letter is the paper's (dtaidistance per axis, metres, mean over axes).
     """
+    from cernet_cli.cli.common import check_output_dir
     from cernet_cli.compute import apply_threads
     from cernet_cli.data.reference import reference_for
     from cernet_cli.model.memory import load_model
-    from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.registry import make_backend, parse_options
     from cernet_cli.robot.safety import SafetyLimits
 
     with friendly_errors():
+        check_output_dir(out)            # before the arm moves: a folder we can write
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=seed, device=resolve_device(device))
         labels = letters_or_all(mem, letters)
@@ -77,12 +78,13 @@ def generate(
         T = steps or mem.steps
         res, error = _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model)
         table = res.score(ref)
-        gen_path, steps_path = _save(res, be, model, open_loop, out)
+        (gen_path, steps_path), failed = _save(res, be, model, open_loop, out)
         summary = {"model": str(model), "checkpoint": mem.meta.get("path"), "preset": mem.config.preset,
                    "backend": be.name, "options": be.opts, "closed_loop": not open_loop, "letters": res.labels,
                    "steps": T, "dtw": table, "clipping": res.clipping, "limits": limits.to_dict(),
                    "reference": str((ref.metadata or {}).get("source", reference)), "interrupted": res.interrupted,
-                   "generated": str(gen_path) if gen_path else None, "steps_file": str(steps_path)}
+                   "generated": str(gen_path) if gen_path else None, "steps_file": str(steps_path) if steps_path else None,
+                   "finished": [res.labels[i] for i in res.finished], "steps_done": res.steps_done}
         t = Table(title=f"DTW per letter ({'closed' if not open_loop else 'open'} loop, m, x1e-1)")
         for c in ("letter", "DTW x1e-1"):
             t.add_column(c)
@@ -94,13 +96,34 @@ def generate(
         if res.clipping.get("clipped"):
             console.print(f"[yellow]{res.clipping['clipped']} of {res.clipping['commands']} targets were clipped "
                           f"(workspace or max step)[/]")
-        console.print(f"wrote {gen_path or '(no complete letter)'} and {steps_path}")
         summary["error"] = str(error) if error else None
+        _finish(res, error, failed, summary, json_out, gen_path, steps_path, out)
+
+
+def _finish(res, error, failed, summary, json_out, gen_path, steps_path, out):
+    """Say what was kept and why the run stopped; exit 2 (error), 130/143/129 (a stop) or 0."""
+    from cernet_cli.cli.common import stopped_exit
+    from cernet_cli.robot.backend import BackendError
+    console.print(f"wrote {gen_path or '(no complete letter)'} and {steps_path or '(no steps file)'}")
+    try:
         write_json(json_out, summary)
-        if error:
-            raise BackendError(f"{error} ({len(res.finished)} finished letter(s) and the steps so far are saved in {out})")
-        if res.interrupted:
-            raise typer.Exit(130)
+    except OSError as e:
+        failed.append(f"{json_out} ({e.strerror or e})")
+    partial = len(res.labels) - len(res.finished)
+    kept = (f"{len(res.finished)} finished letter(s) in {gen_path or out}"
+            + (f", the partial one in {steps_path} (steps_done)" if partial and steps_path else ""))
+    if failed:
+        raise OSError(f"could not write {', '.join(failed)}; kept: {kept if (gen_path or steps_path) else 'nothing'}")
+    if error:
+        raise BackendError(f"{error} ({kept})")
+    if res.interrupted:
+        import signal
+
+        from cernet_cli.robot.signals import received
+        sig = received()
+        why = "interrupted" if sig in (None, signal.SIGINT) else f"stopped by {signal.Signals(sig).name}"
+        console.print(f"[yellow]{why}[/]: {kept}", soft_wrap=True)
+        raise stopped_exit()
 
 
 def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model):
@@ -126,10 +149,25 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model):
 
 
 def _save(res, be, model, open_loop, out):
-    """generated.npz (finished letters, dataset format) and steps.npz (every step)."""
+    """generated.npz (finished letters, dataset format) and steps.npz (every step, a partial
+    letter marked); a failed write keeps the other one: -> (paths, what failed)."""
     from cernet_cli.data.dataset import save_dataset
-    out.mkdir(parents=True, exist_ok=True)
-    gen_path = save_dataset(res.dataset(be.features.control_period, {
-        "robot": be.name, "source": f"cernet generate --model {model}", "closed_loop": not open_loop}),
-        out / "generated.npz") if res.finished else None
-    return gen_path, res.save_steps(out / "steps.npz")
+    from cernet_cli.robot.signals import deferred
+    paths, failed = [None, None], []
+    with deferred(raise_after=False):          # a second Ctrl-C / SIGTERM must not cut the save short
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            return (None, None), [f"{out} ({e.strerror or e})"]
+        if res.finished:
+            try:
+                paths[0] = save_dataset(res.dataset(be.features.control_period, {
+                    "robot": be.name, "source": f"cernet generate --model {model}", "closed_loop": not open_loop}),
+                    out / "generated.npz")
+            except OSError as e:
+                failed.append(f"{out / 'generated.npz'} ({e.strerror or e})")
+        try:
+            paths[1] = res.save_steps(out / "steps.npz")
+        except OSError as e:
+            failed.append(f"{out / 'steps.npz'} ({e.strerror or e})")
+    return tuple(paths), failed

@@ -10,7 +10,17 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
 from cernet_cli import constants as K
-from cernet_cli.cli.common import BackendOpt, BackendOptsOpt, JsonOpt, RerunOpt, console, friendly_errors, write_json
+from cernet_cli.cli.common import (
+    BackendOpt,
+    BackendOptsOpt,
+    JsonOpt,
+    RerunOpt,
+    check_output_dir,
+    console,
+    friendly_errors,
+    stopped_exit,
+    write_json,
+)
 
 
 def record(
@@ -34,6 +44,7 @@ def record(
 
     With [bold]--backend sim[/] the person is simulated (see `cernet backends` for its variation levels).
     """
+    from cernet_cli.data.dataset import output_lock
     from cernet_cli.experiments.record import record as record_api
     from cernet_cli.experiments.record import resolve_out
     from cernet_cli.robot.loop import session
@@ -44,13 +55,15 @@ def record(
     with friendly_errors():
         be = make_backend(backend, parse_options(backend_opt))
         path = resolve_out(out)
-        if fresh and path.exists():
-            path.unlink()
+        check_output_dir(path.parent)
         simulated = be.features.simulated
         vz = open_viz(rerun, title=f"cernet record --backend {backend}", console=console)
         hook = LoopViz(vz, be) if vz.enabled else None
-        with vz, session(be), Progress(TextColumn("[bold]record {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
-                                   console=console, transient=True) as bar:
+        lock = output_lock(path.with_name(f".{path.name}.lock"), str(path))     # one recorder per file
+        with lock, vz, session(be), Progress(TextColumn("[bold]record {task.fields[letter]}"), BarColumn(),
+                                             MofNCompleteColumn(), console=console, transient=True) as bar:
+            if fresh and path.exists():          # under the lock: never another run's file
+                path.unlink()
             task = bar.add_task("record", total=steps, letter="")
 
             def on_letter(letter, k):
@@ -75,4 +88,4 @@ def record(
         write_json(json_out, s)
         if res.interrupted:
             console.print("[yellow]interrupted[/]: the finished letters are saved; run again to resume")
-            raise typer.Exit(130)
+            raise stopped_exit()

@@ -9,7 +9,17 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from cernet_cli import constants as K
-from cernet_cli.cli.common import DeviceOpt, JsonOpt, ThreadsOpt, console, friendly_errors, resolve_device, write_json
+from cernet_cli.cli.common import (
+    DeviceOpt,
+    JsonOpt,
+    ThreadsOpt,
+    console,
+    friendly_errors,
+    resolve_device,
+    run_folder,
+    stopped_exit,
+    write_json,
+)
 
 
 def train(
@@ -25,6 +35,7 @@ def train(
     activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
     truncate: Annotated[Optional[int], typer.Option(help="Truncated BPTT: no gradient crosses chunks of this many steps (1 = local in time). Default: full BPTT, as the paper.", min=1)] = None,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the run already in --out (a run folder is one run).")] = False,
     threads: ThreadsOpt = None,
     device: DeviceOpt = "auto",
     json_out: JsonOpt = None,
@@ -56,7 +67,7 @@ def train(
         console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
                       f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
                       + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
-        with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+        with run_folder(out, overwrite), Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
             task = bar.add_task("train", total=epochs, info="")
 
@@ -75,4 +86,4 @@ def train(
                       f"({res.wall_s:.1f} s, {s['epochs_per_s']:.1f} epochs/s) -> {out}")
         write_json(json_out, s)
         if res.interrupted:
-            raise typer.Exit(130)
+            raise stopped_exit()

@@ -16,6 +16,7 @@ import json
 import os
 import tempfile
 import zipfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +35,7 @@ class Dataset:
     labels: list[str]
     dt: float = DT
     metadata: dict = field(default_factory=dict)
+    path: Path | None = field(default=None, compare=False)   # the file it was read from, if any
 
     def __post_init__(self):
         self.trajectories = validate_trajectories(self.trajectories)
@@ -100,6 +102,41 @@ def validate_trajectories(a) -> np.ndarray:
     return a.astype(np.float32)
 
 
+def content_hash(ds: Dataset) -> str:
+    """sha256 of the trajectories (float32, C order) and labels: what a model was trained on."""
+    import hashlib
+    h = hashlib.sha256(np.ascontiguousarray(ds.trajectories, dtype=np.float32).tobytes())
+    h.update("\x00".join(ds.labels).encode())
+    return h.hexdigest()
+
+
+def regular_file(path: Path, what: str = "file") -> Path:
+    """``path`` if it is an existing regular file; a FIFO, device or socket would hang or lie."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such {what}")
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a folder, expected a {what}")
+    if not path.is_file():
+        raise DatasetError(f"{path}: not a regular file (a FIFO, device or socket); give a {what}")
+    return path
+
+
+def check_npy_header(fh, path: Path, available: int) -> None:
+    """Refuse an .npy whose header claims more data than the file holds (before allocating)."""
+    from numpy.lib import format as npf
+    try:
+        version = npf.read_magic(fh)
+        read = npf.read_array_header_1_0 if version == (1, 0) else npf.read_array_header_2_0
+        shape, _, dtype = read(fh, max_header_size=10_000)
+    except (ValueError, OSError, EOFError) as e:
+        raise DatasetError(f"{path}: corrupt .npy header ({e})") from None
+    need = int(np.prod(shape, dtype=np.float64) * dtype.itemsize) if dtype.itemsize else 0
+    if need > available:
+        raise DatasetError(f"{path}: its header claims shape {tuple(shape)} ({need / 1e6:.3g} MB) but the file holds "
+                           f"{available / 1e6:.3g} MB: truncated or corrupt")
+
+
 def save_dataset(ds: Dataset, path: str | os.PathLike) -> Path:
     """Write atomically (temp file + rename) so an interrupted save never leaves half a file."""
     path = Path(path)
@@ -139,31 +176,51 @@ def _read_npz(path: Path) -> Dataset:
         if missing:
             raise DatasetError(f"{path}: missing {' and '.join(missing)} (a cernet dataset has trajectories, labels, dt, metadata)")
         try:
+            for k in ("trajectories", "labels", "dt", "metadata"):
+                if k in z.files:
+                    _check_member(z, k, path)
             traj, labels = z["trajectories"], z["labels"]
-            dt = float(z["dt"]) if "dt" in z.files else DT
-            meta = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
+            dt = _scalar_dt(z["dt"], path) if "dt" in z.files else DT
+            meta_text = str(z["metadata"]) if "metadata" in z.files else "{}"
         except ValueError as e:   # object arrays refuse to load without pickle
             if "pickle" in str(e):
                 raise DatasetError(f"{path}: holds pickled Python objects, which cernet never loads") from None
             raise DatasetError(f"{path}: truncated or corrupt array inside the .npz ({e})") from None
         except (zipfile.BadZipFile, OSError, EOFError) as e:
             raise DatasetError(f"{path}: truncated or corrupt .npz file ({e})") from None
-        except json.JSONDecodeError as e:
-            raise DatasetError(f"{path}: metadata is not valid JSON ({e})") from None
+    try:
+        meta = json.loads(meta_text)
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{path}: metadata is not valid JSON ({e})") from None
     if labels.dtype.kind not in "US":
         raise DatasetError(f"{path}: labels must be strings, got dtype {labels.dtype}")
     if labels.ndim != 1:
         raise DatasetError(f"{path}: labels must be a 1-D list of strings, got shape {labels.shape}")
     try:
-        return Dataset(traj, labels.tolist(), dt, meta if isinstance(meta, dict) else {})
+        return Dataset(traj, labels.tolist(), dt, meta if isinstance(meta, dict) else {}, path=path)
     except DatasetError as e:
         raise DatasetError(f"{path}: {e}") from None
+
+
+def _check_member(z, key: str, path: Path) -> None:
+    """An .npz member whose header claims more than the member holds is refused before loading."""
+    info = z.zip.getinfo(key + ".npy")
+    with z.zip.open(info) as fh:
+        check_npy_header(fh, path, info.file_size)
+
+
+def _scalar_dt(v: np.ndarray, path: Path) -> float:
+    if v.shape != () or v.dtype.kind not in "fiu":
+        raise DatasetError(f"{path}: dt must be one number (seconds per step), got an array of shape {v.shape}")
+    return float(v)
 
 
 def import_raw_npy(path: str | os.PathLike, labels: list[str] | None = None, dt: float = DT,
                    source: str | None = None) -> Dataset:
     """The paper's raw (K, T, 3) float array (labels a-z in order unless given)."""
-    path = Path(path)
+    path = regular_file(Path(path), "raw .npy file")
+    with open(path, "rb") as fh:
+        check_npy_header(fh, path, path.stat().st_size)
     try:
         a = np.load(path, allow_pickle=False)
     except ValueError as e:
@@ -183,7 +240,7 @@ def import_raw_npy(path: str | os.PathLike, labels: list[str] | None = None, dt:
             raise DatasetError(f"{path}: {a.shape[0]} trajectories but no labels; pass labels "
                                "(a raw .npy is read as letters a-z in order)")
         labels = list(LETTERS[: a.shape[0]])
-    return Dataset(a, labels, dt, {"source": source or str(path), "robot": "reachy2021", "frame": FRAME})
+    return Dataset(a, labels, dt, {"source": source or str(path), "robot": "reachy2021", "frame": FRAME}, path=path)
 
 
 def import_demos(arrays: dict[str, list[np.ndarray]], dt: float = DT, metadata: dict | None = None) -> Dataset:
@@ -209,8 +266,7 @@ def load_dataset(spec: str | os.PathLike | Dataset) -> Dataset:
     path = Path(spec)
     if not path.exists():
         raise DatasetError(f"{path}: no such file (use 'builtin' for the built-in alphabet)")
-    if path.is_dir():
-        raise DatasetError(f"{path}: is a folder, expected a .npz or .npy file")
+    regular_file(path, ".npz or .npy file")
     with open(path, "rb") as fh:
         magic = fh.read(6)
     if magic.startswith(b"PK"):
@@ -218,6 +274,32 @@ def load_dataset(spec: str | os.PathLike | Dataset) -> Dataset:
     if magic == b"\x93NUMPY":
         return import_raw_npy(path)
     raise DatasetError(f"{path}: neither a cernet .npz dataset nor a raw .npy array")
+
+
+class Busy(DatasetError):
+    """Another cernet process writes the same output."""
+
+
+@contextmanager
+def output_lock(lock_path: str | os.PathLike, what: str):
+    """Hold an exclusive lock (``fcntl.flock`` on ``lock_path``) while writing ``what``; a second
+    writer is refused at once with a clear message.  The OS drops it if the process dies."""
+    import fcntl
+    lock_path = Path(lock_path)
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            raise Busy(f"{what} is being written by another cernet process (pid {other}); wait for it to "
+                       f"finish or use another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield lock_path
+    finally:
+        os.close(fd)                       # closing the descriptor releases the lock
 
 
 def _umask() -> int:

@@ -11,13 +11,34 @@ from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset
 
 
 # --- references and scores ------------------------------------------------------------------
+def training_data(mem) -> Dataset:
+    """The model's own training data, found by the path and checked by the content hash it
+    stored (``info["data"]``); gone or changed is an error that says so, never a silent
+    fallback: only a model trained on the built-in alphabet gets the built-in alphabet."""
+    from cernet_cli.data.dataset import content_hash
+    data = mem.meta.get("data") or {}
+    where = mem.meta.get("path", "the model")
+    if data.get("builtin") or str(data.get("source")) == "builtin" or str(data.get("source")).startswith("hershey:"):
+        return load_dataset("builtin")
+    path = data.get("path") or data.get("source")          # older models: only the source text
+    hint = "pass --reference PATH (the training data) or --reference builtin"
+    if not path or not Path(str(path)).is_file():
+        raise DatasetError(f"{where} was trained on {path or 'data it did not record'}, which is not on disk "
+                           f"any more; {hint}")
+    ds = load_dataset(path)
+    want = data.get("sha256")              # older models stored no hash: the file they name is used
+    if want is not None and content_hash(ds) != want:
+        raise DatasetError(f"{path} has changed since {where} was trained on it (content hash differs); {hint}")
+    return ds
+
+
 def reference_for(mem, reference: str | Path | Dataset | None = None) -> Dataset:
     """The training trajectories to compare with: ``reference``, else the model's training data
-    (its recorded source, when that file still exists), else the built-in alphabet."""
+    (found and checked by ``training_data``)."""
     if reference is None or str(reference) == "auto":
-        src = (mem.meta.get("data") or {}).get("source")
-        reference = src if src and Path(str(src)).is_file() else "builtin"
-    ds = load_dataset(reference).first_per_class()
+        ds = training_data(mem).first_per_class()
+    else:
+        ds = load_dataset(reference).first_per_class()
     missing = [c for c in mem.classes if c not in ds.classes]
     if missing and len(missing) == len(mem.classes):
         raise DatasetError(f"the reference has none of the model's classes ({''.join(mem.classes)[:30]})")

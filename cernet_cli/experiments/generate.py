@@ -107,7 +107,11 @@ class Generation:
     steps_done: list[int] = field(default_factory=list)
 
     def dataset(self, dt: float, metadata: dict | None = None) -> Dataset:
-        return Dataset(self.observed, self.labels, dt, dict(metadata or {}))
+        """The finished letters in the dataset format (a partial letter is only in save_steps)."""
+        full = self.finished
+        if not full:
+            raise ValueError("no finished letter to save")
+        return Dataset(self.observed[full], [self.labels[i] for i in full], dt, dict(metadata or {}))
 
     @property
     def finished(self) -> list[int]:
@@ -125,15 +129,28 @@ class Generation:
         return dtw_table(self.observed[full], R, labels)
 
     def save_steps(self, path: str | Path) -> Path:
-        """Per-step predictions, observations, commands and layer errors (.npz, atomic)."""
+        """Per-step predictions, observations, commands and layer errors (.npz, atomic); a letter
+        stopped part-way is marked by ``finished`` False and its ``steps_done`` (NaN after them)."""
         from cernet_cli.data.dataset import atomic_write
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write(path, lambda tmp: np.savez(
             tmp, labels=np.array(self.labels, dtype=str), observed=self.observed, predictions=self.predictions,
             commands=self.commands, eps=self.eps, layer_error=self.layer_error,
-            steps_done=np.array(self.steps_done), closed_loop=np.bool_(self.closed_loop)), suffix=".npz")
+            steps_done=np.array(self.steps_done or [self.observed.shape[1]] * len(self.labels), dtype=np.int64),
+            finished=np.array([i in set(self.finished) for i in range(len(self.labels))], dtype=bool),
+            closed_loop=np.bool_(self.closed_loop)), suffix=".npz")
         return path
+
+
+def check_model_fits(mem, labels, steps: int, limits: SafetyLimits, tolerance: float) -> None:
+    """Refuse a model whose open-loop predictions leave the workspace (another robot, frame or
+    unit): bounded targets would only be clipped, and the arm driven along the box's walls."""
+    from cernet_cli.robot.safety import check_predictions
+    if not hasattr(mem, "open_loop"):       # a stand-in memory (tests): the loop's bounds alone
+        return
+    check_predictions(mem.open_loop(list(labels), steps), limits, tolerance,
+                      what=f"the model ({mem.meta.get('path', 'checkpoint')})")
 
 
 def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loop: bool = True,
@@ -159,6 +176,7 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
                    np.zeros((B, T, 3)), np.zeros((B, T, N)), closed_loop,
                    perturbation.to_dict() if perturbation else None)
     loop = ControlLoop(backend, limits, realtime=realtime)
+    check_model_fits(mem, labels, T, loop.limits, loop.tolerance)      # before the arm moves
     try:
         for b, label in enumerate(labels):
             loop.home()

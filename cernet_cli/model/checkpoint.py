@@ -15,14 +15,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from cernet_cli.constants import SCALE_RANGE
 from cernet_cli.data.dataset import atomic_write
-from cernet_cli.model.network import CERNet, ModelConfig
+from cernet_cli.model.network import CERNet, ModelConfig, n_params
 
 FORMAT = "cernet-checkpoint/1"
+MAX_PARAMS = 50_000_000          # per network: far above preset F; a config claiming more is refused
+MAX_STEPS = 100_000              # steps per letter a checkpoint may claim
 
 
 class CheckpointError(ValueError):
@@ -34,6 +36,14 @@ class Scaler:
     """One global min/max over all axes -> [-0.9, 0.9] (the authors' scaling)."""
     lo: float
     hi: float
+
+    def __post_init__(self):
+        if isinstance(self.lo, bool) or isinstance(self.hi, bool) or not all(
+                isinstance(v, (int, float)) for v in (self.lo, self.hi)):
+            raise ValueError(f"scaler lo/hi must be numbers, got {self.lo!r}, {self.hi!r}")
+        self.lo, self.hi = float(self.lo), float(self.hi)
+        if not (np.isfinite(self.lo) and np.isfinite(self.hi) and self.hi - self.lo >= 1e-9):
+            raise ValueError(f"scaler needs finite lo < hi, got lo {self.lo}, hi {self.hi}")
 
     @classmethod
     def fit(cls, x: np.ndarray) -> "Scaler":
@@ -79,9 +89,14 @@ def _resolve(path: Path, seed: int | None) -> Path:
             have = ", ".join(p.stem.split("_")[1] for p in ckpts)
             raise CheckpointError(f"{path}: no checkpoint for seed {seed} (have {have})")
         return want
+    listed = _run_seeds(path)
+    if listed is not None:                 # a run folder is one run: only its own seeds count
+        ckpts = [p for p in ckpts if p.stem in listed] or ckpts
     best, best_loss = None, float("inf")
     for p in ckpts:
         try:
+            if not p.with_suffix(".json").is_file():
+                continue
             loss = float(json.loads(p.with_suffix(".json").read_text())["min_loss"])
         except (OSError, ValueError, KeyError, TypeError):
             continue
@@ -92,11 +107,52 @@ def _resolve(path: Path, seed: int | None) -> Path:
     return best
 
 
+def _run_seeds(folder: Path) -> set[str] | None:
+    """The checkpoint names run.json lists (seed_NN), when it is there and readable."""
+    run = folder / "run.json"
+    try:
+        if not run.is_file():
+            return None
+        seeds = json.loads(run.read_text())["seeds"]
+        return {f"seed_{int(s['seed']):02d}" for s in seeds}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _check_meta(meta: dict, cfg: ModelConfig, where: Path) -> list[str]:
+    """Refuse, before allocating anything, a config that cannot be right; -> the class names."""
+    if n_params(cfg) > MAX_PARAMS:
+        raise CheckpointError(f"{where}: the config claims {cfg.nodes} ({n_params(cfg):,} parameters), more than "
+                              f"cernet loads ({MAX_PARAMS:,})")
+    if not all(np.isfinite(v) for v in (*cfg.tau, *cfg.alpha)) or any(a < 0 for a in cfg.alpha):
+        raise CheckpointError(f"{where}: tau and alpha must be finite (alpha >= 0)")
+    classes = meta["classes"]
+    if not isinstance(classes, list) or not all(isinstance(c, str) and c for c in classes):
+        raise CheckpointError(f"{where}: classes must be a list of non-empty strings")
+    steps = meta.get("steps")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or not 2 <= steps <= MAX_STEPS):
+        raise CheckpointError(f"{where}: steps must be a whole number 2..{MAX_STEPS}, got {steps!r}")
+    dt = meta.get("dt")
+    if dt is not None and (isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (np.isfinite(dt) and dt > 0)):
+        raise CheckpointError(f"{where}: dt must be a positive number of seconds, got {str(dt)[:40]}")
+    return list(classes)
+
+
+def _expected_shapes(cfg: ModelConfig) -> dict[str, tuple]:
+    """Every parameter's shape for ``cfg``, without allocating (the meta device)."""
+    with torch.device("meta"):
+        net = CERNet(cfg, 1)
+    return {name: tuple(p.shape[1:]) for name, p in net.named_parameters()}
+
+
 def load_checkpoint(path: Path, seed: int | None = None, device: str = "cpu") -> tuple[CERNet, dict]:
     ck = _resolve(Path(path), seed)
     if ck.suffix != ".safetensors":
         raise CheckpointError(f"{ck}: expected a .safetensors checkpoint")
     cfg_path = ck.with_suffix(".json")
+    for f in (ck, cfg_path):
+        if f.exists() and not f.is_file():
+            raise CheckpointError(f"{f}: not a regular file (a FIFO, device or socket)")
     try:
         meta = json.loads(cfg_path.read_text())
     except FileNotFoundError:
@@ -108,22 +164,28 @@ def load_checkpoint(path: Path, seed: int | None = None, device: str = "cpu") ->
     try:
         cfg = ModelConfig(**meta["model"])
         Scaler(**meta["scaler"])
-        classes = list(meta["classes"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise CheckpointError(f"{cfg_path}: incomplete or invalid config ({e})") from None
+        classes = _check_meta(meta, cfg, cfg_path)
+    except (KeyError, TypeError, ValueError, OverflowError) as e:
+        if isinstance(e, CheckpointError):
+            raise
+        raise CheckpointError(f"{cfg_path}: incomplete or invalid config ({str(e)[:200]})") from None
     if len(classes) != cfg.n_classes:
         raise CheckpointError(f"{cfg_path}: {len(classes)} class names for a model of {cfg.n_classes} classes")
+    expected = _expected_shapes(cfg)
+    try:
+        with safe_open(str(ck), framework="pt") as f:        # shapes from the header, nothing loaded yet
+            got = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{ck}: corrupt or truncated weights ({e})") from None
+    if set(expected) != set(got) or any(expected[k] != got[k] for k in expected):
+        diff = sorted(k for k in set(expected) | set(got) if expected.get(k) != got.get(k))
+        raise CheckpointError(f"{ck}: weights do not match the config {cfg.nodes} "
+                              f"(mismatched: {', '.join(diff[:4])}{'...' if len(diff) > 4 else ''})")
     try:
         tensors = load_file(str(ck))
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{ck}: corrupt or truncated weights ({e})") from None
     net = CERNet(cfg, 1)
-    expected = {name: tuple(p.shape[1:]) for name, p in net.named_parameters()}
-    got = {k: tuple(v.shape) for k, v in tensors.items()}
-    if set(expected) != set(got) or any(expected[k] != got[k] for k in expected):
-        diff = sorted(k for k in set(expected) | set(got) if expected.get(k) != got.get(k))
-        raise CheckpointError(f"{ck}: weights do not match the config {cfg.nodes} "
-                              f"(mismatched: {', '.join(diff[:4])}{'...' if len(diff) > 4 else ''})")
     with torch.no_grad():
         for name, p in net.named_parameters():
             p.copy_(tensors[name].unsqueeze(0))

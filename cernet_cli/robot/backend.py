@@ -36,6 +36,8 @@ import numpy as np
 from cernet_cli.constants import DT, FRAME
 
 NEUTRAL_WORKSPACE = ((-0.5, -0.5, -0.5), (0.5, 0.5, 0.5))   # m, around the base frame's origin
+DEFAULT_ENVELOPE = ((-1.5, -1.5, -1.5), (1.5, 1.5, 1.5))     # m: no arm cernet drives reaches further
+HARD_MAX_STEP = 0.1                                         # m per tick: 2 m/s at 20 Hz, never more
 
 
 class BackendError(RuntimeError):
@@ -56,6 +58,13 @@ class Features:
     # declare its own (the Reachy arms use their table area, a Dynamixel arm its joint map's box).
     workspace: tuple[tuple[float, float, float], tuple[float, float, float]] = NEUTRAL_WORKSPACE
     max_step: float = 0.03              # default largest tip move per tick (m)
+    # hard limits no option, joint map or --max-step can lift (robot.safety checks them): the
+    # workspace must lie inside ``envelope`` (m) and the step per tick be at most ``max_step_limit``
+    envelope: tuple[tuple[float, float, float], tuple[float, float, float]] = DEFAULT_ENVELOPE
+    max_step_limit: float = HARD_MAX_STEP
+    # the *measured* tip may leave the workspace box by this much (m) while the loop drives the
+    # arm (a push, tracking lag); further out, the run stops safely
+    box_tolerance: float = 0.10
 
 
 @dataclass(frozen=True)
@@ -67,10 +76,37 @@ class ArmDescription:
 
 @dataclass(frozen=True)
 class Option:
-    """One backend option, for --help, `cernet backends` and checking --backend-opt."""
+    """One backend option, for --help, `cernet backends` and checking --backend-opt.
+
+    Values are checked against the default's kind (a bool option takes only true/false, a
+    number option only a finite number) and against ``min`` / ``max`` / ``integer`` when given."""
     name: str
     default: Any
     help: str = ""
+    min: float | None = None
+    max: float | None = None
+    integer: bool = False
+
+    def check(self, value: Any, backend: str = "backend") -> Any:
+        """``value`` if it fits this option, else a BackendError naming the option and the bound."""
+        def bad(why: str):
+            return BackendError(f"{backend} option {self.name}={value!r}: {why}")
+        if isinstance(self.default, bool):
+            if not isinstance(value, bool):
+                raise bad("must be true or false")
+            return value
+        if isinstance(self.default, (int, float)) or self.min is not None or self.max is not None:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise bad("must be a number")
+            if not np.isfinite(value):
+                raise bad("must be finite")
+            if self.integer and int(value) != value:
+                raise bad("must be a whole number")
+            if self.min is not None and value < self.min:
+                raise bad(f"must be >= {self.min:g}")
+            if self.max is not None and value > self.max:
+                raise bad(f"must be <= {self.max:g}")
+        return value
 
 
 class Backend(ABC):
@@ -96,7 +132,8 @@ class Backend(ABC):
         if unknown:
             have = ", ".join(known) or "none"
             raise BackendError(f"backend {self.name!r} has no option {', '.join(unknown)} (options: {have})")
-        self.opts = {**known, **opts}
+        by_name = {o.name: o for o in self.options}
+        self.opts = {**known, **{k: by_name[k].check(v, self.name) for k, v in opts.items()}}
         self._next_tick: float | None = None
 
     # --- what every backend implements -----------------------------------------------------

@@ -8,8 +8,13 @@
   Clipped targets are counted and reported; an out-of-bounds target is never sent.
 * Pacing: one ``backend.tick()`` per step: real time on robots (drift-free sleep at the control
   period), instant in a simulator unless ``realtime`` is asked for.
-* Safety: ``session(backend)`` connects and always closes (on errors and Ctrl-C too); ``run``
-  turns a Ctrl-C into a clean stop that keeps the steps done so far.
+* The measured tip is watched too: while the loop drives the arm (from its first ``move`` after
+  ``home()``/``rebase()``), a measured tip further out of the box than ``box_tolerance`` (beyond
+  where it was when the loop took over) stops the run with :class:`SafetyStop`: the targets are
+  bounded, but an IK, a joint map or a calibration can still take the real tip elsewhere.
+* Safety: ``session(backend)`` connects and always closes (on errors, Ctrl-C, SIGTERM and SIGHUP
+  too, see ``robot.signals``; a second signal cannot cut the close short); ``run`` turns a
+  Ctrl-C into a clean stop that keeps the steps done so far.
 
     with session(make_backend("sim")) as backend:
         loop = ControlLoop(backend)
@@ -32,6 +37,10 @@ from cernet_cli.robot.backend import Backend, BackendError
 from cernet_cli.robot.safety import ClipStats, SafetyLimits
 
 
+class SafetyStop(BackendError):
+    """The measured tip left the workspace box: the run stopped and the arm was made safe."""
+
+
 @dataclass
 class LoopResult:
     steps: int                      # steps completed
@@ -52,12 +61,21 @@ class ControlLoop:
         self.last_obs: np.ndarray | None = None
         self.last_cmd: np.ndarray | None = None
         self._next: float | None = None
+        self.tolerance = float(getattr(backend.features, "box_tolerance", 0.10))
+        self._driving = False                     # the loop has commanded the arm since the last rebase
+        self._out0 = 0.0                          # how far out of the box the tip was when it took over
 
     def observe(self) -> np.ndarray:
         x = np.asarray(self.backend.observe(), dtype=float).reshape(3)
         if not np.all(np.isfinite(x)):
             raise BackendError(f"backend {self.backend.name!r} measured a non-finite position {x}")
         self.last_obs = x
+        if self._driving:
+            far = self.limits.outside(x)
+            if far > self._out0 + self.tolerance:
+                raise SafetyStop(f"the measured tip {np.round(x, 3).tolist()} m left the workspace box "
+                                 f"{self.limits.workspace_min.tolist()} .. {self.limits.workspace_max.tolist()} m "
+                                 f"by {far:.3f} m (tolerance {self.tolerance:g} m); stopped, the arm is made safe")
         return x
 
     def bound(self, target) -> np.ndarray:
@@ -67,6 +85,8 @@ class ControlLoop:
         if last is None or np.linalg.norm(obs - last) > 2 * self.limits.max_step:
             last = obs                            # the arm is elsewhere (homed, moved by hand)
         out, reasons = self.limits.bound(target, last)
+        if not self._driving:
+            self._driving, self._out0 = True, self.limits.outside(obs)
         self.last_cmd = out
         self.stats.commands += 1
         if reasons:
@@ -85,6 +105,7 @@ class ControlLoop:
         """Bound the next command from the measured position (after a move the loop did not make)."""
         self.last_cmd = None
         self.last_obs = None
+        self._driving = False
 
     def move(self, target) -> np.ndarray:
         """Send the bounded target, then let one control period pass.  Returns what was sent."""
@@ -135,8 +156,10 @@ def session(backend: Backend):
         backend.connect()
         yield backend
     finally:
-        try:
-            backend.close()
-        except Exception as e:   # never hide the original error behind a close failure
-            import sys
-            print(f"warning: closing backend {backend.name!r} failed: {e}", file=sys.stderr)
+        from cernet_cli.robot.signals import deferred
+        with deferred(raise_after=False):   # a second Ctrl-C/SIGTERM must not cut the safe stop short
+            try:
+                backend.close()
+            except Exception as e:   # never hide the original error behind a close failure
+                import sys
+                print(f"warning: closing backend {backend.name!r} failed: {e}", file=sys.stderr)

@@ -24,7 +24,7 @@ import torch
 from cernet_cli import constants as K
 from cernet_cli.data.dataset import Dataset, load_dataset
 from cernet_cli.model.bptt import loss_and_grads
-from cernet_cli.model.checkpoint import Scaler, save_checkpoint
+from cernet_cli.model.checkpoint import MAX_PARAMS, Scaler, save_checkpoint
 from cernet_cli.model.network import CERNet, ModelConfig, n_params
 
 
@@ -119,7 +119,8 @@ def write_checkpoints(out: Path | None, cfg: ModelConfig, seed_list: list[int], 
     for i, s in enumerate(seed_list):
         save_checkpoint(out / f"seed_{s:02d}", snap, i, {
             **info, "seed": s, "best_epoch": int(best.epoch[i]), "min_loss": float(best.loss[i]),
-            "epochs_done": done, "loss_history": [round(float(v), 7) for v in best.history[:done, i]]})
+            "epochs_done": done,
+            "loss_history": [round(float(v), 7) if np.isfinite(v) else None for v in best.history[:done, i]]})
 
 
 def bptt_epoch(net: CERNet, C: torch.Tensor, x: torch.Tensor, named, autograd: bool = False,
@@ -157,6 +158,7 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
         raise ValueError("truncate is implemented in the hand-written BPTT only (autograd=False)")
     ds = load_dataset(data)
     cfg = preset if isinstance(preset, ModelConfig) else ModelConfig.from_preset(preset, activation=activation)
+    check_settings(cfg, lr)
     cfg.n_classes = len(ds.classes)
     seed_list = list(range(seed_offset, seed_offset + seeds)) if isinstance(seeds, int) else list(seeds)
     apply_threads(model_work(cfg.nodes, len(seed_list), len(ds)), threads)
@@ -172,16 +174,19 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     best = BestSoFar(params, epochs)
     out = Path(out) if out is not None else None
     info = {"classes": ds.classes, "scaler": {"lo": scaler.lo, "hi": scaler.hi}, "dt": ds.dt, "steps": ds.steps,
-            "data": {"source": ds.metadata.get("source"), "n": len(ds)},
+            "data": data_identity(data, ds),
             "training": {"lr": lr, "epochs": epochs, "betas": K.ADAM_BETAS, "adam_eps": K.ADAM_EPS,
                          "grad_clip": K.GRAD_CLIP, "loss": "mean over steps and sequences of Eq. 7",
                          "device": device, "truncate": truncate}}
 
-    t0, done, interrupted = time.perf_counter(), 0, False
+    t0, done, interrupted, diverged = time.perf_counter(), 0, False, None
     try:
         for epoch in range(epochs):
             loss = bptt_epoch(net, C, x, named, autograd, truncate).cpu().numpy()
             best.update(epoch, loss)
+            if not np.any(np.isfinite(loss)):         # every seed diverged: stop, keep the last finite weights
+                diverged = epoch
+                break
             clip_per_member(params, K.GRAD_CLIP)
             opt.step()
             done = epoch + 1
@@ -189,12 +194,61 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
                 progress(done, loss, best.loss)
             if save_every and done % save_every == 0:
                 write_checkpoints(out, cfg, seed_list, best, info, done)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:                         # Ctrl-C, SIGTERM, SIGHUP (cernet_cli.robot.signals)
         interrupted = True
     wall = time.perf_counter() - t0
-    write_checkpoints(out, cfg, seed_list, best, info, done)
+    from cernet_cli.robot.signals import deferred
     res = TrainResult(out, cfg, seed_list, [float(v) for v in best.loss], [int(v) for v in best.epoch],
                       done, wall, interrupted, best.history[:done], lr=float(lr), truncate=truncate)
-    if out is not None:
-        (out / "run.json").write_text(json.dumps(res.summary(), indent=2))
+    finite = np.isfinite(best.loss)
+    with deferred():                                  # a second signal cannot cut the last save short
+        if finite.any():
+            write_checkpoints(out, cfg, [s for s, f in zip(seed_list, finite) if f], _only(best, finite), info, done)
+        if out is not None:
+            from cernet_cli.data.dataset import atomic_write
+            text = json.dumps(res.summary(), indent=2, default=lambda v: None)
+            atomic_write(out / "run.json", lambda tmp: Path(tmp).write_text(text))
+    if diverged is not None:
+        raise TrainingDiverged(f"training diverged: the loss of every seed is not finite at epoch {diverged + 1} "
+                               f"(lr {lr:g}); " + (f"the last finite checkpoints are in {out}; " if out and finite.any()
+                                                   else "nothing finite to keep; ") + "try a smaller --lr")
     return res
+
+
+class TrainingDiverged(ValueError):
+    """The loss became NaN or infinite for every seed: the run is useless past that point."""
+
+
+def _only(best: BestSoFar, keep: np.ndarray) -> BestSoFar:
+    """The seeds of ``best`` that ever had a finite loss."""
+    sub = BestSoFar.__new__(BestSoFar)
+    m = torch.as_tensor(keep, device=best.weights[0].device)
+    sub.params, sub.weights = best.params, [w[m] for w in best.weights]
+    sub.loss, sub.epoch, sub.history = best.loss[keep], best.epoch[keep], best.history[:, keep]
+    return sub
+
+
+def check_settings(cfg: ModelConfig, lr: float) -> None:
+    """Refuse before training what can only train to NaN: a non-finite or non-positive rate,
+    time constant or posterior rate, or a model too large to hold."""
+    if not (np.isfinite(lr) and lr > 0):
+        raise ValueError(f"learning rate must be a finite number > 0, got {lr}")
+    if not all(np.isfinite(t) and t >= 1 for t in cfg.tau):
+        raise ValueError(f"time constants tau must be finite and >= 1 step, got {list(cfg.tau)}")
+    if not all(np.isfinite(a) and a >= 0 for a in cfg.alpha):
+        raise ValueError(f"posterior rates alpha must be finite and >= 0, got {list(cfg.alpha)}")
+    if n_params(cfg) > MAX_PARAMS:
+        raise ValueError(f"{cfg.nodes}: {n_params(cfg):,} parameters is more than cernet trains ({MAX_PARAMS:,})")
+
+
+def data_identity(spec, ds: Dataset) -> dict:
+    """What the model remembers of its training data: the resolved file and a content hash of
+    its trajectories (data.reference refuses a reference that is gone or changed)."""
+    from cernet_cli.data.dataset import content_hash
+    path = getattr(ds, "path", None)
+    if path is None and not isinstance(spec, Dataset) and str(spec) != "builtin":
+        path = Path(spec)
+    builtin = not isinstance(spec, Dataset) and str(spec) == "builtin"
+    return {"source": "builtin" if builtin else ds.metadata.get("source"), "builtin": builtin,
+            "path": str(Path(path).resolve()) if path is not None else None,
+            "sha256": content_hash(ds), "n": len(ds)}
