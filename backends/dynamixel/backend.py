@@ -63,6 +63,8 @@ class DynamixelBackend(Backend):
         Option("emulate", False, "serve an emulated servo chain in-process instead of a real arm (try-out, tests)"),
     )
     extra = "dynamixel"
+    requires = ("placo", "pinocchio")                          # the arm's FK/IK
+    variants = {"serial": ("dynamixel_sdk",), "can": ("can",)}   # per transport
 
     def __init__(self, **opts):
         super().__init__(**opts)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+from rich.markup import escape
 from rich.table import Table
 
 from cernet_cli.cli.common import JsonOpt, console, friendly_errors, out, write_json
@@ -30,6 +31,14 @@ def backend_info() -> list[dict]:
                    options=[{"name": o.name, "default": o.default, "help": o.help} for o in cls.options])
         if miss:
             row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
+        by = cls.missing_by_variant()
+        if by:
+            row["variants"] = {v: {"usable": not m and not miss, "missing": m} for v, m in by.items()}
+            if not miss and all(by.values()):                  # no way of reaching the robot works here
+                row["usable"] = False
+                row["missing"] = sorted({m for ms in by.values() for m in ms})
+            if any(by.values()):
+                row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
         rows.append(row)
     return rows
 
@@ -53,10 +62,15 @@ def backends(json_out: JsonOpt = None):
                 f = ", ".join(k.removeprefix("can_") for k in ("can_move", "can_compliant", "can_push", "can_demonstrate", "simulated")
                               if feats.get(k)) + f"; {1 / feats['control_period']:.0f} Hz"
             else:
-                f = "[red]" + (", ".join(r["missing"]) or r.get("error", "")) + f"[/] -> {r['install']}"
+                f = "[red]" + escape(", ".join(r["missing"]) or r.get("error", "")) + f"[/] -> {escape(str(r['install']))}"
+            usable = "[green]yes[/]" if r["usable"] else "[red]no[/]"
+            if r.get("variants"):                              # per transport: "serial: yes, can: no"
+                usable = ", ".join(f"{v}: {'[green]yes[/]' if x['usable'] else '[red]no[/] (needs ' + escape(', '.join(x['missing'])) + ')'}"
+                                   for v, x in r["variants"].items())
+                if r["usable"] and any(not x["usable"] for x in r["variants"].values()):
+                    f += f"; others -> {escape(str(r['install']))}"
             opts = ", ".join(o["name"] for o in r["options"])
-            t.add_row(r["name"], "[green]yes[/]" if r["usable"] else "[red]no[/]",
-                      r["description"] or r["entry_point"], opts, f)
+            t.add_row(r["name"], usable, escape(r["description"] or r["entry_point"]), opts, f)
         out.print(t)
         if not rows:
             console.print("no backend registered (is cernet installed? `pip install -e .`)")

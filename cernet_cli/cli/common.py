@@ -14,8 +14,8 @@ from rich.markup import escape
 
 from cernet_cli.report.markdown import json_default
 
-console = Console(stderr=True)
-out = Console()
+console = Console(stderr=True, emoji=False)   # ":abc" in a message is text, not an emoji
+out = Console(emoji=False)
 
 
 class Device(str, enum.Enum):

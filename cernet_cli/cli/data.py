@@ -162,6 +162,8 @@ def import_(
 
     with friendly_errors():
         ds = load_source(src, fmt, letters, steps)
+        if out_npz.is_dir():                         # --out DIR: DIR/<source name>.npz, inside it
+            out_npz = out_npz / (Path(src.rstrip("/")).stem + ".npz")
         path = save_dataset(ds, out_npz)
         console.print(f"wrote {path}: {len(ds)} trajectories x {ds.steps} steps, classes {''.join(ds.classes)}")
         write_json(json_out, {"out": str(path), "trajectories": len(ds), "steps": ds.steps,

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from cernet_cli.cli.common import JsonOpt, console, friendly_errors, out, write_json
@@ -35,7 +36,8 @@ def doctor(
         table.add_column("found")
         table.add_column("fix")
         for c in checks:
-            table.add_row(c.name + (" *" if c.essential else ""), f"[{STYLE[c.status]}]{c.status}[/]", c.detail, c.fix)
+            table.add_row(escape(c.name) + (" *" if c.essential else ""), f"[{STYLE[c.status]}]{c.status}[/]",
+                          escape(str(c.detail)), escape(str(c.fix)))   # "cernet[dynamixel]" is text, not markup
         out.print(table)
         bad = essential_failures(checks)
         n_warn = sum(c.status == "WARN" for c in checks)

@@ -18,9 +18,11 @@ from cernet_cli.cli.common import (
     ModelOpt,
     RerunOpt,
     SeedSelOpt,
+    check_output_dir,
     console,
     friendly_errors,
     resolve_device,
+    stopped_exit,
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
@@ -65,10 +67,13 @@ def perturb(
     from cernet_cli.data.reference import reference_for
     from cernet_cli.experiments.generate import Perturbation
     from cernet_cli.model.memory import load_model
+    from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.registry import make_backend, parse_options
     from cernet_cli.robot.safety import SafetyLimits
 
     with friendly_errors():
+        if out is not None:
+            check_output_dir(out)        # before the arm moves
         from cernet_cli.compute import apply_threads
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         dev = resolve_device(device)
@@ -110,14 +115,19 @@ def perturb(
             stdout.print(t)
         if out is not None:
             console.print(f"per-step runs in {out}")
+        summary["interrupted"] = bool(interrupted)
+        summary["error"] = None if interrupted in (True, False) else str(interrupted)
         write_json(json_out, summary)
+        if interrupted not in (True, False):
+            raise BackendError(f"{interrupted} (the finished disturbance kinds, {', '.join(results) or 'none'}, are kept)")
         if interrupted:
-            raise typer.Exit(130)
+            raise stopped_exit()
 
 
 def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, realtime, rerun, model):
     """Each disturbance kind in turn on one connected backend; Ctrl-C keeps the kinds done."""
     from cernet_cli.experiments.perturb import perturb as perturb_api
+    from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.loop import session
     from cernet_cli.viz.logger import open_viz
     from cernet_cli.viz.loop import LoopViz, chain
@@ -141,4 +151,6 @@ def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, rea
         except KeyboardInterrupt:             # the arm is made safe by session(); keep the kinds done
             interrupted = True
             console.print(f"[yellow]interrupted[/]: keeping the finished disturbance kinds ({', '.join(results) or 'none'})")
+        except BackendError as e:             # the robot failed: keep the kinds done, then say so
+            interrupted = e
     return results, interrupted

@@ -48,6 +48,7 @@ def train(
     """
     from cernet_cli.compute import choose_threads, model_work
     from cernet_cli.model.network import ModelConfig, n_params
+    from cernet_cli.training.bptt_adam import check_settings
     from cernet_cli.training.bptt_adam import train as train_api
 
     with friendly_errors():
@@ -60,6 +61,7 @@ def train(
             n = lst(nodes, cfg.nodes, int)
             cfg = ModelConfig(n, lst(tau, cfg.tau[: len(n)], float), lst(alpha, cfg.alpha[: len(n)], float),
                               activation=activation, preset=None)
+        check_settings(cfg, lr)                     # NaN/inf rates: refused before anything starts
         from cernet_cli.data.dataset import load_dataset
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
         dev = resolve_device(device)

@@ -125,6 +125,9 @@ class Backend(ABC):
     requires: ClassVar[tuple[str, ...]] = ()   # importable modules it needs
     extra: ClassVar[str | None] = None         # `pip install cernet[extra]` that brings them
     install: ClassVar[str | None] = None       # how to install them, when it is more than the extra
+    # modules each way of reaching the robot needs on top of ``requires`` (e.g. a transport
+    # option): `cernet backends` says which of them are usable here
+    variants: ClassVar[dict[str, tuple[str, ...]]] = {}
 
     def __init__(self, **opts):
         known = {o.name: o.default for o in self.options}
@@ -211,6 +214,12 @@ class Backend(ABC):
     def missing(cls) -> list[str]:
         """Modules this backend needs that are not installed here."""
         return [m for m in cls.requires if importlib.util.find_spec(m.split(".")[0]) is None]
+
+    @classmethod
+    def missing_by_variant(cls) -> dict[str, list[str]]:
+        """For each of ``variants``: the modules it needs that are not installed here."""
+        return {v: [m for m in mods if importlib.util.find_spec(m.split(".")[0]) is None]
+                for v, mods in cls.variants.items()}
 
     @classmethod
     def simulation_server(cls, host: str, port: int, trajectories: list | None, variation="human", seed: int = 0,

@@ -1,0 +1,70 @@
+"""Every stop keeps the finished work (issue 13, items 1-2): Ctrl-C, SIGTERM and SIGHUP during
+the 2nd letter of `generate`, and during `train`, on the simulator."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from conftest import EXIT, STEPS, SignalAt, invoke
+
+from cernet_cli.data.dataset import load_dataset
+from cernet_cli.model.memory import Stepper, load_model
+
+pytestmark = pytest.mark.faults
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["int", "term", "hup"])
+def test_generate_stop_mid_letter_keeps_finished_letters(model_dir, tmp_path, monkeypatch, sig):
+    # before: exit 2 "trajectories contain NaN", no generated.npz, no steps.npz, no --json
+    SignalAt(monkeypatch, Stepper, "observe", STEPS + 10, sig)          # the 2nd letter, step 10
+    r = invoke("generate", "--model", model_dir, "--letters", "abc", "--out", tmp_path / "G",
+               "--json", tmp_path / "g.json")
+    assert r.exit_code == EXIT[sig], r.output
+    assert "NaN" not in r.stderr
+    gen = load_dataset(tmp_path / "G" / "generated.npz")
+    assert gen.labels == ["a"] and gen.steps == STEPS                    # the finished letter
+    z = np.load(tmp_path / "G" / "steps.npz")
+    assert list(z["labels"]) == ["a", "b"] and list(z["finished"]) == [True, False]
+    assert z["steps_done"][0] == STEPS and 0 < z["steps_done"][1] < STEPS   # the partial one, marked
+    assert np.isfinite(z["observed"][1, : z["steps_done"][1]]).all()
+    s = json.loads((tmp_path / "g.json").read_text())
+    assert s["interrupted"] and s["finished"] == ["a"]
+    if sig != signal.SIGINT:
+        assert signal.Signals(sig).name in r.stderr                      # the real cause
+
+
+def test_train_sigterm_keeps_best_so_far(data_file, tmp_path, monkeypatch):
+    # before: SIGTERM at 12 s left nothing on disk (only the periodic checkpoint every 500 epochs)
+    import cernet_cli.training.bptt_adam as B
+    SignalAt(monkeypatch, B, "bptt_epoch", 4, signal.SIGTERM)
+    r = invoke("train", "--data", data_file, "--preset", "A", "--epochs", 1000, "--out", tmp_path / "R",
+               "--threads", 1, "--device", "cpu")
+    assert r.exit_code == 143, r.output
+    mem = load_model(tmp_path / "R")
+    assert 1 <= mem.meta["epochs_done"] <= 4 and np.isfinite(mem.meta["min_loss"])
+    assert json.loads((tmp_path / "R" / "run.json").read_text())["interrupted"]
+
+
+def test_train_sigterm_real_process(data_file, tmp_path):
+    """The same, as a separate process killed from outside (what `kill PID` does)."""
+    out = tmp_path / "R"
+    p = subprocess.Popen([sys.executable, "-c", "from cernet_cli.cli import main; main()", "train", "--data", str(data_file), "--preset", "A",
+                          "--epochs", "100000", "--out", str(out), "--threads", "1", "--device", "cpu"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / ".cernet.lock").exists() and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.2)
+        time.sleep(8.0)                           # some epochs (~10/s here), far fewer than the first periodic save
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 143, err
+    mem = load_model(out)
+    assert mem.meta["epochs_done"] >= 1 and np.isfinite(mem.meta["min_loss"])
