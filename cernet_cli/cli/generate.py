@@ -104,16 +104,18 @@ def _finish(res, error, failed, summary, json_out, gen_path, steps_path, out):
     """Say what was kept and why the run stopped; exit 2 (error), 130/143/129 (a stop) or 0."""
     from cernet_cli.cli.common import stopped_exit
     from cernet_cli.robot.backend import BackendError
-    console.print(f"wrote {gen_path or '(no complete letter)'} and {steps_path or '(no steps file)'}")
+    written = [str(p) for p in (gen_path, steps_path) if p]
+    console.print(f"wrote {' and '.join(written) or 'nothing'}", soft_wrap=True)
     try:
         write_json(json_out, summary)
     except OSError as e:
         failed.append(f"{json_out} ({e.strerror or e})")
     partial = len(res.labels) - len(res.finished)
-    kept = (f"{len(res.finished)} finished letter(s) in {gen_path or out}"
-            + (f", the partial one in {steps_path} (steps_done)" if partial and steps_path else ""))
+    kept = "; ".join(([f"{len(res.finished)} finished letter(s) in {gen_path}"] if gen_path else [])
+                     + ([f"every step in {steps_path}" + (" (the partial letter marked by steps_done)" if partial else "")]
+                        if steps_path else [])) or "nothing"
     if failed:
-        raise OSError(f"could not write {', '.join(failed)}; kept: {kept if (gen_path or steps_path) else 'nothing'}")
+        raise OSError(f"could not write {', '.join(failed)}; kept: {kept}")
     if error:
         raise BackendError(f"{error} ({kept})")
     if res.interrupted:

@@ -66,11 +66,11 @@ def train(
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
         dev = resolve_device(device)
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
-        console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
-                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
-                      + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
         with run_folder(out, overwrite), Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
+            console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
+                          f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
+                          + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
             task = bar.add_task("train", total=epochs, info="")
 
             def progress(done, loss, best):

@@ -248,7 +248,10 @@ def data_identity(spec, ds: Dataset) -> dict:
     path = getattr(ds, "path", None)
     if path is None and not isinstance(spec, Dataset) and str(spec) != "builtin":
         path = Path(spec)
-    builtin = not isinstance(spec, Dataset) and str(spec) == "builtin"
+    from cernet_cli.data.alphabet import builtin_alphabet
+    builtin = (not isinstance(spec, Dataset) and str(spec) == "builtin") or (
+        path is None and ds.metadata.get("source") == builtin_alphabet().metadata.get("source")
+        and content_hash(ds) == content_hash(builtin_alphabet()))
     return {"source": "builtin" if builtin else ds.metadata.get("source"), "builtin": builtin,
             "path": str(Path(path).resolve()) if path is not None else None,
             "sha256": content_hash(ds), "n": len(ds)}
