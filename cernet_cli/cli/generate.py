@@ -111,8 +111,8 @@ def _finish(res, error, failed, summary, json_out, gen_path, steps_path, out):
     except OSError as e:
         failed.append(f"{json_out} ({e.strerror or e})")
     partial = len(res.labels) - len(res.finished)
-    kept = "; ".join(([f"{len(res.finished)} finished letter(s) in {gen_path}"] if gen_path else [])
-                     + ([f"every step in {steps_path}" + (" (the partial letter marked by steps_done)" if partial else "")]
+    kept = ", ".join(([f"{len(res.finished)} finished letter(s) saved in {gen_path}"] if gen_path else [])
+                     + ([f"every step saved in {steps_path}" + (" (the partial letter marked by steps_done)" if partial else "")]
                         if steps_path else [])) or "nothing"
     if failed:
         raise OSError(f"could not write {', '.join(failed)}; kept: {kept}")

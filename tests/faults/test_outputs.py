@@ -94,5 +94,5 @@ def test_failed_final_write_keeps_what_it_can(model_dir, tmp_path, monkeypatch):
     r = invoke("generate", "--model", model_dir, "--letters", "a", "--out", tmp_path / "G")
     assert r.exit_code == 2 and "Traceback" not in r.output
     line = [l for l in r.stderr.splitlines() if l.startswith("error:")][0]
-    assert "generated.npz (No space left" in line and "kept: every step in" in line and "steps.npz" in line
+    assert "generated.npz (No space left" in line and "kept: every step saved in" in line and "steps.npz" in line
     assert np.isfinite(np.load(tmp_path / "G" / "steps.npz")["observed"]).all()     # kept, and said where

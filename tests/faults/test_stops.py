@@ -68,3 +68,20 @@ def test_train_sigterm_real_process(data_file, tmp_path):
     assert p.returncode == 143, err
     mem = load_model(out)
     assert mem.meta["epochs_done"] >= 1 and np.isfinite(mem.meta["min_loss"])
+
+
+def test_record_sigterm_keeps_finished_letters(tmp_path, monkeypatch):
+    from cernet_backends.sim import SimBackend
+    SignalAt(monkeypatch, SimBackend, "tick", 15, signal.SIGTERM)       # letter b (10 ticks per letter)
+    r = invoke("record", "--backend", "sim", "--letters", "abc", "--steps", 10, "--out", tmp_path / "rec")
+    assert r.exit_code == 143, r.output
+    assert load_dataset(tmp_path / "rec" / "demonstrations.npz").labels == ["a"]
+
+
+def test_perturb_sigterm_keeps_finished_kinds(model_dir, tmp_path, monkeypatch):
+    SignalAt(monkeypatch, Stepper, "observe", 4 * STEPS + 5, signal.SIGTERM)   # after push (2 runs x 2 modes)
+    r = invoke("perturb", "--model", model_dir, "--letters", "a", "--kind", "both", "--start", 5, "--end", 8,
+               "--reference", "auto", "--json", tmp_path / "p.json")
+    assert r.exit_code == 143, r.output
+    s = json.loads((tmp_path / "p.json").read_text())
+    assert list(s["kinds"]) == ["push"] and s["interrupted"]
