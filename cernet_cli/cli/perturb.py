@@ -67,7 +67,6 @@ def perturb(
     from cernet_cli.data.reference import reference_for
     from cernet_cli.experiments.generate import Perturbation
     from cernet_cli.model.memory import load_model
-    from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.registry import make_backend, parse_options
     from cernet_cli.robot.safety import SafetyLimits
 
@@ -115,13 +114,19 @@ def perturb(
             stdout.print(t)
         if out is not None:
             console.print(f"per-step runs in {out}")
-        summary["interrupted"] = bool(interrupted)
-        summary["error"] = None if interrupted in (True, False) else str(interrupted)
-        write_json(json_out, summary)
-        if interrupted not in (True, False):
-            raise BackendError(f"{interrupted} (the finished disturbance kinds, {', '.join(results) or 'none'}, are kept)")
-        if interrupted:
-            raise stopped_exit()
+        _finish(summary, interrupted, results, json_out)
+
+
+def _finish(summary, interrupted, results, json_out):
+    """The summary, then exit 2 (the robot failed: the finished kinds are kept) or 130/143/129."""
+    from cernet_cli.robot.backend import BackendError
+    summary["interrupted"] = bool(interrupted)
+    summary["error"] = None if interrupted in (True, False) else str(interrupted)
+    write_json(json_out, summary)
+    if interrupted not in (True, False):
+        raise BackendError(f"{interrupted} (the finished disturbance kinds, {', '.join(results) or 'none'}, are kept)")
+    if interrupted:
+        raise stopped_exit()
 
 
 def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, realtime, rerun, model):
