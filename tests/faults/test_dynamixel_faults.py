@@ -6,7 +6,7 @@ import math
 import signal
 
 import pytest
-from conftest import STEPS, SignalAt, invoke, one_line_error
+from conftest import STEPS, SignalAt, invoke
 
 from cernet_cli.data.dataset import load_dataset
 from cernet_cli.model.memory import Stepper
