@@ -21,12 +21,13 @@ from cernet_cli.cli.common import (
     check_output_dir,
     console,
     friendly_errors,
+    letters_or_all,
     resolve_device,
     stopped_exit,
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
-from cernet_cli.cli.generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt, letters_or_all
+from cernet_cli.cli.generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt
 
 
 class Kind(str, enum.Enum):
@@ -152,7 +153,7 @@ def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, rea
                                          limits=limits, realtime=realtime,
                                          on_run=chain(lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
                                                       hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert))),
-                                         on_step=hook and hook.on_step)
+                                         on_step=hook and hook.on_step, **(hook.future if hook else {}))
         except KeyboardInterrupt:             # the arm is made safe by session(); keep the kinds done
             interrupted = True
             console.print(f"[yellow]interrupted[/]: keeping the finished disturbance kinds ({', '.join(results) or 'none'})")

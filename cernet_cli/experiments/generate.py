@@ -83,6 +83,21 @@ class Perturbation:
                 "start": self.start, "end": self.end}
 
 
+@dataclass
+class GenStep:
+    """One step of a generation run, as the loop hands it to ``on_step`` (and so to the viewer)."""
+    label: str
+    t: int
+    prediction: np.ndarray             # (3,) m, the prior prediction the arm was sent towards
+    observed: np.ndarray               # (3,) m, the measured tip
+    fed: np.ndarray                    # (3,) m, what the model was fed (observed + any offset)
+    command: np.ndarray                # (3,) m, the bounded target the backend got
+    eps: np.ndarray                    # (3,) prediction error, normalised units
+    layer_error: np.ndarray            # (N,) |e^n| per layer
+    C: np.ndarray                      # (K,) the class vector the network was given
+    future: np.ndarray | None = None   # (H, 3) m, open-loop prediction of the next steps, when asked
+
+
 class GenerationAborted(BackendError):
     """The robot failed mid-run; ``partial`` holds the letters and steps measured before it."""
 
@@ -105,6 +120,8 @@ class Generation:
     clipping: dict = field(default_factory=dict)
     interrupted: bool = False
     steps_done: list[int] = field(default_factory=list)
+    # per letter with at least one measured step, in order: {"joints": [...], "timestamps": [...]} (log_step)
+    joint_log: dict[int, dict] = field(default_factory=dict)
 
     def dataset(self, dt: float, metadata: dict | None = None) -> Dataset:
         """The finished letters in the dataset format (a partial letter is only in save_steps)."""
@@ -128,18 +145,52 @@ class Generation:
         R = reference_array(reference, labels, self.observed.shape[1])
         return dtw_table(self.observed[full], R, labels)
 
+    def log_step(self, b: int, t: int, backend: Backend) -> None:
+        """Keep the joint positions and the timestamp of step ``t`` of letter ``b`` (for save_steps)."""
+        import time
+
+        from cernet_cli.experiments.record import log_sample
+        log = self.joint_log.setdefault(b, {})
+        if t == 0:
+            log["start"] = time.perf_counter()
+        log_sample(log, backend, t, log["start"])
+
+    def joint_arrays(self) -> dict:
+        """``joints`` (B, T, J) rad, ``joint_names``, ``timestamps`` (B, T) s, NaN after the last
+        logged step; the joint arrays only where the backend reported joints at every step."""
+        from cernet_cli.experiments.record import logged_arrays
+        B, T = self.observed.shape[:2]
+        per = [logged_arrays(self.joint_log[b]) for b in sorted(self.joint_log)][:B]
+        if len(per) != B or not B:
+            return {}
+        stamps = np.full((B, T), np.nan)
+        for b, (_, _, st) in enumerate(per):
+            if st is not None:
+                stamps[b, :len(st)] = st
+        out: dict = {"timestamps": stamps}
+        names = per[0][0]
+        if names is not None and all(p[0] == names and p[1] is not None for p in per):
+            q = np.full((B, T, len(names)), np.nan)
+            for b, (_, j, _) in enumerate(per):
+                if j is not None:
+                    q[b, :len(j)] = j
+            out.update(joints=q, joint_names=np.array(names, dtype=str))
+        return out
+
     def save_steps(self, path: str | Path) -> Path:
-        """Per-step predictions, observations, commands and layer errors (.npz, atomic); a letter
+        """Per-step predictions, observations, commands and layer errors (.npz, atomic); where the
+        run logged them, joint positions (``joints``, ``joint_names``) and ``timestamps``.  A letter
         stopped part-way is marked by ``finished`` False and its ``steps_done`` (NaN after them)."""
         from cernet_cli.data.dataset import atomic_write
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
+        extra = self.joint_arrays()
         atomic_write(path, lambda tmp: np.savez(
             tmp, labels=np.array(self.labels, dtype=str), observed=self.observed, predictions=self.predictions,
             commands=self.commands, eps=self.eps, layer_error=self.layer_error,
             steps_done=np.array(self.steps_done or [self.observed.shape[1]] * len(self.labels), dtype=np.int64),
             finished=np.array([i in set(self.finished) for i in range(len(self.labels))], dtype=bool),
-            closed_loop=np.bool_(self.closed_loop)), suffix=".npz")
+            closed_loop=np.bool_(self.closed_loop), **extra), suffix=".npz")
         return path
 
 
@@ -153,14 +204,23 @@ def check_model_fits(mem, labels, steps: int, limits: SafetyLimits, tolerance: f
                       what=f"the model ({mem.meta.get('path', 'checkpoint')})")
 
 
+def _class_vector(stepper) -> np.ndarray:
+    C = getattr(stepper, "C", None)
+    return np.zeros(0) if C is None else np.asarray(C[0].cpu().numpy() if hasattr(C, "cpu") else C[0])
+
+
 def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loop: bool = True,
              perturbation: Perturbation | None = None, limits: SafetyLimits | None = None,
              realtime: bool = False, approach_steps: int = 20,
-             on_step: Callable[[str, int, dict], None] | None = None) -> Generation:
+             on_step: Callable[[str, int, GenStep], None] | None = None,
+             future_horizon: int = 0, future_every: int = 10) -> Generation:
     """Generate ``labels`` one after the other on a connected ``backend`` with the model ``mem``.
 
     Before each letter the arm goes home, then towards the model's first prediction for up to
     ``approach_steps`` ticks (bounded moves, the model not stepped), as a robot would.
+    ``on_step(label, t, GenStep)`` after every step; with ``future_horizon`` H > 0 the step
+    record carries, every ``future_every`` steps, the open-loop prediction of the next H steps
+    (extra forward passes inside the tick: only ask when something shows them).
     Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
     """
     labels = list(labels)
@@ -203,11 +263,13 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
                     fed = obs + perturbation.offset
                 rec = stepper.observe(fed[None] if closed_loop else None)
                 g.predictions[b, t], g.observed[b, t] = x_pred, obs
-                g.eps[b, t], g.layer_error[b, t] = rec["eps"][0], rec["layer_error"][0]
+                g.log_step(b, t, backend)
+                g.eps[b, t], g.layer_error[b, t] = rec.eps[0], rec.layer_error[0]
                 done = t + 1
                 if on_step is not None:
-                    on_step(label, t, {"prediction": x_pred, "observed": obs, "fed": fed, "command": g.commands[b, t],
-                                       "eps": rec["eps"][0], "layer_error": rec["layer_error"][0], "stepper": stepper})
+                    future = stepper.future(future_horizon)[0] if future_horizon and t % future_every == 0 else None
+                    on_step(label, t, GenStep(label, t, x_pred, obs, fed, g.commands[b, t], rec.eps[0],
+                                              rec.layer_error[0], _class_vector(stepper), future))
             g.steps_done.append(done)
     except (KeyboardInterrupt, BackendError) as e:     # keep what was measured before it
         g.interrupted = True

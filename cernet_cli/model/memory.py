@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,14 @@ import torch
 
 from cernet_cli.model.checkpoint import Scaler, load_checkpoint
 from cernet_cli.model.network import CERNet, ModelConfig
+
+
+@dataclass
+class StepOutput:
+    """What one closed-loop step of the network gives (metres for x, normalised units for eps)."""
+    x: np.ndarray              # (B, 3) the prior prediction of this step
+    eps: np.ndarray            # (B, 3) prediction error x - x_obs (zeros in open loop)
+    layer_error: np.ndarray    # (B, N) |e^n| per layer, bottom first
 
 
 class Stepper:
@@ -26,19 +35,22 @@ class Stepper:
         self.cd = self.net.class_drive(C.unsqueeze(0))
         self.h = self.net.zero_state(C.shape[0])
         self.t = 0
-        self._pending = None
+        self._pending: tuple[list[torch.Tensor], torch.Tensor] | None = None    # (h_p, x) of this step
+
+    def _prior(self) -> tuple[list[torch.Tensor], torch.Tensor]:
+        if self._pending is None:
+            self._pending = self.net.predict(self.h, self.cd)
+        return self._pending
 
     @torch.no_grad()
     def predict(self) -> np.ndarray:
-        if self._pending is None:
-            self._pending = self.net.predict(self.h, self.cd)
-        return self.mem.scaler.from_norm(self._pending[1][0].cpu().numpy().astype(np.float64))
+        return self.mem.scaler.from_norm(self._prior()[1][0].cpu().numpy().astype(np.float64))
 
     @torch.no_grad()
-    def observe(self, obs: np.ndarray | None) -> dict:
+    def observe(self, obs: np.ndarray | None) -> StepOutput:
         """Advance one step. Returns the prediction, eps (normalised units) and per-layer |e|."""
         x_m = self.predict()
-        h_p, x = self._pending
+        h_p, x = self._prior()
         self._pending = None
         B, N = x.shape[1], self.net.n_layers
         if obs is None:
@@ -52,7 +64,7 @@ class Stepper:
             eps = eps_t[0].cpu().numpy()
             e = torch.stack([en[0].norm(dim=-1) for en in e_t], dim=-1).cpu().numpy()
         self.t += 1
-        return {"x": x_m, "eps": eps, "layer_error": e}
+        return StepOutput(x_m, eps, e)
 
     @torch.no_grad()
     def future(self, steps: int) -> np.ndarray:
