@@ -186,7 +186,7 @@ def check_npy_header(fh, path: Path, available: int) -> None:
     try:
         version = npf.read_magic(fh)
         read = npf.read_array_header_1_0 if version == (1, 0) else npf.read_array_header_2_0
-        shape, _, dtype = read(fh, max_header_size=10_000)
+        shape, _, dtype = read(fh, max_header_size=10_000)  # type: ignore[call-arg]
     except (ValueError, OSError, EOFError) as e:
         raise DatasetError(f"{path}: corrupt .npy header ({e})") from None
     need = int(np.prod(shape, dtype=np.float64) * dtype.itemsize) if dtype.itemsize else 0

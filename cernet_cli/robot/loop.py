@@ -73,7 +73,7 @@ class ControlLoop:
             far = self.limits.outside(x)
             if far > self._out0 + self.tolerance:
                 raise SafetyStop(f"the measured tip {np.round(x, 3).tolist()} m left the workspace box "
-                                 f"{self.limits.workspace_min.tolist()} .. {self.limits.workspace_max.tolist()} m "
+                                 f"{self.limits.box_text()} m "
                                  f"by {far:.3f} m (tolerance {self.tolerance:g} m); stopped, the arm is made safe")
         return x
 

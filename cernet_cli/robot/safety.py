@@ -50,7 +50,7 @@ def check_predictions(pred: np.ndarray, limits: "SafetyLimits", tolerance: float
     far = limits.outside(pred)
     if far > tolerance:
         raise BackendError(f"{what} predicts tip positions up to {far:.3g} m outside the backend's workspace "
-                           f"{limits.workspace_min.tolist()} .. {limits.workspace_max.tolist()} m (tolerance "
+                           f"{limits.box_text()} m (tolerance "
                            f"{tolerance:g} m): trained for another robot, frame or unit? Refusing to move the arm")
 
 
@@ -80,6 +80,9 @@ class SafetyLimits:
         step = features.max_step if max_step is None else max_step
         check_limits((lo, hi), step, features)
         return cls(lo, hi, step)
+
+    def box_text(self) -> str:
+        return f"{np.asarray(self.workspace_min).tolist()} .. {np.asarray(self.workspace_max).tolist()}"
 
     def contains(self, x) -> bool:
         x = np.asarray(x, dtype=float)

@@ -21,7 +21,8 @@ from contextlib import contextmanager
 
 CAUGHT = tuple(s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s is not None)
 
-_state = {"signal": None, "deferring": 0, "pending": None}
+_state: dict[str, int | None] = {"signal": None, "pending": None}
+_depth = [0]                                     # how many deferred() blocks are open
 
 
 class Stopped(KeyboardInterrupt):
@@ -34,7 +35,7 @@ class Stopped(KeyboardInterrupt):
 
 def _handler(signum, frame):
     _state["signal"] = signum
-    if _state["deferring"]:
+    if _depth[0]:
         _state["pending"] = signum
         return
     raise Stopped(signum)
@@ -42,7 +43,7 @@ def _handler(signum, frame):
 
 def _sigint(signum, frame):
     _state["signal"] = signum
-    if _state["deferring"]:
+    if _depth[0]:
         _state["pending"] = signum
         return
     raise KeyboardInterrupt
@@ -54,7 +55,8 @@ def handle_stops():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    _state.update(signal=None, pending=None, deferring=0)
+    _state.update(signal=None, pending=None)
+    _depth[0] = 0
     old = {}
     for s in (*CAUGHT, signal.SIGINT):
         try:
@@ -76,13 +78,13 @@ def handle_stops():
 def deferred(raise_after: bool = True):
     """Hold stops back while the body runs (a safe stop must not be cut short); then raise the
     held one (``raise_after``), or leave it pending for ``pending()`` (the command's exit code)."""
-    _state["deferring"] += 1
+    _depth[0] += 1
     try:
         yield
     finally:
-        _state["deferring"] -= 1
+        _depth[0] -= 1
         held = _state["pending"]
-        if raise_after and not _state["deferring"] and held is not None:
+        if raise_after and not _depth[0] and held is not None:
             _state["pending"] = None
             if held == signal.SIGINT:
                 raise KeyboardInterrupt
