@@ -70,6 +70,8 @@ def generate(
         be = make_backend(backend, parse_options(backend_opt))
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
         T = steps or mem.steps
+        # what steps.npz + generated.npz will need (float64 per step: 4 xyz arrays + layer errors), x2 for the temp file
+        check_output_dir(out, need_bytes=2 * len(labels) * T * (12 + len(mem.config.nodes)) * 8)
         res, error = _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model)
         table = res.score(ref)
         (gen_path, steps_path), failed = _save(res, be, model, open_loop, out)

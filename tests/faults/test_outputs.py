@@ -96,3 +96,16 @@ def test_failed_final_write_keeps_what_it_can(model_dir, tmp_path, monkeypatch):
     line = [l for l in r.stderr.splitlines() if l.startswith("error:")][0]
     assert "generated.npz (No space left" in line and "kept: every step saved in" in line and "steps.npz" in line
     assert np.isfinite(np.load(tmp_path / "G" / "steps.npz")["observed"]).all()     # kept, and said where
+
+
+def test_full_disk_refused_before_the_run(model_dir, tmp_path, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    from cernet_backends.sim import SimBackend
+    moved = []
+    monkeypatch.setattr(SimBackend, "command", lambda self, t: moved.append(t))
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10**9, 10**9, 100))
+    line = one_line_error(invoke("generate", "--model", model_dir, "--letters", "a", "--out", tmp_path / "G"))
+    assert "MB free" in line and moved == []
