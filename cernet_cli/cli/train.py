@@ -8,7 +8,17 @@ from typing import Annotated, Optional
 import typer
 
 from cernet_cli import constants as K
-from cernet_cli.cli.common import DeviceOpt, JsonOpt, ThreadsOpt, console, friendly_errors, resolve_device, write_json
+from cernet_cli.cli.common import (
+    DeviceOpt,
+    JsonOpt,
+    ThreadsOpt,
+    console,
+    friendly_errors,
+    resolve_device,
+    run_folder,
+    stopped_exit,
+    write_json,
+)
 from cernet_cli.progress import StepProgress, fmt_time, train_callback
 
 # a bare `cernet train` (minutes on two cores) and --paper (the paper's protocol, hours)
@@ -64,6 +74,7 @@ def train(
     activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
     truncate: Annotated[Optional[int], typer.Option(help="Truncated BPTT: no gradient crosses chunks of this many steps (1 = local in time). Default: full BPTT, as the paper.", min=1)] = None,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the run already in --out (a run folder is one run).")] = False,
     threads: ThreadsOpt = None,
     device: DeviceOpt = "auto",
     json_out: JsonOpt = None,
@@ -79,6 +90,7 @@ def train(
     """
     from cernet_cli.compute import choose_threads, model_work
     from cernet_cli.model.network import ModelConfig, n_params
+    from cernet_cli.training.bptt_adam import check_settings
     from cernet_cli.training.bptt_adam import train as train_api
 
     with friendly_errors():
@@ -92,14 +104,15 @@ def train(
             n = lst(nodes, cfg.nodes, int)
             cfg = ModelConfig(n, lst(tau, cfg.tau[: len(n)], float), lst(alpha, cfg.alpha[: len(n)], float),
                               activation=activation, preset=None)
+        check_settings(cfg, lr)                     # NaN/inf rates: refused before anything starts
         from cernet_cli.data.dataset import load_dataset
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
         dev = resolve_device(device)
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
-        console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
-                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
-                      + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
-        with StepProgress("train", epochs, console) as bar:
+        with run_folder(out, overwrite), StepProgress("train", epochs, console) as bar:
+            console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
+                          f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
+                          + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
             progress = projected_progress(bar, epochs)
             res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
                             seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads)
@@ -112,4 +125,4 @@ def train(
                       f"({res.wall_s:.1f} s, {s['epochs_per_s']:.1f} epochs/s) -> {out}")
         write_json(json_out, s)
         if res.interrupted:
-            raise typer.Exit(130)
+            raise stopped_exit()

@@ -124,7 +124,11 @@ class Generation:
     joint_log: dict[int, dict] = field(default_factory=dict)
 
     def dataset(self, dt: float, metadata: dict | None = None) -> Dataset:
-        return Dataset(self.observed, self.labels, dt, dict(metadata or {}))
+        """The finished letters in the dataset format (a partial letter is only in save_steps)."""
+        full = self.finished
+        if not full:
+            raise ValueError("no finished letter to save")
+        return Dataset(self.observed[full], [self.labels[i] for i in full], dt, dict(metadata or {}))
 
     @property
     def finished(self) -> list[int]:
@@ -174,8 +178,9 @@ class Generation:
         return out
 
     def save_steps(self, path: str | Path) -> Path:
-        """Per-step predictions, observations, commands and layer errors (.npz, atomic); and, where
-        the run logged them, joint positions (``joints``, ``joint_names``) and ``timestamps``."""
+        """Per-step predictions, observations, commands and layer errors (.npz, atomic); where the
+        run logged them, joint positions (``joints``, ``joint_names``) and ``timestamps``.  A letter
+        stopped part-way is marked by ``finished`` False and its ``steps_done`` (NaN after them)."""
         from cernet_cli.data.dataset import atomic_write
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -183,8 +188,20 @@ class Generation:
         atomic_write(path, lambda tmp: np.savez(
             tmp, labels=np.array(self.labels, dtype=str), observed=self.observed, predictions=self.predictions,
             commands=self.commands, eps=self.eps, layer_error=self.layer_error,
-            steps_done=np.array(self.steps_done), closed_loop=np.bool_(self.closed_loop), **extra), suffix=".npz")
+            steps_done=np.array(self.steps_done or [self.observed.shape[1]] * len(self.labels), dtype=np.int64),
+            finished=np.array([i in set(self.finished) for i in range(len(self.labels))], dtype=bool),
+            closed_loop=np.bool_(self.closed_loop), **extra), suffix=".npz")
         return path
+
+
+def check_model_fits(mem, labels, steps: int, limits: SafetyLimits, tolerance: float) -> None:
+    """Refuse a model whose open-loop predictions leave the workspace (another robot, frame or
+    unit): bounded targets would only be clipped, and the arm driven along the box's walls."""
+    from cernet_cli.robot.safety import check_predictions
+    if not hasattr(mem, "open_loop"):       # a stand-in memory (tests): the loop's bounds alone
+        return
+    check_predictions(mem.open_loop(list(labels), steps), limits, tolerance,
+                      what=f"the model ({mem.meta.get('path', 'checkpoint')})")
 
 
 def _class_vector(stepper) -> np.ndarray:
@@ -219,6 +236,7 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
                    np.zeros((B, T, 3)), np.zeros((B, T, N)), closed_loop,
                    perturbation.to_dict() if perturbation else None)
     loop = ControlLoop(backend, limits, realtime=realtime)
+    check_model_fits(mem, labels, T, loop.limits, loop.tolerance)      # before the arm moves
     try:
         for b, label in enumerate(labels):
             loop.home()
