@@ -115,8 +115,8 @@ class StepProgress:
             self.bar.start()
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(quiet=exc_type is not None)     # on an error the command prints its one line, no tally
 
     def update(self, done: int | None = None, advance: int = 0, info: str | None = None) -> None:
         if self.bar is not None:
@@ -137,10 +137,12 @@ class StepProgress:
             from rich.text import Text
             logger.info(Text.from_markup(message).plain)
 
-    def close(self) -> None:
+    def close(self, quiet: bool = False) -> None:
         if self.bar is not None:
             self.bar.stop()
         elif self.plain is not None:
+            if quiet:
+                self.plain.closed = True
             self.plain.close()
 
 

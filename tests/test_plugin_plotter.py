@@ -204,12 +204,16 @@ def test_loop_moves_it_at_a_feed_limited_speed_and_bounds_targets(emu):
         assert 0.05 * 0.5 < speed < 0.05 * 1.15, speed
         assert np.linalg.norm(seen[-1, :2] - target[:2]) > 0.01  # still on its way: the rate limits it
         assert loop.stats.by_step > 0                             # 2 cm per tick cap applied
-        # a target off the bed and through the paper is clipped to the workspace, never sent
-        wide = ControlLoop(b, SafetyLimits.from_features(b.features, max_step=5.0))
-        wide.observe()
-        sent = wide.move([0.9, 0.9, -0.6])
+        # a target off the bed is clipped to the workspace, never sent (the widest step the hard
+        # limit allows, so only the box clips it; a 5 m step per tick is refused outright)
+        from cernet_cli.robot.safety import HARD_MAX_STEP
+        with pytest.raises(ValueError, match="max_step"):
+            SafetyLimits.from_features(b.features, max_step=5.0)
+        wide = ControlLoop(b, SafetyLimits.from_features(b.features, max_step=HARD_MAX_STEP))
+        x = wide.observe()
         lo, hi = b.features.workspace
-        assert np.allclose(sent, [hi[0], hi[1], lo[2]]) and wide.stats.by_workspace == 1
+        sent = wide.move([lo[0] - 0.05, x[1], x[2]])
+        assert np.allclose(sent, [lo[0], x[1], x[2]]) and wide.stats.by_workspace == 1 and wide.stats.by_step == 0
         time.sleep(0.1)
         assert emu.plotter.state != "Alarm"
         assert min(emu.plotter.pos[2], *[p[2] for _, p, _ in emu.plotter.planner]) >= 0.0
