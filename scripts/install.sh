@@ -16,6 +16,14 @@ pip() { python -m pip --disable-pip-version-check -q "$@"; }
 pip install torch==2.13.0
 if [ "$what" = "test" ]; then
   pip install -e ".[test,dynamixel]"
+  # the browser of tests/test_viewer_real.py (Rerun's web viewer, driven by Playwright): the
+  # distribution's Chromium, never `playwright install`; without it that test skips
+  if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1 \
+     && command -v apt-get >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ]; then apt-get install -y -q chromium || (apt-get update -q && apt-get install -y -q chromium) || true
+    elif command -v sudo >/dev/null 2>&1; then sudo -n apt-get install -y -q chromium || true
+    fi
+  fi
   bash scripts/install_reachy.sh
   pip install -e plugins/cernet-plotter
 else

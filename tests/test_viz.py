@@ -51,6 +51,118 @@ class Rrd:
         return None
 
 
+# --- what the 3-D view can place: rerun 0.41's transform frames, read back ---------------------
+class Frames:
+    """Rerun 0.41's transform rules, applied to a saved recording and its default blueprint.
+
+    An entity is in the frame its ``CoordinateFrame`` names, else in its implicit frame
+    ``tf#<path>``; an implicit frame hangs (identity) under its parent path's frame; a
+    ``Transform3D`` with ``parent_frame``/``child_frame`` is an edge between named frames (without
+    them: from ``tf#<entity>`` to its parent path's frame).  A 3-D view draws, in its target frame
+    (``SpatialInformation.target_frame``, else its origin entity's frame), only what sits in the
+    same tree; anything else gets the viewer's "No transform path from ... to the view's target
+    frame" badge."""
+
+    SPATIAL_3D = ("Points3D:", "LineStrips3D:", "Boxes3D:", "Mesh3D:", "Arrows3D:", "Ellipsoids3D:",
+                  "Capsules3D:", "Cylinders3D:", "Asset3D:", "TransformAxes3D:")
+
+    def __init__(self, path):
+        reader = RrdReader(path)
+        self.entity_frame = {}                      # entity -> its CoordinateFrame
+        self.edges = {}                             # child frame -> [(step or None, parent, translation, quaternion)]
+        self.spatial = set()                        # entities with 3-D content
+        self.named = set()                          # every named (non-implicit) frame mentioned
+        for c in reader.stream().to_chunks():
+            rb = c.to_record_batch()
+            names, e, n = rb.schema.names, c.entity_path, rb.num_rows
+
+            def col(k, rb=rb, names=names, n=n):
+                return rb.column(k).to_pylist() if k in names else [None] * n
+            if any(k.startswith(self.SPATIAL_3D) for k in names):
+                self.spatial.add(e)
+            for v in col("CoordinateFrame:frame"):
+                if v:
+                    self.entity_frame[e] = v[0]
+                    self.named.add(v[0])
+            if not any(k.startswith("Transform3D:") for k in names):
+                continue
+            steps = [None] * n if c.is_static or "step" not in names else rb.column("step").to_pylist()
+            for s, ch, pa, tr, q in zip(steps, col("Transform3D:child_frame"), col("Transform3D:parent_frame"),
+                                        col("Transform3D:translation"), col("Transform3D:quaternion")):
+                child = ch[0] if ch else f"tf#{e}"
+                parent = pa[0] if pa else f"tf#{_parent(e)}"
+                self.named.update(f for f in (child, parent) if not f.startswith("tf#"))
+                self.edges.setdefault(child, []).append(
+                    (s, parent, np.array(tr[0] if tr else [0, 0, 0], float), np.array(q[0] if q else [0, 0, 0, 1], float)))
+        self.views = []                             # the 3-D views of the default blueprint
+        rows = {}
+        for bp in reader.blueprints():
+            for c in reader.stream(store=bp).to_chunks():
+                rb = c.to_record_batch()
+                for k in rb.schema.names:
+                    if ":" in k:
+                        v = rb.column(k).to_pylist()[-1]
+                        rows.setdefault(c.entity_path, {})[k] = v[0] if isinstance(v, list) and len(v) == 1 else v
+        for e, comp in rows.items():
+            if comp.get("ViewBlueprint:class_identifier") == "3D":
+                self.views.append(dict(name=comp.get("ViewBlueprint:display_name"), origin=comp["ViewBlueprint:space_origin"],
+                                       target=rows.get(f"{e}/SpatialInformation", {}).get("SpatialInformation:target_frame")))
+
+    def frame_of(self, entity):
+        return self.entity_frame.get(entity, f"tf#{entity}")
+
+    def parent(self, frame, step=None):
+        """(parent frame, translation, quaternion xyzw) at ``step`` (latest at; static rows always count)."""
+        rows = [r for r in self.edges.get(frame, []) if r[0] is None or step is None or r[0] <= step]
+        if rows:
+            _, p, tr, q = max(rows, key=lambda r: -1 if r[0] is None else r[0])
+            return p, tr, q
+        if frame.startswith("tf#") and frame != "tf#/":
+            return f"tf#{_parent(frame[3:])}", np.zeros(3), np.array([0, 0, 0, 1.0])
+        return None
+
+    def chain(self, frame, step=None):
+        out = [frame]
+        while (p := self.parent(out[-1], step)) is not None:
+            assert p[0] not in out, f"a transform cycle through {p[0]}"
+            out.append(p[0])
+        return out
+
+    def target(self, view):
+        return view["target"] or self.frame_of("/" + view["origin"].strip("/"))
+
+    def connected(self, frame, target, step=None):
+        return self.chain(frame, step)[-1] == self.chain(target, step)[-1]
+
+    def position(self, frame, target, step=None, point=(0, 0, 0)):
+        """Where ``point`` of ``frame`` is in ``target`` (``target`` an ancestor of ``frame``)."""
+        from scipy.spatial.transform import Rotation
+        x = np.asarray(point, float)
+        f = frame
+        while f != target:
+            p, tr, q = self.parent(f, step)
+            x = Rotation.from_quat(q).apply(x) + tr
+            f = p
+        return x
+
+
+def _parent(path):
+    return "/" if path.count("/") <= 1 else path.rsplit("/", 1)[0]
+
+
+def unresolved(path):
+    """{3-D view: the entities and named frames of the recording its target frame cannot reach}."""
+    fr = Frames(path)
+    assert fr.views, "the recording has no 3-D view"
+    out = {}
+    for v in fr.views:
+        target = fr.target(v)
+        bad = [e for e in sorted(fr.spatial) if not fr.connected(fr.frame_of(e), target)]
+        bad += [f for f in sorted(fr.named) if not fr.connected(f, target)]
+        out[v["name"]] = bad
+    return out
+
+
 # --- sink specs -----------------------------------------------------------------------------
 @pytest.mark.parametrize("spec, kind, target", [
     (None, "off", None), ("off", "off", None), ("", "off", None),
@@ -142,7 +254,7 @@ def test_saved_session_reads_back(tmp_path):
 
     r = Rrd(path)
     for p in ["/tip/x", "/tip/y", "/tip/z", "/world/paths", "/world/future",
-              "/world/past", "/world/reference", "/world/arm", "/world/disturbed", "/transforms",
+              "/world/past", "/world/reference", "/world/arm", "/world/arm/l_forearm", "/world/table", "/world/disturbed", "/transforms",
               "/error/prediction", "/class/C", "/class/vector", "/class/confidence", "/class/top",
               "/class/names", "/perturb/active", "/log", "/reachy2021_left_arm"]:
         assert p in r.paths, p
@@ -171,11 +283,14 @@ def test_saved_session_reads_back(tmp_path):
     np.testing.assert_allclose(strips[-1][1], pred)
     np.testing.assert_allclose(r.values("/world/paths", "Points3D:positions")[5], [obs[5], pred[5]])
     np.testing.assert_allclose(r.values("/world/disturbed", "Points3D:positions")[-1], obs[4:7])
-    # the stick figure ends at the tip: SPEC 6.1 checks (all joints 0, then elbow -90 deg)
-    arm = r.values("/world/arm", "LineStrips3D:strips")
-    assert len(arm) == 12
-    np.testing.assert_allclose(arm[0][0][-1], [0, 0.202, -0.6475], atol=1e-6)
-    np.testing.assert_allclose(arm[-1][0][-1], [0.3675, 0.202, -0.28], atol=1e-6)
+    # the arm is the URDF's frames under the world frame: where the viewer puts the tip frame is
+    # SPEC 6.1's FK (all joints 0, then elbow -90 deg); every link is drawn in its own frame
+    fr = Frames(path)
+    assert unresolved(path) == {"arm and tip paths (3-D)": []}
+    assert fr.chain(TIP_FRAME, 0)[-3:] == ["torso", "tf#/world", "tf#/"]
+    np.testing.assert_allclose(fr.position(TIP_FRAME, "tf#/world", 0), [0, 0.202, -0.6475], atol=1e-6)
+    np.testing.assert_allclose(fr.position(TIP_FRAME, "tf#/world", 11), [0.3675, 0.202, -0.28], atol=1e-6)
+    assert fr.frame_of("/world/arm/l_forearm") == "l_forearm" and "/world/arm/l_forearm" in fr.spatial
     # one joint transform per moving joint per step, with the URDF's frame names
     par = [v[0] for v in r.values("/transforms", "Transform3D:parent_frame")]
     ch = [v[0] for v in r.values("/transforms", "Transform3D:child_frame")]
@@ -196,12 +311,15 @@ def test_saved_session_reads_back(tmp_path):
         rb = c.to_record_batch()
         if "ViewBlueprint:space_origin" in rb.schema.names:
             origins[rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]] = rb.column("ViewBlueprint:space_origin").to_pylist()[-1][0]
-    assert origins["arm and tip paths (3-D)"] == "/" and origins["tip y (m): observed vs predicted"] == "tip/y"
+    assert origins["arm and tip paths (3-D)"] == "world" and origins["tip y (m): observed vs predicted"] == "tip/y"
+    assert fr.views[0]["target"] == "tf#/world"
     assert origins["class vector C (now)"] == "class/vector" and origins["prediction error per layer, disturbance"] == "error"
     assert len(origins) == 9
 
 
-def test_fixed_class_vector_is_logged_once(tmp_path):
+def test_a_given_class_vector_is_logged_every_step(tmp_path):
+    """No ramps: the C plot holds each one-hot for its whole letter; the bar chart and the Top-1 log
+    get one row per change, saying which class was given."""
     path = tmp_path / "g.rrd"
     v = open_viz(f"save:{path}", classes=list("ab"))
     v.begin("a")
@@ -212,9 +330,76 @@ def test_fixed_class_vector_is_logged_once(tmp_path):
         v.step(t, observed=[0, 0, t], class_vector=[0.0, 1.0])
     v.close()
     r = Rrd(path)
-    assert [s for s, _ in r.rows("/class/C", "Scalars:scalars")] == [0, 5]
+    rows = r.rows("/class/C", "Scalars:scalars")
+    assert [s for s, _ in rows] == list(range(10))
+    assert [np.argmax(c) for _, c in rows] == [0] * 5 + [1] * 5
+    assert [s for s, _ in r.rows("/class/vector", "BarChart:values")] == [0, 5]
+    assert r.texts("/class/top") == ["t=0  C given: top-1 a", "t=0  C given: top-1 b"]
+    # each letter's start and last step in the session log (click "end" to see the whole letter)
+    assert r.texts("/log") == ["start a", "end a (steps 0-4)", "start b", "end b (steps 5-9)"]
+    assert [s for s, _ in r.rows("/log", "TextLog:text")] == [0, 4, 5, 9]
     assert [len(s[0]) for s in r.values("/world/paths", "LineStrips3D:strips")] == [1, 2, 3, 4, 5] * 2   # restarts per letter
     assert [s for s, _ in r.rows("/tip/z", "Scalars:scalars")] == list(range(10))
+
+
+def test_the_frame_check_catches_an_arm_outside_the_world_frame(tmp_path):
+    """The recording the old logger wrote: the URDF's frames (root ``torso``) in a tree of their own,
+    the paths under ``world/``, a 3-D view on ``/``.  The real viewer drew nothing there ("No
+    transform path from tf#/world/... to the view's target frame"); the check must say so."""
+    import rerun.blueprint as rrb
+
+    from cernet_backends.sim.arm import URDF
+    path = tmp_path / "old.rrd"
+    rec = rr.RecordingStream("cernet", make_default=False, make_thread_default=False)
+    rec.save(path, default_blueprint=rrb.Blueprint(rrb.Spatial3DView(origin="/", contents="/**", name="3-D")))
+    rec.log_file_from_path(URDF, static=True)
+    rec.set_time("step", sequence=0)
+    rec.log("world/paths", rr.LineStrips3D([[[0.3, 0.1, -0.4], [0.3, 0.2, -0.4]]]))
+    rec.log("transforms", rr.Transform3D(translation=[0, 0.19, 0], parent_frame="torso", child_frame="l_shoulder"))
+    rec.flush()
+    rec.disconnect()
+    bad = unresolved(path)["3-D"]
+    assert "torso" in bad and "l_shoulder" in bad and "left_tip" in bad
+
+
+def _blueprint_rows(path):
+    reader = RrdReader(path)
+    (bp,) = reader.blueprints()
+    rows = {}
+    for c in reader.stream(store=bp).to_chunks():
+        rb = c.to_record_batch()
+        for k in rb.schema.names:
+            if ":" in k:
+                rows[(c.entity_path, k)] = rb.column(k).to_pylist()[-1]
+    return rows
+
+
+@pytest.mark.parametrize("simulated, timeline", [(True, "step"), (False, "time")])
+def test_the_clock_and_the_plots_window_follow_the_backend(tmp_path, simulated, timeline):
+    """A simulator's steps are its time (the viewer opens on `step`); a robot runs on the wall clock
+    (it opens on `time`).  The plots show one letter: a window as long as the reference, ending at
+    the time cursor."""
+    from types import SimpleNamespace
+    path = tmp_path / "c.rrd"
+    backend = SimpleNamespace(features=SimpleNamespace(control_period=0.04, simulated=simulated),
+                              joint_positions=lambda: None, arm_description=lambda: None)
+    v = open_viz(f"save:{path}", classes=list("ab"))
+    hook = LoopViz(v, backend, reference=SimpleNamespace(classes=["a"], trajectories=[np.zeros((37, 3))]))
+    for t in range(3):
+        hook.on_step("a", t, {"observed": np.zeros(3), "prediction": np.ones(3)})
+    v.close()
+    rows = _blueprint_rows(path)
+    assert rows[("/time_panel", "TimePanelBlueprint:timeline")] == [timeline]
+    ranges = [v[0] for k, v in rows.items() if k[1] == "VisibleTimeRanges:ranges"]
+    assert len(ranges) == 5 and all(r["timeline"] == timeline for r in ranges)     # tip x/y/z, errors, C
+    span = ranges[0]["range"]
+    assert span["end"] == 0 and span["start"] == (-36 if simulated else -round(37 * 0.04 * 1e9))
+    tl = [c.to_record_batch() for c in Rrd(path).chunks if c.entity_path == "/tip/x" and not c.is_static]
+    secs = np.concatenate([b.column("time").cast("int64").to_numpy() for b in tl]) / 1e9
+    if simulated:
+        np.testing.assert_allclose(secs, [0.0, 0.04, 0.08], atol=1e-9)
+    else:
+        assert np.all(np.diff(secs) >= 0) and secs[-1] < 5
 
 
 # --- a real run: a tiny trained model generating on the simulator ----------------------------
@@ -257,20 +442,28 @@ def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     assert e.shape == (n, 4)                                                            # output + preset D's 3 layers
     np.testing.assert_allclose(e[:, 1:], g.layer_error.reshape(n, -1), rtol=1e-6)
     np.testing.assert_allclose(e[:, 0], np.linalg.norm(g.predictions - g.observed, axis=-1).ravel())
-    # the class vector is the letter's one-hot, logged when it changes
-    assert [np.argmax(c) for c in r.values("/class/C", "Scalars:scalars")] == [0, 1]
+    # the class vector is the letter's one-hot, logged every step
+    assert [np.argmax(c) for c in r.values("/class/C", "Scalars:scalars")] == [0] * T + [1] * T
     act = np.ravel(r.values("/perturb/active", "Scalars:scalars")).reshape(2, T)
     assert act[0].nonzero()[0].tolist() == [10, 11, 12] and act[1].nonzero()[0].tolist() == [10, 11, 12]
     # future prediction every 5th step, 8 steps long, open loop from the state
     fut = r.rows("/world/future", "LineStrips3D:strips")
     assert [s for s, _ in fut] == [s for s in range(n) if s % T % 5 == 0] and all(len(f[0]) == 8 for _, f in fut)
-    # the arm in 3-D: the stick figure's tip is the measured tip (noise-free simulator)
-    arm = r.values("/world/arm", "LineStrips3D:strips")
-    assert len(arm) == n
-    np.testing.assert_allclose(np.array([s[0][-1] for s in arm]), g.observed.reshape(n, 3), atol=1e-9)
+    # the arm in 3-D: the viewer puts the URDF's tip frame on the measured tip (noise-free
+    # simulator), in the frame of the paths
+    fr = Frames(path)
+    assert unresolved(path) == {"arm and tip paths (3-D)": []}
+    tips = np.array([fr.position("left_tip", "tf#/world", s) for s in range(n)])
+    np.testing.assert_allclose(tips, g.observed.reshape(n, 3), atol=1e-6)
     assert "/reachy2021_left_arm" in r.paths
+    # the simulator's clock: `time` is step x control period
+    tl = [c.to_record_batch() for c in r.chunks if c.entity_path == "/tip/x" and not c.is_static]
+    steps = np.concatenate([b.column("step").to_numpy() for b in tl])
+    secs = np.concatenate([b.column("time").cast("int64").to_numpy() for b in tl]) / 1e9
+    np.testing.assert_allclose(secs, steps * be.features.control_period, atol=1e-6)
     log = r.texts("/log")
     assert log[0] == "start a (model, perturbed)" and "start b (model, perturbed)" in log
+    assert log[-1] == f"end b (steps {T}-{2 * T - 1})"
     np.testing.assert_allclose(r.values("/world/reference", "LineStrips3D:strips")[0][0], ds.trajectories[0], rtol=1e-6)
 
 
@@ -303,7 +496,8 @@ def test_recognition_steps_and_replayed_trials(tmp_path):
     assert len(top) == 26 and top[0].startswith(f"t=0  top-1 {classes[np.argmax(Cs[0])]}")
     assert top[6 + 3].startswith(f"t=3  top-1 {classes[np.argmax(C[0, 3])]}  top-2 {classes[np.argsort(-C[0, 3])[1]]}")
     assert [s for s, _ in r.rows("/class/vector", "BarChart:values")] == [0, 1, 2, 3, 4, 5, 15, 25]
-    assert r.texts("/log") == ["start c (infer)", "start a (trial 1)", "start b (trial 2)"]
+    assert r.texts("/log") == ["start c (infer)", "end c (steps 0-5)", "start a (trial 1)", "end a (steps 6-15)",
+                               "start b (trial 2)", "end b (steps 16-25)"]
     assert len(r.values("/world/past", "LineStrips3D:strips")) == 6
 
 
@@ -333,12 +527,14 @@ def test_live_commands_take_rerun(tmp_path, tiny_model, monkeypatch):
     assert res.exit_code == 0, res.output
     r = Rrd(tmp_path / "g.rrd")
     assert len(r.rows("/tip/x", "Scalars:scalars")) == 15
-    assert r.texts("/log") == [f"cernet generate --model {run}", "start b (closed loop)"]
+    assert r.texts("/log") == [f"cernet generate --model {run}", "start b (closed loop)", "end b (steps 0-14)"]
+    assert unresolved(tmp_path / "g.rrd") == {"arm and tip paths (3-D)": []}
     res = cli.invoke(app, ["record", "--letters", "a", "--steps", "12", "--out", str(tmp_path / "rec"),
                            "--rerun", f"save:{tmp_path / 'r.rrd'}"])
     assert res.exit_code == 0, res.output
     r = Rrd(tmp_path / "r.rrd")
-    assert len(r.rows("/tip/z", "Scalars:scalars")) == 12 and len(r.values("/world/arm", "LineStrips3D:strips")) == 12
+    assert len(r.rows("/tip/z", "Scalars:scalars")) == 12 and {s for s, _ in r.rows("/transforms", "Transform3D:quaternion")} == set(range(12))
+    assert unresolved(tmp_path / "r.rrd") == {"arm and tip paths (3-D)": []}
     res = cli.invoke(app, ["perturb", "--model", str(run), "--letters", "a", "--kind", "offset", "--no-open-loop",
                            "--rerun", f"save:{tmp_path / 'p.rrd'}"])
     assert res.exit_code == 0, res.output
@@ -368,7 +564,8 @@ def test_infer_takes_rerun(tmp_path, tiny_model):
     assert len(r.rows("/tip/x", "Scalars:scalars")) == T and len(r.rows("/class/C", "Scalars:scalars")) == T
     past = r.values("/world/past", "LineStrips3D:strips")
     assert len(past) == T and len(past[-1][0]) == 11                   # the window [t-W, t] of the last step
-    assert len(r.texts("/class/top")) == T and len(r.values("/world/arm", "LineStrips3D:strips")) == T
+    assert len(r.texts("/class/top")) == T and {s for s, _ in r.rows("/transforms", "Transform3D:quaternion")} == set(range(T))
+    assert unresolved(tmp_path / "live.rrd") == {"arm and tip paths (3-D)": []}
     res = cli.invoke(app, ["infer", "--model", str(run), "--letters", "ab", "--letter-trials", "1", "--iters", "1",
                            "--no-dtw", "--rerun", f"save:{tmp_path / 'batch.rrd'}"])
     assert res.exit_code == 0, res.output

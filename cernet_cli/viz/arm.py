@@ -1,4 +1,4 @@
-"""The arm for the 3-D view: a URDF's kinematic chain as a stick figure, and where a backend's URDF is.
+"""The arm for the 3-D view: a URDF's frames and links, and where a backend's URDF is.
 """
 
 from __future__ import annotations
@@ -8,9 +8,14 @@ from pathlib import Path
 import numpy as np
 
 
-# --- arm kinematics for the stick figure and the joint transforms -----------------------------
+# --- the arm in the 3-D view: the URDF's frames, moved by one Transform3D per joint ---------------
 class ArmModel:
-    """What the viewer needs of a URDF: frame names per joint and a stick figure from FK."""
+    """What the viewer needs of a URDF: its root link, the joints' frames, and the links to draw.
+
+    The links are drawn in their own frames (a segment from each link's origin to every child
+    joint's origin), so the viewer places them through the same transforms that move the joints:
+    the arm on screen is the URDF's kinematic chain at the logged joint angles, nothing computed
+    beside it."""
 
     def __init__(self, urdf: Path, tip_frame: str | None = None):
         import rerun.urdf as ru
@@ -19,22 +24,21 @@ class ArmModel:
         self.urdf = Path(urdf)
         tree = ru.UrdfTree.from_file_path(self.urdf)
         self.name = tree.name
+        self.root = tree.root_link().name             # the base link: hung under the world frame
+        self.tip_frame = tip_frame
         self.joints = []                              # (name, parent, child, origin quat, xyz, axis, type)
         for j in tree.joints():
             self.joints.append((j.name, j.parent_link, j.child_link, Rotation.from_euler("xyz", j.origin_rpy),
                                 np.array(j.origin_xyz, float), np.array(j.axis, float), j.joint_type))
         self.moving = [j for j in self.joints if j[6] in ("revolute", "continuous", "prismatic")]
         self.prismatic = any(j[6] == "prismatic" for j in self.moving)
-        self.pin = None
-        try:
-            import pinocchio as pin
-            model = pin.buildModelFromUrdf(str(self.urdf))
-            self.pin = (pin, model, model.createData())
-            names = [f.name for f in model.frames]
-            self.tip = model.getFrameId(tip_frame) if tip_frame and tip_frame in names else len(model.frames) - 1
-            self.q_names = [model.names[i] for i in range(1, model.njoints)]
-        except Exception:                             # no pinocchio, or a URDF it cannot read: no stick figure
-            self.pin = None
+
+    def links(self) -> dict[str, np.ndarray]:
+        """link -> (k, 3) origins of its child joints in the link's own frame (the segments to draw)."""
+        out: dict[str, list] = {}
+        for _, parent, _, _, xyz, _, _ in self.joints:
+            out.setdefault(parent, []).append(xyz)
+        return {k: np.array(v) for k, v in out.items()}
 
     def transforms(self, joints: dict):
         """(translations, quaternions xyzw, parents, children) of the moving joints at ``joints``.
@@ -53,17 +57,6 @@ class ArmModel:
             par.append(parent)
             ch.append(child)
         return np.array(tr), np.array(qs), par, ch
-
-    def stick(self, joints: dict) -> np.ndarray | None:
-        """(n, 3) positions from the base through every joint to the tip (serial arms)."""
-        if self.pin is None:
-            return None
-        pin, model, data = self.pin
-        q = np.array([float(joints.get(n, 0.0)) for n in self.q_names])
-        pin.framesForwardKinematics(model, data, q)
-        pts = [np.zeros(3)] + [data.oMi[i].translation.copy() for i in range(1, model.njoints)]
-        pts.append(data.oMf[self.tip].translation.copy())
-        return np.array(pts)
 
 
 def find_arm(backend) -> tuple[Path, str | None] | None:

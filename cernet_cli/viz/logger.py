@@ -8,9 +8,22 @@ from pathlib import Path
 import numpy as np
 
 from cernet_cli.viz.arm import ArmModel
-from cernet_cli.viz.blueprint import default_blueprint
+from cernet_cli.viz.blueprint import DEFAULT_WINDOW, WORLD, WORLD_FRAME, camera_for, default_blueprint
 from cernet_cli.viz.sinks import APP_ID, SERVE_MEMORY_LIMIT, Sink, VizError, _listening, has_display, parse_sink
-from cernet_cli.viz.style import ARM, AXES, DISTURBED, FUTURE, HISTORY, LAYER_COLORS, OBSERVED, PAST, PREDICTED, REFERENCE
+from cernet_cli.viz.style import (
+                                  ARM,
+                                  AXES,
+                                  DISTURBED,
+                                  FUTURE,
+                                  HISTORY,
+                                  JOINT,
+                                  LAYER_COLORS,
+                                  OBSERVED,
+                                  PAST,
+                                  PREDICTED,
+                                  REFERENCE,
+                                  TABLE,
+)
 
 
 # --- the no-op logger ---------------------------------------------------------------------
@@ -33,6 +46,10 @@ class Viz:
 
     def set_arm(self, urdf, tip_frame: str | None = None) -> None:
         """Show this arm description (URDF) and its joints from now on."""
+
+    def set_clock(self, dt: float | None, simulated: bool = True) -> None:
+        """What the ``time`` timeline means: ``simulated`` runs count ``dt`` seconds per step (the
+        simulator's own time), real-time ones the wall clock since the logger opened."""
 
     def replay(self, label: str, observed, class_vector=None, confidence=None, mode: str = "",
                reference=None, dt: float = 0.05) -> None:
@@ -63,10 +80,15 @@ class RerunViz(Viz):
     def __init__(self, sink: Sink, app: str = APP_ID, classes=None, arm_urdf=None, tip_frame=None, dt=None,
                  title=None, blueprint: bool = True, console=None):
         import rerun as rr
-        self.rr, self.sink, self.dt, self.console = rr, sink, dt, console
+        self.rr, self.sink, self.console = rr, sink, console
+        self.dt = None if dt is None else float(dt)    # seconds per step of a simulated clock; None: wall clock
+        self.simulated = dt is not None
+        self.realtime = False                          # a robot's wall clock: the viewer opens on `time`
         self.rec = None
         self.classes = [str(c) for c in classes] if classes is not None else None
-        self.bp = default_blueprint(len(self.classes) if self.classes else None) if blueprint else None
+        # the blueprint goes out with the first letter, once its length (the plots' window), the
+        # clock (which timeline) and where the letter is (the camera) are known
+        self._bp_pending = bool(blueprint)
         if sink.kind == "spawn" and not has_display():
             raise VizError("--rerun spawn needs a display, and there is none here (no DISPLAY or WAYLAND_DISPLAY): "
                            "the viewer would get no window and the data would be lost. Use --rerun save:FILE.rrd "
@@ -82,14 +104,13 @@ class RerunViz(Viz):
             if sink.kind == "save":
                 path = Path(sink.target)
                 path.parent.mkdir(parents=True, exist_ok=True)
-                rec.save(path, default_blueprint=self.bp)
+                rec.save(path)
             elif sink.kind == "spawn":
-                rec.spawn(memory_limit="25%", default_blueprint=self.bp)
+                rec.spawn(memory_limit="25%")
             elif sink.kind == "connect":
-                rec.connect_grpc(sink.target, default_blueprint=self.bp)
+                rec.connect_grpc(sink.target)
             elif sink.kind == "serve":
-                self.url = rec.serve_grpc(grpc_port=int(sink.target), default_blueprint=self.bp,
-                                          server_memory_limit=SERVE_MEMORY_LIMIT)
+                self.url = rec.serve_grpc(grpc_port=int(sink.target), server_memory_limit=SERVE_MEMORY_LIMIT)
                 if console is not None:
                     console.print(f"rerun: serving on {self.url} (connect a viewer: rerun --connect {self.url})")
         except VizError:
@@ -104,6 +125,8 @@ class RerunViz(Viz):
         self._layers = None
         self._disturbed = False
         self._C = None
+        self._letter = None                          # (label, first step) of the letter being logged
+        self._table = False
         self._reset_paths()
         self._static(title)
         if arm_urdf:
@@ -112,13 +135,14 @@ class RerunViz(Viz):
     # static styling and names, logged once
     def _static(self, title):
         rr, rec = self.rr, self.rec
+        rec.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)     # the robot's base frame, z up
         for a in AXES:
             rec.log(f"tip/{a}", rr.SeriesLines(colors=[OBSERVED, PREDICTED], names=[f"{a} observed", f"{a} predicted"]),
                     static=True)
         rec.log("world/paths", rr.LineStrips3D.from_fields(colors=[OBSERVED, PREDICTED], radii=[0.002, 0.0015]),
                 rr.Points3D.from_fields(colors=[OBSERVED, PREDICTED], radii=[0.006]), static=True)
         for path, color, radius in (("world/future", FUTURE, 0.0015), ("world/past", PAST, 0.0015),
-                                    ("world/reference", REFERENCE, 0.0015), ("world/arm", ARM, 0.01)):
+                                    ("world/reference", REFERENCE, 0.0015)):
             rec.log(path, rr.LineStrips3D.from_fields(colors=[color], radii=[radius]), static=True)
         rec.log("world/disturbed", rr.Points3D.from_fields(colors=[DISTURBED], radii=[0.004]), static=True)
         rec.log("perturb/active", rr.SeriesLines(colors=[DISTURBED], names=["disturbance"]), static=True)
@@ -139,8 +163,21 @@ class RerunViz(Viz):
         urdf = Path(urdf)
         if not urdf.is_file():
             raise VizError(f"arm description {urdf} not found")
-        self.arm = ArmModel(urdf, tip_frame)
-        self.rec.log_file_from_path(urdf, static=True)
+        self.arm = arm = ArmModel(urdf, tip_frame)
+        rr, rec = self.rr, self.rec
+        rec.log_file_from_path(urdf, static=True)
+        # the URDF's frames form their own tree (root: its base link); hang it under the world
+        # frame, or the 3-D view cannot place the arm and the paths together
+        rec.log(f"{WORLD}/arm", rr.Transform3D(parent_frame=WORLD_FRAME, child_frame=arm.root), static=True)
+        for link, ends in arm.links().items():     # each link drawn in its own frame
+            rec.log(f"{WORLD}/arm/{link}", rr.CoordinateFrame(link),
+                    rr.LineStrips3D([[np.zeros(3), e] for e in ends], colors=[ARM], radii=[0.008]),
+                    rr.Points3D([np.zeros(3)], colors=[JOINT], radii=[0.011]), static=True)
+
+    def set_clock(self, dt: float | None, simulated: bool = True) -> None:
+        self.dt = None if dt is None else float(dt)
+        self.simulated = bool(simulated) and self.dt is not None
+        self.realtime = not simulated
 
     def _reset_paths(self):
         self._obs = np.empty((HISTORY, 3))
@@ -156,9 +193,49 @@ class RerunViz(Viz):
         buf[n] = x
         return n + 1
 
+    def _clock(self, n):
+        """Seconds on the ``time`` timeline at step ``n``: simulated time, or the wall clock."""
+        return n * self.dt if self.simulated else time.perf_counter() - self.t0
+
     def _time(self):
         self.rec.set_time("step", sequence=self.n)
-        self.rec.set_time("time", duration=time.perf_counter() - self.t0)
+        self.rec.set_time("time", duration=self._clock(self.n))
+
+    def _blueprint(self, window=None, box=None):
+        """Send the default blueprint (once): plots ``window`` steps wide, the camera on ``box``."""
+        if not self._bp_pending:
+            return
+        self._bp_pending = False
+        eye = camera_for(*box) if box is not None else None
+        bp = default_blueprint(len(self.classes) if self.classes else None, window=window or DEFAULT_WINDOW,
+                               timeline="time" if self.realtime else "step",
+                               dt=self.dt, eye=eye)
+        self.rec.send_blueprint(bp, make_active=True, make_default=True)
+
+    def _table_under(self, r):
+        """A table under the first letter drawn (its lowest point is the pen on the paper)."""
+        if self._table or not len(r):
+            return
+        self._table = True
+        lo, hi = r.min(0), r.max(0)
+        pad = 0.12
+        self.rec.log(f"{WORLD}/table", self.rr.Boxes3D(mins=[[lo[0] - pad, lo[1] - pad, lo[2] - 0.008]],
+                                                       sizes=[[hi[0] - lo[0] + 2 * pad, hi[1] - lo[1] + 2 * pad, 0.005]],
+                                                       colors=[TABLE], fill_mode="solid"), static=True)
+
+    def _end_letter(self):
+        """Mark the last step of the letter being logged: the line to click in the session log to
+        see the whole letter (the plots show the steps up to the cursor)."""
+        if self._letter is None:
+            return
+        label, first = self._letter
+        self._letter = None
+        if self.n <= first:
+            return
+        rr, rec = self.rr, self.rec
+        rec.set_time("step", sequence=self.n - 1)
+        rec.set_time("time", duration=self._clock(self.n - 1))
+        rec.log("log", rr.TextLog(f"end {label} (steps {first}-{self.n - 1})"))
 
     # --- the interface ---------------------------------------------------------------------
     def text(self, message: str, level: str = "INFO") -> None:
@@ -167,16 +244,22 @@ class RerunViz(Viz):
 
     def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
         rr, rec = self.rr, self.rec
+        self._end_letter()
+        r = None if reference is None else np.asarray(reference, dtype=np.float32).reshape(-1, 3)
+        if r is not None:
+            self._table_under(r)
+        self._blueprint(window=None if r is None else len(r),
+                        box=None if r is None or not len(r) else (r.min(0), r.max(0)))
         self._reset_paths()
         self._disturbed = False
         self._C = None
         self._time()
+        self._letter = (str(label), self.n)
         what = " ".join(p for p in (str(label), f"({mode})" if mode else "", note) if p)
         rec.log("log", rr.TextLog(f"start {what}"))
         for path in ("world/future", "world/past", "world/disturbed"):
             rec.log(path, rr.Clear(recursive=False))
-        if reference is not None:
-            r = np.asarray(reference, dtype=np.float32).reshape(-1, 3)
+        if r is not None:
             rec.log("world/reference", rr.LineStrips3D([r]))
         else:
             rec.log("world/reference", rr.Clear(recursive=False))
@@ -185,6 +268,8 @@ class RerunViz(Viz):
              layer_errors=None, class_vector=None, top=None, confidence=None, disturbance: bool | None = None,
              joints: dict | None = None) -> None:
         rr, rec = self.rr, self.rec
+        if self._bp_pending:
+            self._blueprint()
         self._time()
         o = p = None
         if observed is not None:
@@ -219,9 +304,13 @@ class RerunViz(Viz):
             rec.log("error/prediction", rr.Scalars([np.nan if out is None else out] + e))
         if class_vector is not None:
             c = np.asarray(class_vector, dtype=np.float64).reshape(-1)
-            if self._C is None or not np.array_equal(c, self._C):       # a fixed C (generation) is logged once
-                rec.log("class/C", rr.Scalars(c))
+            rec.log("class/C", rr.Scalars(c))           # every step: the plot shows C as it was, no ramps
+            if self._C is None or not np.array_equal(c, self._C):       # the bar chart only when C changes
                 rec.log("class/vector", rr.BarChart(c.astype(np.float32), color=PAST))
+                if top is None and confidence is None:  # a given C (generation): say which class it is
+                    order = np.argsort(-c)
+                    rec.log("class/top", rr.TextLog(f"t={self.n if t is None else t}  C given: top-1 {self._name(int(order[0]))}"
+                                                    + (f"  top-2 {self._name(int(order[1]))}" if len(c) > 1 and c[order[1]] > 0 else "")))
                 self._C = c.copy()
         if confidence is not None:
             rec.log("class/confidence", rr.Scalars(float(confidence)))
@@ -251,11 +340,15 @@ class RerunViz(Viz):
     def replay(self, label: str, observed, class_vector=None, confidence=None, mode: str = "",
                reference=None, dt: float = 0.05) -> None:
         rr, rec = self.rr, self.rec
-        self.begin(label, mode, reference=reference)
         obs = np.asarray(observed, dtype=np.float64).reshape(-1, 3)
         T = len(obs)
+        if self.dt is None:                             # a batch of finished trials: their own clock
+            self.set_clock(dt, simulated=True)
+        if self._bp_pending and reference is None:
+            self._blueprint(window=T, box=(obs.min(0), obs.max(0)) if T else None)
+        self.begin(label, mode, reference=reference)
         idx = [rr.TimeColumn("step", sequence=np.arange(self.n, self.n + T)),
-               rr.TimeColumn("time", duration=(time.perf_counter() - self.t0) + dt * np.arange(T))]
+               rr.TimeColumn("time", duration=[self._clock(n) for n in range(self.n, self.n + T)])]
         for i, a in enumerate(AXES):
             rec.send_columns(f"tip/{a}", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i]))
         texts = []
@@ -296,17 +389,16 @@ class RerunViz(Viz):
             self._tf_fixed = list(rr.Transform3D.columns(translation=tr, parent_frame=par, child_frame=ch))
         rec.send_columns("transforms",
                          indexes=[rr.TimeColumn("step", sequence=np.full(n, self.n)),
-                                  rr.TimeColumn("time", duration=np.full(n, time.perf_counter() - self.t0))],
+                                  rr.TimeColumn("time", duration=np.full(n, self._clock(self.n)))],
                          columns=self._tf_fixed + list(rr.Transform3D.columns(quaternion=qs)))
-        pts = arm.stick(joints)
-        if pts is not None:
-            rec.log("world/arm", rr.LineStrips3D([pts]))
 
     def close(self) -> None:
         rec = getattr(self, "rec", None)
         if rec is None:
             return
         try:
+            self._end_letter()
+            self._blueprint()
             rec.flush()
         finally:
             if self.sink.kind in ("save", "connect", "spawn"):

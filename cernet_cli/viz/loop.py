@@ -25,6 +25,8 @@ class LoopViz:
     and ``on_letter`` match ``recording.record``; ``on_run`` matches ``generation.perturb``.
     ``horizon`` steps of future prediction are drawn every ``future_every`` steps.
     ``reference`` (a Dataset) draws each letter's training trajectory.
+    The backend's features set the logger's clock: a simulator's steps are its time (``step`` x
+    control period), a robot runs on the wall clock.
     """
 
     def __init__(self, viz: Viz, backend=None, reference=None, perturbation=None, horizon: int = 20,
@@ -36,8 +38,17 @@ class LoopViz:
         self._active = None                            # the perturbation of the current run
         self._label = None
         self._arm_checked = False
+        self._clock_set = False
+
+    def _clock(self):
+        f = getattr(self.backend, "features", None)
+        if self._clock_set or f is None:
+            return
+        self._clock_set = True
+        self.viz.set_clock(float(f.control_period), simulated=bool(f.simulated))
 
     def _arm(self):
+        self._clock()
         if not self._arm_checked and self.backend is not None and not self.viz.has_arm:
             self._arm_checked = True
             a = find_arm(self.backend)
@@ -61,10 +72,12 @@ class LoopViz:
                        note=f"#{k + 1}" if k else "")
 
     def on_record_step(self, t: int, x) -> None:
+        self._clock()
         self.viz.step(t, observed=x, joints=_joints(self.backend))
 
     def on_infer_step(self, t: int, r) -> None:
         """``inference.recognise_live(on_step=...)``: (t, StepResult)."""
+        self._clock()
         self.viz.step(t, observed=getattr(r, "observed", None), future=getattr(r, "future", None),
                       past=getattr(r, "past", None), class_vector=r.C, top=r.top, confidence=r.mse,
                       joints=_joints(self.backend))

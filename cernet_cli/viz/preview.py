@@ -32,11 +32,45 @@ def _read_rrd(path):
     return rows, static
 
 
+def _arm_strips(path) -> list[np.ndarray]:
+    """The arm's links at the last logged step, in the world frame: each link's segments (drawn in
+    its own frame) carried through the joint transforms, as the viewer places them."""
+    from rerun.chunk import RrdReader
+    from scipy.spatial.transform import Rotation
+    edges: dict[str, tuple] = {}                 # child frame -> (step, parent, translation, quaternion)
+    links: dict[str, tuple] = {}                 # entity -> (frame, strips)
+    for c in RrdReader(path).stream().to_chunks():
+        rb = c.to_record_batch()
+        names, n = rb.schema.names, rb.num_rows
+
+        def col(k, rb=rb, names=names, n=n):
+            return rb.column(k).to_pylist() if k in names else [None] * n
+        if "Transform3D:child_frame" in names and "Transform3D:parent_frame" in names:
+            steps = [-1] * n if c.is_static or "step" not in names else rb.column("step").to_pylist()
+            for s, ch, pa, tr, q in zip(steps, col("Transform3D:child_frame"), col("Transform3D:parent_frame"),
+                                        col("Transform3D:translation"), col("Transform3D:quaternion")):
+                if ch and pa and (ch[0] not in edges or s >= edges[ch[0]][0]):
+                    edges[ch[0]] = (s, pa[0], tr[0] if tr else [0, 0, 0], q[0] if q else [0, 0, 0, 1])
+        if c.is_static and "CoordinateFrame:frame" in names and "LineStrips3D:strips" in names:
+            links[c.entity_path] = (col("CoordinateFrame:frame")[-1][0], col("LineStrips3D:strips")[-1])
+    out = []
+    for frame, strips in links.values():
+        pts = [np.asarray(st, dtype=float) for st in strips]
+        f, seen = frame, set()
+        while f in edges and f not in seen:      # up to the world frame (the root's parent)
+            seen.add(f)
+            _, f, tr, q = edges[f]
+            pts = [Rotation.from_quat(q).apply(p) + np.asarray(tr, dtype=float) for p in pts]
+        out += pts
+    return out
+
+
 class _Recording:
     """The logged rows of a saved recording, by (entity, component)."""
 
     def __init__(self, rrd):
         self.rows, self.static = _read_rrd(rrd)
+        self.arm = _arm_strips(rrd)
 
     def series(self, entity, comp="Scalars:scalars"):
         r = self.rows.get((entity, comp), [])
@@ -75,10 +109,11 @@ def _draw_3d(ax3, rec: _Recording):
     if d:
         d = np.array(d)
         ax3.scatter(d[:, 0], d[:, 1], d[:, 2], color=np.array(DISTURBED) / 255, s=14, label="disturbed")
-    arm = rec.last("/world/arm", "LineStrips3D:strips")
-    if arm:
-        a = np.array(arm[0])
-        ax3.plot(a[:, 0], a[:, 1], a[:, 2], "-o", color="0.45", lw=4, ms=4, label="arm (FK of the joints)")
+    label = "arm (its URDF at the joints)"
+    for a in rec.arm:
+        if len(a) > 1 and np.linalg.norm(a[-1] - a[0]) > 1e-9:
+            ax3.plot(a[:, 0], a[:, 1], a[:, 2], "-o", color="0.45", lw=4, ms=4, label=label)
+            label = None
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")
     ax3.set_zlabel("z (m)")

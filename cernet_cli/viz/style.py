@@ -31,3 +31,9 @@ ARM = (200, 200, 210)
 
 
 LAYER_COLORS = [(220, 60, 60), (60, 160, 60), (60, 60, 220), (200, 160, 0), (0, 170, 170), (170, 0, 170)] * 4
+
+
+JOINT = (90, 90, 105)                # the joints of the arm (its links' origins)
+
+
+TABLE = (225, 214, 190)              # the table under the letters
