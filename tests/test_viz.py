@@ -327,7 +327,7 @@ def test_a_given_class_vector_is_logged_every_step(tmp_path):
         v.step(t, observed=[0, 0, t], class_vector=[1.0, 0.0])
     v.begin("b")
     for t in range(5):
-        v.step(t, observed=[0, 0, t], class_vector=[0.0, 1.0])
+        v.step(t, observed=[0, 0, t], class_vector=[0.0, 1.0], disturbance=t == 4)
     v.close()
     r = Rrd(path)
     rows = r.rows("/class/C", "Scalars:scalars")
@@ -336,8 +336,10 @@ def test_a_given_class_vector_is_logged_every_step(tmp_path):
     assert [s for s, _ in r.rows("/class/vector", "BarChart:values")] == [0, 5]
     assert r.texts("/class/top") == ["t=0  C given: top-1 a", "t=0  C given: top-1 b"]
     # each letter's start and last step in the session log (click "end" to see the whole letter)
-    assert r.texts("/log") == ["start a", "end a (steps 0-4)", "start b", "end b (steps 5-9)"]
-    assert [s for s, _ in r.rows("/log", "TextLog:text")] == [0, 4, 5, 9]
+    assert r.texts("/log") == ["start a", "end a (steps 0-4)", "start b", "disturbance on", "end b (steps 5-9)"]
+    assert [s for s, _ in r.rows("/log", "TextLog:text")] == [0, 4, 5, 9, 9]
+    # every line says its level: a row without one would show the last one logged (WARN)
+    assert [v[0] for v in r.values("/log", "TextLog:level")] == ["INFO", "INFO", "INFO", "WARN", "INFO"]
     assert [len(s[0]) for s in r.values("/world/paths", "LineStrips3D:strips")] == [1, 2, 3, 4, 5] * 2   # restarts per letter
     assert [s for s, _ in r.rows("/tip/z", "Scalars:scalars")] == list(range(10))
 

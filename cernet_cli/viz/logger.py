@@ -153,7 +153,7 @@ class RerunViz(Viz):
                     static=True)
         if title:
             self._time()
-            rec.log("log", rr.TextLog(title))
+            rec.log("log", rr.TextLog(title, level="INFO"))
 
     @property
     def has_arm(self) -> bool:
@@ -235,7 +235,7 @@ class RerunViz(Viz):
         rr, rec = self.rr, self.rec
         rec.set_time("step", sequence=self.n - 1)
         rec.set_time("time", duration=self._clock(self.n - 1))
-        rec.log("log", rr.TextLog(f"end {label} (steps {first}-{self.n - 1})"))
+        rec.log("log", rr.TextLog(f"end {label} (steps {first}-{self.n - 1})", level="INFO"))
 
     # --- the interface ---------------------------------------------------------------------
     def text(self, message: str, level: str = "INFO") -> None:
@@ -256,7 +256,7 @@ class RerunViz(Viz):
         self._time()
         self._letter = (str(label), self.n)
         what = " ".join(p for p in (str(label), f"({mode})" if mode else "", note) if p)
-        rec.log("log", rr.TextLog(f"start {what}"))
+        rec.log("log", rr.TextLog(f"start {what}", level="INFO"))
         for path in ("world/future", "world/past", "world/disturbed"):
             rec.log(path, rr.Clear(recursive=False))
         if r is not None:
@@ -310,7 +310,8 @@ class RerunViz(Viz):
                 if top is None and confidence is None:  # a given C (generation): say which class it is
                     order = np.argsort(-c)
                     rec.log("class/top", rr.TextLog(f"t={self.n if t is None else t}  C given: top-1 {self._name(int(order[0]))}"
-                                                    + (f"  top-2 {self._name(int(order[1]))}" if len(c) > 1 and c[order[1]] > 0 else "")))
+                                                    + (f"  top-2 {self._name(int(order[1]))}" if len(c) > 1 and c[order[1]] > 0 else ""),
+                                                    level="INFO"))
                 self._C = c.copy()
         if confidence is not None:
             rec.log("class/confidence", rr.Scalars(float(confidence)))
@@ -323,7 +324,7 @@ class RerunViz(Viz):
                     parts.append(f"top-2 {names[1]}")
             if confidence is not None:
                 parts.append(f"MSE {float(confidence):.3g}")
-            rec.log("class/top", rr.TextLog("  ".join(parts)))
+            rec.log("class/top", rr.TextLog("  ".join(parts), level="INFO"))
         if disturbance is not None:
             d = bool(disturbance)
             rec.log("perturb/active", rr.Scalars(1.0 if d else 0.0))
@@ -363,7 +364,7 @@ class RerunViz(Viz):
             rec.send_columns("class/confidence", indexes=idx, columns=rr.Scalars.columns(scalars=m))
             texts = [f"{s}  MSE {v:.3g}" for s, v in zip(texts, m)] if texts else [f"t={t}  MSE {v:.3g}" for t, v in enumerate(m)]
         if texts:
-            rec.send_columns("class/top", indexes=idx, columns=rr.TextLog.columns(text=texts))
+            rec.send_columns("class/top", indexes=idx, columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts)))
         self.n += T - 1                                 # the last step: the 3-D path and the bar chart now
         self._time()
         rec.log("world/paths", rr.LineStrips3D([obs[-HISTORY:]]), rr.Points3D(obs[-1:]))
