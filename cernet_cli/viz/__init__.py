@@ -23,7 +23,11 @@ Sinks (``--rerun`` on every live command):
                    ``rerun --connect rerun+http://HOST:PORT/proxy``.
 
 Timelines: ``step`` (sequence, counting every logged step of the session) and ``time``
-(duration, seconds since the logger opened).  Entity paths:
+(duration: ``step`` x dt for a simulator, whose steps are its time, else seconds of wall clock
+since the logger opened; ``LoopViz`` sets it from the backend's features).  The default
+blueprint (``blueprint.py``) is sent with the first letter: its plots show one letter's worth of
+steps up to the time cursor, it opens on ``step`` (simulated) or ``time`` (a robot), and its 3-D
+view draws in ``tf#/world``, the frame every 3-D entity below resolves to.  Entity paths:
 
     tip/{x,y,z}                        Scalars [observed, predicted], metres (torso frame)
     world/paths                        LineStrips3D [observed, predicted]: the paths of the current letter
@@ -32,7 +36,10 @@ Timelines: ``step`` (sequence, counting every logged step of the session) and ``
     world/future                       LineStrips3D, the prediction of the next steps under the current C
     world/past                         LineStrips3D, the past reconstruction over the inference window
     world/reference                    LineStrips3D, the training trajectory of the letter (if given)
-    world/arm                          LineStrips3D, the arm as a stick figure (FK of the joints)
+    world                              ViewCoordinates (z up): the robot's base frame, tf#/world
+    world/arm                          Transform3D (static): the URDF's root link under tf#/world
+    world/arm/<link>                   each link drawn in its own frame (CoordinateFrame <link>)
+    world/table                        Boxes3D, a table under the first training letter
     transforms                         Transform3D per joint (parent/child frames of the URDF)
     <robot name>                       the arm description itself (log_file_from_path of the URDF)
     arm/joints                         Scalars, joint angles (rad), when there is no arm description
@@ -43,7 +50,7 @@ Timelines: ``step`` (sequence, counting every logged step of the session) and ``
     class/confidence                   Scalars, past-reconstruction MSE (lower = more confident)
     class/top                          TextLog, running Top-1 / Top-2 and the confidence
     perturb/active                     Scalars, 1 inside the disturbance window, else 0
-    log                                TextLog, letters / trials / modes as they start
+    log                                TextLog, letters / trials / modes as they start, and each one's last step
 """
 
 from cernet_cli.viz.arm import ArmModel, find_arm
