@@ -87,7 +87,7 @@ def colour_pixels(im: np.ndarray, rgb, tol: int = 18) -> int:
     return int((np.abs(im - np.asarray(rgb, dtype=np.int16)).max(axis=-1) <= tol).sum())
 
 
-def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle: int = 2,
+def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle: int = 3,
                    log=None) -> np.ndarray:
     """Serve ``rrd`` with rerun's web viewer on 127.0.0.1, open it in headless Chromium, wait until
     the picture has stopped changing (``settle`` equal screenshots in a row, 3 s apart) and return
