@@ -180,7 +180,10 @@ class _Demo:
         p = Perturbation(kind=cfg.perturb_kind, size=cfg.perturb_size, direction="x")
         # closed loop and open loop, each unperturbed and perturbed: 4 runs of every letter
         with self.reporter.steps("perturb", 4 * len(pl) * mem.steps) as bar:
+            if self.hook is not None:
+                self.hook.perturbation = p
             pr = perturb({"closed_loop": mem}, robot, pl, p, reference=ds,
+                         on_run=self.hook and (lambda mode, pert: self.hook.on_run(f"perturbation, {mode}", pert)),
                          on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"),
                                        self.hook and self.hook.on_step), **(self.hook.future if self.hook else {}))
         summary["perturb"] = {"perturbation": p.to_dict(),
