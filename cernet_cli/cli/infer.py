@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -37,7 +38,18 @@ def _top_table(r, classes, k: int = 3):
     return t
 
 
+class Recipe(str, enum.Enum):
+    default = "default"
+    paper = "paper"
+    reference = "reference"
+
+
+# InferConfig fields a recipe sets; an option given on the command line still wins
+RECIPE_FIELDS = ("alpha_c", "window", "iters", "optimizer", "param", "init", "regen", "every", "restarts", "kernel")
+
+
 def infer(
+    ctx: typer.Context,
     model: ModelOpt,
     backend: BackendOpt = "sim",
     backend_opt: BackendOptsOpt = None,
@@ -47,6 +59,7 @@ def infer(
     variation: Annotated[str, typer.Option(help="Simulated demonstrator variation: none|low|human|high or a gain on 'human'.")] = "human",
     reference: Annotated[str, typer.Option(help="Trajectories the simulated person follows (and the DTW templates): 'auto' (the model's training data), 'builtin' or a dataset path.")] = "auto",
     live: Annotated[bool, typer.Option("--live", help="One live trial through the control loop (default for every backend but sim).")] = False,
+    recipe: Annotated[Recipe, typer.Option(help="default: the options below as given | paper: the paper's text (sgd on raw C, alpha_c 2.5e-2, W 50) | reference: the authors' released rule (whole past, 15 iterations, local C step alpha_c 1000 multi / 40 single on raw C, C0 = 0.05 N(0,1); SPEC §2.2). Options given on the command line override a recipe.")] = Recipe.default,
     alpha_c: Annotated[float, typer.Option("--alpha-c", help="Step size on C (the paper: 2.5e-2 with sgd).")] = K.ALPHA_C,
     window: Annotated[int, typer.Option(help="Past-reconstruction window W (steps).", min=1)] = K.WINDOW,
     iters: Annotated[int, typer.Option(help="Iterations per step (n_iter).", min=1)] = K.N_ITER,
@@ -72,20 +85,35 @@ def infer(
       [bold]cernet infer --model runs/F --from my_recordings.npz[/]
       [bold]cernet infer --model runs/F --backend reachy -o host=192.168.1.42[/]   (live: move the arm, watch the Top-3)
     """
-    from cernet_cli.inference.config import InferConfig
     from cernet_cli.model.memory import load_model
 
     with friendly_errors():
         from cernet_cli.compute import apply_threads
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=model_seed)
-        cfg = InferConfig(alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
-                          param=param.value, init=init.value,
-                          every=every, restarts=restarts, kernel=kernel.value, seed=seed)
+        cfg = _config(ctx, recipe, mem.net.n_layers, seed)
         if from_file is None and (live or backend != "sim"):
             return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun=rerun)
         return _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
                       out, json_out, rerun=rerun)
+
+
+def _config(ctx: typer.Context, recipe: Recipe, n_layers: int, seed: int):
+    """The InferConfig of ``recipe``, with the options given on the command line on top."""
+    from cernet_cli.inference.reference import recipe_config
+
+    def value(v):
+        return v.value if isinstance(v, enum.Enum) else v
+
+    p = ctx.params
+    if recipe == Recipe.default:
+        return recipe_config("default", n_layers, seed=seed, **{n: value(p[n]) for n in RECIPE_FIELDS})
+    given = {}
+    for n in RECIPE_FIELDS:
+        src = ctx.get_parameter_source(n)
+        if src is not None and src.name == "COMMANDLINE":
+            given[n] = value(p[n])
+    return recipe_config(recipe.value, n_layers, seed=seed, **given)
 
 
 def _select(mem, letters):
@@ -116,7 +144,8 @@ def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, 
         trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
     observed, labels = trials.observed, trials.labels
     console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps: {cfg.optimizer} alpha_c {cfg.alpha_c:g}, "
-                  f"W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}")
+                  f"W {cfg.window if cfg.window < observed.shape[1] else 'whole past'}, {cfg.iters} iters every {cfg.every} step(s), "
+                  f"regen {cfg.regen}, restarts {cfg.restarts}, C step {cfg.c_step} on {cfg.param} C")
     with Progress(TextColumn("[bold]infer"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=True) as bar:
         task = bar.add_task("infer", total=observed.shape[1])

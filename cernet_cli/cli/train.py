@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -12,50 +13,77 @@ from cernet_cli import constants as K
 from cernet_cli.cli.common import DeviceOpt, JsonOpt, ThreadsOpt, console, friendly_errors, resolve_device, write_json
 
 
+class Rule(str, enum.Enum):
+    bptt = "bptt"
+    reference = "reference"
+
+
+class InitKind(str, enum.Enum):
+    reference = "reference"
+    default = "default"
+
+
+class Keep(str, enum.Enum):
+    best = "best"
+    last = "last"
+
+
+# options of the reference rule (SPEC §2.1); each departure of the release from the paper's text is one
+REFERENCE_OPTIONS = ("learn_upper_recurrent", "alpha_decay", "init", "mean_deltas", "clamp", "alpha_h")
+
+
 def train(
+    ctx: typer.Context,
     data: Annotated[str, typer.Option("--data", "-d", help="'builtin' (the built-in alphabet), a cernet .npz dataset, or a raw (K,T,3) .npy.")] = "builtin",
     preset: Annotated[str, typer.Option("--preset", "-p", help="A-F or its name (F = multi-large); see the README table.")] = "F",
     seeds: Annotated[int, typer.Option(help="How many seeds to train side by side (one batched computation).", min=1)] = 1,
     epochs: Annotated[int, typer.Option(help="Training epochs (the paper: 10,000).", min=1)] = K.EPOCHS,
-    lr: Annotated[float, typer.Option(help="Adam learning rate (the paper gives none).")] = K.LEARNING_RATE,
+    rule: Annotated[Rule, typer.Option(help="bptt: back-propagation through time on Eq. 7 (the paper's text) | reference: the authors' released regime (local deltas, no backprop; SPEC §2.1).")] = Rule.bptt,
+    lr: Annotated[Optional[float], typer.Option(help=f"Adam learning rate of --rule bptt (default {K.LEARNING_RATE:g}; the paper gives none). The reference rule uses the released per-group rates.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Run folder for checkpoints (seed_NN.safetensors + .json) and run.json.")] = Path("runs/train"),
     nodes: Annotated[Optional[str], typer.Option(help="Custom layer sizes bottom->top, e.g. '120,40,20' (overrides the preset).")] = None,
     tau: Annotated[Optional[str], typer.Option(help="Custom time constants, e.g. '10,20,40'.")] = None,
     alpha: Annotated[Optional[str], typer.Option(help="Custom posterior rates, e.g. '1e-2,5e-4,5e-6'.")] = None,
-    activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
+    activation: Annotated[Optional[str], typer.Option(help="tanh (the paper; default of bptt) or leaky_relu (the released code; default of reference).")] = None,
     truncate: Annotated[Optional[int], typer.Option(help="Truncated BPTT: no gradient crosses chunks of this many steps (1 = local in time). Default: full BPTT, as the paper.", min=1)] = None,
+    keep: Annotated[Optional[Keep], typer.Option(help="Weights kept: best (lowest-loss epoch; bptt's only choice) | last (the last epoch's; the released code, default of reference).")] = None,
+    learn_upper_recurrent: Annotated[bool, typer.Option("--learn-upper-recurrent", help="reference: also learn the upper layers' W_r (the released code never does: their stored posterior is zero).")] = False,
+    alpha_decay: Annotated[bool, typer.Option("--alpha-decay/--no-alpha-decay", help="reference: alpha_x falls linearly from 0.01 to 0 at 80 % of the epochs (epoch 8,000 of 10,000), as released; --no-alpha-decay keeps it.")] = True,
+    init: Annotated[InitKind, typer.Option(help="reference: weights N(0,1)/(10 rows), biases N(0,1)/100 (the released init) | default: the model's own uniform init (as bptt).")] = InitKind.reference,
+    mean_deltas: Annotated[bool, typer.Option("--mean-deltas", help="reference: average the local deltas over the T x letters samples instead of summing them (released: summed).")] = False,
+    clamp: Annotated[bool, typer.Option("--clamp/--no-clamp", help="reference: clamp the bottom posterior to [-2, 2] (released).")] = True,
+    alpha_h: Annotated[float, typer.Option("--alpha-h", help="reference: posterior rate of every upper layer (released 0.05; the paper's presets: 5e-4, 5e-6).", min=0)] = 0.05,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
     threads: ThreadsOpt = None,
     device: DeviceOpt = "auto",
     json_out: JsonOpt = None,
 ):
-    """Train CERNet by BPTT on Eq. 7 (Adam, clipping 1.0, lowest-loss epoch kept).
+    """Train CERNet: by BPTT on Eq. 7 (Adam, clipping 1.0, lowest-loss epoch kept), or by the
+    authors' released regime (--rule reference: local deltas, last epoch kept).
 
-    Example: [bold]cernet train --data builtin --preset F --seeds 10 --epochs 10000 --out runs/F[/]
+    Examples:
+      [bold]cernet train --data builtin --preset F --seeds 10 --epochs 10000 --out runs/F[/]
+      [bold]cernet train --rule reference --preset F --seeds 10 --first-seed 1 --out runs/F_ref[/]
+      [bold]cernet train --rule reference --learn-upper-recurrent --preset F --out runs/F_ref_upper[/]   (one switch ablated)
 
-    Ctrl-C stops early and still writes the best checkpoints so far.
+    Ctrl-C stops early and still writes the checkpoints so far.
     """
     from cernet_cli.compute import choose_threads, model_work
-    from cernet_cli.model.network import ModelConfig, n_params
+    from cernet_cli.model.network import n_params
     from cernet_cli.training.bptt_adam import train as train_api
 
     with friendly_errors():
-        if activation not in ("tanh", "leaky_relu"):
-            raise typer.BadParameter("--activation must be tanh or leaky_relu")
-        cfg = ModelConfig.from_preset(preset, activation=activation)
-        if nodes or tau or alpha:
-            def lst(s, default, typ):
-                return [typ(v) for v in s.split(",")] if s else list(default)
-            n = lst(nodes, cfg.nodes, int)
-            cfg = ModelConfig(n, lst(tau, cfg.tau[: len(n)], float), lst(alpha, cfg.alpha[: len(n)], float),
-                              activation=activation, preset=None)
+        rc = _rule_settings(ctx, rule, lr, truncate, keep)
+        activation = activation or ("leaky_relu" if rule == Rule.reference else "tanh")
+        cfg = _model_config(preset, nodes, tau, alpha, activation)
         from cernet_cli.data.dataset import load_dataset
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
         dev = resolve_device(device)
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
+        how = (f"lr {lr or K.LEARNING_RATE:g}" + (f", BPTT truncated to {truncate} step(s)" if truncate else "")
+               if rc is None else _describe(rc, epochs))
         console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
-                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
-                      + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
+                      f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), {how} -> {out}")
         with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
             task = bar.add_task("train", total=epochs, info="")
@@ -64,15 +92,67 @@ def train(
                 if done % 10 == 0 or done == epochs:
                     bar.update(task, completed=done, info=f"loss {loss.mean():.2e}  best {best.min():.2e}")
 
-            res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
-                            seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads)
-        s = res.summary()
-        s["data"] = data
-        best = min(s["seeds"], key=lambda r: r["min_loss"])
-        if res.interrupted:
-            console.print(f"[yellow]interrupted after {res.epochs_done} epochs[/]; best checkpoints so far are in {out}")
-        console.print(f"best seed {best['seed']}: min loss {best['min_loss']:.3e} at epoch {best['best_epoch']} "
-                      f"({res.wall_s:.1f} s, {s['epochs_per_s']:.1f} epochs/s) -> {out}")
-        write_json(json_out, s)
-        if res.interrupted:
-            raise typer.Exit(130)
+            res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr or K.LEARNING_RATE, out=out, device=dev,
+                            seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads,
+                            rule=rule.value, reference=rc)
+        _report(res, data, out, json_out)
+
+
+def _on_command_line(ctx: typer.Context, name: str) -> bool:
+    src = ctx.get_parameter_source(name)
+    return src is not None and src.name == "COMMANDLINE"
+
+
+def _rule_settings(ctx: typer.Context, rule: Rule, lr, truncate, keep):
+    """The ReferenceConfig of --rule reference (None for bptt); options given to the wrong rule are errors."""
+    given = [n for n in REFERENCE_OPTIONS if _on_command_line(ctx, n)]
+    if rule == Rule.bptt:
+        if given:
+            raise typer.BadParameter(f"--{given[0].replace('_', '-')} applies to --rule reference only")
+        if keep == Keep.last:
+            raise typer.BadParameter("--keep last applies to --rule reference only (bptt keeps the lowest-loss epoch)")
+        return None
+    if lr is not None or truncate is not None:
+        raise typer.BadParameter(f"--{'lr' if lr is not None else 'truncate'} applies to --rule bptt only "
+                                 "(the reference rule has the released per-group learning rates and no backprop)")
+    from cernet_cli.training.reference import ReferenceConfig
+    p = ctx.params
+    return ReferenceConfig(learn_upper_recurrent=p["learn_upper_recurrent"], alpha_decay=p["alpha_decay"],
+                           init=p["init"].value, mean_deltas=p["mean_deltas"], keep=(keep or Keep.last).value,
+                           clamp=2.0 if p["clamp"] else None, alpha_h=p["alpha_h"])
+
+
+def _describe(rc, epochs: int) -> str:
+    from cernet_cli.training.schedules import decay_end_epoch
+    decay = f"alpha_x 0.01 -> 0 at epoch {decay_end_epoch(epochs, rc.decay_end)}" if rc.alpha_decay else "alpha_x fixed"
+    return (f"reference rule ({decay}, upper W_r {'learnt' if rc.learn_upper_recurrent else 'frozen'}, "
+            f"init {rc.init}, deltas {'averaged' if rc.mean_deltas else 'summed'}, "
+            f"clamp {'[-2, 2]' if rc.clamp else 'off'}, alpha_h {rc.alpha_h:g}, keep {rc.keep})")
+
+
+def _model_config(preset, nodes, tau, alpha, activation):
+    from cernet_cli.model.network import ModelConfig
+    if activation not in ("tanh", "leaky_relu"):
+        raise typer.BadParameter("--activation must be tanh or leaky_relu")
+    cfg = ModelConfig.from_preset(preset, activation=activation)
+    if nodes or tau or alpha:
+        def lst(s, default, typ):
+            return [typ(v) for v in s.split(",")] if s else list(default)
+        n = lst(nodes, cfg.nodes, int)
+        cfg = ModelConfig(n, lst(tau, cfg.tau[: len(n)], float), lst(alpha, cfg.alpha[: len(n)], float),
+                          activation=activation, preset=None)
+    return cfg
+
+
+def _report(res, data, out, json_out) -> None:
+    s = res.summary()
+    s["data"] = data
+    best = min(s["seeds"], key=lambda r: r["min_loss"])
+    if res.interrupted:
+        console.print(f"[yellow]interrupted after {res.epochs_done} epochs[/]; checkpoints so far are in {out}")
+    released = f" (released code's loss {best['min_loss_released']:.3e})" if "min_loss_released" in best else ""
+    console.print(f"best seed {best['seed']}: min loss {best['min_loss']:.3e}{released} at epoch {best['best_epoch']} "
+                  f"({res.wall_s:.1f} s, {s['epochs_per_s']:.1f} epochs/s) -> {out}")
+    write_json(json_out, s)
+    if res.interrupted:
+        raise typer.Exit(130)

@@ -51,6 +51,11 @@ class Init(str, enum.Enum):
     onehot = "onehot"
 
 
+class CStep(str, enum.Enum):
+    grad = "grad"       # dL/dC back-propagated through the hierarchy and the window (the paper's Eq. 10)
+    local = "local"     # the released code's local rule: sum_t e_h[top] W_c (inference/reference.py)
+
+
 @dataclass
 class InferConfig:
     alpha_c: float = K.ALPHA_C
@@ -70,10 +75,13 @@ class InferConfig:
     kernel: str = "auto"                # "numba": the single-trial kernel below (~7x faster than torch at
                                         # batch 1); "torch": batched; "auto": numba for one trial, else torch
     seed: int = 0
+    c_step: str = "grad"                # "local": the released local C rule (needs regen "zero"; see
+                                        # inference/reference.py), its error chain with rates alpha[0], alpha_h
+    alpha_h: float = 0.05               # upper-layer posterior rate of the local rule (the released 0.05)
 
     def __post_init__(self):
         for name, kind in (("optimizer", Optimizer), ("regen", Regen), ("kernel", Kernel), ("param", Param),
-                           ("init", Init)):
+                           ("init", Init), ("c_step", CStep)):
             try:
                 setattr(self, name, kind(getattr(self, name)).value)
             except ValueError:
@@ -86,6 +94,8 @@ class InferConfig:
             raise ValueError(f"alpha_c must be > 0, got {self.alpha_c}")
         if self.c_std < 0 or self.horizon < 0:
             raise ValueError("c_std and horizon must be >= 0")
+        if self.c_step == "local" and self.regen != "zero":
+            raise ValueError("c_step 'local' regenerates the past from a zero state: it needs regen 'zero'")
 
     @classmethod
     def paper(cls, **kw) -> "InferConfig":

@@ -118,6 +118,8 @@ class PastReconstruction:
         self.kernel = cfg.kernel
         if self.kernel == "auto":
             self.kernel = "numba" if self.B * self.R == 1 and _numba_available() else "torch"
+        if cfg.c_step == "local":                     # the released local rule runs in torch only
+            self.kernel = "torch"
         if self.kernel == "numba":
             self._numba = NumbaWindow(self.net)
 
@@ -146,7 +148,10 @@ class PastReconstruction:
         """dL/dC (BR, K) and the window's predictions (BR, L, D) with the current C."""
         self.window_steps += len(win.w) * self.B * self.R
         C = self.c_net()
-        if self._numba is not None:
+        if self.cfg.c_step == "local":                 # the released rule (inference/reference.py)
+            from cernet_cli.inference.reference import local_c_delta
+            dC, pred = local_c_delta(self.net, C, win.y, win.w, self.cfg.alpha_h)
+        elif self._numba is not None:
             _, dC, pred = self._numba.batch(C, win.y, win.h0, win.w, win.feedback)
         else:
             _, _, dC, pred = loss_and_grads(self.net, C.unsqueeze(0), win.y.unsqueeze(0), feedback=win.feedback,

@@ -140,11 +140,16 @@ def bptt_epoch(net: CERNet, C: torch.Tensor, x: torch.Tensor, named, autograd: b
 
 def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seeds: int | list[int] = 1,
           epochs: int = K.EPOCHS, lr: float = K.LEARNING_RATE, out: str | Path | None = None,
-          device: str = "cpu", activation: str = "tanh", seed_offset: int = 0,
+          device: str = "cpu", activation: str | None = None, seed_offset: int = 0,
           progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
           save_every: int = 500, dtype: torch.dtype = torch.float32, autograd: bool = False,
-          truncate: int | None = None, threads: int | None = None) -> TrainResult:
+          truncate: int | None = None, threads: int | None = None, rule: str = "bptt",
+          reference=None) -> TrainResult:
     """Train ``seeds`` networks of ``preset`` on ``data``; write checkpoints to ``out`` if given.
+
+    ``rule``: "bptt" (this module) or "reference", the authors' released regime
+    (``training/reference.py``, settings in ``reference``, a ``ReferenceConfig``; ``lr``,
+    ``autograd`` and ``truncate`` do not apply; ``activation`` defaults to leaky_relu there).
 
     ``truncate`` K trains by truncated BPTT in chunks of K steps (None: full BPTT, the paper).
     ``threads``: torch's intra-op threads (default: the policy of ``cernet_cli.compute``).
@@ -153,6 +158,13 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     ``interrupted=True`` (the caller decides whether to re-raise).
     """
     from cernet_cli.compute import apply_threads, model_work
+    if rule == "reference":
+        from cernet_cli.training.reference_train import train_reference
+        return train_reference(data, preset, seeds, epochs, out, device, activation or "leaky_relu", seed_offset,
+                               progress, save_every, dtype, reference, threads)
+    if rule != "bptt":
+        raise ValueError(f"rule must be 'bptt' or 'reference', not {rule!r}")
+    activation = activation or "tanh"
     if truncate is not None and autograd:
         raise ValueError("truncate is implemented in the hand-written BPTT only (autograd=False)")
     ds = load_dataset(data)

@@ -1,0 +1,83 @@
+"""The released recognition rule (SPEC §2.2) as an inference recipe.
+
+At every step t, 15 iterations, each regenerating the whole past [0, t] open loop from a zero
+state with the current C and stepping the raw C by the *local* rule
+
+    C <- C - (alpha_c / L) sum_{tau in [0, t]} e_h[top]_tau W_c         (L = t + 1 observed steps)
+
+where e_h is the released posterior error of the regeneration, propagated bottom-up from the
+prediction error without changing the open-loop states:
+
+    e_h[0] = alpha_x f'(h_p[0]) * (eps W_o),   e_h[n] = alpha_h f'(h_p[n]) * (e_h[n-1] W_hh[n-1])
+
+alpha_x = the model's alpha[0] (0.01), alpha_h = 0.05; alpha_c = 1000 for a multi-layer model,
+40 for a single-layer one; C0 = 0.05 N(0, 1); Top-1/Top-2 are read from the raw C.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from cernet_cli.inference.config import InferConfig
+from cernet_cli.model.network import LEAKY_SLOPE
+
+REFERENCE_ALPHA_C_MULTI = 1000.0
+REFERENCE_ALPHA_C_SINGLE = 40.0
+REFERENCE_ALPHA_H = 0.05
+REFERENCE_C_STD = 0.05
+WHOLE_PAST = 1_000_000          # a window longer than any trial: the whole past [0, t]
+
+
+def reference_config(n_layers: int, **kw) -> InferConfig:
+    """The released recognition rule for a model of ``n_layers`` layers (fields in ``kw`` win)."""
+    base = dict(alpha_c=REFERENCE_ALPHA_C_MULTI if n_layers > 1 else REFERENCE_ALPHA_C_SINGLE,
+                window=WHOLE_PAST, iters=15, optimizer="sgd", param="raw", regen="zero", init="noise",
+                restarts=1, every=1, c_std=REFERENCE_C_STD, kernel="torch", c_step="local",
+                alpha_h=REFERENCE_ALPHA_H)
+    return InferConfig(**{**base, **kw})
+
+
+def recipe_config(recipe: str, n_layers: int, **kw) -> InferConfig:
+    """``default`` (today's defaults), ``paper`` (the paper's text: gradient on raw C, alpha_c 2.5e-2,
+    W 50) or ``reference`` (the released rule above); fields in ``kw`` win."""
+    if recipe == "default":
+        return InferConfig(**kw)
+    if recipe == "paper":
+        return InferConfig.paper(**kw)
+    if recipe == "reference":
+        return reference_config(n_layers, **kw)
+    raise ValueError(f"recipe must be default, paper or reference, not {recipe!r}")
+
+
+@torch.no_grad()
+def local_c_delta(net, C: torch.Tensor, y: torch.Tensor, w: torch.Tensor, alpha_h: float = REFERENCE_ALPHA_H):
+    """sum_t w_t e_h[top]_t W_c over an open-loop regeneration from a zero state.
+
+    C (B, K) the class vectors; y (B, L, D) observations from t = 0; w (L,) weight per step.
+    Returns (the delta on C (B, K), the regenerated predictions (B, L, D)).
+    """
+    N, B, L = net.n_layers, C.shape[0], y.shape[1]
+    alpha = [float(net.cfg.alpha[0])] + [float(alpha_h)] * (N - 1)
+    if net.cfg.activation == "leaky_relu":
+        def df(h):
+            return torch.where(h > 0, h.new_tensor(1.0), h.new_tensor(LEAKY_SLOPE))
+    else:
+        def df(h):
+            return 1.0 - torch.tanh(h) ** 2
+    h = net.zero_state(B)
+    c_drive = net.class_drive(C.unsqueeze(0))
+    e_top = torch.zeros_like(h[-1])
+    xs = []
+    for t in range(L):
+        h_p, x = net.predict(h, c_drive)
+        eps = x - y[:, t].unsqueeze(0)
+        S = torch.bmm(eps, net.W_o)
+        for n in range(N):
+            e = alpha[n] * df(h_p[n]) * S
+            if n + 1 < N:
+                S = torch.bmm(e, net.W_hh[n])
+        e_top += w[t] * e
+        xs.append(x)
+        h = h_p                                     # open loop: the states keep their priors
+    dC = torch.bmm(e_top, net.W_c)[0]
+    return dC, torch.stack(xs, 2)[0]

@@ -1,0 +1,329 @@
+"""The authors' released training regime ("reference rule"), written from the facts of SPEC §2.1.
+
+No back-propagation.  Each epoch is one full-batch pass over all letters (h0 = 0, C the fixed
+one-hot of each letter), with posterior feedback at every step, followed by one update from
+*local* deltas, each summed over all T x B samples (e_h[n] = h_p[n] - h_q[n], eps = x - x_obs):
+
+    dW_o     = sum_t eps_t^T f(h_p[0]_t)             db_o   = sum_t eps_t
+    dW_c     = sum_t e_h[top]_t^T C                  db_r[n] = sum_t e_h[n]_t
+    dW_r[n]  = sum_t e_h[n]_t^T f(h_q[n]_{t-1})
+    dW_hh[n] = sum_t e_h[n]_t^T f(h_p[n+1]_{t-1})    (one step behind the forward pass, which
+                                                      uses the upper prior of the same t)
+
+The forward pass is the model's (``CERNet.predict``: priors top-down, same-t upper prior), and the
+posterior is the released one:
+
+    h_q[0] = clamp(h_p[0] - alpha_x f'(h_p[0]) * (eps W_o), -2, 2)
+    h_q[n] = h_p[n] - alpha_h f'(h_p[n]) * (e_h[n-1] W_hh[n-1])          (alpha_h = 0.05, n > 0)
+
+with alpha_x = 0.01 falling linearly to 0 at 80 % of the run (epoch 8,000 of 10,000).  Only the
+bottom layer's posterior is stored for the update, so f(h_q[n > 0]) reads as f(0) = 0 and the
+upper layers' W_r never change (``learn_upper_recurrent`` stores them, as the paper's text
+implies).  All deltas of one network are clipped together to an L2 norm of 1.0, then a
+hand-written Adam (0.9, 0.999, eps 1e-6) steps each group with its own learning rate.
+
+Every departure from the paper's text is a field of ``ReferenceConfig`` (an ablation switch);
+the defaults reproduce the released behaviour.  Like BPTT training, E seeds run side by side as
+one ensemble (every weight has a leading seed axis); each member is clipped on its own, so each
+is exactly the network its seed gives alone.
+
+Pure computation: no I/O.  The training loop with checkpoints is ``train_reference``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+
+from cernet_cli.model.network import LEAKY_SLOPE, CERNet, ModelConfig
+from cernet_cli.training.schedules import alpha_x_at, decay_end_epoch
+
+# --- the released constants --------------------------------------------------------------------
+ALPHA_X = 0.01              # bottom-layer posterior rate at epoch 0 (= the presets' alpha[0])
+ALPHA_H = 0.05              # posterior rate of every upper layer
+CLAMP = 2.0                 # |h_q[0]| <= 2 after the bottom posterior step
+LR_OUT = 0.01               # W_o, b_o
+LR_C = 0.005                # W_c
+LR_HIDDEN = 0.005           # hidden layers bottom -> top: 0.005, ..., 0.005, top 0.01 (single: 0.005)
+LR_TOP = 0.01
+BETAS = (0.9, 0.999)
+ADAM_EPS = 1e-6
+CLIP = 1.0
+
+
+@dataclass
+class ReferenceConfig:
+    """The released regime; each field that departs from the paper's text is an ablation switch."""
+    learn_upper_recurrent: bool = False   # False (released): upper-layer W_r get a zero delta
+    alpha_decay: bool = True              # True (released): alpha_x -> 0 at decay_end of the run
+    decay_end: float = 0.8                # fraction of the epochs at which alpha_x reaches 0
+    init: str = "reference"               # "reference": N(0,1)/(10 rows), biases N(0,1)/100;
+                                          # "default": the model's own (uniform, as nn.Linear)
+    mean_deltas: bool = False             # False (released): deltas summed over T x B, not averaged
+    keep: str = "last"                    # "last" (released): last-epoch weights; "best": lowest loss
+    clamp: float | None = CLAMP           # None: no clamp on the bottom posterior
+    alpha_x: float | None = None          # None: the model's alpha[0] (0.01 in every preset)
+    alpha_h: float = ALPHA_H              # upper-layer posterior rate
+    lr_out: float = LR_OUT
+    lr_c: float = LR_C
+    lr_hidden: list[float] | None = None  # per layer bottom -> top; None: the released rates
+    clip: float = CLIP
+
+    def __post_init__(self):
+        if self.init not in ("reference", "default"):
+            raise ValueError(f"init must be 'reference' or 'default', not {self.init!r}")
+        if self.keep not in ("last", "best"):
+            raise ValueError(f"keep must be 'last' or 'best', not {self.keep!r}")
+        if not 0 < self.decay_end <= 1:
+            raise ValueError(f"decay_end must be in (0, 1], got {self.decay_end}")
+        if self.clamp is not None and not self.clamp > 0:
+            raise ValueError(f"clamp must be > 0 (or None), got {self.clamp}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# --- initialisation ------------------------------------------------------------------------------
+def _rows(name: str, cfg: ModelConfig) -> int:
+    """n of the released N(0, 1) / (10 n): the matrix's row count in the released layout."""
+    kind, _, idx = name.partition(".")
+    if kind in ("W_r", "W_hh"):
+        return cfg.nodes[int(idx)]          # W_r[n]: its size; W_hh[n]: the lower layer's size
+    if kind == "W_o":
+        return cfg.nodes[0]                 # the bottom layer's size
+    if kind == "W_c":
+        return cfg.n_classes                # the number of classes
+    raise KeyError(name)
+
+
+def reference_init(cfg: ModelConfig, seeds: list[int]) -> CERNet:
+    """An ensemble initialised as the released code does; member i depends on seeds[i] only."""
+    net = CERNet(cfg, len(seeds))
+    with torch.no_grad():
+        for i, s in enumerate(seeds):
+            g = torch.Generator().manual_seed(int(s))
+            for name, p in net.named_parameters():
+                z = torch.randn(tuple(p.shape[1:]), generator=g, dtype=torch.float64)
+                scale = 100.0 if name.startswith("b_") else 10.0 * _rows(name, cfg)
+                p[i].copy_(z / scale)
+    return net
+
+
+# --- learning rates ------------------------------------------------------------------------------
+def group_lrs(cfg: ModelConfig, rc: ReferenceConfig | None = None) -> dict[str, float]:
+    """Learning rate per parameter: W_o/b_o, W_c, and per hidden layer for its W_r, b_r and
+    the W_hh just below it (W_hh[n-1], which carries layer n down to layer n-1)."""
+    rc = rc or ReferenceConfig()
+    N = len(cfg.nodes)
+    hidden = list(rc.lr_hidden) if rc.lr_hidden is not None else (
+        [LR_HIDDEN] if N == 1 else [LR_HIDDEN] * (N - 1) + [LR_TOP])
+    if len(hidden) != N:
+        raise ValueError(f"lr_hidden needs one rate per layer ({N}), got {hidden}")
+    lrs = {"W_o": rc.lr_out, "b_o": rc.lr_out, "W_c": rc.lr_c}
+    for n in range(N):
+        lrs[f"W_r.{n}"] = lrs[f"b_r.{n}"] = float(hidden[n])
+        if n > 0:
+            lrs[f"W_hh.{n - 1}"] = float(hidden[n])
+    return lrs
+
+
+# --- one pass: forward with the released posterior, and the local deltas -----------------------
+@dataclass
+class LocalPass:
+    loss_released: torch.Tensor           # (E,) mean over (t, letter) of sum over axes eps^2
+    loss: torch.Tensor                    # (E,) Eq. 7 averaged over (t, letter), the rates of this pass
+    deltas: dict[str, torch.Tensor] | None = None
+    pred: torch.Tensor | None = field(default=None, repr=False)    # (E, B, T, D)
+    grad_norm: torch.Tensor | None = None   # (E,) L2 norm of all deltas before clipping (set by ReferenceRule)
+
+
+def _activation_derivative(net: CERNet):
+    """f'(h) from (h, f(h)) in as few ops as the activation allows."""
+    if net.cfg.activation == "leaky_relu":
+        one, slope = net.W_o.new_tensor(1.0), net.W_o.new_tensor(LEAKY_SLOPE)
+        return lambda h, fh: torch.where(h > 0, one, slope)     # 1 where h > 0, the slope elsewhere
+    return lambda h, fh: 1.0 - fh * fh                          # tanh: 1 - f(h)^2
+
+
+@dataclass
+class _Steps:
+    """What the deltas need from every step, as lists over t of (E, B, H) tensors."""
+    Fq: list          # per layer: f(h_q[n]_{t-1}) (only layers whose W_r learns)
+    Fup: list         # per layer n < top: f(h_p[n+1]_{t-1})
+    Eh: list          # per layer: e_h[n]_t = h_p[n]_t - h_q[n]_t
+    G0: list          # f(h_p[0]_t)
+    EPS: list         # eps_t = x_t - x_obs_t
+    X: list           # x_t
+
+
+def _released_pass(net: CERNet, C: torch.Tensor, y: torch.Tensor, rate: list[float], clamp: float | None,
+                   learn_upper_recurrent: bool) -> _Steps:
+    """The forward pass with the released posterior at every step (rate = [alpha_x, alpha_h, ...])."""
+    N, T, top = net.n_layers, y.shape[2], net.n_layers - 1
+    f, df = net.f, _activation_derivative(net)
+    k = [1.0 / t for t in net.cfg.tau]      # 1 / tau_n
+    W_rT = [W.mT for W in net.W_r]
+    W_hhT = [W.mT for W in net.W_hh]
+    b_r = [b.unsqueeze(1) for b in net.b_r]
+    top_drive = net.class_drive(C) + b_r[top]     # C W_c^T + b_r[top], the same at every step
+    s = _Steps([[] for _ in range(N)], [[] for _ in range(N - 1)], [[] for _ in range(N)], [], [], [])
+    h_q = net.zero_state(C.shape[1])
+    g_prev = net.zero_state(C.shape[1])  # f(h_p[n]_{t-1}), zero before the first step
+    for t in range(T):
+        # priors, top layer first (the model's Eq. 2 written out: the same as CERNet.predict)
+        h_p, g = [None] * N, [None] * N
+        for n in reversed(range(N)):
+            a = f(h_q[n])
+            if n == 0 or learn_upper_recurrent:
+                s.Fq[n].append(a)
+            if n == top:
+                u = torch.baddbmm(top_drive, a, W_rT[n])
+            else:
+                s.Fup[n].append(g_prev[n + 1])
+                u = torch.baddbmm(torch.baddbmm(b_r[n], g[n + 1], W_hhT[n]), a, W_rT[n])
+            h_p[n] = torch.lerp(h_q[n], u, k[n])   # (1 - 1/tau) h_q + (1/tau) u
+            g[n] = f(h_p[n])
+        x = torch.baddbmm(net.b_o.unsqueeze(1), g[0], net.W_o.mT)
+        eps = x - y[:, :, t]
+        # the released posterior, bottom-up
+        S = torch.bmm(eps, net.W_o)                     # eps W_o
+        for n in range(N):
+            q = torch.addcmul(h_p[n], df(h_p[n], g[n]), S, value=-rate[n])   # h_p - alpha f'(h_p) S
+            if n == 0 and clamp is not None:
+                q.clamp_(-clamp, clamp)
+            e = h_p[n] - q
+            s.Eh[n].append(e)
+            h_q[n] = q
+            if n < top:
+                S = torch.bmm(e, net.W_hh[n])           # e_h[n] W_hh[n] drives layer n+1
+        s.G0.append(g[0])
+        s.EPS.append(eps)
+        s.X.append(x)
+        g_prev = g
+    return s
+
+
+def _local_deltas(net: CERNet, C: torch.Tensor, s: _Steps, learn_upper_recurrent: bool) -> dict[str, torch.Tensor]:
+    """The local deltas, each summed over all T x B samples: one matmul over all steps each."""
+    E, N, top = net.E, net.n_layers, net.n_layers - 1
+
+    def rows(xs):                                       # T x (E, B, H) -> (E, T*B, H)
+        return torch.stack(xs, 1).reshape(E, -1, xs[0].shape[-1])
+
+    e_rows = [rows(s.Eh[n]) for n in range(N)]
+    eps_rows = rows(s.EPS)
+    d = {"W_o": torch.bmm(eps_rows.mT, rows(s.G0)), "b_o": eps_rows.sum(1),
+         "W_c": torch.bmm(torch.stack(s.Eh[top], 1).sum(1).mT, C)}    # C is the same at every t
+    for n in range(N):
+        if n == 0 or learn_upper_recurrent:
+            d[f"W_r.{n}"] = torch.bmm(e_rows[n].mT, rows(s.Fq[n]))
+        else:
+            d[f"W_r.{n}"] = torch.zeros_like(net.W_r[n])  # the stored upper posterior is zero
+        d[f"b_r.{n}"] = e_rows[n].sum(1)
+        if n < top:
+            d[f"W_hh.{n}"] = torch.bmm(e_rows[n].mT, rows(s.Fup[n]))
+    return d
+
+
+@torch.no_grad()
+def local_pass(net: CERNet, C: torch.Tensor, y: torch.Tensor, alpha_x: float, alpha_h: float = ALPHA_H,
+               clamp: float | None = CLAMP, learn_upper_recurrent: bool = False, mean_deltas: bool = False,
+               want_deltas: bool = True) -> LocalPass:
+    """One full-batch pass with posterior feedback at every step, its losses and the local deltas.
+
+    C (E, B, K) the class vectors; y (E or 1, B, T, D) the observations (scaled units).
+    """
+    E, N = net.E, net.n_layers
+    B, T, D = C.shape[1], y.shape[2], y.shape[3]
+    rate = [float(alpha_x)] + [float(alpha_h)] * (N - 1)
+    s = _released_pass(net, C, y.expand(E, B, T, D), rate, clamp, learn_upper_recurrent)
+    sq = torch.stack(s.EPS, 1).pow(2).sum(-1)           # (E, T, B)
+    eq7 = sq + sum(rate[n] * torch.stack(s.Eh[n], 1).pow(2).sum(-1) for n in range(N))
+    out = LocalPass(sq.mean((1, 2)), 0.5 * eq7.mean((1, 2)), pred=torch.stack(s.X, 2))
+    if want_deltas:
+        out.deltas = _local_deltas(net, C, s, learn_upper_recurrent)
+        if mean_deltas:
+            for v in out.deltas.values():
+                v.div_(T * B)
+    return out
+
+
+# --- clipping and the optimiser ------------------------------------------------------------------
+def clip_deltas(deltas: dict[str, torch.Tensor], max_norm: float = CLIP) -> torch.Tensor:
+    """Scale each network's deltas (all of them together) to an L2 norm <= max_norm; returns the norms (E,)."""
+    sq = sum(v.flatten(1).pow(2).sum(1) for v in deltas.values())
+    norms = sq.sqrt()
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    for v in deltas.values():
+        v.mul_(scale.view(-1, *([1] * (v.dim() - 1))))
+    return norms
+
+
+class Adam:
+    """Adam with a learning rate per parameter: p -= lr * m_hat / (sqrt(v_hat) + eps).
+    Element-wise, so the ensemble axis needs nothing special."""
+
+    def __init__(self, params: dict[str, torch.Tensor], lrs: dict[str, float], betas=BETAS, eps: float = ADAM_EPS):
+        self.lrs, self.betas, self.eps = dict(lrs), tuple(betas), float(eps)
+        self.m = {k: torch.zeros_like(p) for k, p in params.items()}
+        self.v = {k: torch.zeros_like(p) for k, p in params.items()}
+        self.t = 0
+
+    @torch.no_grad()
+    def step(self, params: dict[str, torch.Tensor], deltas: dict[str, torch.Tensor]) -> None:
+        self.t += 1
+        b1, b2 = self.betas
+        c1, c2 = 1 - b1 ** self.t, 1 - b2 ** self.t
+        for k, p in params.items():
+            g, m, v = deltas[k], self.m[k], self.v[k]
+            m.mul_(b1).add_(g, alpha=1 - b1)
+            v.mul_(b2).addcmul_(g, g, value=1 - b2)
+            p.sub_(self.lrs[k] * (m / c1) / ((v / c2).sqrt_().add_(self.eps)))
+
+    def state_dict(self) -> dict:
+        return {"t": self.t, "m": self.m, "v": self.v}
+
+
+# --- the rule ------------------------------------------------------------------------------------
+class ReferenceRule:
+    """The released regime on an ensemble ``net``: ``epoch(e)`` = one pass + one update."""
+
+    def __init__(self, net: CERNet, C: torch.Tensor, y: torch.Tensor, epochs: int,
+                 rc: ReferenceConfig | None = None):
+        self.net, self.rc, self.epochs = net, rc or ReferenceConfig(), int(epochs)
+        self.C, self.y = C.expand(net.E, *C.shape[-2:]), y
+        self.params = dict(net.named_parameters())
+        self.lrs = group_lrs(net.cfg, self.rc)
+        self.adam = Adam(self.params, self.lrs)
+        self.alpha_x0 = float(self.rc.alpha_x if self.rc.alpha_x is not None else net.cfg.alpha[0])
+
+    def alpha_x(self, epoch: int) -> float:
+        return alpha_x_at(epoch, self.epochs, self.alpha_x0, self.rc.alpha_decay, self.rc.decay_end)
+
+    @property
+    def decay_end_epoch(self) -> int | None:
+        return decay_end_epoch(self.epochs, self.rc.decay_end) if self.rc.alpha_decay else None
+
+    def forward(self, epoch: int) -> LocalPass:
+        """The pass of epoch ``epoch`` with the current weights: its losses and (unclipped) deltas."""
+        rc = self.rc
+        return local_pass(self.net, self.C, self.y, self.alpha_x(epoch), rc.alpha_h, rc.clamp,
+                          rc.learn_upper_recurrent, rc.mean_deltas)
+
+    def update(self, out: LocalPass) -> None:
+        """Clip the pass's deltas (per network, all together) and take one Adam step."""
+        out.grad_norm = clip_deltas(out.deltas, self.rc.clip)
+        self.adam.step(self.params, out.deltas)
+
+    def epoch(self, epoch: int) -> LocalPass:
+        out = self.forward(epoch)
+        self.update(out)
+        return out
+
+
+def init_network(cfg: ModelConfig, seeds: list[int], rc: ReferenceConfig) -> CERNet:
+    if rc.init == "reference":
+        return reference_init(cfg, seeds)
+    from cernet_cli.training.bptt_adam import init_ensemble
+    return init_ensemble(cfg, seeds)
