@@ -5,8 +5,7 @@ import pytest
 import torch
 
 from cernet_cli.model.network import CERNet, ModelConfig
-from cernet_cli.training.reference import (ReferenceConfig, ReferenceRule, clip_deltas, group_lrs, local_pass,
-                                           reference_init)
+from cernet_cli.training.reference import ReferenceConfig, ReferenceRule, clip_deltas, group_lrs, local_pass, reference_init
 from cernet_cli.training.schedules import alpha_x_at, decay_end_epoch
 
 SLOPE = 0.01
@@ -263,6 +262,7 @@ def toy_data(tmp_path, K=3, T=25):
 
 def cli_train(tmp_path, name, *args, epochs=4, seeds=2):
     from typer.testing import CliRunner
+
     from cernet_cli.cli import app
     out = tmp_path / name
     r = CliRunner().invoke(app, ["train", "--data", str(toy_data(tmp_path)), "--preset", "D", "--seeds", str(seeds),
@@ -300,6 +300,7 @@ def test_cli_reference_run_reports_both_losses_and_freezes_upper_w_r(tmp_path):
 
 def test_cli_reference_switches_switch(tmp_path):
     import json
+
     from cernet_cli.training.bptt_adam import init_ensemble
     cfg = ModelConfig.from_preset("D", activation="leaky_relu", n_classes=3)
     # --keep best after one epoch keeps the initial weights: which init is visible
@@ -344,6 +345,7 @@ def test_cli_options_of_one_rule_are_refused_by_the_other(tmp_path):
 
 def test_api_interrupt_writes_the_reference_checkpoints(tmp_path):
     import json
+
     from cernet_cli.training.bptt_adam import train
 
     def stop(done, loss, best):
@@ -354,3 +356,25 @@ def test_api_interrupt_writes_the_reference_checkpoints(tmp_path):
     meta = json.loads((tmp_path / "run" / "seed_01.json").read_text())
     assert meta["epochs_done"] == 3 and len(meta["loss_history"]) == 3
     assert meta["min_loss_released"] == pytest.approx(min(meta["loss_history_released"]), rel=1e-6)
+
+
+def test_cli_infer_recipe_reference_runs_the_local_rule(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from cernet_cli.cli import app
+    r, out = cli_train(tmp_path, "model", "--rule", "reference", epochs=3, seeds=1)
+    assert r.exit_code == 0, r.output
+    runner = CliRunner()
+    res = {}
+    for recipe, extra in (("reference", []), ("reference", ["--alpha-c", "7"]), ("default", [])):
+        js = tmp_path / f"{recipe}{len(extra)}.json"
+        r = runner.invoke(app, ["infer", "--model", str(out), "--from", str(tmp_path / "toy.npz"), "--recipe", recipe,
+                                "--iters", "2", "--no-dtw", "--json", str(js), *extra])
+        assert r.exit_code == 0, r.output
+        res[recipe + str(len(extra))] = json.loads(js.read_text())["config"]
+    ref, ref7, default = res["reference0"], res["reference2"], res["default0"]
+    assert ref["c_step"] == "local" and ref["alpha_c"] == 1000.0 and ref["param"] == "raw" and ref["iters"] == 2
+    assert ref7["alpha_c"] == 7.0 and ref7["c_step"] == "local"        # an option given wins over the recipe
+    assert default["c_step"] == "grad" and default["optimizer"] == "adam"
