@@ -151,7 +151,7 @@ class _Steps:
     """What the deltas need from every step, as lists over t of (E, B, H) tensors."""
     Fq: list          # per layer: f(h_q[n]_{t-1}) (only layers whose W_r learns)
     Fup: list         # per layer n < top: f(h_p[n+1]_{t-1})
-    Eh: list          # per layer: e_h[n]_t = h_p[n]_t - h_q[n]_t
+    Eh: list          # per layer: e_h[n]_t = h_p[n]_t - h_q[n]_t (then stacked to (E, T, B, H))
     G0: list          # f(h_p[0]_t)
     EPS: list         # eps_t = x_t - x_obs_t
     X: list           # x_t
@@ -208,13 +208,14 @@ def _local_deltas(net: CERNet, C: torch.Tensor, s: _Steps, learn_upper_recurrent
     """The local deltas, each summed over all T x B samples: one matmul over all steps each."""
     E, N, top = net.E, net.n_layers, net.n_layers - 1
 
-    def rows(xs):                                       # T x (E, B, H) -> (E, T*B, H)
-        return torch.stack(xs, 1).reshape(E, -1, xs[0].shape[-1])
+    def rows(xs):                                       # T x (E, B, H) or (E, T, B, H) -> (E, T*B, H)
+        x = xs if torch.is_tensor(xs) else torch.stack(xs, 1)
+        return x.reshape(E, -1, x.shape[-1])
 
     e_rows = [rows(s.Eh[n]) for n in range(N)]
     eps_rows = rows(s.EPS)
     d = {"W_o": torch.bmm(eps_rows.mT, rows(s.G0)), "b_o": eps_rows.sum(1),
-         "W_c": torch.bmm(torch.stack(s.Eh[top], 1).sum(1).mT, C)}    # C is the same at every t
+         "W_c": torch.bmm(s.Eh[top].sum(1).mT, C)}          # C is the same at every t
     for n in range(N):
         if n == 0 or learn_upper_recurrent:
             d[f"W_r.{n}"] = torch.bmm(e_rows[n].mT, rows(s.Fq[n]))
@@ -238,8 +239,10 @@ def local_pass(net: CERNet, C: torch.Tensor, y: torch.Tensor, alpha_x: float, al
     B, T, D = C.shape[1], y.shape[2], y.shape[3]
     rate = [float(alpha_x)] + [float(alpha_h)] * (N - 1)
     s = _released_pass(net, C, y.expand(E, B, T, D), rate, clamp, learn_upper_recurrent)
-    sq = torch.stack(s.EPS, 1).pow(2).sum(-1)           # (E, T, B)
-    eq7 = sq + sum(rate[n] * torch.stack(s.Eh[n], 1).pow(2).sum(-1) for n in range(N))
+    s.Eh = [torch.stack(e, 1) for e in s.Eh]            # (E, T, B, H_n), stacked once
+    s.EPS = torch.stack(s.EPS, 1)                       # (E, T, B, D)
+    sq = s.EPS.pow(2).sum(-1)                           # (E, T, B)
+    eq7 = sq + sum(rate[n] * s.Eh[n].pow(2).sum(-1) for n in range(N))
     out = LocalPass(sq.mean((1, 2)), 0.5 * eq7.mean((1, 2)), pred=torch.stack(s.X, 2))
     if want_deltas:
         out.deltas = _local_deltas(net, C, s, learn_upper_recurrent)
