@@ -51,8 +51,33 @@ class Init(str, enum.Enum):
     onehot = "onehot"
 
 
+class Method(str, enum.Enum):
+    synthesis = "synthesis"     # analysis by synthesis: one regenerated hypothesis per class (synthesis.py)
+    past = "past"               # the paper's past reconstruction: gradient steps on C (engine.py)
+
+
+class Hypotheses(str, enum.Enum):
+    auto = "auto"               # per-demonstration class vectors when the calibration has them, else one-hot
+    onehot = "onehot"
+    demos = "demos"
+    both = "both"
+
+
+TIME_SCALES = (0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15)
+TIME_SHIFTS = (-4.0, -2.0, 0.0, 2.0, 4.0)
+
+
 @dataclass
 class InferConfig:
+    method: str = "synthesis"           # "past": the paper's past reconstruction (the settings below to seed)
+    # --- recognition by synthesis (inference/synthesis.py) ---
+    hypotheses: str = "auto"            # onehot | demos (one fitted C per training demo) | both | auto
+    velocity_weight: float = 5.0        # cost = |dx|^2 + w^2 |dv|^2 per step (scaled units)
+    time_scales: tuple = TIME_SCALES    # re-timings of every hypothesis: t -> a t + b
+    time_shifts: tuple = TIME_SHIFTS
+    offset_prior: float | None = None   # infer a translation (prior weight, steps); None: none
+    temperature: float | None = None    # softmax temperature; None: the calibrated one (or 1)
+    # --- past reconstruction (inference/engine.py; the paper) ---
     alpha_c: float = K.ALPHA_C
     window: int = K.WINDOW
     iters: int = K.N_ITER
@@ -73,7 +98,7 @@ class InferConfig:
 
     def __post_init__(self):
         for name, kind in (("optimizer", Optimizer), ("regen", Regen), ("kernel", Kernel), ("param", Param),
-                           ("init", Init)):
+                           ("init", Init), ("method", Method), ("hypotheses", Hypotheses)):
             try:
                 setattr(self, name, kind(getattr(self, name)).value)
             except ValueError:
@@ -86,11 +111,21 @@ class InferConfig:
             raise ValueError(f"alpha_c must be > 0, got {self.alpha_c}")
         if self.c_std < 0 or self.horizon < 0:
             raise ValueError("c_std and horizon must be >= 0")
+        self.time_scales = tuple(float(a) for a in self.time_scales)
+        self.time_shifts = tuple(float(b) for b in self.time_shifts)
+        if not self.time_scales or not self.time_shifts or min(self.time_scales) <= 0:
+            raise ValueError("time_scales (each > 0) and time_shifts must be non-empty")
+        if not (math.isfinite(self.velocity_weight) and self.velocity_weight >= 0):
+            raise ValueError(f"velocity_weight must be >= 0, got {self.velocity_weight}")
+        if self.offset_prior is not None and not self.offset_prior >= 0:
+            raise ValueError(f"offset_prior must be >= 0 (or None), got {self.offset_prior}")
+        if self.temperature is not None and not (math.isfinite(self.temperature) and self.temperature > 0):
+            raise ValueError(f"temperature must be > 0 (or None), got {self.temperature}")
 
     @classmethod
     def paper(cls, **kw) -> "InferConfig":
         """The paper's rule exactly: plain gradient descent on raw C, alpha_c 2.5e-2, W 50, 15 iterations."""
-        return cls(**{"optimizer": "sgd", "param": "raw", "regen": "zero", **kw})
+        return cls(**{"method": "past", "optimizer": "sgd", "param": "raw", "regen": "zero", **kw})
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -129,6 +164,18 @@ class InferResult:
     wall_s: float
     step_ms: np.ndarray                 # (T,) wall time of each step for the whole batch
     window_steps: int = 0               # network steps evaluated (forward+backward), all trials
+    cost_history: np.ndarray | None = None   # synthesis: (B, T, K) class costs
+    temperature: float | None = None         # synthesis: the softmax temperature used
+    hypotheses: dict | None = None           # synthesis: which hypotheses, how many
+
+    @property
+    def probabilities(self) -> np.ndarray:
+        """(B, T, K) p(class | prefix): synthesis's C_history itself; past reconstruction: softmax(C)."""
+        if self.config.method == "synthesis":
+            return self.C_history
+        z = self.C_history - self.C_history.max(axis=-1, keepdims=True)
+        e = np.exp(z)
+        return e / e.sum(axis=-1, keepdims=True)
 
     @property
     def C(self) -> np.ndarray:

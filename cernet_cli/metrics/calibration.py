@@ -1,0 +1,117 @@
+"""Calibration of a classifier's confidence: AUROC, ECE, Brier, risk-coverage, selective accuracy.
+
+Inputs are class probabilities ``p`` (N, K) and true class indices ``y`` (N,); the confidence of
+a prediction is its top probability, ``correct`` whether the top class is the true one.
+
+* ``auroc(conf, correct)``: P(conf of a correct > conf of a wrong prediction), ties half
+  (the Mann-Whitney U statistic over n1 n2); None when one group is empty.
+* ``ece(conf, correct, bins=15)``: expected calibration error, equal-width bins over [0, 1]
+  (a confidence of exactly 1 goes in the last bin): sum_b (n_b / N) |acc_b - conf_b|.
+* ``brier(p, y)``: mean over trials of sum_k (p_k - [k == y])^2 (0 best, 2 worst).
+* ``risk_coverage(conf, correct)``: trials sorted by decreasing confidence; at coverage i/N the
+  risk is the error rate of the i most confident; ``aurc`` is the mean of the risks over
+  i = 1..N (the area under that step curve).
+* ``selective_accuracy(conf, correct, coverage=0.5)``: accuracy of the ceil(coverage N) most
+  confident trials.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def top_confidence(p: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(p, dtype=float)
+    return p.max(axis=-1), p.argmax(axis=-1) == np.asarray(y)
+
+
+def auroc(conf, correct) -> float | None:
+    conf, correct = np.asarray(conf, float), np.asarray(correct, bool)
+    pos, neg = conf[correct], conf[~correct]
+    if pos.size == 0 or neg.size == 0:
+        return None
+    from scipy.stats import mannwhitneyu
+    u = mannwhitneyu(pos, neg, alternative="two-sided").statistic
+    return float(u / (pos.size * neg.size))
+
+
+def ece(conf, correct, bins: int = 15) -> float:
+    conf, correct = np.asarray(conf, float), np.asarray(correct, float)
+    if conf.size == 0:
+        return float("nan")
+    idx = np.minimum((conf * bins).astype(int), bins - 1)
+    total = 0.0
+    for b in range(bins):
+        m = idx == b
+        if m.any():
+            total += m.sum() / conf.size * abs(correct[m].mean() - conf[m].mean())
+    return float(total)
+
+
+def reliability(conf, correct, bins: int = 15) -> dict:
+    """Per-bin count, mean confidence and accuracy (for the reliability diagram)."""
+    conf, correct = np.asarray(conf, float), np.asarray(correct, float)
+    idx = np.minimum((conf * bins).astype(int), bins - 1)
+    rows = []
+    for b in range(bins):
+        m = idx == b
+        rows.append({"lo": b / bins, "hi": (b + 1) / bins, "n": int(m.sum()),
+                     "confidence": float(conf[m].mean()) if m.any() else None,
+                     "accuracy": float(correct[m].mean()) if m.any() else None})
+    return {"bins": rows}
+
+
+def brier(p, y) -> float:
+    p = np.asarray(p, float)
+    onehot = np.zeros_like(p)
+    onehot[np.arange(len(p)), np.asarray(y)] = 1.0
+    return float(((p - onehot) ** 2).sum(axis=1).mean())
+
+
+def risk_coverage(conf, correct) -> tuple[np.ndarray, np.ndarray]:
+    """(coverage, risk), both (N,), most confident first (stable order on ties)."""
+    conf, correct = np.asarray(conf, float), np.asarray(correct, bool)
+    order = np.argsort(-conf, kind="stable")
+    err = (~correct[order]).astype(float)
+    n = np.arange(1, conf.size + 1)
+    return n / conf.size, np.cumsum(err) / n
+
+
+def aurc(conf, correct) -> float:
+    _, risk = risk_coverage(conf, correct)
+    return float(risk.mean()) if risk.size else float("nan")
+
+
+def selective_accuracy(conf, correct, coverage: float = 0.5) -> float:
+    conf, correct = np.asarray(conf, float), np.asarray(correct, bool)
+    k = max(1, math.ceil(coverage * conf.size))
+    order = np.argsort(-conf, kind="stable")[:k]
+    return float(correct[order].mean())
+
+
+def summary(p, y, bins: int = 15) -> dict:
+    """Every number above for one set of predictions."""
+    conf, correct = top_confidence(p, y)
+    return {"n": int(len(conf)), "accuracy": float(correct.mean()), "auroc": auroc(conf, correct),
+            "ece": ece(conf, correct, bins), "brier": brier(p, y), "aurc": aurc(conf, correct),
+            "selective_accuracy_50": selective_accuracy(conf, correct, 0.5),
+            "mean_confidence": float(conf.mean())}
+
+
+def early_decisions(p_history: np.ndarray, y: np.ndarray, threshold: float) -> dict:
+    """Commit to the top class at the first step whose top probability reaches ``threshold``
+    (else at the last step).  p_history (N, T, K).  Accuracy, earliness (mean fraction observed
+    at the decision) and their harmonic mean HM = 2 acc (1 - earliness) / (acc + 1 - earliness)."""
+    p = np.asarray(p_history, float)
+    N, T, _ = p.shape
+    top = p.max(-1)
+    hit = top >= threshold
+    t_dec = np.where(hit.any(1), hit.argmax(1), T - 1)
+    pred = p[np.arange(N), t_dec].argmax(-1)
+    acc = float((pred == np.asarray(y)).mean())
+    earl = float(((t_dec + 1) / T).mean())
+    hm = 2 * acc * (1 - earl) / (acc + 1 - earl) if acc + 1 - earl > 0 else 0.0
+    return {"threshold": float(threshold), "accuracy": acc, "earliness": earl, "harmonic_mean": float(hm),
+            "decided_before_end": float(hit.any(1).mean()), "step": t_dec.tolist(), "pred": pred.tolist()}
