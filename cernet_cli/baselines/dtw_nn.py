@@ -62,3 +62,21 @@ def evaluate(trials, truth, templates, template_labels, fractions=FRACTIONS, mod
         res.append({"fraction": float(f), "mode": mode, "top1": float(np.mean(t1 == truth)),
                     "top2": float(np.mean((t1 == truth) | (t2 == truth)))})
     return res
+
+
+def training_templates(mem, fallback=None):
+    """Every training demonstration of the model (its recorded source, all demos per class, the
+    model's classes only), else ``fallback`` (a Dataset, e.g. the first demo per class)."""
+    from pathlib import Path
+
+    from cernet_cli.data.dataset import DatasetError, load_dataset
+    src = (mem.meta.get("data") or {}).get("source")
+    if src and Path(str(src)).is_file():
+        try:
+            ds = load_dataset(src)
+        except DatasetError:
+            return fallback
+        keep = [l for l in ds.classes if l in mem.classes]
+        if keep:
+            return ds.select(keep)
+    return fallback

@@ -22,16 +22,16 @@ from cernet_cli.cli.common import (
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
-from cernet_cli.inference.config import Init, Kernel, Optimizer, Param, Regen
+from cernet_cli.inference.config import Hypotheses, Init, Kernel, Method, Optimizer, Param, Regen
 
 
 def _top_table(r, classes, k: int = 3):
     from rich.table import Table
-    t = Table(title=f"step {r.t + 1}   past-reconstruction MSE {r.mse:.2e}   {r.step_ms:.0f} ms", expand=False)
+    t = Table(title=f"step {r.t + 1}   reconstruction error {r.mse:.2e}   {r.step_ms:.0f} ms", expand=False)
     t.add_column("rank")
     t.add_column("class")
     t.add_column("C", justify="right")
-    t.add_column("softmax(C)", justify="right")
+    t.add_column("p", justify="right")
     for i in range(min(k, len(r.labels))):
         t.add_row(str(i + 1), r.labels[i], f"{r.C[r.top[i]]:+.3f}", f"{r.scores[i]:.2f}")
     return t
@@ -47,6 +47,13 @@ def infer(
     variation: Annotated[str, typer.Option(help="Simulated demonstrator variation: none|low|human|high or a gain on 'human'.")] = "human",
     reference: Annotated[str, typer.Option(help="Trajectories the simulated person follows (and the DTW templates): 'auto' (the model's training data), 'builtin' or a dataset path.")] = "auto",
     live: Annotated[bool, typer.Option("--live", help="One live trial through the control loop (default for every backend but sim).")] = False,
+    method: Annotated[Method, typer.Option(help="synthesis: one regenerated hypothesis per class (or per training demo), re-timed, lowest elastic reconstruction error wins, calibrated p(class) | past: the paper's past reconstruction (gradient steps on C; --alpha-c ... --kernel).")] = Method.synthesis,
+    hypotheses: Annotated[Hypotheses, typer.Option(help="synthesis: onehot (one per class) | demos (one fitted C per training demo) | both | auto (demos when the calibration has them).")] = Hypotheses.auto,
+    velocity_weight: Annotated[float, typer.Option("--velocity-weight", help="synthesis: weight of the velocity error beside the position error.", min=0)] = 5.0,
+    offset_prior: Annotated[Optional[float], typer.Option("--offset-prior", help="synthesis: also infer a translation of the letter (closed form, Gaussian prior of this many steps' weight).", min=0)] = None,
+    temperature: Annotated[Optional[float], typer.Option(help="synthesis: softmax temperature (default: the calibrated one).", min=0)] = None,
+    calibrate: Annotated[Optional[Path], typer.Option("--calibrate", help="synthesis: fit the per-demo class vectors and the temperature on this dataset (default: the model's training data) and store them beside the checkpoint.")] = None,
+    commit_at: Annotated[Optional[float], typer.Option("--commit-at", help="Early decision: name the class as soon as its probability reaches P (reports accuracy, earliness, their harmonic mean).", min=0, max=1)] = None,
     alpha_c: Annotated[float, typer.Option("--alpha-c", help="Step size on C (the paper: 2.5e-2 with sgd).")] = K.ALPHA_C,
     window: Annotated[int, typer.Option(help="Past-reconstruction window W (steps).", min=1)] = K.WINDOW,
     iters: Annotated[int, typer.Option(help="Iterations per step (n_iter).", min=1)] = K.N_ITER,
@@ -64,11 +71,12 @@ def infer(
     rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
 ):
-    """Recognise which class is being performed, online, with a confidence (past-reconstruction MSE).
+    """Recognise which class is being performed, online, with a calibrated confidence p(class).
 
     Examples:
       [bold]cernet infer --model runs/F --backend sim --letter-trials 10 --out runs/infer --json infer.json[/]
-      [bold]cernet infer --model runs/F --letter-trials 10 --optimizer sgd --param raw[/]   (the paper's rule exactly)
+      [bold]cernet infer --model runs/F --letter-trials 10 --commit-at 0.9[/]   (early decisions)
+      [bold]cernet infer --model runs/F --letter-trials 10 --method past --optimizer sgd --param raw[/]   (the paper's rule exactly)
       [bold]cernet infer --model runs/F --from my_recordings.npz[/]
       [bold]cernet infer --model runs/F --backend reachy -o host=192.168.1.42[/]   (live: move the arm, watch the Top-3)
     """
@@ -79,13 +87,37 @@ def infer(
         from cernet_cli.compute import apply_threads
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=model_seed)
-        cfg = InferConfig(alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
+        cfg = InferConfig(method=method.value, hypotheses=hypotheses.value, velocity_weight=velocity_weight,
+                          offset_prior=offset_prior, temperature=temperature,
+                          alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
                           param=param.value, init=init.value,
                           every=every, restarts=restarts, kernel=kernel.value, seed=seed)
+        cal = _calibration(mem, cfg, calibrate)
         if from_file is None and (live or backend != "sim"):
-            return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun=rerun)
+            return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun=rerun,
+                         calibration=cal, commit_at=commit_at)
         return _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
-                      out, json_out, rerun=rerun)
+                      out, json_out, rerun=rerun, calibration=cal, commit_at=commit_at)
+
+
+def _calibration(mem, cfg, data):
+    """synthesis: the stored calibration, else fitted now (on --calibrate DATA or the training data)."""
+    if cfg.method != "synthesis":
+        return None
+    from cernet_cli.inference.synthesis import calibration_for
+    training = None
+    if data is not None:
+        from cernet_cli.data.dataset import load_dataset
+        training = load_dataset(data)
+        from cernet_cli.inference.synthesis import calibration_path
+        p = calibration_path(mem)
+        if p is not None and p.exists():
+            p.unlink()                   # refit on the data asked for
+    cal = calibration_for(mem, cfg, training, log=lambda m: console.print(f"[dim]{m}[/]"))
+    if cal is None:
+        console.print("[yellow]no calibration (the training data is not found): temperature 1; "
+                      "give --calibrate DATA[/]")
+    return cal
 
 
 def _select(mem, letters):
@@ -97,7 +129,7 @@ def _select(mem, letters):
 
 
 def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
-           out, json_out, rerun="off"):
+           out, json_out, rerun="off", calibration=None, commit_at=None):
     from cernet_cli.data.dataset import DatasetError, load_dataset
     from cernet_cli.data.reference import reference_for
     from cernet_cli.experiments.recognise import recognise, recorded_trials, simulated_trials
@@ -115,12 +147,18 @@ def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, 
         console.print(f"simulating {len(labels)} demonstrations (variation {variation}, seed {seed}) ...")
         trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
     observed, labels = trials.observed, trials.labels
-    console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps: {cfg.optimizer} alpha_c {cfg.alpha_c:g}, "
-                  f"W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}")
+    if cfg.method == "synthesis":
+        console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps by synthesis: hypotheses "
+                      f"{cfg.hypotheses}, {len(cfg.time_scales)}x{len(cfg.time_shifts)} re-timings, velocity weight "
+                      f"{cfg.velocity_weight:g}" + (f", offset prior {cfg.offset_prior:g}" if cfg.offset_prior is not None else ""))
+    else:
+        console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps by past reconstruction: {cfg.optimizer} "
+                      f"alpha_c {cfg.alpha_c:g}, W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, "
+                      f"restarts {cfg.restarts}")
     with Progress(TextColumn("[bold]infer"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=True) as bar:
         task = bar.add_task("infer", total=observed.shape[1])
-        rec = recognise(mem, trials, cfg, reference=ref, dtw=dtw,
+        rec = recognise(mem, trials, cfg, reference=ref, dtw=dtw, calibration=calibration, commit_at=commit_at,
                         progress=lambda d, T: bar.update(task, completed=d))
     _replay(rerun, mem, rec, ref)
     if rec.stats is None:
@@ -156,7 +194,17 @@ def _print_batch(rec):
     stdout.print("accuracy vs observed: " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}/{r['top2']:.2f}"
                                                       for r in stats["accuracy_vs_fraction"]))
     if rec.dtw_nn:
-        stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in rec.dtw_nn))
+        stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in rec.dtw_nn)
+                     + "   (open-end " + "  ".join(f"{r['top1']:.2f}" for r in rec.dtw_nn_open_end or []) + ")")
+    if stats.get("calibration"):
+        def f(v):
+            return "n/a" if v is None else f"{v:.2f}"
+        stdout.print("confidence: " + "  ".join(f"{r['fraction']:.0%}: AUROC {f(r['auroc'])} ECE {r['ece']:.3f} "
+                                                f"Brier {r['brier']:.3f}" for r in stats["calibration"]))
+    if stats.get("early"):
+        e = stats["early"]
+        stdout.print(f"commit at p >= {e['threshold']:g}: accuracy {e['accuracy']:.3f}, earliness {e['earliness']:.2f}, "
+                     f"harmonic mean {e['harmonic_mean']:.3f}")
     g = c["groups"]
     stdout.print("MSE median: " + ", ".join(f"{k} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]))
     tests = ", ".join(f"{k} U={v['U']:.0f} p={v['p']:.2g}" for k, v in c["mann_whitney_u"].items() if v["U"] is not None)
@@ -164,7 +212,8 @@ def _print_batch(rec):
     stdout.print("Mann-Whitney U: " + ("; ".join(x for x in (tests, auc) if x) or "n/a (a group is empty)"))
 
 
-def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun="off"):
+def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun="off", calibration=None,
+          commit_at=None):
     from rich.live import Live
 
     from cernet_cli.data.reference import reference_array, reference_for
@@ -187,7 +236,7 @@ def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rer
     with vz, session(be), Live(console=console, refresh_per_second=10, transient=False) as view:
         if hook is not None:
             hook.on_letter(lab if ref_traj is not None else "live", reference=ref_traj)
-        obs, results = recognise_live(mem, be, cfg, reference=ref_traj,
+        obs, results = recognise_live(mem, be, cfg, reference=ref_traj, calibration=calibration,
                                       on_step=chain(lambda t, r: view.update(_top_table(r, mem.classes)),
                                                     hook and hook.on_infer_step))
     if not results:
@@ -197,7 +246,14 @@ def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rer
     ms = np.array([r.step_ms for r in results])
     summary = {"backend": backend, "steps": len(results), "top1": last.top1, "top2": last.top2, "mse": last.mse,
                "top3": last.labels[:3], "C": last.C.tolist(), "step_ms_p50": float(np.percentile(ms, 50)),
-               "step_ms_p99": float(np.percentile(ms, 99)), "config": cfg.to_dict()}
+               "step_ms_p99": float(np.percentile(ms, 99)), "config": cfg.to_dict(), "method": cfg.method}
+    if commit_at is not None:                       # the first step whose top probability reached P
+        hit = [i for i, r in enumerate(results) if r.scores[0] >= commit_at]
+        i = hit[0] if hit else len(results) - 1
+        summary["commit"] = {"threshold": commit_at, "step": i + 1, "earliness": (i + 1) / len(results),
+                             "label": results[i].top1, "p": float(results[i].scores[0]), "reached": bool(hit)}
+        stdout.print(f"committed to {results[i].top1!r} at step {i + 1} (p {results[i].scores[0]:.2f})"
+                     + ("" if hit else f": p never reached {commit_at:g}, the last step's top class"))
     stdout.print(f"Top-1 {last.top1}  Top-2 {last.top2}  MSE {last.mse:.2e}  step p50 {summary['step_ms_p50']:.1f} ms "
                  f"p99 {summary['step_ms_p99']:.1f} ms")
     if out is not None:

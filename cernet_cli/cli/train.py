@@ -25,6 +25,9 @@ def train(
     activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
     truncate: Annotated[Optional[int], typer.Option(help="Truncated BPTT: no gradient crosses chunks of this many steps (1 = local in time). Default: full BPTT, as the paper.", min=1)] = None,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
+    augment: Annotated[Optional[str], typer.Option(help="Train on seeded augmented copies too: none|low|human|high or a gain on 'human' (time warp, scale, rotation about the vertical, offset, jitter; bounds in docs/inference.md).")] = None,
+    augment_copies: Annotated[int, typer.Option(help="Augmented copies of every demonstration (with --augment).", min=1)] = 4,
+    augment_seed: Annotated[int, typer.Option(help="Seed of the augmentation (with --augment).")] = 0,
     threads: ThreadsOpt = None,
     device: DeviceOpt = "auto",
     json_out: JsonOpt = None,
@@ -51,6 +54,14 @@ def train(
                               activation=activation, preset=None)
         from cernet_cli.data.dataset import load_dataset
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
+        if augment is not None:
+            from cernet_cli.data.augment import augment_dataset, level_gain
+            try:
+                level_gain(augment)
+            except ValueError as e:
+                raise typer.BadParameter(str(e)) from None
+            ds = augment_dataset(ds, augment, augment_copies, augment_seed)
+            console.print(f"augmented: {ds.metadata.get('augment')}")
         dev = resolve_device(device)
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
         console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
@@ -68,6 +79,7 @@ def train(
                             seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads)
         s = res.summary()
         s["data"] = data
+        s["augment"] = ds.metadata.get("augment")
         best = min(s["seeds"], key=lambda r: r["min_loss"])
         if res.interrupted:
             console.print(f"[yellow]interrupted after {res.epochs_done} epochs[/]; best checkpoints so far are in {out}")

@@ -1,5 +1,6 @@
-"""The recognition experiment (paper Sec. 4.4): trials of known letters recognised by past
-reconstruction, scored, beside the DTW nearest-neighbour peer on the same trials.
+"""The recognition experiment (paper Sec. 4.4): trials of known letters recognised (by synthesis,
+the default, or the paper's past reconstruction), scored, beside the DTW nearest-neighbour peer
+(prefix and open-end, nearest over every training demonstration) on the same trials.
 
 ``cernet infer --letter-trials N`` / ``--from FILE`` and the demo's recognition stage both run it:
 
@@ -36,6 +37,7 @@ class Recognition:
     classes: list[str]
     stats: dict | None = None              # accuracy, confidence statistics (labels known to the model)
     dtw_nn: list[dict] | None = None       # the DTW nearest-neighbour peer, Top-1 by fraction observed
+    dtw_nn_open_end: list[dict] | None = None
     figures: list[Path] = field(default_factory=list)
 
     @property
@@ -60,6 +62,13 @@ class Recognition:
             s.update(self.stats)
         if self.dtw_nn is not None:
             s["dtw_nn"] = self.dtw_nn
+        if self.dtw_nn_open_end is not None:
+            s["dtw_nn_open_end"] = self.dtw_nn_open_end
+        s["method"] = r.config.method
+        if r.temperature is not None:
+            s["temperature"] = r.temperature
+        if r.hypotheses is not None:
+            s["hypotheses"] = r.hypotheses
         if self.figures:
             s["figures"] = [str(p) for p in self.figures]
         s["per_trial"] = [{"label": l, "top1": a, "top2": b, "mse": float(m)}
@@ -95,20 +104,36 @@ def recorded_trials(ds: Dataset, source: str) -> Trials:
 
 
 def recognise(mem, trials: Trials, cfg: InferConfig | None = None, reference: Dataset | None = None,
-              dtw: bool = True, progress: Callable[[int, int], None] | None = None) -> Recognition:
+              dtw: bool = True, progress: Callable[[int, int], None] | None = None, calibration=None,
+              templates: Dataset | None = None, commit_at: float | None = None, log=None) -> Recognition:
     """Recognise every trial (batched), score it when its labels are the model's classes, and run
-    the DTW nearest-neighbour peer against ``reference`` on the same trials."""
+    the DTW nearest-neighbour peer on the same trials against ``templates`` (default: every
+    training demonstration of the model, else ``reference``).
+
+    Synthesis uses ``calibration`` (default: the one stored beside the checkpoint, fitted on the
+    training data now if missing).  The stats then also hold the calibration of p(class | prefix)
+    at 25/50/75/100 % (``calibration``) and, with ``commit_at`` P, the early decisions (``early``)."""
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_nn
-    from cernet_cli.inference.engine import infer_batch
+    from cernet_cli.baselines.dtw_nn import training_templates
+    from cernet_cli.inference.synthesis import calibration_for, recognise_batch
+    from cernet_cli.metrics.calibration import by_fraction, early_decisions
     from cernet_cli.metrics.recognition import summarise
 
     cfg = cfg or InferConfig()
-    res = infer_batch(mem, trials.observed, cfg, progress=progress)
+    if cfg.method == "synthesis" and calibration is None:
+        calibration = calibration_for(mem, cfg, log=log)
+    res = recognise_batch(mem, trials.observed, cfg, calibration, progress=progress)
     rec = Recognition(trials, res, list(mem.classes))
     if all(l in mem.classes for l in trials.labels):
         truth = np.array(mem.class_ids(trials.labels))
         rec.stats = summarise(res.C_history, res.mse, truth, mem.classes)
-        if dtw and reference is not None:
-            rec.dtw_nn = dtw_nn(trials.observed, np.array(trials.labels), reference.trajectories.astype(np.float64),
-                                list(reference.labels))
+        rec.stats["calibration"] = by_fraction(res.probabilities, truth)
+        if commit_at is not None:
+            e = early_decisions(res.probabilities, truth, commit_at)
+            rec.stats["early"] = {k: v for k, v in e.items() if k not in ("step", "pred")}
+        tpl = templates if templates is not None else training_templates(mem, reference)
+        if dtw and tpl is not None:
+            x, lab = tpl.trajectories.astype(np.float64), list(tpl.labels)
+            rec.dtw_nn = dtw_nn(trials.observed, np.array(trials.labels), x, lab)
+            rec.dtw_nn_open_end = dtw_nn(trials.observed, np.array(trials.labels), x, lab, mode="open_end")
     return rec

@@ -7,17 +7,19 @@ from __future__ import annotations
 import numpy as np
 
 from cernet_cli.inference.config import InferConfig, StepResult
-from cernet_cli.inference.engine import Recogniser
+from cernet_cli.inference.synthesis import make_recogniser
 
 
 # --- live: a person moves the compliant arm, the model only observes -----------------------------
 def recognise_live(mem, backend, cfg: InferConfig | None = None, steps: int | None = None,
-                   reference: np.ndarray | None = None, on_step=None, countdown=None) -> tuple[np.ndarray, list[StepResult]]:
+                   reference: np.ndarray | None = None, on_step=None, countdown=None,
+                   calibration=None) -> tuple[np.ndarray, list[StepResult]]:
     """One live trial through the shared control loop: (steps, 3) observed, the per-step results.
 
     The arm is made compliant (a simulator with a demonstrator follows ``reference``), each tick
     the measured tip goes to the ``Recogniser``; the arm is stiffened again on exit, Ctrl-C
-    included (the steps done so far are returned).
+    included (the steps done so far are returned).  The recogniser is ``cfg.method``'s
+    (synthesis with ``calibration``, or the paper's past reconstruction).
     """
     from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.loop import ControlLoop
@@ -25,7 +27,11 @@ def recognise_live(mem, backend, cfg: InferConfig | None = None, steps: int | No
     loop = ControlLoop(backend)
     if not backend.features.can_compliant:
         raise BackendError(f"backend {backend.name!r} cannot be made compliant, so a person cannot move it")
-    rec = Recogniser(mem, cfg, T)
+    cfg = cfg or InferConfig()
+    if cfg.method == "synthesis" and calibration is None:
+        from cernet_cli.inference.synthesis import calibration_for
+        calibration = calibration_for(mem, cfg)
+    rec = make_recogniser(mem, cfg, T, calibration)
     backend.home()
     if reference is not None and backend.features.can_demonstrate:
         backend.start_demonstration(reference)

@@ -240,6 +240,10 @@ class Hypotheses:
         self.G = generate(mem, self.C, self.T)                                       # (J, T, D)
         self.positions = retime(self.G, cfg.time_scales, cfg.time_shifts)           # (S, J, T, D)
         self.bank = features(self.positions, cfg.velocity_weight)                   # (S, J, T, F)
+        self._order = np.argsort(self.cls, kind="stable")                          # hypotheses by class
+        cs = self.cls[self._order]
+        self._starts = np.flatnonzero(np.r_[True, cs[1:] != cs[:-1]])
+        self._present = cs[self._starts]
 
     @classmethod
     def build(cls, mem, cfg: InferConfig, cal: Calibration | None, T: int) -> "Hypotheses":
@@ -267,16 +271,19 @@ class Hypotheses:
     def class_min(self, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, S, J) costs -> (B, K) class costs and (B, K) flat index (s * J + j) of the best."""
         B, S, J = c.shape
-        flat = c.reshape(B, S * J)
+        s_best = c.argmin(axis=1)                                        # (B, J) best re-timing
+        cj = np.take_along_axis(c, s_best[:, None, :], axis=1)[:, 0]     # (B, J)
+        order = self._order
+        cs = cj[:, order]                                                # hypotheses grouped by class
         out = np.full((B, self.K), np.inf)
         arg = np.zeros((B, self.K), dtype=int)
-        cls_flat = np.tile(self.cls, S)
-        for k in range(self.K):
-            cols = np.flatnonzero(cls_flat == k)
-            if cols.size:
-                i = flat[:, cols].argmin(axis=1)
-                out[:, k] = flat[np.arange(B), cols[i]]
-                arg[:, k] = cols[i]
+        present = self._present
+        out[:, present] = np.minimum.reduceat(cs, self._starts, axis=1)
+        # the best hypothesis of each class (flat index for the live view)
+        j_best = np.empty((B, len(present)), dtype=int)
+        for i, (a, b) in enumerate(zip(self._starts, list(self._starts[1:]) + [len(order)])):
+            j_best[:, i] = order[a + cs[:, a:b].argmin(axis=1)]
+        arg[:, present] = np.take_along_axis(s_best, j_best, axis=1) * J + j_best
         return out, arg
 
     def batch_costs(self, y: np.ndarray) -> np.ndarray:

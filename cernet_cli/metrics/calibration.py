@@ -115,3 +115,14 @@ def early_decisions(p_history: np.ndarray, y: np.ndarray, threshold: float) -> d
     hm = 2 * acc * (1 - earl) / (acc + 1 - earl) if acc + 1 - earl > 0 else 0.0
     return {"threshold": float(threshold), "accuracy": acc, "earliness": earl, "harmonic_mean": float(hm),
             "decided_before_end": float(hit.any(1).mean()), "step": t_dec.tolist(), "pred": pred.tolist()}
+
+
+def by_fraction(p_history, y, fractions=(0.25, 0.5, 0.75, 1.0), bins: int = 15) -> list[dict]:
+    """``summary`` of the probabilities after round(f T) observed steps, for each fraction f."""
+    p = np.asarray(p_history, float)
+    T = p.shape[1]
+    out = []
+    for f in fractions:
+        t = max(1, int(round(f * T))) - 1
+        out.append({"fraction": float(f), "step": t + 1, **summary(p[:, t], y, bins)})
+    return out

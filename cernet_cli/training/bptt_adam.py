@@ -143,11 +143,15 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
           device: str = "cpu", activation: str = "tanh", seed_offset: int = 0,
           progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
           save_every: int = 500, dtype: torch.dtype = torch.float32, autograd: bool = False,
-          truncate: int | None = None, threads: int | None = None) -> TrainResult:
+          truncate: int | None = None, threads: int | None = None, augment: str | float | None = None,
+          augment_copies: int = 4, augment_seed: int = 0) -> TrainResult:
     """Train ``seeds`` networks of ``preset`` on ``data``; write checkpoints to ``out`` if given.
 
     ``truncate`` K trains by truncated BPTT in chunks of K steps (None: full BPTT, the paper).
     ``threads``: torch's intra-op threads (default: the policy of ``cernet_cli.compute``).
+    ``augment`` LEVEL: train on the demonstrations plus ``augment_copies`` seeded augmented copies
+    of each (``cernet_cli.data.augment``: time warp, scale, rotation about the vertical, offset,
+    jitter; levels none | low | human | high or a gain), drawn once before the first epoch.
 
     On Ctrl-C the best checkpoints so far are written and the result is returned with
     ``interrupted=True`` (the caller decides whether to re-raise).
@@ -156,6 +160,9 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     if truncate is not None and autograd:
         raise ValueError("truncate is implemented in the hand-written BPTT only (autograd=False)")
     ds = load_dataset(data)
+    if augment is not None:
+        from cernet_cli.data.augment import augment_dataset
+        ds = augment_dataset(ds, augment, augment_copies, augment_seed)
     cfg = preset if isinstance(preset, ModelConfig) else ModelConfig.from_preset(preset, activation=activation)
     cfg.n_classes = len(ds.classes)
     seed_list = list(range(seed_offset, seed_offset + seeds)) if isinstance(seeds, int) else list(seeds)
@@ -172,7 +179,7 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     best = BestSoFar(params, epochs)
     out = Path(out) if out is not None else None
     info = {"classes": ds.classes, "scaler": {"lo": scaler.lo, "hi": scaler.hi}, "dt": ds.dt, "steps": ds.steps,
-            "data": {"source": ds.metadata.get("source"), "n": len(ds)},
+            "data": {"source": ds.metadata.get("source"), "n": len(ds), "augment": ds.metadata.get("augment")},
             "training": {"lr": lr, "epochs": epochs, "betas": K.ADAM_BETAS, "adam_eps": K.ADAM_EPS,
                          "grad_clip": K.GRAD_CLIP, "loss": "mean over steps and sequences of Eq. 7",
                          "device": device, "truncate": truncate}}

@@ -1,0 +1,248 @@
+"""Recognition benchmark: CERNet (synthesis; optionally the paper's past reconstruction) against
+DTW-1NN on the same trials, per protocol, with calibration, early decisions and live step time.
+
+Protocols (``--protocols``, comma-separated):
+
+* ``sim-human``, ``sim-high``: a model trained on the paper's letters; the simulator's person
+  writes each letter ``--trials`` times at that variation (seed ``--seed``);
+* ``pbd1``, ``pbd3``, ``pbd5``: PbDlib 2Dletters, the first k demos of every letter trained,
+  every other demo recognised.
+
+Per protocol: Top-1/Top-2 at 25/50/75/100 % observed for CERNet and for DTW-1NN (prefix and
+open-end, nearest over every training demo); AUROC / ECE (15 bins) / Brier / AURC / selective
+accuracy at 50 % coverage of p(class | prefix); early decisions at p >= 0.8 / 0.9 / 0.95 (accuracy,
+earliness, harmonic mean); live step time of one trial (``SynthesisRecogniser``).  Figures per
+protocol in ``--figures``: accuracy vs fraction observed (CERNet every step, DTW points),
+risk-coverage at each fraction, reliability diagram at 100 %.
+
+    python bench/recognition.py --protocols sim-human,pbd1,pbd3 --preset F --epochs 1500 \\
+        --models runs/recognition --json bench/results/recognition.json --figures bench/results/recognition
+    python bench/recognition.py --protocols pbd3 --model pbd3=runs/pbd3_F ...    # reuse a trained model
+
+A model not given with ``--model NAME=DIR`` is trained here (``--preset``, ``--epochs``,
+``--augment``) into ``--models/NAME`` (and reused from there on the next run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import PAPER_DATA, SHARED, write_json  # noqa: E402
+
+PBD = SHARED / "data" / "pbdlib_2Dletters"
+FRACTIONS = (0.25, 0.5, 0.75, 1.0)
+THRESHOLDS = (0.8, 0.9, 0.95)
+
+
+def protocol_data(name: str, trials: int, seed: int):
+    """(training Dataset, test trajectories (B, T, 3) m, test labels, description); sim trials
+    are made once the model is known (they follow its reference letters)."""
+    from cernet_cli.data.dataset import Dataset, import_raw_npy
+    if name.startswith("sim-"):
+        return import_raw_npy(PAPER_DATA), None, None, f"sim, {name[4:]} variation, {trials} per letter"
+    if name.startswith("pbd"):
+        from cernet_cli.data.pbdlib import import_pbdlib
+        k = int(name[3:])
+        ds = import_pbdlib(PBD)
+        seen: dict[str, int] = {}
+        tr, te = [], []
+        for i, l in enumerate(ds.labels):
+            seen[l] = seen.get(l, 0) + 1
+            (tr if seen[l] <= k else te).append(i)
+        train = Dataset(ds.trajectories[tr], [ds.labels[i] for i in tr], ds.dt, dict(ds.metadata))
+        return train, ds.trajectories[te].astype(np.float64), [ds.labels[i] for i in te], f"PbDlib {k}-shot"
+    raise SystemExit(f"unknown protocol {name!r}")
+
+
+def model_for(name: str, train, a) -> tuple[object, dict]:
+    from cernet_cli.data.dataset import save_dataset
+    from cernet_cli.model.memory import load_model
+    from cernet_cli.training.bptt_adam import train as train_api
+    given = dict(m.split("=", 1) for m in a.model) if a.model else {}
+    key = "sim" if name.startswith("sim-") else name
+    if key in given:
+        return load_model(given[key]), {"model": given[key]}
+    out = Path(a.models) / f"{key}_{a.preset}_{a.epochs}" + (f"_aug-{a.augment}" if a.augment else "")
+    if not any(out.glob("seed_*.safetensors")):
+        out.mkdir(parents=True, exist_ok=True)
+        src = save_dataset(train, out / "train.npz")       # the model's data source: calibration, DTW templates
+        train.metadata["source"] = str(src)
+        t0 = time.perf_counter()
+        r = train_api(train, a.preset, epochs=a.epochs, out=out, augment=a.augment, threads=1)
+        print(f"[{name}] trained {a.preset} {a.epochs} epochs on {len(train)} demos: min loss {r.min_loss[0]:.2e} "
+              f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    return load_model(out), {"model": str(out), "preset": a.preset, "epochs": a.epochs, "augment": a.augment}
+
+
+def live_step_ms(mem, cfg, cal, trial) -> dict:
+    from cernet_cli.inference.synthesis import SynthesisRecogniser
+    t0 = time.perf_counter()
+    rec = SynthesisRecogniser(mem, cfg, len(trial), cal)
+    build = (time.perf_counter() - t0) * 1e3
+    ms = []
+    for x in trial:
+        ts = time.perf_counter()
+        rec.observe(x)
+        ms.append((time.perf_counter() - ts) * 1e3)
+    ms = np.array(ms)
+    return {"build_ms": build, "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+            "max_ms": float(ms.max()), "hypotheses": int(len(rec.hyp.C)), "retimings": int(rec.hyp.bank.shape[0])}
+
+
+def figures(out: Path, name: str, p_hist, truth, dtw_rows, past_hist=None) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cernet_cli.metrics.calibration import reliability, risk_coverage, top_confidence
+    out.mkdir(parents=True, exist_ok=True)
+    T = p_hist.shape[1]
+    f = np.arange(1, T + 1) / T
+    paths = []
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    ax.plot(f, (p_hist.argmax(-1) == truth[:, None]).mean(0), label="CERNet synthesis Top-1")
+    if past_hist is not None:
+        ax.plot(f, (past_hist.argmax(-1) == truth[:, None]).mean(0), label="CERNet past reconstruction Top-1")
+    for mode, rows in dtw_rows.items():
+        ax.plot([r["fraction"] for r in rows], [r["top1"] for r in rows], "o--", label=f"DTW-1NN {mode}")
+    ax.set_xlabel("fraction of the trajectory observed")
+    ax.set_ylabel("accuracy")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(name)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(out / f"{name}_accuracy.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(4.5, 3.8))
+    for fr in FRACTIONS:
+        t = max(1, int(round(fr * T))) - 1
+        conf, correct = top_confidence(p_hist[:, t], truth)
+        cov, risk = risk_coverage(conf, correct)
+        ax.plot(cov, risk, label=f"{fr:.0%} observed")
+    ax.set_xlabel("coverage")
+    ax.set_ylabel("risk (error rate)")
+    ax.set_title(f"{name}: risk-coverage")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(out / f"{name}_risk_coverage.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(4.5, 3.8))
+    for fr in (0.5, 1.0):
+        t = max(1, int(round(fr * T))) - 1
+        conf, correct = top_confidence(p_hist[:, t], truth)
+        rows = [b for b in reliability(conf, correct)["bins"] if b["n"]]
+        ax.plot([b["confidence"] for b in rows], [b["accuracy"] for b in rows], "o-", label=f"{fr:.0%} observed")
+    ax.plot([0, 1], [0, 1], "k:", lw=1)
+    ax.set_xlabel("confidence (top p)")
+    ax.set_ylabel("accuracy")
+    ax.set_title(f"{name}: reliability (15 bins)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(out / f"{name}_reliability.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return [str(p) for p in paths]
+
+
+def run_protocol(name: str, a) -> dict:
+    from cernet_cli.baselines.dtw_nn import evaluate as dtw_eval
+    from cernet_cli.experiments.recognise import simulated_trials
+    from cernet_cli.inference.config import InferConfig
+    from cernet_cli.inference.synthesis import calibration_for, synthesis_batch
+    from cernet_cli.metrics.calibration import by_fraction, early_decisions
+    from cernet_cli.metrics.recognition import accuracy_vs_fraction
+    from cernet_cli.robot.registry import make_backend
+
+    train, obs, labels, desc = protocol_data(name, a.trials, a.seed)
+    mem, info = model_for(name, train, a)
+    if obs is None:                                   # the simulated person writes the training letters
+        ref = train.first_per_class()
+        labels = [c for c in mem.classes for _ in range(a.trials)]
+        obs = simulated_trials(mem, ref, labels, make_backend("sim"), name[4:], seed=a.seed).observed
+    truth = np.array(mem.class_ids(labels))
+    cfg = InferConfig(method="synthesis", hypotheses=a.hypotheses, velocity_weight=a.velocity_weight,
+                      offset_prior=a.offset_prior)
+    t0 = time.perf_counter()
+    cal = calibration_for(mem, cfg, train)
+    cal_s = time.perf_counter() - t0
+    res = synthesis_batch(mem, obs, cfg, cal)
+    p = res.C_history
+    row = {"protocol": desc, "trials": len(labels), "train_demos": len(train), **info,
+           "calibration_fit_s": cal_s, "temperature": res.temperature, "hypotheses": res.hypotheses,
+           "config": cfg.to_dict(), "wall_s": res.wall_s,
+           "cernet": accuracy_vs_fraction(p, truth, FRACTIONS),
+           "calibration": by_fraction(p, truth, FRACTIONS),
+           "early": [{k: v for k, v in early_decisions(p, truth, P).items() if k not in ("step", "pred")}
+                     for P in THRESHOLDS]}
+    x, lab = train.trajectories.astype(np.float64), list(train.labels)
+    row["dtw_nn_prefix"] = dtw_eval(obs, np.array(labels), x, lab, FRACTIONS, "prefix")
+    row["dtw_nn_open_end"] = dtw_eval(obs, np.array(labels), x, lab, FRACTIONS, "open_end")
+    past_hist = None
+    if a.past:
+        from cernet_cli.inference.engine import infer_batch
+        pres = infer_batch(mem, obs, InferConfig(method="past", every=a.past_every))
+        past_hist = pres.C_history
+        row["cernet_past"] = accuracy_vs_fraction(past_hist, truth, FRACTIONS)
+        row["cernet_past_wall_s"] = pres.wall_s
+    row["live"] = live_step_ms(mem, cfg, cal, obs[0])
+    if a.figures:
+        row["figures"] = figures(Path(a.figures), name, p, truth,
+                                 {"prefix": row["dtw_nn_prefix"], "open-end": row["dtw_nn_open_end"]}, past_hist)
+    return row
+
+
+def fmt(rows, key="top1") -> str:
+    return " ".join(f"{r[key]:.3f}" for r in rows)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--protocols", default="sim-human,pbd1,pbd3")
+    ap.add_argument("--model", action="append", default=[], help="NAME=DIR (NAME: sim, pbd1, pbd3, pbd5)")
+    ap.add_argument("--models", default="runs/recognition", help="where models trained here go")
+    ap.add_argument("--preset", default="F")
+    ap.add_argument("--epochs", type=int, default=1500)
+    ap.add_argument("--augment", default=None, help="train with cernet train --augment LEVEL")
+    ap.add_argument("--trials", type=int, default=10, help="sim: trials per letter")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hypotheses", default="auto")
+    ap.add_argument("--velocity-weight", type=float, default=5.0)
+    ap.add_argument("--offset-prior", type=float, default=None)
+    ap.add_argument("--past", action="store_true", help="also run the paper's past reconstruction (slow)")
+    ap.add_argument("--past-every", type=int, default=1)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--figures", default=None)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    out = {"fractions": list(FRACTIONS), "protocols": {}}
+    for name in a.protocols.split(","):
+        row = run_protocol(name, a)
+        out["protocols"][name] = row
+        cal = row["calibration"][-1]
+        e = {r["threshold"]: r for r in row["early"]}[0.9]
+        print(f"[{name}] {row['protocol']}, {row['trials']} trials, {row['hypotheses']}")
+        print(f"  CERNet synthesis Top-1  {fmt(row['cernet'])}   ({row['wall_s']:.1f} s, T {row['temperature']:.3g})")
+        if "cernet_past" in row:
+            print(f"  CERNet past recon Top-1 {fmt(row['cernet_past'])}   ({row['cernet_past_wall_s']:.0f} s)")
+        print(f"  DTW-1NN prefix Top-1    {fmt(row['dtw_nn_prefix'])}")
+        print(f"  DTW-1NN open-end Top-1  {fmt(row['dtw_nn_open_end'])}")
+        auc = "n/a" if cal["auroc"] is None else f"{cal['auroc']:.3f}"
+        print(f"  at 100 %: AUROC {auc}  ECE {cal['ece']:.3f}  Brier {cal['brier']:.3f}  AURC {cal['aurc']:.4f}  "
+              f"sel.acc@50% {cal['selective_accuracy_50']:.3f};  commit p>=0.9: acc {e['accuracy']:.3f} "
+              f"earliness {e['earliness']:.2f} HM {e['harmonic_mean']:.3f}")
+        lv = row["live"]
+        print(f"  live step p50 {lv['p50_ms']:.2f} ms p99 {lv['p99_ms']:.2f} ms (build {lv['build_ms']:.0f} ms)", flush=True)
+        write_json(a.json, out)
+
+
+if __name__ == "__main__":
+    main()
