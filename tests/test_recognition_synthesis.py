@@ -1,0 +1,172 @@
+"""Recognition by synthesis: costs against brute force, the offset in closed form against a
+numerical minimum, the demo-C gradient against autograd, live == batch, calibration, a seeded
+small recognition run, and the JSON of `cernet infer`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cernet_cli.inference import synthesis as S
+from cernet_cli.inference.config import InferConfig
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reachy_alphabet_26x100x3.npy"
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """Preset D trained briefly on three of the paper's letters (data saved as its source)."""
+    if not DATA.exists():
+        pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
+    from cernet_cli.data.dataset import import_raw_npy, save_dataset
+    from cernet_cli.model.memory import load_model
+    from cernet_cli.training.bptt_adam import train
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    root = tmp_path_factory.mktemp("recog")
+    ds = import_raw_npy(DATA).select("aco")
+    src = save_dataset(ds, root / "train.npz")
+    ds.metadata["source"] = str(src)
+    train(ds, "D", epochs=120, lr=1e-2, out=root / "model", save_every=0)
+    return root, load_model(root / "model"), ds
+
+
+def test_retime_identity_and_features():
+    G = np.random.default_rng(0).normal(size=(2, 10, 3))
+    assert np.allclose(S.retime(G, (1.0,), (0.0,))[0], G)
+    shifted = S.retime(G, (1.0,), (2.0,))[0]
+    assert np.allclose(shifted[:, :8], G[:, 2:]) and np.allclose(shifted[:, 8:], G[:, -1:])
+    f = S.features(G, 3.0)
+    assert f.shape == (2, 10, 6) and np.allclose(f[:, 0, 3:], 0) and np.allclose(f[:, 1:, 3:], 3 * np.diff(G, axis=1))
+
+
+def test_running_cost_equals_brute_force(small):
+    _, mem, ds = small
+    cfg = InferConfig(time_scales=(0.9, 1.0, 1.1), time_shifts=(-2, 0, 2), velocity_weight=2.0)
+    hyp = S.Hypotheses.build(mem, cfg, None, mem.steps)
+    y = mem.scaler.to_norm(ds.trajectories[:2].astype(np.float64))
+    c = hyp.batch_costs(y)                                           # (B, T, K)
+    f = S.features(y, 2.0)
+    for n in (1, 17, 100):
+        d = ((f[:, None, None, :n] - hyp.bank[None, :, :, :n]) ** 2).sum((-1, -2))   # (B, S, J)
+        brute = np.stack([d[:, :, hyp.cls == k].min(axis=(1, 2)) for k in range(3)], axis=1)
+        assert np.allclose(c[:, n - 1], brute)
+
+
+def test_offset_in_closed_form_is_the_map_translation(small):
+    from scipy.optimize import minimize
+    _, mem, ds = small
+    lam = 5.0
+    cfg = InferConfig(time_scales=(1.0,), time_shifts=(0.0,), velocity_weight=1.0, offset_prior=lam)
+    hyp = S.Hypotheses.build(mem, cfg, None, mem.steps)
+    y = mem.scaler.to_norm(ds.trajectories[:1].astype(np.float64)) + np.array([0.05, -0.03, 0.0])
+    c = hyp.batch_costs(y)
+    n = 40
+    f = S.features(y, 1.0)[0, :n]
+    for j in range(3):
+        g = hyp.bank[0, j, :n]
+
+        def cost(o):
+            d = f - g
+            d[:, :3] -= o                                            # a translation moves positions only
+            return (d ** 2).sum() + lam * (o ** 2).sum()
+        best = minimize(cost, np.zeros(3), method="BFGS").fun
+        assert c[0, n - 1, hyp.cls[j]] == pytest.approx(best, rel=1e-6, abs=1e-9)
+
+
+def test_demo_C_gradient_matches_autograd(small):
+    from cernet_cli.model.bptt import loss_and_grads
+    _, mem, ds = small
+    net = mem.net
+    y = torch.as_tensor(mem.scaler.to_norm(ds.trajectories.astype(np.float64)), dtype=net.W_o.dtype)
+    C = torch.eye(3, dtype=net.W_o.dtype) + 0.1 * torch.randn(3, 3, generator=torch.Generator().manual_seed(1),
+                                                               dtype=net.W_o.dtype)
+    T = y.shape[1]
+    _, _, dC, _ = loss_and_grads(net, C.unsqueeze(0), y.unsqueeze(0), feedback=False, want_params=False,
+                                 want_C=True, weight=1.0 / T)
+    Ca = C.clone().requires_grad_(True)
+    pred, _, _ = net(Ca.unsqueeze(0), steps=T)
+    (0.5 * ((pred[0] - y) ** 2).sum() / T).backward()
+    assert torch.allclose(dC[0], Ca.grad, rtol=1e-4, atol=1e-6)
+    # and fitting lowers the reconstruction error of each demonstration
+    C_fit = S.fit_demo_C(mem, y.numpy(), [0, 1, 2], iters=30, lr=0.05)
+    err = lambda C_: ((S.generate(mem, C_, T) - y.numpy()) ** 2).mean()
+    assert err(C_fit) < err(np.eye(3))
+
+
+def test_fit_temperature_recovers_a_known_one():
+    rng = np.random.default_rng(0)
+    costs = rng.uniform(0, 4, size=(4000, 5))
+    p = S.probabilities(costs, 0.7)
+    truth = np.array([rng.choice(5, p=q) for q in p])
+    assert S.fit_temperature(costs, truth) == pytest.approx(0.7, rel=0.1)
+
+
+def test_seeded_recognition_run_above_chance_and_live_equals_batch(small, tmp_path):
+    from cernet_cli.data.reference import reference_array
+    from cernet_cli.robot.registry import make_backend
+    root, mem, ds = small
+    labels = [c for c in "aco" for _ in range(4)]
+    obs = make_backend("sim").simulate_demonstrations(reference_array(ds, labels, mem.steps), "human", seed=3)
+    cfg = InferConfig()
+    cal = S.calibrate(mem, ds.trajectories, ds.labels, cfg)
+    res = S.synthesis_batch(mem, obs, cfg, cal)
+    truth = np.array(mem.class_ids(labels))
+    acc = float((res.C_history[:, -1].argmax(-1) == truth).mean())
+    assert acc >= 0.75                                               # chance: 1/3
+    assert np.allclose(res.C_history.sum(-1), 1, atol=1e-5) and res.temperature == cal.temperature
+    rec = S.SynthesisRecogniser(mem, cfg, mem.steps, cal)
+    steps = [rec.observe(x) for x in obs[5]]
+    assert np.allclose(np.stack([s.C for s in steps]), res.C_history[5], atol=1e-5)
+    assert steps[-1].top1 == mem.classes[int(res.C_history[5, -1].argmax())]
+    # the paper's rule stays available
+    from cernet_cli.inference.engine import Recogniser
+    assert isinstance(S.make_recogniser(mem, InferConfig(method="past")), Recogniser)
+    assert InferConfig.paper().method == "past"
+
+
+def test_calibration_is_stored_beside_the_checkpoint(small):
+    root, mem, ds = small
+    cfg = InferConfig(velocity_weight=3.0)
+    demos = S.calibrate(mem, np.concatenate([ds.trajectories] * 2), ds.labels * 2, cfg, iters=5)
+    assert demos.demo_C.shape == (6, 3) and demos.fitted_with["hypotheses"] == "demos"
+    p = S.save_calibration(mem, demos)
+    assert p.name.endswith(".recognition.json")
+    back = S.load_calibration(mem)
+    assert back.temperature == pytest.approx(demos.temperature) and np.allclose(back.demo_C, demos.demo_C, atol=1e-6)
+    assert S.calibration_for(mem, cfg).temperature == pytest.approx(demos.temperature)     # settings match: reused
+    refit = S.calibration_for(mem, InferConfig(velocity_weight=4.0))                         # else refitted on the data
+    assert refit.fitted_with["velocity_weight"] == 4.0 and refit.fitted_with["demonstrations"] == 3
+    with pytest.raises(ValueError):
+        S.Hypotheses.build(mem, InferConfig(hypotheses="demos"), None, 10)
+    p.unlink()
+
+
+def test_infer_json_is_consistent(small, tmp_path):
+    from cernet_cli.cli import app
+    root, mem, ds = small
+    js = tmp_path / "s.json"
+    r = CliRunner().invoke(app, ["infer", "--model", str(root / "model"), "--backend", "sim", "--letter-trials", "3",
+                                 "--commit-at", "0.9", "--json", str(js), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    s = json.loads(js.read_text())
+    m = np.array(s["confusion"]["matrix"])
+    assert s["method"] == "synthesis" and s["trials"] == 9 == m.sum()
+    assert np.trace(m) / m.sum() == pytest.approx(s["top1"])
+    assert [c["fraction"] for c in s["calibration"]] == [0.25, 0.5, 0.75, 1.0]
+    assert s["calibration"][-1]["accuracy"] == pytest.approx(s["top1"])
+    assert s["accuracy_vs_fraction"][-1]["top1"] == pytest.approx(s["top1"])
+    assert 0 < s["early"]["earliness"] <= 1 and s["early"]["threshold"] == 0.9
+    assert [d["mode"] for d in s["dtw_nn_open_end"]] == ["open_end"] * 4
+    assert s["hypotheses"]["kind"] == "onehot" and s["temperature"] > 0
+    assert "commit at p >= 0.9" in r.output
+    r = CliRunner().invoke(app, ["infer", "--model", str(root / "model"), "--live", "--letters", "c",
+                                 "--commit-at", "0.5", "--json", str(js)])
+    assert r.exit_code == 0, r.output
+    live = json.loads(js.read_text())
+    assert live["method"] == "synthesis" and 1 <= live["commit"]["step"] <= 100 and live["commit"]["label"] in "aco"
