@@ -47,7 +47,7 @@ def test_retime_identity_and_features():
 
 def test_running_cost_equals_brute_force(small):
     _, mem, ds = small
-    cfg = InferConfig(time_scales=(0.9, 1.0, 1.1), time_shifts=(-2, 0, 2), velocity_weight=2.0)
+    cfg = InferConfig(time_scales=(0.9, 1.0, 1.1), time_shifts=(-2, 0, 2), velocity_weight=2.0, offset_prior=None)
     hyp = S.Hypotheses.build(mem, cfg, None, mem.steps)
     y = mem.scaler.to_norm(ds.trajectories[:2].astype(np.float64))
     c = hyp.batch_costs(y)                                           # (B, T, K)

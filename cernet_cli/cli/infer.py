@@ -50,7 +50,8 @@ def infer(
     method: Annotated[Method, typer.Option(help="synthesis: one regenerated hypothesis per class (or per training demo), re-timed, lowest elastic reconstruction error wins, calibrated p(class) | past: the paper's past reconstruction (gradient steps on C; --alpha-c ... --kernel).")] = Method.synthesis,
     hypotheses: Annotated[Hypotheses, typer.Option(help="synthesis: onehot (one per class) | demos (one fitted C per training demo) | both | auto (demos when the calibration has them).")] = Hypotheses.auto,
     velocity_weight: Annotated[float, typer.Option("--velocity-weight", help="synthesis: weight of the velocity error beside the position error.", min=0)] = 5.0,
-    offset_prior: Annotated[Optional[float], typer.Option("--offset-prior", help="synthesis: also infer a translation of the letter (closed form, Gaussian prior of this many steps' weight).", min=0)] = None,
+    offset: Annotated[bool, typer.Option("--offset/--no-offset", help="synthesis: also infer a translation of the letter (closed form).")] = True,
+    offset_prior: Annotated[float, typer.Option("--offset-prior", help="synthesis: weight (in steps) of the translation's Gaussian prior.", min=0)] = 30.0,
     temperature: Annotated[Optional[float], typer.Option(help="synthesis: softmax temperature (default: the calibrated one).", min=0)] = None,
     calibrate: Annotated[Optional[Path], typer.Option("--calibrate", help="synthesis: fit the per-demo class vectors and the temperature on this dataset (default: the model's training data) and store them beside the checkpoint.")] = None,
     commit_at: Annotated[Optional[float], typer.Option("--commit-at", help="Early decision: name the class as soon as its probability reaches P (reports accuracy, earliness, their harmonic mean).", min=0, max=1)] = None,
@@ -88,7 +89,7 @@ def infer(
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=model_seed)
         cfg = InferConfig(method=method.value, hypotheses=hypotheses.value, velocity_weight=velocity_weight,
-                          offset_prior=offset_prior, temperature=temperature,
+                          offset_prior=offset_prior if offset else None, temperature=temperature,
                           alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
                           param=param.value, init=init.value,
                           every=every, restarts=restarts, kernel=kernel.value, seed=seed)

@@ -75,7 +75,7 @@ class InferConfig:
     velocity_weight: float = 5.0        # cost = |dx|^2 + w^2 |dv|^2 per step (scaled units)
     time_scales: tuple = TIME_SCALES    # re-timings of every hypothesis: t -> a t + b
     time_shifts: tuple = TIME_SHIFTS
-    offset_prior: float | None = None   # infer a translation (prior weight, steps); None: none
+    offset_prior: float | None = 30.0   # infer a translation (its Gaussian prior's weight, steps); None: none
     temperature: float | None = None    # softmax temperature; None: the calibrated one (or 1)
     # --- past reconstruction (inference/engine.py; the paper) ---
     alpha_c: float = K.ALPHA_C

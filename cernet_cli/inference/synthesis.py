@@ -175,13 +175,15 @@ def _settings(cfg: InferConfig) -> dict:
 
 
 def calibrate(mem, trajectories_m: np.ndarray, labels, cfg: InferConfig | None = None, demos: bool | None = None,
-              augment_level: str | float = "human", copies: int = 3, seed: int = 0, iters: int = 300) -> Calibration:
+              augment_level: str | float = "human", copies: int = 3, seed: int = 0, iters: int = 300,
+              demo_C: np.ndarray | None = None) -> Calibration:
     """Fit what synthesis needs from the training demonstrations (B, T, 3) metres.
 
     ``demos`` (default: when some class has several demonstrations): fit one class vector per
     demonstration.  The temperature is fitted on ``copies`` augmented copies of every
     demonstration (``cernet_cli.data.augment`` at ``augment_level``, seeded) at 25/50/75/100 %
-    observed, scored with the hypotheses the recogniser will use."""
+    observed, scored with the hypotheses the recogniser will use.  ``demo_C`` given (fitted
+    before on the same demonstrations): reused, only the temperature is fitted."""
     from cernet_cli.data.augment import augment
     cfg = cfg or InferConfig()
     x = np.asarray(trajectories_m, dtype=np.float64)
@@ -189,7 +191,10 @@ def calibrate(mem, trajectories_m: np.ndarray, labels, cfg: InferConfig | None =
     cls = np.array(mem.class_ids(labels))
     if demos is None:
         demos = len(set(labels)) < len(labels)
-    demo_C = fit_demo_C(mem, mem.scaler.to_norm(x), cls, iters) if demos else None
+    if demos and (demo_C is None or len(demo_C) != len(x)):
+        demo_C = fit_demo_C(mem, mem.scaler.to_norm(x), cls, iters)
+    elif not demos:
+        demo_C = None
     cal = Calibration(1.0, demo_C, labels if demos else None)
     hyp = Hypotheses.build(mem, cfg, cal, x.shape[1])
     aug = augment(x, augment_level, copies, seed)
@@ -220,7 +225,10 @@ def calibration_for(mem, cfg: InferConfig, training=None, save: bool = True, log
     if not keep:
         return cal
     t0 = time.perf_counter()
-    cal = calibrate(mem, training.trajectories[keep], [training.labels[i] for i in keep], cfg)
+    reuse = None                         # the per-demo class vectors do not depend on the scoring settings
+    if cal is not None and cal.demo_C is not None and cal.demo_labels == [training.labels[i] for i in keep]:
+        reuse = cal.demo_C
+    cal = calibrate(mem, training.trajectories[keep], [training.labels[i] for i in keep], cfg, demo_C=reuse)
     if save and calibration_path(mem) is not None:
         p = save_calibration(mem, cal)
         if log is not None:
