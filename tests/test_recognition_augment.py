@@ -103,3 +103,22 @@ def test_augment_dataset_keeps_originals_and_records_settings():
     assert len(aug) == 8 and aug.labels == ["a", "b"] * 4
     assert np.allclose(aug.trajectories[:2], ds.trajectories)
     assert aug.metadata["augment"] == {"level": "low", "gain": 0.5, "copies": 3, "seed": 1, "originals": 2}
+
+
+def test_train_with_augment_records_it(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from cernet_cli.cli import app
+    from cernet_cli.data.dataset import Dataset, save_dataset
+    src = save_dataset(Dataset(letters(2, T=20), ["a", "b"]), tmp_path / "d.npz")
+    js = tmp_path / "t.json"
+    r = CliRunner().invoke(app, ["train", "--data", str(src), "--preset", "A", "--epochs", "2", "--augment", "low",
+                                 "--augment-copies", "2", "--threads", "1", "--out", str(tmp_path / "m"), "--json", str(js)])
+    assert r.exit_code == 0, r.output
+    assert json.loads(js.read_text())["augment"]["copies"] == 2
+    meta = json.loads((tmp_path / "m" / "seed_00.json").read_text())
+    assert meta["data"]["n"] == 6 and meta["data"]["augment"]["level"] == "low"
+    r = CliRunner().invoke(app, ["train", "--data", str(src), "--epochs", "1", "--augment", "wild", "--out", str(tmp_path / "x")])
+    assert r.exit_code != 0 and "unknown augmentation level" in " ".join(r.output.split())

@@ -95,7 +95,9 @@ def test_demo_C_gradient_matches_autograd(small):
     assert torch.allclose(dC[0], Ca.grad, rtol=1e-4, atol=1e-6)
     # and fitting lowers the reconstruction error of each demonstration
     C_fit = S.fit_demo_C(mem, y.numpy(), [0, 1, 2], iters=30, lr=0.05)
-    err = lambda C_: ((S.generate(mem, C_, T) - y.numpy()) ** 2).mean()
+
+    def err(C_):
+        return ((S.generate(mem, C_, T) - y.numpy()) ** 2).mean()
     assert err(C_fit) < err(np.eye(3))
 
 

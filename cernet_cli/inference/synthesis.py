@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -435,7 +435,3 @@ def recognise_batch(mem, trajectories_m: np.ndarray, cfg: InferConfig | None = N
     if cfg.method == "past":
         return infer_batch(mem, trajectories_m, cfg, progress=progress)
     return synthesis_batch(mem, trajectories_m, cfg, calibration, progress)
-
-
-def settings_dict(cfg: InferConfig) -> dict:
-    return asdict(cfg)
