@@ -170,7 +170,8 @@ def run_protocol(name: str, a) -> dict:
         obs = simulated_trials(mem, ref, labels, make_backend("sim"), name[4:], seed=a.seed).observed
     truth = np.array(mem.class_ids(labels))
     cfg = InferConfig(method="synthesis", hypotheses=a.hypotheses, velocity_weight=a.velocity_weight,
-                      offset_prior=None if a.offset_prior < 0 else a.offset_prior)
+                      offset_prior=None if a.offset_prior < 0 or a.cost == "dtw" else a.offset_prior,
+                      cost=a.cost, band=a.band)
     t0 = time.perf_counter()
     cal = calibration_for(mem, cfg, train)
     cal_s = time.perf_counter() - t0
@@ -217,6 +218,8 @@ def main():
     ap.add_argument("--hypotheses", default="auto")
     ap.add_argument("--velocity-weight", type=float, default=5.0)
     ap.add_argument("--offset-prior", type=float, default=30.0, help="translation prior weight (steps); < 0: none")
+    ap.add_argument("--cost", default="grid", help="grid (re-timing grid) | dtw (DTW of the prefix, no translation)")
+    ap.add_argument("--band", type=int, default=0, help="dtw: Sakoe-Chiba band (steps, 0: none)")
     ap.add_argument("--past", action="store_true", help="also run the paper's past reconstruction (slow)")
     ap.add_argument("--past-every", type=int, default=1)
     ap.add_argument("--json", default=None)

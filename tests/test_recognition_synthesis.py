@@ -47,7 +47,8 @@ def test_retime_identity_and_features():
 
 def test_running_cost_equals_brute_force(small):
     _, mem, ds = small
-    cfg = InferConfig(time_scales=(0.9, 1.0, 1.1), time_shifts=(-2, 0, 2), velocity_weight=2.0, offset_prior=None)
+    cfg = InferConfig(cost="grid", time_scales=(0.9, 1.0, 1.1), time_shifts=(-2, 0, 2), velocity_weight=2.0,
+                      offset_prior=None)
     hyp = S.Hypotheses.build(mem, cfg, None, mem.steps)
     y = mem.scaler.to_norm(ds.trajectories[:2].astype(np.float64))
     c = hyp.batch_costs(y)                                           # (B, T, K)
@@ -58,11 +59,27 @@ def test_running_cost_equals_brute_force(small):
         assert np.allclose(c[:, n - 1], brute)
 
 
+@pytest.mark.parametrize("band", [0, 3])
+def test_dtw_cost_is_the_prefix_dtw(small, band):
+    from dtaidistance import dtw_ndim
+    _, mem, ds = small
+    cfg = InferConfig(cost="dtw", band=band, velocity_weight=2.0)
+    hyp = S.Hypotheses.build(mem, cfg, None, mem.steps)
+    y = mem.scaler.to_norm(ds.trajectories[:2].astype(np.float64)) + 0.01
+    c = hyp.batch_costs(y)
+    f = S.features(y, 2.0)
+    for n in (2, 30, 100):
+        for b in range(2):
+            ref = [dtw_ndim.distance(f[b, :n], hyp.bank[0, j, :n], window=band + 1 if band else None, use_c=True) ** 2
+                   for j in range(3)]
+            assert np.allclose(c[b, n - 1], ref, rtol=1e-6)
+
+
 def test_offset_in_closed_form_is_the_map_translation(small):
     from scipy.optimize import minimize
     _, mem, ds = small
     lam = 5.0
-    cfg = InferConfig(time_scales=(1.0,), time_shifts=(0.0,), velocity_weight=1.0, offset_prior=lam)
+    cfg = InferConfig(cost="grid", time_scales=(1.0,), time_shifts=(0.0,), velocity_weight=1.0, offset_prior=lam)
     hyp = S.Hypotheses.build(mem, cfg, None, mem.steps)
     y = mem.scaler.to_norm(ds.trajectories[:1].astype(np.float64)) + np.array([0.05, -0.03, 0.0])
     c = hyp.batch_costs(y)

@@ -50,7 +50,9 @@ def infer(
     method: Annotated[Method, typer.Option(help="synthesis: one regenerated hypothesis per class (or per training demo), re-timed, lowest elastic reconstruction error wins, calibrated p(class) | past: the paper's past reconstruction (gradient steps on C; --alpha-c ... --kernel).")] = Method.synthesis,
     hypotheses: Annotated[Hypotheses, typer.Option(help="synthesis: onehot (one per class) | demos (one fitted C per training demo) | both | auto (demos when the calibration has them).")] = Hypotheses.auto,
     velocity_weight: Annotated[float, typer.Option("--velocity-weight", help="synthesis: weight of the velocity error beside the position error.", min=0)] = 5.0,
-    offset: Annotated[bool, typer.Option("--offset/--no-offset", help="synthesis: also infer a translation of the letter (closed form).")] = True,
+    cost: Annotated[str, typer.Option(help="synthesis: dtw (DTW of the prefix against each hypothesis's same-length prefix) | grid (a grid of time scales x shifts, with --offset).")] = "dtw",
+    band: Annotated[int, typer.Option(help="synthesis, dtw: Sakoe-Chiba band in steps (0: none; 3 is best on PbDlib handwriting).", min=0)] = 0,
+    offset: Annotated[bool, typer.Option("--offset/--no-offset", help="synthesis, grid: also infer a translation of the letter (closed form).")] = True,
     offset_prior: Annotated[float, typer.Option("--offset-prior", help="synthesis: weight (in steps) of the translation's Gaussian prior.", min=0)] = 30.0,
     temperature: Annotated[Optional[float], typer.Option(help="synthesis: softmax temperature (default: the calibrated one).", min=0)] = None,
     calibrate: Annotated[Optional[Path], typer.Option("--calibrate", help="synthesis: fit the per-demo class vectors and the temperature on this dataset (default: the model's training data) and store them beside the checkpoint.")] = None,
@@ -89,7 +91,8 @@ def infer(
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=model_seed)
         cfg = InferConfig(method=method.value, hypotheses=hypotheses.value, velocity_weight=velocity_weight,
-                          offset_prior=offset_prior if offset else None, temperature=temperature,
+                          offset_prior=offset_prior if offset and cost == "grid" else None, temperature=temperature,
+                          cost=cost, band=band,
                           alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
                           param=param.value, init=init.value,
                           every=every, restarts=restarts, kernel=kernel.value, seed=seed)
@@ -149,9 +152,11 @@ def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, 
         trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
     observed, labels = trials.observed, trials.labels
     if cfg.method == "synthesis":
+        how = (f"DTW (band {cfg.band or 'none'})" if cfg.cost == "dtw" else
+               f"{len(cfg.time_scales)}x{len(cfg.time_shifts)} re-timings"
+               + (f", offset prior {cfg.offset_prior:g}" if cfg.offset_prior is not None else ""))
         console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps by synthesis: hypotheses "
-                      f"{cfg.hypotheses}, {len(cfg.time_scales)}x{len(cfg.time_shifts)} re-timings, velocity weight "
-                      f"{cfg.velocity_weight:g}" + (f", offset prior {cfg.offset_prior:g}" if cfg.offset_prior is not None else ""))
+                      f"{cfg.hypotheses}, {how}, velocity weight {cfg.velocity_weight:g}")
     else:
         console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps by past reconstruction: {cfg.optimizer} "
                       f"alpha_c {cfg.alpha_c:g}, W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, "

@@ -76,6 +76,9 @@ class InferConfig:
     time_scales: tuple = TIME_SCALES    # re-timings of every hypothesis: t -> a t + b
     time_shifts: tuple = TIME_SHIFTS
     offset_prior: float | None = 30.0   # infer a translation (its Gaussian prior's weight, steps); None: none
+    cost: str = "dtw"                   # "dtw": DTW of the prefix against each hypothesis's same-length prefix
+                                        # (position + velocity, no translation); "grid": the re-timing grid
+    band: int = 0                       # dtw: Sakoe-Chiba band |i - j| <= band steps (0: none)
     temperature: float | None = None    # softmax temperature; None: the calibrated one (or 1)
     # --- past reconstruction (inference/engine.py; the paper) ---
     alpha_c: float = K.ALPHA_C
@@ -117,6 +120,9 @@ class InferConfig:
             raise ValueError("time_scales (each > 0) and time_shifts must be non-empty")
         if not (math.isfinite(self.velocity_weight) and self.velocity_weight >= 0):
             raise ValueError(f"velocity_weight must be >= 0, got {self.velocity_weight}")
+        if self.cost not in ("grid", "dtw") or int(self.band) < 0:
+            raise ValueError(f"cost must be 'grid' or 'dtw' and band >= 0, got {self.cost!r}, {self.band}")
+        self.band = int(self.band)
         if self.offset_prior is not None and not self.offset_prior >= 0:
             raise ValueError(f"offset_prior must be >= 0 (or None), got {self.offset_prior}")
         if self.temperature is not None and not (math.isfinite(self.temperature) and self.temperature > 0):

@@ -171,7 +171,8 @@ def save_calibration(mem, cal: Calibration) -> Path:
 
 def _settings(cfg: InferConfig) -> dict:
     return {"velocity_weight": cfg.velocity_weight, "time_scales": list(cfg.time_scales),
-            "time_shifts": list(cfg.time_shifts), "offset_prior": cfg.offset_prior}
+            "time_shifts": list(cfg.time_shifts), "offset_prior": cfg.offset_prior, "cost": cfg.cost,
+            "band": cfg.band}
 
 
 def calibrate(mem, trajectories_m: np.ndarray, labels, cfg: InferConfig | None = None, demos: bool | None = None,
@@ -246,7 +247,10 @@ class Hypotheses:
         self.K = len(mem.classes)
         self.T = int(T)
         self.G = generate(mem, self.C, self.T)                                       # (J, T, D)
-        self.positions = retime(self.G, cfg.time_scales, cfg.time_shifts)           # (S, J, T, D)
+        if cfg.cost == "dtw":                # DTW does the re-timing: one identity "re-timing"
+            self.positions = self.G[None]
+        else:
+            self.positions = retime(self.G, cfg.time_scales, cfg.time_shifts)       # (S, J, T, D)
         self.bank = features(self.positions, cfg.velocity_weight)                   # (S, J, T, F)
         self._order = np.argsort(self.cls, kind="stable")                          # hypotheses by class
         cs = self.cls[self._order]
@@ -296,7 +300,7 @@ class Hypotheses:
 
     def batch_costs(self, y: np.ndarray) -> np.ndarray:
         """y (B, T', D) scaled -> class costs after every step (B, T', K) (vectorised over steps)."""
-        run = RunningCost(self, len(y))
+        run = DTWCost(self, len(y)) if self.cfg.cost == "dtw" else RunningCost(self, len(y))
         out = np.empty((len(y), y.shape[1], self.K))
         for t in range(y.shape[1]):
             out[:, t] = run.observe(y[:, t])
@@ -336,6 +340,47 @@ class RunningCost:
         return ck
 
 
+class DTWCost:
+    """cost = "dtw": after n steps, the DTW (summed squared feature distance along the best path,
+    both ends aligned, Sakoe-Chiba band ``band``; 0: none) of the observed prefix against each
+    hypothesis's first n steps, i.e. the diagonal C[n, n] of the DTW matrix, one row per step."""
+
+    def __init__(self, hyp: Hypotheses, batch: int):
+        self.hyp = hyp
+        _, J, T, F = hyp.bank.shape
+        self.D = F // 2
+        self.B = int(batch)
+        self.s = hyp.bank[0]                                            # (J, T, F)
+        self.row = np.full((self.B, J, T + 1), np.inf)                 # C[i, 0..T] of the last row
+        self.row[:, :, 0] = 0.0
+        self.prev: np.ndarray | None = None
+        self.t = 0
+        self.best_flat: np.ndarray | None = None
+
+    def observe(self, y_t: np.ndarray) -> np.ndarray:
+        y_t = np.asarray(y_t, dtype=float).reshape(self.B, self.D)
+        v = np.zeros_like(y_t) if self.prev is None else y_t - self.prev
+        self.prev = y_t
+        f = np.concatenate([y_t, self.hyp.cfg.velocity_weight * v], axis=-1)           # (B, F)
+        T = self.s.shape[1]
+        i = self.t + 1                                                   # DP row (1-based)
+        band = self.hyp.cfg.band or T
+        lo, hi = max(1, i - band), min(T, i + band)
+        local = ((f[:, None, None, :] - self.s[None, :, lo - 1:hi, :]) ** 2).sum(-1)   # (B, J, hi-lo+1)
+        up = self.row                                                    # C[i-1, :]
+        new = np.full_like(up, np.inf)
+        for k, j in enumerate(range(lo, hi + 1)):
+            best = np.minimum(np.minimum(up[:, :, j - 1], up[:, :, j]), new[:, :, j - 1])
+            new[:, :, j] = best + local[:, :, k]
+        if self.t == 0:
+            new[:, :, 0] = np.inf
+        self.row = new
+        self.t += 1
+        c = new[:, :, min(i, T)][:, None, :]                             # (B, 1, J): C[i, i]
+        ck, self.best_flat = self.hyp.class_min(c)
+        return ck
+
+
 # --- batch and live recognition --------------------------------------------------------------
 def _temperature(cfg: InferConfig, cal: Calibration | None) -> float:
     if cfg.temperature is not None:
@@ -356,7 +401,7 @@ def synthesis_batch(mem, trajectories_m: np.ndarray, cfg: InferConfig | None = N
     t0 = time.perf_counter()
     hyp = Hypotheses.build(mem, cfg, calibration, max(T, mem.steps))
     tau = _temperature(cfg, calibration)
-    run = RunningCost(hyp, B)
+    run = DTWCost(hyp, B) if cfg.cost == "dtw" else RunningCost(hyp, B)
     y = mem.scaler.to_norm(traj)
     costs = np.empty((B, T, hyp.K))
     step_ms = np.zeros(T)
@@ -391,7 +436,7 @@ class SynthesisRecogniser:
         self.calibration = calibration
         self.hyp = Hypotheses.build(mem, self.cfg, calibration, max(self.T, mem.steps))
         self.tau = _temperature(self.cfg, calibration)
-        self.run = RunningCost(self.hyp, 1)
+        self.run = DTWCost(self.hyp, 1) if self.cfg.cost == "dtw" else RunningCost(self.hyp, 1)
 
     @property
     def t(self) -> int:
