@@ -104,6 +104,9 @@ def train(
     alpha_h: Annotated[float, typer.Option("--alpha-h", help="reference: posterior rate of every upper layer (released 0.05; the paper's presets: 5e-4, 5e-6).", min=0)] = 0.05,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the run already in --out (a run folder is one run).")] = False,
+    augment: Annotated[Optional[str], typer.Option(help="Train on seeded augmented copies too: none|low|human|high or a gain on 'human' (time warp, scale, rotation about the vertical, offset, jitter; bounds in docs/inference.md).")] = None,
+    augment_copies: Annotated[int, typer.Option(help="Augmented copies of every demonstration (with --augment).", min=1)] = 4,
+    augment_seed: Annotated[int, typer.Option(help="Seed of the augmentation (with --augment).")] = 0,
     threads: ThreadsOpt = None,
     device: DeviceOpt = "auto",
     json_out: JsonOpt = None,
@@ -135,6 +138,15 @@ def train(
         check_settings(cfg, lr)                     # NaN/inf rates: refused before anything starts
         from cernet_cli.data.dataset import load_dataset
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
+        if augment is not None:                      # a bad level: one clear error before anything starts
+            from cernet_cli.data.augment import level_gain
+            try:
+                level_gain(augment)
+            except ValueError as e:
+                raise typer.BadParameter(str(e)) from None
+            from cernet_cli.data.augment import augment_dataset
+            augment_meta = augment_dataset(ds, augment, augment_copies, augment_seed).metadata.get("augment")
+            console.print(f"augmented: {augment_meta}")
         dev = resolve_device(device)
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
         how = (f"lr {lr:g}" + (f", BPTT truncated to {truncate} step(s)" if truncate else "")
@@ -145,8 +157,9 @@ def train(
             progress = projected_progress(bar, epochs)
             res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
                             seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads,
-                            rule=rule.value, reference=rc)
-        _report(res, data, out, json_out)
+                            rule=rule.value, reference=rc, augment=augment, augment_copies=augment_copies,
+                            augment_seed=augment_seed)
+        _report(res, data, out, json_out, augment_meta if augment is not None else None)
 
 
 def _on_command_line(ctx: typer.Context, name: str) -> bool:
@@ -195,9 +208,10 @@ def _model_config(preset, nodes, tau, alpha, activation):
     return cfg
 
 
-def _report(res, data, out, json_out) -> None:
+def _report(res, data, out, json_out, augment=None) -> None:
     s = res.summary()
     s["data"] = data
+    s["augment"] = augment
     best = min(s["seeds"], key=lambda r: r["min_loss"])
     if res.interrupted:
         console.print(f"[yellow]interrupted after {res.epochs_done} epochs[/]; checkpoints so far are in {out}")

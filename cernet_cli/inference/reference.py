@@ -30,7 +30,7 @@ WHOLE_PAST = 1_000_000          # a window longer than any trial: the whole past
 
 def reference_config(n_layers: int, **kw) -> InferConfig:
     """The released recognition rule for a model of ``n_layers`` layers (fields in ``kw`` win)."""
-    base = dict(alpha_c=REFERENCE_ALPHA_C_MULTI if n_layers > 1 else REFERENCE_ALPHA_C_SINGLE,
+    base = dict(method="past", alpha_c=REFERENCE_ALPHA_C_MULTI if n_layers > 1 else REFERENCE_ALPHA_C_SINGLE,
                 window=WHOLE_PAST, iters=15, optimizer="sgd", param="raw", regen="zero", init="noise",
                 restarts=1, every=1, c_std=REFERENCE_C_STD, kernel="torch", c_step="local",
                 alpha_h=REFERENCE_ALPHA_H)

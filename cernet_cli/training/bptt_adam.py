@@ -145,7 +145,8 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
           progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
           save_every: int = 500, dtype: torch.dtype = torch.float32, autograd: bool = False,
           truncate: int | None = None, threads: int | None = None, rule: str = "bptt",
-          reference=None) -> TrainResult:
+          reference=None, augment: str | float | None = None, augment_copies: int = 4,
+          augment_seed: int = 0) -> TrainResult:
     """Train ``seeds`` networks of ``preset`` on ``data``; write checkpoints to ``out`` if given.
 
     ``rule``: "bptt" (this module) or "reference", the authors' released regime
@@ -154,6 +155,9 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
 
     ``truncate`` K trains by truncated BPTT in chunks of K steps (None: full BPTT, the paper).
     ``threads``: torch's intra-op threads (default: the policy of ``cernet_cli.compute``).
+    ``augment`` LEVEL: train on the demonstrations plus ``augment_copies`` seeded augmented copies
+    of each (``cernet_cli.data.augment``: time warp, scale, rotation about the vertical, offset,
+    jitter; levels none | low | human | high or a gain), drawn once before the first epoch.
 
     On Ctrl-C the best checkpoints so far are written and the result is returned with
     ``interrupted=True`` (the caller decides whether to re-raise).
@@ -168,16 +172,23 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     if rule != "bptt":
         raise ValueError(f"rule must be 'bptt' or 'reference', not {rule!r}")
     return _train_bptt(data, preset, seeds, epochs, lr, out, device, activation or "tanh", seed_offset, progress,
-                       save_every, dtype, autograd, truncate, threads)
+                       save_every, dtype, autograd, truncate, threads, (augment, augment_copies, augment_seed))
 
 
 def _train_bptt(data, preset, seeds, epochs, lr, out, device, activation, seed_offset, progress, save_every, dtype,
-                autograd, truncate, threads) -> TrainResult:
+                autograd, truncate, threads, augmentation) -> TrainResult:
     """The BPTT + Adam rule of ``train``."""
     from cernet_cli.compute import apply_threads, model_work
     if truncate is not None and autograd:
         raise ValueError("truncate is implemented in the hand-written BPTT only (autograd=False)")
     ds = load_dataset(data)
+    identity = data_identity(data, ds)             # the file as given: the reference is the unaugmented data
+    augment, augment_copies, augment_seed = augmentation
+    if augment is not None:
+        from cernet_cli.data.augment import augment_dataset
+        ds = augment_dataset(ds, augment, augment_copies, augment_seed)
+        identity["augment"] = ds.metadata.get("augment")
+        identity["n"] = len(ds)                     # what was trained on: the originals and their copies
     cfg = preset if isinstance(preset, ModelConfig) else ModelConfig.from_preset(preset, activation=activation)
     check_settings(cfg, lr)
     cfg.n_classes = len(ds.classes)
@@ -195,7 +206,7 @@ def _train_bptt(data, preset, seeds, epochs, lr, out, device, activation, seed_o
     best = BestSoFar(params, epochs)
     out = Path(out) if out is not None else None
     info = {"classes": ds.classes, "scaler": {"lo": scaler.lo, "hi": scaler.hi}, "dt": ds.dt, "steps": ds.steps,
-            "data": data_identity(data, ds),
+            "data": identity,
             "training": {"lr": lr, "epochs": epochs, "betas": K.ADAM_BETAS, "adam_eps": K.ADAM_EPS,
                          "grad_clip": K.GRAD_CLIP, "loss": "mean over steps and sequences of Eq. 7",
                          "device": device, "truncate": truncate}}
