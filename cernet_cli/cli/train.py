@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -10,6 +11,12 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from cernet_cli import constants as K
 from cernet_cli.cli.common import DeviceOpt, JsonOpt, ThreadsOpt, console, friendly_errors, resolve_device, write_json
+
+
+class Schedule(str, Enum):
+    constant = "constant"
+    cosine = "cosine"
+    onecycle = "onecycle"
 
 
 def train(
@@ -24,6 +31,9 @@ def train(
     alpha: Annotated[Optional[str], typer.Option(help="Custom posterior rates, e.g. '1e-2,5e-4,5e-6'.")] = None,
     activation: Annotated[str, typer.Option(help="tanh (paper) or leaky_relu (the authors' released code).")] = "tanh",
     truncate: Annotated[Optional[int], typer.Option(help="Truncated BPTT: no gradient crosses chunks of this many steps (1 = local in time). Default: full BPTT, as the paper.", min=1)] = None,
+    schedule: Annotated[Schedule, typer.Option(help="Learning-rate schedule: constant (--lr every epoch), cosine (linear warm-up over --warmup epochs, then cosine to 0) or onecycle (--lr/25 rising to --lr over --warmup epochs, default 30%, then cosine to --lr*1e-4).")] = Schedule.constant,
+    warmup: Annotated[int, typer.Option(help="Warm-up epochs of the cosine / onecycle schedules.", min=0)] = 0,
+    alpha_decay: Annotated[Optional[float], typer.Option(help="The released code's feedback schedule: every alpha falls linearly to 0 at this fraction of the epochs (it used 0.8). Default: constant alpha.", min=0.0, max=1.0)] = None,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
     threads: ThreadsOpt = None,
     device: DeviceOpt = "auto",
@@ -55,7 +65,9 @@ def train(
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
         console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
                       f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), lr {lr:g}"
-                      + (f", BPTT truncated to {truncate} step(s)" if truncate else "") + f" -> {out}")
+                      + (f", BPTT truncated to {truncate} step(s)" if truncate else "")
+                      + (f", {schedule.value} schedule (warm-up {warmup})" if schedule != Schedule.constant else "")
+                      + (f", alpha -> 0 at {alpha_decay:g} of the epochs" if alpha_decay else "") + f" -> {out}")
         with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
             task = bar.add_task("train", total=epochs, info="")
@@ -65,7 +77,8 @@ def train(
                     bar.update(task, completed=done, info=f"loss {loss.mean():.2e}  best {best.min():.2e}")
 
             res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
-                            seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads)
+                            seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads,
+                            schedule=schedule.value, warmup=warmup, alpha_decay=alpha_decay)
         s = res.summary()
         s["data"] = data
         best = min(s["seeds"], key=lambda r: r["min_loss"])

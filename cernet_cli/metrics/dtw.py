@@ -39,3 +39,17 @@ def dtw_matrix(generated: np.ndarray, reference: np.ndarray) -> np.ndarray:
     if generated.shape[0] != reference.shape[0]:
         raise ValueError(f"{generated.shape[0]} generated letters for {reference.shape[0]} references")
     return np.stack([dtw_per_axis(g, r) for g, r in zip(generated, reference)])
+
+
+# --- reading generated letters --------------------------------------------------------------
+def nearest_letters(generated, reference, labels) -> tuple[list[str], np.ndarray]:
+    """The DTW nearest neighbour (``dtw_score``, the paper's per-axis DTW) of each generated path.
+
+    ``generated`` (B, T, 3), ``reference`` (K, T', 3) with ``labels`` (K,): e.g. the training
+    letters. Returns the label of each path's nearest reference and the (B, K) distances (metres).
+    """
+    generated, reference, labels = np.asarray(generated), np.asarray(reference), list(labels)
+    if len(labels) != len(reference):
+        raise ValueError(f"{len(labels)} labels for {len(reference)} reference paths")
+    D = np.array([[dtw_score(g, r) for r in reference] for g in generated]).reshape(len(generated), len(reference))
+    return [labels[int(i)] for i in D.argmin(axis=1)], D

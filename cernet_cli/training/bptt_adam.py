@@ -143,11 +143,14 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
           device: str = "cpu", activation: str = "tanh", seed_offset: int = 0,
           progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
           save_every: int = 500, dtype: torch.dtype = torch.float32, autograd: bool = False,
-          truncate: int | None = None, threads: int | None = None) -> TrainResult:
+          truncate: int | None = None, threads: int | None = None, schedule: str = "constant",
+          warmup: int = 0, alpha_decay: float | None = None) -> TrainResult:
     """Train ``seeds`` networks of ``preset`` on ``data``; write checkpoints to ``out`` if given.
 
     ``truncate`` K trains by truncated BPTT in chunks of K steps (None: full BPTT, the paper).
     ``threads``: torch's intra-op threads (default: the policy of ``cernet_cli.compute``).
+    ``schedule`` / ``warmup`` / ``alpha_decay``: the per-epoch learning rate and posterior-feedback
+    schedules of ``training/schedules.py`` (defaults: constant ``lr``, constant alpha).
 
     On Ctrl-C the best checkpoints so far are written and the result is returned with
     ``interrupted=True`` (the caller decides whether to re-raise).
@@ -176,10 +179,14 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
             "training": {"lr": lr, "epochs": epochs, "betas": K.ADAM_BETAS, "adam_eps": K.ADAM_EPS,
                          "grad_clip": K.GRAD_CLIP, "loss": "mean over steps and sequences of Eq. 7",
                          "device": device, "truncate": truncate}}
+    from cernet_cli.training.schedules import EpochSchedule
+    sched = EpochSchedule(opt, net, epochs, lr, schedule, warmup, alpha_decay)    # lr and alpha per epoch
+    info["training"].update(sched.to_dict())
 
     t0, done, interrupted = time.perf_counter(), 0, False
     try:
         for epoch in range(epochs):
+            sched(epoch)
             loss = bptt_epoch(net, C, x, named, autograd, truncate).cpu().numpy()
             best.update(epoch, loss)
             clip_per_member(params, K.GRAD_CLIP)

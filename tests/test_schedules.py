@@ -1,0 +1,124 @@
+"""Training schedules: the learning rate and alpha each epoch are exactly the documented ones."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cernet_cli.data.dataset import Dataset
+from cernet_cli.training import bptt_adam, schedules
+from cernet_cli.training.schedules import alpha_scale_at, lr_at
+
+
+def toy_dataset(K=3, T=20):
+    t = np.linspace(0, 1, T)
+    trajs = np.stack([np.stack([0.3 + 0.05 * np.cos(2 * np.pi * (k + 1) * t),
+                                0.15 + 0.05 * np.sin(2 * np.pi * t * (k + 1)),
+                                -0.4 + 0.01 * t], -1) for k in range(K)])
+    return Dataset(trajs, list("abc"[:K]), 0.05, {"source": "toy"})
+
+
+def test_lr_values_at_given_epochs():
+    assert [lr_at(e, 10, 0.1) for e in (0, 5, 9)] == [0.1, 0.1, 0.1]
+    # cosine, warm-up 2 of 10 epochs: 0.05, 0.1, then 0.1 * 0.5 (1 + cos(pi (e - 2) / 8))
+    assert lr_at(0, 10, 0.1, "cosine", 2) == pytest.approx(0.05)
+    assert lr_at(1, 10, 0.1, "cosine", 2) == pytest.approx(0.1)
+    assert lr_at(2, 10, 0.1, "cosine", 2) == pytest.approx(0.1)
+    assert lr_at(6, 10, 0.1, "cosine", 2) == pytest.approx(0.05)            # half-way down the cosine
+    assert lr_at(9, 10, 0.1, "cosine", 2) == pytest.approx(0.1 * 0.5 * (1 + math.cos(math.pi * 7 / 8)))
+    assert lr_at(0, 100, 0.1, "cosine") == pytest.approx(0.1)                 # no warm-up: starts at base
+    # onecycle, warm-up 4 of 10: 0.004 rising linearly to 0.1 at epoch 4, then cosine to 1e-5 at the last
+    assert lr_at(0, 10, 0.1, "onecycle", 4) == pytest.approx(0.004)
+    assert lr_at(2, 10, 0.1, "onecycle", 4) == pytest.approx(0.052)
+    assert lr_at(4, 10, 0.1, "onecycle", 4) == pytest.approx(0.1)
+    assert lr_at(9, 10, 0.1, "onecycle", 4) == pytest.approx(1e-5)
+    assert lr_at(30, 100, 0.1, "onecycle") == pytest.approx(0.1)              # default rise: 30% of the epochs
+    with pytest.raises(ValueError, match="schedule"):
+        lr_at(0, 10, 0.1, "linear")
+
+
+def test_alpha_scale_values_at_given_epochs():
+    assert alpha_scale_at(500, 1000) == 1.0 and alpha_scale_at(500, 1000, None) == 1.0
+    # the released code: 1 at epoch 0, 0.5 at 4,000, 0 from 8,000 of 10,000 on
+    assert [alpha_scale_at(e, 10_000, 0.8) for e in (0, 4000, 8000, 9999)] == [1.0, 0.5, 0.0, 0.0]
+    with pytest.raises(ValueError):
+        alpha_scale_at(0, 10, 1.5)
+
+
+def _record(monkeypatch):
+    """Record, every epoch, the lr the optimizer steps with and the alpha the loss sees."""
+    seen = {"lr": [], "alpha": [], "done": []}
+
+    class RecordingAdam(torch.optim.Adam):
+        def step(self, *a, **kw):
+            seen["lr"].append([g["lr"] for g in self.param_groups])
+            return super().step(*a, **kw)
+
+    real_epoch = bptt_adam.bptt_epoch
+
+    def epoch(net, *a, **kw):
+        seen["alpha"].append(net.alpha.detach().clone().numpy())
+        return real_epoch(net, *a, **kw)
+
+    monkeypatch.setattr(torch.optim, "Adam", RecordingAdam)
+    monkeypatch.setattr(bptt_adam, "bptt_epoch", epoch)
+    return seen, lambda done, loss, best: seen["done"].append(done)
+
+
+def test_train_applies_the_lr_schedule_every_epoch(monkeypatch, tmp_path):
+    seen, progress = _record(monkeypatch)
+    bptt_adam.train(toy_dataset(), "D", epochs=10, lr=0.1, schedule="onecycle", warmup=4, progress=progress,
+                    out=tmp_path)
+    assert seen["done"] == list(range(1, 11))
+    lrs = [g[0] for g in seen["lr"]]
+    assert all(len(set(g)) == 1 for g in seen["lr"])                          # every parameter group
+    assert lrs[0] == pytest.approx(0.004) and lrs[4] == pytest.approx(0.1) and lrs[9] == pytest.approx(1e-5)
+    assert lrs == pytest.approx([lr_at(e, 10, 0.1, "onecycle", 4) for e in range(10)])
+    meta = json.loads((tmp_path / "seed_00.json").read_text())
+    assert meta["training"]["schedule"] == "onecycle" and meta["training"]["warmup"] == 4
+
+
+def test_train_decays_alpha_and_restores_it_in_the_checkpoint(monkeypatch, tmp_path):
+    seen, progress = _record(monkeypatch)
+    res = bptt_adam.train(toy_dataset(), "E", epochs=10, lr=1e-2, alpha_decay=0.5, progress=progress, out=tmp_path)
+    alpha0 = np.array(res.config.alpha, dtype=np.float32)
+    a = np.stack(seen["alpha"])
+    np.testing.assert_allclose(a[0], alpha0, rtol=1e-6)
+    np.testing.assert_allclose(a[2], 0.6 * alpha0, rtol=1e-6)                 # 1 - 2 / (0.5 * 10)
+    assert (a[5:] == 0).all()                                                 # 0 from half the epochs on
+    assert [g[0] for g in seen["lr"]] == [1e-2] * 10                          # the lr untouched
+    from cernet_cli.model.memory import load_model
+    np.testing.assert_allclose(load_model(tmp_path).net.alpha.numpy(), alpha0)   # the model keeps its alpha
+
+
+def test_defaults_leave_training_unchanged(monkeypatch):
+    ds = toy_dataset()
+    default = bptt_adam.train(ds, "E", epochs=8, lr=1e-2).history
+
+    class NoSchedule(schedules.EpochSchedule):                                # training as before the hook
+        def __call__(self, epoch):
+            pass
+
+    monkeypatch.setattr(schedules, "EpochSchedule", NoSchedule)
+    before = bptt_adam.train(ds, "E", epochs=8, lr=1e-2).history
+    np.testing.assert_array_equal(default, before)
+    monkeypatch.undo()
+    cosine = bptt_adam.train(ds, "E", epochs=8, lr=1e-2, schedule="cosine").history
+    assert not np.array_equal(cosine[2:], default[2:])                        # ... and a schedule does change it
+
+
+def test_cli_options_reach_the_checkpoint(tmp_path):
+    from cernet_cli.cli import app
+    ds = toy_dataset()
+    from cernet_cli.data.dataset import save_dataset
+    save_dataset(ds, tmp_path / "toy.npz")
+    r = CliRunner().invoke(app, ["train", "--data", str(tmp_path / "toy.npz"), "--preset", "A", "--epochs", "4",
+                                 "--schedule", "cosine", "--warmup", "2", "--alpha-decay", "0.5",
+                                 "--threads", "1", "--out", str(tmp_path / "run")])
+    assert r.exit_code == 0, r.output
+    meta = json.loads((tmp_path / "run" / "seed_00.json").read_text())
+    assert meta["training"]["schedule"] == "cosine" and meta["training"]["warmup"] == 2
+    assert meta["training"]["alpha_decay"] == 0.5
