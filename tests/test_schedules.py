@@ -122,3 +122,45 @@ def test_cli_options_reach_the_checkpoint(tmp_path):
     meta = json.loads((tmp_path / "run" / "seed_00.json").read_text())
     assert meta["training"]["schedule"] == "cosine" and meta["training"]["warmup"] == 2
     assert meta["training"]["alpha_decay"] == 0.5
+
+
+def _dtw(a, b):
+    """Plain DTW (squared steps, square root at the end): dtaidistance's ``dtw.distance``."""
+    D = np.full((len(a) + 1, len(b) + 1), np.inf)
+    D[0, 0] = 0.0
+    for i in range(1, len(a) + 1):
+        for j in range(1, len(b) + 1):
+            D[i, j] = (a[i - 1] - b[j - 1]) ** 2 + min(D[i - 1, j], D[i, j - 1], D[i - 1, j - 1])
+    return np.sqrt(D[-1, -1])
+
+
+def _one_nn(generated, reference, labels):
+    return [labels[int(np.argmin([np.mean([_dtw(g[:, d], r[:, d]) for d in range(3)]) for r in reference]))]
+            for g in generated]
+
+
+def test_nearest_letters_is_the_per_axis_dtw_1nn():
+    from cernet_cli.metrics.dtw import nearest_letters
+    ref = toy_dataset(K=3, T=15)
+    rng = np.random.default_rng(0)
+    gen = ref.trajectories[[2, 0, 1, 1]] + rng.normal(0, 0.004, (4, 15, 3))
+    gen[3] = 0.5 * (ref.trajectories[0] + ref.trajectories[1]) + 0.6 * (ref.trajectories[0] - ref.trajectories[1])
+    named, D = nearest_letters(gen, ref.trajectories, ref.labels)
+    assert named == _one_nn(gen, ref.trajectories, ref.labels)
+    assert named[:3] == ["c", "a", "b"] and named[3] == "a"                   # the last one is nearer a than b
+    assert D.shape == (4, 3)
+    assert D[0, 1] == pytest.approx(np.mean([_dtw(gen[0][:, d], ref.trajectories[1][:, d]) for d in range(3)]))
+
+
+def test_demo_reports_how_many_generated_letters_read(tmp_path):
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.experiments.demo import DemoConfig, run_demo
+    s = run_demo(DemoConfig(out=tmp_path, letters="bek", epochs=30, trials=1, rerun="off", perturb_letters="b"),
+                 log=lambda *_: None)
+    g = load_dataset(tmp_path / "generated.npz")
+    train_ds = load_dataset("builtin").select(list("bek"))
+    expected = _one_nn(g.trajectories, train_ds.trajectories, train_ds.labels)
+    assert s["generate"]["recognised_as"] == dict(zip("bek", expected))
+    ok = sum(a == b for a, b in zip("bek", expected))
+    assert s["generate"]["read_correctly"] == ok
+    assert f"{ok}/3 read correctly" in (tmp_path / "report.md").read_text()

@@ -141,6 +141,13 @@ class _Demo:
                     fmt_pm(*K.PAPER_DTW_SIM_E1.get(mem.config.preset or "", (None, None)), 1, 2)],
                    ["the model alone (open loop, no robot)", fmt_pm(table_model["mean"], table_model["sd"], 10, 3), ""]])
         rep.image(fig_letters, "generated letters over the training letters")
+        from cernet_cli.metrics.dtw import nearest_letters     # does each letter read as itself?
+        named, _ = nearest_letters(g.observed, ds.trajectories, ds.labels)
+        ok = sum(a == b for a, b in zip(labels, named))
+        summary["generate"].update(recognised_as=dict(zip(labels, named)), read_correctly=ok)
+        rep.text("Recognised as (the DTW nearest training letter): " + "  ".join(
+            f"{a}→{b}" if a == b else f"**{a}→{b}**" for a, b in zip(labels, named))
+            + f" — **{ok}/{len(labels)} read correctly**.")
 
 
     def perturb(self, mem, robot):
