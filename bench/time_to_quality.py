@@ -34,6 +34,10 @@ RECIPES = {
     "onecycle2e-2": dict(lr=2e-2, schedule="onecycle"),
     "const1e-2+adecay0.8": dict(lr=1e-2, alpha_decay=0.8),
     "cosine1e-2+adecay0.8": dict(lr=1e-2, schedule="cosine", warmup=50, alpha_decay=0.8),
+    "const1e-2-leaky": dict(lr=1e-2, activation="leaky_relu"),
+    "cosine1e-2-leaky": dict(lr=1e-2, schedule="cosine", warmup=50, activation="leaky_relu"),
+    "cosine2e-2-leaky": dict(lr=2e-2, schedule="cosine", warmup=50, activation="leaky_relu"),
+    "onecycle2e-2-leaky": dict(lr=2e-2, schedule="onecycle", activation="leaky_relu"),
 }
 
 

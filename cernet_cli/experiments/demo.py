@@ -29,6 +29,10 @@ class DemoConfig:
     seeds: int = 1
     epochs: int = 1200
     lr: float = 1e-2                  # short runs: 1e-2 reaches a 2.5x lower loss than 3e-3 in 1,200 E epochs
+    schedule: str = "constant"        # lr schedule, warm-up, alpha decay, activation: training/schedules.py,
+    warmup: int = 0                   # chosen by bench/time_to_quality.py (docs/evaluation.md, time to quality)
+    alpha_decay: float | None = None
+    activation: str = "tanh"
     trials: int = 2                   # recognition trials per letter
     variation: str = "human"          # the simulated person's variation (see cernet_backends.sim)
     perturb_letters: str = "bekm"
@@ -38,7 +42,8 @@ class DemoConfig:
 
     @classmethod
     def paper(cls, **kw) -> "DemoConfig":
-        return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE, "trials": 10, **kw})
+        return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE, "trials": 10,
+                      "schedule": "constant", "warmup": 0, "alpha_decay": None, "activation": "tanh", **kw})
 
 
 def _stage(log, name):
@@ -93,7 +98,8 @@ class _Demo:
         cfg, rep = self.cfg, self.rep
         _stage(self.log, f"1/4 train {cfg.preset} on {cfg.data}")
         res = train(self.ds, cfg.preset, seeds=cfg.seeds, epochs=cfg.epochs, lr=cfg.lr, out=self.out / "model",
-                    progress=progress, seed_offset=cfg.seed)
+                    progress=progress, seed_offset=cfg.seed, schedule=cfg.schedule, warmup=cfg.warmup,
+                    alpha_decay=cfg.alpha_decay, activation=cfg.activation)
         if res.interrupted:
             raise KeyboardInterrupt
         mem = load_model(self.out / "model")
