@@ -25,14 +25,18 @@ class DemoConfig:
     out: Path = Path("runs/demo")
     data: str = "builtin"
     letters: str | None = None        # a subset of the classes (default: all)
-    preset: str = "E"
+    # The recipe: the best that bench/time_to_quality.py found for a ~2 min budget on the built-in
+    # alphabet (docs/evaluation.md, "Time to quality"): single-large with leaky-ReLU at a constant
+    # lr 1e-2 reads 26/26 letters at DTW 0.21e-1 in 1,200 epochs; E (tanh) 20/26 at 0.64e-1, and
+    # cosine / one-cycle lr or the alpha decay did not pay at this length.
+    preset: str = "C"
     seeds: int = 1
     epochs: int = 1200
-    lr: float = 1e-2                  # short runs: 1e-2 reaches a 2.5x lower loss than 3e-3 in 1,200 E epochs
-    schedule: str = "constant"        # lr schedule, warm-up, alpha decay, activation: training/schedules.py,
-    warmup: int = 0                   # chosen by bench/time_to_quality.py (docs/evaluation.md, time to quality)
+    lr: float = 1e-2
+    schedule: str = "constant"        # lr schedule / warm-up / feedback decay: training/schedules.py
+    warmup: int = 0
     alpha_decay: float | None = None
-    activation: str = "tanh"
+    activation: str = "leaky_relu"
     trials: int = 2                   # recognition trials per letter
     variation: str = "human"          # the simulated person's variation (see cernet_backends.sim)
     perturb_letters: str = "bekm"
@@ -117,7 +121,7 @@ class _Demo:
     def generate(self, mem, robot, vz, step_progress):
         from cernet_cli.data.dataset import save_dataset
         from cernet_cli.experiments.generate import generate
-        from cernet_cli.metrics.dtw import dtw_table
+        from cernet_cli.metrics.dtw import dtw_table, nearest_letters
         from cernet_cli.report.figures import plot_letters
         from cernet_cli.report.markdown import fmt_pm
         from cernet_cli.viz.loop import LoopViz, chain
@@ -147,9 +151,8 @@ class _Demo:
                     fmt_pm(*K.PAPER_DTW_SIM_E1.get(mem.config.preset or "", (None, None)), 1, 2)],
                    ["the model alone (open loop, no robot)", fmt_pm(table_model["mean"], table_model["sd"], 10, 3), ""]])
         rep.image(fig_letters, "generated letters over the training letters")
-        from cernet_cli.metrics.dtw import nearest_letters     # does each letter read as itself?
         named, _ = nearest_letters(g.observed, ds.trajectories, ds.labels)
-        ok = sum(a == b for a, b in zip(labels, named))
+        ok = sum(a == b for a, b in zip(labels, named))          # does each letter read as itself?
         summary["generate"].update(recognised_as=dict(zip(labels, named)), read_correctly=ok)
         rep.text("Recognised as (the DTW nearest training letter): " + "  ".join(
             f"{a}→{b}" if a == b else f"**{a}→{b}**" for a, b in zip(labels, named))
