@@ -25,18 +25,19 @@ class DemoConfig:
     out: Path = Path("runs/demo")
     data: str = "builtin"
     letters: str | None = None        # a subset of the classes (default: all)
-    # The recipe: the best that bench/time_to_quality.py found for a ~2 min budget on the built-in
-    # alphabet (docs/evaluation.md, "Time to quality"): single-large with leaky-ReLU at a constant
-    # lr 1e-2 reads 26/26 letters at DTW 0.21e-1 in 1,200 epochs; E (tanh) 20/26 at 0.64e-1, and
-    # cosine / one-cycle lr or the alpha decay did not pay at this length.
+    # The recipe: the best that bench/time_to_quality.py found for the demo's ~2 min budget on the
+    # built-in alphabet (docs/evaluation.md, "Time to quality"): single-large (C, tanh) at a constant
+    # lr 1e-2 for 2,000 epochs (~90 s of training): DTW 0.25e-1, 25/26 letters read, Top-1 0.81;
+    # E for 1,200 epochs gave 0.64e-1 and 20/26. Cosine / one-cycle lr and the alpha decay did not
+    # pay at this length; leaky-ReLU reads 26/26 but recognises badly (Top-1 0.13).
     preset: str = "C"
     seeds: int = 1
-    epochs: int = 1200
+    epochs: int = 2000
     lr: float = 1e-2
     schedule: str = "constant"        # lr schedule / warm-up / feedback decay: training/schedules.py
     warmup: int = 0
     alpha_decay: float | None = None
-    activation: str = "leaky_relu"
+    activation: str = "tanh"
     trials: int = 2                   # recognition trials per letter
     variation: str = "human"          # the simulated person's variation (see cernet_backends.sim)
     perturb_letters: str = "bekm"
