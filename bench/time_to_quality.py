@@ -3,6 +3,8 @@
     OMP_NUM_THREADS=1 nice -n 5 python bench/time_to_quality.py [--cases builtin:E:1200,paper:F:800]
         [--recipes const1e-2,cosine1e-2,...] [--every 200] [--out runs/ttq] [--threads 1]
 
+A case may name its own recipes: --cases "builtin:C:2000|const1e-2,paper:F:1200|const1e-2-leaky;const3e-3".
+
 For each case (data:preset:epochs) and recipe, one seed trains (training/bptt_adam.train); every
 ``--every`` epochs the best-so-far checkpoint is copied aside. After training each snapshot
 generates all letters in closed loop on the simulator (experiments/generate.generate, sim

@@ -116,7 +116,7 @@ def test_cli_options_reach_the_checkpoint(tmp_path):
     from cernet_cli.data.dataset import save_dataset
     save_dataset(ds, tmp_path / "toy.npz")
     r = CliRunner().invoke(app, ["train", "--data", str(tmp_path / "toy.npz"), "--preset", "A", "--epochs", "4",
-                                 "--schedule", "cosine", "--warmup", "2", "--alpha-decay", "0.5",
+                                 "--schedule", "cosine", "--warmup", "2", "--alpha-decay-at", "0.5",
                                  "--threads", "1", "--out", str(tmp_path / "run")])
     assert r.exit_code == 0, r.output
     meta = json.loads((tmp_path / "run" / "seed_00.json").read_text())

@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from cernet_cli.cli.common import (
@@ -24,6 +23,7 @@ from cernet_cli.cli.common import (
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
+from cernet_cli.progress import StepProgress
 
 LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Letters to generate, e.g. 'abc' (default: every class of the model).")]
 ReferenceOpt = Annotated[str, typer.Option(help="Training trajectories to score DTW against: 'auto' (the model's training data if still on disk, else builtin), 'builtin' or a dataset path.")]
@@ -54,14 +54,15 @@ def generate(
 
     DTW per letter is the paper's (dtaidistance per axis, metres, mean over axes).
     """
+    from cernet_cli.cli.common import check_output_dir
     from cernet_cli.compute import apply_threads
     from cernet_cli.data.reference import reference_for
     from cernet_cli.model.memory import load_model
-    from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.registry import make_backend, parse_options
     from cernet_cli.robot.safety import SafetyLimits
 
     with friendly_errors():
+        check_output_dir(out)            # before the arm moves: a folder we can write
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=seed, device=resolve_device(device))
         labels = letters_or_all(mem, letters)
@@ -69,14 +70,17 @@ def generate(
         be = make_backend(backend, parse_options(backend_opt))
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
         T = steps or mem.steps
+        # what steps.npz + generated.npz will need (float64 per step: 4 xyz arrays + layer errors), x2 for the temp file
+        check_output_dir(out, need_bytes=2 * len(labels) * T * (12 + len(mem.config.nodes)) * 8)
         res, error = _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model)
         table = res.score(ref)
-        gen_path, steps_path = _save(res, be, model, open_loop, out)
+        (gen_path, steps_path), failed = _save(res, be, model, open_loop, out)
         summary = {"model": str(model), "checkpoint": mem.meta.get("path"), "preset": mem.config.preset,
                    "backend": be.name, "options": be.opts, "closed_loop": not open_loop, "letters": res.labels,
                    "steps": T, "dtw": table, "clipping": res.clipping, "limits": limits.to_dict(),
                    "reference": str((ref.metadata or {}).get("source", reference)), "interrupted": res.interrupted,
-                   "generated": str(gen_path) if gen_path else None, "steps_file": str(steps_path)}
+                   "generated": str(gen_path) if gen_path else None, "steps_file": str(steps_path) if steps_path else None,
+                   "finished": [res.labels[i] for i in res.finished], "steps_done": res.steps_done}
         t = Table(title=f"DTW per letter ({'closed' if not open_loop else 'open'} loop, m, x1e-1)")
         for c in ("letter", "DTW x1e-1"):
             t.add_column(c)
@@ -85,16 +89,37 @@ def generate(
         if table["mean"] is not None:
             t.add_row("[bold]mean ± sd", f"[bold]{table['mean'] * 10:.3f} ± {table['sd'] * 10:.3f}")
         stdout.print(t)
-        if res.clipping.get("clipped"):
-            console.print(f"[yellow]{res.clipping['clipped']} of {res.clipping['commands']} targets were clipped "
-                          f"(workspace or max step)[/]")
-        console.print(f"wrote {gen_path or '(no complete letter)'} and {steps_path}")
+        summary["clipping_explained"] = _explain(res, limits, ref, open_loop, out)
         summary["error"] = str(error) if error else None
+        _finish(res, error, failed, summary, json_out, gen_path, steps_path, out)
+
+
+def _finish(res, error, failed, summary, json_out, gen_path, steps_path, out):
+    """Say what was kept and why the run stopped; exit 2 (error), 130/143/129 (a stop) or 0."""
+    from cernet_cli.cli.common import stopped_exit
+    from cernet_cli.robot.backend import BackendError
+    written = [str(p) for p in (gen_path, steps_path) if p]
+    console.print(f"wrote {' and '.join(written) or 'nothing'}", soft_wrap=True)
+    try:
         write_json(json_out, summary)
-        if error:
-            raise BackendError(f"{error} ({len(res.finished)} finished letter(s) and the steps so far are saved in {out})")
-        if res.interrupted:
-            raise typer.Exit(130)
+    except OSError as e:
+        failed.append(f"{json_out} ({e.strerror or e})")
+    partial = len(res.labels) - len(res.finished)
+    kept = ", ".join(([f"{len(res.finished)} finished letter(s) saved in {gen_path}"] if gen_path else [])
+                     + ([f"every step saved in {steps_path}" + (" (the partial letter marked by steps_done)" if partial else "")]
+                        if steps_path else [])) or "nothing"
+    if failed:
+        raise OSError(f"could not write {', '.join(failed)}; kept: {kept}")
+    if error:
+        raise BackendError(f"{error} ({kept})")
+    if res.interrupted:
+        import signal
+
+        from cernet_cli.robot.signals import received
+        sig = received()
+        why = "interrupted" if sig in (None, signal.SIGINT) else f"stopped by {signal.Signals(sig).name}"
+        console.print(f"[yellow]{why}[/]: {kept}", soft_wrap=True)
+        raise stopped_exit()
 
 
 def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model):
@@ -107,12 +132,10 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model):
 
     vz = open_viz(rerun, classes=mem.classes, title=f"cernet generate --model {model}", console=console)
     hook = LoopViz(vz, be, reference=ref, mode="open loop" if open_loop else "closed loop") if vz.enabled else None
-    with vz, session(be), Progress(TextColumn("[bold]generate {task.fields[letter]}"), BarColumn(), MofNCompleteColumn(),
-                                   console=console, transient=True) as bar:
-        task = bar.add_task("gen", total=len(labels) * T, letter="")
+    with vz, session(be), StepProgress("generate", len(labels) * T, console, transient=True) as bar:
         try:
             res = generate_api(mem, be, labels, steps=T, closed_loop=not open_loop, limits=limits,
-                               realtime=realtime, on_step=chain(lambda l, t, r: bar.update(task, advance=1, letter=l),
+                               realtime=realtime, on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"),
                                                                 hook and hook.on_step), **(hook.future if hook else {}))
             return res, None
         except GenerationAborted as e:          # the robot failed: save what was measured, then say so
@@ -120,10 +143,48 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model):
 
 
 def _save(res, be, model, open_loop, out):
-    """generated.npz (finished letters, dataset format) and steps.npz (every step)."""
+    """generated.npz (finished letters, dataset format) and steps.npz (every step, a partial
+    letter marked); a failed write keeps the other one: -> (paths, what failed)."""
     from cernet_cli.data.dataset import save_dataset
-    out.mkdir(parents=True, exist_ok=True)
-    gen_path = save_dataset(res.dataset(be.features.control_period, {
-        "robot": be.name, "source": f"cernet generate --model {model}", "closed_loop": not open_loop}),
-        out / "generated.npz") if res.finished else None
-    return gen_path, res.save_steps(out / "steps.npz")
+    from cernet_cli.robot.signals import deferred
+    paths, failed = [None, None], []
+    with deferred(raise_after=False):          # a second Ctrl-C / SIGTERM must not cut the save short
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            return (None, None), [f"{out} ({e.strerror or e})"]
+        if res.finished:
+            try:
+                paths[0] = save_dataset(res.dataset(be.features.control_period, {
+                    "robot": be.name, "source": f"cernet generate --model {model}", "closed_loop": not open_loop}),
+                    out / "generated.npz")
+            except OSError as e:
+                failed.append(f"{out / 'generated.npz'} ({e.strerror or e})")
+        try:
+            paths[1] = res.save_steps(out / "steps.npz")
+        except OSError as e:
+            failed.append(f"{out / 'steps.npz'} ({e.strerror or e})")
+    return tuple(paths), failed
+
+
+def _explain(res, limits, ref, open_loop, out):
+    """Say why targets were clipped and whether it matters; draw the letters over the reference."""
+    from rich.markup import escape
+
+    from cernet_cli.report.clipping import explain_clipping
+    from cernet_cli.report.figures import plot_letters
+    info = explain_clipping(res.predictions, res.commands, res.clipping, limits)
+    if info["clipped_total"]:
+        console.print(escape(" ".join(info["lines"])), style="yellow" if info["matters"] else None)
+    if res.finished:
+        from cernet_cli.data.dataset import Dataset
+        done = Dataset(res.observed[res.finished], [res.labels[i] for i in res.finished], 1.0, {})
+        known = [l for l in dict.fromkeys(done.labels) if l in ref.classes]
+        mode = "open" if open_loop else "closed"
+        fig = plot_letters(ref.select(known), out / "generated.png", overlay=done,
+                           title=f"{mode}-loop generation over the training letters",
+                           labels=("training letter", f"generated ({mode} loop)")) if known else \
+            plot_letters(done, out / "generated.png", title=f"{mode}-loop generation")
+        info["figure"] = str(fig)
+        console.print(f"[dim]figure {escape(str(fig))}[/]")
+    return info

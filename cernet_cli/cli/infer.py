@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
+import enum
 from pathlib import Path
 from typing import Annotated, Optional
 
-import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from cernet_cli import constants as K
 from cernet_cli.cli.common import (
@@ -24,6 +23,7 @@ from cernet_cli.cli.common import (
 )
 from cernet_cli.cli.common import out as stdout
 from cernet_cli.inference.config import Init, Kernel, Optimizer, Param, Regen
+from cernet_cli.progress import StepProgress, heartbeat
 
 
 def _top_table(r, classes, k: int = 3):
@@ -38,7 +38,18 @@ def _top_table(r, classes, k: int = 3):
     return t
 
 
+class Recipe(str, enum.Enum):
+    default = "default"
+    paper = "paper"
+    reference = "reference"
+
+
+# InferConfig fields a recipe sets; an option given on the command line still wins
+RECIPE_FIELDS = ("alpha_c", "window", "iters", "optimizer", "param", "init", "regen", "every", "restarts", "kernel")
+
+
 def infer(
+    ctx: typer.Context,
     model: ModelOpt,
     backend: BackendOpt = "sim",
     backend_opt: BackendOptsOpt = None,
@@ -48,6 +59,7 @@ def infer(
     variation: Annotated[str, typer.Option(help="Simulated demonstrator variation: none|low|human|high or a gain on 'human'.")] = "human",
     reference: Annotated[str, typer.Option(help="Trajectories the simulated person follows (and the DTW templates): 'auto' (the model's training data), 'builtin' or a dataset path.")] = "auto",
     live: Annotated[bool, typer.Option("--live", help="One live trial through the control loop (default for every backend but sim).")] = False,
+    recipe: Annotated[Recipe, typer.Option(help="default: the options below as given | paper: the paper's text (sgd on raw C, alpha_c 2.5e-2, W 50) | reference: the authors' released rule (whole past, 15 iterations, local C step alpha_c 1000 multi / 40 single on raw C, C0 = 0.05 N(0,1); SPEC §2.2). Options given on the command line override a recipe.")] = Recipe.default,
     alpha_c: Annotated[float, typer.Option("--alpha-c", help="Step size on C (the paper: 2.5e-2 with sgd).")] = K.ALPHA_C,
     window: Annotated[int, typer.Option(help="Past-reconstruction window W (steps).", min=1)] = K.WINDOW,
     iters: Annotated[int, typer.Option(help="Iterations per step (n_iter).", min=1)] = K.N_ITER,
@@ -73,20 +85,35 @@ def infer(
       [bold]cernet infer --model runs/F --from my_recordings.npz[/]
       [bold]cernet infer --model runs/F --backend reachy -o host=192.168.1.42[/]   (live: move the arm, watch the Top-3)
     """
-    from cernet_cli.inference.config import InferConfig
     from cernet_cli.model.memory import load_model
 
     with friendly_errors():
         from cernet_cli.compute import apply_threads
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=model_seed)
-        cfg = InferConfig(alpha_c=alpha_c, window=window, iters=iters, optimizer=optimizer.value, regen=regen.value,
-                          param=param.value, init=init.value,
-                          every=every, restarts=restarts, kernel=kernel.value, seed=seed)
+        cfg = _config(ctx, recipe, mem.net.n_layers, seed)
         if from_file is None and (live or backend != "sim"):
             return _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun=rerun)
         return _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
                       out, json_out, rerun=rerun)
+
+
+def _config(ctx: typer.Context, recipe: Recipe, n_layers: int, seed: int):
+    """The InferConfig of ``recipe``, with the options given on the command line on top."""
+    from cernet_cli.inference.reference import recipe_config
+
+    def value(v):
+        return v.value if isinstance(v, enum.Enum) else v
+
+    p = ctx.params
+    if recipe == Recipe.default:
+        return recipe_config("default", n_layers, seed=seed, **{n: value(p[n]) for n in RECIPE_FIELDS})
+    given = {}
+    for n in RECIPE_FIELDS:
+        src = ctx.get_parameter_source(n)
+        if src is not None and src.name == "COMMANDLINE":
+            given[n] = value(p[n])
+    return recipe_config(recipe.value, n_layers, seed=seed, **given)
 
 
 def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, variation, reference, cfg, dtw, seed,
@@ -106,15 +133,14 @@ def _batch(mem, model, backend, backend_opt, from_file, letter_trials, letters, 
                                "use --live for a robot or --from a recording")
         labels = [l for l in letters_or_all(mem, letters) for _ in range(letter_trials)]
         console.print(f"simulating {len(labels)} demonstrations (variation {variation}, seed {seed}) ...")
-        trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
+        with heartbeat("simulating demonstrations", console=console):
+            trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
     observed, labels = trials.observed, trials.labels
     console.print(f"recognising {len(observed)} trials of {observed.shape[1]} steps: {cfg.optimizer} alpha_c {cfg.alpha_c:g}, "
-                  f"W {cfg.window}, {cfg.iters} iters every {cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}")
-    with Progress(TextColumn("[bold]infer"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console, transient=True) as bar:
-        task = bar.add_task("infer", total=observed.shape[1])
-        rec = recognise(mem, trials, cfg, reference=ref, dtw=dtw,
-                        progress=lambda d, T: bar.update(task, completed=d))
+                  f"W {cfg.window if cfg.window < observed.shape[1] else 'whole past'}, {cfg.iters} iters every {cfg.every} step(s), "
+                  f"regen {cfg.regen}, restarts {cfg.restarts}, C step {cfg.c_step} on {cfg.param} C")
+    with StepProgress("infer", observed.shape[1], console, transient=True) as bar:
+        rec = recognise(mem, trials, cfg, reference=ref, dtw=dtw, progress=lambda d, T: bar.update(d))
     _replay(rerun, mem, rec, ref)
     if rec.stats is None:
         console.print("[yellow]labels are not classes of this model: predictions only, no accuracy[/]")
@@ -146,15 +172,31 @@ def _print_batch(rec):
     c = stats["confidence"]
     stdout.print(f"Top-1 {stats['top1']:.3f}  Top-2 {stats['top2']:.3f}  (paper {K.PAPER_TOP1:.2f} / {K.PAPER_TOP2:.2f}), "
                  f"{len(labels)} trials, {rec.result.wall_s:.1f} s")
-    stdout.print("accuracy vs observed: " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}/{r['top2']:.2f}"
-                                                      for r in stats["accuracy_vs_fraction"]))
+    stdout.print("Top-1/2 observed " + "  ".join(
+        f"{r['fraction']:.0%} {r['top1']:.2f}/{r['top2']:.2f}" for r in stats["accuracy_vs_fraction"]))
     if rec.dtw_nn:
-        stdout.print("DTW NN Top-1:        " + "  ".join(f"{r['fraction']:.0%}: {r['top1']:.2f}" for r in rec.dtw_nn))
+        stdout.print("DTW NN Top-1     " + "  ".join(f"{r['fraction']:.0%} {r['top1']:.2f}"
+                                                                 for r in rec.dtw_nn))
+    _print_confidence(c)
+
+
+def _print_confidence(c):
+    """Medians, tests and AUROC, each with its n; "n/a" and a plain warning below the minimum n."""
+    from cernet_cli.metrics.recognition import GROUP_NAMES, MIN_GROUP_N, pair_label, small_sample_notes
     g = c["groups"]
-    stdout.print("MSE median: " + ", ".join(f"{k} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]))
-    tests = ", ".join(f"{k} U={v['U']:.0f} p={v['p']:.2g}" for k, v in c["mann_whitney_u"].items() if v["U"] is not None)
-    auc = f"AUROC {c['auroc_top1_correct']:.3f}" if c["auroc_top1_correct"] is not None else ""
-    stdout.print("Mann-Whitney U: " + ("; ".join(x for x in (tests, auc) if x) or "n/a (a group is empty)"))
+    stdout.print("MSE median: " + ", ".join(f"{GROUP_NAMES[k]} {v['median']:.2e} (n={v['n']})"
+                                            for k, v in g.items() if v["n"]))
+    for k, v in c["mann_whitney_u"].items():
+        ok = v.get("enough", min(v["n"]) >= MIN_GROUP_N) and v["U"] is not None
+        stdout.print(f"Mann-Whitney U, {pair_label(k)} (n={v['n'][0]}, {v['n'][1]}): "
+                     + (f"U={v['U']:.0f} p={v['p']:.2g}" if ok else "n/a"))
+    n = c.get("auroc_n", [0, 0])
+    ok = c["auroc_top1_correct"] is not None and c.get("auroc_enough", min(n) >= MIN_GROUP_N)
+    stdout.print(f"AUROC, Top-1 correct vs not (n={n[0]}, {n[1]}): "
+                 + (f"{c['auroc_top1_correct']:.3f}" if ok else "n/a"))
+    if small_sample_notes(c):
+        console.print(f"[yellow]small sample:[/] n/a marks a statistic with a group under {MIN_GROUP_N} trials; "
+                      "more --letter-trials give it meaning.")
 
 
 def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun="off"):
@@ -187,6 +229,7 @@ def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rer
         console.print("[yellow]no step observed[/]")
         return {}
     last = results[-1]
+    import numpy as np
     ms = np.array([r.step_ms for r in results])
     summary = {"backend": backend, "steps": len(results), "top1": last.top1, "top2": last.top2, "mse": last.mse,
                "top3": last.labels[:3], "C": last.C.tolist(), "step_ms_p50": float(np.percentile(ms, 50)),

@@ -18,10 +18,12 @@ from cernet_cli.cli.common import (
     ModelOpt,
     RerunOpt,
     SeedSelOpt,
+    check_output_dir,
     console,
     friendly_errors,
     letters_or_all,
     resolve_device,
+    stopped_exit,
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
@@ -33,6 +35,9 @@ class Kind(str, enum.Enum):
     offset = "offset"
     both = "both"
 
+
+# two-line headers: at 80 columns they wrap instead of being cut ("unperturb…")
+HEADERS = ("mode", "peak dev\n(cm)", "recovery\n(steps)", "not\nrecovered", "DTW after\nx1e-1", "same,\nunperturbed")
 
 def perturb(
     model: ModelOpt,
@@ -70,6 +75,8 @@ def perturb(
     from cernet_cli.robot.safety import SafetyLimits
 
     with friendly_errors():
+        if out is not None:
+            check_output_dir(out)        # before the arm moves
         from cernet_cli.compute import apply_threads
         apply_threads(0)                 # per-step loops: one thread (cernet_cli.compute)
         dev = resolve_device(device)
@@ -100,8 +107,8 @@ def perturb(
                     clean.save_steps(out / f"{k}_{mode}_clean.npz")
                     pert.save_steps(out / f"{k}_{mode}_perturbed.npz")
             t = Table(title=f"perturbation: {k} {size * 100:.1f} cm, steps {start}-{end}")
-            for c in ("mode", "peak dev (cm)", "recovery (steps)", "not recovered", "DTW after x1e-1", "unperturbed DTW after x1e-1"):
-                t.add_column(c)
+            for c in HEADERS:
+                t.add_column(c, overflow="fold")
             for mode, v in r["modes"].items():
                 s = v["summary"]
                 name = f"{mode} ({summary['presets'].get(mode, summary['presets']['model'])})" if mode != "open_loop" else "open loop"
@@ -111,14 +118,25 @@ def perturb(
             stdout.print(t)
         if out is not None:
             console.print(f"per-step runs in {out}")
-        write_json(json_out, summary)
-        if interrupted:
-            raise typer.Exit(130)
+        _finish(summary, interrupted, results, json_out)
+
+
+def _finish(summary, interrupted, results, json_out):
+    """The summary, then exit 2 (the robot failed: the finished kinds are kept) or 130/143/129."""
+    from cernet_cli.robot.backend import BackendError
+    summary["interrupted"] = bool(interrupted)
+    summary["error"] = None if interrupted in (True, False) else str(interrupted)
+    write_json(json_out, summary)
+    if interrupted not in (True, False):
+        raise BackendError(f"{interrupted} (the finished disturbance kinds, {', '.join(results) or 'none'}, are kept)")
+    if interrupted:
+        raise stopped_exit()
 
 
 def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, realtime, rerun, model):
     """Each disturbance kind in turn on one connected backend; Ctrl-C keeps the kinds done."""
     from cernet_cli.experiments.perturb import perturb as perturb_api
+    from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.loop import session
     from cernet_cli.viz.logger import open_viz
     from cernet_cli.viz.loop import LoopViz, chain
@@ -142,4 +160,6 @@ def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, rea
         except KeyboardInterrupt:             # the arm is made safe by session(); keep the kinds done
             interrupted = True
             console.print(f"[yellow]interrupted[/]: keeping the finished disturbance kinds ({', '.join(results) or 'none'})")
+        except BackendError as e:             # the robot failed: keep the kinds done, then say so
+            interrupted = e
     return results, interrupted

@@ -7,8 +7,10 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:                  # numpy is imported where it computes: `cernet --help` stays light
+    import numpy as np
 
 from cernet_cli import constants as K
 
@@ -51,6 +53,11 @@ class Init(str, enum.Enum):
     onehot = "onehot"
 
 
+class CStep(str, enum.Enum):
+    grad = "grad"       # dL/dC back-propagated through the hierarchy and the window (the paper's Eq. 10)
+    local = "local"     # the released code's local rule: sum_t e_h[top] W_c (inference/reference.py)
+
+
 @dataclass
 class InferConfig:
     alpha_c: float = K.ALPHA_C
@@ -70,10 +77,13 @@ class InferConfig:
     kernel: str = "auto"                # "numba": the single-trial kernel below (~7x faster than torch at
                                         # batch 1); "torch": batched; "auto": numba for one trial, else torch
     seed: int = 0
+    c_step: str = "grad"                # "local": the released local C rule (needs regen "zero"; see
+                                        # inference/reference.py), its error chain with rates alpha[0], alpha_h
+    alpha_h: float = 0.05               # upper-layer posterior rate of the local rule (the released 0.05)
 
     def __post_init__(self):
         for name, kind in (("optimizer", Optimizer), ("regen", Regen), ("kernel", Kernel), ("param", Param),
-                           ("init", Init)):
+                           ("init", Init), ("c_step", CStep)):
             try:
                 setattr(self, name, kind(getattr(self, name)).value)
             except ValueError:
@@ -86,6 +96,8 @@ class InferConfig:
             raise ValueError(f"alpha_c must be > 0, got {self.alpha_c}")
         if self.c_std < 0 or self.horizon < 0:
             raise ValueError("c_std and horizon must be >= 0")
+        if self.c_step == "local" and self.regen != "zero":
+            raise ValueError("c_step 'local' regenerates the past from a zero state: it needs regen 'zero'")
 
     @classmethod
     def paper(cls, **kw) -> "InferConfig":
@@ -142,12 +154,15 @@ class InferResult:
 
     @property
     def top1(self) -> np.ndarray:
+        import numpy as np
         return np.argsort(-self.C, axis=1)[:, 0]
 
     @property
     def top2(self) -> np.ndarray:
+        import numpy as np
         return np.argsort(-self.C, axis=1)[:, 1]
 
     def top_history(self, k: int = 2) -> np.ndarray:
         """(B, T, k) class indices at every step."""
+        import numpy as np
         return np.argsort(-self.C_history, axis=2)[:, :, :k]

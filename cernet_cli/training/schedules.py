@@ -1,4 +1,4 @@
-"""Per-epoch schedules for BPTT training: the learning rate and the posterior-feedback strength.
+"""Schedules of training hyper-parameters over epochs: the learning rate and the posterior feedback.
 
 Pure functions of the (0-based) epoch; ``train()`` calls them once per epoch, before the update.
 
@@ -11,7 +11,7 @@ Learning rate (``lr_at``), with ``base`` the ``--lr`` and ``W`` the warm-up epoc
 
 Posterior feedback (``alpha_scale_at``): the released code's schedule (SPEC Sec. 2.1, alpha_x
 falls linearly to 0 at epoch 8,000 of 10,000, i.e. ``decay`` = 0.8). Every layer's alpha is
-multiplied by max(0, 1 - e / (decay * epochs)); ``decay`` None (or 0) leaves alpha as it is.
+multiplied by 1 - e / E0, 0 from E0 = round(decay * epochs) on (as the reference rule); ``decay`` None (or 0) leaves alpha as it is.
 With the bottom alpha at 0 no error reaches any layer, so scaling all layers equals the
 released code's scaling of alpha_x alone; the loss of those epochs is the open-loop loss.
 """
@@ -19,6 +19,29 @@ released code's scaling of alpha_x alone; the loss of those epochs is the open-l
 from __future__ import annotations
 
 import math
+
+# The released code: alpha_x = 0.01 falls linearly to 0 at epoch 8,000 of 10,000, i.e. at
+# 80 % of the run.  A run of another length keeps that shape: 0 at round(0.8 * epochs).
+ALPHA_DECAY_END = 0.8
+
+
+def decay_end_epoch(epochs: int, fraction: float = ALPHA_DECAY_END) -> int:
+    """The epoch at which a linear decay over ``fraction`` of an ``epochs``-long run reaches 0."""
+    return max(1, int(round(fraction * int(epochs))))
+
+
+def linear_decay(epoch: int, start: float, end_epoch: int) -> float:
+    """``start`` at epoch 0, falling linearly to 0 at ``end_epoch`` and 0 after it."""
+    return float(start) * max(0.0, 1.0 - int(epoch) / int(end_epoch))
+
+
+def alpha_x_at(epoch: int, epochs: int, alpha_x: float = 0.01, decay: bool = True,
+               fraction: float = ALPHA_DECAY_END) -> float:
+    """alpha_x of epoch ``epoch`` (0-based) in a run of ``epochs`` epochs (constant if not ``decay``)."""
+    if not decay:
+        return float(alpha_x)
+    return linear_decay(epoch, alpha_x, decay_end_epoch(epochs, fraction))
+
 
 KINDS = ("constant", "cosine", "onecycle")
 ONECYCLE_DIV = 25.0          # onecycle starts at base / 25
@@ -52,12 +75,12 @@ def lr_at(epoch: int, epochs: int, base: float, kind: str = "constant", warmup: 
 
 
 def alpha_scale_at(epoch: int, epochs: int, decay: float | None = None) -> float:
-    """The factor on every layer's alpha at (0-based) ``epoch``: 1 - epoch / (decay * epochs), floored at 0."""
+    """The factor on every layer's alpha at (0-based) ``epoch``: the reference rule's linear decay, 1 to 0."""
     if not decay:
         return 1.0
     if not 0 < decay <= 1:
         raise ValueError(f"alpha decay must be a fraction of the epochs in (0, 1], got {decay}")
-    return max(0.0, 1.0 - epoch / (decay * epochs))
+    return linear_decay(epoch, 1.0, decay_end_epoch(epochs, decay))
 
 
 class EpochSchedule:
