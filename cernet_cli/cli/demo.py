@@ -14,8 +14,8 @@ from cernet_cli.cli.common import out as stdout
 
 def demo(
     out: Annotated[Path, typer.Option("--out", help="Report folder (report.md, summary.json, demo.rrd, model/).")] = Path("runs/demo"),
-    preset: Annotated[str, typer.Option("--preset", "-p", help="Model preset A-F (the paper's best is F).")] = "E",
-    epochs: Annotated[int, typer.Option(help="Training epochs (the paper: 10,000).", min=1)] = 1200,
+    preset: Annotated[Optional[str], typer.Option("--preset", "-p", help="Model preset A-F (default C, single-large: the best letters for the demo's time; the paper's best is F).")] = None,
+    epochs: Annotated[Optional[int], typer.Option(help="Training epochs (default 2,000; the paper: 10,000).", min=1)] = None,
     seeds: Annotated[int, typer.Option(help="Seeds trained side by side; the best one is used.", min=1)] = 1,
     lr: Annotated[Optional[float], typer.Option(help="Adam learning rate (default 1e-2 for the short demo run, 3e-3 with --paper).")] = None,
     trials: Annotated[int, typer.Option("--letter-trials", help="Recognition trials per letter.", min=1)] = 2,
@@ -41,7 +41,11 @@ def demo(
         kw = dict(out=out, data=data, letters=letters, variation=variation, rerun=rerun)
         if lr is not None:
             kw["lr"] = lr
-        cfg = DemoConfig.paper(**kw) if paper else DemoConfig(preset=preset, epochs=epochs, seeds=seeds, trials=trials, **kw)
+        if preset is not None:
+            kw["preset"] = preset
+        if epochs is not None:
+            kw["epochs"] = epochs
+        cfg = DemoConfig.paper(**kw) if paper else DemoConfig(seeds=seeds, trials=trials, **kw)
         summary = run_demo(cfg, reporter=Reporter(console))
         g, i = summary["generate"]["dtw"], summary["infer"]
         stdout.print(f"closed-loop DTW {10 * g['mean']:.3f} ± {10 * g['sd']:.3f} (x1e-1)")

@@ -80,6 +80,12 @@ class Keep(str, enum.Enum):
 REFERENCE_OPTIONS = ("learn_upper_recurrent", "alpha_decay", "init", "mean_deltas", "clamp", "alpha_h")
 
 
+class Schedule(str, enum.Enum):
+    constant = "constant"
+    cosine = "cosine"
+    onecycle = "onecycle"
+
+
 def train(
     ctx: typer.Context,
     data: Annotated[str, typer.Option("--data", "-d", help="'builtin' (the built-in alphabet), a cernet .npz dataset, or a raw (K,T,3) .npy.")] = "builtin",
@@ -102,6 +108,9 @@ def train(
     mean_deltas: Annotated[bool, typer.Option("--mean-deltas", help="reference: average the local deltas over the T x letters samples instead of summing them (released: summed).")] = False,
     clamp: Annotated[bool, typer.Option("--clamp/--no-clamp", help="reference: clamp the bottom posterior to [-2, 2] (released).")] = True,
     alpha_h: Annotated[float, typer.Option("--alpha-h", help="reference: posterior rate of every upper layer (released 0.05; the paper's presets: 5e-4, 5e-6).", min=0)] = 0.05,
+    schedule: Annotated[Schedule, typer.Option(help="bptt: learning-rate schedule: constant (--lr every epoch), cosine (linear warm-up over --warmup epochs, then cosine to 0) or onecycle (--lr/25 rising to --lr over --warmup epochs, default 30%, then cosine to --lr*1e-4).")] = Schedule.constant,
+    warmup: Annotated[int, typer.Option(help="bptt: warm-up epochs of the cosine / onecycle schedules.", min=0)] = 0,
+    alpha_decay_at: Annotated[Optional[float], typer.Option("--alpha-decay-at", help="bptt: the released code's feedback schedule: every alpha falls linearly to 0 at this fraction of the epochs (it used 0.8). Default: constant alpha.", min=0.0, max=1.0)] = None,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the run already in --out (a run folder is one run).")] = False,
     augment: Annotated[Optional[str], typer.Option(help="Train on seeded augmented copies too: none|low|human|high or a gain on 'human' (time warp, scale, rotation about the vertical, offset, jitter; bounds in docs/inference.md).")] = None,
@@ -138,19 +147,10 @@ def train(
         check_settings(cfg, lr)                     # NaN/inf rates: refused before anything starts
         from cernet_cli.data.dataset import load_dataset
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
-        if augment is not None:                      # a bad level: one clear error before anything starts
-            from cernet_cli.data.augment import level_gain
-            try:
-                level_gain(augment)
-            except ValueError as e:
-                raise typer.BadParameter(str(e)) from None
-            from cernet_cli.data.augment import augment_dataset
-            augment_meta = augment_dataset(ds, augment, augment_copies, augment_seed).metadata.get("augment")
-            console.print(f"augmented: {augment_meta}")
+        augment_meta = _augment_meta(ds, augment, augment_copies, augment_seed)   # a bad level: one clear error
         dev = resolve_device(device)
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
-        how = (f"lr {lr:g}" + (f", BPTT truncated to {truncate} step(s)" if truncate else "")
-               if rc is None else _describe(rc, epochs))
+        how = _describe(rc, epochs) if rc is not None else _describe_bptt(lr, truncate, schedule, warmup, alpha_decay_at)
         with run_folder(out, overwrite), StepProgress("train", epochs, console) as bar:
             console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
                           f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), {how} -> {out}")
@@ -158,8 +158,29 @@ def train(
             res = train_api(ds, cfg, seeds=seeds, epochs=epochs, lr=lr, out=out, device=dev,
                             seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads,
                             rule=rule.value, reference=rc, augment=augment, augment_copies=augment_copies,
-                            augment_seed=augment_seed)
-        _report(res, data, out, json_out, augment_meta if augment is not None else None)
+                            augment_seed=augment_seed, schedule=schedule.value, warmup=warmup,
+                            alpha_decay=alpha_decay_at)
+        _report(res, data, out, json_out, augment_meta)
+
+
+def _augment_meta(ds, augment, copies: int, seed: int) -> dict | None:
+    """What --augment will do (the augmentation's metadata), or None; a bad level is one clear error."""
+    if augment is None:
+        return None
+    from cernet_cli.data.augment import augment_dataset, level_gain
+    try:
+        level_gain(augment)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    meta = augment_dataset(ds, augment, copies, seed).metadata.get("augment")
+    console.print(f"augmented: {meta}")
+    return meta
+
+
+def _describe_bptt(lr, truncate, schedule, warmup, alpha_decay_at) -> str:
+    return (f"lr {lr:g}" + (f", BPTT truncated to {truncate} step(s)" if truncate else "")
+            + (f", {schedule.value} schedule (warm-up {warmup})" if schedule != Schedule.constant else "")
+            + (f", alpha -> 0 at {alpha_decay_at:g} of the epochs" if alpha_decay_at else ""))
 
 
 def _on_command_line(ctx: typer.Context, name: str) -> bool:

@@ -25,10 +25,19 @@ class DemoConfig:
     out: Path = Path("runs/demo")
     data: str = "builtin"
     letters: str | None = None        # a subset of the classes (default: all)
-    preset: str = "E"
+    # The recipe: the best that bench/time_to_quality.py found for the demo's ~2 min budget on the
+    # built-in alphabet (docs/evaluation.md, "Time to quality"): single-large (C, tanh) at a constant
+    # lr 1e-2 for 2,000 epochs (~90 s of training): DTW 0.25e-1, 25/26 letters read, Top-1 0.81;
+    # E for 1,200 epochs gave 0.64e-1 and 20/26. Cosine / one-cycle lr and the alpha decay did not
+    # pay at this length; leaky-ReLU reads 26/26 but recognises badly (Top-1 0.13).
+    preset: str = "C"
     seeds: int = 1
-    epochs: int = 1200
-    lr: float = 1e-2                  # short runs: 1e-2 reaches a 2.5x lower loss than 3e-3 in 1,200 E epochs
+    epochs: int = 2000
+    lr: float = 1e-2
+    schedule: str = "constant"        # lr schedule / warm-up / feedback decay: training/schedules.py
+    warmup: int = 0
+    alpha_decay: float | None = None
+    activation: str = "tanh"
     trials: int = 2                   # recognition trials per letter
     variation: str = "human"          # the simulated person's variation (see cernet_backends.sim)
     perturb_letters: str = "bekm"
@@ -39,7 +48,8 @@ class DemoConfig:
 
     @classmethod
     def paper(cls, **kw) -> "DemoConfig":
-        return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE, "trials": 10, **kw})
+        return cls(**{"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE, "trials": 10,
+                      "schedule": "constant", "warmup": 0, "alpha_decay": None, "activation": "tanh", **kw})
 
 
 # Why a push barely separates closed loop from open loop on the simulator (issue 16).
@@ -112,7 +122,8 @@ class _Demo:
         _stage(self.log, f"1/4 train {cfg.preset} on {cfg.data}")
         with self.reporter.steps("train", cfg.epochs) as bar:
             res = train(self.ds, cfg.preset, seeds=cfg.seeds, epochs=cfg.epochs, lr=cfg.lr, out=self.out / "model",
-                        progress=train_callback(bar), seed_offset=cfg.seed)
+                        progress=train_callback(bar), seed_offset=cfg.seed, schedule=cfg.schedule,
+                        warmup=cfg.warmup, alpha_decay=cfg.alpha_decay, activation=cfg.activation)
         if res.interrupted:
             raise KeyboardInterrupt
         mem = load_model(self.out / "model")
@@ -130,7 +141,7 @@ class _Demo:
     def generate(self, mem, robot, vz):
         from cernet_cli.data.dataset import save_dataset
         from cernet_cli.experiments.generate import generate
-        from cernet_cli.metrics.dtw import dtw_table
+        from cernet_cli.metrics.dtw import dtw_table, nearest_letters
         from cernet_cli.report.figures import plot_letters
         from cernet_cli.report.markdown import fmt_pm
         from cernet_cli.viz.loop import LoopViz, chain
@@ -165,6 +176,12 @@ class _Demo:
                                "lying on blue: same shape, same size, same start (the dot). Bold strokes are the pen on "
                                "the table; a letter that drifts or shrinks is where the DTW above is large.",
                   alt="generated letters over the training letters")
+        named, _ = nearest_letters(g.observed, ds.trajectories, ds.labels)
+        ok = sum(a == b for a, b in zip(labels, named))          # does each letter read as itself?
+        summary["generate"].update(recognised_as=dict(zip(labels, named)), read_correctly=ok)
+        rep.text("Recognised as (the DTW nearest training letter): " + "  ".join(
+            f"{a}→{b}" if a == b else f"**{a}→{b}**" for a, b in zip(labels, named))
+            + f" — **{ok}/{len(labels)} read correctly**.")
 
 
     def perturb(self, mem, robot):

@@ -146,7 +146,8 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
           save_every: int = 500, dtype: torch.dtype = torch.float32, autograd: bool = False,
           truncate: int | None = None, threads: int | None = None, rule: str = "bptt",
           reference=None, augment: str | float | None = None, augment_copies: int = 4,
-          augment_seed: int = 0) -> TrainResult:
+          augment_seed: int = 0, schedule: str = "constant", warmup: int = 0,
+          alpha_decay: float | None = None) -> TrainResult:
     """Train ``seeds`` networks of ``preset`` on ``data``; write checkpoints to ``out`` if given.
 
     ``rule``: "bptt" (this module) or "reference", the authors' released regime
@@ -158,6 +159,8 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     ``augment`` LEVEL: train on the demonstrations plus ``augment_copies`` seeded augmented copies
     of each (``cernet_cli.data.augment``: time warp, scale, rotation about the vertical, offset,
     jitter; levels none | low | human | high or a gain), drawn once before the first epoch.
+    ``schedule`` / ``warmup`` / ``alpha_decay``: the per-epoch learning rate and posterior-feedback
+    schedules of ``training/schedules.py`` (defaults: constant ``lr``, constant alpha).
 
     On Ctrl-C the best checkpoints so far are written and the result is returned with
     ``interrupted=True`` (the caller decides whether to re-raise).
@@ -172,11 +175,12 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     if rule != "bptt":
         raise ValueError(f"rule must be 'bptt' or 'reference', not {rule!r}")
     return _train_bptt(data, preset, seeds, epochs, lr, out, device, activation or "tanh", seed_offset, progress,
-                       save_every, dtype, autograd, truncate, threads, (augment, augment_copies, augment_seed))
+                       save_every, dtype, autograd, truncate, threads, (augment, augment_copies, augment_seed),
+                       (schedule, warmup, alpha_decay))
 
 
 def _train_bptt(data, preset, seeds, epochs, lr, out, device, activation, seed_offset, progress, save_every, dtype,
-                autograd, truncate, threads, augmentation) -> TrainResult:
+                autograd, truncate, threads, augmentation=(None, 4, 0), schedules=("constant", 0, None)) -> TrainResult:
     """The BPTT + Adam rule of ``train``."""
     from cernet_cli.compute import apply_threads, model_work
     if truncate is not None and autograd:
@@ -210,10 +214,14 @@ def _train_bptt(data, preset, seeds, epochs, lr, out, device, activation, seed_o
             "training": {"lr": lr, "epochs": epochs, "betas": K.ADAM_BETAS, "adam_eps": K.ADAM_EPS,
                          "grad_clip": K.GRAD_CLIP, "loss": "mean over steps and sequences of Eq. 7",
                          "device": device, "truncate": truncate}}
+    from cernet_cli.training.schedules import EpochSchedule
+    sched = EpochSchedule(opt, net, epochs, lr, *schedules)    # lr and alpha per epoch (training/schedules.py)
+    info["training"].update(sched.to_dict())
 
     t0, done, interrupted, diverged = time.perf_counter(), 0, False, None
     try:
         for epoch in range(epochs):
+            sched(epoch)
             loss = bptt_epoch(net, C, x, named, autograd, truncate).cpu().numpy()
             best.update(epoch, loss)
             if not np.any(np.isfinite(loss)):         # every seed diverged: stop, keep the last finite weights
