@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "cernet_cli"
-HEAVY = ("torch", "pinocchio", "placo", "rerun", "numba", "scipy", "matplotlib", "dtaidistance")
+HEAVY = ("torch", "pinocchio", "placo", "rerun", "numba", "scipy", "matplotlib", "dtaidistance", "ray")
 # the compiled numba kernel is one long function on purpose (numba compiles one body)
 LONG_OK = {("model/kernels.py", "_numba_fn"), ("model/kernels.py", "window")}
 

@@ -27,6 +27,7 @@ COMMANDS = [
     ("perturb", "perturb", "perturb"),
     ("doctor", "doctor", "doctor"),
     ("infer", "infer", "infer"),
+    ("sweep", "sweep", "sweep"),
 ]
 GROUPS = [
     ("data", "data", "app"),
@@ -43,6 +44,7 @@ SHORT_HELP = {
     "perturb": "Disturb a letter at steps 40-45 and measure the recovery.",
     "doctor": "Check the environment and say what to fix.",
     "infer": "Recognise online which letter is drawn, with a confidence.",
+    "sweep": "Train a grid of runs on Ray (or here, one by one), resumable.",
 }
 
 

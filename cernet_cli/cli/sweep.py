@@ -1,0 +1,99 @@
+"""`cernet sweep`: a grid of training runs on Ray (or one after the other here), resumable."""
+
+from __future__ import annotations
+
+import enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.markup import escape
+
+from cernet_cli.cli.common import JsonOpt, console, friendly_errors, write_json
+from cernet_cli.progress import StepProgress
+
+
+class Engine(str, enum.Enum):
+    ray = "ray"
+    local = "local"
+
+
+def build_grid(grid_file: Optional[Path], flags: dict, sets: list[str]) -> tuple[dict, dict]:
+    """(grid, settings): the TOML file's keys, then the flags given, then --set KEY=V1,V2.
+    ``data`` and ``save_every`` of the file are settings of the sweep, not grid axes."""
+    from cernet_cli.training.sweep import load_grid, parse_values
+    grid = load_grid(grid_file) if grid_file else {}
+    settings = {k: grid.pop(k) for k in ("data", "save_every") if k in grid}
+    for key, text in flags.items():
+        if text is not None:
+            grid[key] = parse_values(text) if isinstance(text, str) else text
+    for item in sets:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise typer.BadParameter(f"--set wants KEY=V1,V2,..., got {item!r}")
+        grid[key.strip().replace("-", "_")] = parse_values(text)
+    if "preset" in grid:
+        grid["preset"] = [str(p) for p in grid["preset"]] if isinstance(grid["preset"], list) else str(grid["preset"])
+    return grid, settings
+
+
+def _progress(bar: StepProgress):
+    """The live line: runs finished / all (ETA from the mean so far), then done / running / failed."""
+    def on_change(res) -> None:
+        c = res.counts()
+        bar.update(c["done"] + c["failed"] + c["skipped"],
+                   info=f"done {c['done']}, running {c['running']}, failed {c['failed']}, skipped {c['skipped']}")
+    return on_change
+
+
+def sweep(
+    grid_file: Annotated[Optional[Path], typer.Option("--grid", "-g", help="A TOML grid: keys preset, rule, lr, seeds, epochs, any train option (a value or a list), data, save_every.")] = None,
+    preset: Annotated[Optional[str], typer.Option("--preset", "-p", help="Presets, comma-separated: A,B,C,D,E,F.")] = None,
+    rule: Annotated[Optional[str], typer.Option(help="Rules, comma-separated: bptt,reference.")] = None,
+    lr: Annotated[Optional[str], typer.Option(help="Learning rates of the bptt rule, comma-separated: 3e-3,1e-2.")] = None,
+    seeds: Annotated[Optional[int], typer.Option(help="Seeds per run (trained batched inside one task).", min=1)] = None,
+    first_seed: Annotated[Optional[int], typer.Option(help="Seed of each run's first network.")] = None,
+    epochs: Annotated[Optional[str], typer.Option(help="Epochs, comma-separated for several.")] = None,
+    set_: Annotated[Optional[list[str]], typer.Option("--set", "-s", help="Any train option as an axis, KEY=V1,V2 (repeatable): truncate=10,20, activation=tanh,leaky_relu, alpha_decay=true,false ...")] = None,
+    data: Annotated[Optional[str], typer.Option("--data", "-d", help="'builtin' or a dataset path (default: the grid file's, else builtin).")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Sweep folder: one run folder per run, and sweep.json (every run's status).")] = Path("runs/sweep"),
+    engine: Annotated[Engine, typer.Option(help="ray: Ray tasks, one per core (pip install 'cernet\\[sweep]') | local: one run after the other in this process.")] = Engine.ray,
+    workers: Annotated[Optional[int], typer.Option(help="Local Ray: tasks at once (default: every core).", min=1)] = None,
+    address: Annotated[Optional[str], typer.Option(help="An existing Ray cluster (default RAY_ADDRESS; none: a local Ray). cernet must be installed on its nodes.")] = None,
+    save_every: Annotated[Optional[int], typer.Option(help="Checkpoints every N epochs inside each run.", min=1)] = None,
+    gpus_per_task: Annotated[float, typer.Option(help="Ray: GPUs per task (runs on cuda); 0 = CPU.", min=0)] = 0.0,
+    json_out: JsonOpt = None,
+):
+    """Train a grid of runs (presets x rule x lr x any train option), each an ordinary run folder
+    that [bold]cernet evaluate --runs OUT[/] reads. Re-running the same sweep skips finished runs and
+    trains unfinished ones again from scratch; a failed run is reported and the others go on.
+
+    Examples:
+      [bold]cernet sweep --preset A,B,C,D,E,F --rule bptt,reference --seeds 10 --epochs 10000 --out runs/paper[/]
+      [bold]cernet sweep --preset F --lr 3e-3,1e-2 --set truncate=10,20 --engine local --out runs/lr[/]
+      [bold]cernet sweep --grid sweep.toml --address ray://head:10001 --out runs/cluster[/]
+    """
+    from cernet_cli.training.sweep import expand_grid, run_sweep
+
+    with friendly_errors():
+        flags = {"preset": preset, "rule": rule, "lr": lr, "seeds": seeds, "first_seed": first_seed, "epochs": epochs}
+        grid, settings = build_grid(grid_file, flags, set_ or [])
+        specs = expand_grid(grid)
+        data = data or settings.get("data", "builtin")
+        every = save_every or int(settings.get("save_every", 500))
+        console.print(f"sweep: {len(specs)} run(s) on {escape(str(data))} ({engine.value}) -> {escape(str(out))}")
+        with StepProgress("sweep", len(specs), console) as bar:
+            res = run_sweep(specs, out, data, engine.value, workers, address, every, gpus_per_task,
+                            on_change=_progress(bar))
+        _report(res, json_out)
+
+
+def _report(res, json_out) -> None:
+    c = res.counts()
+    for name, r in res.failed.items():
+        console.print(f"[bold red]failed[/] {escape(name)}: {escape(str(r.get('error')))}", soft_wrap=True)
+    console.print(f"sweep: {c['done']} trained, {c['skipped']} already finished, {c['failed']} failed "
+                  f"in {res.wall_s:.1f} s -> {escape(str(res.out))}/sweep.json")
+    write_json(json_out, {"out": str(res.out), "counts": c, "wall_s": res.wall_s, "runs": res.runs})
+    if c["failed"]:
+        raise typer.Exit(1)

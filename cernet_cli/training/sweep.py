@@ -1,0 +1,307 @@
+"""A grid of training runs (presets x rule x lr x any train option), each an ordinary run folder.
+
+    specs = expand_grid({"preset": ["A", "D"], "rule": ["bptt"], "lr": [3e-3, 1e-2], "seeds": 10})
+    res = run_sweep(specs, out="runs/sweep", data="builtin", engine="ray", workers=2)
+
+Every run is one call of ``training.bptt_adam.train`` (the seeds of one preset batched inside it)
+writing ``<out>/<name>/`` (seed_NN.safetensors + .json, run.json), which ``cernet evaluate --runs
+<out>`` reads.  Engines: ``ray`` (a local Ray with one task per core and one torch thread per task,
+or an existing cluster by ``address`` / RAY_ADDRESS) and ``local`` (the same runs, one after the
+other, in this process).
+
+Resumable: a run whose run.json says it finished (epochs done == epochs asked, not interrupted)
+is skipped; an unfinished one is trained again from scratch (``train`` has no resume, so a kill
+loses at most the runs that were in flight).  A failed run is reported with its error and does
+not stop the others.  ``<out>/sweep.json`` holds every run's status (done / running / failed).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import json
+import logging
+import os
+import shutil
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+RAY_HINT = "cernet sweep runs on Ray, which is not installed: pip install 'cernet[sweep]' (or use --engine local)"
+# grid keys that are not train options
+RUN_KEYS = ("preset", "rule", "seeds", "first_seed", "epochs")
+BPTT_OPTIONS = {"lr": float, "truncate": int}
+REFERENCE_OPTIONS = {"learn_upper_recurrent": bool, "alpha_decay": bool, "init": str, "mean_deltas": bool,
+                     "keep": str, "clamp": float, "alpha_h": float, "decay_end": float}
+COMMON_OPTIONS = {"activation": str}
+TRAIN_OPTIONS = {**BPTT_OPTIONS, **REFERENCE_OPTIONS, **COMMON_OPTIONS}
+DEFAULTS = {"preset": "E", "rule": "bptt", "seeds": 1, "first_seed": 0, "epochs": 1500}
+
+
+class RayMissing(ValueError):
+    """--engine ray without ray installed (a ValueError: the CLI says it in one line, exit 2)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the grid: one ``train`` call, one run folder ``<out>/<name>``."""
+    name: str
+    preset: str
+    rule: str
+    seeds: int
+    first_seed: int
+    epochs: int
+    options: dict = field(default_factory=dict)
+
+    def train_kwargs(self) -> dict:
+        """``train``'s keyword arguments (the reference options go into a ReferenceConfig)."""
+        kw: dict[str, Any] = {"preset": self.preset, "rule": self.rule, "seed_offset": self.first_seed,
+                              "seeds": self.seeds, "epochs": self.epochs}
+        ref = {k: v for k, v in self.options.items() if k in REFERENCE_OPTIONS}
+        kw.update({k: v for k, v in self.options.items() if k not in REFERENCE_OPTIONS})
+        if self.rule == "reference":
+            from cernet_cli.training.reference import ReferenceConfig
+            kw["reference"] = ReferenceConfig(**ref)
+        return kw
+
+
+def _as_list(v) -> list:
+    return list(v) if isinstance(v, (list, tuple)) else [v]
+
+
+def _check_keys(grid: dict) -> None:
+    unknown = sorted(set(grid) - set(RUN_KEYS) - set(TRAIN_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown sweep key(s) {', '.join(unknown)}; known: "
+                         f"{', '.join(RUN_KEYS + tuple(TRAIN_OPTIONS))}")
+    for k in ("seeds", "first_seed"):
+        if k in grid and len(_as_list(grid[k])) != 1:
+            raise ValueError(f"{k} is one value for the whole sweep (the seeds of a run train batched in one task)")
+
+
+def _applies(rule: str, key: str) -> bool:
+    if key in BPTT_OPTIONS:
+        return rule == "bptt"
+    if key in REFERENCE_OPTIONS:
+        return rule == "reference"
+    return True
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool):
+        return "on" if v else "off"
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def run_name(preset: str, rule: str, varying: dict) -> str:
+    """``<preset>_<rule>`` then ``_<key><value>`` for every axis of the grid with several values."""
+    parts = [preset, rule] + [f"{k}{_fmt(v)}" for k, v in varying.items()]
+    return "_".join(parts).replace("/", "-").replace(" ", "")
+
+
+def expand_grid(grid: dict) -> list[RunSpec]:
+    """Every combination of the grid's list-valued keys as a RunSpec (options that do not apply
+    to a run's rule are dropped, so a bptt x reference grid has no duplicate reference runs)."""
+    _check_keys(grid)
+    g = {**DEFAULTS, **grid}
+    g["preset"] = [str(p).upper() if len(str(p)) == 1 else str(p) for p in _as_list(g["preset"])]
+    axes = {k: _as_list(v) for k, v in g.items()}
+    several = [k for k, v in axes.items() if len(v) > 1 and k not in ("preset", "rule")]
+    specs: dict[str, RunSpec] = {}
+    for combo in itertools.product(*axes.values()):
+        c = dict(zip(axes, combo))
+        rule = str(c["rule"])
+        if rule not in ("bptt", "reference"):
+            raise ValueError(f"rule must be bptt or reference, not {rule!r}")
+        opts = {k: TRAIN_OPTIONS[k](c[k]) if c[k] is not None else None for k in c
+                if k in TRAIN_OPTIONS and _applies(rule, k)}
+        name = run_name(c["preset"], rule, {k: c[k] for k in several if _applies(rule, k)})
+        specs.setdefault(name, RunSpec(name, c["preset"], rule, int(c["seeds"]), int(c["first_seed"]),
+                                       int(c["epochs"]), opts))
+    return list(specs.values())
+
+
+def parse_values(text: str) -> list:
+    """'1e-2,3e-3' -> [0.01, 0.003]; 'true,false' -> [True, False]; 'A,D' -> ['A', 'D']."""
+    out: list = []
+    for s in (t.strip() for t in text.split(",")):
+        if s.lower() in ("true", "false", "on", "off"):
+            out.append(s.lower() in ("true", "on"))
+            continue
+        for typ in (int, float):
+            try:
+                out.append(typ(s))
+                break
+            except ValueError:
+                pass
+        else:
+            out.append(None if s.lower() == "none" else s)
+    return out
+
+
+def load_grid(path: str | Path) -> dict:
+    """A TOML grid: top-level keys as in ``expand_grid`` (a value or a list); ``data`` and
+    ``save_every`` may be given too and are returned under the same names."""
+    import tomllib
+    with open(path, "rb") as fh:
+        return tomllib.load(fh)
+
+
+def run_finished(folder: Path, spec: RunSpec) -> bool:
+    """The run folder holds a run.json of a run that trained all its epochs."""
+    try:
+        s = json.loads((folder / "run.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return s.get("epochs") == spec.epochs and not s.get("interrupted") and len(s.get("seeds", [])) == spec.seeds
+
+
+def train_one(spec: dict, folder: str, data: str, save_every: int, device: str = "cpu") -> dict:
+    """One run (a Ray task or a local call): train into ``folder`` from scratch; never raises,
+    a failure comes back as ``{"status": "failed", "error": ...}``."""
+    t0 = time.perf_counter()
+    try:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        from cernet_cli.training.bptt_adam import train
+        rs = RunSpec(**spec)
+        path = Path(folder)
+        if path.exists():                        # unfinished: train has no resume, start again
+            shutil.rmtree(path)
+        res = train(data, out=path, threads=1, save_every=save_every, device=device, progress=_quiet,
+                    **rs.train_kwargs())
+        if res.interrupted:
+            return {"status": "failed", "error": "interrupted", "wall_s": time.perf_counter() - t0}
+        return {"status": "done", "wall_s": round(time.perf_counter() - t0, 2),
+                "min_loss": min(res.min_loss), "best_seed": res.best_seed}
+    except Exception as e:                      # noqa: BLE001 -- reported, the sweep goes on
+        return {"status": "failed", "error": f"{type(e).__name__}: {e}", "wall_s": round(time.perf_counter() - t0, 2),
+                "traceback": traceback.format_exc(limit=5)}
+
+
+def _quiet(done, loss, best) -> None:
+    return None
+
+
+@dataclass
+class SweepResult:
+    out: Path
+    runs: dict                                   # name -> {"status": ..., ...}
+    wall_s: float = 0.0
+
+    def counts(self) -> dict:
+        c = {"done": 0, "skipped": 0, "running": 0, "pending": 0, "failed": 0}
+        for r in self.runs.values():
+            c[r["status"]] = c.get(r["status"], 0) + 1
+        return c
+
+    @property
+    def failed(self) -> dict:
+        return {k: v for k, v in self.runs.items() if v["status"] == "failed"}
+
+
+class Status:
+    """``<out>/sweep.json``, rewritten (atomically) on every change, and the progress callback."""
+
+    def __init__(self, out: Path, specs: list[RunSpec], meta: dict, on_change: Callable | None):
+        self.out, self.meta, self.on_change = out, meta, on_change
+        self.specs = {s.name: s for s in specs}
+        self.res = SweepResult(out, {s.name: {"status": "pending"} for s in specs})
+        self.t0 = time.perf_counter()
+
+    def set(self, name: str, **info) -> None:
+        self.res.runs[name] = {k: v for k, v in info.items() if k != "traceback"} | (
+            {"traceback": info["traceback"]} if "traceback" in info else {})
+        self.write()
+        if self.on_change is not None:
+            self.on_change(self.res)
+
+    def write(self) -> None:
+        from cernet_cli.data.dataset import atomic_write
+        self.res.wall_s = round(time.perf_counter() - self.t0, 2)
+        doc = {**self.meta, "counts": self.res.counts(), "wall_s": self.res.wall_s,
+               "runs": {n: {**asdict(self.specs[n]), **r} for n, r in self.res.runs.items()}}
+        text = json.dumps(doc, indent=2, default=str)
+        atomic_write(self.out / "sweep.json", lambda tmp: Path(tmp).write_text(text))
+
+
+def ray_available() -> bool:
+    return importlib.util.find_spec("ray") is not None
+
+
+def run_sweep(specs: list[RunSpec], out: str | Path, data: str = "builtin", engine: str = "ray",
+              workers: int | None = None, address: str | None = None, save_every: int = 500,
+              gpus_per_task: float = 0.0, on_change: Callable | None = None) -> SweepResult:
+    """Train every run of ``specs`` not finished yet into ``<out>/<name>``; returns every run's status."""
+    if engine not in ("ray", "local"):
+        raise ValueError(f"engine must be ray or local, not {engine!r}")
+    if engine == "ray" and not ray_available():
+        raise RayMissing(RAY_HINT)
+    from cernet_cli.data.dataset import output_lock
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = str(Path(data).resolve()) if str(data) != "builtin" else "builtin"   # tasks may run elsewhere
+    with output_lock(out / ".sweep.lock", f"the sweep in {out}"):
+        return _sweep(specs, out, data, engine, workers, address, save_every, gpus_per_task, on_change)
+
+
+def _sweep(specs, out: Path, data: str, engine: str, workers, address, save_every: int, gpus_per_task: float,
+           on_change) -> SweepResult:
+    st = Status(out, specs, {"engine": engine, "data": data, "save_every": save_every}, on_change)
+    todo = []
+    for s in specs:
+        if run_finished(out / s.name, s):
+            st.res.runs[s.name] = {"status": "skipped"}
+        else:
+            todo.append(s)
+    st.write()
+    if on_change is not None:
+        on_change(st.res)
+    if engine == "local":
+        for s in todo:
+            st.set(s.name, status="running")
+            st.set(s.name, **train_one(asdict(s), str(out / s.name), data, save_every))
+    else:
+        _run_ray(todo, out, data, save_every, st, workers, address, gpus_per_task)
+    st.write()
+    return st.res
+
+
+def _run_ray(todo: list[RunSpec], out: Path, data: str, save_every: int, st: Status, workers: int | None,
+             address: str | None, gpus: float) -> None:
+    """The runs as Ray tasks (one CPU each, OMP_NUM_THREADS=1); statuses as they finish."""
+    import ray
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    env = {"env_vars": {"OMP_NUM_THREADS": "1", "CERNET_THREADS": "1"}}
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, runtime_env=env, log_to_driver=False, logging_level=logging.WARNING)
+        else:
+            ray.init(num_cpus=workers or os.cpu_count() or 1, num_gpus=None if gpus else 0, include_dashboard=False,
+                     runtime_env=env, log_to_driver=False, logging_level=logging.WARNING)
+    try:
+        task = ray.remote(num_cpus=1, num_gpus=gpus, max_retries=0)(train_one)
+        have = ray.cluster_resources()
+        if gpus and not have.get("GPU"):
+            raise ValueError("--gpus-per-task was given but the Ray cluster has no GPU")
+        slots = int(have.get("CPU", 1))
+        device = "cuda" if gpus else "cpu"
+        refs = {task.remote(asdict(s), str(out / s.name), data, save_every, device): s.name for s in todo}
+        for name in list(refs.values())[:slots]:
+            st.set(name, status="running")
+        waiting = list(refs)
+        while waiting:
+            ready, waiting = ray.wait(waiting, num_returns=1)
+            name = refs[ready[0]]
+            try:
+                st.set(name, **ray.get(ready[0]))
+            except Exception as e:               # noqa: BLE001 -- the worker died: reported, the others go on
+                st.set(name, status="failed", error=f"{type(e).__name__}: {e}".splitlines()[0])
+            for ref in waiting[:slots]:           # the queue moves up: the next ones start
+                if st.res.runs[refs[ref]]["status"] == "pending":
+                    st.set(refs[ref], status="running")
+    finally:
+        if started:
+            ray.shutdown()
