@@ -145,3 +145,17 @@ def test_ray_resume_skips_what_finished(ray_sweep, data):
     out, specs, _ = ray_sweep
     res = S.run_sweep(specs, out, data, engine="ray", workers=2)
     assert res.runs["A_bptt_lr0.01"]["status"] == "skipped" and res.runs["A_bptt_lr-1"]["status"] == "failed"
+
+
+def test_ctrl_c_stops_a_local_sweep_and_leaves_the_runs_pending(tmp_path, data, monkeypatch):
+    calls = []
+
+    def interrupted(spec, folder, *a, **kw):
+        calls.append(spec["name"])
+        return {"status": "failed", "error": "interrupted"}
+    monkeypatch.setattr(S, "train_one", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        S.run_sweep(S.expand_grid(_grid(lr=[1e-2, 3e-3])), tmp_path, data, engine="local")
+    assert len(calls) == 1                                  # the second run never started
+    runs = json.loads((tmp_path / "sweep.json").read_text())["runs"]
+    assert {r["status"] for r in runs.values()} == {"pending"}

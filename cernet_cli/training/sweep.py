@@ -211,8 +211,7 @@ class Status:
         self.t0 = time.perf_counter()
 
     def set(self, name: str, **info) -> None:
-        self.res.runs[name] = {k: v for k, v in info.items() if k != "traceback"} | (
-            {"traceback": info["traceback"]} if "traceback" in info else {})
+        self.res.runs[name] = dict(info)
         self.write()
         if self.on_change is not None:
             self.on_change(self.res)
@@ -258,13 +257,23 @@ def _sweep(specs, out: Path, data: str, engine: str, workers, address, save_ever
     st.write()
     if on_change is not None:
         on_change(st.res)
-    if engine == "local":
-        for s in todo:
-            st.set(s.name, status="running")
-            st.set(s.name, **train_one(asdict(s), str(out / s.name), data, save_every))
-    else:
-        _run_ray(todo, out, data, save_every, st, workers, address, gpus_per_task)
-    st.write()
+    try:
+        if engine == "local":
+            for s in todo:
+                st.set(s.name, status="running")
+                st.set(s.name, **train_one(asdict(s), str(out / s.name), data, save_every))
+                if st.res.runs[s.name].get("error") == "interrupted":      # Ctrl-C inside train: stop the sweep
+                    raise KeyboardInterrupt
+        else:
+            _run_ray(todo, out, data, save_every, st, workers, address, gpus_per_task)
+    except KeyboardInterrupt:
+        for r in st.res.runs.values():          # what was cut short is trained again by the next sweep
+            if r["status"] == "running" or r.get("error") == "interrupted":
+                r.clear()
+                r["status"] = "pending"
+        raise
+    finally:
+        st.write()
     return st.res
 
 
