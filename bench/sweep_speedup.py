@@ -53,8 +53,9 @@ def main() -> None:
     print(f"grid: {len(specs)} runs of {a.preset} x {a.epochs} epochs (1 seed each); cores {os.cpu_count()}")
     rows = [] if a.no_local else [timed(specs, "local", None)]
     rows += [timed(specs, "ray", int(w)) for w in a.workers.split(",")]
-    base = next(r["wall_s"] for r in rows if r["engine"] == "ray")
-    print(f"{'engine':8s} {'workers':>7s} {'wall s':>8s} {'x 1 worker':>10s}  {'mean task s':>11s}  load before -> after")
+    fewest = min(int(w) for w in a.workers.split(","))
+    base = next(r["wall_s"] for r in rows if r["engine"] == "ray" and r["workers"] == fewest)
+    print(f"{'engine':8s} {'workers':>7s} {'wall s':>8s} {f'x {fewest} wkr':>10s}  {'mean task s':>11s}  load before -> after")
     for r in rows:
         r["ratio"] = round(r["wall_s"] / base, 3)
         mean_task = sum(r["task_s"]) / len(r["task_s"])
