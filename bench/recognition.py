@@ -1,5 +1,9 @@
 """Recognition benchmark: CERNet (synthesis; optionally the paper's past reconstruction) against
-DTW-1NN on the same trials, per protocol, with calibration, early decisions and live step time.
+its peers on the same trials, per protocol, with calibration, early decisions and live step time.
+
+Peers (``--peers``, default ``dtw,gru``): DTW-1NN (prefix and open-end), a discriminative GRU
+trained on prefixes of the same training demos (``baselines/gru.py``, the upper reference), and
+aeon's TEASER (``baselines/early.py``; ``teaser``, needs ``pip install 'cernet[peers]'``).
 
 Protocols (``--protocols``, comma-separated):
 
@@ -8,12 +12,12 @@ Protocols (``--protocols``, comma-separated):
 * ``pbd1``, ``pbd3``, ``pbd5``: PbDlib 2Dletters, the first k demos of every letter trained,
   every other demo recognised.
 
-Per protocol: Top-1/Top-2 at 25/50/75/100 % observed for CERNet and for DTW-1NN (prefix and
-open-end, nearest over every training demo); AUROC / ECE (15 bins) / Brier / AURC / selective
+Per protocol: Top-1/Top-2 at 25/50/75/100 % observed for CERNet and each peer (DTW-1NN prefix and
+open-end, nearest over every training demo; GRU; TEASER); AUROC / ECE (15 bins) / Brier / AURC / selective
 accuracy at 50 % coverage of p(class | prefix); early decisions at p >= 0.8 / 0.9 / 0.95 (accuracy,
 earliness, harmonic mean); live step time of one trial (``SynthesisRecogniser``).  Figures per
-protocol in ``--figures``: accuracy vs fraction observed (CERNet every step, DTW points),
-risk-coverage at each fraction, reliability diagram at 100 %.
+protocol in ``--figures``: accuracy vs fraction observed (CERNet every step, every peer's
+points), risk-coverage at each fraction, reliability diagram at 100 %.
 
     python bench/recognition.py --protocols sim-human,pbd1,pbd3 --preset F --epochs 1500 \\
         --models runs/recognition --json bench/results/recognition.json --figures bench/results/recognition
@@ -111,7 +115,7 @@ def figures(out: Path, name: str, p_hist, truth, dtw_rows, past_hist=None) -> li
     if past_hist is not None:
         ax.plot(f, (past_hist.argmax(-1) == truth[:, None]).mean(0), label="CERNet past reconstruction Top-1")
     for mode, rows in dtw_rows.items():
-        ax.plot([r["fraction"] for r in rows], [r["top1"] for r in rows], "o--", label=f"DTW-1NN {mode}")
+        ax.plot([r["fraction"] for r in rows], [r["top1"] for r in rows], "o--", label=mode)
     ax.set_xlabel("fraction of the trajectory observed")
     ax.set_ylabel("accuracy")
     ax.set_ylim(0, 1.02)
@@ -153,6 +157,33 @@ def figures(out: Path, name: str, p_hist, truth, dtw_rows, past_hist=None) -> li
     return [str(p) for p in paths]
 
 
+PEER_NAMES = {"dtw_nn_prefix": "DTW-1NN prefix", "dtw_nn_open_end": "DTW-1NN open-end",
+              "gru": "GRU (discriminative)", "teaser": "TEASER (aeon)"}
+
+
+def learned_peers(peers: set, x, lab, obs, labels, a) -> dict:
+    """The learned peers (``--peers gru,teaser``), trained on the model's training demos, Top-1
+    at each fraction on the same trials; TEASER is left out (with a note) without aeon."""
+    out = {}
+    if "gru" in peers:
+        from cernet_cli.baselines.gru import classify_prefixes, fit_gru
+        m = fit_gru(x, lab, seed=a.seed, epochs=a.gru_epochs)
+        out["gru"] = [{k: v for k, v in r.items() if k != "pred"} for r in classify_prefixes(m, obs, FRACTIONS, labels)]
+        out["gru_train"] = {"train_s": m.train_s, "final_loss": m.final_loss, "epochs": a.gru_epochs, "seed": a.seed}
+    if "teaser" in peers:
+        from cernet_cli.baselines import early
+        if not early.available():
+            out["teaser_skipped"] = "aeon is not installed (pip install 'cernet[peers]')"
+            print(f"  TEASER left out: {out['teaser_skipped']}", flush=True)
+        else:
+            t0 = time.perf_counter()
+            m = early.fit_teaser(x, lab, seed=a.seed)
+            out["teaser"] = [{k: v for k, v in r.items() if k != "pred"}
+                             for r in early.classify_prefixes(m, obs, FRACTIONS, labels)]
+            out["teaser_train_s"] = time.perf_counter() - t0
+    return out
+
+
 def run_protocol(name: str, a) -> dict:
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_eval
     from cernet_cli.experiments.recognise import simulated_trials
@@ -185,8 +216,11 @@ def run_protocol(name: str, a) -> dict:
            "early": [{k: v for k, v in early_decisions(p, truth, P).items() if k not in ("step", "pred")}
                      for P in THRESHOLDS]}
     x, lab = train.trajectories.astype(np.float64), list(train.labels)
-    row["dtw_nn_prefix"] = dtw_eval(obs, np.array(labels), x, lab, FRACTIONS, "prefix")
-    row["dtw_nn_open_end"] = dtw_eval(obs, np.array(labels), x, lab, FRACTIONS, "open_end")
+    peers = set(a.peers.split(",")) if a.peers else set()
+    if "dtw" in peers:
+        row["dtw_nn_prefix"] = dtw_eval(obs, np.array(labels), x, lab, FRACTIONS, "prefix")
+        row["dtw_nn_open_end"] = dtw_eval(obs, np.array(labels), x, lab, FRACTIONS, "open_end")
+    row.update(learned_peers(peers, x, lab, obs, labels, a))
     past_hist = None
     if a.past:
         from cernet_cli.inference.engine import infer_batch
@@ -196,8 +230,8 @@ def run_protocol(name: str, a) -> dict:
         row["cernet_past_wall_s"] = pres.wall_s
     row["live"] = live_step_ms(mem, cfg, cal, obs[0])
     if a.figures:
-        row["figures"] = figures(Path(a.figures), name, p, truth,
-                                 {"prefix": row["dtw_nn_prefix"], "open-end": row["dtw_nn_open_end"]}, past_hist)
+        curves = {PEER_NAMES[k]: row[k] for k in PEER_NAMES if k in row}
+        row["figures"] = figures(Path(a.figures), name, p, truth, curves, past_hist)
     return row
 
 
@@ -222,6 +256,9 @@ def main():
     ap.add_argument("--band", type=int, default=0, help="dtw: Sakoe-Chiba band (steps, 0: none)")
     ap.add_argument("--past", action="store_true", help="also run the paper's past reconstruction (slow)")
     ap.add_argument("--past-every", type=int, default=1)
+    ap.add_argument("--peers", default="dtw,gru", help="comma-separated: dtw (DTW-1NN prefix and open-end), "
+                    "gru (discriminative GRU on prefixes), teaser (aeon's TEASER; needs cernet[peers])")
+    ap.add_argument("--gru-epochs", type=int, default=300)
     ap.add_argument("--json", default=None)
     ap.add_argument("--figures", default=None)
     a = ap.parse_args()
@@ -236,8 +273,9 @@ def main():
         print(f"  CERNet synthesis Top-1  {fmt(row['cernet'])}   ({row['wall_s']:.1f} s, T {row['temperature']:.3g})")
         if "cernet_past" in row:
             print(f"  CERNet past recon Top-1 {fmt(row['cernet_past'])}   ({row['cernet_past_wall_s']:.0f} s)")
-        print(f"  DTW-1NN prefix Top-1    {fmt(row['dtw_nn_prefix'])}")
-        print(f"  DTW-1NN open-end Top-1  {fmt(row['dtw_nn_open_end'])}")
+        for k, label in PEER_NAMES.items():
+            if k in row:
+                print(f"  {label + ' Top-1':<28}{fmt(row[k])}")
         auc = "n/a" if cal["auroc"] is None else f"{cal['auroc']:.3f}"
         print(f"  at 100 %: AUROC {auc}  ECE {cal['ece']:.3f}  Brier {cal['brier']:.3f}  AURC {cal['aurc']:.4f}  "
               f"sel.acc@50% {cal['selective_accuracy_50']:.3f};  commit p>=0.9: acc {e['accuracy']:.3f} "

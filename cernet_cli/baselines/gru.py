@@ -10,7 +10,9 @@ linear head names the class at every step.
 * Training: every epoch sees the demonstrations and ``AUG_COPIES`` augmented copies of each
   (``data.augment`` at ``AUG_LEVEL``, seeded by ``seed`` and the epoch), each cut to a random
   prefix of 10..100 % of its length; the loss is the cross-entropy of the class at every step of
-  the prefix (Adam, minibatches of ``batch``).  Seeded: the same ``seed`` gives the same model.
+  the prefix (Adam, minibatches of ``batch``), each step weighted by 1 / P(a prefix reaches it):
+  otherwise the end of a letter, reached only by the rare near-full prefixes, is barely trained
+  and accuracy falls at 100 % observed.  Seeded: the same ``seed`` gives the same model.
 * ``classify_prefixes(model, trials, fractions)``: Top-1 (and Top-2) at each fraction observed,
   the class at step round(f*T) of one pass over the whole trial (a GRU is causal).
 """
@@ -73,7 +75,9 @@ def _epoch_batch(x: np.ndarray, y: np.ndarray, lo: float, hi: float, seed: int, 
     rng = np.random.default_rng(np.random.SeedSequence([seed, epoch]))
     n = rng.integers(max(1, int(MIN_PREFIX * T)), T + 1, size=len(xa))
     mask = np.arange(T)[None, :] < n[:, None]
-    return features(xa, lo, hi), ya, mask
+    lo_n = max(1, int(MIN_PREFIX * T))
+    seen = np.minimum(1.0, (T + 1 - np.maximum(np.arange(1, T + 1), lo_n)) / (T + 1 - lo_n))
+    return features(xa, lo, hi), ya, mask, (1.0 / seen).astype(np.float32)
 
 
 def fit_gru(trajectories, labels, seed: int = 0, epochs: int = 300, hidden: int = HIDDEN,
@@ -92,13 +96,15 @@ def fit_gru(trajectories, labels, seed: int = 0, epochs: int = 300, hidden: int 
     t0 = time.perf_counter()
     loss = torch.tensor(float("nan"))
     for ep in range(int(epochs)):
-        f, ya, mask = _epoch_batch(x, y, lo, hi, seed, ep)
+        f, ya, mask, w = _epoch_batch(x, y, lo, hi, seed, ep)
         order = np.random.default_rng(np.random.SeedSequence([seed, ep, 1])).permutation(len(f))
         for b in np.array_split(order, max(1, len(f) // batch)):
             logits = net(torch.from_numpy(f[b]))
             target = torch.from_numpy(ya[b]).long()[:, None].expand(-1, f.shape[1])
             m = torch.from_numpy(mask[b])
-            loss = torch.nn.functional.cross_entropy(logits[m], target[m])
+            ce = torch.nn.functional.cross_entropy(logits[m], target[m], reduction="none")
+            wt = torch.from_numpy(w)[None, :].expand(len(b), -1)[m]
+            loss = (ce * wt).sum() / wt.sum()
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
