@@ -270,7 +270,7 @@ def main():
         cal = row["calibration"][-1]
         e = {r["threshold"]: r for r in row["early"]}[0.9]
         print(f"[{name}] {row['protocol']}, {row['trials']} trials, {row['hypotheses']}")
-        print(f"  CERNet synthesis Top-1  {fmt(row['cernet'])}   ({row['wall_s']:.1f} s, T {row['temperature']:.3g})")
+        print(f"  {'CERNet synthesis Top-1':<28}{fmt(row['cernet'])}   ({row['wall_s']:.1f} s, T {row['temperature']:.3g})")
         if "cernet_past" in row:
             print(f"  CERNet past recon Top-1 {fmt(row['cernet_past'])}   ({row['cernet_past_wall_s']:.0f} s)")
         for k, label in PEER_NAMES.items():
