@@ -7,8 +7,9 @@ process, torch's default (one thread per core) ran training 10-19x slower than o
 
 * one thread per process by default, always, for every command that computes;
 * two or more only for a *large* batch (``work`` = units x sequences of one step >= ``LARGE_WORK``,
-  e.g. multi-large with 10 seeds batched) **and** only while the machine is otherwise idle (the
-  1-minute load average leaves at least a core free per extra thread);
+  e.g. multi-large with 10 seeds batched) **and** only while the machine is otherwise idle: the
+  cores other processes keep busy are measured over a quarter second when the job starts
+  (/proc/stat minus this process's own CPU time), and one thread is used per free core;
 * ``--threads N`` (or ``OMP_NUM_THREADS``, or ``CERNET_THREADS``) overrides the choice.
 """
 
@@ -27,13 +28,34 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
-def free_cores() -> float:
-    """Cores not busy with other processes, from the 1-minute load average."""
+def _busy_jiffies() -> tuple[int, int] | None:
+    """(busy, total) jiffies of the whole machine since boot, from /proc/stat (Linux)."""
     try:
-        load = os.getloadavg()[0]
-    except (AttributeError, OSError):
-        return 1.0
-    return max(0.0, cpu_count() - load)
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = v[3] + (v[4] if len(v) > 4 else 0)          # idle + iowait
+    return sum(v) - idle, sum(v)
+
+
+def free_cores(interval: float = 0.25) -> float:
+    """Cores not busy with *other* processes right now: the machine's busy time over a short
+    interval (/proc/stat) minus this process's own CPU time; the 1-minute load average where
+    /proc/stat is missing (it lags, and counts this process too)."""
+    import time
+    a, own0 = _busy_jiffies(), time.process_time()
+    if a is None:
+        try:
+            return max(0.0, cpu_count() - os.getloadavg()[0])
+        except (AttributeError, OSError):
+            return 1.0
+    time.sleep(interval)
+    b, own1 = _busy_jiffies(), time.process_time()
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    wall = (b[1] - a[1]) / hz / max(1, os.cpu_count() or 1)          # seconds that passed
+    others = max(0.0, (b[0] - a[0]) / hz - (own1 - own0)) / max(wall, 1e-3)
+    return max(0.0, cpu_count() - others)
 
 
 def choose_threads(work: int = 0, requested: int | None = None) -> tuple[int, str]:
