@@ -52,6 +52,8 @@ def free_cores(interval: float = 0.25) -> float:
             return 1.0
     time.sleep(interval)
     b, own1 = _busy_jiffies(), time.process_time()
+    if b is None:
+        return 1.0
     hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     wall = (b[1] - a[1]) / hz / max(1, os.cpu_count() or 1)          # seconds that passed
     others = max(0.0, (b[0] - a[0]) / hz - (own1 - own0)) / max(wall, 1e-3)
