@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import numpy as np
 
-VARIATIONS = {"none": 0.0, "low": 0.5, "human": 1.0, "high": 2.0}
+from cernet_cli.data.augment import LEVELS, level_gain
+
+VARIATIONS = LEVELS                 # none / low / human / high: gains 0, 0.5, 1, 2
 # the 'human' numbers (gain 1): one sd
 WARP_STEPS = 3.0
 SCALE_SD = 0.05
@@ -38,19 +40,8 @@ JITTER_SD = 0.002
 
 
 def variation_gain(variation: str | float) -> float:
-    if isinstance(variation, str):
-        v = variation.strip().lower()
-        if v in VARIATIONS:
-            return VARIATIONS[v]
-        try:
-            variation = float(v)
-        except ValueError:
-            raise ValueError(f"unknown variation {variation!r}; use one of {', '.join(VARIATIONS)} "
-                             "or a number (gain on 'human')") from None
-    g = float(variation)
-    if not (np.isfinite(g) and g >= 0):
-        raise ValueError(f"variation must be >= 0, got {variation!r}")
-    return g
+    """The variation level as a gain on 'human' (the same levels as training augmentation)."""
+    return level_gain(variation, what="variation")
 
 
 def _smooth_noise(rng, T: int, width: float, dims: int = 1) -> np.ndarray:

@@ -45,8 +45,9 @@ Z_FACTOR = 0.2            # z gets this fraction of the scale and offset
 TRUNCATE = 2.0            # every draw is clipped to +- TRUNCATE sd
 
 
-def level_gain(level: str | float) -> float:
-    """'none' | 'low' | 'human' | 'high' or a number >= 0 (a gain on 'human')."""
+def level_gain(level: str | float, what: str = "augmentation level") -> float:
+    """'none' | 'low' | 'human' | 'high' or a number >= 0 (a gain on 'human').  The same levels
+    name the simulated person's variation (cernet_backends.sim.demonstrator)."""
     if isinstance(level, str):
         v = level.strip().lower()
         if v in LEVELS:
@@ -54,11 +55,11 @@ def level_gain(level: str | float) -> float:
         try:
             level = float(v)
         except ValueError:
-            raise ValueError(f"unknown augmentation level {level!r}; use one of {', '.join(LEVELS)} "
+            raise ValueError(f"unknown {what} {level!r}; use one of {', '.join(LEVELS)} "
                              "or a number (a gain on 'human')") from None
     g = float(level)
     if not (math.isfinite(g) and g >= 0):
-        raise ValueError(f"augmentation level must be >= 0, got {level!r}")
+        raise ValueError(f"{what} must be >= 0, got {level!r}")
     return g
 
 

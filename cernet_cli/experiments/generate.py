@@ -243,6 +243,7 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
             if backend.features.can_compliant:
                 backend.set_compliant(False)
             stepper = mem.start([label])
+            C = _class_vector(stepper)                        # fixed for the letter: copied once, not per step
             x0 = stepper.predict()[0]
             loop.observe()
             for _ in range(approach_steps):
@@ -269,7 +270,7 @@ def generate(mem, backend: Backend, labels, steps: int | None = None, closed_loo
                 if on_step is not None:
                     future = stepper.future(future_horizon)[0] if future_horizon and t % future_every == 0 else None
                     on_step(label, t, GenStep(label, t, x_pred, obs, fed, g.commands[b, t], rec.eps[0],
-                                              rec.layer_error[0], _class_vector(stepper), future))
+                                              rec.layer_error[0], C, future))
             g.steps_done.append(done)
     except (KeyboardInterrupt, BackendError) as e:     # keep what was measured before it
         g.interrupted = True

@@ -307,7 +307,23 @@ class Hypotheses:
         return out
 
 
-class RunningCost:
+class _StreamCost:
+    """What both running costs share: the observed step's features, position and weighted
+    velocity, as ``features()`` computes them for a whole trajectory."""
+    B: int
+    D: int
+    hyp: "Hypotheses"
+    prev: np.ndarray | None
+
+    def _features(self, y_t: np.ndarray) -> np.ndarray:
+        """(B, D) scaled observation -> (B, 2D)."""
+        y_t = np.asarray(y_t, dtype=float).reshape(self.B, self.D)
+        v = np.zeros_like(y_t) if self.prev is None else y_t - self.prev
+        self.prev = y_t
+        return np.concatenate([y_t, self.hyp.cfg.velocity_weight * v], axis=-1)
+
+
+class RunningCost(_StreamCost):
     """The cost of every (trial, re-timing, hypothesis), one observation at a time."""
 
     def __init__(self, hyp: Hypotheses, batch: int):
@@ -324,10 +340,7 @@ class RunningCost:
 
     def observe(self, y_t: np.ndarray) -> np.ndarray:
         """One step of every trial (B, D) scaled -> class costs (B, K)."""
-        y_t = np.asarray(y_t, dtype=float).reshape(self.B, self.D)
-        v = np.zeros_like(y_t) if self.prev is None else y_t - self.prev
-        self.prev = y_t
-        f = np.concatenate([y_t, self.hyp.cfg.velocity_weight * v], axis=-1)          # (B, F)
+        f = self._features(y_t)          # (B, F)
         tb = min(self.t, self.hyp.T - 1)
         d = f[:, None, None, :] - self.hyp.bank[None, :, :, tb, :]                      # (B, S, J, F)
         self.cost += (d * d).sum(-1)
@@ -340,7 +353,7 @@ class RunningCost:
         return ck
 
 
-class DTWCost:
+class DTWCost(_StreamCost):
     """cost = "dtw": after n steps, the DTW (summed squared feature distance along the best path,
     both ends aligned, Sakoe-Chiba band ``band``; 0: none) of the observed prefix against each
     hypothesis's first n steps, i.e. the diagonal C[n, n] of the DTW matrix, one row per step."""
@@ -358,10 +371,7 @@ class DTWCost:
         self.best_flat: np.ndarray | None = None
 
     def observe(self, y_t: np.ndarray) -> np.ndarray:
-        y_t = np.asarray(y_t, dtype=float).reshape(self.B, self.D)
-        v = np.zeros_like(y_t) if self.prev is None else y_t - self.prev
-        self.prev = y_t
-        f = np.concatenate([y_t, self.hyp.cfg.velocity_weight * v], axis=-1)           # (B, F)
+        f = self._features(y_t)           # (B, F)
         T = self.s.shape[1]
         i = self.t + 1                                                   # DP row (1-based)
         band = self.hyp.cfg.band or T
