@@ -147,7 +147,7 @@ def train(
         check_settings(cfg, lr)                     # NaN/inf rates: refused before anything starts
         from cernet_cli.data.dataset import load_dataset
         ds = load_dataset(data)                      # bad data: one clear error before anything starts
-        augment_meta = _augment_meta(ds, augment, augment_copies, augment_seed)   # a bad level: one clear error
+        _check_augment(augment)
         dev = resolve_device(device)
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
         how = _describe(rc, epochs) if rc is not None else _describe_bptt(lr, truncate, schedule, warmup, alpha_decay_at)
@@ -160,21 +160,18 @@ def train(
                             rule=rule.value, reference=rc, augment=augment, augment_copies=augment_copies,
                             augment_seed=augment_seed, schedule=schedule.value, warmup=warmup,
                             alpha_decay=alpha_decay_at)
-        _report(res, data, out, json_out, augment_meta)
+        _report(res, data, out, json_out)
 
 
-def _augment_meta(ds, augment, copies: int, seed: int) -> dict | None:
-    """What --augment will do (the augmentation's metadata), or None; a bad level is one clear error."""
+def _check_augment(augment) -> None:
+    """A bad --augment level: one clear error before anything starts (train() augments)."""
     if augment is None:
-        return None
-    from cernet_cli.data.augment import augment_dataset, level_gain
+        return
+    from cernet_cli.data.augment import level_gain
     try:
         level_gain(augment)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
-    meta = augment_dataset(ds, augment, copies, seed).metadata.get("augment")
-    console.print(f"augmented: {meta}")
-    return meta
 
 
 def _describe_bptt(lr, truncate, schedule, warmup, alpha_decay_at) -> str:
@@ -229,10 +226,11 @@ def _model_config(preset, nodes, tau, alpha, activation):
     return cfg
 
 
-def _report(res, data, out, json_out, augment=None) -> None:
+def _report(res, data, out, json_out) -> None:
     s = res.summary()
     s["data"] = data
-    s["augment"] = augment
+    if s.get("augment"):
+        console.print(f"augmented: {s['augment']}")
     best = min(s["seeds"], key=lambda r: r["min_loss"])
     if res.interrupted:
         console.print(f"[yellow]interrupted after {res.epochs_done} epochs[/]; checkpoints so far are in {out}")

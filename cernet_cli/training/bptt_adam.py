@@ -41,6 +41,7 @@ class TrainResult:
     history: np.ndarray = field(default=None, repr=False)    # (epochs, seeds)
     lr: float | None = None
     truncate: int | None = None
+    augment: dict | None = None                              # what augmentation trained on (data.augment)
 
     @property
     def best_seed(self) -> int:
@@ -50,7 +51,7 @@ class TrainResult:
         return {
             "preset": self.config.preset, "nodes": self.config.nodes, "tau": self.config.tau,
             "alpha": self.config.alpha, "activation": self.config.activation, "lr": self.lr,
-            "truncate": self.truncate,
+            "truncate": self.truncate, "augment": self.augment,
             "params": n_params(self.config), "epochs": self.epochs_done, "wall_s": round(self.wall_s, 2),
             "epochs_per_s": round(self.epochs_done / max(self.wall_s, 1e-9), 3),
             "interrupted": self.interrupted, "best_seed": self.best_seed,
@@ -239,7 +240,8 @@ def _train_bptt(data, preset, seeds, epochs, lr, out, device, activation, seed_o
     wall = time.perf_counter() - t0
     from cernet_cli.robot.signals import deferred
     res = TrainResult(out, cfg, seed_list, [float(v) for v in best.loss], [int(v) for v in best.epoch],
-                      done, wall, interrupted, best.history[:done], lr=float(lr), truncate=truncate)
+                      done, wall, interrupted, best.history[:done], lr=float(lr), truncate=truncate,
+                      augment=identity.get("augment"))
     finite = np.isfinite(best.loss)
     with deferred():                                  # a second signal cannot cut the last save short
         if finite.any():
