@@ -148,23 +148,35 @@ def check_output_dir(path: Path, need_bytes: int = 0) -> None:
                          f"{need_bytes / 1e6:.1f} MB")
 
 
-RUN_FILES = ("seed_*.safetensors", "seed_*.json", "run.json", "*.tmp", "tmp*.safetensors", "tmp*.json", ".cernet.lock")
+RUN_FILES = ("seed_*.safetensors", "seed_*.json", "run.json", "resume.safetensors", "resume.json", "*.tmp",
+             "tmp*.safetensors", "tmp*.json", ".cernet.lock")
 
 
 @contextmanager
-def run_folder(out: Path, overwrite: bool = False, what: str = "run folder"):
+def run_folder(out: Path, overwrite: bool = False, what: str = "run folder", resume: bool = False):
     """``out`` as the folder of one run, locked while it runs: a second run into it is refused
     (another process holds it) and so is a folder holding an earlier run, unless ``overwrite``
-    (which clears that run's files; a folder holding anything else is never cleared)."""
+    (which clears that run's files; a folder holding anything else is never cleared) or
+    ``resume`` (which keeps an unfinished run's files, so that training goes on from them)."""
     import fnmatch
 
     from cernet_cli.data.dataset import output_lock
+    from cernet_cli.training.resume import META_FILE
     check_output_dir(out)
     with output_lock(Path(out) / ".cernet.lock", f"{what} {out}"):
         present = [p for p in Path(out).iterdir() if p.name != ".cernet.lock"]
+        unfinished = (Path(out) / META_FILE).exists()
+        if resume:
+            if not unfinished:
+                raise ValueError(f"--resume: {out} holds no unfinished run ({META_FILE} is written every "
+                                 "--save-every epochs and on Ctrl-C; a finished run has none)")
+            yield Path(out)
+            return
         if present and not overwrite:
-            raise ValueError(f"--out {out} already holds a run ({len(present)} file(s)); a run folder is one run: "
-                             f"give a new folder, or --overwrite to replace it (resuming a run is not supported)")
+            hint = ("it holds an unfinished run: --resume goes on from its last checkpoint" if unfinished
+                    else "a run folder is one run")
+            raise ValueError(f"--out {out} already holds a run ({len(present)} file(s)); {hint}; "
+                             f"give a new folder, or --overwrite to replace it")
         foreign = [p.name for p in present if p.is_dir() or not any(fnmatch.fnmatch(p.name, g) for g in RUN_FILES)]
         if foreign:
             raise ValueError(f"--out {out} holds files that are not a cernet run ({', '.join(foreign[:3])}); "

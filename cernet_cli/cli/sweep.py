@@ -60,13 +60,14 @@ def sweep(
     engine: Annotated[Engine, typer.Option(help="ray: Ray tasks, one per core (pip install 'cernet\\[sweep]') | local: one run after the other in this process.")] = Engine.ray,
     workers: Annotated[Optional[int], typer.Option(help="Local Ray: tasks at once (default: every core).", min=1)] = None,
     address: Annotated[Optional[str], typer.Option(help="An existing Ray cluster (default RAY_ADDRESS; none: a local Ray). cernet must be installed on its nodes.")] = None,
-    save_every: Annotated[Optional[int], typer.Option(help="Checkpoints every N epochs inside each run.", min=1)] = None,
+    save_every: Annotated[Optional[int], typer.Option(help="Checkpoints and resume state every N epochs inside each run (default 500; a kill loses at most N epochs of a run).", min=1)] = None,
     gpus_per_task: Annotated[float, typer.Option(help="Ray: GPUs per task (runs on cuda); 0 = CPU.", min=0)] = 0.0,
     json_out: JsonOpt = None,
 ):
     """Train a grid of runs (presets x rule x lr x any train option), each an ordinary run folder
     that [bold]cernet evaluate --runs OUT[/] reads. Re-running the same sweep skips finished runs and
-    trains unfinished ones again from scratch; a failed run is reported and the others go on.
+    goes on with unfinished ones from their last checkpoint (a kill loses at most --save-every
+    epochs of each run in flight); a failed run is reported and the others go on.
 
     Examples:
       [bold]cernet sweep --preset A,B,C,D,E,F --rule bptt,reference --seeds 10 --epochs 10000 --out runs/paper[/]
@@ -92,6 +93,10 @@ def _report(res, json_out) -> None:
     c = res.counts()
     for name, r in res.failed.items():
         console.print(f"[bold red]failed[/] {escape(name)}: {escape(str(r.get('error')))}", soft_wrap=True)
+    resumed = {n: r["resumed_from"] for n, r in res.runs.items() if r.get("resumed_from") is not None}
+    if resumed:
+        console.print("resumed from their last checkpoint: " + ", ".join(f"{escape(n)} at epoch {e:,}"
+                                                                         for n, e in resumed.items()))
     console.print(f"sweep: {c['done']} trained, {c['skipped']} already finished, {c['failed']} failed "
                   f"in {res.wall_s:.1f} s -> {escape(str(res.out))}/sweep.json")
     write_json(json_out, {"out": str(res.out), "counts": c, "wall_s": res.wall_s, "runs": res.runs})

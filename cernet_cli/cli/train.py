@@ -43,21 +43,22 @@ def projected_progress(bar: StepProgress, epochs: int):
     """The progress callback, which also prints the projected time once a few epochs are timed
     (the first epoch is left out of the rate: it pays for warm-up)."""
     import time
-    inner, state = train_callback(bar), {"t1": None, "said": False}
+    inner, state = train_callback(bar), {"t1": None, "d1": 0, "said": False}
 
     def progress(done, loss, best):
         inner(done, loss, best)
         now = time.perf_counter()
-        if done == 1:
-            state["t1"] = now
-        if state["said"] or state["t1"] is None or done >= epochs:
+        if state["t1"] is None:                    # epoch 1, or the first one after --resume
+            state["t1"], state["d1"] = now, done
             return
-        timed = now - state["t1"]
-        if done - 1 >= PROJECT_AFTER_EPOCHS or (timed >= PROJECT_AFTER_S and done >= 3):
+        if state["said"] or done >= epochs:
+            return
+        timed, n = now - state["t1"], done - state["d1"]
+        if n >= PROJECT_AFTER_EPOCHS or (timed >= PROJECT_AFTER_S and n >= 2):
             state["said"] = True
-            per = timed / (done - 1)
-            bar.print(f"projected: {epochs:,} epochs in about {fmt_time(per * epochs)} "
-                      f"({per:.3g} s/epoch, timed over epochs 2-{done})")
+            per = timed / n
+            bar.print(f"projected: {epochs - state['d1']:,} epochs in about {fmt_time(per * (epochs - state['d1']))} "
+                      f"({per:.3g} s/epoch, timed over epochs {state['d1'] + 1}-{done})")
     return progress
 
 
@@ -113,6 +114,8 @@ def train(
     alpha_decay_at: Annotated[Optional[float], typer.Option("--alpha-decay-at", help="bptt: the released code's feedback schedule: every alpha falls linearly to 0 at this fraction of the epochs (it used 0.8). Default: constant alpha.", min=0.0, max=1.0)] = None,
     first_seed: Annotated[int, typer.Option(help="Seed of the first network; seeds are first_seed, first_seed+1, ...")] = 0,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the run already in --out (a run folder is one run).")] = False,
+    resume: Annotated[bool, typer.Option("--resume", help="Go on with the unfinished run in --out from its last checkpoint (written every --save-every epochs and on Ctrl-C); give the same options as when it started.")] = False,
+    save_every: Annotated[int, typer.Option("--save-every", help="Write the checkpoints and the resume state every N epochs (a kill loses at most N).", min=1)] = 500,
     augment: Annotated[Optional[str], typer.Option(help="Train on seeded augmented copies too: none|low|human|high or a gain on 'human' (time warp, scale, rotation about the vertical, offset, jitter; bounds in docs/inference.md).")] = None,
     augment_copies: Annotated[int, typer.Option(help="Augmented copies of every demonstration (with --augment).", min=1)] = 4,
     augment_seed: Annotated[int, typer.Option(help="Seed of the augmentation (with --augment).")] = 0,
@@ -132,7 +135,8 @@ def train(
       [bold]cernet train --rule reference --preset F --seeds 10 --first-seed 1 --out runs/F_ref[/]
       [bold]cernet train --rule reference --learn-upper-recurrent --preset F --out runs/F_ref_upper[/]   (one switch ablated)
 
-    Ctrl-C stops early and still writes the checkpoints so far.
+    Ctrl-C stops early and still writes the checkpoints so far; [bold]--resume[/] (same options)
+    goes on from where it stopped.
     """
     from cernet_cli.compute import choose_threads, model_work
     from cernet_cli.model.network import n_params
@@ -151,7 +155,9 @@ def train(
         dev = resolve_device(device)
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), threads)
         how = _describe(rc, epochs) if rc is not None else _describe_bptt(lr, truncate, schedule, warmup, alpha_decay_at)
-        with run_folder(out, overwrite), StepProgress("train", epochs, console) as bar:
+        if resume and overwrite:
+            raise ValueError("--resume and --overwrite contradict each other: choose one")
+        with run_folder(out, overwrite, resume=resume), StepProgress("train", epochs, console) as bar:
             console.print(f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
                           f"{seeds} seed(s) x {epochs} epochs on {data} ({dev}, {nthreads} thread(s)), {how} -> {out}")
             progress = projected_progress(bar, epochs)
@@ -159,7 +165,7 @@ def train(
                             seed_offset=first_seed, progress=progress, truncate=truncate, threads=threads,
                             rule=rule.value, reference=rc, augment=augment, augment_copies=augment_copies,
                             augment_seed=augment_seed, schedule=schedule.value, warmup=warmup,
-                            alpha_decay=alpha_decay_at)
+                            alpha_decay=alpha_decay_at, save_every=save_every, resume=resume)
         _report(res, data, out, json_out)
 
 
@@ -233,7 +239,10 @@ def _report(res, data, out, json_out) -> None:
         console.print(f"augmented: {s['augment']}")
     best = min(s["seeds"], key=lambda r: r["min_loss"])
     if res.interrupted:
-        console.print(f"[yellow]interrupted after {res.epochs_done} epochs[/]; checkpoints so far are in {out}")
+        console.print(f"[yellow]interrupted after {res.epochs_done} epochs[/]; checkpoints so far are in {out}; "
+                      "the same command with --resume goes on from here")
+    if res.resumed_from is not None:
+        console.print(f"resumed at epoch {res.resumed_from:,}")
     released = f" (released code's loss {best['min_loss_released']:.3e})" if "min_loss_released" in best else ""
     console.print(f"best seed {best['seed']}: min loss {best['min_loss']:.3e}{released} at epoch {best['best_epoch']} "
                   f"({res.wall_s:.1f} s, {s['epochs_per_s']:.1f} epochs/s) -> {out}")

@@ -26,6 +26,15 @@ from cernet_cli.data.dataset import Dataset, load_dataset
 from cernet_cli.model.bptt import loss_and_grads
 from cernet_cli.model.checkpoint import MAX_PARAMS, Scaler, save_checkpoint
 from cernet_cli.model.network import CERNet, ModelConfig, n_params
+from cernet_cli.training.resume import (
+    ResumeError,
+    clear_state,
+    copy_into,
+    load_state,
+    restore_torch_adam,
+    save_state,
+    torch_adam_tensors,
+)
 
 
 @dataclass
@@ -42,6 +51,7 @@ class TrainResult:
     lr: float | None = None
     truncate: int | None = None
     augment: dict | None = None                              # what augmentation trained on (data.augment)
+    resumed_from: int | None = None                          # epochs already done when this call resumed the run
 
     @property
     def best_seed(self) -> int:
@@ -54,7 +64,7 @@ class TrainResult:
             "truncate": self.truncate, "augment": self.augment,
             "params": n_params(self.config), "epochs": self.epochs_done, "wall_s": round(self.wall_s, 2),
             "epochs_per_s": round(self.epochs_done / max(self.wall_s, 1e-9), 3),
-            "interrupted": self.interrupted, "best_seed": self.best_seed,
+            "interrupted": self.interrupted, "resumed_from": self.resumed_from, "best_seed": self.best_seed,
             "out": str(self.out) if self.out else None,
             "seeds": [{"seed": s, "best_epoch": e, "min_loss": l}
                       for s, e, l in zip(self.seeds, self.best_epoch, self.min_loss)],
@@ -148,7 +158,7 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
           truncate: int | None = None, threads: int | None = None, rule: str = "bptt",
           reference=None, augment: str | float | None = None, augment_copies: int = 4,
           augment_seed: int = 0, schedule: str = "constant", warmup: int = 0,
-          alpha_decay: float | None = None) -> TrainResult:
+          alpha_decay: float | None = None, resume: bool = False) -> TrainResult:
     """Train ``seeds`` networks of ``preset`` on ``data``; write checkpoints to ``out`` if given.
 
     ``rule``: "bptt" (this module) or "reference", the authors' released regime
@@ -164,7 +174,10 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     schedules of ``training/schedules.py`` (defaults: constant ``lr``, constant alpha).
 
     On Ctrl-C the best checkpoints so far are written and the result is returned with
-    ``interrupted=True`` (the caller decides whether to re-raise).
+    ``interrupted=True`` (the caller decides whether to re-raise).  Every ``save_every`` epochs
+    and on Ctrl-C the run also keeps its resume state in ``out`` (``training/resume.py``);
+    ``resume=True`` continues the run from it (same settings required), exactly as if it had not
+    stopped; a finished run removes it.
     """
     if progress is None:                  # the API logs through `logging` (logger cernet.progress, quiet by default)
         from cernet_cli.progress import log_progress, train_callback
@@ -172,80 +185,56 @@ def train(data: Dataset | str = "builtin", preset: str | ModelConfig = "F", seed
     if rule == "reference":
         from cernet_cli.training.reference_train import train_reference
         return train_reference(data, preset, seeds, epochs, out, device, activation or "leaky_relu", seed_offset,
-                               progress, save_every, dtype, reference, threads)
+                               progress, save_every, dtype, reference, threads, resume)
     if rule != "bptt":
         raise ValueError(f"rule must be 'bptt' or 'reference', not {rule!r}")
     return _train_bptt(data, preset, seeds, epochs, lr, out, device, activation or "tanh", seed_offset, progress,
                        save_every, dtype, autograd, truncate, threads, (augment, augment_copies, augment_seed),
-                       (schedule, warmup, alpha_decay))
+                       (schedule, warmup, alpha_decay), resume)
 
 
 def _train_bptt(data, preset, seeds, epochs, lr, out, device, activation, seed_offset, progress, save_every, dtype,
-                autograd, truncate, threads, augmentation=(None, 4, 0), schedules=("constant", 0, None)) -> TrainResult:
+                autograd, truncate, threads, augmentation=(None, 4, 0), schedules=("constant", 0, None),
+                resume: bool = False) -> TrainResult:
     """The BPTT + Adam rule of ``train``."""
-    from cernet_cli.compute import apply_threads, model_work
     if truncate is not None and autograd:
         raise ValueError("truncate is implemented in the hand-written BPTT only (autograd=False)")
-    ds = load_dataset(data)
-    identity = data_identity(data, ds)             # the file as given: the reference is the unaugmented data
-    augment, augment_copies, augment_seed = augmentation
-    if augment is not None:
-        from cernet_cli.data.augment import augment_dataset
-        ds = augment_dataset(ds, augment, augment_copies, augment_seed)
-        identity["augment"] = ds.metadata.get("augment")
-        identity["n"] = len(ds)                     # what was trained on: the originals and their copies
-    cfg = preset if isinstance(preset, ModelConfig) else ModelConfig.from_preset(preset, activation=activation)
-    check_settings(cfg, lr)
-    cfg.n_classes = len(ds.classes)
-    seed_list = list(range(seed_offset, seed_offset + seeds)) if isinstance(seeds, int) else list(seeds)
-    apply_threads(model_work(cfg.nodes, len(seed_list), len(ds)), threads)
-    scaler = Scaler.fit(ds.trajectories)
-    torch.manual_seed(seed_list[0])
-
-    net = init_ensemble(cfg, seed_list).to(device=device, dtype=dtype)
-    x = torch.as_tensor(scaler.to_norm(ds.trajectories.astype(np.float64)), dtype=dtype, device=device).unsqueeze(0)
-    C = torch.nn.functional.one_hot(torch.as_tensor(ds.class_index, device=device), len(ds.classes)).to(dtype)
-    named = list(net.named_parameters())
-    params = [p for _, p in named]
-    opt = torch.optim.Adam(params, lr=lr, betas=K.ADAM_BETAS, eps=K.ADAM_EPS)
-    best = BestSoFar(params, epochs)
-    out = Path(out) if out is not None else None
-    info = {"classes": ds.classes, "scaler": {"lo": scaler.lo, "hi": scaler.hi}, "dt": ds.dt, "steps": ds.steps,
-            "data": identity,
-            "training": {"lr": lr, "epochs": epochs, "betas": K.ADAM_BETAS, "adam_eps": K.ADAM_EPS,
-                         "grad_clip": K.GRAD_CLIP, "loss": "mean over steps and sequences of Eq. 7",
-                         "device": device, "truncate": truncate}}
-    from cernet_cli.training.schedules import EpochSchedule
-    sched = EpochSchedule(opt, net, epochs, lr, *schedules)    # lr and alpha per epoch (training/schedules.py)
-    info["training"].update(sched.to_dict())
-
-    t0, done, interrupted, diverged = time.perf_counter(), 0, False, None
+    r = _BPTTRun(data, preset, seeds, epochs, lr, out, device, activation, seed_offset, dtype, truncate, threads,
+                 augmentation, schedules, autograd)
+    start = r.resume() if resume else 0
+    t0, done, interrupted, diverged = time.perf_counter(), start, False, None
     try:
-        for epoch in range(epochs):
-            sched(epoch)
-            loss = bptt_epoch(net, C, x, named, autograd, truncate).cpu().numpy()
-            best.update(epoch, loss)
+        for epoch in range(start, epochs):
+            r.sched(epoch)
+            loss = bptt_epoch(r.net, r.C, r.x, r.named, autograd, truncate).cpu().numpy()
+            r.best.update(epoch, loss)
             if not np.any(np.isfinite(loss)):         # every seed diverged: stop, keep the last finite weights
                 diverged = epoch
                 break
-            clip_per_member(params, K.GRAD_CLIP)
-            opt.step()
+            clip_per_member(r.params, K.GRAD_CLIP)
+            r.opt.step()
             done = epoch + 1
             if progress is not None:
-                progress(done, loss, best.loss)
+                progress(done, loss, r.best.loss)
             if save_every and done % save_every == 0:
-                write_checkpoints(out, cfg, seed_list, best, info, done)
+                r.checkpoint(done, r.wall_before + time.perf_counter() - t0)
     except KeyboardInterrupt:                         # Ctrl-C, SIGTERM, SIGHUP (cernet_cli.robot.signals)
         interrupted = True
-    wall = time.perf_counter() - t0
+    wall = r.wall_before + time.perf_counter() - t0
     from cernet_cli.robot.signals import deferred
-    res = TrainResult(out, cfg, seed_list, [float(v) for v in best.loss], [int(v) for v in best.epoch],
+    best, out, seed_list = r.best, r.out, r.seed_list
+    res = TrainResult(out, r.cfg, seed_list, [float(v) for v in best.loss], [int(v) for v in best.epoch],
                       done, wall, interrupted, best.history[:done], lr=float(lr), truncate=truncate,
-                      augment=identity.get("augment"))
+                      augment=r.identity.get("augment"), resumed_from=start if resume else None)
     finite = np.isfinite(best.loss)
     with deferred():                                  # a second signal cannot cut the last save short
         if finite.any():
-            write_checkpoints(out, cfg, [s for s, f in zip(seed_list, finite) if f], _only(best, finite), info, done)
+            write_checkpoints(out, r.cfg, [s for s, f in zip(seed_list, finite) if f], _only(best, finite), r.info,
+                              done)
+        if interrupted and diverged is None:
+            r.save_resume(done, wall)                 # Ctrl-C loses nothing: --resume goes on from here
+        else:
+            clear_state(out)
         if out is not None:
             from cernet_cli.data.dataset import atomic_write
             text = json.dumps(res.summary(), indent=2, default=lambda v: None)
@@ -255,6 +244,80 @@ def _train_bptt(data, preset, seeds, epochs, lr, out, device, activation, seed_o
                                f"(lr {lr:g}); " + (f"the last finite checkpoints are in {out}; " if out and finite.any()
                                                    else "nothing finite to keep; ") + "try a smaller --lr")
     return res
+
+
+class _BPTTRun:
+    """The state of one BPTT run: data, ensemble, optimizer, schedules, best-so-far; and its resume state."""
+
+    def __init__(self, data, preset, seeds, epochs, lr, out, device, activation, seed_offset, dtype, truncate,
+                 threads, augmentation, schedules, autograd):
+        from cernet_cli.compute import apply_threads, model_work
+        ds = load_dataset(data)
+        self.identity = identity = data_identity(data, ds)   # the file as given: the reference is the unaugmented data
+        augment, augment_copies, augment_seed = augmentation
+        if augment is not None:
+            from cernet_cli.data.augment import augment_dataset
+            ds = augment_dataset(ds, augment, augment_copies, augment_seed)
+            identity["augment"] = ds.metadata.get("augment")
+            identity["n"] = len(ds)                 # what was trained on: the originals and their copies
+        cfg = preset if isinstance(preset, ModelConfig) else ModelConfig.from_preset(preset, activation=activation)
+        check_settings(cfg, lr)
+        cfg.n_classes = len(ds.classes)
+        self.cfg, self.epochs = cfg, epochs
+        self.seed_list = seed_list = list(range(seed_offset, seed_offset + seeds)) if isinstance(seeds, int) \
+            else list(seeds)
+        apply_threads(model_work(cfg.nodes, len(seed_list), len(ds)), threads)
+        scaler = Scaler.fit(ds.trajectories)
+        torch.manual_seed(seed_list[0])
+        self.net = init_ensemble(cfg, seed_list).to(device=device, dtype=dtype)
+        self.x = torch.as_tensor(scaler.to_norm(ds.trajectories.astype(np.float64)), dtype=dtype,
+                                 device=device).unsqueeze(0)
+        self.C = torch.nn.functional.one_hot(torch.as_tensor(ds.class_index, device=device),
+                                             len(ds.classes)).to(dtype)
+        self.named = list(self.net.named_parameters())
+        self.params = [p for _, p in self.named]
+        self.opt = torch.optim.Adam(self.params, lr=lr, betas=K.ADAM_BETAS, eps=K.ADAM_EPS)
+        self.best = BestSoFar(self.params, epochs)
+        self.out = Path(out) if out is not None else None
+        self.info = {"classes": ds.classes, "scaler": {"lo": scaler.lo, "hi": scaler.hi}, "dt": ds.dt,
+                     "steps": ds.steps, "data": identity,
+                     "training": {"lr": lr, "epochs": epochs, "betas": K.ADAM_BETAS, "adam_eps": K.ADAM_EPS,
+                                  "grad_clip": K.GRAD_CLIP, "loss": "mean over steps and sequences of Eq. 7",
+                                  "device": device, "truncate": truncate}}
+        from cernet_cli.training.schedules import EpochSchedule
+        self.sched = EpochSchedule(self.opt, self.net, epochs, lr, *schedules)    # lr and alpha per epoch
+        self.info["training"].update(self.sched.to_dict())
+        self.settings = {"rule": "bptt", "model": cfg.to_dict(), "seeds": seed_list, "dtype": str(dtype),
+                         "autograd": autograd, **self.info}
+        self.wall_before = 0.0
+
+    def checkpoint(self, done: int, wall: float) -> None:
+        write_checkpoints(self.out, self.cfg, self.seed_list, self.best, self.info, done)
+        self.save_resume(done, wall)
+
+    def save_resume(self, done: int, wall: float) -> None:
+        names = [n for n, _ in self.named]
+        adam, step = torch_adam_tensors(self.opt, names)
+        b = self.best
+        tensors = {**{f"param.{n}": p for n, p in self.named}, **{f"best.{n}": w for n, w in zip(names, b.weights)},
+                   **adam, "best.loss": torch.as_tensor(b.loss), "best.epoch": torch.as_tensor(b.epoch),
+                   "history": torch.as_tensor(b.history[:done])}
+        save_state(self.out, done, tensors, {"adam_step": step, "wall_s": wall}, self.settings)
+
+    def resume(self) -> int:
+        """Load the run's resume state from ``out``; returns the epochs already done."""
+        if self.out is None:
+            raise ResumeError("resume needs the run folder (out) the run was writing")
+        done, t, meta = load_state(self.out, self.settings)
+        names = [n for n, _ in self.named]
+        copy_into(self.params, t, "param.", names)
+        copy_into(self.best.weights, t, "best.", names)
+        restore_torch_adam(self.opt, names, t, meta.get("adam_step", 0.0))
+        self.best.loss[:] = t["best.loss"].numpy()
+        self.best.epoch[:] = t["best.epoch"].numpy()
+        self.best.history[:done] = t["history"].numpy()
+        self.wall_before = float(meta.get("wall_s", 0.0))
+        return done
 
 
 class TrainingDiverged(ValueError):

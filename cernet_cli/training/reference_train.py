@@ -32,6 +32,7 @@ from cernet_cli.model.checkpoint import Scaler, save_checkpoint
 from cernet_cli.model.network import CERNet, ModelConfig
 from cernet_cli.training.bptt_adam import BestSoFar, TrainResult
 from cernet_cli.training.reference import ReferenceConfig, ReferenceRule, init_network
+from cernet_cli.training.resume import ResumeError, clear_state, copy_into, load_state, save_state
 
 LOSS_OURS = "Eq. 7 averaged over time steps and letters, 0.5 (||eps||^2 + sum_n alpha_n ||e_n||^2), this epoch's rates"
 LOSS_RELEASED = "mean over (t, letter) of the sum over axes of (x - x_obs)^2 (the released code's)"
@@ -106,11 +107,13 @@ def train_reference(data: Dataset | str = "builtin", preset: str | ModelConfig =
                     activation: str = "leaky_relu", seed_offset: int = 0,
                     progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
                     save_every: int = 500, dtype: torch.dtype = torch.float32,
-                    reference: ReferenceConfig | None = None, threads: int | None = None) -> ReferenceResult:
+                    reference: ReferenceConfig | None = None, threads: int | None = None,
+                    resume: bool = False) -> ReferenceResult:
     """Train ``seeds`` networks of ``preset`` by the released regime; checkpoints in ``out`` if given.
 
     ``progress(done, loss (E,), min loss so far (E,))`` after every epoch, in our normalisation.
     On Ctrl-C the checkpoints so far are written and the result has ``interrupted=True``.
+    ``resume=True`` continues the run in ``out`` from its resume state (``training/resume.py``).
     """
     from cernet_cli.compute import apply_threads, model_work
     rc = reference or ReferenceConfig()
@@ -124,19 +127,21 @@ def train_reference(data: Dataset | str = "builtin", preset: str | ModelConfig =
     x = torch.as_tensor(scaler.to_norm(ds.trajectories.astype(np.float64)), dtype=dtype, device=device).unsqueeze(0)
     C = torch.nn.functional.one_hot(torch.as_tensor(ds.class_index, device=device), len(ds.classes)).to(dtype)
     rule = ReferenceRule(net, C, x, epochs, rc)
-    params = list(net.parameters())
-    rec = _Record(params, epochs)
+    rec = _Record(list(net.parameters()), epochs)
     out = Path(out) if out is not None else None
     info = _info(ds, scaler, rule, epochs, device)
     from cernet_cli.training.bptt_adam import data_identity
     info["data"] = data_identity(data, ds)          # the resolved file and a content hash, as BPTT runs record
+    state = _ResumeState(out, rule, rec, {"rule": "reference", "model": cfg.to_dict(), "seeds": seed_list,
+                                          "dtype": str(dtype), **info})
+    start = state.load() if resume else 0
 
     def write():
-        _write(out, cfg, seed_list, rec.best.weights if rc.keep == "best" else params, rec, info)
+        _write(out, cfg, seed_list, rec.best.weights if rc.keep == "best" else list(net.parameters()), rec, info)
 
     t0, interrupted = time.perf_counter(), False
     try:
-        for epoch in range(epochs):
+        for epoch in range(start, epochs):
             p = rule.forward(epoch)                   # losses of the current weights, and their deltas
             ours = p.loss.cpu().numpy()
             rec.update(epoch, ours, p.loss_released.cpu().numpy())
@@ -145,13 +150,21 @@ def train_reference(data: Dataset | str = "builtin", preset: str | ModelConfig =
                 progress(rec.done, ours, rec.min_ours)
             if save_every and rec.done % save_every == 0:
                 write()
+                state.save(state.wall_before + time.perf_counter() - t0)
     except KeyboardInterrupt:
         interrupted = True
-    wall = time.perf_counter() - t0
-    write()
+    wall = state.wall_before + time.perf_counter() - t0
+    from cernet_cli.robot.signals import deferred
+    with deferred():                                  # a second signal cannot cut the last save short
+        write()
+        if interrupted:
+            state.save(wall)                          # Ctrl-C loses nothing: resume goes on from here
+        else:
+            clear_state(out)
     info_i = [rec.seed_info(i) for i in range(len(seed_list))]
     res = ReferenceResult(out, cfg, seed_list, [r["min_loss"] for r in info_i], [r["best_epoch"] for r in info_i],
                           rec.done, wall, interrupted, rec.ours[:rec.done], lr=None, truncate=None,
+                          resumed_from=start if resume else None,
                           min_loss_released=[r["min_loss_released"] for r in info_i],
                           last_loss=[r["last_loss"] for r in info_i],
                           last_loss_released=[r["last_loss_released"] for r in info_i],
@@ -159,3 +172,41 @@ def train_reference(data: Dataset | str = "builtin", preset: str | ModelConfig =
     if out is not None:
         (out / "run.json").write_text(json.dumps(res.summary(), indent=2))
     return res
+
+
+class _ResumeState:
+    """The reference run's resume state: weights, the hand-written Adam's moments and step, the record."""
+
+    def __init__(self, out: Path | None, rule: ReferenceRule, rec: _Record, settings: dict):
+        self.out, self.rule, self.rec, self.settings = out, rule, rec, settings
+        self.names = list(rule.params)
+        self.wall_before = 0.0
+
+    def save(self, wall: float) -> None:
+        r, a, b, d = self.rule, self.rule.adam, self.rec.best, self.rec.done
+        tensors = {**{f"param.{n}": p for n, p in r.params.items()}, **{f"adam.m.{n}": a.m[n] for n in self.names},
+                   **{f"adam.v.{n}": a.v[n] for n in self.names},
+                   **{f"best.{n}": w for n, w in zip(self.names, b.weights)},
+                   "best.loss": torch.as_tensor(b.loss), "best.epoch": torch.as_tensor(b.epoch),
+                   "history_released": torch.as_tensor(b.history[:d]), "history": torch.as_tensor(self.rec.ours[:d]),
+                   "min_ours": torch.as_tensor(self.rec.min_ours)}
+        save_state(self.out, d, tensors, {"adam_t": a.t, "wall_s": wall}, self.settings)
+
+    def load(self) -> int:
+        if self.out is None:
+            raise ResumeError("resume needs the run folder (out) the run was writing")
+        done, t, meta = load_state(self.out, self.settings)
+        r, a, rec = self.rule, self.rule.adam, self.rec
+        copy_into(r.params, t, "param.", self.names)
+        copy_into(a.m, t, "adam.m.", self.names)
+        copy_into(a.v, t, "adam.v.", self.names)
+        copy_into(rec.best.weights, t, "best.", self.names)
+        a.t = int(meta["adam_t"])
+        rec.best.loss[:] = t["best.loss"].numpy()
+        rec.best.epoch[:] = t["best.epoch"].numpy()
+        rec.best.history[:done] = t["history_released"].numpy()
+        rec.ours[:done] = t["history"].numpy()
+        rec.min_ours[:] = t["min_ours"].numpy()
+        rec.done = done
+        self.wall_before = float(meta.get("wall_s", 0.0))
+        return done

@@ -10,9 +10,10 @@ or an existing cluster by ``address`` / RAY_ADDRESS) and ``local`` (the same run
 other, in this process).
 
 Resumable: a run whose run.json says it finished (epochs done == epochs asked, not interrupted)
-is skipped; an unfinished one is trained again from scratch (``train`` has no resume, so a kill
-loses at most the runs that were in flight).  A failed run is reported with its error and does
-not stop the others.  ``<out>/sweep.json`` holds every run's status (done / running / failed).
+is skipped; an unfinished one goes on from its resume state (``training/resume.py``: written
+every ``save_every`` epochs and on Ctrl-C), so a kill loses at most one checkpoint interval of
+each run in flight; one without a usable state (none yet, or other settings) starts again.  A
+failed run is reported with its error and does not stop the others.  ``<out>/sweep.json`` holds every run's status (done / running / failed).
 """
 
 from __future__ import annotations
@@ -159,22 +160,31 @@ def run_finished(folder: Path, spec: RunSpec) -> bool:
 
 
 def train_one(spec: dict, folder: str, data: str, save_every: int, device: str = "cpu") -> dict:
-    """One run (a Ray task or a local call): train into ``folder`` from scratch; never raises,
-    a failure comes back as ``{"status": "failed", "error": ...}``."""
+    """One run (a Ray task or a local call): train into ``folder``, going on from its resume state
+    if it has one; never raises, a failure comes back as ``{"status": "failed", "error": ...}``."""
     t0 = time.perf_counter()
     try:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         from cernet_cli.training.bptt_adam import train
+        from cernet_cli.training.resume import ResumeError, has_state
         rs = RunSpec(**spec)
         path = Path(folder)
-        if path.exists():                        # unfinished: train has no resume, start again
-            shutil.rmtree(path)
-        res = train(data, out=path, threads=1, save_every=save_every, device=device, progress=_quiet,
-                    **rs.train_kwargs())
+        kw = dict(out=path, threads=1, save_every=save_every, device=device, progress=_quiet, **rs.train_kwargs())
+        res, note = None, None
+        if has_state(path):
+            try:
+                res = train(data, resume=True, **kw)
+            except ResumeError as e:             # other settings, or a damaged state: start again
+                note = f"started again: {e}"
+        if res is None:
+            if path.exists():
+                shutil.rmtree(path)
+            res = train(data, **kw)
         if res.interrupted:
             return {"status": "failed", "error": "interrupted", "wall_s": time.perf_counter() - t0}
-        return {"status": "done", "wall_s": round(time.perf_counter() - t0, 2),
-                "min_loss": min(res.min_loss), "best_seed": res.best_seed}
+        out = {"status": "done", "wall_s": round(time.perf_counter() - t0, 2),
+               "min_loss": min(res.min_loss), "best_seed": res.best_seed, "resumed_from": res.resumed_from}
+        return {**out, "note": note} if note else out
     except Exception as e:                      # noqa: BLE001 -- reported, the sweep goes on
         return {"status": "failed", "error": f"{type(e).__name__}: {e}", "wall_s": round(time.perf_counter() - t0, 2),
                 "traceback": traceback.format_exc(limit=5)}

@@ -1,0 +1,156 @@
+"""Resuming a run from its last checkpoint, so that a kill loses at most one checkpoint interval.
+
+Every ``save_every`` epochs, and when Ctrl-C / SIGTERM stops it, ``train`` writes beside the
+per-seed checkpoints (which hold the *best* weights, all a user needs) the state it would need
+to go on:
+
+  resume.safetensors   tensors: the current weights, the optimizer's moments, the best-so-far
+                       weights and the loss histories (so nothing is rounded through JSON)
+  resume.json          the epoch reached, the optimizer's step count, the wall time so far and
+                       the run's settings (model, seeds, epochs, rule, rates, schedules, data hash)
+
+``train(..., resume=True)`` (``cernet train --resume``, and ``cernet sweep`` for its unfinished
+runs) loads them, refuses when a setting differs, and continues from the next epoch; since
+training is deterministic the continued run equals the uninterrupted one epoch for epoch.  A run
+that finishes removes them.  The JSON is written last: it names the epoch of the tensors, so a
+kill between the two writes leaves the previous pair or a mismatch that is refused, never a mix.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from cernet_cli.data.dataset import atomic_write
+
+STATE_FILE, META_FILE = "resume.safetensors", "resume.json"
+FORMAT = "cernet-resume/1"
+
+
+class ResumeError(ValueError):
+    """Nothing to resume, or a state written by a different run; the message says which."""
+
+
+def _plain(v):
+    """Settings as JSON sees them (tuples -> lists, floats exact), so that two runs compare equal."""
+    return json.loads(json.dumps(v, default=str))
+
+
+def has_state(out: str | Path | None) -> bool:
+    return out is not None and (Path(out) / META_FILE).exists()
+
+
+def save_state(out: Path | None, epoch: int, tensors: dict[str, torch.Tensor], meta: dict, settings: dict) -> None:
+    """Write the state after ``epoch`` epochs (tensors first, then the JSON that names them)."""
+    if out is None:
+        return
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    flat = {k: v.detach().to("cpu").contiguous().clone() for k, v in tensors.items()}
+    atomic_write(out / STATE_FILE, lambda tmp: save_file(flat, str(tmp), metadata={"epoch": str(epoch)}))
+    doc = {"format": FORMAT, "epoch": int(epoch), "meta": _plain(meta), "settings": _plain(settings)}
+    text = json.dumps(doc, indent=1)
+    atomic_write(out / META_FILE, lambda tmp: Path(tmp).write_text(text))
+
+
+def load_state(out: str | Path, settings: dict) -> tuple[int, dict[str, torch.Tensor], dict]:
+    """(epoch, tensors, meta) of the run in ``out``; ResumeError when absent, damaged or not this run."""
+    out = Path(out)
+    try:
+        doc = json.loads((out / META_FILE).read_text())
+    except FileNotFoundError:
+        raise ResumeError(f"{out} holds no resume state ({META_FILE}): nothing to resume") from None
+    except (OSError, ValueError) as e:
+        raise ResumeError(f"{out / META_FILE} is damaged ({e}): start the run again") from None
+    if doc.get("format") != FORMAT:
+        raise ResumeError(f"{out / META_FILE} is not a cernet resume state (format {doc.get('format')!r})")
+    diff = differences(doc.get("settings", {}), _plain(settings))
+    if diff:
+        raise ResumeError(f"the run in {out} was started with other settings ({'; '.join(diff[:4])}): "
+                          "resume it with the same options, or start a new run")
+    try:
+        from safetensors import safe_open
+        with safe_open(str(out / STATE_FILE), "pt") as fh:
+            tagged = (fh.metadata() or {}).get("epoch")
+        tensors = load_file(str(out / STATE_FILE))
+    except Exception as e:                                   # noqa: BLE001 -- any damage reads the same
+        raise ResumeError(f"{out / STATE_FILE} cannot be read ({type(e).__name__}): start the run again") from None
+    if tagged != str(doc["epoch"]):
+        raise ResumeError(f"{out}: the resume tensors (epoch {tagged}) and {META_FILE} (epoch {doc['epoch']}) "
+                          "disagree (a write was cut short): start the run again")
+    return int(doc["epoch"]), tensors, doc.get("meta", {})
+
+
+def differences(saved: dict, now: dict, prefix: str = "") -> list[str]:
+    """'key: saved -> now' for every setting that differs (nested dicts walked)."""
+    out = []
+    for k in sorted(set(saved) | set(now)):
+        a, b = saved.get(k), now.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += differences(a, b, f"{prefix}{k}.")
+        elif not _same(a, b):
+            out.append(f"{prefix}{k}: {a!r} -> {b!r}")
+    return out
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return a == b
+
+
+def clear_state(out: str | Path | None) -> None:
+    """A finished run needs no resume state."""
+    if out is None:
+        return
+    for name in (META_FILE, STATE_FILE):            # the JSON first: without it the tensors are never read
+        try:
+            (Path(out) / name).unlink()
+        except FileNotFoundError:
+            pass
+
+
+# --- what each rule keeps ------------------------------------------------------------------------
+def torch_adam_tensors(opt: torch.optim.Adam, names: list[str]) -> tuple[dict[str, torch.Tensor], float]:
+    """The moments of a torch Adam over parameters ``names`` (in the optimizer's order) and its step."""
+    tensors, step = {}, 0.0
+    params = opt.param_groups[0]["params"]
+    for name, p in zip(names, params):
+        st = opt.state.get(p)
+        if not st:
+            continue
+        tensors[f"adam.exp_avg.{name}"] = st["exp_avg"]
+        tensors[f"adam.exp_avg_sq.{name}"] = st["exp_avg_sq"]
+        step = float(st["step"])
+    return tensors, step
+
+
+def restore_torch_adam(opt: torch.optim.Adam, names: list[str], tensors: dict[str, torch.Tensor], step: float) -> None:
+    params = opt.param_groups[0]["params"]
+    state = {}
+    for i, (name, p) in enumerate(zip(names, params)):
+        if f"adam.exp_avg.{name}" not in tensors:
+            continue
+        state[i] = {"step": torch.tensor(float(step)),
+                    "exp_avg": tensors[f"adam.exp_avg.{name}"].to(p.device, p.dtype),
+                    "exp_avg_sq": tensors[f"adam.exp_avg_sq.{name}"].to(p.device, p.dtype)}
+    sd = opt.state_dict()
+    sd["state"] = state
+    opt.load_state_dict(sd)
+
+
+def copy_into(dst: list[torch.Tensor] | dict[str, torch.Tensor], tensors: dict[str, torch.Tensor], prefix: str,
+              names: list[str]) -> None:
+    """Copy ``tensors[prefix + name]`` into the tensors of ``dst`` (a list in ``names`` order or a dict)."""
+    targets = [dst[n] for n in names] if isinstance(dst, dict) else list(dst)
+    with torch.no_grad():
+        for name, t in zip(names, targets):
+            src = tensors.get(prefix + name)
+            if src is None or tuple(src.shape) != tuple(t.shape):
+                raise ResumeError(f"the resume state has no tensor {prefix + name} of shape {tuple(t.shape)}: "
+                                  "start the run again")
+            t.copy_(src.to(t.device, t.dtype))
