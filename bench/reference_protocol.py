@@ -17,6 +17,13 @@ single-vs-multi Mann-Whitney tests and the ablations) from OUT.
 
     OMP_NUM_THREADS=1 nohup nice -n 10 python bench/reference_protocol.py --out bench/out/refproto &
     python bench/reference_protocol.py --out bench/out/refproto --tables
+
+Or train the two rules with ``cernet sweep`` (resumable, on Ray or in-process) and evaluate and
+tabulate its run folders (<preset>_<rule>) here:
+
+    cernet sweep --preset A,B,C,D,E,F --rule bptt,reference --seeds 10 --first-seed 1 --epochs 10000 \
+        --data ../shared/data/reachy_alphabet_26x100x3.npy --out runs/paper
+    python bench/reference_protocol.py --sweep runs/paper --out bench/out/paper
 """
 
 from __future__ import annotations
@@ -74,6 +81,16 @@ def train_all(out: Path, seeds: int, epochs: int, abl_epochs: int) -> None:
                   rule=rule, reference=None if rule == "bptt" else ReferenceConfig(**kw), activation=act)
         print(f"{tag}/{p}: {ep} epochs x {seeds} seeds in {time.perf_counter() - t0:.0f} s, min loss {r.min_loss}",
               flush=True)
+
+
+def link_sweep(sweep: Path, out: Path) -> None:
+    """OUT/<rule>/<preset> -> SWEEP/<preset>_<rule> (symlinks), the layout the evaluation reads."""
+    for rule in ("reference", "bptt"):
+        for p in PRESETS:
+            src, dst = (sweep / f"{p}_{rule}").resolve(), out / rule / p
+            if (src / "run.json").exists() and not dst.exists():
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                dst.symlink_to(src, target_is_directory=True)
 
 
 def evaluate_all(out: Path) -> None:
@@ -149,8 +166,12 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=2000)
     ap.add_argument("--ablation-epochs", type=int, default=1000)
     ap.add_argument("--tables", action="store_true", help="only print the tables from OUT")
+    ap.add_argument("--sweep", type=Path, help="evaluate the finished runs of a `cernet sweep` folder instead of training")
     a = ap.parse_args(argv)
-    if not a.tables:
+    if a.sweep:
+        link_sweep(a.sweep, a.out)
+        evaluate_all(a.out)
+    elif not a.tables:
         import torch
         torch.set_num_threads(1)
         train_all(a.out, a.seeds, a.epochs, a.ablation_epochs)
