@@ -57,7 +57,8 @@ def projected_progress(bar: StepProgress, epochs: int):
         if n >= PROJECT_AFTER_EPOCHS or (timed >= PROJECT_AFTER_S and n >= 2):
             state["said"] = True
             per = timed / n
-            bar.print(f"projected: {epochs - state['d1']:,} epochs in about {fmt_time(per * (epochs - state['d1']))} "
+            left = epochs - state["d1"] + 1              # all of them, or those left after --resume
+            bar.print(f"projected: {left:,} epochs in about {fmt_time(per * left)} "
                       f"({per:.3g} s/epoch, timed over epochs {state['d1'] + 1}-{done})")
     return progress
 
