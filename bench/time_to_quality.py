@@ -4,6 +4,8 @@
         [--recipes const1e-2,cosine1e-2,...] [--every 200] [--out runs/ttq] [--threads 1]
 
 A case may name its own recipes: --cases "builtin:C:2000|const1e-2,paper:F:1200|const1e-2-leaky;const3e-3".
+A recipe name may end in @sN to train seed N instead of seed 0 (const1.5e-2@s2): seeds differ by
+more than most recipes do, so compare recipes over a few seeds.
 
 For each case (data:preset:epochs) and recipe, one seed trains (training/bptt_adam.train); every
 ``--every`` epochs the best-so-far checkpoint is copied aside. After training each snapshot
@@ -40,7 +42,22 @@ RECIPES = {
     "cosine1e-2-leaky": dict(lr=1e-2, schedule="cosine", warmup=50, activation="leaky_relu"),
     "cosine2e-2-leaky": dict(lr=2e-2, schedule="cosine", warmup=50, activation="leaky_relu"),
     "onecycle2e-2-leaky": dict(lr=2e-2, schedule="onecycle", activation="leaky_relu"),
+    "const1.5e-2": dict(lr=1.5e-2),
+    "const2e-2": dict(lr=2e-2),
+    "const1e-2+adecay0.5": dict(lr=1e-2, alpha_decay=0.5),
+    "cosine1e-2+adecay0.5": dict(lr=1e-2, schedule="cosine", warmup=50, alpha_decay=0.5),
+    "cosine1e-2-leaky+adecay0.5": dict(lr=1e-2, schedule="cosine", warmup=50, alpha_decay=0.5, activation="leaky_relu"),
+    "cosine2e-2-leaky+adecay0.5": dict(lr=2e-2, schedule="cosine", warmup=50, alpha_decay=0.5, activation="leaky_relu"),
+    "cosine3e-2-leaky+adecay0.5": dict(lr=3e-2, schedule="cosine", warmup=50, alpha_decay=0.5, activation="leaky_relu"),
 }
+
+
+def recipe(name: str) -> dict:
+    """train() keywords of a recipe name, with an optional @sN suffix (seed N)."""
+    base, _, seed = name.partition("@s")
+    if base not in RECIPES:
+        raise SystemExit(f"unknown recipe {base!r}; known: {', '.join(RECIPES)}")
+    return {**RECIPES[base], **({"seed_offset": int(seed)} if seed else {})}
 
 
 def data_path(name: str) -> str:
@@ -89,7 +106,7 @@ def run_case(case: str, recipes: list[str], every: int, out: Path, threads) -> l
     for name in recipes:
         work = out / f"{data}_{preset}_{name}"
         shutil.rmtree(work, ignore_errors=True)
-        hist, walls, snaps = train_with_snapshots(ds, preset, int(epochs), every, RECIPES[name], work, threads)
+        hist, walls, snaps = train_with_snapshots(ds, preset, int(epochs), every, recipe(name), work, threads)
         points = []
         with session(make_backend("sim", {"seed": 0})) as robot:
             for ep, d in sorted(snaps.items()):
@@ -97,7 +114,7 @@ def run_case(case: str, recipes: list[str], every: int, out: Path, threads) -> l
                 points.append({"epoch": ep, "wall_s": float(walls[ep - 1]), "min_loss": float(hist[:ep].min()), **ev})
                 print(f"{case} {name:>22} ep {ep:5d} wall {walls[ep - 1]:6.0f}s min loss {hist[:ep].min():.3e} "
                       f"DTW {10 * ev['dtw']:.3f}e-1 read {ev['read']}/{len(ds.classes)} {ev['misread']}", flush=True)
-        rows.append({"case": case, "recipe": name, "kwargs": RECIPES[name], "epochs_per_s": len(hist) / walls[-1],
+        rows.append({"case": case, "recipe": name, "kwargs": recipe(name), "epochs_per_s": len(hist) / walls[-1],
                      "points": points})
     return rows
 

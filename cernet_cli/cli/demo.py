@@ -17,7 +17,7 @@ def demo(
     preset: Annotated[Optional[str], typer.Option("--preset", "-p", help="Model preset A-F (default C, single-large: the best letters for the demo's time; the paper's best is F).")] = None,
     epochs: Annotated[Optional[int], typer.Option(help="Training epochs (default 2,000; the paper: 10,000).", min=1)] = None,
     seeds: Annotated[int, typer.Option(help="Seeds trained side by side; the best one is used.", min=1)] = 1,
-    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate (default 1e-2 for the short demo run, 3e-3 with --paper).")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate (default 1.5e-2 for the short demo run, 3e-3 with --paper).")] = None,
     trials: Annotated[int, typer.Option("--letter-trials", help="Recognition trials per letter.", min=1)] = 2,
     variation: Annotated[str, typer.Option(help="The simulated person's variation: none, low, human, high or a number.")] = "human",
     data: Annotated[str, typer.Option(help="Training data: 'builtin' or a dataset file.")] = "builtin",

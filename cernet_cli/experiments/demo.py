@@ -27,13 +27,14 @@ class DemoConfig:
     letters: str | None = None        # a subset of the classes (default: all)
     # The recipe: the best that bench/time_to_quality.py found for the demo's ~2 min budget on the
     # built-in alphabet (docs/evaluation.md, "Time to quality"): single-large (C, tanh) at a constant
-    # lr 1e-2 for 2,000 epochs (~90 s of training): DTW 0.25e-1, 25/26 letters read, Top-1 0.81;
-    # E for 1,200 epochs gave 0.64e-1 and 20/26. Cosine / one-cycle lr and the alpha decay did not
-    # pay at this length; leaky-ReLU reads 26/26 but recognises badly (Top-1 0.13).
+    # lr 1.5e-2 for 2,000 epochs (~80 s of training). Over seeds 0/1/2: DTW 0.213/0.231/0.229e-1 and
+    # 26/26/25 letters read, against 0.252/0.236/0.349 and 25/26/24 at lr 1e-2 and 0.202/0.304/0.240,
+    # 26/25/26 at 2e-2. E for 1,200 epochs gave 0.64e-1 and 20/26; cosine lr and the alpha decay did
+    # not pay at this length; leaky-ReLU reads 26/26 but recognises badly (Top-1 0.13).
     preset: str = "C"
     seeds: int = 1
     epochs: int = 2000
-    lr: float = 1e-2
+    lr: float = 1.5e-2
     schedule: str = "constant"        # lr schedule / warm-up / feedback decay: training/schedules.py
     warmup: int = 0
     alpha_decay: float | None = None
