@@ -117,6 +117,17 @@ class BestSoFar:
             self.loss[improved] = loss[improved]
             self.epoch[improved] = epoch
 
+    def state(self, names: list[str], done: int, history: str = "history") -> dict[str, torch.Tensor]:
+        """Its part of a run's resume state (training/resume.py), weights keyed by parameter ``names``."""
+        return {**{f"best.{n}": w for n, w in zip(names, self.weights)}, "best.loss": torch.as_tensor(self.loss),
+                "best.epoch": torch.as_tensor(self.epoch), history: torch.as_tensor(self.history[:done])}
+
+    def restore(self, tensors: dict[str, torch.Tensor], names: list[str], done: int, history: str = "history") -> None:
+        copy_into(self.weights, tensors, "best.", names)
+        self.loss[:] = tensors["best.loss"].numpy()
+        self.epoch[:] = tensors["best.epoch"].numpy()
+        self.history[:done] = tensors[history].numpy()
+
 
 def write_checkpoints(out: Path | None, cfg: ModelConfig, seed_list: list[int], best: BestSoFar, info: dict,
                       done: int) -> None:
@@ -298,10 +309,7 @@ class _BPTTRun:
     def save_resume(self, done: int, wall: float) -> None:
         names = [n for n, _ in self.named]
         adam, step = torch_adam_tensors(self.opt, names)
-        b = self.best
-        tensors = {**{f"param.{n}": p for n, p in self.named}, **{f"best.{n}": w for n, w in zip(names, b.weights)},
-                   **adam, "best.loss": torch.as_tensor(b.loss), "best.epoch": torch.as_tensor(b.epoch),
-                   "history": torch.as_tensor(b.history[:done])}
+        tensors = {**{f"param.{n}": p for n, p in self.named}, **adam, **self.best.state(names, done)}
         save_state(self.out, done, tensors, {"adam_step": step, "wall_s": wall}, self.settings)
 
     def resume(self) -> int:
@@ -311,11 +319,8 @@ class _BPTTRun:
         done, t, meta = load_state(self.out, self.settings)
         names = [n for n, _ in self.named]
         copy_into(self.params, t, "param.", names)
-        copy_into(self.best.weights, t, "best.", names)
         restore_torch_adam(self.opt, names, t, meta.get("adam_step", 0.0))
-        self.best.loss[:] = t["best.loss"].numpy()
-        self.best.epoch[:] = t["best.epoch"].numpy()
-        self.best.history[:done] = t["history"].numpy()
+        self.best.restore(t, names, done)
         self.wall_before = float(meta.get("wall_s", 0.0))
         return done
 

@@ -183,13 +183,11 @@ class _ResumeState:
         self.wall_before = 0.0
 
     def save(self, wall: float) -> None:
-        r, a, b, d = self.rule, self.rule.adam, self.rec.best, self.rec.done
+        r, a, d = self.rule, self.rule.adam, self.rec.done
         tensors = {**{f"param.{n}": p for n, p in r.params.items()}, **{f"adam.m.{n}": a.m[n] for n in self.names},
                    **{f"adam.v.{n}": a.v[n] for n in self.names},
-                   **{f"best.{n}": w for n, w in zip(self.names, b.weights)},
-                   "best.loss": torch.as_tensor(b.loss), "best.epoch": torch.as_tensor(b.epoch),
-                   "history_released": torch.as_tensor(b.history[:d]), "history": torch.as_tensor(self.rec.ours[:d]),
-                   "min_ours": torch.as_tensor(self.rec.min_ours)}
+                   **self.rec.best.state(self.names, d, history="history_released"),
+                   "history": torch.as_tensor(self.rec.ours[:d]), "min_ours": torch.as_tensor(self.rec.min_ours)}
         save_state(self.out, d, tensors, {"adam_t": a.t, "wall_s": wall}, self.settings)
 
     def load(self) -> int:
@@ -200,11 +198,8 @@ class _ResumeState:
         copy_into(r.params, t, "param.", self.names)
         copy_into(a.m, t, "adam.m.", self.names)
         copy_into(a.v, t, "adam.v.", self.names)
-        copy_into(rec.best.weights, t, "best.", self.names)
+        rec.best.restore(t, self.names, done, history="history_released")
         a.t = int(meta["adam_t"])
-        rec.best.loss[:] = t["best.loss"].numpy()
-        rec.best.epoch[:] = t["best.epoch"].numpy()
-        rec.best.history[:done] = t["history_released"].numpy()
         rec.ours[:done] = t["history"].numpy()
         rec.min_ours[:] = t["min_ours"].numpy()
         rec.done = done

@@ -23,7 +23,8 @@ import math
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors import safe_open
+from safetensors.torch import save_file
 
 from cernet_cli.data.dataset import atomic_write
 
@@ -73,10 +74,9 @@ def load_state(out: str | Path, settings: dict) -> tuple[int, dict[str, torch.Te
         raise ResumeError(f"the run in {out} was started with other settings ({'; '.join(diff[:4])}): "
                           "resume it with the same options, or start a new run")
     try:
-        from safetensors import safe_open
         with safe_open(str(out / STATE_FILE), "pt") as fh:
             tagged = (fh.metadata() or {}).get("epoch")
-        tensors = load_file(str(out / STATE_FILE))
+            tensors = {k: fh.get_tensor(k) for k in fh.keys()}
     except Exception as e:                                   # noqa: BLE001 -- any damage reads the same
         raise ResumeError(f"{out / STATE_FILE} cannot be read ({type(e).__name__}): start the run again") from None
     if tagged != str(doc["epoch"]):
