@@ -110,50 +110,37 @@ def figures(out: Path, name: str, p_hist, truth, dtw_rows, past_hist=None) -> li
     T = p_hist.shape[1]
     f = np.arange(1, T + 1) / T
     paths = []
+    def at(fr):                                       # (confidence, correct) after fraction fr observed
+        return top_confidence(p_hist[:, max(1, int(round(fr * T))) - 1], truth)
+
+    def save(fig, ax, what: str, xlabel: str, ylabel: str, title: str) -> None:
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        paths.append(out / f"{name}_{what}.png")
+        fig.savefig(paths[-1], dpi=120)
+        plt.close(fig)
+
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     ax.plot(f, (p_hist.argmax(-1) == truth[:, None]).mean(0), label="CERNet synthesis Top-1")
     if past_hist is not None:
         ax.plot(f, (past_hist.argmax(-1) == truth[:, None]).mean(0), label="CERNet past reconstruction Top-1")
     for mode, rows in dtw_rows.items():
         ax.plot([r["fraction"] for r in rows], [r["top1"] for r in rows], "o--", label=mode)
-    ax.set_xlabel("fraction of the trajectory observed")
-    ax.set_ylabel("accuracy")
     ax.set_ylim(0, 1.02)
-    ax.set_title(name)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(out / f"{name}_accuracy.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    save(fig, ax, "accuracy", "fraction of the trajectory observed", "accuracy", name)
     fig, ax = plt.subplots(figsize=(4.5, 3.8))
     for fr in FRACTIONS:
-        t = max(1, int(round(fr * T))) - 1
-        conf, correct = top_confidence(p_hist[:, t], truth)
-        cov, risk = risk_coverage(conf, correct)
-        ax.plot(cov, risk, label=f"{fr:.0%} observed")
-    ax.set_xlabel("coverage")
-    ax.set_ylabel("risk (error rate)")
-    ax.set_title(f"{name}: risk-coverage")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(out / f"{name}_risk_coverage.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+        ax.plot(*risk_coverage(*at(fr)), label=f"{fr:.0%} observed")
+    save(fig, ax, "risk_coverage", "coverage", "risk (error rate)", f"{name}: risk-coverage")
     fig, ax = plt.subplots(figsize=(4.5, 3.8))
     for fr in (0.5, 1.0):
-        t = max(1, int(round(fr * T))) - 1
-        conf, correct = top_confidence(p_hist[:, t], truth)
-        rows = [b for b in reliability(conf, correct)["bins"] if b["n"]]
+        rows = [b for b in reliability(*at(fr))["bins"] if b["n"]]
         ax.plot([b["confidence"] for b in rows], [b["accuracy"] for b in rows], "o-", label=f"{fr:.0%} observed")
     ax.plot([0, 1], [0, 1], "k:", lw=1)
-    ax.set_xlabel("confidence (top p)")
-    ax.set_ylabel("accuracy")
-    ax.set_title(f"{name}: reliability (15 bins)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(out / f"{name}_reliability.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    save(fig, ax, "reliability", "confidence (top p)", "accuracy", f"{name}: reliability (15 bins)")
     return [str(p) for p in paths]
 
 
