@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
+from helpers import PAPER_DATA, train_paper_aco
 from typer.testing import CliRunner
 
 from cernet_cli.cli import app
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reachy_alphabet_26x100x3.npy"
+DATA = PAPER_DATA
 runner = CliRunner()
 
 
@@ -21,14 +20,8 @@ def model(tmp_path_factory):
     """A small preset-D model on 3 letters (saved with the paper data as its source)."""
     if not DATA.exists():
         pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
-    from cernet_cli.data.dataset import import_raw_npy, save_dataset
-    from cernet_cli.training.bptt_adam import train
-    torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("infer_cli")
-    ds = import_raw_npy(DATA).select("aco")
-    src = save_dataset(ds, root / "train.npz")
-    ds.metadata["source"] = str(src)
-    train(ds, "D", epochs=80, lr=1e-2, out=root / "model", save_every=0)
+    train_paper_aco(root, epochs=80)
     return root
 
 

@@ -5,17 +5,17 @@ small recognition run, and the JSON of `cernet infer`."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from helpers import PAPER_DATA, train_paper_aco
 from typer.testing import CliRunner
 
 from cernet_cli.inference import synthesis as S
 from cernet_cli.inference.config import InferConfig
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reachy_alphabet_26x100x3.npy"
+DATA = PAPER_DATA
 
 
 @pytest.fixture(scope="module")
@@ -23,16 +23,10 @@ def small(tmp_path_factory):
     """Preset D trained briefly on three of the paper's letters (data saved as its source)."""
     if not DATA.exists():
         pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
-    from cernet_cli.data.dataset import import_raw_npy, save_dataset
     from cernet_cli.model.memory import load_model
-    from cernet_cli.training.bptt_adam import train
-    torch.set_num_threads(1)
     torch.manual_seed(0)
     root = tmp_path_factory.mktemp("recog")
-    ds = import_raw_npy(DATA).select("aco")
-    src = save_dataset(ds, root / "train.npz")
-    ds.metadata["source"] = str(src)
-    train(ds, "D", epochs=120, lr=1e-2, out=root / "model", save_every=0)
+    ds = train_paper_aco(root, epochs=120)
     return root, load_model(root / "model"), ds
 
 

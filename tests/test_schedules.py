@@ -6,19 +6,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import toy_dataset
 from typer.testing import CliRunner
 
-from cernet_cli.data.dataset import Dataset
 from cernet_cli.training import bptt_adam, schedules
 from cernet_cli.training.schedules import alpha_scale_at, lr_at
-
-
-def toy_dataset(K=3, T=20):
-    t = np.linspace(0, 1, T)
-    trajs = np.stack([np.stack([0.3 + 0.05 * np.cos(2 * np.pi * (k + 1) * t),
-                                0.15 + 0.05 * np.sin(2 * np.pi * t * (k + 1)),
-                                -0.4 + 0.01 * t], -1) for k in range(K)])
-    return Dataset(trajs, list("abc"[:K]), 0.05, {"source": "toy"})
 
 
 def test_lr_values_at_given_epochs():
@@ -70,7 +62,7 @@ def _record(monkeypatch):
 
 def test_train_applies_the_lr_schedule_every_epoch(monkeypatch, tmp_path):
     seen, progress = _record(monkeypatch)
-    bptt_adam.train(toy_dataset(), "D", epochs=10, lr=0.1, schedule="onecycle", warmup=4, progress=progress,
+    bptt_adam.train(toy_dataset(T=20), "D", epochs=10, lr=0.1, schedule="onecycle", warmup=4, progress=progress,
                     out=tmp_path)
     assert seen["done"] == list(range(1, 11))
     lrs = [g[0] for g in seen["lr"]]
@@ -83,7 +75,7 @@ def test_train_applies_the_lr_schedule_every_epoch(monkeypatch, tmp_path):
 
 def test_train_decays_alpha_and_restores_it_in_the_checkpoint(monkeypatch, tmp_path):
     seen, progress = _record(monkeypatch)
-    res = bptt_adam.train(toy_dataset(), "E", epochs=10, lr=1e-2, alpha_decay=0.5, progress=progress, out=tmp_path)
+    res = bptt_adam.train(toy_dataset(T=20), "E", epochs=10, lr=1e-2, alpha_decay=0.5, progress=progress, out=tmp_path)
     alpha0 = np.array(res.config.alpha, dtype=np.float32)
     a = np.stack(seen["alpha"])
     np.testing.assert_allclose(a[0], alpha0, rtol=1e-6)
@@ -95,7 +87,7 @@ def test_train_decays_alpha_and_restores_it_in_the_checkpoint(monkeypatch, tmp_p
 
 
 def test_defaults_leave_training_unchanged(monkeypatch):
-    ds = toy_dataset()
+    ds = toy_dataset(T=20)
     default = bptt_adam.train(ds, "E", epochs=8, lr=1e-2).history
 
     class NoSchedule(schedules.EpochSchedule):                                # training as before the hook
@@ -112,7 +104,7 @@ def test_defaults_leave_training_unchanged(monkeypatch):
 
 def test_cli_options_reach_the_checkpoint(tmp_path):
     from cernet_cli.cli import app
-    ds = toy_dataset()
+    ds = toy_dataset(T=20)
     from cernet_cli.data.dataset import save_dataset
     save_dataset(ds, tmp_path / "toy.npz")
     r = CliRunner().invoke(app, ["train", "--data", str(tmp_path / "toy.npz"), "--preset", "A", "--epochs", "4",

@@ -6,19 +6,11 @@ import os
 import numpy as np
 import pytest
 import torch
+from helpers import toy_dataset
 
-from cernet_cli.data.dataset import Dataset
 from cernet_cli.model.checkpoint import CheckpointError, Scaler
 from cernet_cli.model.memory import load_model
 from cernet_cli.training.bptt_adam import train
-
-
-def toy_dataset(K=3, T=30):
-    t = np.linspace(0, 1, T)
-    trajs = np.stack([np.stack([0.3 + 0.05 * np.cos(2 * np.pi * (k + 1) * t),
-                                0.15 + 0.05 * np.sin(2 * np.pi * t * (k + 1)),
-                                -0.4 + 0.01 * t], -1) for k in range(K)])
-    return Dataset(trajs, list("abc"[:K]), 0.05, {"source": "toy"})
 
 
 def test_training_reduces_loss_and_keeps_the_best_epoch(tmp_path):
