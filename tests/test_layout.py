@@ -137,13 +137,9 @@ def _cycles(graph: dict[str, set[str]], within: tuple[str, ...]) -> list[list[st
     return out
 
 
-# data/ keeps one circle for now: dataset.load_dataset("builtin") -> alphabet -> dataset.Dataset
-CIRCLES_OK = [["cernet_cli.data.alphabet", "cernet_cli.data.dataset"]]
-
-
 @pytest.mark.parametrize("floor", ["cernet_cli.training", "cernet_cli.data"])
 def test_no_import_circle(floor):
-    assert [c for c in _cycles(_import_graph(), (floor,)) if c not in CIRCLES_OK] == []
+    assert _cycles(_import_graph(), (floor,)) == []
 
 
 # functions over 8 parameters today, outside training/ (their owners split them; the list only shrinks)

@@ -32,7 +32,7 @@ from functools import lru_cache
 import numpy as np
 
 from cernet_cli.constants import DT, FRAME, LETTERS, STEPS_PER_LETTER, TABLE_Z
-from cernet_cli.data.dataset import Dataset
+from cernet_cli.data.format import Dataset
 
 FONT = "scripts"  # Hershey "Script Simplex": single-line cursive
 
