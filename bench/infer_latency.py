@@ -35,7 +35,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER_DATA, matmul_peak_gflops, write_json  # noqa: E402
+from harness import PAPER_DATA, matmul_peak_gflops  # noqa: E402
+
+from cernet_cli.files import write_json  # noqa: E402
 
 
 def flops_per_step(cfg, feedback: bool) -> float:

@@ -23,7 +23,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import fractions, infer_config, write_json  # noqa: E402
+from harness import fractions, infer_config  # noqa: E402
+
+from cernet_cli.files import write_json  # noqa: E402
 
 
 def main():

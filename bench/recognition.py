@@ -44,7 +44,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER_DATA, SHARED, write_json  # noqa: E402
+from harness import PAPER_DATA, SHARED  # noqa: E402
+
+from cernet_cli.files import write_json  # noqa: E402
 
 PBD = SHARED / "data" / "pbdlib_2Dletters"
 FRACTIONS = (0.25, 0.5, 0.75, 1.0)

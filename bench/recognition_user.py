@@ -62,7 +62,7 @@ def _split(all_npz: Path, k: int, train: Path, query: Path) -> None:
 
 def prepare(name: str, work: Path, a, log) -> tuple[str, list[str], str]:
     """(training data D, the infer arguments that give the queries, a description)."""
-    from common import SHARED
+    from harness import SHARED
 
     work.mkdir(parents=True, exist_ok=True)
     letters = ["--letters", a.letters] if a.letters else []
@@ -177,7 +177,7 @@ def table(rows: dict) -> str:
 
 
 def main(a) -> None:
-    from common import write_json
+    from cernet_cli.files import write_json
 
     out = {"mode": "as-user", "fractions": list(FRACTIONS), "train_args": a.train_args, "protocols": {}}
     Path(a.models).mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER_DATA, write_json  # noqa: E402
+from harness import PAPER_DATA  # noqa: E402
+
+from cernet_cli.files import write_json  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER_DATA  # noqa: E402
+from harness import PAPER_DATA  # noqa: E402
 
 PRESETS = "ABCDEF"
 ABLATIONS = {

@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cernet_cli.files import write_json
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import write_json  # noqa: E402
 from recognition import FRACTIONS, live_step_ms, protocol_data  # noqa: E402
 
 

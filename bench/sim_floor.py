@@ -3,7 +3,7 @@
     python bench/sim_floor.py [--data ../shared/data/reachy_alphabet_26x100x3.npy] [--model RUN_DIR]
 
 Replays the training letters themselves as targets through the same motion as ``generate``
-(``experiments.tables.play_through``: home, approach the first point, then one bounded move and
+(``robot.loop.play_through``: home, approach the first point, then one bounded move and
 one measured position per step, as the DMP peer is played) and
 scores what the arm drew against them with the paper's DTW: no model can draw closer than this
 through the simulated arm.  With ``--model`` it also generates every letter (closed and open loop)
@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER_DATA  # noqa: E402
+from harness import PAPER_DATA  # noqa: E402
 
 
 def main() -> None:
@@ -28,9 +28,8 @@ def main() -> None:
     a = ap.parse_args()
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.data.reference import reference_array
-    from cernet_cli.experiments.tables import play_through
     from cernet_cli.metrics.dtw import dtw_table
-    from cernet_cli.robot.loop import session
+    from cernet_cli.robot.loop import play_through, session
     from cernet_cli.robot.registry import make_backend
 
     ds = load_dataset(a.data)

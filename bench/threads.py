@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER_DATA  # noqa: E402
+from harness import PAPER_DATA  # noqa: E402
 
 from cernet_cli.compute import choose_threads, model_work  # noqa: E402
 from cernet_cli.constants import get_preset  # noqa: E402

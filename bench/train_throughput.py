@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER_DATA, matmul_peak_gflops, train_flops_per_epoch  # noqa: E402
+from harness import PAPER_DATA, matmul_peak_gflops, train_flops_per_epoch  # noqa: E402
 
 from cernet_cli.constants import get_preset  # noqa: E402
 from cernet_cli.data.dataset import import_raw_npy

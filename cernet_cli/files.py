@@ -1,4 +1,5 @@
-"""File plumbing every floor uses: atomic writes, the output lock, and the regular-file check.
+"""File plumbing every floor uses: atomic writes, JSON written one way, the output lock, and the
+regular-file check.
 
 The ground floor (it imports nothing of cernet_cli): model/, data/, training/, experiments/ and
 cli/ write their files through it, so none of them imports another floor for its plumbing.
@@ -52,6 +53,50 @@ def atomic_write(path: Path, write, suffix: str | None = None) -> None:
 def write_text(path: Path, text: str) -> None:
     """``atomic_write`` of a text file."""
     atomic_write(Path(path), lambda tmp: Path(tmp).write_text(text))
+
+
+def json_default(o):
+    """``json.dumps(default=...)`` for what results hold: numpy scalars and arrays, paths."""
+    import numpy as np
+
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def json_text(data, indent: int | None = 2) -> str:
+    """``data`` as strict JSON: NaN and infinity (a statistic of nothing) become ``null``, never
+    the ``NaN`` tokens other JSON readers refuse."""
+    import json
+    import math
+
+    def clean(o):
+        if isinstance(o, float):
+            return o if math.isfinite(o) else None
+        if isinstance(o, dict):
+            return {k: clean(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [clean(v) for v in o]
+        return o
+
+    plain = json.loads(json.dumps(data, default=json_default))  # numpy, paths -> plain (NaN kept)
+    return json.dumps(clean(plain), indent=indent, allow_nan=False)
+
+
+def write_json(path: str | os.PathLike | None, data, indent: int | None = 2) -> Path | None:
+    """``data`` as strict JSON (``json_text``) to ``path``, atomically, its folder made; ``path``
+    None (an optional ``--json`` not given): nothing.  Every JSON file the tool and its benchmarks
+    write goes through here (the CLI's ``--json``, evaluation.json, ``bench/*.py --json``)."""
+    if path is None:
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text(path, json_text(data, indent) + "\n")
+    return path
 
 
 @contextmanager

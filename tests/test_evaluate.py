@@ -244,3 +244,18 @@ def test_evaluate_goes_on_past_a_safety_stop_in_simulation_and_stops_on_a_robot(
     with pytest.raises(GenerationAborted) as e:
         evaluate([root / "runs" / "A"], str(data), "wild", out=tmp_path / "rep2", dmp=False, perturb=False)
     assert isinstance(e.value.__cause__, SafetyStop)
+
+
+def test_evaluate_takes_an_evaluate_config_or_its_fields_as_keywords(monkeypatch):
+    import cernet_cli.experiments.tables as T
+
+    seen = []
+    monkeypatch.setattr(T, "_evaluate", lambda *a: seen.append(a) or {})
+    T.evaluate(["r"], "builtin", "sim", None, "out", dmp=False, perturb=False, command="cernet evaluate")
+    want = T.EvaluateConfig(dmp=False, perturb=False, command="cernet evaluate")
+    T.evaluate(["r"], "builtin", "sim", None, "out", config=want)
+    assert seen[0] == seen[1] and seen[0][5] == want and seen[0][5].promp is False and seen[0][5].dmp_weights is None
+    with pytest.raises(TypeError, match="either"):
+        T.evaluate(["r"], config=want, dmp=True)
+    with pytest.raises(TypeError, match="dmp_weight"):
+        T.evaluate(["r"], dmp_weight=3)  # a misspelt option is refused, as a keyword argument would be

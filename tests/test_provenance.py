@@ -91,7 +91,7 @@ def test_recorded_file_flow_is_calibrated(recorded, tmp_path):
     assert_calibrated(s, out, demos=True)  # two takes per letter: one hypothesis per take
     assert (m / "seed_00.recognition.json").is_file()
     # issue 27 item 12: `cernet evaluate --runs` on a run that `cernet infer` calibrated
-    from cernet_cli.experiments.tables import load_run
+    from cernet_cli.training.runs import load_run
 
     load_run(m)  # seed_00.recognition.json is not a checkpoint config
     r = cli("evaluate", "--runs", m, "--data", recorded, "--no-dmp", "--perturb", "none", "--out", tmp_path / "ev")

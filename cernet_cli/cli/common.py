@@ -12,7 +12,6 @@ from rich.console import Console
 from rich.markup import escape
 
 from cernet_cli.constants import MAX_STEPS, RUN_FILES  # noqa: F401  (RUN_FILES re-exported: the files a run folder holds)
-from cernet_cli.report.markdown import json_text
 
 
 class _Console(Console):
@@ -133,16 +132,27 @@ def letters_or_all(mem, letters: str | None) -> list[str]:
     return labels
 
 
-def write_json(path: Path | None, data) -> None:
-    if path is None:
-        return
-    from cernet_cli.files import atomic_write
+def new_spelling(option: str, value: str) -> str:
+    """``value`` of ``option`` as named now: an old spelling the user typed (``--rule reference``)
+    gives its new name (``release``) and one yellow line saying so; it still works, as the API's old
+    keywords do (with a DeprecationWarning).  Any other value comes back as given."""
+    from cernet_cli.training.config import OLD_NAMES
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = json_text(data) + "\n"
-    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
-    console.print(f"[dim]wrote {escape(str(path))}[/]")
+    new = OLD_NAMES.get(str(value).strip().lower())
+    if new is None:
+        return value
+    console.print(
+        f"[yellow]{option} {escape(str(value))} is now {option} {new} (the old name goes in the next version)[/]", soft_wrap=True
+    )
+    return new
+
+
+def write_json(path: Path | None, data) -> None:
+    """A command's ``--json`` output (``cernet_cli.files.write_json``), and a line saying where."""
+    from cernet_cli.files import write_json as write
+
+    if write(path, data) is not None:
+        console.print(f"[dim]wrote {escape(str(path))}[/]")
 
 
 def user_errors():

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from cernet_cli import constants as K
-from cernet_cli.report.markdown import json_text
+from cernet_cli.files import write_json
 
 
 @dataclass
@@ -483,7 +483,7 @@ class _Demo:
         rep.text(f"Total wall time {wall:.0f} s.")
         path = rep.write()
         summary["report"] = str(path.resolve())
-        (out / "summary.json").write_text(json_text(summary))
+        write_json(out / "summary.json", summary)
         return summary
 
 

@@ -3,23 +3,27 @@
 ``evaluate(runs, data, backend)`` takes run folders of ``cernet train`` (one preset each, several
 seeds) and measures, for every preset:
 
-- **Table II**: the minimum training loss of each seed (``seed_NN.json``), mean ± sd over seeds.
+- **Table II**: the minimum training loss of each seed (``seed_NN.json``, read by
+  ``training.runs.load_run``), mean ± sd over seeds.
   Our loss is Eq. 7 averaged over time steps and letters, in the scaled units ([-0.9, 0.9]) the
   network is trained in (see ``training/bptt_adam.py``); the paper does not state its normalisation.
 - **Table III, simulation column**: every seed generates every letter in *closed loop* on the
-  backend (``generation.generate``: the model predicts, the simulated arm moves, the measured tip
-  position is fed back), and the generated (measured) path is compared with the training letter
-  by the paper's DTW (``generation.dtw_per_axis``: dtaidistance ``dtw.distance`` per axis, metres).
+  backend (``experiments.generate.generate``: the model predicts, the simulated arm moves, the
+  measured tip position is fed back), and the generated (measured) path is compared with the training letter
+  by the paper's DTW (``metrics.dtw.dtw_matrix``: dtaidistance ``dtw.distance`` per axis, metres).
   Mean ± sd over 26 letters x 3 axes x seeds.  The open-loop DTW of the model alone (no robot,
   no feedback) is reported beside it.
 - **single vs multi** at each size (A-D, B-E, C-F): Mann-Whitney U (two-sided, and one-sided
   "multi lower") and Welch's t on the per-letter DTWs (mean over the axes, one value per letter
   and seed).
-- the peer: a DMP per letter (``dmp_baseline``), its rollout scored open loop and played through
-  the same backend, with its fit and rollout time;
+- the peer: a DMP per letter (``baselines.dmp.reproduce``), its rollout scored open loop and played
+  through the same backend (``robot.loop.play_through``), with its fit and rollout time;
 - figures: letters b, e, k, l, m generated vs training for each preset; loss curves; the
   perturbation figure (layer errors over time with the disturbance shaded, and the path);
 - a Markdown report (``report/markdown.py``) embedding them, and every number as a dict (``--json``).
+
+What is measured besides the tables (the peers, the perturbation, the figure letters) is an
+``EvaluateConfig``; ``evaluate``'s keywords are a convenience over it.
 
 Standard deviations are sample sd (ddof = 1) when there is more than one value.
 """
@@ -27,103 +31,29 @@ Standard deviations are sample sd (ddof = 1) when there is more than one value.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from cernet_cli import constants as K
-from cernet_cli import readers
 from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset
 from cernet_cli.data.reference import reference_array
-from cernet_cli.experiments.generate import Perturbation, generate
+from cernet_cli.experiments.generate import generate
 from cernet_cli.experiments.physics import physics_columns, physics_report, wants_physics_columns
+from cernet_cli.files import write_json
 from cernet_cli.metrics.dtw import dtw_matrix
+from cernet_cli.metrics.recovery import Perturbation
 from cernet_cli.report.figures import letters_figure, loss_figure, perturbation_figure
-from cernet_cli.report.markdown import Report, fmt_p, fmt_pm, json_text
+from cernet_cli.report.markdown import Report, fmt_p, fmt_pm
+from cernet_cli.robot.loop import play_through
+from cernet_cli.training.runs import Run, load_run
 
 FIGURE_LETTERS = "beklm"  # the paper's Fig. 4 letters (b, e, k, l, m)
 
 
 PERTURB_LETTER = "b"
-
-
-# --- runs -----------------------------------------------------------------------------------
-@dataclass
-class Run:
-    """One run folder of ``cernet train``: one preset, several seeds."""
-
-    path: Path
-    preset: str  # preset id (A-F) or the folder name for custom models
-    name: str
-    nodes: list[int]
-    seeds: list[int]
-    min_loss: list[float]
-    best_epoch: list[int]
-    histories: list[np.ndarray] = field(repr=False)
-    params: int = 0
-    summary: dict = field(default_factory=dict, repr=False)
-
-    @property
-    def is_multi(self) -> bool:
-        return len(self.nodes) > 1
-
-
-SEED_FIELDS = {
-    "min_loss": "number",
-    "model": "dict",
-    "seed": ("int", 0),
-    "best_epoch": ("int", -1),
-    "loss_history": ("list", []),
-}  # what load_run uses of a seed_NN.json
-
-
-def load_run(path: str | Path) -> Run:
-    """Read a run folder (``seed_NN.json`` of every seed; ``run.json`` when present)."""
-    from cernet_cli.model.network import ModelConfig, n_params
-
-    path = Path(path)
-    if not path.is_dir():
-        raise FileNotFoundError(f"{path}: not a run folder (give folders written by `cernet train --out DIR`)")
-    metas = []
-    for p in sorted(q for q in path.glob("seed_*.json") if q.stem[5:].isdigit()):  # not seed_NN.recognition.json
-        try:
-            m = readers.fields(readers.read_json(p, "checkpoint config"), str(p), SEED_FIELDS)
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise DatasetError(f"{p}: not a readable checkpoint config ({str(e)[:200]})") from None
-        if not p.with_suffix(".safetensors").exists():
-            raise DatasetError(f"{p}: its weights {p.with_suffix('.safetensors').name} are missing")
-        metas.append(m)
-    if not metas:
-        raise FileNotFoundError(f"{path}: no seed_*.json / seed_*.safetensors checkpoints in this folder")
-    try:
-        cfg = ModelConfig(**metas[0]["model"])
-    except (TypeError, ValueError) as e:
-        raise DatasetError(f"{path}: seed config has an invalid model ({str(e)[:200]})") from None
-    for m in metas[1:]:
-        if m["model"].get("nodes") != metas[0]["model"].get("nodes"):
-            raise DatasetError(f"{path}: the seeds have different layer sizes; one run folder must hold one preset")
-    summary = {}
-    if (path / "run.json").exists():
-        try:
-            summary = readers.read_json(path / "run.json", "run summary")
-        except ValueError:
-            summary = {}
-    pid = cfg.preset or path.name
-    name = K.PRESETS[pid].name if pid in K.PRESETS else "custom"
-    return Run(
-        path,
-        pid,
-        name,
-        list(cfg.nodes),
-        [int(m.get("seed", i)) for i, m in enumerate(metas)],
-        [float(m["min_loss"]) for m in metas],
-        [int(m.get("best_epoch", -1)) for m in metas],
-        [np.asarray(m.get("loss_history", []), dtype=float) for m in metas],
-        n_params(cfg),
-        summary,
-    )
 
 
 def _mean_sd(v) -> tuple[float, float]:
@@ -183,32 +113,6 @@ def compare(single: np.ndarray, multi: np.ndarray) -> dict:
     }
 
 
-def play_through(backend, trajectories: np.ndarray, approach_steps: int = 20, limits=None) -> np.ndarray:
-    """Play fixed trajectories (K, T, 3) on a connected backend; returns the measured paths.
-
-    The same motion as ``generation.generate`` without the model: home, approach the first
-    point, then one bounded command per control tick.  Used for the DMP peer.
-    """
-    from cernet_cli.robot.loop import ControlLoop
-
-    loop = ControlLoop(backend, limits)
-    out = np.empty_like(np.asarray(trajectories, dtype=float))
-    for k, traj in enumerate(trajectories):
-        backend.home()
-        if backend.features.can_compliant:
-            backend.set_compliant(False)
-        loop.observe()
-        for _ in range(approach_steps):
-            if np.linalg.norm(loop.last_obs - traj[0]) < 1e-3:
-                break
-            loop.move(traj[0])
-            loop.observe()
-        for t, x in enumerate(traj):
-            loop.move(x)
-            out[k, t] = loop.observe()
-    return out
-
-
 # --- the whole evaluation -------------------------------------------------------------------
 def _pick(runs: list[Run], multi: bool) -> Run | None:
     """The largest run of one kind (multi or single), preferring paper presets F / C."""
@@ -221,63 +125,46 @@ def _pick(runs: list[Run], multi: bool) -> Run | None:
     return max(cand, key=lambda r: r.params) if cand else None
 
 
+@dataclass
+class EvaluateConfig:
+    """What an evaluation measures besides Tables II and III (``evaluate``'s keyword options)."""
+
+    dmp: bool = True  # the DMP peer
+    promp: bool = False  # the ProMP peer
+    dmp_weights: int | None = None  # basis functions per axis of the peers (None: baselines.dmp's default)
+    perturb: bool = True  # the perturbation experiment and its figure
+    perturbation: Perturbation | None = None  # None: an offset of 3 cm along x (the paper's kind)
+    figure_letters: str = FIGURE_LETTERS
+    perturb_letter: str = PERTURB_LETTER
+    command: str | None = None  # the command line the report shows
+
+
 def evaluate(
     run_dirs,
     data: str | Path | Dataset = "builtin",
     backend: str = "sim",
     backend_opts: dict | None = None,
     out: str | Path = "reports/evaluate",
-    dmp: bool = True,
-    promp: bool = False,
-    dmp_weights: int | None = None,
-    perturb: bool = True,
-    perturbation: Perturbation | None = None,
-    figure_letters: str = FIGURE_LETTERS,
-    perturb_letter: str = PERTURB_LETTER,
+    config: EvaluateConfig | None = None,
     progress: Callable[[str], None] | None = None,
-    command: str | None = None,
+    **options,
 ) -> dict:
     """Evaluate run folders (one preset each) on ``data`` through ``backend``; write the report.
 
-    Returns every number as a JSON-ready dict (``"report"`` is the Markdown path).
+    ``config`` (an ``EvaluateConfig``) says what is measured besides the tables; its fields may
+    instead be given as keywords (``evaluate(runs, dmp=False, perturb=False)``), the convenience
+    over it.  Returns every number as a JSON-ready dict (``"report"`` is the Markdown path).
     """
     from cernet_cli.compute import apply_threads
 
+    if config is not None and options:
+        raise TypeError("evaluate(config=...) takes the options in the config; give either an EvaluateConfig or keywords")
+    config = config or EvaluateConfig(**options)
     apply_threads(0)  # per-step ops are tiny: one thread (see cernet_cli.compute)
-    return _evaluate(
-        run_dirs,
-        data,
-        backend,
-        backend_opts,
-        out,
-        dmp,
-        promp,
-        dmp_weights,
-        perturb,
-        perturbation,
-        figure_letters,
-        perturb_letter,
-        progress,
-        command,
-    )
+    return _evaluate(run_dirs, data, backend, backend_opts, out, config, progress)
 
 
-def _evaluate(
-    run_dirs,
-    data,
-    backend,
-    backend_opts,
-    out,
-    dmp,
-    promp,
-    dmp_weights,
-    perturb,
-    perturbation,
-    figure_letters,
-    perturb_letter,
-    progress,
-    command,
-) -> dict:
+def _evaluate(run_dirs, data, backend, backend_opts, out, cfg: EvaluateConfig, progress) -> dict:
     from cernet_cli.robot.loop import session
     from cernet_cli.robot.registry import make_backend
 
@@ -298,11 +185,11 @@ def _evaluate(
     # --- Table III: closed loop through the backend, every seed, every letter
     be = make_backend(backend, backend_opts or {})
     with session(be):
-        table3, per_letter, gen_fig = _table3(runs, ds, be, backend, figure_letters, say)
-        perturb_out = _perturbation(runs, ds, be, perturbation, figure_letters, perturb_letter, out, say) if perturb else None
-        peers = _peers(ds, be, dmp, promp, dmp_weights, say)
+        table3, per_letter, gen_fig = _table3(runs, ds, be, backend, cfg.figure_letters, say)
+        perturb_out = _perturbation(runs, ds, be, cfg, out, say) if cfg.perturb else None
+        peers = _peers(ds, be, cfg, say)
         physics = (
-            physics_columns(runs, ds, be, table3, per_letter, out, figure_letters, say)
+            physics_columns(runs, ds, be, table3, per_letter, out, cfg.figure_letters, say)
             if wants_physics_columns(backend, be)
             else None
         )  # issue 24: beside the kinematic column
@@ -349,8 +236,8 @@ def _evaluate(
         "fidelity": fidelity,
         "wall_s": round(time.perf_counter() - t_start, 2),
     }
-    result["report"] = str(write_report(result, out, command))
-    (out / "evaluation.json").write_text(json_text(result, indent=1))
+    result["report"] = str(write_report(result, out, cfg.command))
+    write_json(out / "evaluation.json", result, indent=1)
     return result
 
 
@@ -465,7 +352,7 @@ def _fidelity(runs, takes: Dataset, say) -> dict:
     return out
 
 
-def _perturbation(runs, ds, be, perturbation, figure_letters, perturb_letter, out, say):
+def _perturbation(runs, ds, be, cfg: EvaluateConfig, out, say):
     """The largest multi-layer model beside the largest single-layer one, disturbed; the figure."""
     from cernet_cli.model.memory import load_model
 
@@ -475,11 +362,11 @@ def _perturbation(runs, ds, be, perturbation, figure_letters, perturb_letter, ou
         return None
     from cernet_cli.experiments.perturb import perturb as perturb_api
 
-    p = perturbation or Perturbation(kind="offset", size=0.03, direction="x")
+    p = cfg.perturbation or Perturbation(kind="offset", size=0.03, direction="x")
     models = {f"{main.preset} {main.name}": load_model(main.path)}
     if single is not None and single is not main:
         models[f"{single.preset} {single.name}"] = load_model(single.path)
-    letters = [c for c in figure_letters if c in ds.classes and c in models[next(iter(models))].classes]
+    letters = [c for c in cfg.figure_letters if c in ds.classes and c in models[next(iter(models))].classes]
     say(f"perturbation ({p.kind}, {p.size * 100:.0f} cm, steps {p.start}-{p.end}) on {''.join(letters)}")
     from cernet_cli.robot.backend import BackendError
 
@@ -498,7 +385,7 @@ def _perturbation(runs, ds, be, perturbation, figure_letters, perturb_letter, ou
             for k, v in res["modes"].items()
         },
     }
-    li = letters.index(perturb_letter) if perturb_letter in letters else 0
+    li = letters.index(cfg.perturb_letter) if cfg.perturb_letter in letters else 0
     names = list(res["runs"])
 
     def one(g):
@@ -527,16 +414,16 @@ def _perturbation(runs, ds, be, perturbation, figure_letters, perturb_letter, ou
     return perturb_out
 
 
-def _peers(ds, be, dmp, promp, dmp_weights, say):
+def _peers(ds, be, cfg: EvaluateConfig, say):
     """The DMP / ProMP peers: open-loop rollout, and played through the same backend."""
     from cernet_cli.baselines.dmp import DEFAULT_WEIGHTS, reproduce
 
     peers = {}
-    if dmp or promp:
+    if cfg.dmp or cfg.promp:
         ref_all = reference_array(ds, ds.classes, ds.steps)
-        for method in [m for m, on in (("dmp", dmp), ("promp", promp)) if on]:
+        for method in [m for m, on in (("dmp", cfg.dmp), ("promp", cfg.promp)) if on]:
             say(f"{method.upper()} peer: fitting {len(ds.classes)} letters")
-            res = reproduce(ref_all, ds.dt, method, dmp_weights or DEFAULT_WEIGHTS)
+            res = reproduce(ref_all, ds.dt, method, cfg.dmp_weights or DEFAULT_WEIGHTS)
             played = play_through(be, res.trajectories)
             D_open, D_played = dtw_matrix(res.trajectories, ref_all), dtw_matrix(played, ref_all)
             peers[method] = {

@@ -38,7 +38,7 @@ def dtw_table(generated: np.ndarray, reference: np.ndarray, labels) -> dict:
 
 # --- DTW ------------------------------------------------------------------------------------
 def dtw_matrix(generated: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """(K, 3) paper DTW of each letter and axis (``generation.dtw_per_axis``), metres."""
+    """(K, 3) paper DTW of each letter and axis (``dtw_per_axis`` of each), metres."""
     generated, reference = np.asarray(generated), np.asarray(reference)
     if generated.shape[0] != reference.shape[0]:
         raise ValueError(f"{generated.shape[0]} generated letters for {reference.shape[0]} references")

@@ -10,8 +10,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from cernet_cli.experiments.tables import Run
     from cernet_cli.metrics.recovery import Perturbation
+    from cernet_cli.training.runs import Run
 import os
 
 
@@ -134,7 +134,7 @@ def perturbation_figure(
 ) -> Path:
     """Layer errors |e^n| over time (disturbance shaded) and the path, for one letter.
 
-    ``clean``/``pert``: ``generation.Generation`` of one letter, unperturbed and perturbed.
+    ``clean``/``pert``: ``experiments.generate.Generation`` of one letter, unperturbed and perturbed.
     ``others``: {label: (clean, pert)} of further models, drawn in the path panel.
     """
     from cernet_cli.report.figures import to_page_xy

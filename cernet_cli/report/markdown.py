@@ -117,35 +117,3 @@ class Report:
         tmp.write_text(self.markdown())
         os.replace(tmp, self.path)
         return self.path
-
-
-def json_default(o):
-    """``json.dumps(default=...)`` for what results hold: numpy scalars and arrays, paths."""
-    import numpy as np
-
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o)}")
-
-
-def json_text(data, indent: int | None = 2) -> str:
-    """``data`` as strict JSON: NaN and infinity (a statistic of nothing) become ``null``, never
-    the ``NaN`` tokens other JSON readers refuse."""
-    import json
-    import math
-
-    def clean(o):
-        if isinstance(o, float):
-            return o if math.isfinite(o) else None
-        if isinstance(o, dict):
-            return {k: clean(v) for k, v in o.items()}
-        if isinstance(o, (list, tuple)):
-            return [clean(v) for v in o]
-        return o
-
-    plain = json.loads(json.dumps(data, default=json_default))  # numpy, paths -> plain (NaN kept)
-    return json.dumps(clean(plain), indent=indent, allow_nan=False)

@@ -15,6 +15,8 @@
 * Safety: ``session(backend)`` connects and always closes (on errors, Ctrl-C, SIGTERM and SIGHUP
   too, see ``cernet_cli.signals``; a second signal cannot cut the close short); ``run`` turns a
   Ctrl-C into a clean stop that keeps the steps done so far.
+* ``play_through(backend, trajectories)``: fixed trajectories played the same way (no model), the
+  measured paths returned.
 
     with session(make_backend("sim")) as backend:
         loop = ControlLoop(backend)
@@ -177,3 +179,28 @@ def session(backend: Backend):
                 import sys
 
                 print(f"warning: closing backend {backend.name!r} failed: {e}", file=sys.stderr)
+
+
+def play_through(backend, trajectories: np.ndarray, approach_steps: int = 20, limits=None) -> np.ndarray:
+    """Play fixed trajectories (K, T, 3) on a connected backend; returns the measured paths.
+
+    The same motion as ``experiments.generate.generate`` without the model: home, approach the
+    first point, then one bounded command per control tick.  The evaluation plays its DMP peer so
+    (``experiments/tables.py``); ``bench/sim_floor.py`` the training letters themselves.
+    """
+    loop = ControlLoop(backend, limits)
+    out = np.empty_like(np.asarray(trajectories, dtype=float))
+    for k, traj in enumerate(trajectories):
+        backend.home()
+        if backend.features.can_compliant:
+            backend.set_compliant(False)
+        loop.observe()
+        for _ in range(approach_steps):
+            if np.linalg.norm(loop.last_obs - traj[0]) < 1e-3:
+                break
+            loop.move(traj[0])
+            loop.observe()
+        for t, x in enumerate(traj):
+            loop.move(x)
+            out[k, t] = loop.observe()
+    return out

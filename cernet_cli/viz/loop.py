@@ -21,8 +21,8 @@ def chain(*fns):
 class LoopViz:
     """Adapts the live loops' callbacks to a Viz (record, generate, perturb).
 
-    ``on_step`` matches ``generation.generate(on_step=...)`` (label, t, record), ``on_record_step``
-    and ``on_letter`` match ``recording.record``; ``on_run`` matches ``generation.perturb``.
+    ``on_step`` matches ``experiments.generate.generate(on_step=...)`` (label, t, record), ``on_record_step``
+    and ``on_letter`` match ``experiments.record.record``; ``on_run`` matches ``experiments.perturb.perturb``.
     ``horizon`` steps of future prediction every ``future_every`` steps are what it asks the
     generation loop for (``generate(..., **hook.future)``); the loop computes them, the hook only logs.
     ``reference`` (a Dataset) draws each letter's training trajectory.

@@ -1,4 +1,9 @@
-"""Shared helpers for the benchmarks: the paper data, a matmul peak measured in the same run."""
+"""What the benchmarks share: where the paper data are, the machine's matmul peak measured in the
+same run, a training epoch's FLOPs, inference settings from a short spec, accuracy-vs-fraction text.
+
+The scripts run as ``python bench/X.py`` and import it as ``from harness import ...``; their JSON
+goes through ``cernet_cli.files.write_json`` (atomic, strict JSON), as the CLI's ``--json`` does.
+"""
 
 from __future__ import annotations
 
@@ -31,16 +36,6 @@ def train_flops_per_epoch(nodes, n_seq: int, steps: int, seeds: int, n_classes: 
     o = out_dim * nodes[0]
     mac = 3 * sq + 6 * hh + 6 * o  # per step and sequence
     return 2.0 * mac * n_seq * steps * seeds + 4.0 * nodes[-1] * n_classes * n_seq * seeds
-
-
-def write_json(path, data) -> None:
-    """Write a benchmark's figures as JSON (``path`` None: nothing)."""
-    if not path:
-        return
-    import json
-
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(data, indent=1))
 
 
 def infer_config(spec: str, **kw):
