@@ -1,7 +1,7 @@
 """The paper's protocol, reduced, for both training rules, and the reference rule's ablations.
 
 Trains (one torch thread, sequentially) OUT/<tag>/<preset> run folders:
-  reference        --rule reference, presets A-F, SEEDS x EPOCHS
+  reference        --rule release, presets A-F, SEEDS x EPOCHS
   bptt             --rule bptt (lr 3e-3, tanh), presets A-F, SEEDS x EPOCHS
   ref_base         reference, C and F, SEEDS x ABLATION_EPOCHS             (the ablations' baseline)
   ref_upper        ... F with --learn-upper-recurrent                       (C has no upper layer)
@@ -21,7 +21,7 @@ single-vs-multi Mann-Whitney tests and the ablations) from OUT.
 Or train the two rules with ``cernet sweep`` (resumable, on Ray or in-process) and evaluate and
 tabulate its run folders (<preset>_<rule>) here:
 
-    cernet sweep --preset A,B,C,D,E,F --rule bptt,reference --seeds 10 --first-seed 1 --epochs 10000 \
+    cernet sweep --preset A,B,C,D,E,F --rule bptt,release --seeds 10 --first-seed 1 --epochs 10000 \
         --data ../shared/data/reachy_alphabet_26x100x3.npy --out runs/paper
     python bench/reference_protocol.py --sweep runs/paper --out bench/out/paper
 """
@@ -86,7 +86,7 @@ def train_all(out: Path, seeds: int, epochs: int, abl_epochs: int) -> None:
             print(f"skip {tag}/{p}", flush=True)
             continue
         t0 = time.perf_counter()
-        rule = "bptt" if kw is None else "reference"
+        rule = "bptt" if kw is None else "release"
         kw = dict(kw or {})
         act = kw.pop("activation", None)
         r = train(

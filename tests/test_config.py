@@ -264,3 +264,28 @@ def test_the_release_rule_is_called_release_and_the_old_name_still_works(tmp_pat
     )
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "r" / "run.json").read_text())["config"]["rule"]["name"] == "reference"
+
+
+def test_the_cli_says_one_line_for_an_old_spelling_and_cernet_itself_uses_the_new_names(tmp_path):
+    """--rule reference / --recipe reference still work, with one yellow line naming the new
+    spelling (as the API's DeprecationWarning does); cernet's own calls (the CLI's train, the
+    sweep's runs) pass the new names, so no DeprecationWarning comes from them."""
+    import warnings
+
+    line = "--rule reference is now --rule release (the old name goes in the next version)"
+    common = ["--preset", "A", "--epochs", "1"]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = runner.invoke(app, ["train", "--rule", "reference", *common, "--threads", "1", "--out", str(tmp_path / "r")])
+        assert r.exit_code == 0, r.output
+        assert [x for x in r.output.splitlines() if "is now" in x] == [line]
+        assert json.loads((tmp_path / "r" / "run.json").read_text())["config"]["rule"]["name"] == "reference"
+        r = runner.invoke(
+            app, ["sweep", "--rule", "bptt,reference", *common, "--seeds", "1", "--engine", "local", "--out", str(tmp_path / "s")]
+        )
+        assert r.exit_code == 0, r.output
+        assert [x for x in r.output.splitlines() if "is now" in x] == [line]
+        assert {p.name for p in (tmp_path / "s").iterdir() if p.is_dir()} == {"A_bptt", "A_reference"}  # as before
+    assert [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)] == []
+    r = runner.invoke(app, ["infer", "--model", str(tmp_path / "none"), "--recipe", "reference"])
+    assert r.exit_code == 2 and "--recipe reference is now --recipe release" in r.output  # said before the model is read

@@ -34,7 +34,7 @@ def test_grid_from_flags_is_the_product_and_drops_options_of_the_other_rule():
     assert names == ["A_bptt_lr0.003", "A_bptt_lr0.01", "A_reference", "D_bptt_lr0.003", "D_bptt_lr0.01", "D_reference"]
     ref = next(s for s in specs if s.name == "A_reference")
     assert "lr" not in ref.options and ref.seeds == 3
-    assert ref.train_kwargs()["reference"].keep == "last"
+    assert ref.train_kwargs()["release"].keep == "last"
     assert next(s for s in specs if s.name == "D_bptt_lr0.003").train_kwargs()["lr"] == 3e-3
 
 

@@ -20,6 +20,7 @@ from cernet_cli.cli.common import (
     console,
     friendly_errors,
     letters_or_all,
+    new_spelling,
     ranged,
     write_json,
 )
@@ -264,6 +265,7 @@ def infer(
         from cernet_cli.compute import apply_threads
 
         apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
+        recipe = Recipe(new_spelling("--recipe", recipe.value))
         mem = load_model(model, seed=model_seed)
         cfg = _config(ctx, recipe, mem.net.n_layers, seed)
         cal = _calibration(mem, cfg, calibrate)

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 from rich.markup import escape
 
-from cernet_cli.cli.common import JsonOpt, console, friendly_errors, write_json
+from cernet_cli.cli.common import JsonOpt, console, friendly_errors, new_spelling, write_json
 from cernet_cli.progress import StepProgress
 
 
@@ -61,7 +61,7 @@ def sweep(
         ),
     ] = None,
     preset: Annotated[Optional[str], typer.Option("--preset", "-p", help="Presets, comma-separated: A,B,C,D,E,F.")] = None,
-    rule: Annotated[Optional[str], typer.Option(help="Rules, comma-separated: bptt,reference.")] = None,
+    rule: Annotated[Optional[str], typer.Option(help="Rules, comma-separated: bptt,release.")] = None,
     lr: Annotated[Optional[str], typer.Option(help="Learning rates of the bptt rule, comma-separated: 3e-3,1e-2.")] = None,
     seeds: Annotated[Optional[int], typer.Option(help="Seeds per run (trained batched inside one task).", min=1)] = None,
     first_seed: Annotated[Optional[int], typer.Option(help="Seed of each run's first network.")] = None,
@@ -116,13 +116,15 @@ def sweep(
     epochs of each run in flight); a failed run is reported and the others go on.
 
     Examples:
-      [bold]cernet sweep --preset A,B,C,D,E,F --rule bptt,reference --seeds 10 --epochs 10000 --out runs/paper[/]
+      [bold]cernet sweep --preset A,B,C,D,E,F --rule bptt,release --seeds 10 --epochs 10000 --out runs/paper[/]
       [bold]cernet sweep --preset F --lr 3e-3,1e-2 --set truncate=10,20 --engine local --out runs/lr[/]
       [bold]cernet sweep --grid sweep.toml --address ray://head:10001 --out runs/cluster[/]
     """
     from cernet_cli.training.sweep import expand_grid, run_sweep
 
     with friendly_errors():
+        if rule is not None:
+            rule = ",".join(new_spelling("--rule", r) for r in rule.split(","))
         flags = {"preset": preset, "rule": rule, "lr": lr, "seeds": seeds, "first_seed": first_seed, "epochs": epochs}
         grid, settings = build_grid(grid_file, flags, set_ or [])
         specs = expand_grid(grid)

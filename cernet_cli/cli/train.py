@@ -15,6 +15,7 @@ from cernet_cli.cli.common import (
     ThreadsOpt,
     console,
     friendly_errors,
+    new_spelling,
     resolve_device,
     run_folder,
     stopped_exit,
@@ -117,6 +118,7 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     with friendly_errors():
         if resume and overwrite:
             raise ValueError("--resume and --overwrite contradict each other: choose one")
+        rule = Rule(new_spelling("--rule", rule.value)) if rule is not None else None
         config = cli_config(
             rule,
             given,
@@ -162,7 +164,7 @@ def cli_config(rule, given: dict, paper: bool, threads, device, saved):
         base["data"] = saved.data
         from cernet_cli.training.config import rule_name
 
-        if rule is not None and rule_name(rule.value) != base["rule"]:
+        if rule is not None and rule_name(rule.value) != rule_name(base["rule"]):
             raise ValueError(f"--resume: the run was started with --rule {base['rule']}, not {rule.value}")
         rule = Rule(base.pop("rule"))
     elif paper:

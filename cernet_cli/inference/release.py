@@ -56,7 +56,14 @@ def recipe_config(recipe: str, n_layers: int, **kw) -> InferConfig:
         return InferConfig(**kw)
     if recipe == "paper":
         return InferConfig.paper(**kw)
-    if recipe in ("release", "reference"):  # "reference": the release's old name
+    if recipe == "reference":  # the release's old name, for one version
+        import warnings
+
+        warnings.warn(
+            "recipe 'reference' is now 'release' (the old name goes in the next version)", DeprecationWarning, stacklevel=2
+        )
+        recipe = "release"
+    if recipe == "release":
         return reference_config(n_layers, **kw)
     raise ValueError(f"recipe must be default, paper or release, not {recipe!r}")
 

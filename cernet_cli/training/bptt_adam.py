@@ -112,9 +112,9 @@ def train(
     from cernet_cli.training.config import TrainConfig
 
     if "reference" in options:  # the old name of ``release`` (it also meant the target letters)
-        import warnings
+        from cernet_cli.training.config import warn_old_name
 
-        warnings.warn("train(reference=...) is now train(release=...)", DeprecationWarning, stacklevel=2)
+        warn_old_name("train(reference=...) is now train(release=...)")
         release = options.pop("reference")
     if isinstance(data, TrainConfig):
         if preset is not None or options or release is not None:
@@ -128,14 +128,10 @@ def train(
 def config_of_call(data, preset, rule: str, release, options: dict):
     """The TrainConfig of ``train``'s keyword convenience (torch dtypes, ModelConfig presets and
     ``save_every=0`` as they were accepted before the config)."""
-    from cernet_cli.training.config import from_options
+    from cernet_cli.training.config import from_options, warn_old_name
 
     if rule == "reference":
-        import warnings
-
-        warnings.warn(
-            "rule='reference' is now rule='release' (the old name goes in the next version)", DeprecationWarning, stacklevel=3
-        )
+        warn_old_name("rule='reference' is now rule='release' (the old name goes in the next version)")
     kw = dict(options)
     if isinstance(kw.get("dtype"), torch.dtype):
         kw["dtype"] = str(kw["dtype"]).removeprefix("torch.")

@@ -340,6 +340,7 @@ class ReleaseConfig:
 
 RULES = {"bptt": BPTTConfig, "reference": ReleaseConfig}
 RULE_ALIASES = {"release": "reference"}  # the release's own name (issue 25), accepted for the rule
+OLD_NAMES = {"reference": "release"}  # an old spelling of --rule / --recipe -> its name now (issue 25)
 
 
 def rule_name(rule: str) -> str:
@@ -350,6 +351,13 @@ def rule_name(rule: str) -> str:
     if r not in RULES:
         raise ConfigError(f"rule must be bptt or release (formerly reference), not {rule!r}")
     return r
+
+
+def api_rule_name(rule: str) -> str:
+    """The rule's name in the API and on the command line ("bptt" | "release"), of either spelling:
+    what cernet's own calls pass (the old spelling would warn)."""
+    r = rule_name(rule)
+    return OLD_NAMES.get(r, r)
 
 
 # --- the run --------------------------------------------------------------------------------------
@@ -517,11 +525,12 @@ class TrainConfig:
         return cls(**_known(cls, d), rule=rule_cls(**_known(rule_cls, rd))).validate()
 
     def keywords(self, model: bool = False) -> dict:
-        """The config as ``train()``'s keyword options (``train(data, model_config, **keywords())``);
-        ``model``: with the model's options (preset, nodes, tau, alpha, activation) too."""
+        """The config as ``train()``'s keyword options (``train(data, model_config, **keywords())``),
+        in the API's names (``rule="release"``); ``model``: with the model's options (preset, nodes,
+        tau, alpha, activation) too."""
         skip = {"data", "rule"} | (set() if model else set(MODEL_OPTIONS))
         kw = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
-        return {**kw, **asdict(self.rule), "rule": self.rule.name}
+        return {**kw, **asdict(self.rule), "rule": api_rule_name(self.rule.name)}
 
     def model_config(self, n_classes: int | None = None):
         """The network's ModelConfig: the preset, or the custom nodes/tau/alpha (tau/alpha default
@@ -574,6 +583,17 @@ def default_of(cls, name: str):
     return f.default_factory() if f.default is MISSING else f.default
 
 
+def warn_old_name(message: str) -> None:
+    """A DeprecationWarning for an old spelling, attributed to the first caller outside cernet_cli
+    (the line that used the old name, however deep in cernet the name arrives)."""
+    import sys
+
+    level, frame = 2, sys._getframe(1)
+    while frame is not None and frame.f_globals.get("__name__", "").startswith("cernet_cli."):
+        level, frame = level + 1, frame.f_back
+    warnings.warn(message, DeprecationWarning, stacklevel=level)
+
+
 def from_options(rule: str = "bptt", release: ReleaseConfig | None = None, **kw) -> TrainConfig:
     """A TrainConfig from flat keyword options (the API's convenience, the sweep's grid values):
     run options, the rule's options, and old spellings (with a one-line deprecation warning)."""
@@ -582,7 +602,7 @@ def from_options(rule: str = "bptt", release: ReleaseConfig | None = None, **kw)
     flat: dict[str, Any] = {}
     for k, v in kw.items():
         if k in old and not (k == "alpha_decay" and r == "reference"):
-            warnings.warn(f"{k}= is now {old[k]}= (the old name goes in the next version)", DeprecationWarning, stacklevel=3)
+            warn_old_name(f"{k}= is now {old[k]}= (the old name goes in the next version)")
             k = old[k]
         flat[k] = v
     run_names = {f.name for f in fields(TrainConfig)} - {"rule"}

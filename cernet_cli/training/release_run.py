@@ -1,6 +1,6 @@
 """The reference rule (``reference.py``) as a run of the shared loop (``training/loop.py``).
 
-``cernet train --rule reference`` lands here (through ``bptt_adam.train``, ``ReleaseRun``).  The run folder is
+``cernet train --rule release`` lands here (through ``bptt_adam.train``, ``ReleaseRun``).  The run folder is
 the BPTT one (seed_NN.safetensors + seed_NN.json, run.json), so ``cernet evaluate``, ``generate``
 and ``infer`` read it unchanged.  Each seed's JSON holds both loss normalisations, computed in
 the training pass (with that epoch's feedback), minimum over epochs:

@@ -37,6 +37,7 @@ from cernet_cli.training.config import (
     ReleaseConfig,
     TrainConfig,
     all_options,
+    api_rule_name,
     coerce,
     from_options,
     rule_name,
@@ -82,24 +83,27 @@ class RunSpec:
     error: str | None = None
 
     def train_kwargs(self) -> dict:
-        """``train``'s keyword arguments (the release's options go into a ReleaseConfig)."""
+        """``train``'s keyword arguments, in the API's names: ``rule="release"`` and the release's
+        options in ``release=`` (a ReleaseConfig).  ``self.rule`` stays the name run folders record
+        ("reference": a sweep's folder ``A_reference``, the run.json of older runs), so a sweep
+        started before the rename finds and resumes its runs."""
         kw: dict[str, Any] = {
             "preset": self.preset,
-            "rule": self.rule,
+            "rule": api_rule_name(self.rule),
             "first_seed": self.first_seed,
             "seeds": self.seeds,
             "epochs": self.epochs,
         }
         rel = {k: v for k, v in self.options.items() if TRAIN_OPTIONS[k][0] == "reference"}
         kw.update({k: v for k, v in self.options.items() if k not in rel})
-        if self.rule == "reference":
-            kw["reference"] = ReleaseConfig(**rel)  # train(reference=) is the old name of release=
+        if kw["rule"] == "release":
+            kw["release"] = ReleaseConfig(**rel)
         return kw
 
     def config(self) -> TrainConfig:
         """The run's TrainConfig (validated)."""
         kw = self.train_kwargs()
-        return from_options(kw.pop("rule"), release=kw.pop("reference", None), **kw).validate()
+        return from_options(kw.pop("rule"), release=kw.pop("release", None), **kw).validate()
 
 
 def _as_list(v) -> list:
