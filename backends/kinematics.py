@@ -7,7 +7,7 @@ the arm's base frame (``base_frame``, by default the URDF's root link), angles r
 PlaCo wraps the URDF with a floating base; it is masked here, as are every joint outside the
 arm's chain, so only ``joint_names`` move.  Joint limits are enforced by the QP; URDF velocity
 limits are *not* (the official Reachy 2021 URDF gives 0 for every joint, which would freeze the
-arm, SPEC Sec. 6.1).  A bounded step per call is ``max_joint_step`` instead.  One PlaCo
+arm).  A bounded step per call is ``max_joint_step`` instead.  One PlaCo
 ``solve()`` is one QP step (a few microseconds), so ``ik`` calls it ``iters`` times.
 
     kin = ArmKinematics("reachy2021_left_arm.urdf", "left_tip")

@@ -1,6 +1,7 @@
 """Facts about the Reachy 2021 arm that the simulator, the Reachy backend and its gRPC simulator share.
 
-The arm description itself (URDF) is the project's own, written from SPEC Sec. 6.1; the home pose
+The arm description itself (URDF) is the project's own, written from Pollen Robotics'
+Reachy 2021 joint table (checked against their URDF in tests/test_kinematics.py); the home pose
 is the authors' (tip pose in the torso frame, row-major 4x4); the right arm is the left one
 mirrored through the torso's y = 0 plane.
 """

@@ -109,7 +109,7 @@ def test_import_paper_npy(shared, tmp_path):
     assert ds.labels == list(LETTERS)
     raw = np.load(src, allow_pickle=False)
     assert np.allclose(ds.trajectories, raw, atol=1e-6)
-    # the facts the built-in alphabet copies (SPEC 5): table near -0.40, letters in this box
+    # the facts of the paper data the built-in alphabet copies (constants.TABLE_Z: table near -0.40, letters in this box)
     assert abs(np.percentile(raw[..., 2], 5) + 0.40) < 0.01
     assert 0.17 < raw[..., 0].min() and raw[..., 0].max() < 0.44
     assert 0.05 < raw[..., 1].min() and raw[..., 1].max() < 0.29

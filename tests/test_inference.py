@@ -175,7 +175,7 @@ def test_recogniser_online_api(trained):
 
 def test_batch_recognises_noisy_training_letters(trained):
     """Adam on C = softmax(z) recognises noisy copies of the training letters; the paper's plain
-    sgd with alpha_c = 2.5e-2 barely moves C (SPEC Sec. 3 calibration)."""
+    sgd with alpha_c = 2.5e-2 barely moves C (docs/inference.md, the optimiser section)."""
     mem, ds = trained
     rng = np.random.default_rng(1)
     trials = np.repeat(ds.trajectories, 2, axis=0) + rng.normal(0, 0.01, (10, 100, 3))

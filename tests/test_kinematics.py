@@ -1,4 +1,5 @@
-"""ArmKinematics: the project's Reachy 2021 left arm against SPEC 6.1 and the reference URDF."""
+"""ArmKinematics: the project's Reachy 2021 left arm against its joint table
+(backends/sim/reachy2021_left_arm.urdf) and Pollen Robotics' Reachy 2021 URDF (../shared/reference)."""
 
 from pathlib import Path
 

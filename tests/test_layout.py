@@ -148,8 +148,6 @@ MANY_PARAMS_OK = {
     ("experiments/perturb.py", "perturb"),
     ("experiments/recognise.py", "recognise"),
     ("experiments/record.py", "record"),
-    ("experiments/tables.py", "evaluate"),
-    ("experiments/tables.py", "_evaluate"),
     ("inference/synthesis.py", "calibrate"),
     ("model/bptt.py", "loss_and_grads"),
     ("model/kernels.py", "window"),
@@ -222,4 +220,21 @@ def test_docstrings_name_modules_that_exist():
             bad += [f"{rel}: {m}" for m in DOC_DOTTED.findall(doc) if not _names_a_module(m)]
             if re.search(r"\bSPEC\b", doc):
                 bad.append(f"{rel}: cites SPEC")
+    assert bad == []
+
+
+def test_nothing_cites_the_spec_the_repository_does_not_have():
+    """Outside the package too (the README, docs/, tests/, backends/, bench/, examples/, plugins/),
+    a fact names the source that exists: the paper's section, a docs/ page, a module or constant,
+    Pollen's or ROBOTIS' documentation; never a SPEC document the repository does not have."""
+    folders = ("docs", "tests", "backends", "bench", "examples", "plugins")
+    files = [ROOT / "README.md", ROOT / "CONTRIBUTING.md"]
+    files += [p for d in folders for p in (ROOT / d).rglob("*") if p.is_file() and p.suffix in (".py", ".md", ".toml", ".urdf")]
+    bad = [
+        f"{p.relative_to(ROOT)}:{i}"
+        for p in files
+        if p != Path(__file__).resolve()  # this file names the rule
+        for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1)
+        if re.search(r"\bSPEC\b", line)
+    ]
     assert bad == []

@@ -1,4 +1,4 @@
-"""The equations of SPEC Sec. 2, pinned down."""
+"""The equations of the paper's Sec. 3.1 (Eqs. 2-7; cernet_cli/model/network.py), pinned down."""
 
 import pytest
 import torch

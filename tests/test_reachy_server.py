@@ -54,7 +54,7 @@ def test_the_sdk_sees_the_left_arm(server, reachy):
     assert [j.name for j in chain(reachy)] == JOINTS
     assert hasattr(reachy, "l_arm") and not hasattr(reachy, "r_arm")
     assert len(reachy.fans.keys()) == 1 and len(reachy.force_sensors.keys()) == 0
-    # the construction calls and the four long-lived streams of SPEC §6.2
+    # the construction calls and the four long-lived streams reachy-sdk 0.7.0 makes (backends/reachy/server.py)
     assert wait_until(
         lambda: (
             server.counts.get("StreamJointsState", 0) >= 2
@@ -149,7 +149,7 @@ def test_a_simulated_person_moves_the_compliant_arm(server, reachy):
 
 
 def test_stopping_the_server_kills_the_sdk_thread():
-    """The SDK trap the backend guards against (SPEC §6.2): a dead stream ends its sync thread."""
+    """The SDK trap the backend guards against (docs/reachy.md): a dead stream ends its sync thread."""
     srv = ReachySimServer(port=0)
     srv.start()
     r = rs.ReachySDK("127.0.0.1", sdk_port=srv.port)

@@ -1,4 +1,4 @@
-"""The reference rule (the released training regime, SPEC §2.1) against hand computations."""
+"""The reference rule (the released training regime, the facts in cernet_cli/training/release.py) against hand computations."""
 
 import numpy as np
 import pytest

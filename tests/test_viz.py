@@ -353,7 +353,7 @@ def test_saved_session_reads_back(tmp_path):
     np.testing.assert_allclose(r.values("/world/paths", "Points3D:positions")[5], [obs[5], pred[5]])
     np.testing.assert_allclose(r.values("/world/disturbed", "Points3D:positions")[-1], obs[4:7])
     # the arm is the URDF's frames under the world frame: where the viewer puts the tip frame is
-    # SPEC 6.1's FK (all joints 0, then elbow -90 deg); every link is drawn in its own frame
+    # the FK of backends/sim/reachy2021_left_arm.urdf (all joints 0, then elbow -90 deg); every link is drawn in its own frame
     fr = Frames(path)
     assert unresolved(path) == {"arm and tip paths (3-D)": []}
     assert fr.chain(TIP_FRAME, 0)[-3:] == ["torso", "tf#/world", "tf#/"]

@@ -12,7 +12,7 @@ header never appears inside a packet.  A status packet has INST = 0x55 followed 
 The serial transport talks through ROBOTIS's dynamixel-sdk; this module is what the emulated
 servo chain uses to parse and answer, and what the tests check the wire format with.
 
-CAN2DYNAMIXEL (SPEC 6.3): classic CAN 2.0A, standard 11-bit CAN ID = Dynamixel ID, data =
+CAN2DYNAMIXEL (ROBOTIS' e-Manual of the bridge): classic CAN 2.0A, standard 11-bit CAN ID = Dynamixel ID, data =
 instruction byte + params (PING 01; READ 02 addrL addrH len, len <= 6; WRITE 03 addrL addrH
 data, <= 5 bytes); the reply comes on the same ID as ``[0x55, error, data...]``; no sync/bulk.
 """

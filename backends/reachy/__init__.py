@@ -9,14 +9,14 @@
 - ``command``: ``inverse_kinematics`` of the target with the home pose's orientation, chained from
   the previous solution (``q0``; the server's default seed is the elbow-90° pose), then the 7 joint
   ``goal_position``s;
-- ``home``: a minimum-jerk move (the SDK's interpolation) to the authors' home pose (SPEC §6.1);
+- ``home``: a minimum-jerk move (the SDK's interpolation) to the authors' home pose (``reachy2021.HOME_POSE_LEFT``);
 - ``set_compliant``: ``turn_off`` / ``turn_on`` of the arm;
 - ``close``: ``on_close=release`` (default) ``turn_off_smoothly`` (torque ramped to 0 over
   ``release_s`` s, then compliant), ``on_close=hold`` leaves it stiff at its last goal.  Then the
   SDK's background streams are stopped.  Safe to call twice.
 
 The SDK keeps the robot state in a background thread fed by four gRPC streams; if one fails the
-thread dies and every later joint write blocks forever (SPEC §6.2).  Here every SDK call runs in a
+thread dies and every later joint write blocks forever (docs/reachy.md).  Here every SDK call runs in a
 guard thread with a timeout and the SDK thread's liveness is checked before each one, so a lost
 robot is a ``BackendError`` within ``timeout`` seconds, never a hang.
 

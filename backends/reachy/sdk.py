@@ -1,6 +1,6 @@
 """Importing reachy-sdk 0.7.0 safely (lazily: only the Reachy backend and its tests call this).
 
-Two traps (SPEC §6.2):
+Two traps of reachy-sdk 0.7.0 (Pollen Robotics; seen here, see docs/reachy.md):
 - ``reachy_sdk`` imports ``mobile_base_sdk`` at module level; when that package is absent (the
   documented install skips it for its numpy pin) a stand-in is put on ``sys.modules``;
 - ``mobile_base_sdk`` must never be imported before ``reachy_sdk``: its Reachy 2 protos register

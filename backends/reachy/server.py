@@ -2,7 +2,7 @@
 
 The unmodified ``reachy-sdk`` 0.7.0 client connects to it exactly as it would to the robot
 (``ReachySDK('127.0.0.1', sdk_port=port)``), so ``cernet ... --backend reachy -o host=127.0.0.1``
-can be rehearsed, and tested, without a robot.  What it serves (SPEC §6.2):
+can be rehearsed, and tested, without a robot.  What it serves (the RPCs the unmodified reachy-sdk 0.7.0 makes):
 
 - ``reachy.sdk.joint.JointService``: GetAllJointsId, GetJointsState, StreamJointsState,
   SendJointsCommands, StreamJointsCommands (compliant, goal_position, speed_limit, torque_limit);
@@ -51,7 +51,7 @@ from reachy_sdk_api import sensor_pb2_grpc as sgrpc
 
 from cernet_cli.constants import DT
 
-# the authors' home pose (SPEC §6.1) and the left <-> right reflection
+# the authors' home pose (backends/reachy2021.py) and the left <-> right reflection
 from ..reachy2021 import HOME_POSE_LEFT as HOME_POSE  # noqa: F401 (HOME_POSE re-exported)
 from ..reachy2021 import MIRROR
 from ..sim.arm import ELBOW_90, SimArm

@@ -26,7 +26,7 @@ import numpy as np
 from ..kinematics import ArmKinematics
 from ..reachy2021 import HOME_POSE_LEFT, JOINTS, TIP_FRAME, URDF  # noqa: F401 (JOINTS re-exported)
 
-# tip position of the authors' home pose (SPEC Sec. 6.1), torso frame
+# tip position of the authors' home pose (reachy2021.HOME_POSE_LEFT), torso frame
 HOME_TIP = HOME_POSE_LEFT[:3, 3].copy()
 ELBOW_90 = np.array([0.0, 0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0])
 

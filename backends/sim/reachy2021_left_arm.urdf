@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
-<!-- Reachy 2021 left arm, kinematics only: written for cernet from the joint table in the
-     project SPEC (Sec. 6.1): base frame torso (x forward, y left, z up, origin between the
+<!-- Reachy 2021 left arm, kinematics only: written for cernet from the joint table of
+     Pollen Robotics' Reachy 2021 (checked against their URDF, tests/test_kinematics.py): base frame torso (x forward, y left, z up, origin between the
      shoulders), tip frame left_tip, every joint origin with rpy 0, limits in radians.
      Velocity limits are nominal (IK does not enforce them; the simulator has its own). -->
 <robot name="reachy2021_left_arm">
