@@ -42,3 +42,18 @@ def test_atomic_write_leaves_the_old_file_when_the_write_fails(tmp_path):
     assert regular_file(f) == f
     with pytest.raises(ValueError, match="is a folder"):
         regular_file(tmp_path)
+
+
+def test_one_json_writer_strict_atomic_and_optional(tmp_path):
+    """files.write_json is the one JSON writer (the CLI's --json, evaluation.json, the benches)."""
+    import json
+
+    from cernet_cli.files import write_json
+
+    assert write_json(None, {"a": 1}) is None  # an optional --json not given
+    p = write_json(tmp_path / "new" / "x.json", {"a": float("nan"), "b": np.float32(1.5), "c": np.arange(2)})
+    assert json.loads(p.read_text()) == {"a": None, "b": 1.5, "c": [0, 1]} and "NaN" not in p.read_text()
+    p.write_text("old")
+    with pytest.raises(TypeError):
+        write_json(p, {"x": object()})
+    assert p.read_text() == "old" and sorted(q.name for q in p.parent.iterdir()) == ["x.json"]
