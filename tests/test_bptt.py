@@ -77,3 +77,21 @@ def test_truncate_is_checked_and_recorded(tmp_path):
     assert json.loads((tmp_path / "seed_00.json").read_text())["training"]["truncate"] == 1
     with pytest.raises(ValueError):
         train(ds, "A", epochs=1, truncate=1, autograd=True)
+
+
+def test_want_object_and_keywords_are_one_api():
+    """``want=Want(...)`` asks for what ``want_params=`` / ``want_C=`` ask for; an unknown keyword is refused."""
+    from cernet_cli.model.bptt import Want
+
+    torch.manual_seed(0)
+    net = CERNet(ModelConfig([6, 4], [2.0, 3.0], [0.3, 0.2], n_classes=3), ensemble=1).double()
+    C, y = torch.randn(1, 2, 3, dtype=torch.float64), torch.randn(1, 2, 7, 3, dtype=torch.float64)
+    l1, g1, dC1, _ = loss_and_grads(net, C, y, want_params=False, want_C=True)
+    l2, g2, dC2, _ = loss_and_grads(net, C, y, want=Want(want_params=False, want_C=True))
+    assert g1 is None and g2 is None
+    torch.testing.assert_close(dC1, dC2, rtol=0, atol=0)
+    torch.testing.assert_close(l1, l2, rtol=0, atol=0)
+    _, g3, dC3, _ = loss_and_grads(net, C, y)  # the default: weight gradients, no dL/dC
+    assert dC3 is None and set(g3) == {n for n, _ in net.named_parameters()}
+    with pytest.raises(TypeError, match="want_c"):
+        loss_and_grads(net, C, y, want_c=True)

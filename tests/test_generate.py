@@ -319,3 +319,24 @@ def test_a_refused_approach_says_where_the_models_first_point_is(monkeypatch):
     msg = str(e.value)
     assert "no joint solution" in msg and "approach to letter 'b'" in msg and "[0.05, 0.0, -0.06]" in msg
     assert e.value.partial.finished == [0]  # letter a kept
+
+
+def test_options_object_and_keywords_are_one_api():
+    """generate(..., options=LiveOptions(...)) is the API, the keyword form sets the same fields;
+    a keyword that is no field is refused with its name (generate and perturb)."""
+    from cernet_cli.experiments.generate import LiveOptions
+
+    seen_kw, seen_obj = [], []
+    with session(SimBackend(noise=0.0)) as b:
+        a = generate(FakeMemory(), b, "a", approach_steps=3, on_step=lambda l, t, r: seen_kw.append(r.command))
+    opts = LiveOptions(approach_steps=3, on_step=lambda l, t, r: seen_obj.append(r.command))
+    with session(SimBackend(noise=0.0)) as b:
+        o = generate(FakeMemory(), b, "a", options=opts)
+    np.testing.assert_array_equal(a.observed, o.observed)
+    np.testing.assert_array_equal(np.array(seen_kw), np.array(seen_obj))
+    assert len(seen_obj) == T
+    with session(SimBackend()) as b:
+        with pytest.raises(TypeError, match="approach_step"):
+            generate(FakeMemory(), b, "a", approach_step=3)
+        with pytest.raises(TypeError, match="on_stepp"):
+            perturb({"model": FakeMemory()}, b, "a", Perturbation("push", 0.03, "z"), on_stepp=print)

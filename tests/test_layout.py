@@ -148,22 +148,10 @@ def test_no_import_circle(floor):
 
 # functions over 8 parameters today, outside training/ (their owners split them; the list only shrinks)
 MANY_PARAMS_OK = {
-    ("experiments/generate.py", "generate"),
-    ("experiments/perturb.py", "perturb"),
     ("experiments/recognise.py", "recognise"),
-    ("experiments/record.py", "record"),
     ("experiments/tables.py", "evaluate"),
     ("experiments/tables.py", "_evaluate"),
     ("inference/synthesis.py", "calibrate"),
-    ("model/bptt.py", "loss_and_grads"),
-    ("model/kernels.py", "window"),
-    # the C refinement's numeric kernels (numba: arrays in, arrays out, like model/kernels.py)
-    ("inference/refine.py", "generate"),
-    ("inference/refine.py", "backward"),
-    ("inference/refine.py", "prefix_loss"),
-    ("viz/logger.py", "open_viz"),
-    ("viz/logger.py", "step"),
-    ("viz/logger.py", "__init__"),
 }
 
 

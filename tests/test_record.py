@@ -186,3 +186,21 @@ def test_cernet_backends_shows_each_options_default_and_help():
     assert "human" in row and "none|low|human|high or a gain" in row  # default and help on one line
     assert any(" realtime " in line and " false " in line and "20 Hz" in line for line in r.output.splitlines())
     assert "variation=human" in r.output  # the summary names defaults too
+
+
+def test_record_options_object_and_keywords_are_one_api():
+    """record(..., options=RecordOptions(...)) is the API; the keyword form sets the same fields;
+    a keyword that is no field is refused with its name."""
+    from cernet_cli.experiments.record import RecordOptions
+
+    ref = _reference()
+    letters = []
+    with session(SimBackend(variation="none")) as b:
+        kw = record(b, "ab", steps=20, reference=ref, repeats=2, on_letter=lambda l, k: letters.append((l, k)))
+    with session(SimBackend(variation="none")) as b:
+        obj = record(b, "ab", steps=20, reference=ref, options=RecordOptions(repeats=2))
+    assert letters == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
+    assert kw.dataset.labels == obj.dataset.labels == list("aabb")
+    np.testing.assert_array_equal(kw.dataset.trajectories, obj.dataset.trajectories)
+    with pytest.raises(TypeError, match="repeat"):
+        record(SimBackend(), "a", repeat=2)

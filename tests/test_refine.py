@@ -141,3 +141,19 @@ def test_refine_settings_are_checked():
         S.InferConfig(refine=-1)
     assert S.refine_settings(S.InferConfig()) is None
     assert S.refine_settings(S.InferConfig(refine=2))["steps"] == 2
+
+
+def test_prefix_loss_takes_its_settings_as_one_object():
+    """``prefix_loss(..., PrefixLoss(w, band, prior))`` is ``prefix_loss(..., w, band, prior)``."""
+    net = _net([6])
+    kn = R.Network(net)
+    rng = np.random.default_rng(3)
+    C0 = np.eye(4)[2]
+    C = C0 + 0.2 * rng.normal(size=4)
+    fy = R.template_features(np.cumsum(rng.normal(0, 0.1, (9, 3)), axis=0), 2.0)
+    a = R.prefix_loss(kn, C, C0, fy, 12, 2.0, 3, 0.05)
+    b = R.prefix_loss(kn, C, C0, fy, 12, R.PrefixLoss(2.0, 3, 0.05))
+    assert a[0] == b[0]
+    np.testing.assert_array_equal(a[1], b[1])
+    with pytest.raises(TypeError):
+        R.prefix_loss(kn, C, C0, fy, 12, 2.0, 3)  # a setting missing

@@ -748,3 +748,26 @@ def test_infer_takes_rerun(tmp_path, tiny_model):
     r = Rrd(tmp_path / "batch.rrd")
     assert [s for s, _ in r.rows("/class/C", "Scalars:scalars")] == list(range(2 * T))
     assert [l for l in r.texts("/log") if l.startswith("start")] == ["start a (trial 1)", "start b (trial 2)"]
+
+
+def test_config_and_frame_objects_are_the_keyword_form(tmp_path):
+    """open_viz(spec, config=VizConfig(...)) and step(t, Frame(...)) log what the keyword forms log;
+    a keyword that is no field is refused with its name, by the no-op logger too."""
+    from cernet_cli.viz.logger import Frame, VizConfig
+
+    a, b = tmp_path / "kw.rrd", tmp_path / "obj.rrd"
+    v = open_viz(f"save:{a}", classes=list("ab"), title="t")
+    w = open_viz(f"save:{b}", config=VizConfig(classes=list("ab"), title="t"))
+    for t in range(4):
+        v.step(t, observed=[0, 0, t], predicted=[0, 0.1, t], class_vector=[1.0, 0.0], disturbance=t == 2)
+        w.step(t, Frame(observed=[0, 0, t], predicted=[0, 0.1, t], class_vector=[1.0, 0.0], disturbance=t == 2))
+    v.close()
+    w.close()
+    ra, rb = Rrd(a), Rrd(b)
+    for path, col in (("/tip/z", "Scalars:scalars"), ("/class/C", "Scalars:scalars"), ("/perturb/active", "Scalars:scalars")):
+        assert len(ra.rows(path, col)) == 4 and ra.rows(path, col) == rb.rows(path, col)
+    assert ra.texts("/log") == rb.texts("/log")
+    with pytest.raises(TypeError, match="observd"):
+        NULL.step(0, observd=[0, 0, 0])
+    with pytest.raises(TypeError, match="clases"):
+        open_viz("off", clases=list("ab"))

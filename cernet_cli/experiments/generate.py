@@ -18,7 +18,7 @@ generated and the training trajectory, averaged over the axes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -214,6 +214,36 @@ def _class_vector(stepper) -> np.ndarray:
     return np.zeros(0) if C is None else np.asarray(C[0].cpu().numpy() if hasattr(C, "cpu") else C[0])
 
 
+@dataclass
+class LiveOptions:
+    """How a live run on a backend is driven and watched (``generate``, ``perturb``): the settings
+    of the loop and the hooks it calls.  ``generate(..., options=LiveOptions(...))`` is the API; the
+    keyword form ``generate(..., realtime=True, on_step=f)`` sets the same fields.
+
+    ``limits``: the safety box and max step (None: the backend's); ``realtime``: one control period
+    per tick on the wall clock; ``approach_steps``: bounded moves from home towards the model's first
+    prediction before each letter; ``future_horizon`` H > 0: every ``future_every`` steps the step
+    record carries the open-loop prediction of the next H steps (extra forward passes inside the
+    tick: only ask when something shows them).  Hooks: ``on_step(label, t, GenStep)`` after every
+    step; ``on_letter(g)`` after every finished letter, with ``g`` the letters finished so far
+    (``Generation.upto``); ``on_run(mode, perturbed)`` before each run of ``perturb``."""
+
+    limits: SafetyLimits | None = None
+    realtime: bool = False
+    approach_steps: int = 20
+    future_horizon: int = 0
+    future_every: int = 10
+    on_step: Callable[[str, int, GenStep], None] | None = None
+    on_letter: Callable[[Generation], None] | None = None
+    on_run: Callable[[str, bool], None] | None = None
+
+    @classmethod
+    def of(cls, options: LiveOptions | None, settings: dict) -> LiveOptions:
+        """``options`` (default: all defaults) with the keyword ``settings`` applied; a name that is
+        not a field raises TypeError with it."""
+        return replace(options or cls(), **settings)
+
+
 def generate(
     mem,
     backend: Backend,
@@ -221,25 +251,20 @@ def generate(
     steps: int | None = None,
     closed_loop: bool = True,
     perturbation: Perturbation | None = None,
-    limits: SafetyLimits | None = None,
-    realtime: bool = False,
-    approach_steps: int = 20,
-    on_step: Callable[[str, int, GenStep], None] | None = None,
-    future_horizon: int = 0,
-    future_every: int = 10,
-    on_letter: Callable[[Generation], None] | None = None,
+    options: LiveOptions | None = None,
+    **settings,
 ) -> Generation:
     """Generate ``labels`` one after the other on a connected ``backend`` with the model ``mem``.
 
     Before each letter the arm goes home, then towards the model's first prediction for up to
     ``approach_steps`` ticks (bounded moves, the model not stepped), as a robot would.
-    ``on_step(label, t, GenStep)`` after every step; with ``future_horizon`` H > 0 the step
-    record carries, every ``future_every`` steps, the open-loop prediction of the next H steps
-    (extra forward passes inside the tick: only ask when something shows them).
-    ``on_letter(g)`` after every finished letter, with ``g`` the letters finished so far
-    (``Generation.upto``): the CLI writes them there, so a SIGKILL loses at most the current one.
+    ``options`` (a ``LiveOptions``, or its fields as keywords: ``limits``, ``realtime``,
+    ``approach_steps``, ``future_horizon``, ``future_every``, ``on_step``, ``on_letter``) drive
+    the loop and its hooks; ``on_letter`` is where the CLI writes the letters finished so far, so
+    a SIGKILL loses at most the current one.
     Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
     """
+    o = LiveOptions.of(options, settings)
     labels = list(labels)
     error = None
     mem.class_ids(labels)  # unknown letters: one clear error
@@ -259,7 +284,7 @@ def generate(
         closed_loop,
         perturbation.to_dict() if perturbation else None,
     )
-    loop = ControlLoop(backend, limits, realtime=realtime)
+    loop = ControlLoop(backend, o.limits, realtime=o.realtime)
     check_model_fits(mem, labels, T, loop.limits, loop.tolerance)  # before the arm moves
     try:
         for b, label in enumerate(labels):
@@ -268,7 +293,7 @@ def generate(
                 backend.set_compliant(False)
             stepper = mem.start([label])
             C = _class_vector(stepper)  # fixed for the letter: copied once, not per step
-            approach(loop, stepper.predict()[0], approach_steps, label)
+            approach(loop, stepper.predict()[0], o.approach_steps, label)
             done = 0
             for t in range(T):
                 x_pred = stepper.predict()[0]
@@ -284,15 +309,15 @@ def generate(
                 g.log_step(b, t, backend)
                 g.eps[b, t], g.layer_error[b, t] = rec.eps[0], rec.layer_error[0]
                 done = t + 1
-                if on_step is not None:
-                    future = stepper.future(future_horizon)[0] if future_horizon and t % future_every == 0 else None
-                    on_step(
+                if o.on_step is not None:
+                    future = stepper.future(o.future_horizon)[0] if o.future_horizon and t % o.future_every == 0 else None
+                    o.on_step(
                         label, t, GenStep(label, t, x_pred, obs, fed, g.commands[b, t], rec.eps[0], rec.layer_error[0], C, future)
                     )
             g.steps_done.append(done)
-            if on_letter is not None:
+            if o.on_letter is not None:
                 g.clipping = loop.stats.to_dict()
-                on_letter(g.upto(b + 1))
+                o.on_letter(g.upto(b + 1))
     except (KeyboardInterrupt, BackendError) as e:  # keep what was measured before it
         g.interrupted = True
         error = e

@@ -4,15 +4,12 @@ beside the unperturbed run and open-loop playback, and measure the recovery.
 
 from __future__ import annotations
 
-from typing import Callable
-
 from cernet_cli.data.dataset import Dataset
 from cernet_cli.data.reference import reference_array, reference_for
-from cernet_cli.experiments.generate import GenStep, Perturbation, generate
+from cernet_cli.experiments.generate import LiveOptions, Perturbation, generate
 from cernet_cli.metrics.dtw import dtw_table
 from cernet_cli.metrics.recovery import recovery_metrics, summarize_recovery
 from cernet_cli.robot.backend import Backend
-from cernet_cli.robot.safety import SafetyLimits
 
 # --- perturbation ---------------------------------------------------------------------------
 
@@ -25,17 +22,16 @@ def perturb(
     reference: Dataset | None = None,
     tolerance: float = 0.005,
     open_loop: bool = True,
-    limits: SafetyLimits | None = None,
-    realtime: bool = False,
-    on_run: Callable[[str, bool], None] | None = None,
-    on_step: Callable[[str, int, GenStep], None] | None = None,
-    future_horizon: int = 0,
-    future_every: int = 10,
+    options: LiveOptions | None = None,
+    **settings,
 ) -> dict:
     """Side by side: each model in closed loop (and the first one open loop), unperturbed and
     perturbed, on the same backend.  ``models`` is {name: MotorMemory}, the first being the main.
+    ``options`` (a ``LiveOptions``, or its fields as keywords: ``limits``, ``realtime``,
+    ``on_run(mode, perturbed)`` before each run, ``on_step``, ``future_horizon``, ...) go to every run.
     Returns {"modes": {mode: {"per_letter": ..., "summary": ...}}, "runs": {mode: (clean, pert)}}.
     """
+    o = LiveOptions.of(options, settings)
     labels = list(labels)
     names = list(models)
     short = [n for n in names if perturbation.end >= models[n].steps - 1]
@@ -53,20 +49,9 @@ def perturb(
     for mode, mem, closed in modes:
         runs = []
         for pert in (None, perturbation):
-            if on_run is not None:
-                on_run(mode, pert is not None)
-            g = generate(
-                mem,
-                backend,
-                labels,
-                closed_loop=closed,
-                perturbation=pert,
-                limits=limits,
-                realtime=realtime,
-                on_step=on_step,
-                future_horizon=future_horizon,
-                future_every=future_every,
-            )
+            if o.on_run is not None:
+                o.on_run(mode, pert is not None)
+            g = generate(mem, backend, labels, closed_loop=closed, perturbation=pert, options=o)
             runs.append(g)
             if g.interrupted:
                 raise KeyboardInterrupt

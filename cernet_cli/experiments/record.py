@@ -18,7 +18,7 @@ the simulated clock on a simulator, the wall clock on a robot): the dataset's op
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -186,30 +186,56 @@ def _demonstrated(backend: Backend, reference, letters) -> Dataset | None:
     return ref
 
 
+@dataclass
+class RecordOptions:
+    """How a recording session runs and what it calls (``record``): ``record(..., options=
+    RecordOptions(...))`` is the API; the keyword form ``record(..., repeats=2, on_step=f)`` sets
+    the same fields.
+
+    ``repeats`` demonstrations of each letter; ``resume``: keep (and skip) the ones already in the
+    output file; ``metadata`` added to the dataset's; a take whose tip spans less than
+    ``min_extent`` m is refused.  Hooks: ``countdown(letter, k)`` before a take (the person takes
+    the arm to the start), ``on_letter(letter, k)`` as take k of a letter starts, ``on_step(t, x)``
+    per sample, ``on_refused(letter, why)`` when a take is refused."""
+
+    repeats: int = 1
+    resume: bool = True
+    metadata: dict | None = None
+    min_extent: float = MIN_EXTENT
+    countdown: Callable[[str, int], None] | None = None
+    on_letter: Callable[[str, int], None] | None = None
+    on_step: Callable[[int, np.ndarray], None] | None = None
+    on_refused: Callable[[str, str], None] | None = None
+
+    @classmethod
+    def of(cls, options: RecordOptions | None, settings: dict) -> RecordOptions:
+        """``options`` (default: all defaults) with the keyword ``settings`` applied; a name that is
+        not a field raises TypeError with it."""
+        return replace(options or cls(), **settings)
+
+
 def record(
     backend: Backend,
     letters,
     steps: int = STEPS_PER_LETTER,
     out: str | Path | None = None,
     reference: str | Path | Dataset | None = None,
-    repeats: int = 1,
-    resume: bool = True,
-    countdown: Callable[[str, int], None] | None = None,
-    on_letter: Callable[[str, int], None] | None = None,
-    on_step: Callable[[int, np.ndarray], None] | None = None,
-    metadata: dict | None = None,
-    min_extent: float = MIN_EXTENT,
-    on_refused: Callable[[str, str], None] | None = None,
+    options: RecordOptions | None = None,
+    **settings,
 ) -> RecordResult:
     """Record ``repeats`` demonstrations of each letter on a connected ``backend``.
 
     ``reference`` (``builtin``, a dataset path or a Dataset): what the simulated person draws;
     needed on a simulator, ignored on a real robot (the person there is real).  With ``out``,
     each finished demonstration is saved at once and existing ones are kept (``resume``).
+    ``options`` (a ``RecordOptions``, or its fields as keywords: ``repeats``, ``resume``,
+    ``metadata``, ``min_extent``, ``countdown``, ``on_letter``, ``on_step``, ``on_refused``).
     Ctrl-C stops after saving every finished letter (``interrupted`` in the result).
     A take whose tip spans less than ``min_extent`` m is refused (``on_refused(letter, why)``)
     and asked for again; after ``RETAKES`` more a ``DatasetError`` stops the session.
     """
+    o = RecordOptions.of(options, settings)
+    repeats, countdown, on_step = o.repeats, o.countdown, o.on_step
     letters = list(dict.fromkeys(letters))
     if not letters:
         raise DatasetError("no letters to record")
@@ -223,9 +249,9 @@ def record(
         "robot": backend.name,
         "source": f"cernet record --backend {backend.name}",
         "dt": backend.features.control_period,
-        **(metadata or {}),
+        **(o.metadata or {}),
     }
-    if path is not None and path.exists() and resume:
+    if path is not None and path.exists() and o.resume:
         old = load_dataset(path)
         if old.steps != steps:
             raise DatasetError(f"{path} holds {old.steps}-step trajectories, not {steps}; use another --out")
@@ -254,8 +280,8 @@ def record(
                 result.skipped.append(letter)
                 continue
             for k in range(have, repeats):
-                if on_letter is not None:
-                    on_letter(letter, k)
+                if o.on_letter is not None:
+                    o.on_letter(letter, k)
                 r = None if ref is None else reference_array(ref, [letter], steps)[0]
                 cd = None if countdown is None else (lambda l=letter, i=k: countdown(l, i))
 
@@ -263,7 +289,7 @@ def record(
                     log: dict = {}
                     return record_one(backend, steps, r, cd, on_step, loop, log=log), log
 
-                traj, log = _checked_take(backend, letter, take, min_extent, on_refused)
+                traj, log = _checked_take(backend, letter, take, o.min_extent, o.on_refused)
                 extras.add(log)
                 trajs.append(traj)
                 labels.append(letter)

@@ -42,6 +42,8 @@ models measured it lowered Top-1 (docs/inference.md, "Online C refinement").
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 
@@ -70,9 +72,11 @@ def _df(fx, leaky):  # f'(x) from f(x)
 
 
 @numba.njit(cache=True)
-def generate(W_r, b_r, W_hh, W_c, W_o, b_o, k, off, C, T, leaky):
+def generate(weights, C, T, leaky):
     """Open loop from the zero state (h_q = h_p): predictions X (T, D) and the tape
-    g_n = f(h_p[n]_t), all layers side by side (T, sum H) at column offsets ``off``."""
+    g_n = f(h_p[n]_t), all layers side by side (T, sum H) at column offsets ``off``.
+    ``weights`` is the tuple ``Network.weights``."""
+    W_r, b_r, W_hh, W_c, W_o, b_o, k, off = weights
     N = len(W_r)
     cd = W_c @ C
     Gc = np.empty((T, off[N]))
@@ -100,8 +104,9 @@ def generate(W_r, b_r, W_hh, W_c, W_o, b_o, k, off, C, T, leaky):
 
 
 @numba.njit(cache=True)
-def backward(W_r, W_hh, W_c, W_o, k, off, Gc, dX, L, leaky):
+def backward(weights, Gc, dX, L, leaky):
     """dL/dC of the open-loop generation, given dL/dX over its first L steps."""
+    W_r, _, W_hh, W_c, W_o, _, k, off = weights
     N = len(W_r)
     Q = [np.zeros(W_r[n].shape[0]) for n in range(N)]
     dcd = np.zeros(W_c.shape[0])
@@ -186,28 +191,18 @@ class Network:
         self.k = np.array([float(v) for v in net.inv_tau])
         self.off = np.concatenate([[0], np.cumsum(net.cfg.nodes)]).astype(np.int64)
         self.leaky = net.cfg.activation == "leaky_relu"
+        # one argument for the kernels (numba takes a tuple of typed lists and arrays)
+        self.weights = (self.W_r, self.b_r, self.W_hh, self.W_c, self.W_o, self.b_o, self.k, self.off)
         self.gen, self.back, self.dtw = generate, backward, dtw_grad
 
     def generate(self, C: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
         """C (K,) -> predictions (T, D) scaled units and the tape for ``grad``."""
-        return self.gen(
-            self.W_r,
-            self.b_r,
-            self.W_hh,
-            self.W_c,
-            self.W_o,
-            self.b_o,
-            self.k,
-            self.off,
-            np.ascontiguousarray(C, dtype=np.float64),
-            int(T),
-            self.leaky,
-        )
+        return self.gen(self.weights, np.ascontiguousarray(C, dtype=np.float64), int(T), self.leaky)
 
     def grad(self, tape: np.ndarray, dX: np.ndarray) -> np.ndarray:
         """dL/dC from dL/dX (L, D) over the first L steps of the generation ``tape``."""
         dX = np.ascontiguousarray(dX, dtype=np.float64)
-        return self.back(self.W_r, self.W_hh, self.W_c, self.W_o, self.k, self.off, tape, dX, len(dX), self.leaky)
+        return self.back(self.weights, tape, dX, len(dX), self.leaky)
 
 
 def template_features(X: np.ndarray, w: float) -> np.ndarray:
@@ -227,9 +222,27 @@ def features_grad_to_positions(g: np.ndarray, w: float) -> np.ndarray:
     return dX
 
 
-def prefix_loss(net: Network, C, C0, fy: np.ndarray, T: int, w: float, band: int, prior: float, want: bool = True):
+@dataclass(frozen=True)
+class PrefixLoss:
+    """The settings of the refinement's loss L(C): the velocity weight ``w`` of the features, the
+    DTW's Sakoe-Chiba ``band`` (0: none) and the weight ``prior`` of the Gaussian prior on C."""
+
+    w: float
+    band: int
+    prior: float
+
+    @classmethod
+    def from_config(cls, cfg) -> PrefixLoss:
+        """From an ``InferConfig`` (``velocity_weight``, ``band``, ``refine_prior``)."""
+        return cls(float(cfg.velocity_weight), int(cfg.band), float(cfg.refine_prior))
+
+
+def prefix_loss(net: Network, C, C0, fy: np.ndarray, T: int, *loss, want: bool = True):
     """n * L(C) on the observed features fy (n, F) and, with ``want``, dL/dC (of L, the per-step
-    loss) and the generation (X, tape).  The function the refinement descends; exposed for tests."""
+    loss) and the generation (X, tape).  ``loss``: a ``PrefixLoss``, or its fields w, band, prior
+    in order.  The function the refinement descends; exposed for tests."""
+    spec = loss[0] if len(loss) == 1 and isinstance(loss[0], PrefixLoss) else PrefixLoss(*loss)
+    w, band, prior = spec.w, spec.band, spec.prior
     n = len(fy)
     X, tape = net.generate(C, T)
     cost, g = net.dtw(np.ascontiguousarray(fy), template_features(X, w), n, int(band), want)
@@ -257,7 +270,8 @@ class TrialRefiner:
 
     def __init__(self, net: Network, hyp, cfg):
         self.net, self.hyp, self.cfg = net, hyp, cfg
-        self.w, self.band, self.prior = float(cfg.velocity_weight), int(cfg.band), float(cfg.refine_prior)
+        loss = PrefixLoss.from_config(cfg)
+        self.w, self.band, self.prior = loss.w, loss.band, loss.prior
         self.fy: list[np.ndarray] = []
         self.prev: np.ndarray | None = None
         self.slots: list[_Slot] = []

@@ -12,6 +12,7 @@ S_n the error signal reaching layer n, e_n = alpha_n d_n S_n, and Q_n = dL/dh_q[
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
@@ -170,6 +171,18 @@ def _weight_grads(tp: _Tape, C, dcd, feedback: bool) -> dict:
     return grads
 
 
+@dataclass(frozen=True)
+class Want:
+    """What ``loss_and_grads`` computes beyond the loss: the weight gradients (``want_params``,
+    training) and dL/dC (``want_C``, class inference); the keyword form sets the same fields."""
+
+    want_params: bool = True
+    want_C: bool = False
+
+
+_WANT = Want()
+
+
 @torch.no_grad()
 def loss_and_grads(
     net: CERNet,
@@ -178,9 +191,9 @@ def loss_and_grads(
     feedback: bool = True,
     h0: list[torch.Tensor] | None = None,
     weight: torch.Tensor | float | None = None,
-    want_params: bool = True,
-    want_C: bool = False,
     truncate: int | None = None,
+    want: Want | None = None,
+    **wants: bool,
 ):
     """Loss of Eq. 7 and its gradients.
 
@@ -190,8 +203,11 @@ def loss_and_grads(
     ``truncate`` K: truncated BPTT in chunks [0, K), [K, 2K), ...: no gradient flows from one
     chunk into the states of the one before (K = 1: each step's error trains only through that
     step, a learning rule local in time; None: full BPTT).
+    ``want`` (a ``Want``, or its fields as keywords ``want_params=``, ``want_C=``): which gradients.
     Returns (loss per member (E,), {param name: grad} or None, dL/dC or None, predictions (E,B,T,D)).
     """
+    w = replace(want or _WANT, **wants) if wants else want or _WANT
+    want_params, want_C = w.want_params, w.want_C
     if truncate is not None and int(truncate) < 1:
         raise ValueError(f"truncate must be >= 1 (or None for full BPTT), got {truncate}")
     E, B, T = net.E, C.shape[1], y.shape[2]

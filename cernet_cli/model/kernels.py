@@ -49,8 +49,10 @@ def _numba_fn():
         return out
 
     @numba.njit(cache=True, fastmath=True)
-    def window(W_r, b_r, W_hh, W_c, W_o, b_o, k, al, C, y, h0, w, feedback, leaky):
-        # element-wise work fused into loops around the BLAS matrix-vector products
+    def window(weights, C, y, h0, w, feedback, leaky):
+        # weights: the tuple NumbaWindow.weights; element-wise work fused into loops around the
+        # BLAS matrix-vector products
+        W_r, b_r, W_hh, W_c, W_o, b_o, k, al = weights
         N = len(W_r)
         L, D = y.shape
         one, two = np.float32(1.0), np.float32(2.0)
@@ -178,6 +180,8 @@ class NumbaWindow:
         self.b_o = np.ascontiguousarray(net.b_o.detach()[0].cpu().numpy().astype(np.float32))
         self.k = np.array([float(v) for v in net.inv_tau], dtype=np.float32)
         self.al = np.array([float(v) for v in net.alpha], dtype=np.float32)
+        # one argument for the kernel (numba takes a tuple of typed lists and arrays)
+        self.weights = (self.W_r, self.b_r, self.W_hh, self.W_c, self.W_o, self.b_o, self.k, self.al)
         self.nodes = list(net.cfg.nodes)
         self.leaky = net.cfg.activation == "leaky_relu"
         self._zero = List()  # the zero start state (the kernel only reads it)
@@ -204,14 +208,7 @@ class NumbaWindow:
             for s in h0:
                 hl.append(np.ascontiguousarray(s, dtype=np.float32))
         return self.fn(
-            self.W_r,
-            self.b_r,
-            self.W_hh,
-            self.W_c,
-            self.W_o,
-            self.b_o,
-            self.k,
-            self.al,
+            self.weights,
             np.ascontiguousarray(C, dtype=np.float32),
             np.ascontiguousarray(y, dtype=np.float32),
             hl,

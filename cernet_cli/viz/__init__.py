@@ -55,7 +55,7 @@ view draws in ``tf#/world``, the frame every 3-D entity below resolves to.  Enti
 
 from cernet_cli.viz.arm import ArmModel, find_arm
 from cernet_cli.viz.blueprint import default_blueprint
-from cernet_cli.viz.logger import NULL, RerunViz, Viz, open_viz
+from cernet_cli.viz.logger import NULL, Frame, RerunViz, Viz, VizConfig, open_viz
 from cernet_cli.viz.loop import LoopViz, chain
 from cernet_cli.viz.preview import preview
 from cernet_cli.viz.sinks import (
@@ -76,6 +76,8 @@ __all__ = [
     "NULL",
     "RerunViz",
     "Viz",
+    "VizConfig",
+    "Frame",
     "open_viz",
     "LoopViz",
     "chain",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,50 @@ from cernet_cli.viz.style import (
 FORCE_SCALE = 0.01  # m of arrow per newton of an external force (world/forces)
 
 
+@dataclass
+class VizConfig:
+    """What a logger shows besides its steps: the ``classes`` (names of C's entries), the arm
+    (``arm_urdf``, ``tip_frame``), the clock (``dt`` s per step of a simulated clock; None: the wall
+    clock), the session's ``title``, whether to send the default ``blueprint``, and the ``console``
+    that says where a served stream is.  ``open_viz(spec, config=VizConfig(...))`` is the API; the
+    keyword form ``open_viz(spec, classes=..., dt=...)`` sets the same fields."""
+
+    classes: list | None = None
+    arm_urdf: str | Path | None = None
+    tip_frame: str | None = None
+    dt: float | None = None
+    title: str | None = None
+    blueprint: bool = True
+    console: object = None
+
+
+@dataclass
+class Frame:
+    """One control step for ``Viz.step`` (every field optional; metres, torso frame): the observed
+    and predicted tip, the ``future`` and ``past`` paths, ``layer_errors``, the ``class_vector``,
+    the running ``top`` classes and ``confidence``, whether a ``disturbance`` is on, the
+    ``joints`` (name -> rad) and ``forces`` [(point, force N)] acting on the arm (a push)."""
+
+    observed: object = None
+    predicted: object = None
+    future: object = None
+    past: object = None
+    layer_errors: object = None
+    class_vector: object = None
+    top: object = None
+    confidence: object = None
+    disturbance: bool | None = None
+    joints: dict | None = None
+    forces: list | None = None
+
+
+def _frame(frame: Frame | None, fields: dict) -> Frame:
+    """``frame`` with the keyword ``fields`` applied (a name that is not a field: TypeError)."""
+    if frame is None:
+        return Frame(**fields)
+    return replace(frame, **fields) if fields else frame
+
+
 # --- the no-op logger ---------------------------------------------------------------------
 class Viz:
     """The logger interface; this base class does nothing (``--rerun off``)."""
@@ -38,24 +83,10 @@ class Viz:
     def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
         """A new letter or trial starts: its paths restart, ``reference`` (T, 3) is drawn."""
 
-    def step(
-        self,
-        t: int | None = None,
-        *,
-        observed=None,
-        predicted=None,
-        future=None,
-        past=None,
-        layer_errors=None,
-        class_vector=None,
-        top=None,
-        confidence=None,
-        disturbance: bool | None = None,
-        joints: dict | None = None,
-        forces: list | None = None,
-    ) -> None:
-        """Log one control step (every argument optional; metres, torso frame).  ``forces``:
-        [(point, force N)] acting on the arm (a push), drawn as arrows (1 cm per newton)."""
+    def step(self, t: int | None = None, frame: Frame | None = None, **fields) -> None:
+        """Log one control step: a ``Frame``, or its fields as keywords (``observed=``,
+        ``predicted=``, ...; every one optional).  ``forces`` are drawn as arrows (1 cm per newton)."""
+        _frame(frame, fields)  # the same names as the logger takes
 
     def text(self, message: str, level: str = "INFO") -> None:
         """A line in the session log."""
@@ -94,19 +125,11 @@ NULL = Viz()
 class RerunViz(Viz):
     enabled = True
 
-    def __init__(
-        self,
-        sink: Sink,
-        app: str = APP_ID,
-        classes=None,
-        arm_urdf=None,
-        tip_frame=None,
-        dt=None,
-        title=None,
-        blueprint: bool = True,
-        console=None,
-    ):
+    def __init__(self, sink: Sink, app: str = APP_ID, config: VizConfig | None = None, **settings):
         import rerun as rr
+
+        cfg = replace(config or VizConfig(), **settings)
+        classes, dt, console = cfg.classes, cfg.dt, cfg.console
 
         self.rr, self.sink, self.console = rr, sink, console
         self.dt = None if dt is None else float(dt)  # seconds per step of a simulated clock; None: wall clock
@@ -116,7 +139,7 @@ class RerunViz(Viz):
         self.classes = [str(c) for c in classes] if classes is not None else None
         # the blueprint goes out with the first letter, once its length (the plots' window), the
         # clock (which timeline) and where the letter is (the camera) are known
-        self._bp_pending = bool(blueprint)
+        self._bp_pending = bool(cfg.blueprint)
         if sink.kind == "spawn" and not has_display():
             raise VizError(
                 "--rerun spawn needs a display, and there is none here (no DISPLAY or WAYLAND_DISPLAY): "
@@ -159,9 +182,9 @@ class RerunViz(Viz):
         self._letter = None  # (label, first step) of the letter being logged
         self._table = False
         self._reset_paths()
-        self._static(title)
-        if arm_urdf:
-            self.set_arm(arm_urdf, tip_frame)
+        self._static(cfg.title)
+        if cfg.arm_urdf:
+            self.set_arm(cfg.arm_urdf, cfg.tip_frame)
 
     @staticmethod
     def _serve(rr, rec, sink: Sink, console) -> str:
@@ -336,22 +359,10 @@ class RerunViz(Viz):
         else:
             rec.log("world/reference", rr.Clear(recursive=False))
 
-    def step(
-        self,
-        t: int | None = None,
-        *,
-        observed=None,
-        predicted=None,
-        future=None,
-        past=None,
-        layer_errors=None,
-        class_vector=None,
-        top=None,
-        confidence=None,
-        disturbance: bool | None = None,
-        joints: dict | None = None,
-        forces: list | None = None,
-    ) -> None:
+    def step(self, t: int | None = None, frame: Frame | None = None, **fields) -> None:
+        f = _frame(frame, fields)
+        observed, predicted, future, past, layer_errors = f.observed, f.predicted, f.future, f.past, f.layer_errors
+        class_vector, top, confidence, disturbance = f.class_vector, f.top, f.confidence, f.disturbance
         rr, rec = self.rr, self.rec
         if self._bp_pending:
             self._blueprint()
@@ -424,10 +435,10 @@ class RerunViz(Viz):
             if d != self._disturbed:
                 rec.log("log", rr.TextLog("disturbance on" if d else "disturbance off", level="WARN" if d else "INFO"))
                 self._disturbed = d
-        if joints:
-            self._log_joints(joints)
-        if forces is not None:
-            self._log_forces(forces)
+        if f.joints:
+            self._log_joints(f.joints)
+        if f.forces is not None:
+            self._log_forces(f.forces)
         self.n += 1
 
     def replay(
@@ -558,29 +569,12 @@ class RerunViz(Viz):
             pass
 
 
-def open_viz(
-    spec: "str | Sink | None" = "off",
-    app: str = APP_ID,
-    classes=None,
-    arm_urdf=None,
-    tip_frame: str | None = None,
-    dt: float | None = None,
-    title: str | None = None,
-    blueprint: bool = True,
-    console=None,
-) -> Viz:
-    """A logger for ``spec`` (see the module docstring).  ``off`` returns a no-op logger."""
+def open_viz(spec: "str | Sink | None" = "off", app: str = APP_ID, config: VizConfig | None = None, **settings) -> Viz:
+    """A logger for ``spec`` (see the module docstring).  ``off`` returns a no-op logger.
+    ``config`` (a ``VizConfig``, or its fields as keywords: ``classes``, ``arm_urdf``,
+    ``tip_frame``, ``dt``, ``title``, ``blueprint``, ``console``)."""
+    cfg = replace(config or VizConfig(), **settings)  # an unknown name: TypeError, also for "off"
     sink = parse_sink(spec)
     if sink.kind == "off":
         return NULL
-    return RerunViz(
-        sink,
-        app=app,
-        classes=classes,
-        arm_urdf=arm_urdf,
-        tip_frame=tip_frame,
-        dt=dt,
-        title=title,
-        blueprint=blueprint,
-        console=console,
-    )
+    return RerunViz(sink, app=app, config=cfg)
