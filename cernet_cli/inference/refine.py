@@ -172,26 +172,18 @@ class Network:
     """One network's weights as float64 arrays for the compiled open-loop kernels (member 0)."""
 
     def __init__(self, net):
-        from numba.typed import List
-
         def arr(p):
             return np.ascontiguousarray(p.detach()[0].cpu().double().numpy())
 
-        def lst(ps, empty_shape=None):
-            out = List()
-            for p in ps:
-                out.append(arr(p))
-            if not len(out):  # a single layer: the typed list needs a type
-                out.append(np.zeros(empty_shape))
-            return out
-
-        self.W_r, self.b_r = lst(net.W_r), lst(net.b_r)
-        self.W_hh = lst(net.W_hh, (1, 1))
+        self.W_r, self.b_r = tuple(arr(p) for p in net.W_r), tuple(arr(p) for p in net.b_r)
+        # a single layer has no W_hh: one unused (1, 1) array keeps the tuple's type
+        self.W_hh = tuple(arr(p) for p in net.W_hh) or (np.zeros((1, 1)),)
         self.W_c, self.W_o, self.b_o = arr(net.W_c), arr(net.W_o), arr(net.b_o)
         self.k = np.array([float(v) for v in net.inv_tau])
         self.off = np.concatenate([[0], np.cumsum(net.cfg.nodes)]).astype(np.int64)
         self.leaky = net.cfg.activation == "leaky_relu"
-        # one argument for the kernels (numba takes a tuple of typed lists and arrays)
+        # one argument for the kernels: a tuple of arrays and tuples of arrays (one per layer),
+        # which numba's dispatcher types without Python (typed Lists cost ~0.2 ms per call there)
         self.weights = (self.W_r, self.b_r, self.W_hh, self.W_c, self.W_o, self.b_o, self.k, self.off)
         self.gen, self.back, self.dtw = generate, backward, dtw_grad
 

@@ -163,24 +163,20 @@ class NumbaWindow:
 
         fn = _numba_fn()
 
-        def lst(ps):
-            out = List()
-            for p in ps:
-                out.append(np.ascontiguousarray(p.detach()[0].cpu().numpy().astype(np.float32)))
-            return out
+        def per_layer(ps):  # a tuple of arrays, not a typed list: numba types it in C at each call
+            return tuple(np.ascontiguousarray(p.detach()[0].cpu().numpy().astype(np.float32)) for p in ps)
 
         self.fn = fn
-        self.W_r, self.b_r = lst(net.W_r), lst(net.b_r)
-        W_hh = lst(net.W_hh)
-        if len(W_hh) == 0:  # single layer: typed list needs a type
-            W_hh.append(np.zeros((1, 1), dtype=np.float32))
-        self.W_hh = W_hh
+        self.W_r, self.b_r = per_layer(net.W_r), per_layer(net.b_r)
+        # a single layer has no W_hh: one unused (1, 1) array keeps the tuple's type
+        self.W_hh = per_layer(net.W_hh) or (np.zeros((1, 1), dtype=np.float32),)
         self.W_c = np.ascontiguousarray(net.W_c.detach()[0].cpu().numpy().astype(np.float32))
         self.W_o = np.ascontiguousarray(net.W_o.detach()[0].cpu().numpy().astype(np.float32))
         self.b_o = np.ascontiguousarray(net.b_o.detach()[0].cpu().numpy().astype(np.float32))
         self.k = np.array([float(v) for v in net.inv_tau], dtype=np.float32)
         self.al = np.array([float(v) for v in net.alpha], dtype=np.float32)
-        # one argument for the kernel (numba takes a tuple of typed lists and arrays)
+        # one argument for the kernel: a tuple of arrays and tuples of arrays, which numba's
+        # dispatcher types without Python (a typed List costs ~0.2 ms per call there)
         self.weights = (self.W_r, self.b_r, self.W_hh, self.W_c, self.W_o, self.b_o, self.k, self.al)
         self.nodes = list(net.cfg.nodes)
         self.leaky = net.cfg.activation == "leaky_relu"
