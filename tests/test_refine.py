@@ -48,7 +48,7 @@ def test_refinement_gradient_matches_autograd(activation, nodes, band):
     y = np.cumsum(rng.normal(0, 0.1, (n, 3)), axis=0)
     fy = R.template_features(y, w)
     kn = R.Network(net)
-    total, dC, X, _ = R.prefix_loss(kn, C, C0, fy, T, w, band, prior)
+    total, dC, X, _ = R.prefix_loss(kn, C, C0, fy, T, R.PrefixLoss(w, band, prior))
     Ct = torch.tensor(C, requires_grad=True)
     ref = _torch_loss(net, Ct, torch.tensor(C0), torch.tensor(fy), T, w, band, prior)
     (ref / n).backward()
@@ -60,8 +60,8 @@ def test_refinement_gradient_matches_autograd(activation, nodes, band):
     e = 1e-6
     fd = [
         (
-            R.prefix_loss(kn, C + e * d, C0, fy, T, w, band, prior, want=False)[0]
-            - R.prefix_loss(kn, C - e * d, C0, fy, T, w, band, prior, want=False)[0]
+            R.prefix_loss(kn, C + e * d, C0, fy, T, R.PrefixLoss(w, band, prior), want=False)[0]
+            - R.prefix_loss(kn, C - e * d, C0, fy, T, R.PrefixLoss(w, band, prior), want=False)[0]
         )
         / (2 * e * n)
         for d in np.eye(4)

@@ -49,8 +49,10 @@ def _numba_fn():
         return out
 
     @numba.njit(cache=True, fastmath=True)
-    def window(W_r, b_r, W_hh, W_c, W_o, b_o, k, al, C, y, h0, w, feedback, leaky):
-        # element-wise work fused into loops around the BLAS matrix-vector products
+    def window(weights, C, y, h0, w, feedback, leaky):
+        # weights: the tuple NumbaWindow.weights; element-wise work fused into loops around the
+        # BLAS matrix-vector products
+        W_r, b_r, W_hh, W_c, W_o, b_o, k, al = weights
         N = len(W_r)
         L, D = y.shape
         one, two = np.float32(1.0), np.float32(2.0)
@@ -161,23 +163,21 @@ class NumbaWindow:
 
         fn = _numba_fn()
 
-        def lst(ps):
-            out = List()
-            for p in ps:
-                out.append(np.ascontiguousarray(p.detach()[0].cpu().numpy().astype(np.float32)))
-            return out
+        def per_layer(ps):  # a tuple of arrays, not a typed list: numba types it in C at each call
+            return tuple(np.ascontiguousarray(p.detach()[0].cpu().numpy().astype(np.float32)) for p in ps)
 
         self.fn = fn
-        self.W_r, self.b_r = lst(net.W_r), lst(net.b_r)
-        W_hh = lst(net.W_hh)
-        if len(W_hh) == 0:  # single layer: typed list needs a type
-            W_hh.append(np.zeros((1, 1), dtype=np.float32))
-        self.W_hh = W_hh
+        self.W_r, self.b_r = per_layer(net.W_r), per_layer(net.b_r)
+        # a single layer has no W_hh: one unused (1, 1) array keeps the tuple's type
+        self.W_hh = per_layer(net.W_hh) or (np.zeros((1, 1), dtype=np.float32),)
         self.W_c = np.ascontiguousarray(net.W_c.detach()[0].cpu().numpy().astype(np.float32))
         self.W_o = np.ascontiguousarray(net.W_o.detach()[0].cpu().numpy().astype(np.float32))
         self.b_o = np.ascontiguousarray(net.b_o.detach()[0].cpu().numpy().astype(np.float32))
         self.k = np.array([float(v) for v in net.inv_tau], dtype=np.float32)
         self.al = np.array([float(v) for v in net.alpha], dtype=np.float32)
+        # one argument for the kernel: a tuple of arrays and tuples of arrays, which numba's
+        # dispatcher types without Python (a typed List costs ~0.2 ms per call there)
+        self.weights = (self.W_r, self.b_r, self.W_hh, self.W_c, self.W_o, self.b_o, self.k, self.al)
         self.nodes = list(net.cfg.nodes)
         self.leaky = net.cfg.activation == "leaky_relu"
         self._zero = List()  # the zero start state (the kernel only reads it)
@@ -204,14 +204,7 @@ class NumbaWindow:
             for s in h0:
                 hl.append(np.ascontiguousarray(s, dtype=np.float32))
         return self.fn(
-            self.W_r,
-            self.b_r,
-            self.W_hh,
-            self.W_c,
-            self.W_o,
-            self.b_o,
-            self.k,
-            self.al,
+            self.weights,
             np.ascontiguousarray(C, dtype=np.float32),
             np.ascontiguousarray(y, dtype=np.float32),
             hl,
