@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from helpers import toy_dataset
 from test_newcomer import _train_args
 
@@ -107,3 +108,52 @@ def test_a_run_with_take_codes_resumes_exactly(tmp_path):
     rb = train(data, out=b, resume=True, **kw)
     assert rb.resumed_from == 4
     _same_run(a, b, ra, rb)
+
+
+def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_hypotheses(tmp_path):
+    """The checkpoint keeps the class vector learnt for each take at the epoch whose weights it
+    holds; recognition uses them as its per-take hypotheses instead of fitting new ones."""
+    from safetensors.torch import load_file
+
+    from cernet_cli import load_model
+    from cernet_cli.inference.config import InferConfig
+    from cernet_cli.inference.synthesis import find_calibration
+    from cernet_cli.training.bptt_adam import train
+
+    ds = takes(2)
+    data = save_dataset(ds, tmp_path / "two.npz")
+    r = train(str(data), out=tmp_path / "r", preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=12, threads=1)
+    mem = load_model(tmp_path / "r")
+    codes = mem.take_codes(ds.labels)
+    assert codes.shape == (len(ds.labels), len(ds.classes))
+    onehot = np.eye(len(ds.classes))[np.array(ds.class_index)]
+    assert np.abs(codes - onehot).max() > 1e-3  # learnt, not the one-hot
+    assert mem.take_codes(list(reversed(ds.labels))) is None  # other takes: not these vectors
+    # the stored vectors are the best epoch's: the loss of the stored weights with them is the best loss
+    from cernet_cli.model.bptt import loss_and_grads
+
+    y = torch.as_tensor(mem.to_norm(np.asarray(ds.trajectories, dtype=np.float64)), dtype=mem.net.W_o.dtype)
+    C = torch.as_tensor(codes, dtype=mem.net.W_o.dtype).unsqueeze(0)
+    loss = float(loss_and_grads(mem.net, C, y.unsqueeze(0), want_params=False)[0][0])
+    assert loss == pytest.approx(r.min_loss[0], rel=1e-6)
+    assert "take_codes" in load_file(str(tmp_path / "r" / "seed_00.safetensors"))
+    cal, why = find_calibration(mem, InferConfig(), save=False)
+    assert why is None and np.allclose(cal.demo_C, codes)
+    assert cal.fitted_with["demo_C_iters"] == "learnt in training (take codes)"
+
+
+def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_path):
+    import json
+
+    from cernet_cli import load_model
+    from cernet_cli.model.checkpoint import CheckpointError
+    from cernet_cli.training.bptt_adam import train
+
+    ds = takes(2)
+    train(save_dataset(ds, tmp_path / "two.npz"), out=tmp_path / "r", preset="A", take_codes=True, seeds=1, epochs=3, threads=1)
+    j = tmp_path / "r" / "seed_00.json"
+    meta = json.loads(j.read_text())
+    meta["take_code_labels"] = meta["take_code_labels"][:-1]
+    j.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="weights do not match"):
+        load_model(tmp_path / "r")

@@ -3,7 +3,8 @@
 
 Each training take is regenerated open loop from the zero state with that take's class vector,
 the vector recognition by synthesis uses for it (``inference.synthesis``): with several takes of
-a class, a vector fitted per take (``fit_demo_C``, the recogniser's 300 Adam steps from the
+a class, the take's class vector learnt in training (``train(take_codes=True)``, the default with
+several takes), else one fitted per take (``fit_demo_C``, the recogniser's 300 Adam steps from the
 class's one-hot; the weights stay fixed); with one take per class, the class's one-hot.
 
     fid = model_fidelity(load_model("runs/x"), load_dataset("data.npz"))
@@ -33,11 +34,15 @@ def model_fidelity(mem, ds: Dataset, demo_C: np.ndarray | None = None, iters: in
     cls = np.array(mem.class_ids(labels))
     per_take = len(set(labels)) < len(labels)
     onehot = np.eye(len(mem.classes))[cls]
+    how = f"per take (fitted, {iters} Adam steps)"
     if per_take and (demo_C is None or len(demo_C) != len(x)):
-        demo_C = fit_demo_C(mem, mem.to_norm(x), cls, iters)
+        demo_C = mem.take_codes(labels)
+        how = "per take (learnt in training)"
+        if demo_C is None:
+            demo_C, how = fit_demo_C(mem, mem.to_norm(x), cls, iters), f"per take (fitted, {iters} Adam steps)"
     C = demo_C if per_take else onehot
     out = fidelity_ratio(mem.from_norm(generate(mem, C, x.shape[1])), x, labels)
-    out["class_vectors"] = f"per take (fitted, {iters} Adam steps)" if per_take else "one-hot per class"
+    out["class_vectors"] = how if per_take else "one-hot per class"
     if per_take:  # the class's one-hot alone: what a one-hot recogniser regenerates
         oh = fidelity_ratio(mem.from_norm(generate(mem, onehot, x.shape[1])), x, labels)
         out["ratio_onehot"] = oh["ratio"]

@@ -316,10 +316,13 @@ def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, lo
         where = str(training.path) if training.path is not None else str(training.metadata.get("source"))
     keep = [i for i, l in enumerate(training.labels) if l in mem.classes]
     t0 = time.perf_counter()
-    reuse = None  # the per-demo class vectors do not depend on the scoring settings
-    if cal is not None and cal.demo_C is not None and cal.demo_labels == [training.labels[i] for i in keep]:
-        reuse = cal.demo_C
-    cal = calibrate(mem, training.trajectories[keep], [training.labels[i] for i in keep], cfg, demo_C=reuse)
+    labels = [training.labels[i] for i in keep]
+    reuse = learnt = mem.take_codes(labels)  # the per-take class vectors learnt in training, when it learnt them
+    if reuse is None and cal is not None and cal.demo_C is not None and cal.demo_labels == labels:
+        reuse = cal.demo_C  # the per-demo class vectors do not depend on the scoring settings
+    cal = calibrate(mem, training.trajectories[keep], labels, cfg, demo_C=reuse)
+    if learnt is not None:
+        cal.fitted_with["demo_C_iters"] = "learnt in training (take codes)"
     cal.fitted_with["data"] = {"where": where, "sha256": content_hash(training)}
     if save and calibration_path(mem) is not None:
         p = save_calibration(mem, cal)

@@ -4,6 +4,8 @@ A run folder written by ``cernet train`` holds, for each seed s,
   seed_<s>.safetensors   the weights of that network
   seed_<s>.json          its config: model, data scaling, class names, training settings, seed,
                          best epoch, loss history
+(with ``--take-codes``, the safetensors file also holds ``take_codes`` (N, K): the class vector
+learnt for each of the N training takes, whose labels the JSON lists as ``take_code_labels``)
 and ``run.json``, the summary of the run.  ``load_model(DIR)`` takes the lowest-loss seed.
 """
 
@@ -72,11 +74,16 @@ class Scaler:
         return (x + SCALE_RANGE) / self.gain + self.lo
 
 
-def save_checkpoint(path: Path, net: CERNet, member: int, info: dict) -> Path:
-    """Write member ``member`` of ``net`` to ``path`` (.safetensors) and its ``.json`` beside it."""
+TAKE_CODES = "take_codes"  # the optional (N, K) tensor of per-take class vectors
+
+
+def save_checkpoint(path: Path, net: CERNet, member: int, info: dict, extra: dict | None = None) -> Path:
+    """Write member ``member`` of ``net`` to ``path`` (.safetensors) and its ``.json`` beside it;
+    ``extra``: more ensemble tensors (E, ...) stored beside the weights (``TAKE_CODES``)."""
     path = Path(path).with_suffix(".safetensors")
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {name: p.detach()[member].cpu().contiguous() for name, p in net.named_parameters()}
+    tensors.update({k: v.detach()[member].cpu().contiguous() for k, v in (extra or {}).items()})
     meta = {"format": FORMAT, "model": net.cfg.to_dict(), **info}
     text = json.dumps(meta, indent=1)
 
@@ -212,6 +219,11 @@ def load_checkpoint(path: Path, seed: int | None = None, device: str = "cpu") ->
     if len(classes) != cfg.n_classes:
         raise CheckpointError(f"{cfg_path}: {len(classes)} class names for a model of {cfg.n_classes} classes")
     expected = _expected_shapes(cfg)
+    codes = meta.get("take_code_labels")
+    if codes is not None:
+        if not isinstance(codes, list) or not all(isinstance(l, str) and l in classes for l in codes):
+            raise CheckpointError(f"{cfg_path}: take_code_labels must list class names of this model")
+        expected[TAKE_CODES] = (len(codes), cfg.n_classes)
     try:
         readers.check_regular(ck, "checkpoint", CheckpointError)
         with safe_open(str(ck), framework="pt") as f:  # shapes from the header, nothing loaded yet
@@ -241,3 +253,12 @@ def load_checkpoint(path: Path, seed: int | None = None, device: str = "cpu") ->
             p.copy_(tensors[name].unsqueeze(0))
     meta["path"] = str(ck)
     return net.to(device), meta
+
+
+def load_take_codes(meta: dict) -> np.ndarray | None:
+    """The (N, K) per-take class vectors a checkpoint holds (``load_checkpoint`` checked their
+    shape against ``meta["take_code_labels"]``), or None."""
+    if meta.get("take_code_labels") is None or "path" not in meta:
+        return None
+    with safe_open(str(meta["path"]), framework="pt") as f:
+        return f.get_tensor(TAKE_CODES).double().numpy()

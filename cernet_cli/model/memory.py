@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cernet_cli.model.checkpoint import Scaler, load_checkpoint
+from cernet_cli.model.checkpoint import Scaler, load_checkpoint, load_take_codes
 from cernet_cli.model.network import CERNet, ModelConfig
 
 
@@ -90,6 +90,13 @@ class MotorMemory:
     @property
     def device(self):
         return self.net.W_o.device
+
+    def take_codes(self, labels) -> np.ndarray | None:
+        """The class vectors learnt in training for the takes ``labels`` (N, K), when the checkpoint
+        holds them for exactly these takes in this order (``train(take_codes=True)``), else None."""
+        if list(self.meta.get("take_code_labels") or []) != [str(l) for l in labels]:
+            return None
+        return load_take_codes(self.meta)
 
     def to_norm(self, x):
         return self.scaler.to_norm(x)

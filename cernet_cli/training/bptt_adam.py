@@ -21,7 +21,7 @@ import torch
 from cernet_cli import constants as K
 from cernet_cli.data.dataset import Dataset, load_dataset
 from cernet_cli.model.bptt import loss_and_grads
-from cernet_cli.model.checkpoint import MAX_PARAMS
+from cernet_cli.model.checkpoint import MAX_PARAMS, TAKE_CODES
 from cernet_cli.model.network import CERNet, ModelConfig, n_params
 from cernet_cli.training.config import TrainConfig
 from cernet_cli.training.loop import (  # noqa: F401 -- BestSoFar, TrainResult, init_ensemble, data_identity: their old home
@@ -203,7 +203,10 @@ class BPTTRule:
         self.names = [n for n, _ in self.named]
         self.params = [p for _, p in self.named]
         self.opt = torch.optim.Adam(self.params, lr=r.lr, betas=K.ADAM_BETAS, eps=K.ADAM_EPS)
-        self.best = BestSoFar(self.params, self.epochs)
+        # best-so-far keeps the take codes with the weights that gave the lowest loss: they belong together
+        extra = [self.codes.d] if self.codes is not None else []
+        self.tracked, self.tracked_names = self.params + extra, self.names + ["codes.d"] * len(extra)
+        self.best = BestSoFar(self.tracked, self.epochs)
         self.info = {
             **data.info(),
             "training": {
@@ -222,6 +225,8 @@ class BPTTRule:
 
         self.sched = EpochSchedule(self.opt, self.net, self.epochs, r.lr, r.schedule, r.warmup, r.alpha_decay_at)
         self.info["training"].update(self.sched.to_dict())
+        if self.codes is not None:  # the takes the checkpoint's take_codes tensor belongs to, in order
+            self.info["take_code_labels"] = [str(l) for l in data.ds.labels]
         self.settings = {**data.settings("bptt", saved_config(config, data.identity), self.info), "autograd": r.autograd}
 
     def epoch(self, epoch: int):
@@ -244,11 +249,13 @@ class BPTTRule:
         if final:  # only the seeds that ever had a finite loss
             best = _only(best, finite)
         seeds = [s for s, f in zip(self.seed_list, finite) if f] if final else self.seed_list
+        n = len(self.params)
+        codes = {TAKE_CODES: self.codes.onehot + best.weights[n]} if self.codes is not None else None
         write_checkpoints(
             self.out,
             self.cfg,
             seeds,
-            best.weights,
+            best.weights[:n],
             self.info,
             lambda i: {
                 "best_epoch": int(best.epoch[i]),
@@ -256,19 +263,20 @@ class BPTTRule:
                 "epochs_done": done,
                 "loss_history": [round(float(v), 7) if np.isfinite(v) else None for v in best.history[:done, i]],
             },
+            codes,
         )
 
     def state(self, done: int):
         adam, step = torch_adam_tensors(self.opt, self.names)
         codes = self.codes.state() if self.codes is not None else {}
-        return {**{f"param.{n}": p for n, p in self.named}, **adam, **self.best.state(self.names, done), **codes}, {
+        return {**{f"param.{n}": p for n, p in self.named}, **adam, **self.best.state(self.tracked_names, done), **codes}, {
             "adam_step": step
         }
 
     def restore(self, tensors, meta: dict, done: int) -> None:
         copy_into(self.params, tensors, "param.", self.names)
         restore_torch_adam(self.opt, self.names, tensors, meta.get("adam_step", 0.0))
-        self.best.restore(tensors, self.names, done)
+        self.best.restore(tensors, self.tracked_names, done)
         if self.codes is not None:
             self.codes.restore(tensors)
 

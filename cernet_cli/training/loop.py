@@ -124,10 +124,17 @@ class BestSoFar:
 
 
 def write_checkpoints(
-    out: Path | None, cfg: ModelConfig, seed_list: list[int], weights, info: dict, per_seed: Callable[[int], dict]
+    out: Path | None,
+    cfg: ModelConfig,
+    seed_list: list[int],
+    weights,
+    info: dict,
+    per_seed: Callable[[int], dict],
+    extra: dict | None = None,
 ) -> None:
     """One checkpoint per seed in ``out``: ``weights`` (a list of ensemble tensors, in the network's
-    parameter order) and ``info`` plus ``per_seed(i)`` as its metadata."""
+    parameter order) and ``info`` plus ``per_seed(i)`` as its metadata; ``extra``: more ensemble
+    tensors by name (the take codes)."""
     if out is None:
         return
     snap = CERNet(cfg, len(seed_list))
@@ -135,7 +142,7 @@ def write_checkpoints(
         for q, b in zip(snap.parameters(), weights):
             q.copy_(b.detach().cpu())
     for i, s in enumerate(seed_list):
-        save_checkpoint(out / f"seed_{s:02d}", snap, i, {**info, "seed": s, **per_seed(i)})
+        save_checkpoint(out / f"seed_{s:02d}", snap, i, {**info, "seed": s, **per_seed(i)}, extra)
 
 
 @dataclass
