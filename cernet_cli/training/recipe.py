@@ -12,13 +12,16 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   epochs — the demo's recipe (built-in: closed-loop DTW 0.213 x1e-1, 26/26 letters read, ~90 s idle).
 * **Several takes of a class**: the network also learns one class vector per take
   (``take_codes``, centred on the class's one-hot: training/take_codes.py), so it can regenerate
-  each take and not only their mean; the posterior feedback falls to 0 at half the epochs
-  (``alpha_decay`` 0.5: the second half trains the open-loop regeneration that recognition
-  uses); epochs fall with the number of takes so that one run stays near the same CPU budget
-  (``TAKE_STEP_BUDGET`` take-steps x epochs, at least ``MIN_EPOCHS``, at most ``MAX_EPOCHS``):
-  PbDlib 3-shot 3,000 epochs, 5-shot 1,800.  Measured so far (PbDlib 3-shot, docs/evaluation.md):
-  the fidelity ratio falls 5.3 / 3.0 / 1.7 at 300 / 600 / 900 epochs and was still falling; the
-  3,000 epochs are the CPU budget (about 5 min on an idle core), not a measured optimum.
+  each take and not only their mean (the checkpoint keeps them: recognition uses them as its
+  per-take hypotheses); the posterior feedback falls to 0 at half the epochs (``alpha_decay``
+  0.5: the second half trains the open-loop regeneration that recognition uses); the rate falls
+  along half a cosine (``schedule`` cosine: at a constant 1.5e-2 the open-loop second half blew
+  up on PbDlib 3-shot, loss 1.2e-4 at epoch 1,908 -> 0.1-4 from epoch ~1,950 on, so the last
+  third of the run was lost); epochs fall with the number of takes so that one run stays near
+  the same CPU budget (``TAKE_STEP_BUDGET`` take-steps x epochs, at least ``MIN_EPOCHS``, at most
+  ``MAX_EPOCHS``): PbDlib 3-shot 2,500 epochs (about 14 min on one core of the 2-core machine
+  at load 2-4), 5-shot 1,500.  Measured in docs/evaluation.md "Memory fidelity and defaults from
+  the data".
 
 Only options the user did not set take these values; no value depends on anything but the
 data's size (classes, takes per class, steps, dimensions).  Pure: no torch.
@@ -30,7 +33,7 @@ from collections import Counter
 
 PRESET = "C"
 ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
-TAKE_STEP_BUDGET = 3000 * 78 * 100  # take-steps x epochs of a run: PbDlib 3-shot (78 takes of 100 steps) 3,000
+TAKE_STEP_BUDGET = 2500 * 78 * 100  # take-steps x epochs of a run: PbDlib 3-shot (78 takes of 100 steps) 2,500
 MIN_EPOCHS, MAX_EPOCHS = 1000, 4000
 
 
@@ -58,7 +61,7 @@ def auto_recipe(ds) -> dict[str, object]:
         "preset": PRESET,
         "activation": "tanh",
         "lr": 1.5e-2,
-        "schedule": "constant",
+        "schedule": "cosine",
         "epochs": epochs,
         "alpha_decay": 0.5,
         "take_codes": True,
