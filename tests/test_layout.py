@@ -150,11 +150,9 @@ def test_no_import_circle(floor):
 MANY_PARAMS_OK = {
     ("experiments/generate.py", "generate"),
     ("experiments/perturb.py", "perturb"),
-    ("experiments/recognise.py", "recognise"),
     ("experiments/record.py", "record"),
     ("experiments/tables.py", "evaluate"),
     ("experiments/tables.py", "_evaluate"),
-    ("inference/synthesis.py", "calibrate"),
     ("model/bptt.py", "loss_and_grads"),
     ("model/kernels.py", "window"),
     # the C refinement's numeric kernels (numba: arrays in, arrays out, like model/kernels.py)

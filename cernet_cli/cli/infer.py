@@ -571,7 +571,12 @@ def _live_summary(mem, backend, cfg, obs, results, calibration, commit_at, out) 
         "method": cfg.method,
     }
     if cfg.method == "synthesis":
+        from cernet_cli.inference.synthesis import temperature_curve, temperature_report
+
         summary["calibrated"] = calibration is not None and cfg.temperature is None
+        summary["temperature"], summary["temperature_curve"] = temperature_report(
+            temperature_curve(cfg, calibration), calibration
+        )
     if commit_at is not None:  # the first step whose top probability reached P
         (i,), (hit,) = commit_steps([r.scores[0] for r in results], commit_at)
         summary["commit"] = {

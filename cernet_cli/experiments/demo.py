@@ -122,6 +122,8 @@ def recogniser_text(rec, icfg) -> str:
             f"C starts as N(0, 0.1²) noise and is updated by past reconstruction ({icfg.optimizer}, "
             f"alpha_c {icfg.alpha_c:g}, window {icfg.window}, {icfg.iters} iterations per step)."
         )
+    from cernet_cli.inference.synthesis import describe_temperature
+
     h = rec.result.hypotheses or {}
     kind = {
         "demos": "one per training demonstration",
@@ -130,7 +132,7 @@ def recogniser_text(rec, icfg) -> str:
     }.get(h.get("kind"), str(h.get("kind")))
     cost = f"DTW (band {icfg.band or 'none'})" if icfg.cost == "dtw" else "a grid of re-timings"
     conf = (
-        f"calibrated on the training data (temperature {rec.result.temperature:.3g})"
+        f"calibrated on the training data (temperature {describe_temperature(rec.result.temperature_curve)})"
         if rec.calibrated
         else f"uncalibrated (temperature 1: {rec.uncalibrated_reason})"
     )
@@ -431,6 +433,7 @@ class _Demo:
             "method": icfg.method,
             "calibrated": rec.calibrated,
             "temperature": rec.result.temperature,
+            "temperature_curve": rec.result.temperature_curve,
             "hypotheses": rec.result.hypotheses,
         }
         self._recognise_report(rec, icfg, len(trial_labels))

@@ -78,7 +78,9 @@ class Recognition:
             if not self.calibrated:
                 s["uncalibrated_reason"] = self.uncalibrated_reason
         if r.temperature is not None:
-            s["temperature"] = r.temperature
+            s["temperature"] = r.temperature  # at 100 % observed (the curve's value there)
+        if r.temperature_curve is not None:
+            s["temperature_curve"] = r.temperature_curve
         if r.hypotheses is not None:
             s["hypotheses"] = r.hypotheses
         if self.figures:
@@ -128,32 +130,47 @@ def recorded_trials(ds: Dataset, source: str) -> Trials:
     return Trials(ds.trajectories.astype(np.float64), list(ds.labels), source)
 
 
+@dataclass(frozen=True)
+class Scoring:
+    """What ``recognise`` scores beside the recogniser: the DTW nearest-neighbour peer (``dtw``)
+    against ``templates`` (default: every training demonstration of the model, else
+    ``reference``), and with ``commit_at`` P the early decisions."""
+
+    reference: Dataset | None = None
+    dtw: bool = True
+    templates: Dataset | None = None
+    commit_at: float | None = None
+
+
 def recognise(
     mem,
     trials: Trials,
     cfg: InferConfig | None = None,
-    reference: Dataset | None = None,
-    dtw: bool = True,
+    scoring: Scoring | None = None,
     progress: Callable[[int, int], None] | None = None,
     calibration=None,
-    templates: Dataset | None = None,
-    commit_at: float | None = None,
     log=None,
+    **scoring_keywords,
 ) -> Recognition:
     """Recognise every trial (batched), score it when its labels are the model's classes, and run
-    the DTW nearest-neighbour peer on the same trials against ``templates`` (default: every
-    training demonstration of the model, else ``reference``).
+    the DTW nearest-neighbour peer on the same trials (``Scoring``; its fields may also be given as
+    keywords: ``reference=``, ``dtw=``, ``templates=``, ``commit_at=``).
 
     Synthesis uses ``calibration`` (default: the one stored beside the checkpoint, fitted on the
     training data now if missing; ``rec.calibrated`` says whether one was used, and if not,
     ``rec.uncalibrated_reason`` why).  The stats then also hold the calibration of p(class | prefix)
     at 25/50/75/100 % (``calibration``) and, with ``commit_at`` P, the early decisions (``early``)."""
+    from dataclasses import replace
+
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_nn
     from cernet_cli.baselines.dtw_nn import training_templates
     from cernet_cli.inference.synthesis import find_calibration, recognise_batch
     from cernet_cli.metrics.calibration import by_fraction, early_decisions
     from cernet_cli.metrics.recognition import summarise
 
+    if scoring is not None and not isinstance(scoring, Scoring):
+        raise TypeError(f"recognise(): scoring must be a Scoring, got {type(scoring).__name__} (reference= is a keyword)")
+    sc = replace(scoring or Scoring(), **scoring_keywords)  # a TypeError names an unknown keyword
     cfg = cfg or InferConfig()
     T = trials.observed.shape[1]
     if T > MAX_TRIAL_FACTOR * mem.steps:  # recognising (and DTW, quadratic in T) would run for hours
@@ -174,11 +191,11 @@ def recognise(
         truth = np.array(mem.class_ids(trials.labels))
         rec.stats = summarise(res.C_history, res.mse, truth, mem.classes)
         rec.stats["calibration"] = by_fraction(res.probabilities, truth)
-        if commit_at is not None:
-            e = early_decisions(res.probabilities, truth, commit_at)
+        if sc.commit_at is not None:
+            e = early_decisions(res.probabilities, truth, sc.commit_at)
             rec.stats["early"] = {k: v for k, v in e.items() if k not in ("step", "pred")}
-        tpl = templates if templates is not None else training_templates(mem, reference)
-        if dtw and tpl is not None:
+        tpl = sc.templates if sc.templates is not None else training_templates(mem, sc.reference)
+        if sc.dtw and tpl is not None:
             x, lab = tpl.trajectories.astype(np.float64), list(tpl.labels)
             rec.dtw_nn = dtw_nn(trials.observed, np.array(trials.labels), x, lab)
             rec.dtw_nn_open_end = dtw_nn(trials.observed, np.array(trials.labels), x, lab, mode="open_end")

@@ -86,7 +86,7 @@ class InferConfig:
     cost: str = "dtw"  # "dtw": DTW of the prefix against each hypothesis's same-length prefix
     # (position + velocity, no translation); "grid": the re-timing grid
     band: int = 0  # dtw: Sakoe-Chiba band |i - j| <= band steps (0: none)
-    temperature: float | None = None  # softmax temperature; None: the calibrated one (or 1)
+    temperature: float | None = None  # softmax temperature, flat; None: the calibrated curve (or 1)
     refine: int = 0  # gradient steps on C per control step refining the best classes'
     # hypotheses on the observed prefix (inference/refine.py); 0: off
     refine_top: int = 3  # how many of the best classes are refined at once
@@ -208,7 +208,8 @@ class InferResult:
     step_ms: np.ndarray  # (T,) wall time of each step for the whole batch
     window_steps: int = 0  # network steps evaluated (forward+backward), all trials
     cost_history: np.ndarray | None = None  # synthesis: (B, T, K) class costs
-    temperature: float | None = None  # synthesis: the softmax temperature used
+    temperature: float | None = None  # synthesis: the softmax temperature used (at 100 % observed)
+    temperature_curve: dict | None = None  # synthesis: the temperature per observed steps (TemperatureCurve.to_json)
     hypotheses: dict | None = None  # synthesis: which hypotheses, how many
 
     @property

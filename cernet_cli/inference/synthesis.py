@@ -20,10 +20,13 @@ gradient at recognition time:
    prefix of position and velocity (``velocity_weight`` times the step difference), in the
    network's scaled units; a class's cost is the lowest over its hypotheses and re-timings.  It
    is updated incrementally, O(hypotheses x re-timings) per control step.
-4. **Confidence.**  p(class | prefix) = softmax(-cost / temperature), the temperature fitted on
-   training data (``calibrate``: NLL of the true class on augmented copies of the training
-   demonstrations, at 25/50/75/100 % observed) and stored beside the checkpoint
-   (``<seed>.recognition.json``).
+4. **Confidence.**  p(class | prefix) = softmax(-cost / temperature(n)), n the observed steps.  The
+   cost is a sum over the prefix and grows with it, so one temperature for every prefix length is
+   under-confident at some lengths and over-confident at others: the temperature is a curve
+   (``TemperatureCurve``), fitted on training data (``calibrate``: NLL of the true class on
+   augmented copies of the training demonstrations, one temperature per observed fraction
+   10 %, 20 %, ..., 100 % of the training length, interpolated linearly in log n / log temperature
+   between them, clamped outside) and stored beside the checkpoint (``<seed>.recognition.json``).
 
 Pruning is not needed: the hypotheses are generated once and each step costs a few microseconds
 per hypothesis; no gradient is computed at recognition time.
@@ -42,9 +45,12 @@ import torch
 
 from cernet_cli.inference.config import InferConfig, InferResult, StepResult
 
-CALIBRATION_FORMAT = "cernet-recognition/1"
-CALIBRATION_STEPS_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
+CALIBRATION_FORMAT = "cernet-recognition/2"  # /2: the temperature is a curve over the observed steps
+OLD_CALIBRATION_FORMATS = ("cernet-recognition/1",)  # one temperature: read as a flat curve (refitted when the data is found)
+CALIBRATION_STEPS_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # the fractions recognition is scored at
 CALIBRATION_RULE = "leave-own-demo-out"  # how the temperature is fitted (a stored one of another rule is refitted)
+TEMPERATURE_GRID = tuple(round(0.1 * i, 1) for i in range(1, 11))  # the fractions observed the curve is fitted at
+TEMPERATURE_KINDS = ("grid", "power", "flat")  # one temperature per grid fraction | a n^b | one for all
 
 
 # --- the pieces -----------------------------------------------------------------------------
@@ -78,10 +84,11 @@ def features(x: np.ndarray, velocity_weight: float) -> np.ndarray:
     return np.concatenate([x, velocity_weight * v], axis=-1)
 
 
-def probabilities(costs: np.ndarray, temperature: float) -> np.ndarray:
-    """softmax(-cost / temperature) over the last axis (classes)."""
+def probabilities(costs: np.ndarray, temperature) -> np.ndarray:
+    """softmax(-cost / temperature) over the last axis (classes); ``temperature`` a number or an
+    array broadcasting against ``costs`` (e.g. (T, 1) for costs (B, T, K): one per step)."""
     c = np.asarray(costs, dtype=float)
-    z = -(c - c.min(axis=-1, keepdims=True)) / float(temperature)
+    z = -(c - c.min(axis=-1, keepdims=True)) / np.asarray(temperature, dtype=float)
     e = np.exp(z)
     return e / e.sum(axis=-1, keepdims=True)
 
@@ -101,6 +108,99 @@ def fit_temperature(costs: np.ndarray, truth: np.ndarray) -> float:
 
     r = minimize_scalar(nll, bounds=(-14.0, 8.0), method="bounded")
     return float(math.exp(r.x))
+
+
+@dataclass(frozen=True)
+class TemperatureCurve:
+    """The softmax temperature as a function of n, the observed steps: through the points
+    (``steps``[i], ``values``[i]), linear in (log n, log temperature) between them (so a power
+    law a n^b is exact), the end values outside.  One point: a flat temperature."""
+
+    steps: tuple  # n observed, increasing, >= 1
+    values: tuple  # temperature at each, > 0
+
+    def __post_init__(self):
+        n, v = np.asarray(self.steps, dtype=float), np.asarray(self.values, dtype=float)
+        if n.ndim != 1 or n.shape != v.shape or n.size == 0 or np.any(n < 1) or np.any(np.diff(n) <= 0):
+            raise ValueError(f"a temperature curve needs increasing steps >= 1, one value each, got {self.steps}, {self.values}")
+        if not np.all(np.isfinite(v) & (v > 0)):
+            raise ValueError(f"calibration temperature must be a finite number > 0, got {self.values}")
+        object.__setattr__(self, "steps", tuple(float(x) for x in n))
+        object.__setattr__(self, "values", tuple(float(x) for x in v))
+
+    @classmethod
+    def flat(cls, temperature: float) -> "TemperatureCurve":
+        return cls((1.0,), (float(temperature),))
+
+    @property
+    def is_flat(self) -> bool:
+        return len(set(self.values)) == 1
+
+    def at(self, n):
+        """The temperature after n observed steps (a number or an array of them)."""
+        n = np.asarray(n, dtype=float)
+        out = np.exp(np.interp(np.log(np.clip(n, 1.0, None)), np.log(self.steps), np.log(self.values)))
+        out = np.where(n <= self.steps[0], self.values[0], np.where(n >= self.steps[-1], self.values[-1], out))
+        return float(out) if out.ndim == 0 else out
+
+    def per_step(self, T: int) -> np.ndarray:
+        """(T,) the temperature after 1, 2, ..., T observed steps (what batch and live both use)."""
+        return np.asarray(self.at(np.arange(1, int(T) + 1)), dtype=float).reshape(int(T))
+
+    def to_json(self, T: int | None = None) -> dict:
+        d = {"steps": [int(round(x)) for x in self.steps], "temperature": [round(v, 6) for v in self.values]}
+        if T:
+            d["fraction"] = [round(x / T, 4) for x in self.steps]
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "TemperatureCurve":
+        return cls(tuple(d["steps"]), tuple(d["temperature"]))
+
+    def describe(self, T: int | None = None) -> str:
+        """'0.41 at 10 % observed rising to 2.3 at 100 %' (or the one number when flat)."""
+        if self.is_flat:
+            return f"{self.values[0]:.3g}"
+        where = (lambda n: f"{n / T:.0%} observed") if T else (lambda n: f"step {n:.0f}")
+        verb = "rising" if self.values[-1] > self.values[0] else "falling"
+        return f"{self.values[0]:.3g} at {where(self.steps[0])} {verb} to {self.values[-1]:.3g} at {where(self.steps[-1])}"
+
+
+def describe_temperature(curve_json: dict | None) -> str:
+    """``TemperatureCurve.describe`` of a result's ``temperature_curve`` (its JSON)."""
+    if not curve_json:
+        return "1"
+    steps = curve_json["steps"]
+    fr = curve_json.get("fraction")
+    T = steps[-1] / fr[-1] if fr else None
+    return TemperatureCurve.from_json(curve_json).describe(T)
+
+
+def fit_temperature_curve(costs: np.ndarray, truth: np.ndarray, steps, kind: str = "grid") -> TemperatureCurve:
+    """costs (N, S, K) after ``steps`` (S,) observed steps, truth (N,) -> the temperature curve
+    minimising the NLL of the true class: ``grid`` one temperature per step (fitted alone),
+    ``power`` a n^b (a and b by the NLL over every step at once), ``flat`` one for all."""
+    c = np.asarray(costs, dtype=float)
+    steps = np.asarray(steps, dtype=float)
+    if kind == "flat":
+        return TemperatureCurve.flat(fit_temperature(c, truth))
+    if kind == "grid":
+        return TemperatureCurve(tuple(steps), tuple(fit_temperature(c[:, i], truth) for i in range(len(steps))))
+    if kind != "power":
+        raise ValueError(f"temperature curve kind must be one of {TEMPERATURE_KINDS}, got {kind!r}")
+    from scipy.optimize import minimize
+
+    tr = np.asarray(truth, dtype=int)
+    ln = np.log(steps) - np.log(steps).mean()  # centred: a and b nearly independent
+
+    def nll(ab):
+        p = probabilities(c, np.exp(ab[0] + ab[1] * ln)[None, :, None])
+        return -np.log(np.clip(p[np.arange(len(tr)), :, tr], 1e-300, None)).mean()
+
+    x0 = np.array([math.log(fit_temperature(c, tr)), 0.0])
+    r = minimize(nll, x0, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-7})
+    a, b = float(np.clip(r.x[0], -14, 8)), float(np.clip(r.x[1], -3, 3))
+    return TemperatureCurve(tuple(steps), tuple(np.exp(a + b * ln)))
 
 
 def fit_demo_C(mem, y: np.ndarray, cls, iters: int = 300, lr: float = 0.05) -> np.ndarray:
@@ -128,21 +228,32 @@ def fit_demo_C(mem, y: np.ndarray, cls, iters: int = 300, lr: float = 0.05) -> n
 # --- calibration stored with the model ---------------------------------------------------------
 @dataclass
 class Calibration:
-    """What recognition by synthesis learns from the training data, stored beside the checkpoint."""
+    """What recognition by synthesis learns from the training data, stored beside the checkpoint.
+
+    ``temperature`` is the curve's value at the training length (100 % observed): what a reader
+    of one number gets; ``curve`` (None: that one number at every step) is what recognition uses."""
 
     temperature: float
     demo_C: np.ndarray | None = None  # (J, K) one class vector per training demonstration
     demo_labels: list[str] | None = None
     fitted_with: dict = field(default_factory=dict)  # the settings and data it was fitted with
+    curve: TemperatureCurve | None = None
+    steps: int | None = None  # the training demonstrations' length (the curve's 100 %)
 
     def __post_init__(self):
         if not (math.isfinite(self.temperature) and self.temperature > 0):
             raise ValueError(f"calibration temperature must be a finite number > 0, got {self.temperature}")
 
+    @property
+    def temperature_curve(self) -> TemperatureCurve:
+        return self.curve if self.curve is not None else TemperatureCurve.flat(self.temperature)
+
     def to_json(self) -> dict:
         return {
             "format": CALIBRATION_FORMAT,
             "temperature": self.temperature,
+            "temperature_curve": self.temperature_curve.to_json(self.steps),
+            "steps": self.steps,
             "demo_C": None if self.demo_C is None else np.asarray(self.demo_C).round(7).tolist(),
             "demo_labels": self.demo_labels,
             "fitted_with": self.fitted_with,
@@ -150,14 +261,20 @@ class Calibration:
 
     @classmethod
     def from_json(cls, d: dict) -> "Calibration":
-        if d.get("format") != CALIBRATION_FORMAT:
+        """Also an older file (``OLD_CALIBRATION_FORMATS``: one temperature), as a flat curve;
+        its ``fitted_with`` lacks the curve's fit, so ``find_calibration`` refits it when it
+        finds the training data (the per-demo class vectors reused) and uses it flat if not."""
+        if d.get("format") != CALIBRATION_FORMAT and d.get("format") not in OLD_CALIBRATION_FORMATS:
             raise ValueError(f"not a recognition calibration (format {d.get('format')!r})")
         C = d.get("demo_C")
+        curve = d.get("temperature_curve") if d.get("format") == CALIBRATION_FORMAT else None
         return cls(
             float(d["temperature"]),
             None if C is None else np.asarray(C, dtype=np.float64),
             d.get("demo_labels"),
             dict(d.get("fitted_with") or {}),
+            None if curve is None else TemperatureCurve.from_json(curve),
+            None if d.get("steps") is None else int(d["steps"]),
         )
 
 
@@ -232,28 +349,64 @@ def running_cost(hyp: "Hypotheses", batch: int):
     return DTWCost(hyp, batch) if hyp.cfg.cost == "dtw" else RunningCost(hyp, batch)
 
 
+@dataclass(frozen=True)
+class CalibrationFit:
+    """How ``calibrate`` fits the temperature: on ``copies`` augmented copies of every training
+    demonstration (``cernet_cli.data.augment`` at ``level``, seeded by ``seed``), a curve of
+    ``kind`` (``TEMPERATURE_KINDS``) over ``fractions`` of the training length observed."""
+
+    level: str | float = "human"
+    copies: int = 3
+    seed: int = 0
+    kind: str = "grid"
+    fractions: tuple = TEMPERATURE_GRID
+
+    def __post_init__(self):
+        if self.kind not in TEMPERATURE_KINDS:
+            raise ValueError(f"temperature curve kind must be one of {TEMPERATURE_KINDS}, got {self.kind!r}")
+        if int(self.copies) < 1 or not self.fractions or not all(0 < f <= 1 for f in self.fractions):
+            raise ValueError(f"copies must be >= 1 and fractions in (0, 1], got {self.copies}, {self.fractions}")
+        object.__setattr__(self, "fractions", tuple(sorted(float(f) for f in self.fractions)))
+
+    def steps(self, T: int) -> list[int]:
+        """The observed steps n the curve is fitted at, for demonstrations of T steps."""
+        return sorted({max(1, int(round(f * T))) for f in self.fractions})
+
+    def temperature_fit(self) -> dict:
+        """What ``fitted_with["temperature_fit"]`` records (a stored calibration of another is refitted)."""
+        return {"kind": self.kind, "fractions": list(self.fractions)}
+
+
+_LEGACY_FIT = {"augment_level": "level", "copies": "copies", "seed": "seed"}  # calibrate's old keywords
+
+
 def calibrate(
     mem,
     trajectories_m: np.ndarray,
     labels,
     cfg: InferConfig | None = None,
     demos: bool | None = None,
-    augment_level: str | float = "human",
-    copies: int = 3,
-    seed: int = 0,
+    fit: CalibrationFit | None = None,
     iters: int = 300,
     demo_C: np.ndarray | None = None,
+    **fit_keywords,
 ) -> Calibration:
     """Fit what synthesis needs from the training demonstrations (B, T, 3) metres.
 
     ``demos`` (default: when some class has several demonstrations): fit one class vector per
-    demonstration.  The temperature is fitted on ``copies`` augmented copies of every
-    demonstration (``cernet_cli.data.augment`` at ``augment_level``, seeded) at 25/50/75/100 %
-    observed, scored with the hypotheses the recogniser will use, less each demonstration's own
-    fitted hypothesis where its class has others (``_own_hypothesis``).  ``demo_C`` given (fitted
-    before on the same demonstrations): reused, only the temperature is fitted."""
+    demonstration.  The temperature curve is fitted as ``fit`` says (default ``CalibrationFit()``;
+    its fields may also be given as keywords: ``augment_level``, ``copies``, ``seed``), scored with
+    the hypotheses the recogniser will use, less each demonstration's own fitted hypothesis where
+    its class has others (``_own_hypothesis``).  ``demo_C`` given (fitted before on the same
+    demonstrations): reused, only the temperature is fitted."""
+    from dataclasses import replace
+
     from cernet_cli.data.augment import augment
 
+    unknown = set(fit_keywords) - set(_LEGACY_FIT) - set(CalibrationFit.__dataclass_fields__)
+    if unknown:
+        raise TypeError(f"calibrate() got unexpected keyword argument(s) {sorted(unknown)}")
+    fit = replace(fit or CalibrationFit(), **{_LEGACY_FIT.get(k, k): v for k, v in fit_keywords.items()})
     cfg = cfg or InferConfig()
     x = np.asarray(trajectories_m, dtype=np.float64)
     labels = list(labels)
@@ -264,19 +417,21 @@ def calibrate(
         demo_C = fit_demo_C(mem, mem.scaler.to_norm(x), cls, iters)
     elif not demos:
         demo_C = None
-    cal = Calibration(1.0, demo_C, labels if demos else None)
-    hyp = Hypotheses.build(mem, cfg, cal, x.shape[1])
-    aug = augment(x, augment_level, copies, seed)
-    costs = hyp.batch_costs(mem.scaler.to_norm(aug), np.tile(_own_hypothesis(hyp, cls, demos), (copies, 1)))
     T = x.shape[1]
-    steps = [max(1, int(round(f * T))) - 1 for f in CALIBRATION_STEPS_FRACTIONS]
-    cal.temperature = fit_temperature(costs[:, steps], np.tile(cls, copies))
+    cal = Calibration(1.0, demo_C, labels if demos else None, steps=T)
+    hyp = Hypotheses.build(mem, cfg, cal, T)
+    aug = augment(x, fit.level, fit.copies, fit.seed)
+    costs = hyp.batch_costs(mem.scaler.to_norm(aug), np.tile(_own_hypothesis(hyp, cls, demos), (fit.copies, 1)))
+    steps = fit.steps(T)
+    cal.curve = fit_temperature_curve(costs[:, [n - 1 for n in steps]], np.tile(cls, fit.copies), steps, fit.kind)
+    cal.temperature = cal.curve.at(T)
     cal.fitted_with = {
         **_settings(cfg),
         "rule": CALIBRATION_RULE,
         "hypotheses": hyp.kind,
         "demonstrations": len(x),
-        "augment": {"level": augment_level, "copies": int(copies), "seed": int(seed)},
+        "augment": {"level": fit.level, "copies": int(fit.copies), "seed": int(fit.seed)},
+        "temperature_fit": fit.temperature_fit(),
         "demo_C_iters": int(iters) if demos else 0,
     }
     return cal
@@ -293,21 +448,28 @@ def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, lo
     The stored calibration when it was fitted with these settings; else fitted now on
     ``training`` (a Dataset holding exactly the model's classes, else a DatasetError), by default
     the model's own training data as ``data.provenance.resolve`` finds it (by path and content
-    hash, never by the metadata's source text), and stored beside the checkpoint."""
+    hash, never by the metadata's source text), and stored beside the checkpoint.  A stored one
+    fitted with these settings but an older temperature fit (a flat temperature, format /1) is
+    refitted when the data is found, else used as it is (flat)."""
     from cernet_cli.data.dataset import content_hash
     from cernet_cli.data.provenance import check_classes, resolve
 
     if training is not None:
         check_classes(mem, training)
     cal = load_calibration(mem)
+    stale = None  # fitted with these settings, by an older temperature fit
     if (
         cal is not None
         and cal.fitted_with.get("rule") == CALIBRATION_RULE
         and all(cal.fitted_with.get(k) == v for k, v in _settings(cfg).items())
     ):
-        return cal, None
+        if cal.fitted_with.get("temperature_fit") == CalibrationFit().temperature_fit():
+            return cal, None
+        stale = cal
     if training is None:
         found = resolve(mem)
+        if found.dataset is None and stale is not None:
+            return stale, None
         if found.dataset is None:
             why = found.reason if cal is None else f"the stored calibration was fitted with other settings, and {found.reason}"
             return None, why
@@ -326,7 +488,7 @@ def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, lo
         if log is not None:
             log(
                 f"calibrated recognition on {len(keep)} training demonstrations in {time.perf_counter() - t0:.0f} s "
-                f"(temperature {cal.temperature:.3g}) -> {p}"
+                f"(temperature {cal.temperature_curve.describe(cal.steps)}) -> {p}"
             )
     return cal, None
 
@@ -503,10 +665,18 @@ class DTWCost(_StreamCost):
 
 
 # --- batch and live recognition --------------------------------------------------------------
-def _temperature(cfg: InferConfig, cal: Calibration | None) -> float:
+def temperature_curve(cfg: InferConfig, cal: Calibration | None) -> TemperatureCurve:
+    """The temperature recognition uses: ``cfg.temperature`` (flat) when given, else the
+    calibration's curve, else 1 (uncalibrated)."""
     if cfg.temperature is not None:
-        return float(cfg.temperature)
-    return cal.temperature if cal is not None else 1.0
+        return TemperatureCurve.flat(cfg.temperature)
+    return cal.temperature_curve if cal is not None else TemperatureCurve.flat(1.0)
+
+
+def temperature_report(curve: TemperatureCurve, cal: Calibration | None) -> tuple[float, dict]:
+    """(the temperature at the calibration's 100 %, the curve as JSON) for results and reports."""
+    T = cal.steps if cal is not None else None
+    return float(curve.at(T or curve.steps[-1])), curve.to_json(T)
 
 
 def synthesis_batch(
@@ -522,7 +692,7 @@ def synthesis_batch(
     B, T, _ = traj.shape
     t0 = time.perf_counter()
     hyp = Hypotheses.build(mem, cfg, calibration, max(T, mem.steps))
-    tau = _temperature(cfg, calibration)
+    curve = temperature_curve(cfg, calibration)
     run = running_cost(hyp, B)
     y = mem.scaler.to_norm(traj)
     costs = np.empty((B, T, hyp.K))
@@ -533,11 +703,11 @@ def synthesis_batch(
         step_ms[t] = (time.perf_counter() - ts) * 1e3
         if progress is not None:
             progress(t + 1, T)
-    p = probabilities(costs, tau)
+    p = probabilities(costs, curve.per_step(T)[None, :, None])
     mse = costs.min(-1) / np.arange(1, T + 1)[None, :]
     res = InferResult(p.astype(np.float32), mse.astype(np.float32), list(mem.classes), cfg, time.perf_counter() - t0, step_ms, 0)
     res.cost_history = costs.astype(np.float32)
-    res.temperature = tau
+    res.temperature, res.temperature_curve = temperature_report(curve, calibration)
     res.hypotheses = {"kind": hyp.kind, "count": int(len(hyp.C)), "retimings": int(hyp.bank.shape[0])}
     if hasattr(run, "stats"):
         res.hypotheses["refine"] = {**(refine_settings(cfg) or {}), **run.stats()}
@@ -557,7 +727,8 @@ class SynthesisRecogniser:
         self.T = int(T or mem.steps)
         self.calibration = calibration
         self.hyp = Hypotheses.build(mem, self.cfg, calibration, max(self.T, mem.steps))
-        self.tau = _temperature(self.cfg, calibration)
+        self.curve = temperature_curve(self.cfg, calibration)
+        self.tau = self.curve.per_step(self.hyp.T)  # after 1..T steps; later steps: the last (clamped)
         self.run = running_cost(self.hyp, 1)
 
     @property
@@ -568,9 +739,9 @@ class SynthesisRecogniser:
         t0 = time.perf_counter()
         x = np.asarray(x_metres, dtype=np.float64).reshape(1, 3)
         ck = self.run.observe(self.mem.scaler.to_norm(x))[0]
-        p = probabilities(ck, self.tau)
-        order = list(np.argsort(-p, kind="stable"))
         t = self.run.t - 1
+        p = probabilities(ck, self.tau[t] if t < len(self.tau) else self.curve.at(t + 1))
+        order = list(np.argsort(-p, kind="stable"))
         path = self.run.path(0, order[0])
         fut = None
         if self.cfg.horizon:
