@@ -143,9 +143,15 @@ def test_seeded_recognition_run_above_chance_and_live_equals_batch(small, tmp_pa
     acc = float((res.C_history[:, -1].argmax(-1) == truth).mean())
     assert acc >= 0.75  # chance: 1/3
     assert np.allclose(res.C_history.sum(-1), 1, atol=1e-5) and res.temperature == cal.temperature
+    curve = cal.temperature_curve  # one temperature per 10 % observed, used step by step
+    assert len(curve.steps) == 10 and not curve.is_flat and cal.temperature == curve.at(mem.steps)
+    for t in (0, 30, 99):
+        assert np.allclose(res.C_history[:, t], S.probabilities(res.cost_history[:, t], curve.at(t + 1)), atol=1e-4)
     rec = S.SynthesisRecogniser(mem, cfg, mem.steps, cal)
     steps = [rec.observe(x) for x in obs[5]]
     assert np.allclose(np.stack([s.C for s in steps]), res.C_history[5], atol=1e-5)
+    flat = S.synthesis_batch(mem, obs[:2], InferConfig(temperature=0.5), cal)  # --temperature: a flat override
+    assert flat.temperature == 0.5 and flat.temperature_curve == {"steps": [1], "temperature": [0.5], "fraction": [0.01]}
     assert steps[-1].top1 == mem.classes[int(res.C_history[5, -1].argmax())]
     # the paper's rule stays available
     from cernet_cli.inference.reconstruction import Recogniser
@@ -169,6 +175,62 @@ def test_calibration_is_stored_beside_the_checkpoint(small):
     with pytest.raises(ValueError):
         S.Hypotheses.build(mem, InferConfig(hypotheses="demos"), None, 10)
     p.unlink()
+
+
+def test_calibrate_keywords_are_the_fit_settings(small):
+    _, mem, ds = small
+    cfg = InferConfig(velocity_weight=3.0)
+    a = S.calibrate(mem, ds.trajectories, ds.labels, cfg, augment_level="low", copies=1, seed=4)
+    b = S.calibrate(mem, ds.trajectories, ds.labels, cfg, fit=S.CalibrationFit(level="low", copies=1, seed=4))
+    assert a.curve == b.curve and a.fitted_with == b.fitted_with
+    assert a.fitted_with["augment"] == {"level": "low", "copies": 1, "seed": 4}
+    assert a.fitted_with["temperature_fit"] == {"kind": "grid", "fractions": list(S.TEMPERATURE_GRID)}
+    with pytest.raises(TypeError, match="copis"):
+        S.calibrate(mem, ds.trajectories, ds.labels, cfg, copis=2)
+
+
+def test_an_old_flat_calibration_is_refitted_or_used_flat(small, monkeypatch):
+    """A stored calibration of format /1 (one temperature), fitted with today's settings: refitted
+    as a curve (its per-demo class vectors reused) when the training data is found, else used flat."""
+    from cernet_cli.data import provenance
+
+    root, mem, ds = small
+    cfg = InferConfig()
+    new = S.calibrate(mem, np.concatenate([ds.trajectories] * 2), ds.labels * 2, cfg, iters=5)
+    old = {**new.to_json(), "format": "cernet-recognition/1", "temperature": 0.123}
+    del old["temperature_curve"], old["steps"], old["fitted_with"]["temperature_fit"]
+    p = S.calibration_path(mem)
+    try:
+        p.write_text(json.dumps(old))
+        assert S.load_calibration(mem).temperature_curve == S.TemperatureCurve.flat(0.123)
+
+        class Missing:
+            dataset, reason = None, "the training data is not found"
+
+        monkeypatch.setattr(provenance, "resolve", lambda m: Missing())
+        cal, why = S.find_calibration(mem, cfg, save=False)
+        assert why is None and cal.temperature_curve.is_flat and cal.temperature == 0.123
+        monkeypatch.undo()
+        cal, why = S.find_calibration(mem, cfg, save=False)  # the model's train.npz: refitted as a curve
+        assert why is None and not cal.temperature_curve.is_flat and cal.fitted_with["temperature_fit"]["kind"] == "grid"
+    finally:
+        p.unlink(missing_ok=True)
+
+
+def test_recognise_scoring_settings_and_keywords(small):
+    from cernet_cli.experiments.recognise import Scoring, Trials, recognise
+
+    _, mem, ds = small
+    trials = Trials(ds.trajectories.astype(np.float64), list(ds.labels), "train")
+    cal = S.Calibration(0.05)
+    a = recognise(mem, trials, InferConfig(), Scoring(dtw=False, commit_at=0.9), calibration=cal)
+    b = recognise(mem, trials, InferConfig(), calibration=cal, dtw=False, commit_at=0.9)
+    assert a.dtw_nn is None and b.dtw_nn is None and a.stats["early"] == b.stats["early"]
+    assert a.summary()["temperature_curve"] == {"steps": [1], "temperature": [0.05]}
+    with pytest.raises(TypeError):
+        recognise(mem, trials, InferConfig(), ds)  # a Dataset where Scoring goes (reference= is a keyword)
+    with pytest.raises(TypeError):
+        recognise(mem, trials, InferConfig(), calibration=cal, refrence=ds)
 
 
 def test_infer_json_is_consistent(small, tmp_path):
@@ -205,6 +267,9 @@ def test_infer_json_is_consistent(small, tmp_path):
     assert 0 < s["early"]["earliness"] <= 1 and s["early"]["threshold"] == 0.9
     assert [d["mode"] for d in s["dtw_nn_open_end"]] == ["open_end"] * 4
     assert s["hypotheses"]["kind"] == "onehot" and s["temperature"] > 0
+    curve = s["temperature_curve"]  # the curve recognition used, and its value at 100 % as `temperature`
+    assert curve["fraction"] == list(S.TEMPERATURE_GRID) and curve["steps"] == list(range(10, 101, 10))
+    assert curve["temperature"][-1] == pytest.approx(s["temperature"]) and len(set(curve["temperature"])) > 1
     assert "commit at p >= 0.9" in r.output
     r = CliRunner().invoke(
         app, ["infer", "--model", str(root / "model"), "--live", "--letters", "c", "--commit-at", "0.5", "--json", str(js)]

@@ -148,7 +148,7 @@ class TemperatureCurve:
         return np.asarray(self.at(np.arange(1, int(T) + 1)), dtype=float).reshape(int(T))
 
     def to_json(self, T: int | None = None) -> dict:
-        d = {"steps": [int(round(x)) for x in self.steps], "temperature": [round(v, 6) for v in self.values]}
+        d = {"steps": [int(round(x)) for x in self.steps], "temperature": list(self.values)}
         if T:
             d["fraction"] = [round(x / T, 4) for x in self.steps]
         return d
