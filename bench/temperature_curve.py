@@ -6,9 +6,13 @@ Per case (a trained model, its training data, queries): the default `cernet infe
 per-demo class vectors fitted once; the query costs computed once (``synthesis_batch``); then each
 temperature fit (``CalibrationFit``) on the same augmented copies of the training takes:
 
-* ``flat``: one temperature, NLL at 25/50/75/100 % (what ``calibrate`` fitted before the curve);
-* ``grid``: one temperature per 10 %, 20 %, ..., 100 % (the default now);
+* ``flat``: one temperature, NLL at 25/50/75/100 %;
+* ``grid``: one temperature per 10 %, 20 %, ..., 100 %;
 * ``power``: a n^b over the same grid (a, b by the NLL over every grid step at once);
+
+each on ``all`` the takes augmented (``flat-all`` is what ``calibrate`` fitted before) or on the
+``lone`` ones only (``CalibrationFit.takes``: a take of a class with other takes is scored as it
+is, without its own hypothesis),
 
 (and, as a bound, not a method: ``oracle-flat`` / ``oracle-grid`` fitted on the queries'
 own costs) and the queries' p(class | prefix) scored at 25/50/75/100 %: accuracy, ECE (15 bins), AUROC of the
@@ -36,9 +40,14 @@ def fits():
     from cernet_cli.inference.synthesis import CalibrationFit
 
     return {
-        "flat": CalibrationFit(kind="flat", fractions=FRACTIONS),
-        "grid": CalibrationFit(kind="grid"),
-        "power": CalibrationFit(kind="power"),
+        "flat-all": CalibrationFit(kind="flat", fractions=FRACTIONS, takes="all"),  # before: calibrate's old fit
+        "grid-all": CalibrationFit(kind="grid", takes="all"),
+        "power-all": CalibrationFit(kind="power", takes="all"),
+        # a take of a class with other takes as it is (scored without its own hypothesis it is
+        # already a new take to them), augmented copies only of a class's only take
+        "flat-lone": CalibrationFit(kind="flat", fractions=FRACTIONS),
+        "grid-lone": CalibrationFit(kind="grid"),
+        "power-lone": CalibrationFit(kind="power"),
     }
 
 
@@ -67,6 +76,7 @@ def queries(mem, train, spec: str):
 def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.inference.synthesis import (
+        CalibrationFit,
         calibrate,
         fit_temperature_curve,
         probabilities,
@@ -108,8 +118,7 @@ def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
             ],
         }
     for kind in ("flat", "grid"):  # not a method: fitted on the queries themselves (the best a curve of that kind can do)
-        fit = fits()[kind]
-        steps = fit.steps(mem.steps)
+        steps = CalibrationFit(kind=kind).steps(mem.steps)
         curve = fit_temperature_curve(costs[:, [n - 1 for n in steps]], truth, steps, kind)
         p = probabilities(costs, curve.per_step(costs.shape[1])[None, :, None])
         rows[f"oracle-{kind}"] = {

@@ -183,8 +183,8 @@ def test_calibrate_keywords_are_the_fit_settings(small):
     a = S.calibrate(mem, ds.trajectories, ds.labels, cfg, augment_level="low", copies=1, seed=4)
     b = S.calibrate(mem, ds.trajectories, ds.labels, cfg, fit=S.CalibrationFit(level="low", copies=1, seed=4))
     assert a.curve == b.curve and a.fitted_with == b.fitted_with
-    assert a.fitted_with["augment"] == {"level": "low", "copies": 1, "seed": 4}
-    assert a.fitted_with["temperature_fit"] == {"kind": "grid", "fractions": list(S.TEMPERATURE_GRID)}
+    assert a.fitted_with["augment"] == {"level": "low", "copies": 1, "seed": 4, "takes": "lone"}
+    assert a.fitted_with["temperature_fit"] == S.CalibrationFit().temperature_fit()
     with pytest.raises(TypeError, match="copis"):
         S.calibrate(mem, ds.trajectories, ds.labels, cfg, copis=2)
 
@@ -212,7 +212,7 @@ def test_an_old_flat_calibration_is_refitted_or_used_flat(small, monkeypatch):
         assert why is None and cal.temperature_curve.is_flat and cal.temperature == 0.123
         monkeypatch.undo()
         cal, why = S.find_calibration(mem, cfg, save=False)  # the model's train.npz: refitted as a curve
-        assert why is None and not cal.temperature_curve.is_flat and cal.fitted_with["temperature_fit"]["kind"] == "grid"
+        assert why is None and not cal.temperature_curve.is_flat and cal.fitted_with["temperature_fit"]["kind"] == "power"
     finally:
         p.unlink(missing_ok=True)
 

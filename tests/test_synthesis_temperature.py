@@ -91,9 +91,24 @@ def test_temperature_curve_of_a_config_and_a_calibration():
 
 def test_calibration_fit_settings():
     f = S.CalibrationFit()
-    assert f.kind == "grid" and f.fractions == S.TEMPERATURE_GRID and f.steps(100) == list(range(10, 101, 10))
+    assert (
+        f.kind == "power" and f.takes == "lone" and f.fractions == S.TEMPERATURE_GRID and f.steps(100) == list(range(10, 101, 10))
+    )
     assert S.CalibrationFit(fractions=(0.01, 0.5)).steps(50) == [1, 25]
     with pytest.raises(ValueError):
         S.CalibrationFit(kind="spline")
     with pytest.raises(ValueError):
         S.CalibrationFit(fractions=(0.0, 1.0))
+
+
+def test_calibration_takes_augment_only_a_class_s_lone_take():
+    x = np.arange(4 * 5 * 3, dtype=float).reshape(4, 5, 3) / 100
+    cls = np.array([0, 0, 1, 2])  # class 0 has two takes; 1 and 2 one each
+    own = np.zeros((4, 4), dtype=bool)
+    own[0, 0] = own[1, 1] = True  # the takes of class 0 are scored without their own hypothesis
+    takes, out, truth = S.CalibrationFit(level="human", copies=2).takes_and_truth(x, cls, own)
+    assert len(takes) == 2 + 2 * 2 and np.array_equal(truth, [0, 0, 1, 2, 1, 2])
+    assert np.array_equal(takes[:2], x[:2]) and np.array_equal(out[:2], own[:2])  # as they are, once
+    assert not np.allclose(takes[2], x[2]) and not out[2:].any()  # the lone takes: augmented copies
+    every = S.CalibrationFit(level="human", copies=2, takes="all").takes_and_truth(x, cls, own)
+    assert len(every[0]) == 8 and np.array_equal(every[2], np.tile(cls, 2)) and not np.allclose(every[0][0], x[0])

@@ -23,10 +23,11 @@ gradient at recognition time:
 4. **Confidence.**  p(class | prefix) = softmax(-cost / temperature(n)), n the observed steps.  The
    cost is a sum over the prefix and grows with it, so one temperature for every prefix length is
    under-confident at some lengths and over-confident at others: the temperature is a curve
-   (``TemperatureCurve``), fitted on training data (``calibrate``: NLL of the true class on
-   augmented copies of the training demonstrations, one temperature per observed fraction
-   10 %, 20 %, ..., 100 % of the training length, interpolated linearly in log n / log temperature
-   between them, clamped outside) and stored beside the checkpoint (``<seed>.recognition.json``).
+   (``TemperatureCurve``), a n^b over 10 %, 20 %, ..., 100 % of the training length observed,
+   fitted on training data (``calibrate``, ``CalibrationFit``: NLL of the true class on every
+   training take of a class with others, scored without its own hypothesis, and on augmented
+   copies of a class's only take), constant outside, and stored beside the checkpoint
+   (``<seed>.recognition.json``).
 
 Pruning is not needed: the hypotheses are generated once and each step costs a few microseconds
 per hypothesis; no gradient is computed at recognition time.
@@ -351,19 +352,28 @@ def running_cost(hyp: "Hypotheses", batch: int):
 
 @dataclass(frozen=True)
 class CalibrationFit:
-    """How ``calibrate`` fits the temperature: on ``copies`` augmented copies of every training
-    demonstration (``cernet_cli.data.augment`` at ``level``, seeded by ``seed``), a curve of
+    """How ``calibrate`` fits the temperature: on the training takes (``takes``: a take of a class
+    with other takes as it is, scored without its own hypothesis; ``copies`` augmented copies of a
+    class's only take, ``cernet_cli.data.augment`` at ``level``, seeded by ``seed``), a curve of
     ``kind`` (``TEMPERATURE_KINDS``) over ``fractions`` of the training length observed."""
 
     level: str | float = "human"
     copies: int = 3
     seed: int = 0
-    kind: str = "grid"
+    kind: str = "power"  # measured best with "lone" (bench/temperature_curve.py): "grid" fits each
+    # fraction alone, and where every calibration take is right by a margin its temperature collapses
+    # to the bound (p = 1 for all: ties, AUROC 0.98 -> 0.58 at 50 % on PbDlib 3-shot)
     fractions: tuple = TEMPERATURE_GRID
+    takes: str = "lone"  # augmented: "lone" only the takes that are their class's only one (a take
+    # of a class with others, scored without its own hypothesis, is already a new take to them:
+    # it is scored once, as it is); "all" every take (augmenting those too makes the calibration
+    # takes farther from the stored ones than a new take is: under-confident)
 
     def __post_init__(self):
         if self.kind not in TEMPERATURE_KINDS:
             raise ValueError(f"temperature curve kind must be one of {TEMPERATURE_KINDS}, got {self.kind!r}")
+        if self.takes not in ("lone", "all"):
+            raise ValueError(f"takes must be 'lone' or 'all', got {self.takes!r}")
         if int(self.copies) < 1 or not self.fractions or not all(0 < f <= 1 for f in self.fractions):
             raise ValueError(f"copies must be >= 1 and fractions in (0, 1], got {self.copies}, {self.fractions}")
         object.__setattr__(self, "fractions", tuple(sorted(float(f) for f in self.fractions)))
@@ -374,7 +384,22 @@ class CalibrationFit:
 
     def temperature_fit(self) -> dict:
         """What ``fitted_with["temperature_fit"]`` records (a stored calibration of another is refitted)."""
-        return {"kind": self.kind, "fractions": list(self.fractions)}
+        return {"kind": self.kind, "fractions": list(self.fractions), "augmented": self.takes}
+
+    def takes_and_truth(self, x: np.ndarray, cls: np.ndarray, own: np.ndarray):
+        """The calibration takes (N, T, D) metres, the hypotheses each leaves out (N, J) and
+        their classes (N,), from the demonstrations x (B, T, D), cls (B,) and ``own`` (B, J)."""
+        from cernet_cli.data.augment import augment
+
+        aug = augment(x, self.level, self.copies, self.seed)  # copy-major
+        out, excl, truth = aug, np.tile(own, (self.copies, 1)), np.tile(cls, self.copies)
+        if self.takes == "lone":
+            scored_alone = own.any(axis=1)  # its class has other takes: itself, once
+            lone = np.tile(~scored_alone, self.copies)
+            out = np.concatenate([x[scored_alone], out[lone]])
+            excl = np.concatenate([own[scored_alone], excl[lone]])
+            truth = np.concatenate([cls[scored_alone], truth[lone]])
+        return out, excl, truth
 
 
 _LEGACY_FIT = {"augment_level": "level", "copies": "copies", "seed": "seed"}  # calibrate's old keywords
@@ -401,8 +426,6 @@ def calibrate(
     demonstrations): reused, only the temperature is fitted."""
     from dataclasses import replace
 
-    from cernet_cli.data.augment import augment
-
     unknown = set(fit_keywords) - set(_LEGACY_FIT) - set(CalibrationFit.__dataclass_fields__)
     if unknown:
         raise TypeError(f"calibrate() got unexpected keyword argument(s) {sorted(unknown)}")
@@ -420,17 +443,17 @@ def calibrate(
     T = x.shape[1]
     cal = Calibration(1.0, demo_C, labels if demos else None, steps=T)
     hyp = Hypotheses.build(mem, cfg, cal, T)
-    aug = augment(x, fit.level, fit.copies, fit.seed)
-    costs = hyp.batch_costs(mem.scaler.to_norm(aug), np.tile(_own_hypothesis(hyp, cls, demos), (fit.copies, 1)))
+    takes, leave_out, truth = fit.takes_and_truth(x, cls, _own_hypothesis(hyp, cls, demos))
+    costs = hyp.batch_costs(mem.scaler.to_norm(takes), leave_out)
     steps = fit.steps(T)
-    cal.curve = fit_temperature_curve(costs[:, [n - 1 for n in steps]], np.tile(cls, fit.copies), steps, fit.kind)
+    cal.curve = fit_temperature_curve(costs[:, [n - 1 for n in steps]], truth, steps, fit.kind)
     cal.temperature = cal.curve.at(T)
     cal.fitted_with = {
         **_settings(cfg),
         "rule": CALIBRATION_RULE,
         "hypotheses": hyp.kind,
         "demonstrations": len(x),
-        "augment": {"level": fit.level, "copies": int(fit.copies), "seed": int(fit.seed)},
+        "augment": {"level": fit.level, "copies": int(fit.copies), "seed": int(fit.seed), "takes": fit.takes},
         "temperature_fit": fit.temperature_fit(),
         "demo_C_iters": int(iters) if demos else 0,
     }
