@@ -4,19 +4,17 @@ the SAME models, calibration data and queries, in one run.
 
 Per case (a trained model, its training data, queries): the default `cernet infer` settings; the
 per-demo class vectors fitted once; the query costs computed once (``synthesis_batch``); then each
-temperature fit (``CalibrationFit``) on the same augmented copies of the training takes:
+temperature fit (``CalibrationFit``) on the same training takes:
 
 * ``flat``: one temperature, NLL at 25/50/75/100 %;
 * ``grid``: one temperature per 10 %, 20 %, ..., 100 %;
 * ``power``: a n^b over the same grid (a, b by the NLL over every grid step at once);
 
-each on ``all`` the takes augmented (``flat-all`` is what ``calibrate`` fitted before) or on the
-``lone`` ones only (``CalibrationFit.takes``: a take of a class with other takes is scored as it
-is, without its own hypothesis),
-
-(and, as a bound, not a method: ``oracle-flat`` / ``oracle-grid`` fitted on the queries'
-own costs) and the queries' p(class | prefix) scored at 25/50/75/100 %: accuracy, ECE (15 bins), AUROC of the
-top probability (correct vs not), mean confidence.  The model is only read (nothing is saved beside
+each with ``all`` the takes augmented (``flat-all`` is what ``calibrate`` fitted before) or only a
+class's ``lone`` take (``CalibrationFit.takes``, the default: a take of a class with other takes is
+scored as it is, without its own hypothesis); and, as a bound, not a method, ``oracle-flat`` /
+``oracle-grid`` fitted on the queries' own costs.  The queries' p(class | prefix) is scored at
+25/50/75/100 %: accuracy, ECE (15 bins), AUROC of the top probability (correct vs not), mean confidence.  The model is only read (nothing is saved beside
 it).  Cases: ``name=MODEL,TRAIN,QUERIES`` with QUERIES a dataset file or ``sim:N`` (the simulated
 person draws every class N times, variation human, seed 0)::
 
