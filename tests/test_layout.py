@@ -142,11 +142,8 @@ def test_no_import_circle(floor):
     assert _cycles(_import_graph(), (floor,)) == []
 
 
-# functions over 8 parameters today, outside training/ (their owners split them; the list only shrinks)
-MANY_PARAMS_OK = {
-    ("experiments/recognise.py", "recognise"),
-    ("inference/synthesis.py", "calibrate"),
-}
+# functions over 8 parameters allowed outside the CLI: none (settings travel as one object)
+MANY_PARAMS_OK: set[tuple[str, str]] = set()
 
 
 def test_no_library_function_over_8_parameters():
