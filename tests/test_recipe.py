@@ -28,7 +28,7 @@ def test_one_take_per_class_gets_the_demos_recipe():
 
 def test_several_takes_learn_a_vector_per_take_and_fewer_epochs_the_more_takes():
     three, five = auto_recipe(takes(3, 26, 100)), auto_recipe(takes(5, 26, 100))
-    assert three["take_codes"] and three["alpha_decay"] == 0.5 and three["preset"] == "C" and three["schedule"] == "cosine"
+    assert three["take_codes"] and three["alpha_decay"] == 0.5 and three["preset"] == "C" and three["schedule"] == "constant"
     assert MIN_EPOCHS <= five["epochs"] < three["epochs"] <= MAX_EPOCHS
     assert auto_recipe(takes(2, 2, 10))["epochs"] == MAX_EPOCHS  # a tiny set: the most epochs
     assert data_size(takes(3)) == {"classes": 3, "takes": 9, "max_takes": 3, "steps": 30, "dims": 3}

@@ -14,14 +14,14 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   (``take_codes``, centred on the class's one-hot: training/take_codes.py), so it can regenerate
   each take and not only their mean (the checkpoint keeps them: recognition uses them as its
   per-take hypotheses); the posterior feedback falls to 0 at half the epochs (``alpha_decay``
-  0.5: the second half trains the open-loop regeneration that recognition uses); the rate falls
-  along half a cosine (``schedule`` cosine: at a constant 1.5e-2 the open-loop second half blew
-  up on PbDlib 3-shot, loss 1.2e-4 at epoch 1,908 -> 0.1-4 from epoch ~1,950 on, so the last
-  third of the run was lost); epochs fall with the number of takes so that one run stays near
-  the same CPU budget (``TAKE_STEP_BUDGET`` take-steps x epochs, at least ``MIN_EPOCHS``, at most
-  ``MAX_EPOCHS``): PbDlib 3-shot 2,500 epochs (about 14 min on one core of the 2-core machine
-  at load 2-4), 5-shot 1,500.  Measured in docs/evaluation.md "Memory fidelity and defaults from
-  the data".
+  0.5: the second half trains the open-loop regeneration that recognition uses); the rate stays
+  at 1.5e-2: some 800 epochs into the open-loop half the loss blows up (PbDlib 3-shot, two runs:
+  at epoch ~1,950 of 3,000 and ~1,800 of 2,000), and best-so-far keeps the weights and take codes
+  from before it; a cosine rate does not blow up but recognised worse on the same data (Top-1 at
+  25/50 % observed 0.70 / 0.94 against 0.73 / 0.97, one seed each: docs/evaluation.md); epochs
+  fall with the number of takes so that one run stays near the same CPU budget
+  (``TAKE_STEP_BUDGET`` take-steps x epochs, at least ``MIN_EPOCHS``, at most ``MAX_EPOCHS``):
+  PbDlib 3-shot 2,000 epochs (745 s on one core of the 2-core machine at load 2-4), 5-shot 1,200.
 
 Only options the user did not set take these values; no value depends on anything but the
 data's size (classes, takes per class, steps, dimensions).  Pure: no torch.
@@ -33,7 +33,7 @@ from collections import Counter
 
 PRESET = "C"
 ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
-TAKE_STEP_BUDGET = 2500 * 78 * 100  # take-steps x epochs of a run: PbDlib 3-shot (78 takes of 100 steps) 2,500
+TAKE_STEP_BUDGET = 2000 * 78 * 100  # take-steps x epochs of a run: PbDlib 3-shot (78 takes of 100 steps) 2,000
 MIN_EPOCHS, MAX_EPOCHS = 1000, 4000
 
 
@@ -61,7 +61,7 @@ def auto_recipe(ds) -> dict[str, object]:
         "preset": PRESET,
         "activation": "tanh",
         "lr": 1.5e-2,
-        "schedule": "cosine",
+        "schedule": "constant",
         "epochs": epochs,
         "alpha_decay": 0.5,
         "take_codes": True,
