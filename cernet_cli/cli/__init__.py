@@ -36,7 +36,7 @@ GROUPS = [
 # one line each in `cernet --help` (fits 80 columns); the docstring stays the command's own --help
 SHORT_HELP = {
     "demo": "Train, generate, perturb, recognise on the simulator: one report.",
-    "train": "Train CERNet (default E, 1,500 epochs; --paper: the paper's).",
+    "train": "Train CERNet (defaults from the data; --paper: the paper's).",
     "backends": "List the robot and simulator backends, usable or not.",
     "record": "Record demonstrations: move the arm by hand along each letter.",
     "evaluate": "The paper's Tables II and III, figures and a report from runs.",
