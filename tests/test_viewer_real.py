@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.viewer
+pytestmark = [pytest.mark.viewer, pytest.mark.timeout(900)]  # the viewer may take LOAD_TIMEOUT to draw
 
 VIEWPORT = (1600, 1000)
 CHROMIUM_ARGS = [
@@ -41,7 +41,8 @@ CHROMIUM_ARGS = [
     "--no-sandbox",
     "--disable-dev-shm-usage",
 ]
-LOAD_TIMEOUT = 300.0  # s; the viewer takes ~40 s to load under software rendering on an idle machine
+LOAD_TIMEOUT = 600.0  # s; the viewer takes ~40 s to load under software rendering on an idle machine, 270 s in a CI run
+SHOT_TIMEOUT_MS = 120_000  # one screenshot: software rendering on a loaded machine took over Playwright's default 30 s
 BADGE = (236, 0, 79)  # the viewer's red error badge on a view's title bar
 OBSERVED, PREDICTED, ARM = (40, 120, 255), (255, 140, 0), (200, 200, 210)  # as cernet_cli.viz.style logs them
 
@@ -100,6 +101,7 @@ def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle
     """Serve ``rrd`` with rerun's web viewer on 127.0.0.1, open it in headless Chromium, wait until
     the picture has stopped changing (``settle`` equal screenshots in a row, 3 s apart) and return
     the last screenshot as an (H, W, 3) array."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
     web, grpc = _free_port(), _free_port()
@@ -142,7 +144,13 @@ def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle
                 prev, same, im = None, 0, None
                 while time.monotonic() - t0 < timeout:
                     time.sleep(3)
-                    im = _image(page.screenshot())
+                    try:
+                        im = _image(page.screenshot(timeout=SHOT_TIMEOUT_MS))
+                    except PlaywrightTimeout:  # the page is busy drawing: the next try, within the overall timeout
+                        prev, same = None, 0
+                        if log:
+                            log(f"{time.monotonic() - t0:5.1f} s: a screenshot timed out")
+                        continue
                     drawn = (im < 200).mean() > 0.02  # more than the white loading page
                     same = same + 1 if (prev is not None and drawn and np.abs(im - prev).mean() < 0.05) else 0
                     if log:
@@ -150,6 +158,8 @@ def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle
                     if same >= settle:
                         break
                     prev = im
+                if im is None:
+                    raise RuntimeError(f"no screenshot of the viewer within {timeout:.0f} s")
                 return im
             finally:
                 browser.close()
