@@ -34,15 +34,17 @@ def model_fidelity(mem, ds: Dataset, demo_C: np.ndarray | None = None, iters: in
     cls = np.array(mem.class_ids(labels))
     per_take = len(set(labels)) < len(labels)
     onehot = np.eye(len(mem.classes))[cls]
-    how = f"per take (fitted, {iters} Adam steps)"
-    if per_take and (demo_C is None or len(demo_C) != len(x)):
-        demo_C = mem.take_codes(labels)
-        how = "per take (learnt in training)"
-        if demo_C is None:
-            demo_C, how = fit_demo_C(mem, mem.to_norm(x), cls, iters), f"per take (fitted, {iters} Adam steps)"
-    C = demo_C if per_take else onehot
+    fitted = f"per take (fitted, {iters} Adam steps)"
+    if not per_take:
+        C, how = onehot, "one-hot per class"
+    elif demo_C is not None and len(demo_C) == len(x):
+        C, how = demo_C, fitted
+    elif (learnt := mem.take_codes(labels)) is not None:
+        C, how = learnt, "per take (learnt in training)"
+    else:
+        C, how = fit_demo_C(mem, mem.to_norm(x), cls, iters), fitted
     out = fidelity_ratio(mem.from_norm(generate(mem, C, x.shape[1])), x, labels)
-    out["class_vectors"] = how if per_take else "one-hot per class"
+    out["class_vectors"] = how
     if per_take:  # the class's one-hot alone: what a one-hot recogniser regenerates
         oh = fidelity_ratio(mem.from_norm(generate(mem, onehot, x.shape[1])), x, labels)
         out["ratio_onehot"] = oh["ratio"]
