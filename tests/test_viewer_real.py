@@ -1,12 +1,18 @@
 """The Rerun recording as a user sees it: rerun-sdk's own web viewer, in headless Chromium.
 
-A small recording (the simulated arm drawing two letters, logged through the live logger) is
-served with ``rerun --serve-web`` on 127.0.0.1 and opened in the system's Chromium through
-Playwright, with software rendering (SwiftShader).  One viewer launch serves every check: wait
-until the viewer has drawn, screenshot the default blueprint and cut out each of its views, then
-assert that the 3-D view shows the arm, the table and the observed and predicted paths (their
-colours inside its panel), that no view carries the red error badge (e.g. "No transform path from
-tf#/world/... to the view's target frame"), and that the plots and text logs are not empty.
+A small recording (the simulated arm drawing two letters of 30 steps, logged through the live
+logger) is opened in rerun's web viewer (``rerun --serve-web`` on 127.0.0.1) in the system's
+Chromium through Playwright, with software rendering (SwiftShader).  The viewer loads the .rrd
+over plain HTTP (``?url=http://127.0.0.1:PORT/session.rrd``, a file server in the test): given
+the file itself, ``rerun --serve-web FILE`` follows it for new data and keeps one core busy the
+whole time (93-96 % measured, with no browser attached), which on a 2-core CI machine halves what
+the software renderer gets.  The viewer plays the recording from its first step to its last
+before the picture settles, so the recording's length is the wait: 2 x 30 steps, not 2 x 60.
+One viewer launch serves every check: wait until the viewer has drawn, screenshot the default
+blueprint and cut out each of its views, then assert that the 3-D view shows the arm, the table
+and the observed and predicted paths (their colours inside its panel), that no view carries the
+red error badge (e.g. "No transform path from tf#/world/... to the view's target frame"), and
+that the plots and text logs are not empty.
 
 Marked ``viewer``; skipped with the reason when Chromium or Playwright is missing.  Install:
 ``apt-get install chromium`` (or set CERNET_CHROMIUM to a Chromium binary) and
@@ -27,6 +33,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 import pytest
@@ -98,12 +105,14 @@ def colour_pixels(im: np.ndarray, rgb, tol: int = 18) -> int:
 
 
 def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle: int = 3, log=None) -> np.ndarray:
-    """Serve ``rrd`` with rerun's web viewer on 127.0.0.1, open it in headless Chromium, wait until
-    the picture has stopped changing (``settle`` equal screenshots in a row, 3 s apart) and return
+    """Open ``rrd`` in rerun's web viewer served on 127.0.0.1 (the file over HTTP beside it) in
+    headless Chromium, wait until the picture has stopped changing (``settle`` equal screenshots in a row, 3 s apart) and return
     the last screenshot as an (H, W, 3) array."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
+    rrd = Path(rrd)
+    files = _serve_files(rrd.parent)  # the .rrd over HTTP: given the file, the rerun server follows it, a busy core
     web, grpc = _free_port(), _free_port()
     server = subprocess.Popen(
         [
@@ -111,7 +120,6 @@ def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle
             "-m",
             "rerun",
             "--serve-web",
-            str(rrd),
             "--bind",
             "127.0.0.1",
             "--web-viewer-port",
@@ -135,7 +143,7 @@ def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle
                 if time.monotonic() - t0 > 60:
                     raise RuntimeError("rerun --serve-web did not open its port within 60 s") from None
                 time.sleep(0.3)
-        url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+        url = f"http://127.0.0.1:{web}/?url=" + quote(f"http://127.0.0.1:{files.server_address[1]}/{quote(rrd.name)}", safe="")
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium_path(), headless=True, args=CHROMIUM_ARGS)
             try:
@@ -165,6 +173,28 @@ def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle
                 browser.close()
     finally:
         _stop(server)
+        files.shutdown()
+        files.server_close()
+
+
+def _serve_files(folder: Path):
+    """A threaded HTTP server of ``folder`` on 127.0.0.1 (any free port), with the CORS header the
+    viewer's fetch from another port needs; ``.shutdown()`` ends it."""
+    import functools
+    import threading
+    from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+
+    class Handler(SimpleHTTPRequestHandler):
+        def end_headers(self):
+            self.send_header("Access-Control-Allow-Origin", "*")
+            super().end_headers()
+
+        def log_message(self, *args):  # quiet
+            pass
+
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Handler, directory=str(folder)))
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    return httpd
 
 
 def _stop(proc):
@@ -209,9 +239,10 @@ def letter(kind: str, T: int) -> np.ndarray:
     return np.stack([x, y, np.full(T, z) + 0.01 * np.sin(s / 2)], 1)
 
 
-def record_session(path, T: int = 60, classes=("a", "b")):
+def record_session(path, T: int = 30, classes=("a", "b")):
     """Log what `cernet generate` logs, without a model: the command is the "prediction", the
-    simulator's measured tip the observation; one-hot C; a disturbance window in the second letter."""
+    simulator's measured tip the observation; one-hot C; a disturbance window in the second letter.
+    ``T`` steps a letter: the viewer plays them all before its picture settles (~1 s a step under load)."""
     from cernet_backends.sim import SimBackend
     from cernet_backends.sim.arm import TIP_FRAME, URDF
     from cernet_cli.viz import open_viz
