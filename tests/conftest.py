@@ -18,3 +18,18 @@ def shared() -> Path:
     if not SHARED.is_dir():
         pytest.skip(f"{SHARED} not present")
     return SHARED
+
+
+@pytest.fixture(scope="session")
+def paper_aco(tmp_path_factory):
+    """Preset D trained for 120 epochs (seed 0) on the paper's letters a, c, o, once per session
+    (``helpers.train_paper_aco``): ``(root, dataset)`` with ``root/model`` and ``root/train.npz``.
+    Shared by test_recognition_synthesis and test_infer_cli (one training instead of one per
+    module); read-only: a test writes its outputs under its own tmp_path."""
+    from helpers import PAPER_DATA, train_paper_aco
+
+    if not PAPER_DATA.exists():
+        pytest.skip(f"paper data {PAPER_DATA} not found")
+    torch.manual_seed(0)
+    root = tmp_path_factory.mktemp("paper_aco")
+    return root, train_paper_aco(root, epochs=120)

@@ -6,30 +6,24 @@ import json
 
 import numpy as np
 import pytest
-from helpers import PAPER_DATA, train_paper_aco
 from typer.testing import CliRunner
 
 from cernet_cli.cli import app
 
-DATA = PAPER_DATA
 runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    """A small preset-D model on 3 letters (saved with the paper data as its source)."""
-    if not DATA.exists():
-        pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
-    root = tmp_path_factory.mktemp("infer_cli")
-    train_paper_aco(root, epochs=80)
-    return root
+def model(paper_aco):
+    """A small preset-D model on 3 letters (saved with the paper data as its source; conftest)."""
+    return paper_aco[0]
 
 
 FAST = ["--iters", "2", "--every", "10", "--window", "20"]
 
 
-def test_sim_letter_trials_outputs(model):
-    out, js = model / "run", model / "run.json"
+def test_sim_letter_trials_outputs(model, tmp_path):
+    out, js = tmp_path / "run", tmp_path / "run.json"
     r = runner.invoke(
         app,
         [

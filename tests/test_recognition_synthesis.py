@@ -9,25 +9,18 @@ import json
 import numpy as np
 import pytest
 import torch
-from helpers import PAPER_DATA, train_paper_aco
 from typer.testing import CliRunner
 
 from cernet_cli.inference import synthesis as S
 from cernet_cli.inference.config import InferConfig
 
-DATA = PAPER_DATA
-
 
 @pytest.fixture(scope="module")
-def small(tmp_path_factory):
-    """Preset D trained briefly on three of the paper's letters (data saved as its source)."""
-    if not DATA.exists():
-        pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
+def small(paper_aco):
+    """Preset D trained briefly on three of the paper's letters (data saved as its source; conftest)."""
     from cernet_cli.model.memory import load_model
 
-    torch.manual_seed(0)
-    root = tmp_path_factory.mktemp("recog")
-    ds = train_paper_aco(root, epochs=120)
+    root, ds = paper_aco
     return root, load_model(root / "model"), ds
 
 
