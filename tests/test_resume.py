@@ -137,8 +137,10 @@ def test_sweep_goes_on_with_an_unfinished_run_from_its_checkpoint(tmp_path, data
 
 
 def test_a_sweep_killed_by_sigkill_loses_at_most_one_checkpoint_interval(tmp_path, data):
-    """The goal of issue 15, end to end: a real process killed with SIGKILL mid-run, then the same sweep again."""
-    every, epochs = 25, 400
+    """The goal of issue 15, end to end: a real process killed with SIGKILL mid-run, then the same sweep again.
+    Killed once its state says epoch 50: 150 epochs still to go (200 in all; the resumed run and the
+    straight one for comparison are most of the test's time)."""
+    every, epochs = 25, 200
     out = tmp_path / "sweep"
     cmd = [
         sys.executable,
