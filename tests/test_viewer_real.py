@@ -111,7 +111,7 @@ def screenshot_rrd(rrd, timeout: float = LOAD_TIMEOUT, viewport=VIEWPORT, settle
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
-    rrd = Path(rrd)
+    rrd = Path(rrd).resolve()
     files = _serve_files(rrd.parent)  # the .rrd over HTTP: given the file, the rerun server follows it, a busy core
     web, grpc = _free_port(), _free_port()
     server = subprocess.Popen(
