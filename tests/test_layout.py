@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "cernet_cli"
 HEAVY = ("torch", "pinocchio", "placo", "rerun", "numba", "scipy", "matplotlib", "dtaidistance", "ray")
 # the compiled numba kernel is one long function on purpose (numba compiles one body)
-LONG_OK = {("model/kernels.py", "_numba_fn"), ("model/kernels.py", "window")}
+LONG_OK = {("model/window_numba.py", "window")}
 
 
 def _modules():
