@@ -32,6 +32,16 @@ def test_lr_values_at_given_epochs():
         lr_at(0, 10, 0.1, "linear")
 
 
+def test_hold_keeps_the_rate_then_falls_along_a_cosine():
+    # hold 0.5 of 10 epochs: 0.1 for epochs 0-4, then 0.1 * 0.5 (1 + cos(pi (e - 5) / 5))
+    assert [lr_at(e, 10, 0.1, "hold", hold=0.5) for e in range(5)] == [0.1] * 5
+    for e in range(5, 10):
+        assert lr_at(e, 10, 0.1, "hold", hold=0.5) == pytest.approx(0.1 * 0.5 * (1 + math.cos(math.pi * (e - 5) / 5)))
+    assert lr_at(9, 10, 0.1, "hold", hold=0.5) > 0  # the last epoch still learns
+    assert lr_at(7, 10, 0.1, "hold", hold=0.8) == 0.1  # held longer
+    assert lr_at(0, 10, 0.1, "hold", hold=0) == pytest.approx(lr_at(0, 10, 0.1, "cosine"))  # no hold: a cosine
+
+
 def test_alpha_scale_values_at_given_epochs():
     assert alpha_scale_at(500, 1000) == 1.0 and alpha_scale_at(500, 1000, None) == 1.0
     # the released code: 1 at epoch 0, 0.5 at 4,000, 0 from 8,000 of 10,000 on
@@ -84,6 +94,17 @@ def test_train_decays_alpha_and_restores_it_in_the_checkpoint(monkeypatch, tmp_p
     from cernet_cli.model.memory import load_model
 
     np.testing.assert_allclose(load_model(tmp_path).net.alpha.numpy(), alpha0)  # the model keeps its alpha
+
+
+def test_hold_holds_the_rate_until_the_feedback_is_zero(monkeypatch, tmp_path):
+    seen, progress = _record(monkeypatch)
+    bptt_adam.train(toy_dataset(T=20), "E", epochs=10, lr=1e-2, schedule="hold", alpha_decay=0.6, progress=progress, out=tmp_path)
+    lrs, a = [g[0] for g in seen["lr"]], np.stack(seen["alpha"])
+    assert lrs[:7] == [1e-2] * 7 and (a[5] > 0).all() and (a[6:] == 0).all()  # the open-loop epochs start at 6
+    assert lrs == pytest.approx([lr_at(e, 10, 1e-2, "hold", hold=0.6) for e in range(10)])
+    assert all(x > y for x, y in zip(lrs[6:], lrs[7:]))  # ... then falls over the open-loop epochs
+    meta = json.loads((tmp_path / "seed_00.json").read_text())
+    assert meta["training"]["schedule"] == "hold"
 
 
 def test_defaults_leave_training_unchanged(monkeypatch):

@@ -28,6 +28,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from typing import Any
 
 from cernet_cli import constants as K
+from cernet_cli.training.schedules import KINDS as SCHEDULES
 
 # ranges of the counts: far above the paper's protocol (10 seeds x 10,000 epochs), low enough that
 # the per-epoch loss history (epochs x seeds float32) and the augmented set fit in memory
@@ -199,8 +200,9 @@ class BPTTConfig:
         "str",
         "bptt: learning-rate schedule: constant (--lr every epoch), cosine (linear "
         "warm-up over --warmup epochs, then cosine to 0) or onecycle (--lr/25 rising to --lr over "
-        "--warmup epochs, default 30%, then cosine to --lr*1e-4). Default: constant.",
-        choices=("constant", "cosine", "onecycle"),
+        "--warmup epochs, default 30%, then cosine to --lr*1e-4) or hold (--lr until the feedback "
+        "reaches 0 at --alpha-decay-at, half the epochs without it, then cosine to 0). Default: constant.",
+        choices=SCHEDULES,
         none=True,
     )
     warmup: int | None = opt(

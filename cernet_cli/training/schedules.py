@@ -8,6 +8,10 @@ Learning rate (``lr_at``), with ``base`` the ``--lr`` and ``W`` the warm-up epoc
              base * 0.5 * (1 + cos(pi * (e - W) / (epochs - W))) (0 would be one epoch past the end).
   onecycle   linear rise from base/25 at epoch 0 to base at epoch W (W = 0: 30% of the epochs,
              as torch's OneCycleLR), then half a cosine down to base * 1e-4 at the last epoch.
+  hold       base until epoch H, then half a cosine from base down to 0 over the epochs left:
+             base * 0.5 * (1 + cos(pi * (e - H) / (epochs - H))).  H = round(``hold`` * epochs);
+             ``EpochSchedule`` holds until the posterior feedback reaches 0 (``alpha_decay``; half
+             the epochs without it), so the open-loop epochs are the ones whose rate falls.
 
 Posterior feedback (``alpha_scale_at``): the released code's schedule (training/release.py, alpha_x
 falls linearly to 0 at epoch 8,000 of 10,000, i.e. ``decay`` = 0.8). Every layer's alpha is
@@ -42,7 +46,8 @@ def alpha_x_at(epoch: int, epochs: int, alpha_x: float = 0.01, decay: bool = Tru
     return linear_decay(epoch, alpha_x, decay_end_epoch(epochs, fraction))
 
 
-KINDS = ("constant", "cosine", "onecycle")
+KINDS = ("constant", "cosine", "onecycle", "hold")
+HOLD = 0.5  # hold: the fraction of the epochs at the full rate when no feedback decay says otherwise
 ONECYCLE_DIV = 25.0  # onecycle starts at base / 25
 ONECYCLE_FINAL = 1e-4  # ... and ends at base * 1e-4
 ONECYCLE_PCT = 0.3  # its rise when warmup = 0: the first 30% of the epochs
@@ -53,7 +58,7 @@ def _cos(frac: float) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * min(max(frac, 0.0), 1.0)))
 
 
-def lr_at(epoch: int, epochs: int, base: float, kind: str = "constant", warmup: int = 0) -> float:
+def lr_at(epoch: int, epochs: int, base: float, kind: str = "constant", warmup: int = 0, hold: float = HOLD) -> float:
     """The learning rate of (0-based) ``epoch`` of ``epochs`` (see the module docstring)."""
     if kind not in KINDS:
         raise ValueError(f"schedule must be one of {', '.join(KINDS)}, not {kind!r}")
@@ -61,6 +66,9 @@ def lr_at(epoch: int, epochs: int, base: float, kind: str = "constant", warmup: 
         raise ValueError(f"need warmup >= 0 and epochs >= 1 (got warmup {warmup}, epochs {epochs})")
     if kind == "constant":
         return float(base)
+    if kind == "hold":
+        h = decay_end_epoch(epochs, hold) if hold > 0 else 0
+        return float(base) if epoch < h else base * _cos((epoch - h) / max(epochs - h, 1))
     if kind == "cosine":
         if epoch < warmup:
             return base * (epoch + 1) / warmup
@@ -89,12 +97,13 @@ class EpochSchedule:
         self, opt, net, epochs: int, base: float, kind: str = "constant", warmup: int = 0, alpha_decay: float | None = None
     ):
         lr_at(0, epochs, base, kind, warmup), alpha_scale_at(0, epochs, alpha_decay)  # bad options: fail now
+        self.hold = alpha_decay or HOLD  # hold: the full rate until the feedback is 0
         self.opt, self.net, self.epochs, self.base = opt, net, epochs, base
         self.kind, self.warmup, self.alpha_decay = kind, warmup, alpha_decay
         self.alpha0 = net.alpha.detach().clone()
 
     def __call__(self, epoch: int) -> None:
-        lr = lr_at(epoch, self.epochs, self.base, self.kind, self.warmup)
+        lr = lr_at(epoch, self.epochs, self.base, self.kind, self.warmup, self.hold)
         for g in self.opt.param_groups:
             g["lr"] = lr
         self.net.alpha.copy_(self.alpha0 * alpha_scale_at(epoch, self.epochs, self.alpha_decay))
