@@ -93,14 +93,16 @@ def test_take_codes_train_and_keep_each_class_centred(k, tmp_path):
     assert (np.abs(d).max() > 1e-3) == (k > 1)  # a take alone in its class keeps its one-hot
 
 
-def test_a_run_with_take_codes_resumes_exactly(tmp_path):
-    """The per-take vectors and their Adam moments are part of the resume state."""
+@pytest.mark.parametrize("batch", [None, 4])
+def test_a_run_with_take_codes_resumes_exactly(batch, tmp_path):
+    """The per-take vectors and their Adam moments are part of the resume state (mini-batches:
+    the resumed epochs draw the same order)."""
     from test_resume import Killed, _same_run, stop_at
 
     from cernet_cli.training.bptt_adam import train
 
     data = str(save_dataset(takes(2), tmp_path / "two.npz"))
-    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=4, threads=1)
+    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=4, threads=1, batch=batch)
     a, b = tmp_path / "straight", tmp_path / "killed"
     ra = train(data, out=a, **kw)
     with pytest.raises(Killed):
@@ -110,9 +112,11 @@ def test_a_run_with_take_codes_resumes_exactly(tmp_path):
     _same_run(a, b, ra, rb)
 
 
-def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_hypotheses(tmp_path):
+@pytest.mark.parametrize("batch", [None, 4])
+def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_hypotheses(batch, tmp_path):
     """The checkpoint keeps the class vector learnt for each take at the epoch whose weights it
-    holds; recognition uses them as its per-take hypotheses instead of fitting new ones."""
+    holds; recognition uses them as its per-take hypotheses instead of fitting new ones (with
+    mini-batches too: best-so-far scores the whole set with the weights it keeps)."""
     from safetensors.torch import load_file
 
     from cernet_cli import load_model
@@ -122,7 +126,7 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
 
     ds = takes(2)
     data = save_dataset(ds, tmp_path / "two.npz")
-    r = train(str(data), out=tmp_path / "r", preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=12, threads=1)
+    r = train(str(data), out=tmp_path / "r", preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=12, threads=1, batch=batch)
     mem = load_model(tmp_path / "r")
     codes = mem.take_codes(ds.labels)
     assert codes.shape == (len(ds.labels), len(ds.classes))
@@ -140,6 +144,44 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
     cal, why = find_calibration(mem, InferConfig(), save=False)
     assert why is None and np.allclose(cal.demo_C, codes)
     assert cal.fitted_with["demo_C_iters"] == "learnt in training (take codes)"
+
+
+def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeypatch):
+    """``batch`` b: ceil(N / b) gradient steps an epoch, each on b takes (the last on the rest),
+    every take exactly once, in an order that changes from epoch to epoch; the take codes of a
+    batch's takes only move in its step."""
+    from cernet_cli.model import bptt
+    from cernet_cli.training import bptt_adam
+    from cernet_cli.training.config import from_options, resolve
+    from cernet_cli.training.loop import RunData
+
+    ds = takes(3)  # 9 takes
+    config = resolve(
+        from_options("bptt", data=ds, preset="A", epochs=3, lr=1e-2, take_codes=True, batch=4, threads=1, device="cpu"), ds
+    )
+    r = bptt_adam.BPTTRule(config, RunData.load(config, ds), None)
+    x = r.x[0].numpy()
+    seen, real = [], bptt.loss_and_grads
+
+    def spy(net, C, y, *a, **kw):
+        before = r.codes.m.clone()
+        seen.append(([int(np.flatnonzero((x == t).all(axis=(1, 2)))[0]) for t in y[0].numpy()], before))
+        return real(net, C, y, *a, **kw)
+
+    monkeypatch.setattr(bptt_adam, "loss_and_grads", spy)
+    steps = []
+    for e in range(3):
+        n0 = len(seen)
+        r.epoch(e)
+        steps.append([rows for rows, _ in seen[n0:]])
+    for epoch in steps:
+        assert [len(rows) for rows in epoch] == [4, 4, 1]
+        assert sorted(sum(epoch, [])) == list(range(9))
+    assert steps[0] != steps[1]  # a fresh order each epoch
+    # the step of batch 0 moved the Adam moments of its own takes only
+    (rows0, m0), (_, m1) = seen[0], seen[1]
+    changed = np.flatnonzero((m1 - m0).abs().amax(dim=(0, 2)).numpy() > 0)
+    assert sorted(changed) == sorted(rows0)
 
 
 def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_path):

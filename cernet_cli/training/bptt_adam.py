@@ -187,6 +187,7 @@ class BPTTRule:
         check_settings(cfg, r.lr)
         self.cfg, self.epochs, self.out, self.seed_list = cfg, config.epochs, out, data.seed_list
         self.lr, self.truncate, self.autograd, self.identity = r.lr, r.truncate, r.autograd, data.identity
+        self.batch = r.batch
         torch.manual_seed(self.seed_list[0])
         self.net = init_ensemble(cfg, self.seed_list).to(device=device, dtype=data.dtype)
         self.x, self.C = data.x, data.C
@@ -215,6 +216,7 @@ class BPTTRule:
                 "device": device,
                 "truncate": r.truncate,
                 "take_codes": bool(r.take_codes),
+                "batch": r.batch,
             },
         }
         from cernet_cli.training.schedules import EpochSchedule
@@ -227,6 +229,8 @@ class BPTTRule:
 
     def epoch(self, epoch: int):
         self.sched(epoch)
+        if self.batch is not None and self.batch < self.x.shape[1]:
+            return self.minibatch_epoch(epoch)
         loss = bptt_epoch(self.net, self.C, self.x, self.named, self.autograd, self.truncate, self.codes).cpu().numpy()
         self.best.update(epoch, loss)
         if not np.any(np.isfinite(loss)):
@@ -235,6 +239,30 @@ class BPTTRule:
         self.opt.step()
         if self.codes is not None:
             self.codes.step(self.codes.grad, self.opt.param_groups[0]["lr"])
+        return loss, self.best.loss
+
+    def minibatch_epoch(self, epoch: int):
+        """``batch``: the loss of the whole set at the epoch's start (what best-so-far keeps the
+        weights for), then one Adam step per mini-batch, in an order seeded by the run's first
+        seed and the epoch (a resumed run draws the same)."""
+        with torch.no_grad():
+            _, terms, _ = self.net(self.codes.C if self.codes is not None else self.C, self.x)
+            loss = terms.mean(dim=(1, 2)).cpu().numpy()
+        self.best.update(epoch, loss)
+        if not np.any(np.isfinite(loss)):
+            return None
+        order = torch.randperm(self.x.shape[1], generator=torch.Generator().manual_seed(self.seed_list[0] * 1_000_003 + epoch))
+        if self.codes is not None:
+            self.codes.t += 1  # one step per take per epoch (TakeCodes.step)
+        for rows in order.to(self.x.device).split(self.batch):
+            C = self.codes.C[:, rows] if self.codes is not None else self.C[rows].expand(self.net.E, -1, -1)
+            _, grads, dC, _ = loss_and_grads(self.net, C, self.x[:, rows], truncate=self.truncate, want_C=self.codes is not None)
+            for name, p in self.named:
+                p.grad = grads[name]
+            clip_per_member(self.params, K.GRAD_CLIP)
+            self.opt.step()
+            if self.codes is not None:
+                self.codes.step(dC, self.opt.param_groups[0]["lr"], rows)
         return loss, self.best.loss
 
     def write(self, done: int, final: bool = False) -> None:

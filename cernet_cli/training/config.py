@@ -42,7 +42,7 @@ FALLBACK = {"preset": "E", "seeds": 1, "epochs": 1500, "activation": "tanh"}  # 
 
 # the recipe's training settings, tuned for its own epochs: with epochs given (--epochs, --paper, an
 # API call with epochs=) they give way and the run trains as before the recipe (training/recipe.py)
-WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes")
+WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes", "batch")
 
 # --paper: the paper's protocol, for the options not given
 PAPER = {"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE}
@@ -228,6 +228,17 @@ class BPTTConfig:
         flag="--take-codes/--no-take-codes",
         none=True,
     )
+    batch: int | None = opt(
+        None,
+        "int",
+        "bptt: takes per gradient step: each epoch visits every take once in mini-batches of this "
+        "many, in a fresh seeded order (an epoch is then several Adam steps; best-so-far scores the "
+        "whole set at the start of each epoch). Default: every take in one step (full batch).",
+        lo=1,
+        hi=1_000_000,
+        none=True,
+        none_means="full batch",
+    )
     autograd: bool = opt(
         False, "bool", "Gradients by torch autograd instead of the hand-written BPTT (a check).", cli=False, sweep=False
     )
@@ -239,6 +250,8 @@ class BPTTConfig:
             raise ConfigError("truncate is implemented in the hand-written BPTT only (autograd=False)")
         if self.take_codes and self.autograd:
             raise ConfigError("take_codes is implemented in the hand-written BPTT only (autograd=False)")
+        if self.batch is not None and self.autograd:
+            raise ConfigError("batch is implemented in the hand-written BPTT only (autograd=False)")
 
 
 @dataclass

@@ -37,13 +37,20 @@ class TakeCodes:
     def C(self) -> torch.Tensor:
         return self.onehot + self.d
 
-    def step(self, dC: torch.Tensor, lr: float) -> None:
-        """One Adam step on the offsets from dL/dC (E, N, K), then re-centre each class."""
-        self.t += 1
-        self.m.mul_(BETAS[0]).add_(dC, alpha=1 - BETAS[0])
-        self.v.mul_(BETAS[1]).addcmul_(dC, dC, value=1 - BETAS[1])
-        mh, vh = self.m / (1 - BETAS[0] ** self.t), self.v / (1 - BETAS[1] ** self.t)
-        self.d -= lr * mh / (vh.sqrt() + EPS)
+    def step(self, dC: torch.Tensor, lr: float, rows: torch.Tensor | None = None) -> None:
+        """One Adam step on the offsets from dL/dC (E, N, K), then re-centre each class.
+        ``rows``: dC (E, n, K) is the gradient of those takes only (a mini-batch) and only their
+        offsets and moments move; the caller advances ``t`` once per epoch (every take is in
+        exactly one mini-batch of an epoch, so ``t`` is each take's own step count)."""
+        if rows is None:
+            self.t += 1
+            rows = slice(None)
+        m, v = self.m[:, rows], self.v[:, rows]
+        m.mul_(BETAS[0]).add_(dC, alpha=1 - BETAS[0])
+        v.mul_(BETAS[1]).addcmul_(dC, dC, value=1 - BETAS[1])
+        self.m[:, rows], self.v[:, rows] = m, v
+        mh, vh = m / (1 - BETAS[0] ** self.t), v / (1 - BETAS[1] ** self.t)
+        self.d[:, rows] -= lr * mh / (vh.sqrt() + EPS)
         self.d -= self._mean @ self.d  # (N, N) @ (E, N, K): each class's mean offset is 0
 
     def state(self) -> dict[str, torch.Tensor]:
