@@ -42,6 +42,8 @@ SAMPLE = {
     "warmup": 1,
     "alpha_decay_at": 0.5,
     "take_codes": True,
+    "batch": 4,
+    "prefix_loss": True,
     "learn_upper_recurrent": True,
     "alpha_decay": False,
     "decay_end": 0.5,

@@ -199,3 +199,36 @@ def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_pa
     j.write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match="weights do not match"):
         load_model(tmp_path / "r")
+
+
+def test_prefix_weights_are_the_mean_over_prefix_lengths_of_each_prefixs_mean_loss():
+    from cernet_cli.training.bptt_adam import prefix_weights
+
+    T, B = 12, 3
+    terms = torch.rand(B, T, dtype=torch.float64)
+    by_prefix = torch.stack([terms[:, :n].mean() for n in range(1, T + 1)]).mean()
+    w = prefix_weights(T, B).double()
+    assert float((terms * w).sum()) == pytest.approx(float(by_prefix), rel=1e-6)
+    assert float(w.sum()) == pytest.approx(1 / B) and bool((w[:-1] > w[1:]).all())  # the first steps count most
+
+
+@pytest.mark.parametrize("batch", [None, 4])
+def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_path):
+    """With prefix_loss the run's loss is the prefix-weighted one (with mini-batches too), and the
+    stored weights and take codes give exactly the best of it."""
+    from cernet_cli import load_model
+    from cernet_cli.model.bptt import loss_and_grads
+    from cernet_cli.training.bptt_adam import prefix_weights, train
+
+    ds = takes(2)
+    data = save_dataset(ds, tmp_path / "two.npz")
+    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=10, threads=1, batch=batch)
+    r = train(str(data), out=tmp_path / "r", prefix_loss=True, **kw)
+    plain = train(str(data), **kw)
+    assert not np.allclose(r.history, plain.history)  # a different objective
+    mem = load_model(tmp_path / "r")
+    y = torch.as_tensor(mem.to_norm(np.asarray(ds.trajectories, dtype=np.float64)), dtype=mem.net.W_o.dtype).unsqueeze(0)
+    C = torch.as_tensor(mem.take_codes(ds.labels), dtype=mem.net.W_o.dtype).unsqueeze(0)
+    w = prefix_weights(y.shape[2], y.shape[1])
+    loss = float(loss_and_grads(mem.net, C, y, want_params=False, weight=w)[0][0])
+    assert loss == pytest.approx(r.min_loss[0], rel=1e-5)

@@ -52,15 +52,30 @@ def clip_per_member(params, max_norm: float) -> torch.Tensor:
     return norms
 
 
+def prefix_weights(T: int, B: int) -> torch.Tensor:
+    """(T,) loss weights of ``prefix_loss``: w_t = (1/T) sum_{n=t+1..T} 1/n, divided by B: the mean
+    over the prefix lengths n = 1..T of the mean loss of the first n steps (they sum to 1 / B)."""
+    inv = 1.0 / torch.arange(1, T + 1, dtype=torch.float64)
+    return (inv.flip(0).cumsum(0).flip(0) / (T * B)).to(torch.float32)
+
+
 def bptt_epoch(
-    net: CERNet, C: torch.Tensor, x: torch.Tensor, named, autograd: bool = False, truncate: int | None = None, codes=None
+    net: CERNet,
+    C: torch.Tensor,
+    x: torch.Tensor,
+    named,
+    autograd: bool = False,
+    truncate: int | None = None,
+    codes=None,
+    weight=None,
 ) -> torch.Tensor:
     """Gradients of Eq. 7 into every parameter's ``.grad``; returns the per-seed loss (E,).
-    ``codes`` (training/take_codes.py): the per-take class vectors replace ``C``; dL/dC goes to ``codes.grad``."""
+    ``codes`` (training/take_codes.py): the per-take class vectors replace ``C``; dL/dC goes to ``codes.grad``.
+    ``weight``: per-step loss weights (``prefix_weights``; None: the mean)."""
     if codes is not None:
         if autograd:
             raise ValueError("take_codes is implemented in the hand-written BPTT only (autograd=False)")
-        per_seed, grads, codes.grad, _ = loss_and_grads(net, codes.C, x, truncate=truncate, want_C=True)
+        per_seed, grads, codes.grad, _ = loss_and_grads(net, codes.C, x, truncate=truncate, want_C=True, weight=weight)
         for name, p in named:
             p.grad = grads[name]
         return per_seed.detach()
@@ -71,7 +86,7 @@ def bptt_epoch(
             p.grad = None
         per_seed.sum().backward()
         return per_seed.detach()
-    per_seed, grads, _, _ = loss_and_grads(net, C.expand(net.E, -1, -1), x, truncate=truncate)  # bptt.py
+    per_seed, grads, _, _ = loss_and_grads(net, C.expand(net.E, -1, -1), x, truncate=truncate, weight=weight)  # bptt.py
     for name, p in named:
         p.grad = grads[name]
     return per_seed.detach()
@@ -188,6 +203,7 @@ class BPTTRule:
         self.cfg, self.epochs, self.out, self.seed_list = cfg, config.epochs, out, data.seed_list
         self.lr, self.truncate, self.autograd, self.identity = r.lr, r.truncate, r.autograd, data.identity
         self.batch = r.batch
+        self.prefix_loss = bool(r.prefix_loss)
         torch.manual_seed(self.seed_list[0])
         self.net = init_ensemble(cfg, self.seed_list).to(device=device, dtype=data.dtype)
         self.x, self.C = data.x, data.C
@@ -217,6 +233,7 @@ class BPTTRule:
                 "truncate": r.truncate,
                 "take_codes": bool(r.take_codes),
                 "batch": r.batch,
+                "prefix_loss": bool(r.prefix_loss),
             },
         }
         from cernet_cli.training.schedules import EpochSchedule
@@ -231,7 +248,8 @@ class BPTTRule:
         self.sched(epoch)
         if self.batch is not None and self.batch < self.x.shape[1]:
             return self.minibatch_epoch(epoch)
-        loss = bptt_epoch(self.net, self.C, self.x, self.named, self.autograd, self.truncate, self.codes).cpu().numpy()
+        w = self.weight(self.x.shape[1])
+        loss = bptt_epoch(self.net, self.C, self.x, self.named, self.autograd, self.truncate, self.codes, w).cpu().numpy()
         self.best.update(epoch, loss)
         if not np.any(np.isfinite(loss)):
             return None
@@ -241,13 +259,20 @@ class BPTTRule:
             self.codes.step(self.codes.grad, self.opt.param_groups[0]["lr"])
         return loss, self.best.loss
 
+    def weight(self, B: int):
+        """The per-step loss weights of a batch of B takes (None: the mean over steps and takes)."""
+        if not self.prefix_loss:
+            return None
+        return prefix_weights(self.x.shape[2], B).to(device=self.x.device, dtype=self.x.dtype)
+
     def minibatch_epoch(self, epoch: int):
         """``batch``: the loss of the whole set at the epoch's start (what best-so-far keeps the
         weights for), then one Adam step per mini-batch, in an order seeded by the run's first
         seed and the epoch (a resumed run draws the same)."""
         with torch.no_grad():
             _, terms, _ = self.net(self.codes.C if self.codes is not None else self.C, self.x)
-            loss = terms.mean(dim=(1, 2)).cpu().numpy()
+            w = self.weight(self.x.shape[1])
+            loss = (terms.mean(dim=(1, 2)) if w is None else (terms * w.to(terms)).sum(dim=(1, 2))).cpu().numpy()
         self.best.update(epoch, loss)
         if not np.any(np.isfinite(loss)):
             return None
@@ -256,7 +281,9 @@ class BPTTRule:
             self.codes.t += 1  # one step per take per epoch (TakeCodes.step)
         for rows in order.to(self.x.device).split(self.batch):
             C = self.codes.C[:, rows] if self.codes is not None else self.C[rows].expand(self.net.E, -1, -1)
-            _, grads, dC, _ = loss_and_grads(self.net, C, self.x[:, rows], truncate=self.truncate, want_C=self.codes is not None)
+            _, grads, dC, _ = loss_and_grads(
+                self.net, C, self.x[:, rows], truncate=self.truncate, want_C=self.codes is not None, weight=self.weight(len(rows))
+            )
             for name, p in self.named:
                 p.grad = grads[name]
             clip_per_member(self.params, K.GRAD_CLIP)

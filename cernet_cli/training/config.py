@@ -42,7 +42,7 @@ FALLBACK = {"preset": "E", "seeds": 1, "epochs": 1500, "activation": "tanh"}  # 
 
 # the recipe's training settings, tuned for its own epochs: with epochs given (--epochs, --paper, an
 # API call with epochs=) they give way and the run trains as before the recipe (training/recipe.py)
-WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes", "batch")
+WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes", "batch", "prefix_loss")
 
 # --paper: the paper's protocol, for the options not given
 PAPER = {"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE}
@@ -239,6 +239,15 @@ class BPTTConfig:
         none=True,
         none_means="full batch",
     )
+    prefix_loss: bool | None = opt(
+        None,
+        "bool",
+        "bptt: weight step t of the loss by the mean of 1/n over the prefix lengths n > t, i.e. "
+        "the mean over every prefix length of that prefix's mean error (recognition scores "
+        "prefixes, so the first steps count most). Default: off (every step alike, Eq. 7's mean).",
+        flag="--prefix-loss/--no-prefix-loss",
+        none=True,
+    )
     autograd: bool = opt(
         False, "bool", "Gradients by torch autograd instead of the hand-written BPTT (a check).", cli=False, sweep=False
     )
@@ -252,6 +261,8 @@ class BPTTConfig:
             raise ConfigError("take_codes is implemented in the hand-written BPTT only (autograd=False)")
         if self.batch is not None and self.autograd:
             raise ConfigError("batch is implemented in the hand-written BPTT only (autograd=False)")
+        if self.prefix_loss and self.autograd:
+            raise ConfigError("prefix_loss is implemented in the hand-written BPTT only (autograd=False)")
 
 
 @dataclass
@@ -674,6 +685,7 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
         r.schedule = r.schedule or "constant"
         r.warmup = r.warmup if r.warmup is not None else 0
         r.take_codes = bool(r.take_codes)
+        r.prefix_loss = bool(r.prefix_loss)
     return out.validate()
 
 
