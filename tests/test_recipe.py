@@ -11,7 +11,7 @@ from test_newcomer import _train_args
 
 from cernet_cli.data.alphabet import builtin_alphabet
 from cernet_cli.data.dataset import Dataset, save_dataset
-from cernet_cli.training.recipe import MAX_EPOCHS, MIN_EPOCHS, auto_recipe, data_size
+from cernet_cli.training.recipe import BATCH, MAX_EPOCHS, MIN_BATCH_EPOCHS, auto_recipe, data_size
 
 
 def takes(k: int, classes: int = 3, T: int = 30) -> Dataset:
@@ -26,10 +26,15 @@ def test_one_take_per_class_gets_the_demos_recipe():
     assert r == {"preset": "C", "activation": "tanh", "lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
 
 
-def test_several_takes_learn_a_vector_per_take_and_fewer_epochs_the_more_takes():
+def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_when_large():
     three, five = auto_recipe(takes(3, 26, 100)), auto_recipe(takes(5, 26, 100))
-    assert three["take_codes"] and three["alpha_decay"] == 0.5 and three["preset"] == "C" and three["schedule"] == "constant"
-    assert MIN_EPOCHS <= five["epochs"] < three["epochs"] <= MAX_EPOCHS
+    for r in (three, five):
+        assert r["take_codes"] and r["prefix_loss"] and r["alpha_decay"] == 0.5 and r["preset"] == "C"
+    # PbDlib 3-shot's size: full batch, 2,000 epochs at a constant rate
+    assert (three["schedule"], three["epochs"], three.get("batch")) == ("constant", 2000, None)
+    # 5-shot's: a full batch would leave 1,200 steps, so mini-batches, fewer (costlier) epochs, hold
+    assert (five["schedule"], five["batch"], five["epochs"]) == ("hold", BATCH, 600)
+    assert auto_recipe(takes(3, 200, 100))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
     assert auto_recipe(takes(2, 2, 10))["epochs"] == MAX_EPOCHS  # a tiny set: the most epochs
     assert data_size(takes(3)) == {"classes": 3, "takes": 9, "max_takes": 3, "steps": 30, "dims": 3}
 
@@ -39,11 +44,18 @@ def test_bare_cli_takes_the_recipe_and_each_option_given_overrides_its_part(monk
     out = ["--out", str(tmp_path / "r"), "--data", data]
     bare = _train_args(monkeypatch, out)
     want = auto_recipe(takes(3))
-    assert (bare["preset"], bare["lr"], bare["alpha_decay_at"], bare["take_codes"]) == ("C", 1.5e-2, 0.5, True)
+    assert (bare["preset"], bare["lr"], bare["alpha_decay_at"], bare["take_codes"], bare["prefix_loss"]) == (
+        "C",
+        1.5e-2,
+        0.5,
+        True,
+        True,
+    )
     mine = _train_args(monkeypatch, [*out, "--lr", "1e-3", "--no-take-codes", "--preset", "B"])
     assert (mine["preset"], mine["lr"], mine["alpha_decay_at"], mine["take_codes"]) == ("B", 1e-3, 0.5, False)
     explicit = _train_args(monkeypatch, [*out, "--epochs", "50"])  # an explicit length: as before the recipe
     assert (explicit["epochs"], explicit["lr"], explicit["alpha_decay_at"], explicit["take_codes"]) == (50, 3e-3, None, False)
+    assert (explicit["prefix_loss"], explicit["batch"]) == (False, None)
     assert want["epochs"] == _train_args(monkeypatch, out)["epochs"]
     ref = _train_args(monkeypatch, [*out, "--rule", "release"])  # the released regime: its own protocol
     assert ref["preset"] == "E" and not ref.get("take_codes")
@@ -55,7 +67,7 @@ def test_help_states_the_rule():
     from cernet_cli.cli import app
 
     h = CliRunner().invoke(app, ["train", "--help"], env={"COLUMNS": "200"}).output
-    assert "chooses its recipe from the data" in h and "--take-codes" in h
+    assert "chooses its recipe from the data" in h and "--take-codes" in h and "--prefix-loss" in h and "--batch 26" in h
 
 
 def test_api_fills_only_the_options_left_auto(monkeypatch):

@@ -99,7 +99,10 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     A bare [bold]cernet train[/] chooses its recipe from the data's size (each option given overrides
     its part; an explicit --epochs keeps lr 3e-3, constant, no take codes): C, tanh, 1 seed, lr 1.5e-2; one take per
     class: 2,000 epochs; several takes of a class: also a learnt class vector per take (--take-codes),
-    --alpha-decay-at 0.5, and 15.6M / (takes x steps) epochs rounded to 100, within 1,000-4,000.
+    --alpha-decay-at 0.5, a loss that weights the first steps most (--prefix-loss: recognition scores
+    prefixes; --no-prefix-loss regenerates whole takes more faithfully), and 15.6M / (takes x steps)
+    full-batch epochs rounded to 100 (at most 4,000); where that is under 2,000, mini-batches of 26
+    (--batch 26, --schedule hold) for 7.8M / (takes x steps) epochs (at least 300).
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
 
     Examples:

@@ -14,14 +14,20 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   (``take_codes``, centred on the class's one-hot: training/take_codes.py), so it can regenerate
   each take and not only their mean (the checkpoint keeps them: recognition uses them as its
   per-take hypotheses); the posterior feedback falls to 0 at half the epochs (``alpha_decay``
-  0.5: the second half trains the open-loop regeneration that recognition uses); the rate stays
-  at 1.5e-2: some 800 epochs into the open-loop half the loss blows up (PbDlib 3-shot, two runs:
-  at epoch ~1,950 of 3,000 and ~1,800 of 2,000), and best-so-far keeps the weights and take codes
-  from before it; a cosine rate does not blow up but recognised worse on the same data (Top-1 at
-  25/50 % observed 0.70 / 0.94 against 0.73 / 0.97, one seed each: docs/evaluation.md); epochs
-  fall with the number of takes so that one run stays near the same CPU budget
-  (``TAKE_STEP_BUDGET`` take-steps x epochs, at least ``MIN_EPOCHS``, at most ``MAX_EPOCHS``):
-  PbDlib 3-shot 2,000 epochs (745 s on one core of the 2-core machine at load 2-4), 5-shot 1,200.
+  0.5: the second half trains the open-loop regeneration that recognition uses); the loss weights
+  the first steps most (``prefix_loss``: the mean over every prefix length of that prefix's mean
+  error, as recognition scores prefixes: PbDlib 3-shot Top-1 at 25 % observed 0.73 -> 0.78,
+  5-shot 0.63 -> 0.74, one seed each; the price is the regeneration of the whole take, memory
+  fidelity 1.21 -> 2.00 on 3-shot: ``--no-prefix-loss`` trains the most faithful regeneration
+  for reproducing the takes).  An epoch costs takes x steps, so epochs fall with the set's size
+  (``TAKE_STEP_BUDGET``): while that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is
+  one full-batch Adam step at lr 1.5e-2 constant (PbDlib 3-shot: 2,000 epochs, 542 s on one core
+  at load ~2; the loss blows up some 400-800 epochs into the open-loop half and best-so-far keeps
+  the weights and take codes from before it); a larger set would get too few steps (5-shot:
+  1,200: Top-1 0.49 at 25 %, fidelity 2.59), so it trains in mini-batches of ``BATCH`` takes
+  (several Adam steps an epoch, ``BATCH_STEP_BUDGET``) at a rate held until the open-loop half
+  and then lowered along a cosine (``hold``: at a constant rate the mini-batch noise kept the loss
+  at 2.6e-4 against 1.4e-4): PbDlib 5-shot 600 epochs, 551 s.  Measured in docs/evaluation.md.
 
 Only options the user did not set take these values; no value depends on anything but the
 data's size (classes, takes per class, steps, dimensions).  Pure: no torch.
@@ -33,8 +39,12 @@ from collections import Counter
 
 PRESET = "C"
 ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
-TAKE_STEP_BUDGET = 2000 * 78 * 100  # take-steps x epochs of a run: PbDlib 3-shot (78 takes of 100 steps) 2,000
-MIN_EPOCHS, MAX_EPOCHS = 1000, 4000
+TAKE_STEP_BUDGET = 2000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 2,000
+FULL_BATCH_STEPS = 2000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
+BATCH = 26  # takes per mini-batch
+BATCH_STEP_BUDGET = 600 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 600
+MAX_EPOCHS = 4000
+MIN_BATCH_EPOCHS = 300
 
 
 def data_size(ds) -> dict[str, int]:
@@ -51,21 +61,18 @@ def data_size(ds) -> dict[str, int]:
 
 def auto_recipe(ds) -> dict[str, object]:
     """Train option values chosen from the size of ``ds`` (module docstring): keys among preset,
-    epochs, lr, schedule, activation, alpha_decay (the bptt rule's alpha_decay_at) and take_codes."""
+    epochs, lr, schedule, activation, alpha_decay (the bptt rule's alpha_decay_at), take_codes,
+    prefix_loss and batch."""
     n = data_size(ds)
     if n["max_takes"] <= 1:
         return {"preset": PRESET, "activation": "tanh", **ONE_TAKE}
-    epochs = TAKE_STEP_BUDGET // max(1, n["takes"] * n["steps"])
-    epochs = int(min(MAX_EPOCHS, max(MIN_EPOCHS, round(epochs, -2))))
-    return {
-        "preset": PRESET,
-        "activation": "tanh",
-        "lr": 1.5e-2,
-        "schedule": "constant",
-        "epochs": epochs,
-        "alpha_decay": 0.5,
-        "take_codes": True,
-    }
+    size = max(1, n["takes"] * n["steps"])
+    several = {"preset": PRESET, "activation": "tanh", "lr": 1.5e-2, "alpha_decay": 0.5, "take_codes": True, "prefix_loss": True}
+    full = TAKE_STEP_BUDGET // size
+    if full >= FULL_BATCH_STEPS:
+        return {**several, "schedule": "constant", "epochs": int(min(MAX_EPOCHS, round(full, -2)))}
+    epochs = int(min(MAX_EPOCHS, max(MIN_BATCH_EPOCHS, round(BATCH_STEP_BUDGET // size, -2))))
+    return {**several, "schedule": "hold", "batch": BATCH, "epochs": epochs}
 
 
 def describe(ds, recipe: dict) -> str:
