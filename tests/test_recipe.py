@@ -11,7 +11,7 @@ from test_newcomer import _train_args
 
 from cernet_cli.data.alphabet import builtin_alphabet
 from cernet_cli.data.dataset import Dataset, save_dataset
-from cernet_cli.training.recipe import MAX_EPOCHS, MIN_EPOCHS, auto_recipe, data_size
+from cernet_cli.training.recipe import BATCH, MAX_EPOCHS, MIN_BATCH_EPOCHS, auto_recipe, data_size
 
 
 def takes(k: int, classes: int = 3, T: int = 30) -> Dataset:
@@ -26,10 +26,15 @@ def test_one_take_per_class_gets_the_demos_recipe():
     assert r == {"preset": "C", "activation": "tanh", "lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
 
 
-def test_several_takes_learn_a_vector_per_take_and_fewer_epochs_the_more_takes():
+def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_when_large():
     three, five = auto_recipe(takes(3, 26, 100)), auto_recipe(takes(5, 26, 100))
-    assert three["take_codes"] and three["alpha_decay"] == 0.5 and three["preset"] == "C" and three["schedule"] == "constant"
-    assert MIN_EPOCHS <= five["epochs"] < three["epochs"] <= MAX_EPOCHS
+    for r in (three, five):
+        assert r["take_codes"] and r["prefix_loss"] and r["alpha_decay"] == 0.5 and r["preset"] == "C"
+    # PbDlib 3-shot's size: full batch, 2,000 epochs at a constant rate
+    assert (three["schedule"], three["epochs"], three.get("batch")) == ("constant", 2000, None)
+    # 5-shot's: a full batch would leave 1,200 steps, so mini-batches, fewer (costlier) epochs, hold
+    assert (five["schedule"], five["batch"], five["epochs"]) == ("hold", BATCH, 600)
+    assert auto_recipe(takes(3, 200, 100))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
     assert auto_recipe(takes(2, 2, 10))["epochs"] == MAX_EPOCHS  # a tiny set: the most epochs
     assert data_size(takes(3)) == {"classes": 3, "takes": 9, "max_takes": 3, "steps": 30, "dims": 3}
 
@@ -39,11 +44,18 @@ def test_bare_cli_takes_the_recipe_and_each_option_given_overrides_its_part(monk
     out = ["--out", str(tmp_path / "r"), "--data", data]
     bare = _train_args(monkeypatch, out)
     want = auto_recipe(takes(3))
-    assert (bare["preset"], bare["lr"], bare["alpha_decay_at"], bare["take_codes"]) == ("C", 1.5e-2, 0.5, True)
+    assert (bare["preset"], bare["lr"], bare["alpha_decay_at"], bare["take_codes"], bare["prefix_loss"]) == (
+        "C",
+        1.5e-2,
+        0.5,
+        True,
+        True,
+    )
     mine = _train_args(monkeypatch, [*out, "--lr", "1e-3", "--no-take-codes", "--preset", "B"])
     assert (mine["preset"], mine["lr"], mine["alpha_decay_at"], mine["take_codes"]) == ("B", 1e-3, 0.5, False)
     explicit = _train_args(monkeypatch, [*out, "--epochs", "50"])  # an explicit length: as before the recipe
     assert (explicit["epochs"], explicit["lr"], explicit["alpha_decay_at"], explicit["take_codes"]) == (50, 3e-3, None, False)
+    assert (explicit["prefix_loss"], explicit["batch"]) == (False, None)
     assert want["epochs"] == _train_args(monkeypatch, out)["epochs"]
     ref = _train_args(monkeypatch, [*out, "--rule", "release"])  # the released regime: its own protocol
     assert ref["preset"] == "E" and not ref.get("take_codes")
@@ -55,7 +67,7 @@ def test_help_states_the_rule():
     from cernet_cli.cli import app
 
     h = CliRunner().invoke(app, ["train", "--help"], env={"COLUMNS": "200"}).output
-    assert "chooses its recipe from the data" in h and "--take-codes" in h
+    assert "chooses its recipe from the data" in h and "--take-codes" in h and "--prefix-loss" in h and "--batch 26" in h
 
 
 def test_api_fills_only_the_options_left_auto(monkeypatch):
@@ -93,14 +105,16 @@ def test_take_codes_train_and_keep_each_class_centred(k, tmp_path):
     assert (np.abs(d).max() > 1e-3) == (k > 1)  # a take alone in its class keeps its one-hot
 
 
-def test_a_run_with_take_codes_resumes_exactly(tmp_path):
-    """The per-take vectors and their Adam moments are part of the resume state."""
+@pytest.mark.parametrize("batch", [None, 4])
+def test_a_run_with_take_codes_resumes_exactly(batch, tmp_path):
+    """The per-take vectors and their Adam moments are part of the resume state (mini-batches:
+    the resumed epochs draw the same order)."""
     from test_resume import Killed, _same_run, stop_at
 
     from cernet_cli.training.bptt_adam import train
 
     data = str(save_dataset(takes(2), tmp_path / "two.npz"))
-    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=4, threads=1)
+    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=4, threads=1, batch=batch)
     a, b = tmp_path / "straight", tmp_path / "killed"
     ra = train(data, out=a, **kw)
     with pytest.raises(Killed):
@@ -110,9 +124,11 @@ def test_a_run_with_take_codes_resumes_exactly(tmp_path):
     _same_run(a, b, ra, rb)
 
 
-def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_hypotheses(tmp_path):
+@pytest.mark.parametrize("batch", [None, 4])
+def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_hypotheses(batch, tmp_path):
     """The checkpoint keeps the class vector learnt for each take at the epoch whose weights it
-    holds; recognition uses them as its per-take hypotheses instead of fitting new ones."""
+    holds; recognition uses them as its per-take hypotheses instead of fitting new ones (with
+    mini-batches too: best-so-far scores the whole set with the weights it keeps)."""
     from safetensors.torch import load_file
 
     from cernet_cli import load_model
@@ -122,7 +138,7 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
 
     ds = takes(2)
     data = save_dataset(ds, tmp_path / "two.npz")
-    r = train(str(data), out=tmp_path / "r", preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=12, threads=1)
+    r = train(str(data), out=tmp_path / "r", preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=12, threads=1, batch=batch)
     mem = load_model(tmp_path / "r")
     codes = mem.take_codes(ds.labels)
     assert codes.shape == (len(ds.labels), len(ds.classes))
@@ -142,6 +158,44 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
     assert cal.fitted_with["demo_C_iters"] == "learnt in training (take codes)"
 
 
+def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeypatch):
+    """``batch`` b: ceil(N / b) gradient steps an epoch, each on b takes (the last on the rest),
+    every take exactly once, in an order that changes from epoch to epoch; the take codes of a
+    batch's takes only move in its step."""
+    from cernet_cli.model import bptt
+    from cernet_cli.training import bptt_adam
+    from cernet_cli.training.config import from_options, resolve
+    from cernet_cli.training.loop import RunData
+
+    ds = takes(3)  # 9 takes
+    config = resolve(
+        from_options("bptt", data=ds, preset="A", epochs=3, lr=1e-2, take_codes=True, batch=4, threads=1, device="cpu"), ds
+    )
+    r = bptt_adam.BPTTRule(config, RunData.load(config, ds), None)
+    x = r.x[0].numpy()
+    seen, real = [], bptt.loss_and_grads
+
+    def spy(net, C, y, *a, **kw):
+        before = r.codes.m.clone()
+        seen.append(([int(np.flatnonzero((x == t).all(axis=(1, 2)))[0]) for t in y[0].numpy()], before))
+        return real(net, C, y, *a, **kw)
+
+    monkeypatch.setattr(bptt_adam, "loss_and_grads", spy)
+    steps = []
+    for e in range(3):
+        n0 = len(seen)
+        r.epoch(e)
+        steps.append([rows for rows, _ in seen[n0:]])
+    for epoch in steps:
+        assert [len(rows) for rows in epoch] == [4, 4, 1]
+        assert sorted(sum(epoch, [])) == list(range(9))
+    assert steps[0] != steps[1]  # a fresh order each epoch
+    # the step of batch 0 moved the Adam moments of its own takes only
+    (rows0, m0), (_, m1) = seen[0], seen[1]
+    changed = np.flatnonzero((m1 - m0).abs().amax(dim=(0, 2)).numpy() > 0)
+    assert sorted(changed) == sorted(rows0)
+
+
 def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_path):
     import json
 
@@ -157,3 +211,36 @@ def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_pa
     j.write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match="weights do not match"):
         load_model(tmp_path / "r")
+
+
+def test_prefix_weights_are_the_mean_over_prefix_lengths_of_each_prefixs_mean_loss():
+    from cernet_cli.training.bptt_adam import prefix_weights
+
+    T, B = 12, 3
+    terms = torch.rand(B, T, dtype=torch.float64)
+    by_prefix = torch.stack([terms[:, :n].mean() for n in range(1, T + 1)]).mean()
+    w = prefix_weights(T, B).double()
+    assert float((terms * w).sum()) == pytest.approx(float(by_prefix), rel=1e-6)
+    assert float(w.sum()) == pytest.approx(1 / B) and bool((w[:-1] > w[1:]).all())  # the first steps count most
+
+
+@pytest.mark.parametrize("batch", [None, 4])
+def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_path):
+    """With prefix_loss the run's loss is the prefix-weighted one (with mini-batches too), and the
+    stored weights and take codes give exactly the best of it."""
+    from cernet_cli import load_model
+    from cernet_cli.model.bptt import loss_and_grads
+    from cernet_cli.training.bptt_adam import prefix_weights, train
+
+    ds = takes(2)
+    data = save_dataset(ds, tmp_path / "two.npz")
+    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=10, threads=1, batch=batch)
+    r = train(str(data), out=tmp_path / "r", prefix_loss=True, **kw)
+    plain = train(str(data), **kw)
+    assert not np.allclose(r.history, plain.history)  # a different objective
+    mem = load_model(tmp_path / "r")
+    y = torch.as_tensor(mem.to_norm(np.asarray(ds.trajectories, dtype=np.float64)), dtype=mem.net.W_o.dtype).unsqueeze(0)
+    C = torch.as_tensor(mem.take_codes(ds.labels), dtype=mem.net.W_o.dtype).unsqueeze(0)
+    w = prefix_weights(y.shape[2], y.shape[1])
+    loss = float(loss_and_grads(mem.net, C, y, want_params=False, weight=w)[0][0])
+    assert loss == pytest.approx(r.min_loss[0], rel=1e-5)

@@ -28,6 +28,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from typing import Any
 
 from cernet_cli import constants as K
+from cernet_cli.training.schedules import KINDS as SCHEDULES
 
 # ranges of the counts: far above the paper's protocol (10 seeds x 10,000 epochs), low enough that
 # the per-epoch loss history (epochs x seeds float32) and the augmented set fit in memory
@@ -41,7 +42,7 @@ FALLBACK = {"preset": "E", "seeds": 1, "epochs": 1500, "activation": "tanh"}  # 
 
 # the recipe's training settings, tuned for its own epochs: with epochs given (--epochs, --paper, an
 # API call with epochs=) they give way and the run trains as before the recipe (training/recipe.py)
-WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes")
+WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes", "batch", "prefix_loss")
 
 # --paper: the paper's protocol, for the options not given
 PAPER = {"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE}
@@ -199,8 +200,9 @@ class BPTTConfig:
         "str",
         "bptt: learning-rate schedule: constant (--lr every epoch), cosine (linear "
         "warm-up over --warmup epochs, then cosine to 0) or onecycle (--lr/25 rising to --lr over "
-        "--warmup epochs, default 30%, then cosine to --lr*1e-4). Default: constant.",
-        choices=("constant", "cosine", "onecycle"),
+        "--warmup epochs, default 30%, then cosine to --lr*1e-4) or hold (--lr until the feedback "
+        "reaches 0 at --alpha-decay-at, half the epochs without it, then cosine to 0). Default: constant.",
+        choices=SCHEDULES,
         none=True,
     )
     warmup: int | None = opt(
@@ -226,6 +228,26 @@ class BPTTConfig:
         flag="--take-codes/--no-take-codes",
         none=True,
     )
+    batch: int | None = opt(
+        None,
+        "int",
+        "bptt: takes per gradient step: each epoch visits every take once in mini-batches of this "
+        "many, in a fresh seeded order (an epoch is then several Adam steps; best-so-far scores the "
+        "whole set at the start of each epoch). Default: every take in one step (full batch).",
+        lo=1,
+        hi=1_000_000,
+        none=True,
+        none_means="full batch",
+    )
+    prefix_loss: bool | None = opt(
+        None,
+        "bool",
+        "bptt: weight step t of the loss by the mean of 1/n over the prefix lengths n > t, i.e. "
+        "the mean over every prefix length of that prefix's mean error (recognition scores "
+        "prefixes, so the first steps count most). Default: off (every step alike, Eq. 7's mean).",
+        flag="--prefix-loss/--no-prefix-loss",
+        none=True,
+    )
     autograd: bool = opt(
         False, "bool", "Gradients by torch autograd instead of the hand-written BPTT (a check).", cli=False, sweep=False
     )
@@ -237,6 +259,10 @@ class BPTTConfig:
             raise ConfigError("truncate is implemented in the hand-written BPTT only (autograd=False)")
         if self.take_codes and self.autograd:
             raise ConfigError("take_codes is implemented in the hand-written BPTT only (autograd=False)")
+        if self.batch is not None and self.autograd:
+            raise ConfigError("batch is implemented in the hand-written BPTT only (autograd=False)")
+        if self.prefix_loss and self.autograd:
+            raise ConfigError("prefix_loss is implemented in the hand-written BPTT only (autograd=False)")
 
 
 @dataclass
@@ -659,6 +685,7 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
         r.schedule = r.schedule or "constant"
         r.warmup = r.warmup if r.warmup is not None else 0
         r.take_codes = bool(r.take_codes)
+        r.prefix_loss = bool(r.prefix_loss)
     return out.validate()
 
 
