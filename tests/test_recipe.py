@@ -176,6 +176,8 @@ def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeyp
     seen, real = [], bptt.loss_and_grads
 
     def spy(net, C, y, *a, **kw):
+        if kw.get("want_params") is False:  # best-so-far's loss of the whole set: no step
+            return real(net, C, y, *a, **kw)
         before = r.codes.m.clone()
         seen.append(([int(np.flatnonzero((x == t).all(axis=(1, 2)))[0]) for t in y[0].numpy()], before))
         return real(net, C, y, *a, **kw)

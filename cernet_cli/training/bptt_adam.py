@@ -265,14 +265,20 @@ class BPTTRule:
             return None
         return prefix_weights(self.x.shape[2], B).to(device=self.x.device, dtype=self.x.dtype)
 
+    def class_vectors(self, rows: torch.Tensor) -> torch.Tensor:
+        """(E, n, K) class vectors of the takes ``rows``: their take codes, else their one-hots."""
+        return self.codes.C[:, rows] if self.codes is not None else self.C[rows].expand(self.net.E, -1, -1)
+
     def minibatch_epoch(self, epoch: int):
         """``batch``: the loss of the whole set at the epoch's start (what best-so-far keeps the
         weights for), then one Adam step per mini-batch, in an order seeded by the run's first
         seed and the epoch (a resumed run draws the same)."""
-        with torch.no_grad():
-            _, terms, _ = self.net(self.codes.C if self.codes is not None else self.C, self.x)
-            w = self.weight(self.x.shape[1])
-            loss = (terms.mean(dim=(1, 2)) if w is None else (terms * w.to(terms)).sum(dim=(1, 2))).cpu().numpy()
+        every = torch.arange(self.x.shape[1], device=self.x.device)
+        with torch.no_grad():  # the loss alone: no backward pass
+            loss = loss_and_grads(self.net, self.class_vectors(every), self.x, want_params=False, weight=self.weight(len(every)))[
+                0
+            ]
+        loss = loss.cpu().numpy()
         self.best.update(epoch, loss)
         if not np.any(np.isfinite(loss)):
             return None
@@ -280,9 +286,13 @@ class BPTTRule:
         if self.codes is not None:
             self.codes.t += 1  # one step per take per epoch (TakeCodes.step)
         for rows in order.to(self.x.device).split(self.batch):
-            C = self.codes.C[:, rows] if self.codes is not None else self.C[rows].expand(self.net.E, -1, -1)
             _, grads, dC, _ = loss_and_grads(
-                self.net, C, self.x[:, rows], truncate=self.truncate, want_C=self.codes is not None, weight=self.weight(len(rows))
+                self.net,
+                self.class_vectors(rows),
+                self.x[:, rows],
+                truncate=self.truncate,
+                want_C=self.codes is not None,
+                weight=self.weight(len(rows)),
             )
             for name, p in self.named:
                 p.grad = grads[name]
