@@ -246,3 +246,37 @@ def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_p
     w = prefix_weights(y.shape[2], y.shape[1])
     loss = float(loss_and_grads(mem.net, C, y, want_params=False, weight=w)[0][0])
     assert loss == pytest.approx(r.min_loss[0], rel=1e-5)
+
+
+def test_a_stop_inside_a_mini_batch_epoch_waits_for_its_end_and_resumes_exactly(monkeypatch, tmp_path):
+    """SIGTERM between two mini-batch steps: the epoch finishes (resume counts whole epochs), the
+    run stops after it with its state saved, and --resume then equals a straight run."""
+    import os
+    import signal
+
+    from test_resume import _same_run
+
+    from cernet_cli.signals import handle_stops
+    from cernet_cli.training import bptt_adam
+
+    data = str(save_dataset(takes(2), tmp_path / "two.npz"))  # 6 takes: 2 batches of 4 an epoch
+    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=100, threads=1, batch=4)
+    a, b = tmp_path / "straight", tmp_path / "stopped"
+    ra = bptt_adam.train(data, out=a, **kw)
+    steps, real = [], bptt_adam.loss_and_grads
+
+    def spy(*args, **k):
+        if k.get("want_params") is not False:
+            steps.append(1)
+            if len(steps) == 7:  # epoch 3's first batch: its second still to come
+                os.kill(os.getpid(), signal.SIGTERM)
+        return real(*args, **k)
+
+    monkeypatch.setattr(bptt_adam, "loss_and_grads", spy)
+    with handle_stops():
+        stopped = bptt_adam.train(data, out=b, **kw)
+    monkeypatch.undo()
+    assert stopped.interrupted and stopped.epochs_done == 4 and len(steps) == 8
+    rb = bptt_adam.train(data, out=b, resume=True, **kw)
+    assert rb.resumed_from == 4
+    _same_run(a, b, ra, rb)

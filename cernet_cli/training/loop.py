@@ -251,14 +251,20 @@ def run_rule(
         tensors, meta = rule.state(done)
         save_state(out, done, tensors, {**meta, "wall_s": wall, "config": config}, rule.settings)
 
+    from cernet_cli.signals import deferred
+
     t0, done, interrupted, diverged = time.perf_counter(), start, False, None
     try:
         for epoch in range(start, rule.epochs):
-            losses = rule.epoch(epoch)
+            # an epoch is what resume counts: a stop during one (e.g. between two mini-batch
+            # steps) is held until it ends, so the saved state is always that of whole epochs
+            with deferred():
+                losses = rule.epoch(epoch)
+                if losses is not None:
+                    done = epoch + 1
             if losses is None:  # every seed diverged: stop, keep the last finite weights
                 diverged = epoch
                 break
-            done = epoch + 1
             if progress is not None:
                 progress(done, *losses)
             if save_every and done % save_every == 0:
@@ -268,8 +274,6 @@ def run_rule(
         interrupted = True
     wall = wall_before + time.perf_counter() - t0
     res = rule.result(done, wall, interrupted, start if resume else None)
-    from cernet_cli.signals import deferred
-
     with deferred():  # a second signal cannot cut the last save short
         rule.write(done, final=True)
         if interrupted and diverged is None:
