@@ -5,7 +5,9 @@ Per protocol, exactly what a user types, as subprocesses, with the defaults:
     cernet train --data D --out R                 (+ --train-args, said in the table when given)
     cernet infer --model R --from Q --json J      (or --letter-trials N for the simulated person)
 
-and the table is read from J: Top-1 at 25/50/75/100 % observed, ECE and AUROC of p(class) at each
+and the table is read from J: Top-1 at 25/50/75/100 % observed, ECE (and the ECE perfectly
+calibrated confidences would score on those queries, with the chance of the observed one from them:
+``metrics.calibration.ece_consistency``) and AUROC of p(class) at each
 fraction, whether the recognition was calibrated, and DTW-1NN (prefix, every training demo) on
 the same queries (infer's own peer).  Protocols:
 
@@ -141,6 +143,8 @@ def run(name: str, a, log) -> dict:
         "hypotheses": s.get("hypotheses"),
         "top1": [_at(s["accuracy_vs_fraction"], f) for f in FRACTIONS],
         "ece": [cal[f]["ece"] for f in FRACTIONS],
+        "ece_floor": [cal[f].get("ece_floor") for f in FRACTIONS],  # a calibrated predictor's ECE here
+        "ece_p": [cal[f].get("ece_p") for f in FRACTIONS],
         "auroc": [cal[f]["auroc"] for f in FRACTIONS],
         "dtw_nn": [r["top1"] for r in s.get("dtw_nn") or []],
     }
@@ -156,8 +160,8 @@ def table(rows: dict) -> str:
 
     out = [
         "| protocol | settings | calibrated | Top-1 25/50/75/100 % | DTW-1NN 25/50/75/100 % | ECE 25/50/75/100 % "
-        "| AUROC 25/50/75/100 % |",
-        "|---|---|---|---|---|---|---|",
+        "| ECE if calibrated (p) | AUROC 25/50/75/100 % |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, r in rows.items():
         settings = "defaults" if r["defaults"] else "train " + " ".join(r["train"][6:])
@@ -169,6 +173,8 @@ def table(rows: dict) -> str:
             + " / ".join(f(v) for v in r["dtw_nn"])
             + " | "
             + " / ".join(f(v) for v in r["ece"])
+            + " | "
+            + " / ".join(f"{f(v)} ({f(q)})" for v, q in zip(r.get("ece_floor") or [None] * 4, r.get("ece_p") or [None] * 4))
             + " | "
             + " / ".join(f(v) for v in r["auroc"])
             + " |"

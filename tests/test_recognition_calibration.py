@@ -26,6 +26,32 @@ def test_ece_in_15_bins():
     assert cal.ece([1.0], [True]) == pytest.approx(0.0)  # conf 1 goes in the last bin
 
 
+def test_ece_consistency_by_hand():
+    # one trial at 0.5: any outcome is 0.5 away, so a calibrated predictor's ECE is always 0.5
+    c = cal.ece_consistency([0.5], [True])
+    assert c["ece_floor"] == pytest.approx(0.5) and c["ece_floor_90"] == pytest.approx(0.5) and c["ece_p"] == 1.0
+    assert cal.ece_consistency([1.0, 1.0], [True, True])["ece_floor"] == 0.0  # certain and right: no noise
+    # 0.25 and 0.75 in two bins: ECE 0.25 (p 9/16), 0.5 (6/16) or 0.75 (1/16) -> median 0.25,
+    # P(ECE >= 0.5) = 7/16 for the observed 0.5 (both outcomes 1: |1 - .25| + |1 - .75| over 2)
+    c = cal.ece_consistency([0.25, 0.75], [True, True], draws=20000)
+    assert cal.ece([0.25, 0.75], [True, True]) == pytest.approx(0.5)
+    assert c["ece_floor"] == pytest.approx(0.25) and c["ece_p"] == pytest.approx(7 / 16, abs=0.015)
+    assert c == cal.ece_consistency([0.25, 0.75], [True, True], draws=20000)  # seeded
+
+
+def test_ece_consistency_tells_noise_from_miscalibration():
+    rng = np.random.default_rng(3)
+    conf = rng.uniform(0.5, 1.0, 400)
+    calibrated = rng.random(400) < conf
+    overconfident = rng.random(400) < conf - 0.25
+    ok, bad = cal.ece_consistency(conf, calibrated), cal.ece_consistency(conf, overconfident)
+    assert ok["ece_p"] > 0.05 and bad["ece_p"] < 0.01
+    assert ok["ece_floor"] > 0.02  # a calibrated predictor on 400 trials does not score 0
+    assert cal.ece_consistency(conf[:100], calibrated[:100])["ece_floor"] > ok["ece_floor"]  # fewer trials: more noise
+    s = cal.summary(np.stack([conf, 1 - conf], axis=1), np.where(calibrated, 0, 1))
+    assert s["ece_floor"] == pytest.approx(ok["ece_floor"]) and s["ece_p"] == pytest.approx(ok["ece_p"])
+
+
 def test_brier_multiclass():
     p = np.array([[0.9, 0.1], [0.2, 0.8]])
     assert cal.brier(p, [0, 0]) == pytest.approx((0.01 + 0.01 + 0.64 + 0.64) / 2)

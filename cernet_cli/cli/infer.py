@@ -514,13 +514,12 @@ def _print_batch(rec):
         def f(v):
             return "n/a" if v is None else f"{v:.2f}"
 
-        stdout.print(
-            "confidence: "
-            + "  ".join(
-                f"{r['fraction']:.0%}: AUROC {f(r['auroc'])} ECE {r['ece']:.3f} Brier {r['brier']:.3f}"
-                for r in stats["calibration"]
+        stdout.print("confidence (p of the top class; ECE ~: what perfectly calibrated confidences would score on these trials)")
+        for r in stats["calibration"]:
+            stdout.print(
+                f"  {r['fraction']:>4.0%}: AUROC {f(r['auroc'])}  ECE {r['ece']:.3f} (~{r['ece_floor']:.3f}, "
+                f"p {r['ece_p']:.2f}{': more than noise' if r['ece_p'] < 0.05 else ''})  Brier {r['brier']:.3f}"
             )
-        )
     if stats.get("early"):
         e = stats["early"]
         stdout.print(

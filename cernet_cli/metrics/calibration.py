@@ -7,6 +7,11 @@ a prediction is its top probability, ``correct`` whether the top class is the tr
   (the Mann-Whitney U statistic over n1 n2); None when one group is empty.
 * ``ece(conf, correct, bins=15)``: expected calibration error, equal-width bins over [0, 1]
   (a confidence of exactly 1 goes in the last bin): sum_b (n_b / N) |acc_b - conf_b|.
+* ``ece_consistency(conf, correct)``: the ECE these same confidences would show if they were
+  perfectly calibrated (consistency resampling, Broecker & Smith 2007: each outcome drawn as
+  Bernoulli(conf), ``draws`` times): its median (``ece_floor``: a finite set's ECE is biased
+  upwards, so a calibrated predictor does not score 0) and the share of draws at or above the
+  observed ECE (``ece_p``: small when the miscalibration is more than the sampling noise).
 * ``brier(p, y)``: mean over trials of sum_k (p_k - [k == y])^2 (0 best, 2 worst).
 * ``risk_coverage(conf, correct)``: trials sorted by decreasing confidence; at coverage i/N the
   risk is the error rate of the i most confident; ``aurc`` is the mean of the risks over
@@ -49,6 +54,27 @@ def ece(conf, correct, bins: int = 15) -> float:
         if m.any():
             total += m.sum() / conf.size * abs(correct[m].mean() - conf[m].mean())
     return float(total)
+
+
+def ece_consistency(conf, correct, bins: int = 15, draws: int = 1000, seed: int = 0) -> dict:
+    """{"ece_floor", "ece_floor_90", "ece_p"}: the median and 90th percentile of the ECE of the
+    confidences ``conf`` when outcomes are drawn as Bernoulli(conf) (a perfectly calibrated
+    predictor's, same bins), and P(that ECE >= the observed one).  Seeded: the same numbers each run."""
+    conf, correct = np.asarray(conf, float), np.asarray(correct, float)
+    if conf.size == 0:
+        return {"ece_floor": float("nan"), "ece_floor_90": float("nan"), "ece_p": float("nan")}
+    observed = ece(conf, correct, bins)
+    sims = np.random.default_rng(seed).random((int(draws), conf.size)) < conf  # (draws, N) outcomes
+    idx = np.minimum((conf * bins).astype(int), bins - 1)
+    e = np.zeros(int(draws))
+    for b in np.unique(idx):
+        m = idx == b
+        e += m.sum() / conf.size * np.abs(sims[:, m].mean(axis=1) - conf[m].mean())
+    return {
+        "ece_floor": float(np.median(e)),
+        "ece_floor_90": float(np.percentile(e, 90)),
+        "ece_p": float((e >= observed - 1e-12).mean()),
+    }
 
 
 def reliability(conf, correct, bins: int = 15) -> dict:
@@ -106,6 +132,7 @@ def summary(p, y, bins: int = 15) -> dict:
         "accuracy": float(correct.mean()),
         "auroc": auroc(conf, correct),
         "ece": ece(conf, correct, bins),
+        **ece_consistency(conf, correct, bins),
         "brier": brier(p, y),
         "aurc": aurc(conf, correct),
         "selective_accuracy_50": selective_accuracy(conf, correct, 0.5),
