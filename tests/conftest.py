@@ -1,5 +1,6 @@
 """Shared test fixtures."""
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -33,3 +34,16 @@ def paper_aco(tmp_path_factory):
     torch.manual_seed(0)
     root = tmp_path_factory.mktemp("paper_aco")
     return root, train_paper_aco(root, epochs=120)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def ctrl_c_as_in_a_terminal():
+    """A shell starts a background job (``pytest ... &``, ``nohup``) with Ctrl-C ignored; cernet
+    then leaves SIGINT alone (as it should for a background job), and the tests that send one
+    (tests/faults) would see it ignored.  Give the session the handler a terminal's Python has."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        yield
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    else:
+        yield
