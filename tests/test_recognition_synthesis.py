@@ -177,7 +177,10 @@ def test_calibrate_keywords_are_the_fit_settings(small):
     b = S.calibrate(mem, ds.trajectories, ds.labels, cfg, fit=S.CalibrationFit(level="low", copies=1, seed=4))
     assert a.curve == b.curve and a.fitted_with == b.fitted_with
     assert a.fitted_with["augment"] == {"level": "low", "copies": 1, "seed": 4, "takes": "lone"}
-    assert a.fitted_with["temperature_fit"] == S.CalibrationFit().temperature_fit()
+    assert a.fitted_with["temperature_fit"] == S.CalibrationFit(copies=1).temperature_fit()
+    # the copies are part of the fit: a calibration stored with other copies than the default's is
+    # stale (find_calibration refits it when it finds the training data)
+    assert a.fitted_with["temperature_fit"] != S.CalibrationFit().temperature_fit()
     with pytest.raises(TypeError, match="copis"):
         S.calibrate(mem, ds.trajectories, ds.labels, cfg, copis=2)
 

@@ -358,7 +358,10 @@ class CalibrationFit:
     ``kind`` (``TEMPERATURE_KINDS``) over ``fractions`` of the training length observed."""
 
     level: str | float = "human"
-    copies: int = 3
+    copies: int = 30  # per lone take: 3 left the fitted temperature at the draw's mercy (PbDlib
+    # 1-shot ECE at 50 % 0.052 / 0.037 for augmentation seeds 0 / 1); 30: 0.041 (built-in, the sim
+    # person: 0.070 -> 0.055), both within what calibrated confidences score on those queries; ~13 s
+    # for 26 letters, once per model (docs/inference.md "Seeds, and what an ECE of 0.05 can tell")
     seed: int = 0
     kind: str = "power"  # measured best with "lone" (bench/temperature_curve.py): "grid" fits each
     # fraction alone, and where every calibration take is right by a margin its temperature collapses
@@ -384,7 +387,7 @@ class CalibrationFit:
 
     def temperature_fit(self) -> dict:
         """What ``fitted_with["temperature_fit"]`` records (a stored calibration of another is refitted)."""
-        return {"kind": self.kind, "fractions": list(self.fractions), "augmented": self.takes}
+        return {"kind": self.kind, "fractions": list(self.fractions), "augmented": self.takes, "copies": int(self.copies)}
 
     def takes_and_truth(self, x: np.ndarray, cls: np.ndarray, own: np.ndarray):
         """The calibration takes (N, T, D) metres, the hypotheses each leaves out (N, J) and
