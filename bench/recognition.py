@@ -304,7 +304,12 @@ def main():
     ap.add_argument("--train-args", default="", help="--as-user: extra `cernet train` options (not the defaults)")
     ap.add_argument("--letters", default=None, help="--as-user: only these letters (recorded, lerobot, pbd*)")
     ap.add_argument("--repeats", type=int, default=3, help="--as-user recorded/lerobot: takes per letter trained")
-    ap.add_argument("--query-repeats", type=int, default=3, help="--as-user recorded/lerobot: takes recognised")
+    ap.add_argument(
+        "--query-repeats",
+        type=int,
+        default=10,
+        help="--as-user recorded/lerobot: takes recognised per letter (3 x 10 letters: calibrated confidences would score an ECE of ~0.2 on so few)",
+    )
     a = ap.parse_args()
     torch.set_num_threads(1)
     if a.as_user:
