@@ -56,7 +56,7 @@ def test_sim_letter_trials_outputs(model, tmp_path):
     z = np.load(out / "trials.npz")
     assert z["C"].shape == (6, 3) and z["C_history"].shape == (6, 100, 3) and z["mse"].shape == (6,)
     assert list(z["labels"]) == list("aaccoo") and set(z["top1"]) <= set("aco")
-    for f in ("confusion.png", "mse_boxplot.png", "accuracy_vs_fraction.png"):
+    for f in ("confusion.png", "mse_boxplot.png", "accuracy_vs_fraction.png", "reliability.png"):  # synthesis: p(class)
         assert (out / f).read_bytes()[:4] == b"\x89PNG"
     assert "Top-1" in r.output
 

@@ -231,6 +231,9 @@ def test_recognition_captions_cover_every_figure(tmp_path):
     caps = captions(stats, 6)
     assert {f.stem for f in figs} == set(caps) and all(len(c) > 80 for c in caps.values())
     assert "n/a" in caps["mse_boxplot"]  # 6 trials: some group is under 5
+    P = np.exp(Ch) / np.exp(Ch).sum(-1, keepdims=True)  # synthesis: p(class), and its reliability figure
+    figs = write_figures(tmp_path / "s", P, mse, truth, list("abc"), summarise(P, mse, truth, list("abc")), method="synthesis")
+    assert {f.stem for f in figs} == set(captions(stats, 6, "synthesis")) and "reliability" in {f.stem for f in figs}
 
 
 # --- clipping explained ------------------------------------------------------------------------------

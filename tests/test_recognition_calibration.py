@@ -52,6 +52,30 @@ def test_ece_consistency_tells_noise_from_miscalibration():
     assert s["ece_floor"] == pytest.approx(ok["ece_floor"]) and s["ece_p"] == pytest.approx(ok["ece_p"])
 
 
+def test_reliability_consistency_bars():
+    conf = np.r_[np.full(100, 0.5), np.full(5, 1.0)]
+    correct = np.r_[np.arange(100) < 90, np.ones(5, bool)]
+    rows = {r["lo"]: r for r in cal.reliability(conf, correct)["bins"] if r["n"]}
+    half, one = rows[7 / 15], rows[14 / 15]
+    assert half["n"] == 100 and half["accuracy"] == pytest.approx(0.9)
+    # 100 fair coins: 90 % of their means within 0.5 +- 1.645 x 0.05
+    assert half["calibrated_lo"] == pytest.approx(0.42, abs=0.015) and half["calibrated_hi"] == pytest.approx(0.58, abs=0.015)
+    assert not half["calibrated_lo"] <= half["accuracy"] <= half["calibrated_hi"]  # 0.9 right at 0.5: miscalibrated
+    assert one["calibrated_lo"] == one["calibrated_hi"] == 1.0  # certain: no room
+    assert all(r["calibrated_lo"] is None for r in cal.reliability(conf, correct)["bins"] if not r["n"])
+
+
+def test_reliability_figure(tmp_path):
+    from cernet_cli.report.recognition_figures import captions, plot_reliability
+
+    rng = np.random.default_rng(0)
+    p = rng.dirichlet(np.ones(3) * 0.5, size=(60, 20))  # (trials, steps, classes)
+    truth = rng.integers(0, 3, 60)
+    f = plot_reliability(p, truth, tmp_path / "reliability.png")
+    assert f.read_bytes()[:4] == b"\x89PNG" and f.stat().st_size > 5000
+    assert "calibrated" in captions({}, 60, "synthesis")["reliability"]
+
+
 def test_brier_multiclass():
     p = np.array([[0.9, 0.1], [0.2, 0.8]])
     assert cal.brier(p, [0, 0]) == pytest.approx((0.01 + 0.01 + 0.64 + 0.64) / 2)

@@ -77,13 +77,18 @@ def ece_consistency(conf, correct, bins: int = 15, draws: int = 1000, seed: int 
     }
 
 
-def reliability(conf, correct, bins: int = 15) -> dict:
-    """Per-bin count, mean confidence and accuracy (for the reliability diagram)."""
+def reliability(conf, correct, bins: int = 15, draws: int = 1000, seed: int = 0) -> dict:
+    """Per-bin count, mean confidence and accuracy (for the reliability diagram), and the range
+    (5th-95th percentile, ``calibrated_lo`` / ``calibrated_hi``) of the accuracy that perfectly
+    calibrated confidences would show in that bin with its trials (consistency bars: outcomes drawn
+    as Bernoulli(conf), ``draws`` seeded draws): a bin's accuracy outside its bar is more than noise."""
     conf, correct = np.asarray(conf, float), np.asarray(correct, float)
     idx = np.minimum((conf * bins).astype(int), bins - 1)
+    sims = np.random.default_rng(seed).random((int(draws), conf.size)) < conf
     rows = []
     for b in range(bins):
         m = idx == b
+        band = np.percentile(sims[:, m].mean(axis=1), [5, 95]) if m.any() else (None, None)
         rows.append(
             {
                 "lo": b / bins,
@@ -91,6 +96,8 @@ def reliability(conf, correct, bins: int = 15) -> dict:
                 "n": int(m.sum()),
                 "confidence": float(conf[m].mean()) if m.any() else None,
                 "accuracy": float(correct[m].mean()) if m.any() else None,
+                "calibrated_lo": None if band[0] is None else float(band[0]),
+                "calibrated_hi": None if band[1] is None else float(band[1]),
             }
         )
     return {"bins": rows}

@@ -1,4 +1,5 @@
-"""Figures of a recognition run: confusion matrix, confidence boxplot, accuracy vs fraction observed."""
+"""Figures of a recognition run: confusion matrix, confidence boxplot, accuracy vs fraction observed,
+and (recognition by synthesis, whose output is p(class)) the reliability of that probability."""
 
 from __future__ import annotations
 
@@ -142,6 +143,51 @@ def plot_accuracy_curve(C_history, truth, path: Path, dtw: dict | None = None) -
     return save_figure(fig, path, dpi=120)
 
 
+RELIABILITY_FRACTIONS = (0.25, 0.5, 1.0)
+
+
+def plot_reliability(p_history, truth, path: Path, fractions=RELIABILITY_FRACTIONS) -> Path:
+    """Reliability diagrams of p(top class) after each fraction observed: accuracy against
+    confidence per bin (15 equal-width bins, dot area ~ trials), the diagonal, and each bin's
+    consistency bar (the 5-95 % range a perfectly calibrated predictor would show there)."""
+    from cernet_cli.metrics.calibration import ece, ece_consistency, reliability, top_confidence
+
+    plt = _plt()
+    p = np.asarray(p_history, dtype=float)
+    T = p.shape[1]
+    fig, axes = plt.subplots(1, len(fractions), figsize=(3.3 * len(fractions), 3.5), sharey=True)
+    for ax, fr in zip(np.atleast_1d(axes), fractions):
+        conf, correct = top_confidence(p[:, max(1, int(round(fr * T))) - 1], truth)
+        rows = [b for b in reliability(conf, correct)["bins"] if b["n"]]
+        x = np.array([b["confidence"] for b in rows])
+        ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls=":")
+        ax.vlines(
+            x,
+            [b["calibrated_lo"] for b in rows],
+            [b["calibrated_hi"] for b in rows],
+            color="0.75",
+            lw=6,
+            label="calibrated: 90 % range",
+        )
+        n = np.array([b["n"] for b in rows], dtype=float)
+        ax.scatter(x, [b["accuracy"] for b in rows], s=12 + 200 * n / n.max(), color="C0", zorder=3, label="observed")
+        c = ece_consistency(conf, correct)
+        ax.set_title(
+            f"{fr:.0%} observed: ECE {ece(conf, correct):.3f}\n(calibrated ~{c['ece_floor']:.3f}, p {c['ece_p']:.2f})", fontsize=9
+        )
+        ax.set_xlim(0, 1.02)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("confidence p(top class)")
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("accuracy")
+    np.atleast_1d(axes)[0].legend(fontsize=7, loc="upper left", markerscale=0.5)
+    fig.suptitle(f"reliability of p(class), {len(conf)} trials", fontsize=10)
+    fig.tight_layout()
+    from cernet_cli.report.figures import save_figure
+
+    return save_figure(fig, path, dpi=120)
+
+
 def captions(stats: dict, n_trials: int, method: str = "past") -> dict[str, str]:
     """What each figure of ``write_figures`` shows and what to look for, by file stem."""
     conf = stats.get("confidence", {})
@@ -155,7 +201,7 @@ def captions(stats: dict, n_trials: int, method: str = "past") -> dict[str, str]
         if synthesis
         else "How well the model could reconstruct the observed past (final past-reconstruction MSE)"
     )
-    return {
+    out = {
         "confusion": f"Which letter was recognised (column) for each letter drawn (row), over {n_trials} trials, "
         f"from {read}. A perfect recogniser fills only the diagonal; "
         "off-diagonal cells show which letters are confused with which (e.g. letters that share "
@@ -171,6 +217,15 @@ def captions(stats: dict, n_trials: int, method: str = "past") -> dict[str, str]
         "letter is known before it is finished. The dashed points are the DTW nearest-neighbour "
         "peer on the same trials.",
     }
+    if synthesis:  # p(class) is a probability only there
+        out["reliability"] = (
+            "Is p(class) a probability? For the trials whose top class had a given confidence (x), the "
+            "share that were right (y), after 25 %, 50 % and all of the letter; a calibrated recogniser lies on the "
+            "diagonal. Each grey bar is the range (90 %) that a perfectly calibrated recogniser would show in that bin "
+            "with that many trials: a dot outside its bar is miscalibration, inside it is what so few trials allow "
+            "(the title's ECE beside what calibrated confidences would score, and the chance of this ECE from them)."
+        )
+    return out
 
 
 def write_figures(
@@ -182,4 +237,4 @@ def write_figures(
         plot_confusion(stats["confusion"]["matrix"], classes, out / "confusion.png"),
         plot_mse_boxplot(mse, C_history[:, -1], truth, out / "mse_boxplot.png", stats["confidence"], method),
         plot_accuracy_curve(C_history, truth, out / "accuracy_vs_fraction.png", dtw),
-    ]
+    ] + ([plot_reliability(C_history, truth, out / "reliability.png")] if method == "synthesis" else [])
