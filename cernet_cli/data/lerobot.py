@@ -473,8 +473,8 @@ def read_frames(eps: list[dict], widths: dict[str, int], raw: tuple[str, ...] = 
             raise LeRobotError(f"{path}: no column(s) {', '.join(missing)} (features the metadata lists)")
         for c in cols:
             parts[c].append(t[c].to_pylist() if c in raw else _numeric(t[c], c, widths.get(c, 1), path))
-    data = {c: np.concatenate(v) if c not in raw else sum(v, []) for c, v in parts.items()}
-    ep, fr = data.pop("episode_index")[:, 0].astype(np.int64), data.pop("frame_index")[:, 0]
+    data: dict[str, np.ndarray | list] = {c: np.concatenate(v) if c not in raw else sum(v, []) for c, v in parts.items()}
+    ep, fr = np.asarray(data.pop("episode_index"))[:, 0].astype(np.int64), np.asarray(data.pop("frame_index"))[:, 0]
     order = np.lexsort((fr, ep))
     ep = ep[order]
     out = []
