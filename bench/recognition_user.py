@@ -143,8 +143,8 @@ def run(name: str, a, log) -> dict:
         "hypotheses": s.get("hypotheses"),
         "top1": [_at(s["accuracy_vs_fraction"], f) for f in FRACTIONS],
         "ece": [cal[f]["ece"] for f in FRACTIONS],
-        "ece_floor": [cal[f].get("ece_floor") for f in FRACTIONS],  # a calibrated predictor's ECE here
-        "ece_p": [cal[f].get("ece_p") for f in FRACTIONS],
+        "ece_floor": [cal[f]["ece_floor"] for f in FRACTIONS],  # a calibrated predictor's ECE here
+        "ece_p": [cal[f]["ece_p"] for f in FRACTIONS],
         "auroc": [cal[f]["auroc"] for f in FRACTIONS],
         "dtw_nn": [r["top1"] for r in s.get("dtw_nn") or []],
     }
@@ -174,7 +174,7 @@ def table(rows: dict) -> str:
             + " | "
             + " / ".join(f(v) for v in r["ece"])
             + " | "
-            + " / ".join(f"{f(v)} ({f(q)})" for v, q in zip(r.get("ece_floor") or [None] * 4, r.get("ece_p") or [None] * 4))
+            + " / ".join(f"{f(v)} ({f(q)})" for v, q in zip(r["ece_floor"], r["ece_p"]))
             + " | "
             + " / ".join(f(v) for v in r["auroc"])
             + " |"

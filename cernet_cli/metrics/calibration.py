@@ -43,37 +43,41 @@ def auroc(conf, correct) -> float | None:
     return float(u / (pos.size * neg.size))
 
 
-def ece(conf, correct, bins: int = 15) -> float:
+def _bin_index(conf: np.ndarray, bins: int) -> np.ndarray:
+    """The equal-width bin of each confidence (a confidence of exactly 1 in the last bin)."""
+    return np.minimum((conf * bins).astype(int), bins - 1)
+
+
+def _calibrated_outcomes(conf: np.ndarray, draws: int, seed: int) -> np.ndarray:
+    """(draws, N) outcomes of a perfectly calibrated predictor: each right with probability conf."""
+    return np.random.default_rng(seed).random((int(draws), conf.size)) < conf
+
+
+def ece(conf, correct, bins: int = 15):
+    """The ECE of ``correct`` (N,) -> a float, or of several outcome sets (..., N) -> one each."""
     conf, correct = np.asarray(conf, float), np.asarray(correct, float)
     if conf.size == 0:
         return float("nan")
-    idx = np.minimum((conf * bins).astype(int), bins - 1)
-    total = 0.0
-    for b in range(bins):
+    idx = _bin_index(conf, bins)
+    total = np.zeros(correct.shape[:-1])
+    for b in np.unique(idx):
         m = idx == b
-        if m.any():
-            total += m.sum() / conf.size * abs(correct[m].mean() - conf[m].mean())
-    return float(total)
+        total += m.sum() / conf.size * np.abs(correct[..., m].mean(axis=-1) - conf[m].mean())
+    return float(total) if total.ndim == 0 else total
 
 
 def ece_consistency(conf, correct, bins: int = 15, draws: int = 1000, seed: int = 0) -> dict:
     """{"ece_floor", "ece_floor_90", "ece_p"}: the median and 90th percentile of the ECE of the
     confidences ``conf`` when outcomes are drawn as Bernoulli(conf) (a perfectly calibrated
     predictor's, same bins), and P(that ECE >= the observed one).  Seeded: the same numbers each run."""
-    conf, correct = np.asarray(conf, float), np.asarray(correct, float)
+    conf = np.asarray(conf, float)
     if conf.size == 0:
         return {"ece_floor": float("nan"), "ece_floor_90": float("nan"), "ece_p": float("nan")}
-    observed = ece(conf, correct, bins)
-    sims = np.random.default_rng(seed).random((int(draws), conf.size)) < conf  # (draws, N) outcomes
-    idx = np.minimum((conf * bins).astype(int), bins - 1)
-    e = np.zeros(int(draws))
-    for b in np.unique(idx):
-        m = idx == b
-        e += m.sum() / conf.size * np.abs(sims[:, m].mean(axis=1) - conf[m].mean())
+    e = ece(conf, _calibrated_outcomes(conf, draws, seed), bins)  # (draws,)
     return {
         "ece_floor": float(np.median(e)),
         "ece_floor_90": float(np.percentile(e, 90)),
-        "ece_p": float((e >= observed - 1e-12).mean()),
+        "ece_p": float((e >= ece(conf, correct, bins) - 1e-12).mean()),
     }
 
 
@@ -83,12 +87,12 @@ def reliability(conf, correct, bins: int = 15, draws: int = 1000, seed: int = 0)
     calibrated confidences would show in that bin with its trials (consistency bars: outcomes drawn
     as Bernoulli(conf), ``draws`` seeded draws): a bin's accuracy outside its bar is more than noise."""
     conf, correct = np.asarray(conf, float), np.asarray(correct, float)
-    idx = np.minimum((conf * bins).astype(int), bins - 1)
-    sims = np.random.default_rng(seed).random((int(draws), conf.size)) < conf
+    idx = _bin_index(conf, bins)
+    sims = _calibrated_outcomes(conf, draws, seed)
     rows = []
     for b in range(bins):
         m = idx == b
-        band = np.percentile(sims[:, m].mean(axis=1), [5, 95]) if m.any() else (None, None)
+        lo, hi = np.percentile(sims[:, m].mean(axis=1), [5, 95]) if m.any() else (None, None)
         rows.append(
             {
                 "lo": b / bins,
@@ -96,8 +100,8 @@ def reliability(conf, correct, bins: int = 15, draws: int = 1000, seed: int = 0)
                 "n": int(m.sum()),
                 "confidence": float(conf[m].mean()) if m.any() else None,
                 "accuracy": float(correct[m].mean()) if m.any() else None,
-                "calibrated_lo": None if band[0] is None else float(band[0]),
-                "calibrated_hi": None if band[1] is None else float(band[1]),
+                "calibrated_lo": None if lo is None else float(lo),
+                "calibrated_hi": None if hi is None else float(hi),
             }
         )
     return {"bins": rows}

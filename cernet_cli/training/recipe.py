@@ -21,8 +21,8 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   0.71 / 0.68 -> 0.80 / 0.76 / 0.79; the price is the regeneration of the whole take, memory
   fidelity 1.10-1.26 -> 1.50-2.23 on 3-shot: ``--no-prefix-loss`` trains the most faithful
   regeneration for reproducing the takes; with one take per class it did not pay: PbDlib 1-shot
-  0.62 -> 0.65 at 25 % but 0.96 / 1 / 1 -> 0.93 / 0.97 / 0.98 after, fidelity 0.30 -> 0.67).  An epoch costs takes x steps, so epochs fall with the set's size
-  (``TAKE_STEP_BUDGET``): while that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is
+  0.62 -> 0.65 at 25 % but 0.96 / 1 / 1 -> 0.93 / 0.97 / 0.98 after, fidelity 0.30 -> 0.67).
+  An epoch costs takes x steps, so epochs fall with the set's size (``TAKE_STEP_BUDGET``): while that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is
   one full-batch Adam step at lr 1.5e-2 constant (PbDlib 3-shot: 2,000 epochs, 542 s on one core
   at load ~2; the loss blows up some 400-800 epochs into the open-loop half and best-so-far keeps
   the weights and take codes from before it); a larger set would get too few steps (5-shot:
