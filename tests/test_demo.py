@@ -42,6 +42,31 @@ def test_demo_writes_one_report_folder(tmp_path):
     assert "updated by past reconstruction" not in md
 
 
+def test_demo_calibrates_before_the_recognition_bar_starts(tmp_path, monkeypatch):
+    """The calibration (~13 s for 26 letters) is its own step: inside the steps' bar it made the
+    first step's ETA read 20 minutes for a recognition of a few seconds."""
+    import cernet_cli.inference.synthesis as S
+    import cernet_cli.progress as P
+
+    order, real_fit, real_steps = [], S.find_calibration, P.Reporter.steps
+
+    def fit(*a, **kw):
+        order.append("calibrate")
+        return real_fit(*a, **kw)
+
+    def steps(self, label, *a, **kw):
+        order.append(label)
+        return real_steps(self, label, *a, **kw)
+
+    monkeypatch.setattr(S, "find_calibration", fit)
+    monkeypatch.setattr(P.Reporter, "steps", steps)
+    args = ["demo", "--epochs", "20", "--letters", "bk", "--letter-trials", "1", "--out", str(tmp_path / "d")]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "calibrate" in order and order.index("calibrate") < order.index("recognise")
+    assert order.count("calibrate") == 1  # found once, not fitted again inside recognise
+
+
 def test_demo_rejects_unknown_letters(tmp_path):
     r = CliRunner().invoke(app, ["demo", "--letters", "a!", "--epochs", "2", "--out", str(tmp_path / "d")])
     assert r.exit_code == 2 and "unknown class" in r.output

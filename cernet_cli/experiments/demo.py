@@ -408,11 +408,18 @@ class _Demo:
         icfg = InferConfig(seed=cfg.seed)
         with self.reporter.busy(f"recognition: the simulated person draws {len(trial_labels)} trials"):
             trials = simulated_trials(mem, ds, trial_labels, make_backend("sim"), cfg.variation, seed=cfg.seed)
+        calibration = None
+        if icfg.method == "synthesis":  # before the steps' bar, so that its rate and ETA are the steps'
+            from cernet_cli.inference.synthesis import find_calibration
+
+            with self.reporter.busy("recognition: calibrating the confidences on the training letters (once per model)"):
+                calibration, _ = find_calibration(mem, icfg)
         with self.reporter.steps("recognise", mem.steps) as bar:
             rec = recognise(
                 mem,
                 trials,
                 icfg,
+                calibration=calibration,  # None: recognise looks again and says why it is uncalibrated
                 reference=ds,
                 dtw=False,
                 progress=lambda d, T: bar.update(d, info=f"{len(trial_labels)} trials, step {d}/{T}"),
