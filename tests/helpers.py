@@ -38,3 +38,19 @@ def train_paper_aco(root: Path, epochs: int) -> Dataset:
     f = save_dataset(ds, root / "train.npz")
     train(str(f), "D", epochs=epochs, lr=1e-2, out=root / "model", save_every=0)  # the file: its path is stored
     return ds
+
+
+def nan_epochs(monkeypatch, bad) -> dict:
+    """The bptt rule's loss is NaN at its k-th full-batch epoch (1-based) for every k with ``bad(k)``;
+    returns the counter ({"k": epochs so far}: set it to 0 to start counting again)."""
+    import cernet_cli.training.bptt_adam as B
+
+    real, n = B.bptt_epoch, {"k": 0}
+
+    def epoch(*a, **kw):
+        n["k"] += 1
+        loss = real(*a, **kw)
+        return torch.full_like(loss, float("nan")) if bad(n["k"]) else loss
+
+    monkeypatch.setattr(B, "bptt_epoch", epoch)
+    return n

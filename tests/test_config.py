@@ -44,6 +44,8 @@ SAMPLE = {
     "take_codes": True,
     "batch": 4,
     "prefix_loss": True,
+    "prefix_share": 0.5,
+    "recover": False,
     "learn_upper_recurrent": True,
     "alpha_decay": False,
     "decay_end": 0.5,

@@ -30,10 +30,13 @@ def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_wh
     three, five = auto_recipe(takes(3, 26, 100)), auto_recipe(takes(5, 26, 100))
     for r in (three, five):
         assert r["take_codes"] and r["prefix_loss"] and r["alpha_decay"] == 0.5 and r["preset"] == "C"
-    # PbDlib 3-shot's size: full batch, 2,000 epochs at a constant rate
-    assert (three["schedule"], three["epochs"], three.get("batch")) == ("constant", 2000, None)
-    # 5-shot's: a full batch would leave 1,200 steps, so mini-batches, fewer (costlier) epochs, hold
-    assert (five["schedule"], five["batch"], five["epochs"]) == ("hold", BATCH, 600)
+    # PbDlib 3-shot's size: full batch, 4,000 epochs, the rate held until the feedback is 0, half the loss on prefixes
+    assert (three["schedule"], three["epochs"], three.get("batch"), three["prefix_share"]) == ("hold", 4000, None, 0.5)
+    # 5-shot's: full batch still, fewer epochs (2,400: the same take-steps)
+    assert (five["schedule"], five["epochs"], five.get("batch"), five["prefix_share"]) == ("hold", 2400, None, 0.5)
+    # 10-shot's: a full batch would leave 1,200 steps, so mini-batches, fewer (costlier) epochs, the prefix loss alone
+    ten = auto_recipe(takes(10, 26, 100))
+    assert (ten["schedule"], ten["batch"], ten["epochs"], ten.get("prefix_share")) == ("hold", BATCH, 300, None)
     assert auto_recipe(takes(3, 200, 100))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
     assert auto_recipe(takes(2, 2, 10))["epochs"] == MAX_EPOCHS  # a tiny set: the most epochs
     assert data_size(takes(3)) == {"classes": 3, "takes": 9, "max_takes": 3, "steps": 30, "dims": 3}
@@ -68,6 +71,7 @@ def test_help_states_the_rule():
 
     h = CliRunner().invoke(app, ["train", "--help"], env={"COLUMNS": "200"}).output
     assert "chooses its recipe from the data" in h and "--take-codes" in h and "--prefix-loss" in h and "--batch 26" in h
+    assert "--prefix-share 0.5" in h and "--no-recover" in h
 
 
 def test_api_fills_only_the_options_left_auto(monkeypatch):
@@ -224,6 +228,10 @@ def test_prefix_weights_are_the_mean_over_prefix_lengths_of_each_prefixs_mean_lo
     w = prefix_weights(T, B).double()
     assert float((terms * w).sum()) == pytest.approx(float(by_prefix), rel=1e-6)
     assert float(w.sum()) == pytest.approx(1 / B) and bool((w[:-1] > w[1:]).all())  # the first steps count most
+    # prefix_share 0.5: half that, half Eq. 7's mean over steps and takes
+    half = prefix_weights(T, B, 0.5).double()
+    assert float((terms * half).sum()) == pytest.approx(0.5 * float(by_prefix) + 0.5 * float(terms.mean()), rel=1e-6)
+    assert torch.equal(prefix_weights(T, B, 1.0), prefix_weights(T, B))
 
 
 @pytest.mark.parametrize("batch", [None, 4])

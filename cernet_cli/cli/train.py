@@ -100,9 +100,11 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     its part; an explicit --epochs keeps lr 3e-3, constant, no take codes): C, tanh, 1 seed, lr 1.5e-2; one take per
     class: 2,000 epochs; several takes of a class: also a learnt class vector per take (--take-codes),
     --alpha-decay-at 0.5, a loss that weights the first steps most (--prefix-loss: recognition scores
-    prefixes; --no-prefix-loss regenerates whole takes more faithfully), and 15.6M / (takes x steps)
-    full-batch epochs rounded to 100 (at most 4,000); where that is under 2,000, mini-batches of 26
-    (--batch 26, --schedule hold) for 7.8M / (takes x steps) epochs (at least 300).
+    prefixes; --no-prefix-loss regenerates whole takes more faithfully), and 31.2M / (takes x steps)
+    full-batch epochs rounded to 100 (at most 4,000; PbDlib 3-shot 4,000) with --schedule hold and
+    --prefix-share 0.5 (half the loss on prefixes, half on whole takes); where that is under 2,000,
+    mini-batches of 26 (--batch 26, --schedule hold, the prefix loss alone) for 7.8M / (takes x steps)
+    epochs (at least 300). A seed whose loss blows up goes back to its best weights (--no-recover: not).
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
 
     Examples:
@@ -310,6 +312,13 @@ def _report(res, data, out, json_out, ds=None, projected_s=None) -> None:
         + (f"; projected {fmt_time(projected_s)}" if projected_s else "")
         + f") -> {out}"
     )
+    for r in s["seeds"]:
+        if r.get("went_back_at"):
+            at = ", ".join(f"{e:,}" for e in r["went_back_at"])
+            console.print(
+                f"seed {r['seed']}: the loss blew up and it went back to its best weights {len(r['went_back_at'])}x "
+                f"(epoch {at}), at half the step each time (--no-recover: best-so-far alone)"
+            )
     s["projected_s"] = projected_s
     if s.get("fidelity"):
         from cernet_cli.experiments.fidelity import describe

@@ -52,11 +52,15 @@ def clip_per_member(params, max_norm: float) -> torch.Tensor:
     return norms
 
 
-def prefix_weights(T: int, B: int) -> torch.Tensor:
+def prefix_weights(T: int, B: int, share: float = 1.0) -> torch.Tensor:
     """(T,) loss weights of ``prefix_loss``: w_t = (1/T) sum_{n=t+1..T} 1/n, divided by B: the mean
-    over the prefix lengths n = 1..T of the mean loss of the first n steps (they sum to 1 / B)."""
+    over the prefix lengths n = 1..T of the mean loss of the first n steps (they sum to 1 / B).
+    ``share`` < 1 (``prefix_share``): share x those + (1 - share) x Eq. 7's mean, 1 / (T B) each."""
     inv = 1.0 / torch.arange(1, T + 1, dtype=torch.float64)
-    return (inv.flip(0).cumsum(0).flip(0) / (T * B)).to(torch.float32)
+    prefix = (inv.flip(0).cumsum(0).flip(0) / (T * B)).to(torch.float32)
+    if share == 1.0:
+        return prefix
+    return (1 - share) * torch.full((T,), 1.0 / (T * B)) + share * prefix
 
 
 def bptt_epoch(
@@ -204,6 +208,7 @@ class BPTTRule:
         self.lr, self.truncate, self.autograd, self.identity = r.lr, r.truncate, r.autograd, data.identity
         self.batch = r.batch
         self.prefix_loss = bool(r.prefix_loss)
+        self.prefix_share = float(r.prefix_share)  # resolve: 1 unless given or the recipe's
         torch.manual_seed(self.seed_list[0])
         self.net = init_ensemble(cfg, self.seed_list).to(device=device, dtype=data.dtype)
         self.x, self.C = data.x, data.C
@@ -220,6 +225,11 @@ class BPTTRule:
         extra = [self.codes.d] if self.codes is not None else []
         self.tracked, self.tracked_names = self.params + extra, self.names + ["codes.d"] * len(extra)
         self.best = BestSoFar(self.tracked, self.epochs)
+        self.recovery = None  # going back after a blow-up (training/recovery.py)
+        if r.recover:
+            from cernet_cli.training.recovery import Recovery
+
+            self.recovery = Recovery(self.opt, self.params, self.codes)
         self.info = {
             **data.info(),
             "training": {
@@ -234,6 +244,8 @@ class BPTTRule:
                 "take_codes": bool(r.take_codes),
                 "batch": r.batch,
                 "prefix_loss": bool(r.prefix_loss),
+                "prefix_share": self.prefix_share if r.prefix_loss else None,
+                "recover": bool(r.recover),
             },
         }
         from cernet_cli.training.schedules import EpochSchedule
@@ -250,20 +262,36 @@ class BPTTRule:
             return self.minibatch_epoch(epoch)
         w = self.weight(self.x.shape[1])
         loss = bptt_epoch(self.net, self.C, self.x, self.named, self.autograd, self.truncate, self.codes, w).cpu().numpy()
-        self.best.update(epoch, loss)
-        if not np.any(np.isfinite(loss)):
+        if not self.keep_best(epoch, loss):
             return None
         clip_per_member(self.params, K.GRAD_CLIP)
-        self.opt.step()
-        if self.codes is not None:
-            self.codes.step(self.codes.grad, self.opt.param_groups[0]["lr"])
+        self.step(self.codes.grad if self.codes is not None else None)
         return loss, self.best.loss
+
+    def keep_best(self, epoch: int, loss: np.ndarray) -> bool:
+        """Best-so-far, then send back the seeds that blew up (``recover``); False when no seed can go on."""
+        improved = self.best.update(epoch, loss)
+        back = np.zeros_like(improved)
+        if self.recovery is not None:
+            self.recovery.keep(improved)
+            back = self.recovery.check(epoch, loss, self.best)
+        return bool(np.any(np.isfinite(loss) | back))
+
+    def step(self, dC: torch.Tensor | None, rows: torch.Tensor | None = None) -> None:
+        """One Adam step of the weights (and of the take codes from ``dC``), each seed's scaled by ``recover``."""
+        lr = self.opt.param_groups[0]["lr"]
+        before = self.recovery.before_step() if self.recovery is not None else None
+        self.opt.step()
+        if self.recovery is not None:
+            self.recovery.after_step(before)
+        if self.codes is not None:
+            self.codes.step(dC, self.recovery.code_lr(lr) if self.recovery is not None else lr, rows)
 
     def weight(self, B: int):
         """The per-step loss weights of a batch of B takes (None: the mean over steps and takes)."""
         if not self.prefix_loss:
             return None
-        return prefix_weights(self.x.shape[2], B).to(device=self.x.device, dtype=self.x.dtype)
+        return prefix_weights(self.x.shape[2], B, self.prefix_share).to(device=self.x.device, dtype=self.x.dtype)
 
     def class_vectors(self, rows: torch.Tensor) -> torch.Tensor:
         """(E, n, K) class vectors of the takes ``rows``: their take codes, else their one-hots."""
@@ -279,8 +307,7 @@ class BPTTRule:
                 0
             ]
         loss = loss.cpu().numpy()
-        self.best.update(epoch, loss)
-        if not np.any(np.isfinite(loss)):
+        if not self.keep_best(epoch, loss):
             return None
         order = torch.randperm(self.x.shape[1], generator=torch.Generator().manual_seed(self.seed_list[0] * 1_000_003 + epoch))
         if self.codes is not None:
@@ -297,9 +324,7 @@ class BPTTRule:
             for name, p in self.named:
                 p.grad = grads[name]
             clip_per_member(self.params, K.GRAD_CLIP)
-            self.opt.step()
-            if self.codes is not None:
-                self.codes.step(dC, self.opt.param_groups[0]["lr"], rows)
+            self.step(dC, rows)
         return loss, self.best.loss
 
     def write(self, done: int, final: bool = False) -> None:
@@ -311,6 +336,9 @@ class BPTTRule:
             best = _only(best, finite)
         seeds = [s for s, f in zip(self.seed_list, finite) if f] if final else self.seed_list
         n = len(self.params)
+        backs = None
+        if self.recovery is not None:  # the epochs each seed went back to its best (recover)
+            backs = [b for b, f in zip(self.recovery.backs, finite) if f] if final else self.recovery.backs
         codes = {TAKE_CODES: self.codes.onehot + best.weights[n]} if self.codes is not None else None
         write_checkpoints(
             self.out,
@@ -323,6 +351,7 @@ class BPTTRule:
                 "min_loss": float(best.loss[i]),
                 "epochs_done": done,
                 "loss_history": [round(float(v), 7) if np.isfinite(v) else None for v in best.history[:done, i]],
+                **({"went_back_at": backs[i]} if backs is not None else {}),
             },
             codes,
         )
@@ -330,9 +359,11 @@ class BPTTRule:
     def state(self, done: int):
         adam, step = torch_adam_tensors(self.opt, self.names)
         codes = self.codes.state() if self.codes is not None else {}
-        return {**{f"param.{n}": p for n, p in self.named}, **adam, **self.best.state(self.tracked_names, done), **codes}, {
-            "adam_step": step
-        }
+        meta: dict = {"adam_step": step}
+        if self.recovery is not None:
+            codes = {**codes, **self.recovery.state(self.names)}
+            meta["went_back_at"] = self.recovery.backs
+        return {**{f"param.{n}": p for n, p in self.named}, **adam, **self.best.state(self.tracked_names, done), **codes}, meta
 
     def restore(self, tensors, meta: dict, done: int) -> None:
         copy_into(self.params, tensors, "param.", self.names)
@@ -340,6 +371,8 @@ class BPTTRule:
         self.best.restore(tensors, self.tracked_names, done)
         if self.codes is not None:
             self.codes.restore(tensors)
+        if self.recovery is not None:
+            self.recovery.restore(tensors, self.names, meta.get("went_back_at", [[] for _ in self.seed_list]))
 
     def result(self, done: int, wall: float, interrupted: bool, resumed_from: int | None) -> TrainResult:
         b = self.best
@@ -357,6 +390,7 @@ class BPTTRule:
             truncate=self.truncate,
             augment=self.identity.get("augment"),
             resumed_from=resumed_from,
+            went_back_at=[list(b) for b in self.recovery.backs] if self.recovery is not None else None,
         )
 
     def diverged(self, epoch: int) -> Exception:

@@ -42,7 +42,7 @@ FALLBACK = {"preset": "E", "seeds": 1, "epochs": 1500, "activation": "tanh"}  # 
 
 # the recipe's training settings, tuned for its own epochs: with epochs given (--epochs, --paper, an
 # API call with epochs=) they give way and the run trains as before the recipe (training/recipe.py)
-WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes", "batch", "prefix_loss")
+WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes", "batch", "prefix_loss", "prefix_share")
 
 # --paper: the paper's protocol, for the options not given
 PAPER = {"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE}
@@ -247,6 +247,23 @@ class BPTTConfig:
         "prefixes, so the first steps count most). Default: off (every step alike, Eq. 7's mean).",
         flag="--prefix-loss/--no-prefix-loss",
         none=True,
+    )
+    prefix_share: float | None = opt(
+        None,
+        "float",
+        "bptt, with --prefix-loss: the share of the loss that is the prefix loss, the rest Eq. 7's "
+        "mean over steps (0.5: half each). Default 1 (the prefix loss alone).",
+        lo=0.0,
+        hi=1.0,
+        none=True,
+    )
+    recover: bool = opt(
+        True,
+        "bool",
+        "bptt: a seed whose loss stays over 10x its best for 25 epochs (at once when it is not "
+        "finite) goes back to its best epoch's weights and Adam moments and takes half-size steps "
+        "from then on, at most 4 times (training/recovery.py). --no-recover: best-so-far alone.",
+        flag="--recover/--no-recover",
     )
     autograd: bool = opt(
         False, "bool", "Gradients by torch autograd instead of the hand-written BPTT (a check).", cli=False, sweep=False
@@ -686,6 +703,7 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
         r.warmup = r.warmup if r.warmup is not None else 0
         r.take_codes = bool(r.take_codes)
         r.prefix_loss = bool(r.prefix_loss)
+        r.prefix_share = r.prefix_share if r.prefix_share is not None else 1.0
     return out.validate()
 
 

@@ -47,6 +47,7 @@ class TrainResult:
     truncate: int | None = None
     augment: dict | None = None  # what augmentation trained on (data.augment)
     resumed_from: int | None = None  # epochs already done when this call resumed the run
+    went_back_at: list[list[int]] | None = None  # per seed, the epochs it went back to its best (recover)
 
     @property
     def best_seed(self) -> int:
@@ -70,7 +71,15 @@ class TrainResult:
             "resumed_from": self.resumed_from,
             "best_seed": self.best_seed,
             "out": str(self.out) if self.out else None,
-            "seeds": [{"seed": s, "best_epoch": e, "min_loss": l} for s, e, l in zip(self.seeds, self.best_epoch, self.min_loss)],
+            "seeds": [
+                {
+                    "seed": s,
+                    "best_epoch": e,
+                    "min_loss": l,
+                    **({"went_back_at": self.went_back_at[i]} if self.went_back_at else {}),
+                }
+                for i, (s, e, l) in enumerate(zip(self.seeds, self.best_epoch, self.min_loss))
+            ],
         }
 
 
@@ -96,7 +105,8 @@ class BestSoFar:
         self.epoch = np.zeros(E, dtype=int)
         self.history = np.zeros((epochs, E), dtype=np.float32)
 
-    def update(self, epoch: int, loss: np.ndarray) -> None:
+    def update(self, epoch: int, loss: np.ndarray) -> np.ndarray:
+        """Record ``epoch``'s loss (E,); returns which seeds it improved (E,) bool."""
         self.history[epoch] = loss
         improved = loss < self.loss
         if improved.any():
@@ -106,6 +116,7 @@ class BestSoFar:
                     b[m] = p.detach()[m]
             self.loss[improved] = loss[improved]
             self.epoch[improved] = epoch
+        return improved
 
     def state(self, names: list[str], done: int, history: str = "history") -> dict[str, torch.Tensor]:
         """Its part of a run's resume state (training/resume.py), weights keyed by parameter ``names``."""

@@ -14,22 +14,24 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   (``take_codes``, centred on the class's one-hot: training/take_codes.py), so it can regenerate
   each take and not only their mean (the checkpoint keeps them: recognition uses them as its
   per-take hypotheses); the posterior feedback falls to 0 at half the epochs (``alpha_decay``
-  0.5: the second half trains the open-loop regeneration that recognition uses); the loss weights
-  the first steps most (``prefix_loss``: the mean over every prefix length of that prefix's mean
-  error, as recognition scores prefixes: PbDlib 3-shot Top-1 at 25 % observed 0.73 -> 0.78,
-  5-shot 0.63 -> 0.74, one seed each; on a second machine over seeds 0 / 1 / 2, 3-shot 0.70 /
-  0.71 / 0.68 -> 0.80 / 0.76 / 0.79; the price is the regeneration of the whole take, memory
-  fidelity 1.10-1.26 -> 1.50-2.23 on 3-shot: ``--no-prefix-loss`` trains the most faithful
-  regeneration for reproducing the takes; with one take per class it did not pay: PbDlib 1-shot
-  0.62 -> 0.65 at 25 % but 0.96 / 1 / 1 -> 0.93 / 0.97 / 0.98 after, fidelity 0.30 -> 0.67).
-  An epoch costs takes x steps, so epochs fall with the set's size (``TAKE_STEP_BUDGET``): while that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is
-  one full-batch Adam step at lr 1.5e-2 constant (PbDlib 3-shot: 2,000 epochs, 542 s on one core
-  at load ~2; the loss blows up some 400-800 epochs into the open-loop half and best-so-far keeps
-  the weights and take codes from before it); a larger set would get too few steps (5-shot:
-  1,200: Top-1 0.49 at 25 %, fidelity 2.59), so it trains in mini-batches of ``BATCH`` takes
-  (several Adam steps an epoch, ``BATCH_STEP_BUDGET``) at a rate held until the open-loop half
-  and then lowered along a cosine (``hold``: at a constant rate the mini-batch noise kept the loss
-  at 2.6e-4 against 1.4e-4): PbDlib 5-shot 600 epochs, 551 s.  Measured in docs/evaluation.md.
+  0.5: the second half trains the open-loop regeneration that recognition uses); half the loss
+  weights the first steps most (``prefix_loss`` with ``prefix_share`` 0.5: the mean over every
+  prefix length of that prefix's mean error, as recognition scores prefixes; the other half is
+  Eq. 7's mean over steps, for the regeneration of the whole take).
+  An epoch costs takes x steps, so epochs fall with the set's size (``TAKE_STEP_BUDGET``): while
+  that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is one full-batch Adam step at lr
+  1.5e-2 held until the feedback is 0 and then lowered along a cosine to 0 (``hold``): PbDlib
+  3-shot 4,000 epochs, 5-shot 2,400, 550-630 s on one core at load ~2.  Over 3-shot seeds
+  0 / 1 / 2 (docs/evaluation.md "Half the loss on prefixes, twice the epochs"): Top-1 at 25 %
+  observed 0.78 / 0.78 / 0.77, memory fidelity 0.83 / 0.97 / 0.84; the previous recipe (constant
+  rate, 2,000 epochs, the prefix loss alone) 0.76 / 0.76 / 0.81 and 1.56 / 1.79 / 1.40; the plain
+  loss alone at this length 0.78 / 0.72 / 0.78 and 0.85 / 0.94 / 0.85; 5-shot 0.77 at 25 %, fidelity
+  1.24 (previous 0.75, 1.89).  The loss still blows up now and then at the full rate, and the
+  run then goes back to its best weights, take codes and Adam moments at half the step
+  (``recover``, training/recovery.py).  A larger set would get too few full-batch steps, so it
+  trains in mini-batches of ``BATCH`` takes (several Adam steps an epoch, ``BATCH_STEP_BUDGET``),
+  ``hold``, the prefix loss alone (as measured: PbDlib 5-shot with 600 mini-batch epochs, 551 s,
+  0.74-0.76 at 25 %).  Measured in docs/evaluation.md.
 
 Only options the user did not set take these values; no value depends on anything but the
 data's size (classes, takes per class, steps, dimensions).  Pure: no torch.
@@ -41,11 +43,12 @@ from collections import Counter
 
 PRESET = "C"
 ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
-TAKE_STEP_BUDGET = 2000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 2,000
+TAKE_STEP_BUDGET = 4000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 4,000
 FULL_BATCH_STEPS = 2000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
 BATCH = 26  # takes per mini-batch
 BATCH_STEP_BUDGET = 600 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 600
 MAX_EPOCHS = 4000
+PREFIX_SHARE = 0.5  # full batch: half the loss on prefixes, half Eq. 7's mean
 MIN_BATCH_EPOCHS = 300
 
 
@@ -64,7 +67,7 @@ def data_size(ds) -> dict[str, int]:
 def auto_recipe(ds) -> dict[str, object]:
     """Train option values chosen from the size of ``ds`` (module docstring): keys among preset,
     epochs, lr, schedule, activation, alpha_decay (the bptt rule's alpha_decay_at), take_codes,
-    prefix_loss and batch."""
+    prefix_loss, prefix_share and batch."""
     n = data_size(ds)
     if n["max_takes"] <= 1:
         return {"preset": PRESET, "activation": "tanh", **ONE_TAKE}
@@ -72,7 +75,7 @@ def auto_recipe(ds) -> dict[str, object]:
     several = {"preset": PRESET, "activation": "tanh", "lr": 1.5e-2, "alpha_decay": 0.5, "take_codes": True, "prefix_loss": True}
     full = TAKE_STEP_BUDGET // size
     if full >= FULL_BATCH_STEPS:
-        return {**several, "schedule": "constant", "epochs": int(min(MAX_EPOCHS, round(full, -2)))}
+        return {**several, "prefix_share": PREFIX_SHARE, "schedule": "hold", "epochs": int(min(MAX_EPOCHS, round(full, -2)))}
     epochs = int(min(MAX_EPOCHS, max(MIN_BATCH_EPOCHS, round(BATCH_STEP_BUDGET // size, -2))))
     return {**several, "schedule": "hold", "batch": BATCH, "epochs": epochs}
 

@@ -7,7 +7,6 @@ import shutil
 
 import numpy as np
 import pytest
-import torch
 from conftest import invoke, one_line_error
 
 from cernet_cli.model.memory import load_model
@@ -91,22 +90,16 @@ def test_useless_training_refused_up_front(data_file, tmp_path, opt):
 
 
 def test_nan_loss_stops_and_keeps_the_last_finite_checkpoint(data_file, tmp_path, monkeypatch):
-    import cernet_cli.training.bptt_adam as B
+    from helpers import nan_epochs
 
-    real, n = B.bptt_epoch, {"k": 0}
-
-    def diverging(*a, **kw):
-        n["k"] += 1
-        loss = real(*a, **kw)
-        return loss if n["k"] <= 3 else torch.full_like(loss, float("nan"))
-
-    monkeypatch.setattr(B, "bptt_epoch", diverging)
+    nan_epochs(monkeypatch, lambda k: k > 3)
     r = invoke(
         "train", "--data", data_file, "--preset", "A", "--epochs", 50, "--out", tmp_path / "r", "--json", tmp_path / "t.json"
     )
     assert r.exit_code == 2 and "Traceback" not in r.output
     line = [l for l in r.stderr.splitlines() if l.startswith("error:")][0]  # after the progress lines
-    assert "diverged" in line and "epoch 4" in line
+    # epochs 4-7 each went back to the best weights (training/recovery.py); then it gave up
+    assert "diverged" in line and "epoch 8" in line
     mem = load_model(tmp_path / "r")
     assert mem.meta["best_epoch"] <= 2 and np.isfinite(mem.meta["min_loss"])
     for f in (tmp_path / "r").glob("*.json"):  # strict JSON: no NaN / Infinity
