@@ -45,6 +45,8 @@ def test_report_figures_and_json(tiny):
         assert png.read_bytes()[:8] == PNG and png.stat().st_size > 5000
         assert f"]({res['figures'][key]})" in md  # embedded, relative to the report
     assert "Table II" in md and "Table III" in md and "A vs D" in md
+    # one take per letter: the fidelity against the other classes, no class-mean yardstick ("-")
+    assert "Memory fidelity" in md and "class mean" in md and res["fidelity"]["A"]["ratio_class_mean"] is None
     saved = json.loads((root / "report" / "evaluation.json").read_text())
     assert set(saved) >= {"table2", "table3_sim", "single_vs_multi", "peers", "perturbation", "figures", "report"}
     assert saved["table3_sim"]["D"]["mean"] == pytest.approx(res["table3_sim"]["D"]["mean"])
@@ -157,6 +159,7 @@ def test_cli_evaluate(tiny, tmp_path):
     j = json.loads((tmp_path / "e.json").read_text())
     assert set(j["table2"]) == {"A", "D"} and j["peers"] == {} and j["perturbation"] is None
     assert (out / "report.md").exists() and "perturbation" not in j["figures"]
+    assert "memory fidelity" in r.output and "mean take would score" not in r.output
     bad = CliRunner().invoke(app, ["evaluate", "--runs", str(tmp_path / "missing"), "--out", str(tmp_path / "rep")])
     assert bad.exit_code == 2 and "not a run folder" in " ".join(bad.output.split())
     assert not (tmp_path / "rep").exists()  # nothing written for a bad run folder

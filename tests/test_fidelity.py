@@ -30,6 +30,8 @@ def test_hand_computed_ratio_with_several_takes_per_class():
     assert r["regeneration_median"] == pytest.approx(0.5 * s)
     assert r["ratio"] == pytest.approx(0.25)
     assert r["against"] == AGAINST_CLASS and r["alone_in_class"] == 0 and r["takes"] == 5
+    # the yardstick: each class's mean take (a: 4/3, b: 12) is 4/3, 1/3, 5/3, 2, 2 from the takes: median 5/3
+    assert r["ratio_class_mean"] == pytest.approx((5 / 3) / 2)
 
 
 def test_one_take_per_class_is_measured_against_the_other_classes_and_says_so():
@@ -38,6 +40,7 @@ def test_one_take_per_class_is_measured_against_the_other_classes_and_says_so():
     r = fidelity_ratio(const(0.2, 1.4, 5.6), demos, labels)
     assert r["ratio"] == pytest.approx(0.4)
     assert r["against"] == AGAINST_OTHERS and r["alone_in_class"] == 3
+    assert r["ratio_class_mean"] is None  # a class's mean of one take is the take itself: no yardstick
 
 
 def test_mixed_classes_count_the_takes_alone_in_their_class():
@@ -46,6 +49,7 @@ def test_mixed_classes_count_the_takes_alone_in_their_class():
     assert own.tolist() == [True, True, False]
     r = fidelity_ratio(const(0, 1, 3), const(0, 1, 3), list("aab"))
     assert r["ratio"] == 0.0 and "1 alone in their class" in r["against"]
+    assert r["ratio_class_mean"] is None
 
 
 def test_a_time_shifted_regeneration_costs_what_dtw_says():
@@ -86,4 +90,8 @@ def test_model_fidelity_of_a_trained_model(tmp_path):
     assert np.isfinite(f["ratio_onehot"])
     one = model_fidelity(mem, ds)
     assert one["against"] == AGAINST_OTHERS and one["class_vectors"] == "one-hot per class"
-    assert "memory fidelity" in describe(f)
+    assert "memory fidelity" in describe(f) and "each class's mean take would score" in describe(f)
+    assert f["ratio_class_mean"] == pytest.approx(
+        fidelity_ratio(two.trajectories, two.trajectories, two.labels)["ratio_class_mean"]
+    )
+    assert "mean take" not in describe(one)

@@ -154,7 +154,13 @@ def show(res: dict) -> None:
     for k, f in (res.get("fidelity") or {}).items():
         stdout.print(
             f"{k}: memory fidelity {f['ratio']:.2f} (median DTW x1e-1 regeneration "
-            f"{f['regeneration_median'] * 10:.3f} / {f['spread_median'] * 10:.3f} to {f['against']})"
+            f"{f['regeneration_median'] * 10:.3f} / {f['spread_median'] * 10:.3f} to {f['against']}"
+            + (
+                f"; each class's mean take would score {f['ratio_class_mean']:.2f}"
+                if f.get("ratio_class_mean") is not None
+                else ""
+            )
+            + ")"
         )
     for s in res["single_vs_multi"]:
         stdout.print(

@@ -448,14 +448,17 @@ def _fidelity_section(rep, fidelity: dict | None) -> None:
     rep.text(
         "Median DTW (x 1e-1) of each training take's open-loop regeneration (with that take's class "
         "vector) to it, over the median DTW of each take to the nearest other take; ratio < 1: the "
-        "memory is closer to a take than the nearest other take is (best seed)."
+        'memory is closer to a take than the nearest other take is (best seed). "class mean": the '
+        "ratio of a memory that regenerates each class's step-by-step mean take (only where every "
+        "class has several takes): at or above it, the memory draws at best each class's average."
     )
     rep.table(
-        ["preset", "ratio", "regeneration", "nearest other take", "against", "class vectors"],
+        ["preset", "ratio", "class mean", "regeneration", "nearest other take", "against", "class vectors"],
         [
             [
                 k,
                 f"{f['ratio']:.2f}",
+                "-" if f.get("ratio_class_mean") is None else f"{f['ratio_class_mean']:.2f}",
                 f"{f['regeneration_median'] * 10:.3f}",
                 f"{f['spread_median'] * 10:.3f}",
                 f["against"],
