@@ -32,11 +32,11 @@ def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_wh
         assert r["take_codes"] and r["prefix_loss"] and r["alpha_decay"] == 0.5 and r["preset"] == "C"
     # PbDlib 3-shot's size: full batch, 4,000 epochs, the rate held until the feedback is 0, half the loss on prefixes
     assert (three["schedule"], three["epochs"], three.get("batch"), three["prefix_share"]) == ("hold", 4000, None, 0.5)
-    # 5-shot's: full batch still, fewer epochs (2,400: the same take-steps)
-    assert (five["schedule"], five["epochs"], five.get("batch"), five["prefix_share"]) == ("hold", 2400, None, 0.5)
-    # 10-shot's: a full batch would leave 1,200 steps, so mini-batches, fewer (costlier) epochs, the prefix loss alone
-    ten = auto_recipe(takes(10, 26, 100))
-    assert (ten["schedule"], ten["batch"], ten["epochs"], ten.get("prefix_share")) == ("hold", BATCH, 300, None)
+    # 5-shot's: a full batch would leave 2,400 steps, so mini-batches, fewer (costlier) epochs, half on prefixes too
+    assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 1200, BATCH, 0.5)
+    ten = auto_recipe(takes(10, 26, 100))  # twice the takes: half the epochs
+    assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"]) == ("hold", BATCH, 600, 0.5)
+    assert auto_recipe(takes(4, 26, 100))["epochs"] == 3000 and "batch" not in auto_recipe(takes(4, 26, 100))
     assert auto_recipe(takes(3, 200, 100))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
     assert auto_recipe(takes(2, 2, 10))["epochs"] == MAX_EPOCHS  # a tiny set: the most epochs
     assert data_size(takes(3)) == {"classes": 3, "takes": 9, "max_takes": 3, "steps": 30, "dims": 3}

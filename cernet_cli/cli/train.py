@@ -99,12 +99,12 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     A bare [bold]cernet train[/] chooses its recipe from the data's size (each option given overrides
     its part; an explicit --epochs keeps lr 3e-3, constant, no take codes): C, tanh, 1 seed, lr 1.5e-2; one take per
     class: 2,000 epochs; several takes of a class: also a learnt class vector per take (--take-codes),
-    --alpha-decay-at 0.5, a loss that weights the first steps most (--prefix-loss: recognition scores
-    prefixes; --no-prefix-loss regenerates whole takes more faithfully), and 31.2M / (takes x steps)
-    full-batch epochs rounded to 100 (at most 4,000; PbDlib 3-shot 4,000) with --schedule hold and
-    --prefix-share 0.5 (half the loss on prefixes, half on whole takes); where that is under 2,000,
-    mini-batches of 26 (--batch 26, --schedule hold, the prefix loss alone) for 7.8M / (takes x steps)
-    epochs (at least 300). A seed whose loss blows up goes back to its best weights (--no-recover: not).
+    --alpha-decay-at 0.5, --schedule hold, half the loss weighting the first steps most (--prefix-loss
+    --prefix-share 0.5: recognition scores prefixes; --no-prefix-loss regenerates whole takes more
+    faithfully), and 31.2M / (takes x steps) full-batch epochs rounded to 100 (at most 4,000; PbDlib
+    3-shot 4,000); where that is under 3,000, mini-batches of 26 (--batch 26) for 15.6M / (takes x
+    steps) epochs (at least 300; PbDlib 5-shot 1,200, 10-shot 600). A seed whose loss blows up goes
+    back to its best weights (--no-recover: not).
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
 
     Examples:

@@ -21,17 +21,21 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   An epoch costs takes x steps, so epochs fall with the set's size (``TAKE_STEP_BUDGET``): while
   that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is one full-batch Adam step at lr
   1.5e-2 held until the feedback is 0 and then lowered along a cosine to 0 (``hold``): PbDlib
-  3-shot 4,000 epochs, 5-shot 2,400, 550-630 s on one core at load ~2.  Over 3-shot seeds
+  3-shot 4,000 epochs, 550-630 s on one core at load ~2.  Over 3-shot seeds
   0 / 1 / 2 (docs/evaluation.md "Half the loss on prefixes, twice the epochs"): Top-1 at 25 %
   observed 0.78 / 0.78 / 0.77, memory fidelity 0.83 / 0.97 / 0.84; the previous recipe (constant
   rate, 2,000 epochs, the prefix loss alone) 0.76 / 0.76 / 0.81 and 1.56 / 1.79 / 1.40; the plain
-  loss alone at this length 0.78 / 0.72 / 0.78 and 0.85 / 0.94 / 0.85; 5-shot 0.77 at 25 %, fidelity
-  1.24 (previous 0.75, 1.89).  The loss still blows up now and then at the full rate, and the
+  loss alone at this length 0.78 / 0.72 / 0.78 and 0.85 / 0.94 / 0.85.  The loss still blows up now and then at the full rate, and the
   run then goes back to its best weights, take codes and Adam moments at half the step
-  (``recover``, training/recovery.py).  A larger set would get too few full-batch steps, so it
-  trains in mini-batches of ``BATCH`` takes (several Adam steps an epoch, ``BATCH_STEP_BUDGET``),
-  ``hold``, the prefix loss alone (as measured: PbDlib 5-shot with 600 mini-batch epochs, 551 s,
-  0.74-0.76 at 25 %).  Measured in docs/evaluation.md.
+  (``recover``, training/recovery.py).  A larger set would get too few full-batch steps (under
+  ``FULL_BATCH_STEPS``: 5-shot's 2,400 full-batch epochs left fidelity 1.24, above the 0.95 of a
+  memory of each class's mean take), so it trains in mini-batches of ``BATCH`` takes (several
+  Adam steps an epoch, ``BATCH_STEP_BUDGET``), ``hold``, ``prefix_share`` 0.5: PbDlib 5-shot
+  1,200 epochs (6,000 Adam steps), 10-shot 600.  Over seeds 0 / 1 (docs/evaluation.md
+  "Mini-batches for five takes and more"): 10-shot Top-1 at 25 % 0.83 / 0.79 and fidelity
+  1.09 / 1.12, against the previous mini-batch rule's (300 epochs, the prefix loss alone) 0.83 /
+  0.75 and 1.98 / 2.05; 5-shot seed 0 0.76 at 25 % (full batch 0.77), fidelity 0.83 (1.24), AUROC
+  at 25 % 0.90 (0.83), 547 s.  Measured in docs/evaluation.md.
 
 Only options the user did not set take these values; no value depends on anything but the
 data's size (classes, takes per class, steps, dimensions).  Pure: no torch.
@@ -44,11 +48,12 @@ from collections import Counter
 PRESET = "C"
 ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
 TAKE_STEP_BUDGET = 4000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 4,000
-FULL_BATCH_STEPS = 2000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
+FULL_BATCH_STEPS = 3000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
 BATCH = 26  # takes per mini-batch
-BATCH_STEP_BUDGET = 600 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 600
+BATCH_STEP_BUDGET = 1200 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 1,200
+# (a mini-batch take-step costs ~2x a full-batch one on one core: about the full-batch run's time)
 MAX_EPOCHS = 4000
-PREFIX_SHARE = 0.5  # full batch: half the loss on prefixes, half Eq. 7's mean
+PREFIX_SHARE = 0.5  # half the loss on prefixes, half Eq. 7's mean
 MIN_BATCH_EPOCHS = 300
 
 
@@ -72,12 +77,15 @@ def auto_recipe(ds) -> dict[str, object]:
     if n["max_takes"] <= 1:
         return {"preset": PRESET, "activation": "tanh", **ONE_TAKE}
     size = max(1, n["takes"] * n["steps"])
-    several = {"preset": PRESET, "activation": "tanh", "lr": 1.5e-2, "alpha_decay": 0.5, "take_codes": True, "prefix_loss": True}
+    several = {
+        **{"preset": PRESET, "activation": "tanh", "lr": 1.5e-2, "alpha_decay": 0.5, "schedule": "hold"},
+        **{"take_codes": True, "prefix_loss": True, "prefix_share": PREFIX_SHARE},
+    }
     full = TAKE_STEP_BUDGET // size
     if full >= FULL_BATCH_STEPS:
-        return {**several, "prefix_share": PREFIX_SHARE, "schedule": "hold", "epochs": int(min(MAX_EPOCHS, round(full, -2)))}
+        return {**several, "epochs": int(min(MAX_EPOCHS, round(full, -2)))}
     epochs = int(min(MAX_EPOCHS, max(MIN_BATCH_EPOCHS, round(BATCH_STEP_BUDGET // size, -2))))
-    return {**several, "schedule": "hold", "batch": BATCH, "epochs": epochs}
+    return {**several, "batch": BATCH, "epochs": epochs}
 
 
 def describe(ds, recipe: dict) -> str:
