@@ -34,8 +34,8 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   1,200 epochs (6,000 Adam steps), 10-shot 600.  Over seeds 0 / 1 (docs/evaluation.md
   "Mini-batches for five takes and more"): 10-shot Top-1 at 25 % 0.83 / 0.79 and fidelity
   1.09 / 1.12, against the previous mini-batch rule's (300 epochs, the prefix loss alone) 0.83 /
-  0.75 and 1.98 / 2.05; 5-shot seed 0 0.76 at 25 % (full batch 0.77), fidelity 0.83 (1.24), AUROC
-  at 25 % 0.90 (0.83), 547 s.  Measured in docs/evaluation.md.
+  0.75 and 1.98 / 2.05; 5-shot 0.76 / 0.76 at 25 % (full batch 0.77 / 0.74), fidelity 0.83 / 1.01
+  (1.24 / 1.23), AUROC at 25 % 0.90 / 0.84 (0.83 / 0.81), 522-547 s.  Measured in docs/evaluation.md.
 
 Only options the user did not set take these values; no value depends on anything but the
 data's size (classes, takes per class, steps, dimensions).  Pure: no torch.
