@@ -115,6 +115,8 @@ def evaluate(
 
 
 def show(res: dict) -> None:
+    from cernet_cli.experiments.fidelity import yardstick
+
     t = Table(title="Table II: minimum training loss (x1e-3)  |  Table III: DTW in simulation (x1e-1)")
     for c in ("preset", "seeds", "loss ours", "loss paper", "DTW closed loop", "DTW paper", "DTW open loop"):
         t.add_column(c, justify="left" if c == "preset" else "right")
@@ -154,13 +156,7 @@ def show(res: dict) -> None:
     for k, f in (res.get("fidelity") or {}).items():
         stdout.print(
             f"{k}: memory fidelity {f['ratio']:.2f} (median DTW x1e-1 regeneration "
-            f"{f['regeneration_median'] * 10:.3f} / {f['spread_median'] * 10:.3f} to {f['against']}"
-            + (
-                f"; each class's mean take would score {f['ratio_class_mean']:.2f}"
-                if f.get("ratio_class_mean") is not None
-                else ""
-            )
-            + ")"
+            f"{f['regeneration_median'] * 10:.3f} / {f['spread_median'] * 10:.3f} to {f['against']}{yardstick(f)})"
         )
     for s in res["single_vs_multi"]:
         stdout.print(

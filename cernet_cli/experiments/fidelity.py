@@ -51,11 +51,15 @@ def model_fidelity(mem, ds: Dataset, demo_C: np.ndarray | None = None, iters: in
     return out
 
 
+def yardstick(fid: dict) -> str:
+    """``; each class's mean take would score 0.78`` where the fidelity has that yardstick, else ``""``."""
+    m = fid.get("ratio_class_mean")
+    return f"; each class's mean take would score {m:.2f}" if m is not None else ""
+
+
 def describe(fid: dict) -> str:
     """One line: ``memory fidelity 0.42 (median DTW regeneration 0.031 / nearest other take 0.074 x1e-1, ...)``."""
-    oh = f"; one-hot {fid['ratio_onehot']:.2f}" if "ratio_onehot" in fid else ""
-    if fid.get("ratio_class_mean") is not None:
-        oh += f"; each class's mean take would score {fid['ratio_class_mean']:.2f}"
+    oh = (f"; one-hot {fid['ratio_onehot']:.2f}" if "ratio_onehot" in fid else "") + yardstick(fid)
     return (
         f"memory fidelity {fid['ratio']:.2f} (median DTW x1e-1: regeneration {fid['regeneration_median'] * 10:.3f}"
         f" / {fid['spread_median'] * 10:.3f} to {fid['against']}; {fid['takes']} takes, "

@@ -7,13 +7,13 @@ The denominator is leave-one-out (no held-out data needed): the spread a recogni
 apart.  A take alone in its class (one take per class) is measured against the nearest take of
 the other classes instead, and the result says so (``against``).  Ratio < 1: the memory
 reproduces a take more closely than the nearest other take of its class does; recognition by
-synthesis can be no better than its regenerations.
+synthesis can be no better than its regenerations.  DTW is the paper's (``metrics.dtw.dtw_score``:
+dtaidistance per axis, mean over axes, metres).  Pure functions of arrays, no model.
 
 A yardstick comes with it where every class has several takes (``ratio_class_mean``): the ratio a
 memory would score that regenerates, for every take, its class's mean take (the step-by-step
 mean of the class's takes, the take itself among them).  A memory at or above it draws at best
-each class's average way of writing it; below it, it draws the takes themselves.  DTW is the paper's (``metrics.dtw.dtw_score``:
-dtaidistance per axis, mean over axes, metres).  Pure functions of arrays, no model.
+each class's average way of writing it; below it, it draws the takes themselves.
 """
 
 from __future__ import annotations
@@ -56,11 +56,15 @@ def fidelity_ratio(regenerated, demos, labels) -> dict:
     regen = np.array([dtw_score(g, y) for g, y in zip(regenerated, demos)])
     spread, own = nearest_other_take(demos, labels)
     num, den = float(np.median(regen)), float(np.median(spread))
-    mean_take = None
+
+    def ratio(median: float) -> float:
+        return median / den if den > 0 else float("inf")
+
+    class_mean = None
     if own.all():  # every take has others in its class: the class-mean memory's ratio
         lab = np.array(labels, dtype=object)
         means = {l: demos[lab == l].mean(axis=0) for l in set(labels)}
-        mean_take = float(np.median([dtw_score(means[l], y) for l, y in zip(labels, demos)]))
+        class_mean = ratio(float(np.median([dtw_score(means[l], y) for l, y in zip(labels, demos)])))
     against = (
         AGAINST_CLASS
         if own.all()
@@ -72,8 +76,8 @@ def fidelity_ratio(regenerated, demos, labels) -> dict:
         )
     )
     return {
-        "ratio": num / den if den > 0 else float("inf"),
-        "ratio_class_mean": (mean_take / den if den > 0 else float("inf")) if mean_take is not None else None,
+        "ratio": ratio(num),
+        "ratio_class_mean": class_mean,
         "regeneration_median": num,
         "spread_median": den,
         "against": against,

@@ -78,8 +78,14 @@ def auto_recipe(ds) -> dict[str, object]:
         return {"preset": PRESET, "activation": "tanh", **ONE_TAKE}
     size = max(1, n["takes"] * n["steps"])
     several = {
-        **{"preset": PRESET, "activation": "tanh", "lr": 1.5e-2, "alpha_decay": 0.5, "schedule": "hold"},
-        **{"take_codes": True, "prefix_loss": True, "prefix_share": PREFIX_SHARE},
+        "preset": PRESET,
+        "activation": "tanh",
+        "lr": 1.5e-2,
+        "alpha_decay": 0.5,
+        "schedule": "hold",
+        "take_codes": True,
+        "prefix_loss": True,
+        "prefix_share": PREFIX_SHARE,
     }
     full = TAKE_STEP_BUDGET // size
     if full >= FULL_BATCH_STEPS:
