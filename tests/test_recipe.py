@@ -33,11 +33,11 @@ def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_wh
     # PbDlib 3-shot's size: full batch, 4,000 epochs, the rate held until the feedback is 0, half the loss on prefixes
     assert (three["schedule"], three["epochs"], three.get("batch"), three["prefix_share"]) == ("hold", 4000, None, 0.5)
     # 5-shot's: a full batch would leave 2,400 steps, so mini-batches, fewer (costlier) epochs, half on prefixes too
-    assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 1200, BATCH, 0.5)
+    assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 1700, BATCH, 0.5)
     ten = auto_recipe(takes(10, 26, 100))  # twice the takes: half the epochs
-    assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"]) == ("hold", BATCH, 600, 0.5)
+    assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"]) == ("hold", BATCH, 800, 0.5)
     assert auto_recipe(takes(4, 26, 100))["epochs"] == 3000 and "batch" not in auto_recipe(takes(4, 26, 100))
-    assert auto_recipe(takes(3, 200, 100))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
+    assert auto_recipe(takes(3, 400, 100))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
     assert auto_recipe(takes(2, 2, 10))["epochs"] == MAX_EPOCHS  # a tiny set: the most epochs
     assert data_size(takes(3)) == {"classes": 3, "takes": 9, "max_takes": 3, "steps": 30, "dims": 3}
 
@@ -131,8 +131,10 @@ def test_a_run_with_take_codes_resumes_exactly(batch, tmp_path):
 @pytest.mark.parametrize("batch", [None, 4])
 def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_hypotheses(batch, tmp_path):
     """The checkpoint keeps the class vector learnt for each take at the epoch whose weights it
-    holds; recognition uses them as its per-take hypotheses instead of fitting new ones (with
-    mini-batches too: best-so-far scores the whole set with the weights it keeps)."""
+    holds; recognition uses them as its per-take hypotheses instead of fitting new ones (full
+    batch: the loss of the stored weights with them is the best loss; mini-batches: the best
+    epoch's loss is its batches' mean, taken as they stepped, so only close to it; that the stored
+    weights and vectors are the ones the best epoch started from is the next test's)."""
     from safetensors.torch import load_file
 
     from cernet_cli import load_model
@@ -155,7 +157,7 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
     y = torch.as_tensor(mem.to_norm(np.asarray(ds.trajectories, dtype=np.float64)), dtype=mem.net.W_o.dtype)
     C = torch.as_tensor(codes, dtype=mem.net.W_o.dtype).unsqueeze(0)
     loss = float(loss_and_grads(mem.net, C, y.unsqueeze(0), want_params=False)[0][0])
-    assert loss == pytest.approx(r.min_loss[0], rel=1e-6)
+    assert loss == pytest.approx(r.min_loss[0], rel=1e-6 if batch is None else 0.1)
     assert "take_codes" in load_file(str(tmp_path / "r" / "seed_00.safetensors"))
     cal, why = find_calibration(mem, InferConfig(), save=False)
     assert why is None and np.allclose(cal.demo_C, codes)
@@ -180,8 +182,7 @@ def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeyp
     seen, real = [], bptt.loss_and_grads
 
     def spy(net, C, y, *a, **kw):
-        if kw.get("want_params") is False:  # best-so-far's loss of the whole set: no step
-            return real(net, C, y, *a, **kw)
+        assert kw.get("want_params") is not False  # no pass over the whole set of its own: steps only
         before = r.codes.m.clone()
         seen.append(([int(np.flatnonzero((x == t).all(axis=(1, 2)))[0]) for t in y[0].numpy()], before))
         return real(net, C, y, *a, **kw)
@@ -200,6 +201,48 @@ def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeyp
     (rows0, m0), (_, m1) = seen[0], seen[1]
     changed = np.flatnonzero((m1 - m0).abs().amax(dim=(0, 2)).numpy() > 0)
     assert sorted(changed) == sorted(rows0)
+
+
+def test_with_mini_batches_best_so_far_keeps_what_its_best_epoch_started_from_and_scores_its_batches(monkeypatch):
+    """An epoch of mini-batches has no pass over the whole set: its loss is the mean of its
+    batches' losses (weighted by their takes), and a new best keeps the weights, take codes and
+    Adam moments the epoch started from (the weights its first batch's loss is exactly that of)."""
+    from cernet_cli.model import bptt
+    from cernet_cli.training import bptt_adam
+    from cernet_cli.training.config import from_options, resolve
+    from cernet_cli.training.loop import RunData
+
+    ds = takes(3)  # 9 takes: batches of 4, 4, 1
+    config = resolve(
+        from_options("bptt", data=ds, preset="A", seeds=2, epochs=6, lr=1e-2, take_codes=True, batch=4, threads=1, device="cpu"),
+        ds,
+    )
+    r = bptt_adam.BPTTRule(config, RunData.load(config, ds), None)
+    losses, real = [], bptt.loss_and_grads
+
+    def spy(net, C, y, *a, **kw):
+        out = real(net, C, y, *a, **kw)
+        losses.append((out[0].double(), y.shape[1]))
+        return out
+
+    monkeypatch.setattr(bptt_adam, "loss_and_grads", spy)
+    started = []
+    for e in range(6):
+        started.append(
+            ([t.detach().clone() for t in r.tracked], [r.opt.state[p]["exp_avg"].clone() for p in r.params] if e else None)
+        )
+        n0 = len(losses)
+        loss, _ = r.epoch(e)
+        mean = sum(l * n for l, n in losses[n0:]) / 9
+        assert np.allclose(loss, mean.numpy(), rtol=1e-12) and np.allclose(r.best.history[e], loss, rtol=1e-6)
+    for i in range(2):  # each seed: its best epoch's starting weights and take codes, bit for bit
+        e = int(r.best.epoch[i])
+        assert e > 0 and r.best.loss[i] == pytest.approx(float(r.best.history[e, i]), rel=1e-6)
+        for kept, then in zip(r.best.weights, started[e][0]):
+            assert torch.equal(kept[i], then[i])
+        for kept, then in zip(r.recovery.m, started[e][1]):  # and the Adam moments it went on from
+            assert torch.equal(kept[i], then[i])
+    assert not torch.equal(r.best.weights[0], r.params[0].detach())  # not the weights after its steps
 
 
 def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_path):
@@ -237,7 +280,8 @@ def test_prefix_weights_are_the_mean_over_prefix_lengths_of_each_prefixs_mean_lo
 @pytest.mark.parametrize("batch", [None, 4])
 def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_path):
     """With prefix_loss the run's loss is the prefix-weighted one (with mini-batches too), and the
-    stored weights and take codes give exactly the best of it."""
+    stored weights and take codes give exactly the best of it (mini-batches: close to it, nearer
+    than the unweighted loss of the same weights; the best epoch's loss is its batches' mean)."""
     from cernet_cli import load_model
     from cernet_cli.model.bptt import loss_and_grads
     from cernet_cli.training.bptt_adam import prefix_weights, train
@@ -253,7 +297,10 @@ def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_p
     C = torch.as_tensor(mem.take_codes(ds.labels), dtype=mem.net.W_o.dtype).unsqueeze(0)
     w = prefix_weights(y.shape[2], y.shape[1])
     loss = float(loss_and_grads(mem.net, C, y, want_params=False, weight=w)[0][0])
-    assert loss == pytest.approx(r.min_loss[0], rel=1e-5)
+    assert loss == pytest.approx(r.min_loss[0], rel=1e-5 if batch is None else 0.1)
+    if batch is not None:
+        unweighted = float(loss_and_grads(mem.net, C, y, want_params=False)[0][0])
+        assert abs(loss - r.min_loss[0]) < abs(unweighted - r.min_loss[0]) / 5
 
 
 def test_a_stop_inside_a_mini_batch_epoch_waits_for_its_end_and_resumes_exactly(monkeypatch, tmp_path):

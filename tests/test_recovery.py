@@ -64,14 +64,16 @@ def test_a_seed_that_stays_blown_up_goes_back_to_its_best_weights_codes_and_mome
     assert went == 20 + R.PATIENCE - 1 and r.recovery.backs == [[went], []]
     assert list(r.recovery.scale) == [0.5, 1.0]
     # back to the best epoch's weights (full batch: then one step from there, from the best moments
-    # with a zero gradient; mini-batches: the loss is taken before the epoch's steps, so it went
-    # back before them and took this epoch's steps from there at half size)
-    for p, w in zip(r.params, best_w):  # a few half-size steps of lr 1e-2 from it (the blow-up moved them by ~3)
-        assert float((p[0] - w).detach().abs().max()) < 0.05
+    # with a zero gradient; mini-batches: the epoch's loss is known after its steps, so it went back
+    # after them and stands exactly at the best epoch's start, with that epoch's moments)
+    for p, w in zip(r.params, best_w):  # a half-size step of lr 1e-2 from it (the blow-up moved them by ~3)
+        assert float((p[0] - w).detach().abs().max()) < (0.05 if batch is None else 1e-12)
+    st = r.opt.state[r.params[0]]["exp_avg"][0]
     if batch is None:  # the moments it went on from are the best epoch's, decayed by one step
-        st = r.opt.state[r.params[0]]["exp_avg"][0]
         assert torch.allclose(st, 0.9 * best_m[0], atol=1e-7)
         assert torch.allclose(r.codes.m[0], 0.9 * best_codes_m, atol=1e-7)
+    else:
+        assert torch.equal(st, best_m[0]) and torch.equal(r.codes.m[0], best_codes_m)
     # the other seed never noticed: it is exactly where a run without the blow-up is
     for p, q in zip(r.params, calm.params):
         assert torch.equal(p[1], q[1])

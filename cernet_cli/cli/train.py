@@ -102,8 +102,8 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     --alpha-decay-at 0.5, --schedule hold, half the loss weighting the first steps most (--prefix-loss
     --prefix-share 0.5: recognition scores prefixes; --no-prefix-loss regenerates whole takes more
     faithfully), and 31.2M / (takes x steps) full-batch epochs rounded to 100 (at most 4,000; PbDlib
-    3-shot 4,000); where that is under 3,000, mini-batches of 26 (--batch 26) for 15.6M / (takes x
-    steps) epochs (at least 300; PbDlib 5-shot 1,200, 10-shot 600). A seed whose loss blows up goes
+    3-shot 4,000); where that is under 3,000, mini-batches of 26 (--batch 26) for 22.1M / (takes x
+    steps) epochs (at least 300; PbDlib 5-shot 1,700, 10-shot 800). A seed whose loss blows up goes
     back to its best weights (--no-recover: not).
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
 

@@ -268,12 +268,15 @@ class BPTTRule:
         self.step(self.codes.grad if self.codes is not None else None)
         return loss, self.best.loss
 
-    def keep_best(self, epoch: int, loss: np.ndarray) -> bool:
-        """Best-so-far, then send back the seeds that blew up (``recover``); False when no seed can go on."""
-        improved = self.best.update(epoch, loss)
+    def keep_best(self, epoch: int, loss: np.ndarray, start: tuple | None = None) -> bool:
+        """Best-so-far, then send back the seeds that blew up (``recover``); False when no seed can
+        go on.  ``start``: (weights, Adam moments) as the epoch started, for a loss known only after
+        its steps (mini-batches): those are what a new best keeps (else the parameters now)."""
+        weights, moments = start if start is not None else (None, None)
+        improved = self.best.update(epoch, loss, weights)
         back = np.zeros_like(improved)
         if self.recovery is not None:
-            self.recovery.keep(improved)
+            self.recovery.keep(improved, moments)
             back = self.recovery.check(epoch, loss, self.best)
         return bool(np.any(np.isfinite(loss) | back))
 
@@ -298,22 +301,20 @@ class BPTTRule:
         return self.codes.C[:, rows] if self.codes is not None else self.C[rows].expand(self.net.E, -1, -1)
 
     def minibatch_epoch(self, epoch: int):
-        """``batch``: the loss of the whole set at the epoch's start (what best-so-far keeps the
-        weights for), then one Adam step per mini-batch, in an order seeded by the run's first
-        seed and the epoch (a resumed run draws the same)."""
-        every = torch.arange(self.x.shape[1], device=self.x.device)
-        with torch.no_grad():  # the loss alone: no backward pass
-            loss = loss_and_grads(self.net, self.class_vectors(every), self.x, want_params=False, weight=self.weight(len(every)))[
-                0
-            ]
-        loss = loss.cpu().numpy()
-        if not self.keep_best(epoch, loss):
-            return None
-        order = torch.randperm(self.x.shape[1], generator=torch.Generator().manual_seed(self.seed_list[0] * 1_000_003 + epoch))
+        """``batch``: one Adam step per mini-batch, in an order seeded by the run's first seed and
+        the epoch (a resumed run draws the same).  The epoch's loss is the mean of its batches'
+        losses (each taken by its step's forward pass, weighted by the batch's takes), and the
+        weights, take codes and Adam moments best-so-far keeps for it are those the epoch started
+        from (copied then: O(parameters)).  No pass over the whole set of its own: it cost a
+        third of the epoch (5-shot, docs/evaluation.md "The epoch's loss from its own batches")."""
+        N = self.x.shape[1]
+        start = ([t.detach().clone() for t in self.tracked], self.recovery.moments() if self.recovery is not None else None)
+        order = torch.randperm(N, generator=torch.Generator().manual_seed(self.seed_list[0] * 1_000_003 + epoch))
         if self.codes is not None:
             self.codes.t += 1  # one step per take per epoch (TakeCodes.step)
+        loss = torch.zeros(self.net.E, dtype=torch.float64)
         for rows in order.to(self.x.device).split(self.batch):
-            _, grads, dC, _ = loss_and_grads(
+            batch_loss, grads, dC, _ = loss_and_grads(
                 self.net,
                 self.class_vectors(rows),
                 self.x[:, rows],
@@ -321,10 +322,14 @@ class BPTTRule:
                 want_C=self.codes is not None,
                 weight=self.weight(len(rows)),
             )
+            loss += batch_loss.detach().cpu().double() * (len(rows) / N)
             for name, p in self.named:
                 p.grad = grads[name]
             clip_per_member(self.params, K.GRAD_CLIP)
             self.step(dC, rows)
+        loss = loss.numpy()
+        if not self.keep_best(epoch, loss, start):
+            return None
         return loss, self.best.loss
 
     def write(self, done: int, final: bool = False) -> None:

@@ -232,8 +232,9 @@ class BPTTConfig:
         None,
         "int",
         "bptt: takes per gradient step: each epoch visits every take once in mini-batches of this "
-        "many, in a fresh seeded order (an epoch is then several Adam steps; best-so-far scores the "
-        "whole set at the start of each epoch). Default: every take in one step (full batch).",
+        "many, in a fresh seeded order (an epoch is then several Adam steps; its loss is the mean of "
+        "its batches' losses, and best-so-far keeps the weights it started from). Default: every "
+        "take in one step (full batch).",
         lo=1,
         hi=1_000_000,
         none=True,

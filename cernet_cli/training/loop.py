@@ -105,14 +105,16 @@ class BestSoFar:
         self.epoch = np.zeros(E, dtype=int)
         self.history = np.zeros((epochs, E), dtype=np.float32)
 
-    def update(self, epoch: int, loss: np.ndarray) -> np.ndarray:
-        """Record ``epoch``'s loss (E,); returns which seeds it improved (E,) bool."""
+    def update(self, epoch: int, loss: np.ndarray, weights: list[torch.Tensor] | None = None) -> np.ndarray:
+        """Record ``epoch``'s loss (E,); returns which seeds it improved (E,) bool.  The weights
+        kept for it are the parameters now, or ``weights`` (copies of them taken when the epoch
+        started, for a loss known only after the epoch's steps: mini-batches)."""
         self.history[epoch] = loss
         improved = loss < self.loss
         if improved.any():
             m = torch.as_tensor(improved, device=self.params[0].device)
             with torch.no_grad():
-                for b, p in zip(self.weights, self.params):
+                for b, p in zip(self.weights, weights if weights is not None else self.params):
                     b[m] = p.detach()[m]
             self.loss[improved] = loss[improved]
             self.epoch[improved] = epoch

@@ -50,8 +50,9 @@ ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
 TAKE_STEP_BUDGET = 4000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 4,000
 FULL_BATCH_STEPS = 3000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
 BATCH = 26  # takes per mini-batch
-BATCH_STEP_BUDGET = 1200 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 1,200
-# (a mini-batch take-step costs ~2x a full-batch one on one core: about the full-batch run's time)
+BATCH_STEP_BUDGET = 1700 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 1,700
+# (a mini-batch take-step costs ~1.5x a full-batch one on one core: about the full-batch run's time;
+# 1,200 epochs until an epoch stopped taking a whole-set pass for its loss, 1.42x faster: bench/minibatch_epoch.py)
 MAX_EPOCHS = 4000
 PREFIX_SHARE = 0.5  # half the loss on prefixes, half Eq. 7's mean
 MIN_BATCH_EPOCHS = 300

@@ -48,19 +48,31 @@ class Recovery:
         """(E,) each seed's step factor: half for every time it went back."""
         return 0.5 ** np.array([len(b) for b in self.backs], dtype=float)
 
-    def keep(self, improved: np.ndarray) -> None:
+    def moments(self, copy: bool = True) -> tuple:
+        """The Adam moments now: (weights' first, weights' second, take codes' first, second);
+        None where Adam has not stepped yet.  ``copy``: clones (taken when an epoch starts whose
+        loss is known only after its steps: ``keep(improved, at=...)``)."""
+        grab = (lambda t: t.detach().clone()) if copy else (lambda t: t)  # noqa: E731
+        states = [self.opt.state.get(p, {}) for p in self.params]
+        m = [grab(st["exp_avg"]) if "exp_avg" in st else None for st in states]
+        v = [grab(st["exp_avg_sq"]) if "exp_avg_sq" in st else None for st in states]
+        codes = (grab(self.codes.m), grab(self.codes.v)) if self.codes is not None else (None, None)
+        return m, v, *codes
+
+    def keep(self, improved: np.ndarray, at: tuple | None = None) -> None:
         """The seeds ``improved`` (E,) bool have a new best: keep their Adam moments of now (those
-        the best weights were about to be updated with)."""
+        the best weights were about to be updated with), or ``at`` (``moments()`` taken when the
+        epoch whose weights are kept started)."""
         if not improved.any():
             return
         m = torch.as_tensor(improved, device=self.params[0].device)
+        first, second, code_m, code_v = at if at is not None else self.moments(copy=False)
         with torch.no_grad():
-            for p, bm, bv in zip(self.params, self.m, self.v):
-                st = self.opt.state.get(p, {})
-                bm[m] = st["exp_avg"][m] if "exp_avg" in st else 0.0
-                bv[m] = st["exp_avg_sq"][m] if "exp_avg_sq" in st else 0.0
+            for bm, bv, fm, fv in zip(self.m, self.v, first, second):
+                bm[m] = fm[m] if fm is not None else 0.0
+                bv[m] = fv[m] if fv is not None else 0.0
             if self.codes is not None:
-                self.code_m[m], self.code_v[m] = self.codes.m[m], self.codes.v[m]
+                self.code_m[m], self.code_v[m] = code_m[m], code_v[m]
 
     def check(self, epoch: int, loss: np.ndarray, best) -> np.ndarray:
         """After ``best.update(epoch, loss)``: send back the seeds that blew up (module docstring);
