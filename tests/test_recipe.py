@@ -64,6 +64,40 @@ def test_bare_cli_takes_the_recipe_and_each_option_given_overrides_its_part(monk
     assert ref["preset"] == "E" and not ref.get("take_codes")
 
 
+def test_epochs_scale_trains_the_recipe_longer_with_its_own_schedule(tmp_path):
+    """--epochs-scale K: the epochs chosen from the data times K and every other part of the
+    recipe as it is (an explicit --epochs drops the recipe's rate and schedules; this does not);
+    refused beside --epochs; a real run trains that many epochs and says so in run.json."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from cernet_cli.cli import app
+    from cernet_cli.training.config import ConfigError, from_options, resolve
+
+    three = takes(3, 26, 100)  # PbDlib 3-shot's size: 4,000 full-batch epochs
+    base = resolve(from_options("bptt", data=three), three)
+    twice = resolve(from_options("bptt", data=three, epochs_scale=2), three)
+    assert (base.epochs, twice.epochs) == (4000, 8000) and twice.rule == base.rule
+    assert twice.to_dict() == {**base.to_dict(), "epochs": 8000}  # the epochs that train, as every recipe value
+    assert resolve(twice, three).to_dict() == twice.to_dict()  # resolving again changes nothing
+    five = takes(5, 26, 100)  # mini-batches: their epochs scale the same way
+    assert resolve(from_options("bptt", data=five, epochs_scale=1.5), five).epochs == int(1.5 * auto_recipe(five)["epochs"])
+    with pytest.raises(ConfigError, match="--epochs-scale scales the epochs chosen"):
+        resolve(from_options("bptt", data=three, epochs=100, epochs_scale=2), three)
+    with pytest.raises(ConfigError, match="epochs_scale must be"):
+        resolve(from_options("bptt", data=three, epochs_scale=0), three)
+    # the CLI: a one-take set (2,000 epochs) at 1/100: 20 epochs, recorded; a bad scale is one line, exit 2
+    data = str(save_dataset(takes(1), tmp_path / "one.npz"))
+    r = CliRunner().invoke(app, ["train", "--data", data, "--out", str(tmp_path / "r"), "--epochs-scale", "0.01"])
+    assert r.exit_code == 0, r.output
+    run = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert (run["epochs"], run["config"]["epochs"]) == (20, 20)
+    assert run["config"]["rule"]["lr"] == 1.5e-2  # the recipe's rate, not the explicit-epochs 3e-3
+    bad = CliRunner().invoke(app, ["train", "--data", data, "--out", str(tmp_path / "b"), "--epochs-scale", "-1"])
+    assert bad.exit_code == 2 and "epochs_scale must be" in bad.output and "Traceback" not in bad.output
+
+
 def test_help_states_the_rule():
     from typer.testing import CliRunner
 
@@ -71,7 +105,7 @@ def test_help_states_the_rule():
 
     h = CliRunner().invoke(app, ["train", "--help"], env={"COLUMNS": "200"}).output
     assert "chooses its recipe from the data" in h and "--take-codes" in h and "--prefix-loss" in h and "--batch 26" in h
-    assert "--prefix-share 0.5" in h and "--no-recover" in h
+    assert "--prefix-share 0.5" in h and "--no-recover" in h and "--epochs-scale K" in h
 
 
 def test_api_fills_only_the_options_left_auto(monkeypatch):

@@ -469,6 +469,19 @@ class TrainConfig:
     epochs: int | None = opt(
         None, "int", "Training epochs. Default 1,500, or 10,000 with --paper.", lo=1, hi=MAX_EPOCHS, none=True
     )
+    epochs_scale: float = opt(
+        1.0,
+        "float",
+        "Train the recipe this many times longer: the epochs chosen from the data times this, with the "
+        "recipe's rate and schedules (fractions of the epochs). A more faithful memory of each take for "
+        "more time: PbDlib 3-shot 2 gives 8,000 epochs, memory fidelity 0.55 instead of 0.83 (4 gives "
+        "16,000 and 0.31), twice (four times) the 8-10 min of one core, the same recognition "
+        "(docs/evaluation.md). Not with --epochs or --paper.",
+        lo=0.0,
+        open_lo=True,
+        hi=100.0,
+        sweep=False,  # a sweep states its epochs
+    )
     augment: str | float | None = opt(
         None,
         "level",
@@ -676,11 +689,17 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
 
     out = replace(cfg, rule=replace(cfg.rule))
     epochs_given = cfg.epochs is not None
+    scale = coerce("epochs_scale", TrainConfig.__dataclass_fields__["epochs_scale"].metadata["opt"], cfg.epochs_scale)
     # the recipe is the BPTT rule's (the release trains as released); its rate and schedules are
     # tuned for its own epochs, so they give way to epochs given (--epochs, --paper)
     recipe = dict(auto_recipe(ds)) if isinstance(cfg.rule, BPTTConfig) else {}
     if epochs_given:
         recipe = {k: v for k, v in recipe.items() if k not in WITH_EPOCHS}
+        if scale != 1.0:
+            raise ConfigError(
+                f"--epochs-scale scales the epochs chosen from the data; with --epochs {cfg.epochs} given "
+                "(or --paper) give that number alone"
+            )
     if isinstance(out.rule, ReleaseConfig) and out.activation is None:
         out.activation = "leaky_relu"
     run_names = {f.name for f in fields(TrainConfig)} - {"rule"}
@@ -697,6 +716,10 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
     for key, value in FALLBACK.items():
         if getattr(out, key) is None and not (key == "preset" and out.nodes is not None):
             setattr(out, key, value)
+    if not epochs_given and scale != 1.0:  # the epochs chosen for the user, times the scale; the
+        # resolved config says the epochs that train (as for every recipe value), so resolving it again
+        # changes nothing
+        out.epochs, out.epochs_scale = max(1, min(MAX_EPOCHS, int(round(out.epochs * scale)))), 1.0
     if isinstance(out.rule, BPTTConfig):
         r = out.rule
         r.lr = r.lr if r.lr is not None else K.LEARNING_RATE
@@ -714,4 +737,6 @@ RUN_SETTINGS = ("data", "save_every", "threads", "device")  # where and how ofte
 def resume_key(config: dict) -> dict:
     """The part of a resolved config (``to_dict``) a resumed run must share with the stopped one
     (the data are compared by their content hash, the device by the run's settings)."""
-    return {k: v for k, v in config.items() if k not in RUN_SETTINGS}
+    # epochs_scale is in the epochs compared (resolve multiplies them, then sets it to 1): a run saved before
+    # it existed resumes
+    return {k: v for k, v in config.items() if k not in RUN_SETTINGS and k != "epochs_scale"}
