@@ -225,6 +225,59 @@ def test_cli_generate(model_dir, tmp_path):
     assert r.exit_code == 2 and "unknown class" in r.output
 
 
+def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_dir, tmp_path):
+    """--takes: every training take of the letters asked, in training order, each run from the class
+    vector learnt for it and scored against that take itself (a#1, a#2, ...); a model without
+    per-take vectors is refused in one line."""
+    from test_recipe import takes
+
+    from cernet_cli import load_model
+    from cernet_cli.cli import app
+    from cernet_cli.training.bptt_adam import train
+
+    ds = takes(2)  # a b c a b c
+    data = save_dataset(ds, tmp_path / "two.npz")
+    train(str(data), out=tmp_path / "r", preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=20, threads=1)
+    mem = load_model(tmp_path / "r")
+    V = mem.take_codes(ds.labels)
+    # the API: each run starts from the vector given, and two takes of a class are two paths
+    first = []  # each run's class vector, at its first step
+    with session(SimBackend()) as b:
+        g = generate(mem, b, ["a", "a"], class_vectors=V[[0, 3]], on_step=lambda l, t, r: t == 0 and first.append(r.C))
+    assert len(first) == 2 and np.allclose(first[0], V[0]) and np.allclose(first[1], V[3])
+    assert np.abs(g.predictions[0] - g.predictions[1]).max() > 1e-4
+    own = np.asarray(ds.trajectories[[0, 3]], dtype=np.float64)
+    table = g.score(None, own)
+    assert set(table["per_letter"]) == {"a#1", "a#2"}
+    assert table["per_letter"]["a#2"] == pytest.approx(dtw_score(g.observed[1], own[1]))
+    with pytest.raises(ValueError, match="one per label"):
+        with session(SimBackend()) as b:
+            generate(mem, b, ["a"], class_vectors=V[:2])
+    # the CLI
+    r = CliRunner().invoke(
+        app,
+        [
+            "generate",
+            "--model",
+            str(tmp_path / "r"),
+            "--takes",
+            "-l",
+            "ab",
+            "--out",
+            str(tmp_path / "g"),
+            "--json",
+            str(tmp_path / "g.json"),
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "g.json").read_text())
+    assert s["takes"] and s["letters"] == ["a", "b", "a", "b"]
+    assert set(s["dtw"]["per_letter"]) == {"a#1", "b#1", "a#2", "b#2"}
+    assert load_dataset(tmp_path / "g" / "generated.npz").labels == ["a", "b", "a", "b"]
+    r = CliRunner().invoke(app, ["generate", "--model", str(model_dir / "multi"), "--takes", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "keeps no class vector per take" in r.output and "Traceback" not in r.output
+
+
 def test_cli_perturb_side_by_side(model_dir, tmp_path):
     from cernet_cli.cli import app
 

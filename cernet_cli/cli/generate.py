@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 from rich.markup import escape
@@ -26,6 +26,9 @@ from cernet_cli.cli.common import (
 )
 from cernet_cli.cli.common import out as stdout
 from cernet_cli.progress import StepProgress
+
+if TYPE_CHECKING:  # numpy is imported when a command runs, not when the CLI starts
+    import numpy as np
 
 LettersOpt = Annotated[
     Optional[str], typer.Option("--letters", "-l", help="Letters to generate, e.g. 'abc' (default: every class of the model).")
@@ -59,6 +62,15 @@ def generate(
         bool, typer.Option("--open-loop", help="Play the model back without feedback (h_q = h_p), for comparison.")
     ] = False,
     reference: ReferenceOpt = "auto",
+    takes: Annotated[
+        bool,
+        typer.Option(
+            "--takes",
+            help="Reproduce each training take from the class vector learnt for it (models trained on several "
+            "takes a class keep one per take): every take of --letters, in training order, each scored "
+            "against itself (a#1, a#2, ...). Default: each class from its one-hot, scored against its first take.",
+        ),
+    ] = False,
     steps: Annotated[
         Optional[int], typer.Option(help="Steps per letter (default: the training length).", **ranged("steps"))
     ] = None,
@@ -69,10 +81,12 @@ def generate(
     rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
 ):
-    """Closed-loop generation: the class vector is the letter's one-hot; each step the model
-    predicts, the robot moves there (bounded), and the measured position is fed back.
+    """Closed-loop generation: the class vector is the letter's one-hot (--takes: each training
+    take's own learnt vector); each step the model predicts, the robot moves there (bounded), and
+    the measured position is fed back.
 
     Example: [bold]cernet generate --model runs/F --backend sim --letters abc --out runs/gen --json gen.json[/]
+    Each of your takes: [bold]cernet generate --model runs/mine --takes --letters a --out runs/gen_a[/]
 
     DTW per letter is the paper's (dtaidistance per axis, metres, mean over axes).
     """
@@ -89,15 +103,29 @@ def generate(
         mem = load_model(model, seed=seed, device=resolve_device(device))
         labels = letters_or_all(mem, letters)
         ref = reference_for(mem, reference)
+        vectors, own = None, None
+        if takes:
+            labels, vectors, own = training_takes(mem, labels)
         be = make_backend(backend, parse_options(backend_opt))
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
         T = steps or mem.steps
         # what steps.npz + generated.npz will need (float64 per step: 4 xyz arrays + layer errors), x2 for the temp file
         check_output_dir(out, need_bytes=2 * len(labels) * T * (12 + len(mem.config.nodes)) * 8)
         res, error = _run(
-            mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, keeper := _Keeper(be, model, open_loop, out)
+            mem,
+            be,
+            labels,
+            T,
+            open_loop,
+            limits,
+            realtime,
+            ref,
+            rerun,
+            model,
+            keeper := _Keeper(be, model, open_loop, out),
+            class_vectors=vectors,
         )
-        table = res.score(ref)
+        table = res.score(ref, own)
         (gen_path, steps_path), failed = _save(res, be, model, open_loop, out)
         summary = {
             "model": str(model),
@@ -107,6 +135,7 @@ def generate(
             "options": be.opts,
             "closed_loop": not open_loop,
             "letters": res.labels,
+            "takes": takes,
             "steps": T,
             "dtw": table,
             "clipping": res.clipping,
@@ -174,7 +203,28 @@ def _finish(res, error, failed, summary, json_out, gen_path, steps_path, keeper)
         raise stopped_exit()
 
 
-def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_letter=None):
+def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np.ndarray"]:
+    """``--takes``: the training takes of the classes ``labels``, in training order: their labels,
+    the class vectors learnt for them (the checkpoint's take codes) and the takes themselves (the
+    model's training data, found and checked by its stored path and hash)."""
+    import numpy as np
+
+    from cernet_cli.data.reference import training_data
+
+    names = [str(l) for l in (mem.meta.get("take_code_labels") or [])]
+    if not names:
+        raise ValueError(
+            "--takes: this model keeps no class vector per take (it was trained on one take a class, "
+            "or with --no-take-codes); generate its classes without --takes"
+        )
+    ds = training_data(mem)
+    if [str(l) for l in ds.labels] != names:
+        raise ValueError(f"--takes: the training data found ({ds.metadata.get('source')}) is not the takes the model learnt")
+    keep = [i for i, l in enumerate(names) if l in set(labels)]
+    return [names[i] for i in keep], mem.take_codes(names)[keep], np.asarray(ds.trajectories[keep], dtype=np.float64)
+
+
+def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_letter=None, class_vectors=None):
     """The live part: every letter through the backend, with progress and the Rerun view."""
     from cernet_cli.experiments.generate import GenerationAborted
     from cernet_cli.experiments.generate import generate as generate_api
@@ -196,6 +246,7 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_
                 realtime=realtime,
                 on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), hook and hook.on_step),
                 on_letter=on_letter,
+                class_vectors=class_vectors,
                 **(hook.future if hook else {}),
             )
             return res, None

@@ -32,14 +32,19 @@ def reference_for(mem, reference: str | Path | Dataset | None = None) -> Dataset
     return ds
 
 
+def resample(r: np.ndarray, steps: int) -> np.ndarray:
+    """(T, 3) -> (steps, 3), linear in time (unchanged when it already has ``steps``)."""
+    r = np.asarray(r, dtype=np.float64)
+    if len(r) == steps:
+        return r
+    t0, t1 = np.linspace(0, 1, len(r)), np.linspace(0, 1, steps)
+    return np.stack([np.interp(t1, t0, r[:, d]) for d in range(r.shape[1])], axis=1)
+
+
 def reference_array(ref: Dataset, labels, steps: int) -> np.ndarray:
     out = []
     for l in labels:
         if l not in ref.classes:
             raise DatasetError(f"the reference has no class {l!r}")
-        r = ref.trajectories[ref.classes.index(l)].astype(np.float64)
-        if len(r) != steps:
-            t0, t1 = np.linspace(0, 1, len(r)), np.linspace(0, 1, steps)
-            r = np.stack([np.interp(t1, t0, r[:, d]) for d in range(3)], axis=1)
-        out.append(r)
+        out.append(resample(ref.trajectories[ref.classes.index(l)], steps))
     return np.stack(out) if out else np.zeros((0, steps, 3))

@@ -100,14 +100,21 @@ class Generation:
             joint_log={b: v for b, v in self.joint_log.items() if b < k},
         )
 
-    def score(self, reference: Dataset) -> dict:
-        """The paper's DTW of every finished letter against its reference (metrics.dtw.dtw_table)."""
-        from cernet_cli.data.reference import reference_array
+    def score(self, reference: Dataset, takes: np.ndarray | None = None) -> dict:
+        """The paper's DTW of every finished letter against its reference (metrics.dtw.dtw_table):
+        its class's first take in ``reference``, or with ``takes`` (B, T', 3: the take each run
+        reproduced, in run order) that take, keyed 'a#1', 'a#2', ... (``take_names``)."""
+        from cernet_cli.data.reference import reference_array, resample
         from cernet_cli.metrics.dtw import dtw_table
 
-        full = self.finished
-        labels = [self.labels[i] for i in full]
-        R = reference_array(reference, labels, self.observed.shape[1])
+        full, T = self.finished, self.observed.shape[1]
+        if takes is None:
+            labels = [self.labels[i] for i in full]
+            R = reference_array(reference, labels, T)
+        else:
+            names = take_names(self.labels)
+            labels = [names[i] for i in full]
+            R = np.stack([resample(takes[i], T) for i in full]) if full else np.zeros((0, T, 3))
         return dtw_table(self.observed[full], R, labels)
 
     def log_step(self, b: int, t: int, backend: Backend) -> None:
@@ -173,6 +180,16 @@ class Generation:
         return path
 
 
+def take_names(labels) -> list[str]:
+    """'a#1', 'a#2', 'b#1', ...: each label numbered by its occurrence (the takes of a class, in order)."""
+    seen: dict[str, int] = {}
+    out = []
+    for l in labels:
+        seen[l] = seen.get(l, 0) + 1
+        out.append(f"{l}#{seen[l]}")
+    return out
+
+
 def check_model_fits(mem, labels, steps: int, limits: SafetyLimits, tolerance: float) -> None:
     """Refuse a model whose open-loop predictions leave the workspace (another robot, frame or
     unit): bounded targets would only be clipped, and the arm driven along the box's walls."""
@@ -207,6 +224,18 @@ def approach(loop: ControlLoop, x0: np.ndarray, steps: int, label: str = "") -> 
             ) from None
         loop.observe()
     loop.reset_clock()
+
+
+def _run_vectors(mem, class_vectors, B: int):
+    """``generate``'s class_vectors as a (B, K) tensor (None: each class's one-hot)."""
+    if class_vectors is None:
+        return None
+    import torch
+
+    vectors = torch.as_tensor(np.asarray(class_vectors, dtype=np.float64))
+    if tuple(vectors.shape) != (B, len(mem.classes)):
+        raise ValueError(f"class_vectors must be ({B}, {len(mem.classes)}): one per label, got {tuple(vectors.shape)}")
+    return vectors
 
 
 def _class_vector(stepper) -> np.ndarray:
@@ -252,17 +281,19 @@ def generate(
     closed_loop: bool = True,
     perturbation: Perturbation | None = None,
     options: LiveOptions | None = None,
+    class_vectors: np.ndarray | None = None,
     **settings,
 ) -> Generation:
-    """Generate ``labels`` one after the other on a connected ``backend`` with the model ``mem``.
+    """Generate ``labels`` one after the other on a connected ``backend`` with the model ``mem``;
+    ``class_vectors`` (B, K): each run's class vector instead of its class's one-hot (a training
+    take's learnt vector, ``MotorMemory.take_codes``, reproduces that take).
 
     Before each letter the arm goes home, then towards the model's first prediction for up to
     ``approach_steps`` ticks (bounded moves, the model not stepped), as a robot would.
     ``options`` (a ``LiveOptions``, or its fields as keywords: ``limits``, ``realtime``,
     ``approach_steps``, ``future_horizon``, ``future_every``, ``on_step``, ``on_letter``) drive
     the loop and its hooks; ``on_letter`` is where the CLI writes the letters finished so far, so
-    a SIGKILL loses at most the current one.
-    Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
+    a SIGKILL loses at most the current one.  Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
     """
     o = LiveOptions.of(options, settings)
     labels = list(labels)
@@ -272,8 +303,8 @@ def generate(
         raise BackendError(f"backend {backend.name!r} cannot follow targets")
     if perturbation is not None and perturbation.kind == "push" and not backend.features.can_push:
         raise BackendError(f"backend {backend.name!r} cannot be pushed; use the 'offset' perturbation")
-    T = int(steps or mem.steps)
-    B, N = len(labels), mem.config.nodes.__len__()
+    T, B, N = int(steps or mem.steps), len(labels), len(mem.config.nodes)
+    vectors = _run_vectors(mem, class_vectors, B)
     g = Generation(
         labels,
         np.full((B, T, 3), np.nan),
@@ -291,7 +322,7 @@ def generate(
             loop.home()
             if backend.features.can_compliant:
                 backend.set_compliant(False)
-            stepper = mem.start([label])
+            stepper = mem.start([label]) if vectors is None else mem.start([label], vectors[b : b + 1])
             C = _class_vector(stepper)  # fixed for the letter: copied once, not per step
             approach(loop, stepper.predict()[0], o.approach_steps, label)
             done = 0
