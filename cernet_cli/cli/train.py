@@ -105,7 +105,7 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     3-shot 4,000); where that is under 3,000, mini-batches of 26 (--batch 26) for 22.1M / (takes x
     steps) epochs (at least 300; PbDlib 5-shot 1,700, 10-shot 800). A seed whose loss blows up goes
     back to its best weights (--no-recover: not). [bold]--epochs-scale K[/]: the same recipe K times
-    longer, for a memory closer to each take (PbDlib 3-shot fidelity 0.83 / 0.55 / 0.31 at 1 / 2 / 4).
+    longer, for a memory closer to each take (PbDlib 3-shot fidelity 0.83 / 0.55 / 0.50 / 0.31 at 1 / 2 / 2.5 / 4).
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
 
     Examples:

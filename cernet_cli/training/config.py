@@ -474,8 +474,8 @@ class TrainConfig:
         "float",
         "Train the recipe this many times longer: the epochs chosen from the data times this, with the "
         "recipe's rate and schedules (fractions of the epochs). A more faithful memory of each take for "
-        "more time: PbDlib 3-shot 2 gives 8,000 epochs, memory fidelity 0.55 instead of 0.83 (4 gives "
-        "16,000 and 0.31), twice (four times) the 8-10 min of one core, the same recognition "
+        "more time: PbDlib 3-shot 2 gives 8,000 epochs, memory fidelity 0.55 instead of 0.83 (2.5: "
+        "10,000 and 0.50, 25 min on one core; 4: 16,000 and 0.31), the same recognition "
         "(docs/evaluation.md). Not with --epochs or --paper.",
         lo=0.0,
         open_lo=True,

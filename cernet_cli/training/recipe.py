@@ -30,12 +30,15 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   (``recover``, training/recovery.py).  A larger set would get too few full-batch steps (under
   ``FULL_BATCH_STEPS``: 5-shot's 2,400 full-batch epochs left fidelity 1.24, above the 0.95 of a
   memory of each class's mean take), so it trains in mini-batches of ``BATCH`` takes (several
-  Adam steps an epoch, ``BATCH_STEP_BUDGET``), ``hold``, ``prefix_share`` 0.5: PbDlib 5-shot
-  1,200 epochs (6,000 Adam steps), 10-shot 600.  Over seeds 0 / 1 (docs/evaluation.md
-  "Mini-batches for five takes and more"): 10-shot Top-1 at 25 % 0.83 / 0.79 and fidelity
-  1.09 / 1.12, against the previous mini-batch rule's (300 epochs, the prefix loss alone) 0.83 /
-  0.75 and 1.98 / 2.05; 5-shot 0.76 / 0.76 at 25 % (full batch 0.77 / 0.74), fidelity 0.83 / 1.01
-  (1.24 / 1.23), AUROC at 25 % 0.90 / 0.84 (0.83 / 0.81), 522-547 s.  Measured in docs/evaluation.md.
+  Adam steps an epoch, ``BATCH_STEP_BUDGET``; an epoch's loss is its batches' mean, with no pass
+  over the whole set of its own), ``hold``, ``prefix_share`` 0.5: PbDlib 5-shot 1,700 epochs
+  (8,500 Adam steps), 10-shot 800.  Over seeds 0 / 1 (docs/evaluation.md "The epoch's loss from
+  its own batches"): 5-shot Top-1 at 25 % 0.77 / 0.80, fidelity 0.75 / 0.85, AUROC at 25 %
+  0.90 / 0.81, 581-598 s, against 1,200 epochs with the whole-set pass 0.76 / 0.76, 0.83 / 1.01,
+  0.90 / 0.84, 522-547 s (full batch 2,400: 0.77 / 0.74, 1.24 / 1.23, 0.83 / 0.81); 10-shot seed 0 0.84 at
+  25 % and fidelity 0.98, against 600 epochs' 0.83 and 1.09.
+  Measured in docs/evaluation.md.  ``--epochs-scale K`` (training.config.resolve) multiplies these
+  epochs, the rest as it is: PbDlib 3-shot fidelity 0.83 / 0.55 / 0.50 / 0.31 at 1 / 2 / 2.5 / 4.
 
 Only options the user did not set take these values; no value depends on anything but the
 data's size (classes, takes per class, steps, dimensions).  Pure: no torch.
