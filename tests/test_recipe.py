@@ -98,6 +98,28 @@ def test_epochs_scale_trains_the_recipe_longer_with_its_own_schedule(tmp_path):
     assert bad.exit_code == 2 and "epochs_scale must be" in bad.output and "Traceback" not in bad.output
 
 
+def test_a_run_with_take_codes_ends_with_the_takes_command_and_the_longer_hint(tmp_path):
+    """A model that learnt a vector per take: `cernet train` ends with `cernet generate --takes`
+    among the next commands, and, while its fidelity is over 0.5, with the --epochs-scale hint; a
+    one-take run with neither."""
+    from typer.testing import CliRunner
+
+    from cernet_cli.cli import app
+
+    two = str(save_dataset(takes(2), tmp_path / "two.npz"))
+    r = CliRunner().invoke(
+        app, ["train", "--data", two, "--out", str(tmp_path / "r"), "--epochs-scale", "0.002"], env={"COLUMNS": "200"}
+    )
+    assert r.exit_code == 0, r.output
+    assert "--takes --out" in r.output and "--epochs-scale K" in r.output  # 8 epochs: far from faithful
+    one = str(save_dataset(takes(1), tmp_path / "one.npz"))
+    r = CliRunner().invoke(
+        app, ["train", "--data", one, "--out", str(tmp_path / "o"), "--epochs-scale", "0.005"], env={"COLUMNS": "200"}
+    )
+    assert r.exit_code == 0, r.output
+    assert "next:" in r.output and "--takes" not in r.output and "--epochs-scale K" not in r.output
+
+
 def test_help_states_the_rule():
     from typer.testing import CliRunner
 

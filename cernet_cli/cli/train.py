@@ -23,6 +23,7 @@ from cernet_cli.cli.common import (
 )
 from cernet_cli.progress import StepProgress, fmt_time, heartbeat, train_callback
 
+FIDELITY_HINT_ABOVE = 0.5  # a per-take memory less faithful than this gets the --epochs-scale hint (issue 23's goal)
 PROJECT_AFTER_S, PROJECT_AFTER_EPOCHS = 10.0, 20  # and at least 5 % of the epochs: early rates are noisy
 
 
@@ -321,14 +322,21 @@ def _report(res, data, out, json_out, ds=None, projected_s=None) -> None:
                 f"(epoch {at}), at half the step each time (--no-recover: best-so-far alone)"
             )
     s["projected_s"] = projected_s
-    if s.get("fidelity"):
+    fid = s.get("fidelity")
+    per_take = bool(fid and "learnt in training" in fid.get("class_vectors", ""))
+    if fid:
         from cernet_cli.experiments.fidelity import describe
 
-        console.print(describe(s["fidelity"]))
+        console.print(describe(fid))
+        if per_take and fid["ratio"] > FIDELITY_HINT_ABOVE:
+            console.print(
+                "a memory closer to each take: the same recipe trained longer, --epochs-scale K "
+                "(PbDlib 3-shot: 0.83 at 1, 0.50 at 2.5; docs/evaluation.md)"
+            )
     write_json(json_out, s)
     if res.interrupted:
         raise stopped_exit()
-    _next_commands(out, data)
+    _next_commands(out, data, per_take)
 
 
 def _fidelity(out, ds) -> dict | None:
@@ -342,8 +350,8 @@ def _fidelity(out, ds) -> dict | None:
         return model_fidelity(load_model(out), ds)
 
 
-def _next_commands(out, data) -> None:
-    """The last lines: what to run next with this run."""
+def _next_commands(out, data, per_take: bool = False) -> None:
+    """The last lines: what to run next with this run (``per_take``: it learnt a vector per take)."""
     import shlex
 
     q = shlex.quote(str(out))
@@ -352,8 +360,13 @@ def _next_commands(out, data) -> None:
         if data == "builtin"
         else f"cernet infer --model {q} --from NEW_TAKES.npz   (takes to recognise, e.g. from cernet record)"
     )
+    takes = (
+        f"\n  cernet generate --model {q} --takes --out {shlex.quote(str(Path(out) / 'generate_takes'))}   (each of your takes)"
+        if per_take
+        else ""
+    )
     console.print(
-        f"next:\n  cernet generate --model {q} --out {shlex.quote(str(Path(out) / 'generate'))}\n  {infer}",
+        f"next:\n  cernet generate --model {q} --out {shlex.quote(str(Path(out) / 'generate'))}{takes}\n  {infer}",
         soft_wrap=True,
         highlight=False,
     )
