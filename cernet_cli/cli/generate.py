@@ -220,7 +220,8 @@ def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np
     ds = training_data(mem)
     if [str(l) for l in ds.labels] != names:
         raise ValueError(f"--takes: the training data found ({ds.metadata.get('source')}) is not the takes the model learnt")
-    keep = [i for i, l in enumerate(names) if l in set(labels)]
+    wanted = set(labels)
+    keep = [i for i, l in enumerate(names) if l in wanted]
     return [names[i] for i in keep], mem.take_codes(names)[keep], np.asarray(ds.trajectories[keep], dtype=np.float64)
 
 

@@ -322,11 +322,11 @@ def _report(res, data, out, json_out, ds=None, projected_s=None) -> None:
                 f"(epoch {at}), at half the step each time (--no-recover: best-so-far alone)"
             )
     s["projected_s"] = projected_s
-    fid = s.get("fidelity")
-    per_take = bool(fid and "learnt in training" in fid.get("class_vectors", ""))
-    if fid:
-        from cernet_cli.experiments.fidelity import describe
+    from cernet_cli.experiments.fidelity import LEARNT, describe
 
+    fid = s.get("fidelity")
+    per_take = bool(fid and fid.get("class_vectors") == LEARNT)
+    if fid:
         console.print(describe(fid))
         if per_take and fid["ratio"] > FIDELITY_HINT_ABOVE:
             console.print(

@@ -18,6 +18,7 @@ import numpy as np
 from cernet_cli.data.dataset import Dataset
 
 DEMO_C_ITERS = 300  # as inference.synthesis.calibrate
+LEARNT = "per take (learnt in training)"  # fid["class_vectors"] of a model that learnt a vector per take
 
 
 def model_fidelity(mem, ds: Dataset, demo_C: np.ndarray | None = None, iters: int = DEMO_C_ITERS) -> dict:
@@ -40,7 +41,7 @@ def model_fidelity(mem, ds: Dataset, demo_C: np.ndarray | None = None, iters: in
     elif demo_C is not None and len(demo_C) == len(x):
         C, how = demo_C, fitted
     elif (learnt := mem.take_codes(labels)) is not None:
-        C, how = learnt, "per take (learnt in training)"
+        C, how = learnt, LEARNT
     else:
         C, how = fit_demo_C(mem, mem.to_norm(x), cls, iters), fitted
     out = fidelity_ratio(mem.from_norm(generate(mem, C, x.shape[1])), x, labels)
