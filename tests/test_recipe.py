@@ -96,6 +96,20 @@ def test_epochs_scale_trains_the_recipe_longer_with_its_own_schedule(tmp_path):
     assert run["config"]["rule"]["lr"] == 1.5e-2  # the recipe's rate, not the explicit-epochs 3e-3
     bad = CliRunner().invoke(app, ["train", "--data", data, "--out", str(tmp_path / "b"), "--epochs-scale", "-1"])
     assert bad.exit_code == 2 and "epochs_scale must be" in bad.output and "Traceback" not in bad.output
+    # a run stopped part-way goes on with the same command and --resume (its saved epochs are the scaled ones)
+    from test_resume import Killed, stop_at
+
+    from cernet_cli.cli.train import config_for
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.training.bptt_adam import train
+
+    cfg = config_for(load_dataset(data), data=data, epochs_scale=0.01, save_every=5)
+    with pytest.raises(Killed):
+        train(cfg, out=tmp_path / "k", progress=stop_at(12, Killed()))
+    go = ["train", "--data", data, "--out", str(tmp_path / "k"), "--epochs-scale", "0.01", "--save-every", "5", "--resume"]
+    r = CliRunner().invoke(app, go)
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "k" / "run.json").read_text())["resumed_from"] == 10
 
 
 def test_a_run_with_take_codes_ends_with_the_takes_command_and_the_longer_hint(tmp_path):

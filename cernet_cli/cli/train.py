@@ -174,6 +174,8 @@ def cli_config(rule, given: dict, paper: bool, threads, device, saved):
         if rule is not None and rule_name(rule.value) != rule_name(base["rule"]):
             raise ValueError(f"--resume: the run was started with --rule {base['rule']}, not {rule.value}")
         rule = Rule(base.pop("rule"))
+        if "epochs_scale" in given:  # the saved epochs are the scaled ones: the scale given says them again
+            base.pop("epochs", None)  # (resolve recomputes them; a different scale is refused by the resume check)
     elif paper:
         base = {k: v for k, v in PAPER.items() if not (k == "lr" and rule in (Rule.reference, Rule.release))}
     return from_options((rule or Rule.bptt).value, **{**base, **given}).validate()
