@@ -225,7 +225,7 @@ def test_cli_generate(model_dir, tmp_path):
     assert r.exit_code == 2 and "unknown class" in r.output
 
 
-def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_dir, tmp_path):
+def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_dir, tmp_path, monkeypatch):
     """--takes: every training take of the letters asked, in training order, each run from the class
     vector learnt for it and scored against that take itself (a#1, a#2, ...); a model without
     per-take vectors is refused in one line."""
@@ -253,7 +253,17 @@ def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_di
     with pytest.raises(ValueError, match="one per label"):
         with session(SimBackend()) as b:
             generate(mem, b, ["a"], class_vectors=V[:2])
-    # the CLI
+    # the CLI; its figure draws each regeneration over its own take (a panel per take)
+    import cernet_cli.report.figures as figures
+
+    drawn = {}
+    real = figures.plot_letters
+
+    def plot_letters(ds, path, **kw):
+        drawn.update(ref=ds, **kw)
+        return real(ds, path, **kw)
+
+    monkeypatch.setattr(figures, "plot_letters", plot_letters)
     r = CliRunner().invoke(
         app,
         [
@@ -274,6 +284,10 @@ def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_di
     assert s["takes"] and s["letters"] == ["a", "b", "a", "b"]
     assert set(s["dtw"]["per_letter"]) == {"a#1", "b#1", "a#2", "b#2"}
     assert load_dataset(tmp_path / "g" / "generated.npz").labels == ["a", "b", "a", "b"]
+    assert drawn["ref"].labels == drawn["overlay"].labels == ["a#1", "b#1", "a#2", "b#2"]
+    np.testing.assert_allclose(drawn["ref"].trajectories, ds.trajectories[[0, 1, 3, 4]])
+    np.testing.assert_allclose(drawn["overlay"].trajectories, load_dataset(tmp_path / "g" / "generated.npz").trajectories)
+    assert "each training take" in drawn["title"] and (tmp_path / "g" / "generated.png").is_file()
     r = CliRunner().invoke(app, ["generate", "--model", str(model_dir / "multi"), "--takes", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "keeps no class vector per take" in r.output and "Traceback" not in r.output
 

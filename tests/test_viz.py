@@ -490,6 +490,36 @@ def test_the_clock_and_the_plots_window_follow_the_backend(tmp_path, simulated, 
         assert np.all(np.diff(secs) >= 0) and secs[-1] < 5
 
 
+def test_takes_draw_each_run_against_its_own_take():
+    """``cernet generate --takes``: every run begins with the take it reproduces as its reference
+    (in run order), noted by its number among its letter's takes; without takes, the class's take."""
+    from types import SimpleNamespace
+
+    from cernet_cli.experiments.generate import GenStep
+
+    begun = []
+    v = SimpleNamespace(
+        has_arm=True,
+        set_clock=lambda *a, **k: None,
+        begin=lambda label, mode="", reference=None, note="": begun.append((label, reference, note)),
+        step=lambda *a, **k: None,
+    )
+    takes = np.arange(4 * 5 * 3, dtype=float).reshape(4, 5, 3)
+    hook = LoopViz(v, reference=SimpleNamespace(classes=["a", "b"], trajectories=takes[:2]), takes=takes)
+    z = np.zeros(3)
+    for label in "aaba":
+        for t in range(2):
+            hook.on_step(label, t, GenStep(label, t, z, z, z, z, z, np.zeros(2), np.zeros(2)))
+    assert [(l, n) for l, _, n in begun] == [("a", "take #1"), ("a", "take #2"), ("b", "take #1"), ("a", "take #3")]
+    for (_, ref, _), own in zip(begun, takes):
+        np.testing.assert_array_equal(ref, own)
+    begun.clear()
+    plain = LoopViz(v, reference=SimpleNamespace(classes=["a", "b"], trajectories=takes[:2]))
+    for label in "ab":
+        plain.on_step(label, 0, GenStep(label, 0, z, z, z, z, z, np.zeros(2), np.zeros(2)))
+    assert [n for *_, n in begun] == ["", ""] and np.array_equal(begun[1][1], takes[1])
+
+
 # --- a real run: a tiny trained model generating on the simulator ----------------------------
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):

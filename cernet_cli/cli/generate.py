@@ -68,7 +68,8 @@ def generate(
             "--takes",
             help="Reproduce each training take from the class vector learnt for it (models trained on several "
             "takes a class keep one per take): every take of --letters, in training order, each scored "
-            "against itself (a#1, a#2, ...). Default: each class from its one-hot, scored against its first take.",
+            "against itself (a#1, a#2, ...) and drawn over it (generated.png: a panel per take; the Rerun view: each "
+            "run's own take as its reference). Default: each class from its one-hot, scored against its first take.",
         ),
     ] = False,
     steps: Annotated[
@@ -124,6 +125,7 @@ def generate(
             model,
             keeper := _Keeper(be, model, open_loop, out),
             class_vectors=vectors,
+            takes=own,
         )
         table = res.score(ref, own)
         (gen_path, steps_path), failed = _save(res, be, model, open_loop, out)
@@ -148,7 +150,7 @@ def generate(
             "steps_done": res.steps_done,
         }
         stdout.print(dtw_table(table, open_loop))
-        summary["clipping_explained"] = _explain(res, limits, ref, open_loop, out, failed)
+        summary["clipping_explained"] = _explain(res, limits, ref, open_loop, out, failed, own)
         summary["error"] = str(error) if error else None
         _finish(res, error, failed, summary, json_out, gen_path, steps_path, keeper)
 
@@ -225,8 +227,9 @@ def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np
     return [names[i] for i in keep], mem.take_codes(names)[keep], np.asarray(ds.trajectories[keep], dtype=np.float64)
 
 
-def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_letter=None, class_vectors=None):
-    """The live part: every letter through the backend, with progress and the Rerun view."""
+def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_letter=None, class_vectors=None, takes=None):
+    """The live part: every letter through the backend, with progress and the Rerun view (each
+    run's own training take as its reference with ``takes``, else the class's first take)."""
     from cernet_cli.experiments.generate import GenerationAborted
     from cernet_cli.experiments.generate import generate as generate_api
     from cernet_cli.robot.loop import session
@@ -234,7 +237,8 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_
     from cernet_cli.viz.loop import LoopViz, chain
 
     vz = open_viz(rerun, classes=mem.classes, title=f"cernet generate --model {model}", console=console)
-    hook = LoopViz(vz, be, reference=ref, mode="open loop" if open_loop else "closed loop") if vz.enabled else None
+    mode = "open loop" if open_loop else "closed loop"
+    hook = LoopViz(vz, be, reference=ref, mode=mode, takes=takes) if vz.enabled else None
     with vz, session(be), StepProgress("generate", len(labels) * T, console, transient=True) as bar:
         try:
             res = generate_api(
@@ -318,9 +322,11 @@ def _save(res, be, model, open_loop, out, live: bool = False):
     return tuple(paths), failed
 
 
-def _explain(res, limits, ref, open_loop, out, failed: list):
+def _explain(res, limits, ref, open_loop, out, failed: list, takes=None):
     """Say why targets were clipped and whether it matters; draw the letters over the reference
-    (a figure that cannot be written goes into ``failed``: the summary is still written)."""
+    (with ``takes``, the training takes in run order: a panel per take, a#1, a#2, ..., each
+    regeneration over its own take; a figure that cannot be written goes into ``failed``: the
+    summary is still written)."""
     from rich.markup import escape
 
     from cernet_cli.report.clipping import explain_clipping
@@ -332,17 +338,26 @@ def _explain(res, limits, ref, open_loop, out, failed: list):
     if res.finished:
         from cernet_cli.data.dataset import Dataset
 
-        done = Dataset(res.observed[res.finished], [res.labels[i] for i in res.finished], 1.0, {})
-        known = [l for l in dict.fromkeys(done.labels) if l in ref.classes]
         mode = "open" if open_loop else "closed"
+        if takes is not None:  # each run against its own take: one panel per take
+            from cernet_cli.experiments.generate import take_names
+
+            names = take_names(res.labels)
+            done = Dataset(res.observed[res.finished], [names[i] for i in res.finished], 1.0, {})
+            ref = Dataset(takes[res.finished], done.labels, 1.0, {})
+            what = ("training take", f"{mode}-loop generation of each training take from its own class vector")
+        else:
+            done = Dataset(res.observed[res.finished], [res.labels[i] for i in res.finished], 1.0, {})
+            what = ("training letter", f"{mode}-loop generation over the training letters")
+        known = [l for l in dict.fromkeys(done.labels) if l in ref.classes]
         try:
             fig = (
                 plot_letters(
                     ref.select(known),
                     out / "generated.png",
                     overlay=done,
-                    title=f"{mode}-loop generation over the training letters",
-                    labels=("training letter", f"generated ({mode} loop)"),
+                    title=what[1],
+                    labels=(what[0], f"generated ({mode} loop)"),
                 )
                 if known
                 else plot_letters(done, out / "generated.png", title=f"{mode}-loop generation")

@@ -25,15 +25,28 @@ class LoopViz:
     and ``on_letter`` match ``experiments.record.record``; ``on_run`` matches ``experiments.perturb.perturb``.
     ``horizon`` steps of future prediction every ``future_every`` steps are what it asks the
     generation loop for (``generate(..., **hook.future)``); the loop computes them, the hook only logs.
-    ``reference`` (a Dataset) draws each letter's training trajectory.
+    ``reference`` (a Dataset) draws each letter's training trajectory; ``takes`` ((B, T, 3), one
+    per run in run order, as ``cernet generate --takes`` reproduces them) draws each run's own take
+    instead, each letter's runs noted "take #1", "take #2", ... in the viewer.
     The backend's features set the logger's clock: a simulator's steps are its time (``step`` x
     control period), a robot runs on the wall clock.
     """
 
     def __init__(
-        self, viz: Viz, backend=None, reference=None, perturbation=None, horizon: int = 20, future_every: int = 10, mode: str = ""
+        self,
+        viz: Viz,
+        backend=None,
+        reference=None,
+        perturbation=None,
+        horizon: int = 20,
+        future_every: int = 10,
+        mode: str = "",
+        takes=None,
     ):
         self.viz, self.backend, self.reference = viz, backend, reference
+        self.takes = takes
+        self._run = -1  # the index of the generation run on_step is logging
+        self._seen: dict[str, int] = {}  # runs of each label so far (take numbers)
         self.perturbation = perturbation
         self.horizon, self.future_every = int(horizon), max(1, int(future_every))
         self.mode = mode
@@ -104,8 +117,13 @@ class LoopViz:
         """``generate(on_step=...)``: (label, t, GenStep); logs only, computes nothing."""
         if label != self._label or t == 0:
             self._arm()
-            self._label = label
-            self.viz.begin(label, self.mode, reference=self._ref(label))
+            self._label, self._run = label, self._run + 1
+            if self.takes is None:
+                self.viz.begin(label, self.mode, reference=self._ref(label))
+            else:  # --takes: each run against the take it reproduces
+                self._seen[label] = self._seen.get(label, 0) + 1
+                own = self.takes[self._run] if self._run < len(self.takes) else None
+                self.viz.begin(label, self.mode, reference=own, note=f"take #{self._seen[label]}")
         p = self._active
         self.viz.step(
             t,
