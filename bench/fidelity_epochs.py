@@ -53,6 +53,7 @@ def main() -> None:
             {
                 "model": str(path),
                 "epochs": run["epochs"],
+                "units": "+".join(str(n) for n in run["nodes"]),
                 "wall_s": run["wall_s"],
                 **{k: fid[k] for k in ("ratio", "ratio_class_mean")},
             }
@@ -60,11 +61,13 @@ def main() -> None:
         print(
             f"{path}: {run['epochs']:,} epochs, {run['wall_s']:.0f} s, fidelity {fid['ratio']:.2f} (class mean {fid['ratio_class_mean']:.2f})"
         )
+        codes = mem.take_codes(list(ds.labels))  # every take's learnt vector (the checkpoint keeps them all)
         for j, letter in enumerate(letters):
             idx = [i for i, l in enumerate(ds.labels) if l == letter]
             x = np.asarray(ds.trajectories[idx], dtype=np.float64)
-            C = mem.take_codes([ds.labels[i] for i in idx])
-            if C is None:  # a model without per-take vectors: its class's one-hot
+            if codes is not None:
+                C = codes[idx]
+            else:  # a model without per-take vectors: its class's one-hot
                 C = np.eye(len(mem.classes))[mem.class_ids([letter] * len(idx))]
             g = mem.from_norm(generate(mem, C, x.shape[1]))
             ax = fig.add_subplot(grid[m, j])
@@ -77,18 +80,22 @@ def main() -> None:
             if m == 0:
                 ax.set_title(f"'{letter}': {len(idx)} takes (grey)", fontsize=9)
             if j == 0:
-                ax.set_ylabel(f"{run['epochs']:,} epochs", fontsize=9, color=colour)
+                ax.set_ylabel(f"{rows[-1]['units']} units\n{run['epochs']:,} epochs", fontsize=9, color=colour)
     ax = fig.add_subplot(grid[:, -1])
     t = [r["wall_s"] / 60 for r in rows]
     f = [r["ratio"] for r in rows]
-    ax.plot(t, f, "-", color="0.7", zorder=1)
+    for units in dict.fromkeys(r["units"] for r in rows):  # a line per network size, in time order
+        mine = sorted((tt, ff) for r, tt, ff in zip(rows, t, f) if r["units"] == units)
+        ax.plot(*zip(*mine), "-", color="0.7", zorder=1)
     ax.scatter(t, f, c=colours, s=50, zorder=2)
     for r, tt, ff in zip(rows, t, f):
-        ax.annotate(f"{r['epochs']:,} epochs: {ff:.2f}", (tt, ff), textcoords="offset points", xytext=(6, 6), fontsize=8)
+        ax.annotate(
+            f"{r['units']} u, {r['epochs']:,} ep: {ff:.2f}", (tt, ff), textcoords="offset points", xytext=(6, 6), fontsize=8
+        )
     ax.axhline(rows[0]["ratio_class_mean"], color="tab:red", ls="--", lw=1)
-    ax.text(t[-1], rows[0]["ratio_class_mean"], "each class's mean take", color="tab:red", fontsize=8, ha="right", va="bottom")
+    ax.text(max(t), rows[0]["ratio_class_mean"], "each class's mean take", color="tab:red", fontsize=8, ha="right", va="bottom")
     ax.axhline(0.5, color="tab:green", ls=":", lw=1)
-    ax.text(t[0], 0.49, "goal 0.5", color="tab:green", fontsize=8, ha="left", va="top")
+    ax.text(min(t), 0.49, "goal 0.5", color="tab:green", fontsize=8, ha="left", va="top")
     ax.set_xlabel("training time (min, one core, load ~2)")
     ax.set_ylabel("memory fidelity (lower is better)")
     ax.set_ylim(0, max(f + [rows[0]["ratio_class_mean"]]) * 1.15)
