@@ -290,6 +290,37 @@ def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_di
     assert "each training take" in drawn["title"] and (tmp_path / "g" / "generated.png").is_file()
     r = CliRunner().invoke(app, ["generate", "--model", str(model_dir / "multi"), "--takes", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "keeps no class vector per take" in r.output and "Traceback" not in r.output
+    # without --takes: each letter from its class's first take's vector (the take it is scored
+    # against), or with --one-hot from the one-hot; a model without take vectors: the one-hot
+    from cernet_cli.cli.generate import first_take_vectors
+
+    np.testing.assert_array_equal(first_take_vectors(mem, ["b", "a", "b"]), V[[1, 0, 1]])
+    assert first_take_vectors(load_model(model_dir / "multi"), ["a"]) is None
+    for flags, want in ((["--one-hot"], "one-hot"), ([], "first take")):  # the default's files last
+        r = CliRunner().invoke(
+            app,
+            [
+                "generate",
+                "--model",
+                str(tmp_path / "r"),
+                "-l",
+                "a",
+                *flags,
+                "--out",
+                str(tmp_path / "f"),
+                "--json",
+                str(tmp_path / "f.json"),
+            ],
+        )
+        assert r.exit_code == 0, r.output
+        assert json.loads((tmp_path / "f.json").read_text())["class_vectors"] == want
+    with session(SimBackend()) as b:  # what the CLI's default runs: the first take's path
+        first = generate(mem, b, ["a"], class_vectors=V[[0]])
+    np.testing.assert_allclose(load_dataset(tmp_path / "f" / "generated.npz").trajectories[0], first.observed[0], atol=1e-9)
+    r = CliRunner().invoke(
+        app, ["generate", "--model", str(tmp_path / "r"), "--takes", "--one-hot", "--out", str(tmp_path / "y")]
+    )
+    assert r.exit_code == 2 and "give one" in r.output and "Traceback" not in r.output
 
 
 def test_cli_perturb_side_by_side(model_dir, tmp_path):

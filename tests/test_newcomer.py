@@ -93,7 +93,7 @@ def _train_args(monkeypatch, args):
     seen = {}
 
     def fake(ds, cfg, **kw):
-        seen.update(kw, preset=cfg.preset)
+        seen.update(kw, preset=cfg.preset, nodes=getattr(cfg, "nodes", None))
         raise _Captured
 
     monkeypatch.setattr(T, "train", fake)

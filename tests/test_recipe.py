@@ -29,17 +29,38 @@ def test_one_take_per_class_gets_the_demos_recipe():
 def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_when_large():
     three, five = auto_recipe(takes(3, 26, 100)), auto_recipe(takes(5, 26, 100))
     for r in (three, five):
-        assert r["take_codes"] and r["prefix_loss"] and r["alpha_decay"] == 0.5 and r["preset"] == "C"
-    # PbDlib 3-shot's size: full batch, 4,000 epochs, the rate held until the feedback is 0, half the loss on prefixes
-    assert (three["schedule"], three["epochs"], three.get("batch"), three["prefix_share"]) == ("hold", 4000, None, 0.5)
-    # 5-shot's: a full batch would leave 2,400 steps, so mini-batches, fewer (costlier) epochs, half on prefixes too
-    assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 1700, BATCH, 0.5)
+        assert r["take_codes"] and r["prefix_loss"] and r["alpha_decay"] == 0.5 and "preset" not in r
+        # one layer of 100 units with C's time constant and rate: ~2.2x cheaper an epoch than C's 300
+        assert (r["nodes"], r["tau"], r["alpha"]) == ([100], [10.0], [1e-2])
+    # PbDlib 3-shot's size: full batch, 12,000 epochs, the rate held until the feedback is 0, half the loss on prefixes
+    assert (three["schedule"], three["epochs"], three.get("batch"), three["prefix_share"]) == ("hold", 12000, None, 0.5)
+    # 5-shot's: a full batch would leave 7,200 steps, so mini-batches, fewer (costlier) epochs, half on prefixes too
+    assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 5000, BATCH, 0.5)
     ten = auto_recipe(takes(10, 26, 100))  # twice the takes: half the epochs
-    assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"]) == ("hold", BATCH, 800, 0.5)
-    assert auto_recipe(takes(4, 26, 100))["epochs"] == 3000 and "batch" not in auto_recipe(takes(4, 26, 100))
-    assert auto_recipe(takes(3, 400, 100))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
+    assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"]) == ("hold", BATCH, 2500, 0.5)
+    assert auto_recipe(takes(4, 26, 100))["epochs"] == 9000 and "batch" not in auto_recipe(takes(4, 26, 100))
+    assert auto_recipe(takes(3, 400, 200))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
     assert auto_recipe(takes(2, 2, 10))["epochs"] == MAX_EPOCHS  # a tiny set: the most epochs
     assert data_size(takes(3)) == {"classes": 3, "takes": 9, "max_takes": 3, "steps": 30, "dims": 3}
+
+
+def test_the_recipes_network_gives_way_to_the_users_whole():
+    """A preset or layer sizes given replace the recipe's 100 units whole (its tau and alpha too);
+    a time constant given alone keeps the recipe's layer."""
+    from cernet_cli.training.config import TrainConfig, resolve
+
+    ds = takes(3)
+    bare = resolve(TrainConfig(), ds)
+    assert (bare.preset, bare.nodes, bare.tau, bare.alpha) == (None, [100], [10.0], [1e-2])
+    assert bare.model_config(3).nodes == [100]
+    f = resolve(TrainConfig(preset="F"), ds)
+    assert (f.preset, f.nodes, f.tau, f.alpha) == ("F", None, None, None) and f.model_config(3).nodes == [250, 70, 20]
+    three = resolve(TrainConfig(nodes=[120, 40, 20]), ds)
+    assert three.model_config(3).tau == [10.0, 20.0, 40.0]  # the fallback preset's, not the recipe's one layer
+    slow = resolve(TrainConfig(tau=[20.0]), ds)
+    assert (slow.nodes, slow.tau, slow.alpha) == ([100], [20.0], [1e-2])
+    one = resolve(TrainConfig(), builtin_alphabet())  # one take a class: C, as before
+    assert (one.preset, one.nodes) == ("C", None)
 
 
 def test_bare_cli_takes_the_recipe_and_each_option_given_overrides_its_part(monkeypatch, tmp_path):
@@ -47,8 +68,8 @@ def test_bare_cli_takes_the_recipe_and_each_option_given_overrides_its_part(monk
     out = ["--out", str(tmp_path / "r"), "--data", data]
     bare = _train_args(monkeypatch, out)
     want = auto_recipe(takes(3))
-    assert (bare["preset"], bare["lr"], bare["alpha_decay_at"], bare["take_codes"], bare["prefix_loss"]) == (
-        "C",
+    assert (bare["nodes"], bare["lr"], bare["alpha_decay_at"], bare["take_codes"], bare["prefix_loss"]) == (
+        [100],
         1.5e-2,
         0.5,
         True,
@@ -75,11 +96,11 @@ def test_epochs_scale_trains_the_recipe_longer_with_its_own_schedule(tmp_path):
     from cernet_cli.cli import app
     from cernet_cli.training.config import ConfigError, from_options, resolve
 
-    three = takes(3, 26, 100)  # PbDlib 3-shot's size: 4,000 full-batch epochs
+    three = takes(3, 26, 100)  # PbDlib 3-shot's size: 12,000 full-batch epochs
     base = resolve(from_options("bptt", data=three), three)
     twice = resolve(from_options("bptt", data=three, epochs_scale=2), three)
-    assert (base.epochs, twice.epochs) == (4000, 8000) and twice.rule == base.rule
-    assert twice.to_dict() == {**base.to_dict(), "epochs": 8000}  # the epochs that train, as every recipe value
+    assert (base.epochs, twice.epochs) == (12000, 24000) and twice.rule == base.rule
+    assert twice.to_dict() == {**base.to_dict(), "epochs": 24000}  # the epochs that train, as every recipe value
     assert resolve(twice, three).to_dict() == twice.to_dict()  # resolving again changes nothing
     five = takes(5, 26, 100)  # mini-batches: their epochs scale the same way
     assert resolve(from_options("bptt", data=five, epochs_scale=1.5), five).epochs == int(1.5 * auto_recipe(five)["epochs"])
@@ -156,7 +177,7 @@ def test_api_fills_only_the_options_left_auto(monkeypatch):
     monkeypatch.setattr(T, "run", fake)
     T.train(takes(3))
     c = seen["config"]
-    assert (c.preset, c.rule.lr, c.rule.take_codes) == ("C", 1.5e-2, True)
+    assert (c.preset, c.nodes, c.rule.lr, c.rule.take_codes) == (None, [100], 1.5e-2, True)
     T.train(takes(3), lr=1e-3, epochs=7)
     c = seen["config"]
     assert (c.epochs, c.rule.lr, c.rule.take_codes) == (7, 1e-3, False)

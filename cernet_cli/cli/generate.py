@@ -69,7 +69,16 @@ def generate(
             help="Reproduce each training take from the class vector learnt for it (models trained on several "
             "takes a class keep one per take): every take of --letters, in training order, each scored "
             "against itself (a#1, a#2, ...) and drawn over it (generated.png: a panel per take; the Rerun view: each "
-            "run's own take as its reference). Default: each class from its one-hot, scored against its first take.",
+            "run's own take as its reference). Default: each class from its first take's learnt vector where "
+            "the model has them (else its one-hot), scored against its first take.",
+        ),
+    ] = False,
+    one_hot: Annotated[
+        bool,
+        typer.Option(
+            "--one-hot",
+            help="Each class from its one-hot, as the paper, also where the model learnt a vector per take "
+            "(there the one-hot is the centre of its takes' vectors, never trained itself: a blend of the takes).",
         ),
     ] = False,
     steps: Annotated[
@@ -82,9 +91,10 @@ def generate(
     rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
 ):
-    """Closed-loop generation: the class vector is the letter's one-hot (--takes: each training
-    take's own learnt vector); each step the model predicts, the robot moves there (bounded), and
-    the measured position is fed back.
+    """Closed-loop generation: the class vector is the letter's one-hot, or where the model learnt a
+    vector per take (trained on several takes a class) its first take's (--takes: every training
+    take's own; --one-hot: the one-hot anyway); each step the model predicts, the robot moves there
+    (bounded), and the measured position is fed back.
 
     Example: [bold]cernet generate --model runs/F --backend sim --letters abc --out runs/gen --json gen.json[/]
     Each of your takes: [bold]cernet generate --model runs/mine --takes --letters a --out runs/gen_a[/]
@@ -105,8 +115,12 @@ def generate(
         labels = letters_or_all(mem, letters)
         ref = reference_for(mem, reference)
         vectors, own = None, None
+        if takes and one_hot:
+            raise ValueError("--takes runs each take from its own vector; --one-hot each class from its one-hot: give one")
         if takes:
             labels, vectors, own = training_takes(mem, labels)
+        elif not one_hot:
+            vectors = first_take_vectors(mem, labels)
         be = make_backend(backend, parse_options(backend_opt))
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
         T = steps or mem.steps
@@ -138,6 +152,7 @@ def generate(
             "closed_loop": not open_loop,
             "letters": res.labels,
             "takes": takes,
+            "class_vectors": "per take" if takes else "first take" if vectors is not None else "one-hot",
             "steps": T,
             "dtw": table,
             "clipping": res.clipping,
@@ -203,6 +218,23 @@ def _finish(res, error, failed, summary, json_out, gen_path, steps_path, keeper)
         why = "interrupted" if sig in (None, signal.SIGINT) else f"stopped by {signal.Signals(sig).name}"
         console.print(f"[yellow]{escape(str(why))}[/]: {escape(str(kept))}", soft_wrap=True)
         raise stopped_exit()
+
+
+def first_take_vectors(mem, labels: list[str]) -> "np.ndarray | None":
+    """Each letter's class vector where the model learnt one per take: its class's first take's
+    (the take generate scores it against), (B, K); None for a model without them (the one-hot).
+    The one-hot is the centre of a class's take vectors and never trained itself: a smaller
+    network draws it as a blend of the takes (docs/evaluation.md "A smaller network, more epochs")."""
+    names = [str(l) for l in (mem.meta.get("take_code_labels") or [])]
+    codes = mem.take_codes(names) if names else None
+    if codes is None:
+        return None
+    first: dict[str, int] = {}
+    for i, l in enumerate(names):
+        first.setdefault(l, i)
+    if any(l not in first for l in labels):
+        return None
+    return codes[[first[l] for l in labels]]
 
 
 def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np.ndarray"]:

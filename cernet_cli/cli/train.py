@@ -98,15 +98,16 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     authors' released regime (--rule release: local deltas, last epoch kept).
 
     A bare [bold]cernet train[/] chooses its recipe from the data's size (each option given overrides
-    its part; an explicit --epochs keeps lr 3e-3, constant, no take codes): C, tanh, 1 seed, lr 1.5e-2; one take per
-    class: 2,000 epochs; several takes of a class: also a learnt class vector per take (--take-codes),
+    its part; an explicit --epochs keeps lr 3e-3, constant, no take codes): tanh, 1 seed, lr 1.5e-2; one take per
+    class: C (300 units), 2,000 epochs; several takes of a class: one layer of 100 units (--nodes 100
+    --tau 10 --alpha 1e-2; a --preset or --nodes given replaces it), a learnt class vector per take (--take-codes),
     --alpha-decay-at 0.5, --schedule hold, half the loss weighting the first steps most (--prefix-loss
     --prefix-share 0.5: recognition scores prefixes; --no-prefix-loss regenerates whole takes more
-    faithfully), and 31.2M / (takes x steps) full-batch epochs rounded to 100 (at most 4,000; PbDlib
-    3-shot 4,000); where that is under 3,000, mini-batches of 26 (--batch 26) for 22.1M / (takes x
-    steps) epochs (at least 300; PbDlib 5-shot 1,700, 10-shot 800). A seed whose loss blows up goes
-    back to its best weights (--no-recover: not). [bold]--epochs-scale K[/]: the same recipe K times
-    longer, for a memory closer to each take (PbDlib 3-shot fidelity 0.83 / 0.55 / 0.50 / 0.31 at 1 / 2 / 2.5 / 4).
+    faithfully), and 93.6M / (takes x steps) full-batch epochs rounded to 100 (at most 12,000; PbDlib
+    3-shot 12,000, ~14 min on one core); where that is under 9,000, mini-batches of 26 (--batch 26) for
+    65M / (takes x steps) epochs (at least 300; PbDlib 5-shot 5,000, 10-shot 2,500). A seed whose loss
+    blows up goes back to its best weights (--no-recover: not). [bold]--epochs-scale K[/]: the same
+    recipe K times longer (or shorter), for a memory closer to each take (docs/evaluation.md).
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
 
     Examples:
@@ -333,7 +334,7 @@ def _report(res, data, out, json_out, ds=None, projected_s=None) -> None:
         if per_take and fid["ratio"] > FIDELITY_HINT_ABOVE:
             console.print(
                 "a memory closer to each take: the same recipe trained longer, --epochs-scale K "
-                "(PbDlib 3-shot: 0.83 at 1, 0.50 at 2.5; docs/evaluation.md)"
+                "(PbDlib 3-shot: 0.45 at 1, 0.35 at 1.33; docs/evaluation.md)"
             )
     write_json(json_out, s)
     if res.interrupted:

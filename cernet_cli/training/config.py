@@ -693,6 +693,8 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
     # the recipe is the BPTT rule's (the release trains as released); its rate and schedules are
     # tuned for its own epochs, so they give way to epochs given (--epochs, --paper)
     recipe = dict(auto_recipe(ds)) if isinstance(cfg.rule, BPTTConfig) else {}
+    if cfg.preset is not None or cfg.nodes is not None:  # the user's network: none of the recipe's sizes
+        recipe = {k: v for k, v in recipe.items() if k not in ("preset", "nodes", "tau", "alpha")}
     if epochs_given:
         recipe = {k: v for k, v in recipe.items() if k not in WITH_EPOCHS}
         if scale != 1.0:

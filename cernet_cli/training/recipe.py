@@ -6,8 +6,11 @@ go into run.json with the rest of the config.
 
 The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train --help` states it):
 
-* **Model**: C (single-large, 300 units, tanh) for every size: per epoch it learns faster and costs
-  less than the multi-layer presets at the lengths a user waits for.
+* **Model**: one take per class: C (single-large, 300 units, tanh): per epoch it learns faster and
+  costs less than the multi-layer presets at the lengths a user waits for.  Several takes of a
+  class: one layer of 100 units (C's tau 10 and alpha 1e-2, tanh, ``NETWORK``): per epoch it
+  reaches C's memory fidelity (PbDlib 3-shot 0.35 at 16,000 epochs against C's 0.31) at ~2.2x less
+  cost, so more epochs fit the same wait; a preset or --nodes given replaces it whole.
 * **One take per class** (the built-in alphabet, a first recording): lr 1.5e-2 constant, 2,000
   epochs — the demo's recipe (built-in: closed-loop DTW 0.213 x1e-1, 26/26 letters read, ~90 s idle).
 * **Several takes of a class**: the network also learns one class vector per take
@@ -21,24 +24,20 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   An epoch costs takes x steps, so epochs fall with the set's size (``TAKE_STEP_BUDGET``): while
   that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is one full-batch Adam step at lr
   1.5e-2 held until the feedback is 0 and then lowered along a cosine to 0 (``hold``): PbDlib
-  3-shot 4,000 epochs, 550-630 s on one core at load ~2.  Over 3-shot seeds
-  0 / 1 / 2 (docs/evaluation.md "Half the loss on prefixes, twice the epochs"): Top-1 at 25 %
-  observed 0.78 / 0.78 / 0.77, memory fidelity 0.83 / 0.97 / 0.84; the previous recipe (constant
-  rate, 2,000 epochs, the prefix loss alone) 0.76 / 0.76 / 0.81 and 1.56 / 1.79 / 1.40; the plain
-  loss alone at this length 0.78 / 0.72 / 0.78 and 0.85 / 0.94 / 0.85.  The loss still blows up now and then at the full rate, and the
-  run then goes back to its best weights, take codes and Adam moments at half the step
-  (``recover``, training/recovery.py).  A larger set would get too few full-batch steps (under
-  ``FULL_BATCH_STEPS``: 5-shot's 2,400 full-batch epochs left fidelity 1.24, above the 0.95 of a
-  memory of each class's mean take), so it trains in mini-batches of ``BATCH`` takes (several
-  Adam steps an epoch, ``BATCH_STEP_BUDGET``; an epoch's loss is its batches' mean, with no pass
-  over the whole set of its own), ``hold``, ``prefix_share`` 0.5: PbDlib 5-shot 1,700 epochs
-  (8,500 Adam steps), 10-shot 800.  Over seeds 0 / 1 (docs/evaluation.md "The epoch's loss from
-  its own batches"): 5-shot Top-1 at 25 % 0.77 / 0.80, fidelity 0.75 / 0.85, AUROC at 25 %
-  0.90 / 0.81, 581-598 s, against 1,200 epochs with the whole-set pass 0.76 / 0.76, 0.83 / 1.01,
-  0.90 / 0.84, 522-547 s (full batch 2,400: 0.77 / 0.74, 1.24 / 1.23, 0.83 / 0.81); 10-shot seed 0 0.84 at
-  25 % and fidelity 0.98, against 600 epochs' 0.83 and 1.09.
-  Measured in docs/evaluation.md.  ``--epochs-scale K`` (training.config.resolve) multiplies these
-  epochs, the rest as it is: PbDlib 3-shot fidelity 0.83 / 0.55 / 0.50 / 0.31 at 1 / 2 / 2.5 / 4.
+  3-shot 12,000 epochs, ~13-14 min on one core at load ~2.  The loss still blows up now and then
+  at the full rate, and the run then goes back to its best weights, take codes and Adam moments
+  at half the step (``recover``, training/recovery.py).  A larger set would get too few
+  full-batch steps (5-shot's full batch would be 7,200 steps; with C, 2,400 full-batch epochs
+  left 5-shot's fidelity at 1.24, above the 0.95 of a memory of each class's mean take), so it
+  trains in mini-batches of ``BATCH`` takes (several Adam steps an epoch, ``BATCH_STEP_BUDGET``;
+  an epoch's loss is its batches' mean, with no pass over the whole set of its own), ``hold``,
+  ``prefix_share`` 0.5: PbDlib 5-shot 5,000 epochs (25,000 Adam steps), 10-shot 2,500.
+  Measured in docs/evaluation.md "A smaller network, more epochs" (the twelfth session, one
+  thread, load 2-3): PbDlib 3-shot seeds 0 / 1 fidelity 0.45 / 0.48 in 692 / 888 s, 5-shot 0.475
+  in 1,032 s, against C's 0.83 / 0.97 and 0.75 / 0.85 in 465-598 s; Top-1 at 25 % 0.77 (3-shot)
+  and 0.81 (5-shot), AUROC 0.83 and 0.85, as with C.  The earlier recipes' numbers are in the
+  sections before it.  ``--epochs-scale K``
+  (training.config.resolve) multiplies these epochs, the rest as it is.
 
 Only options the user did not set take these values; no value depends on anything but the
 data's size (classes, takes per class, steps, dimensions).  Pure: no torch.
@@ -48,15 +47,17 @@ from __future__ import annotations
 
 from collections import Counter
 
-PRESET = "C"
+PRESET = "C"  # one take per class: the paper's single-large (300 units)
+NETWORK = {"nodes": [100], "tau": [10.0], "alpha": [1e-2]}  # several takes: one layer of 100 (C's tau and alpha)
 ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
-TAKE_STEP_BUDGET = 4000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 4,000
-FULL_BATCH_STEPS = 3000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
+TAKE_STEP_BUDGET = 12000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 12,000
+FULL_BATCH_STEPS = 9000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
 BATCH = 26  # takes per mini-batch
-BATCH_STEP_BUDGET = 1700 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 1,700
-# (a mini-batch take-step costs ~1.5x a full-batch one on one core: about the full-batch run's time;
-# 1,200 epochs until an epoch stopped taking a whole-set pass for its loss, 1.42x faster: bench/minibatch_epoch.py)
-MAX_EPOCHS = 4000
+BATCH_STEP_BUDGET = 5000 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 5,000
+# (the twelfth session: 100 units train an epoch ~2.2x faster than C's 300 on one core and reach the
+# same fidelity per epoch, so the budgets are those of ~13-15 min; with C they were 4,000 x 78 x 100
+# and 1,700 x 130 x 100, ~8-10 min: docs/evaluation.md "A smaller network, more epochs")
+MAX_EPOCHS = 12000
 PREFIX_SHARE = 0.5  # half the loss on prefixes, half Eq. 7's mean
 MIN_BATCH_EPOCHS = 300
 
@@ -74,15 +75,15 @@ def data_size(ds) -> dict[str, int]:
 
 
 def auto_recipe(ds) -> dict[str, object]:
-    """Train option values chosen from the size of ``ds`` (module docstring): keys among preset,
-    epochs, lr, schedule, activation, alpha_decay (the bptt rule's alpha_decay_at), take_codes,
+    """Train option values chosen from the size of ``ds`` (module docstring): keys among preset
+    (one take a class) or nodes, tau and alpha (several), epochs, lr, schedule, activation, alpha_decay (the bptt rule's alpha_decay_at), take_codes,
     prefix_loss, prefix_share and batch."""
     n = data_size(ds)
     if n["max_takes"] <= 1:
         return {"preset": PRESET, "activation": "tanh", **ONE_TAKE}
     size = max(1, n["takes"] * n["steps"])
     several = {
-        "preset": PRESET,
+        **NETWORK,
         "activation": "tanh",
         "lr": 1.5e-2,
         "alpha_decay": 0.5,
