@@ -33,9 +33,9 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   an epoch's loss is its batches' mean, with no pass over the whole set of its own), ``hold``,
   ``prefix_share`` 0.5: PbDlib 5-shot 5,000 epochs (25,000 Adam steps), 10-shot 2,500.
   Measured in docs/evaluation.md "A smaller network, more epochs" (the twelfth session, one
-  thread, load 2-3): PbDlib 3-shot seeds 0 / 1 fidelity 0.45 / 0.48 in 692 / 888 s, 5-shot 0.475
-  in 1,032 s, against C's 0.83 / 0.97 and 0.75 / 0.85 in 465-598 s; Top-1 at 25 % 0.77 (3-shot)
-  and 0.81 (5-shot), AUROC 0.83 and 0.85, as with C.  The earlier recipes' numbers are in the
+  thread, load 2-3): PbDlib 3-shot seeds 0 / 1 fidelity 0.45 / 0.48 in 692 / 888 s, 5-shot
+  0.475 / 0.55 in 1,015-1,032 s, against C's 0.83 / 0.97 and 0.75 / 0.85 in 465-598 s; Top-1 at
+  25 % 0.77 / 0.76 (3-shot) and 0.81 / 0.83 (5-shot), AUROC 0.83-0.85, as with C.  The earlier recipes' numbers are in the
   sections before it.  ``--epochs-scale K``
   (training.config.resolve) multiplies these epochs, the rest as it is.
 
