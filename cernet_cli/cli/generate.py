@@ -220,13 +220,19 @@ def _finish(res, error, failed, summary, json_out, gen_path, steps_path, keeper)
         raise stopped_exit()
 
 
+def _learnt_takes(mem) -> tuple[list[str], "np.ndarray | None"]:
+    """The labels of the takes the checkpoint keeps a class vector for, in training order, and
+    those vectors (N, K); ([], None) for a model trained without them."""
+    names = [str(l) for l in (mem.meta.get("take_code_labels") or [])]
+    return names, (mem.take_codes(names) if names else None)
+
+
 def first_take_vectors(mem, labels: list[str]) -> "np.ndarray | None":
     """Each letter's class vector where the model learnt one per take: its class's first take's
     (the take generate scores it against), (B, K); None for a model without them (the one-hot).
     The one-hot is the centre of a class's take vectors and never trained itself: a smaller
     network draws it as a blend of the takes (docs/evaluation.md "A smaller network, more epochs")."""
-    names = [str(l) for l in (mem.meta.get("take_code_labels") or [])]
-    codes = mem.take_codes(names) if names else None
+    names, codes = _learnt_takes(mem)
     if codes is None:
         return None
     first: dict[str, int] = {}
@@ -245,8 +251,8 @@ def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np
 
     from cernet_cli.data.reference import training_data
 
-    names = [str(l) for l in (mem.meta.get("take_code_labels") or [])]
-    if not names:
+    names, codes = _learnt_takes(mem)
+    if codes is None:
         raise ValueError(
             "--takes: this model keeps no class vector per take (it was trained on one take a class, "
             "or with --no-take-codes); generate its classes without --takes"
@@ -256,7 +262,7 @@ def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np
         raise ValueError(f"--takes: the training data found ({ds.metadata.get('source')}) is not the takes the model learnt")
     wanted = set(labels)
     keep = [i for i, l in enumerate(names) if l in wanted]
-    return [names[i] for i in keep], mem.take_codes(names)[keep], np.asarray(ds.trajectories[keep], dtype=np.float64)
+    return [names[i] for i in keep], codes[keep], np.asarray(ds.trajectories[keep], dtype=np.float64)
 
 
 def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_letter=None, class_vectors=None, takes=None):
@@ -376,16 +382,17 @@ def _explain(res, limits, ref, open_loop, out, failed: list, takes=None):
 
             names = take_names(res.labels)
             done = Dataset(res.observed[res.finished], [names[i] for i in res.finished], 1.0, {})
-            ref = Dataset(takes[res.finished], done.labels, 1.0, {})
+            under = Dataset(takes[res.finished], done.labels, 1.0, {})
             what = ("training take", f"{mode}-loop generation of each training take from its own class vector")
         else:
             done = Dataset(res.observed[res.finished], [res.labels[i] for i in res.finished], 1.0, {})
+            under = ref
             what = ("training letter", f"{mode}-loop generation over the training letters")
-        known = [l for l in dict.fromkeys(done.labels) if l in ref.classes]
+        known = [l for l in dict.fromkeys(done.labels) if l in under.classes]
         try:
             fig = (
                 plot_letters(
-                    ref.select(known),
+                    under.select(known),
                     out / "generated.png",
                     overlay=done,
                     title=what[1],
