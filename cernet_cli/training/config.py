@@ -693,7 +693,7 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
     # the recipe is the BPTT rule's (the release trains as released); its rate and schedules are
     # tuned for its own epochs, so they give way to epochs given (--epochs, --paper)
     recipe = dict(auto_recipe(ds)) if isinstance(cfg.rule, BPTTConfig) else {}
-    if cfg.preset is not None or cfg.nodes is not None:  # the user's network: none of the recipe's sizes
+    if cfg.preset is not None or cfg.nodes is not None:  # the user's network (a custom one has no preset): none of the recipe's
         recipe = {k: v for k, v in recipe.items() if k not in ("preset", "nodes", "tau", "alpha")}
     if epochs_given:
         recipe = {k: v for k, v in recipe.items() if k not in WITH_EPOCHS}
@@ -709,8 +709,6 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
     old = aliases()
     for key, value in recipe.items():
         key = old.get(key, key) if not (key == "alpha_decay" and isinstance(out.rule, ReleaseConfig)) else key
-        if key == "preset" and out.nodes is not None:
-            continue  # a custom network: no preset
         if key in run_names and getattr(out, key) is None:
             setattr(out, key, value)
         elif key in rule_names and isinstance(out.rule, BPTTConfig) and getattr(out.rule, key) is None:
