@@ -264,23 +264,14 @@ def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_di
         return real(ds, path, **kw)
 
     monkeypatch.setattr(figures, "plot_letters", plot_letters)
-    r = CliRunner().invoke(
-        app,
-        [
-            "generate",
-            "--model",
-            str(tmp_path / "r"),
-            "--takes",
-            "-l",
-            "ab",
-            "--out",
-            str(tmp_path / "g"),
-            "--json",
-            str(tmp_path / "g.json"),
-        ],
-    )
-    assert r.exit_code == 0, r.output
-    s = json.loads((tmp_path / "g.json").read_text())
+
+    def summary(out: str, *flags: str) -> dict:  # `cernet generate` of the model trained here -> its --json
+        args = ["generate", "--model", str(tmp_path / "r"), *flags, "--out", str(tmp_path / out)]
+        r = CliRunner().invoke(app, [*args, "--json", str(tmp_path / f"{out}.json")])
+        assert r.exit_code == 0, r.output
+        return json.loads((tmp_path / f"{out}.json").read_text())
+
+    s = summary("g", "--takes", "-l", "ab")
     assert s["takes"] and s["letters"] == ["a", "b", "a", "b"]
     assert set(s["dtw"]["per_letter"]) == {"a#1", "b#1", "a#2", "b#2"}
     assert load_dataset(tmp_path / "g" / "generated.npz").labels == ["a", "b", "a", "b"]
@@ -297,23 +288,7 @@ def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_di
     np.testing.assert_array_equal(first_take_vectors(mem, ["b", "a", "b"]), V[[1, 0, 1]])
     assert first_take_vectors(load_model(model_dir / "multi"), ["a"]) is None
     for flags, want in ((["--one-hot"], "one-hot"), ([], "first take")):  # the default's files last
-        r = CliRunner().invoke(
-            app,
-            [
-                "generate",
-                "--model",
-                str(tmp_path / "r"),
-                "-l",
-                "a",
-                *flags,
-                "--out",
-                str(tmp_path / "f"),
-                "--json",
-                str(tmp_path / "f.json"),
-            ],
-        )
-        assert r.exit_code == 0, r.output
-        assert json.loads((tmp_path / "f.json").read_text())["class_vectors"] == want
+        assert summary("f", "-l", "a", *flags)["class_vectors"] == want
     with session(SimBackend()) as b:  # what the CLI's default runs: the first take's path
         first = generate(mem, b, ["a"], class_vectors=V[[0]])
     np.testing.assert_allclose(load_dataset(tmp_path / "f" / "generated.npz").trajectories[0], first.observed[0], atol=1e-9)
