@@ -29,15 +29,19 @@ def test_one_take_per_class_gets_the_demos_recipe():
 def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_when_large():
     three, five = auto_recipe(takes(3, 26, 100)), auto_recipe(takes(5, 26, 100))
     for r in (three, five):
-        assert r["take_codes"] and r["prefix_loss"] and r["alpha_decay"] == 0.5 and "preset" not in r
+        assert r["take_codes"] and r["prefix_loss"] and "preset" not in r
         # one layer of 100 units with C's time constant and rate: ~2.2x cheaper an epoch than C's 300
         assert (r["nodes"], r["tau"], r["alpha"]) == ([100], [10.0], [1e-2])
     # PbDlib 3-shot's size: full batch, 12,000 epochs, the rate held until the feedback is 0, half the loss on prefixes
     assert (three["schedule"], three["epochs"], three.get("batch"), three["prefix_share"]) == ("hold", 12000, None, 0.5)
-    # 5-shot's: a full batch would leave 7,200 steps, so mini-batches, fewer (costlier) epochs, half on prefixes too
-    assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 5000, BATCH, 0.5)
+    # full batches: the feedback falls to 0 at half the epochs, at the rate of one take a class
+    assert (three["alpha_decay"], three["lr"]) == (0.5, 1.5e-2)
+    # 5-shot's: a full batch would leave 7,200 steps, so mini-batches of 39, fewer (costlier) epochs, half on
+    # prefixes too, at a higher rate with the feedback at 0 from a quarter of the epochs
+    assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 5500, BATCH, 0.5)
+    assert (BATCH, five["lr"], five["alpha_decay"]) == (39, 2e-2, 0.25)
     ten = auto_recipe(takes(10, 26, 100))  # twice the takes: half the epochs
-    assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"]) == ("hold", BATCH, 2500, 0.5)
+    assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"], ten["lr"]) == ("hold", BATCH, 2800, 0.5, 2e-2)
     assert auto_recipe(takes(4, 26, 100))["epochs"] == 9000 and "batch" not in auto_recipe(takes(4, 26, 100))
     assert auto_recipe(takes(3, 400, 200))["epochs"] == MIN_BATCH_EPOCHS  # a large set: the fewest
     assert auto_recipe(takes(2, 2, 10))["epochs"] == MAX_EPOCHS  # a tiny set: the most epochs
@@ -161,7 +165,7 @@ def test_help_states_the_rule():
     from cernet_cli.cli import app
 
     h = CliRunner().invoke(app, ["train", "--help"], env={"COLUMNS": "200"}).output
-    assert "chooses its recipe from the data" in h and "--take-codes" in h and "--prefix-loss" in h and "--batch 26" in h
+    assert "chooses its recipe from the data" in h and "--take-codes" in h and "--prefix-loss" in h and "--batch 39" in h
     assert "--prefix-share 0.5" in h and "--no-recover" in h and "--epochs-scale K" in h
 
 

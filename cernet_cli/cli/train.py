@@ -104,8 +104,9 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     --alpha-decay-at 0.5, --schedule hold, half the loss weighting the first steps most (--prefix-loss
     --prefix-share 0.5: recognition scores prefixes; --no-prefix-loss regenerates whole takes more
     faithfully), and 93.6M / (takes x steps) full-batch epochs rounded to 100 (at most 12,000; PbDlib
-    3-shot 12,000, ~14 min on one core); where that is under 9,000, mini-batches of 26 (--batch 26) for
-    65M / (takes x steps) epochs (at least 300; PbDlib 5-shot 5,000, 10-shot 2,500). A seed whose loss
+    3-shot 12,000, ~14 min on one core); where that is under 9,000, mini-batches of 39 (--batch 39) at
+    lr 2e-2 with --alpha-decay-at 0.25 for 71.5M / (takes x steps) epochs (at least 300; PbDlib 5-shot
+    5,500, ~14 min; 10-shot 2,800). A seed whose loss
     blows up goes back to its best weights (--no-recover: not). [bold]--epochs-scale K[/]: the same
     recipe K times longer (or shorter), for a memory closer to each take (docs/evaluation.md).
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
