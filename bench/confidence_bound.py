@@ -1,0 +1,181 @@
+"""`python bench/confidence_bound.py`: how well can ANY function of the class costs rank right
+above wrong (AUROC) at 25 / 50 % observed?  Issue 23 asks AUROC >= 0.85 there; a temperature
+cannot change a ranking, so this measures what a different confidence could gain, on the SAME
+models, calibration and queries as a bare `cernet infer`.
+
+Per case (a trained model, its training data, queries), at each fraction, AUROC of:
+
+* ``p(top)``: what `cernet infer` reports (the default calibration's temperature curve);
+* ``calib-fit``: a logistic model of "the top class is right" on features of the class costs
+  (the log of the three lowest, their log-ratios to the lowest), fitted on the calibration takes
+  `cernet infer` fits its temperature on (a method: it needs no new data);
+* ``cv-costs``: the same family, plus the two lowest costs 2, 5 and 10 steps before and whether the
+  top class led then, fitted on the queries themselves, 10-fold cross-validated (a bound for a
+  confidence learnt from labelled takes of this person, not a method);
+* ``cv-costs+class``: that, plus the predicted class (it learns which letters this person's
+  prefixes confuse, from their own labelled takes).
+
+Logistic regression by scipy.optimize (L2, the strength picked as the best of four: optimistic
+for the bounds); scikit-learn is not a dependency.  Cases ``name=MODEL,TRAIN,QUERIES`` as in
+bench/temperature_curve.py (QUERIES a dataset file or ``sim:N``)::
+
+    python bench/confidence_bound.py --case pbd1=runs/pbd1/model,runs/pbd1/train.npz,runs/pbd1/query.npz \\
+        --case builtin=runs/builtin/model,builtin,sim:10 --json bound.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from temperature_curve import default_cfg, queries  # noqa: E402
+
+FRACTIONS = (0.25, 0.5)
+STRENGTHS = (0.1, 1.0, 10.0, 100.0)
+
+
+def fit_logistic(X: np.ndarray, y: np.ndarray, lam: float):
+    """Weights of an L2 logistic regression on standardised X; returns a scorer of new rows."""
+    from scipy.optimize import minimize
+
+    mu, sd = X.mean(0), X.std(0) + 1e-9
+    Z = np.c_[(X - mu) / sd, np.ones(len(X))]
+
+    def nll(w):
+        s = Z @ w
+        loss = np.logaddexp(0, -s) @ y + np.logaddexp(0, s) @ (1 - y) + lam * w[:-1] @ w[:-1]
+        return loss, Z.T @ (1 / (1 + np.exp(-s)) - y) + 2 * lam * np.r_[w[:-1], 0]
+
+    w = minimize(nll, np.zeros(Z.shape[1]), jac=True, method="L-BFGS-B").x
+    return lambda Xn: np.c_[(Xn - mu) / sd, np.ones(len(Xn))] @ w
+
+
+def cross_validated(X: np.ndarray, y: np.ndarray, lam: float, folds: int = 10, repeats: int = 3) -> np.ndarray:
+    """Out-of-fold scores, averaged over ``repeats`` seeded fold draws."""
+    out = np.zeros(len(y))
+    for r in range(repeats):
+        idx = np.random.default_rng(r).permutation(len(y))
+        for k in range(folds):
+            te = idx[k::folds]
+            tr = np.setdiff1d(idx, te)
+            out[te] += fit_logistic(X[tr], y[tr], lam)(X[te]) / repeats
+    return out
+
+
+def cost_features(C: np.ndarray, t: int, history: bool) -> np.ndarray:
+    """Features of the class costs C (N, T, K) at step t (module docstring)."""
+    lo = np.log(np.sort(C[:, t], 1)[:, :3] + 1e-12)
+    X = [lo, lo[:, 1:] - lo[:, :1]]
+    if history:
+        pred = C[:, t].argmin(1)
+        for d in (2, 5, 10):
+            X.append(np.log(np.sort(C[:, max(0, t - d)], 1)[:, :2] + 1e-12))
+            X.append((C[:, max(0, t - d)].argmin(1) == pred)[:, None].astype(float))
+    return np.concatenate(X, 1)
+
+
+def calibration_costs(mem, cfg, cal, x: np.ndarray, labels) -> tuple[np.ndarray, np.ndarray]:
+    """Class costs (N, T, K) of the calibration takes `cernet infer` fits its temperature on, and their classes."""
+    from cernet_cli.inference import synthesis as S
+
+    cls = np.array(mem.class_ids(labels))
+    hyp = S.Hypotheses.build(mem, cfg, cal, x.shape[1])
+    demos = cal.demo_C is not None
+    takes, leave_out, truth = S.CalibrationFit().takes_and_truth(x, cls, S._own_hypothesis(hyp, cls, demos))
+    return hyp.batch_costs(mem.scaler.to_norm(takes), leave_out).astype(np.float64), truth
+
+
+def auroc_of(score, ok):
+    from cernet_cli.metrics.calibration import auroc
+
+    return auroc(score, ok)
+
+
+def best_cv(X: np.ndarray, ok: np.ndarray):
+    """The best out-of-fold AUROC over the strengths (optimistic: a bound)."""
+    scores = [auroc_of(cross_validated(X, ok.astype(float), lam), ok) for lam in STRENGTHS]
+    return None if any(s is None for s in scores) else max(scores)
+
+
+def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.inference import synthesis as S
+    from cernet_cli.model.memory import load_model
+
+    t0 = time.perf_counter()
+    mem = load_model(model)
+    cfg = default_cfg(mem)
+    train = load_dataset(train_path)
+    keep = [i for i, lab in enumerate(train.labels) if lab in mem.classes]
+    x, labels = train.trajectories[keep].astype(np.float64), [train.labels[i] for i in keep]
+    cal, why = S.find_calibration(mem, cfg, save=False)  # what `cernet infer` uses (its stored calibration, if any)
+    if cal is None:
+        raise SystemExit(f"[{name}] no calibration for {model}: {why}")
+    obs, qlabels = queries(mem, train, query_spec)
+    truth = np.array(mem.class_ids(qlabels))
+    Cq = S.synthesis_batch(mem, obs, cfg, cal).cost_history.astype(np.float64)
+    tau = S.temperature_curve(cfg, cal).per_step(Cq.shape[1])
+    Cc, ct = calibration_costs(mem, cfg, cal, x, labels)
+    rows = []
+    for frac in FRACTIONS:
+        tq, tc = int(round(frac * Cq.shape[1])) - 1, int(round(frac * Cc.shape[1])) - 1
+        ok, okc = Cq[:, tq].argmin(1) == truth, Cc[:, tc].argmin(1) == ct
+        row = {"fraction": frac, "top1": float(ok.mean()), "calibration_top1": float(okc.mean()), "n_errors": int((~ok).sum())}
+        row["p(top)"] = auroc_of(S.probabilities(Cq[:, tq], tau[tq]).max(1), ok)
+        Xc, Xq = cost_features(Cc, tc, False), cost_features(Cq, tq, False)
+        row["calib-fit"] = None if okc.all() or not okc.any() else auroc_of(fit_logistic(Xc, okc.astype(float), 1.0)(Xq), ok)
+        Xh = cost_features(Cq, tq, True)
+        row["cv-costs"] = best_cv(Xh, ok)
+        row["cv-costs+class"] = best_cv(np.c_[Xh, np.eye(Cq.shape[2])[Cq[:, tq].argmin(1)]], ok)
+        rows.append(row)
+    return {
+        "case": name,
+        "model": model,
+        "queries": query_spec,
+        "n_queries": len(truth),
+        "by_fraction": rows,
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+
+
+def table(results: list[dict]) -> str:
+    keys = ("p(top)", "calib-fit", "cv-costs", "cv-costs+class")
+    lines = ["| case (queries) | observed | Top-1 (errors) | " + " | ".join(keys) + " |", "|---|---|---|" + "---|" * len(keys)]
+    for r in results:
+        for b in r["by_fraction"]:
+            cells = ["n/a" if b[k] is None else f"{b[k]:.3f}" for k in keys]
+            lines.append(
+                f"| {r['case']} ({r['n_queries']}) | {b['fraction']:.0%} | {b['top1']:.2f} ({b['n_errors']}) | "
+                + " | ".join(cells)
+                + " |"
+            )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--case", action="append", required=True, help="name=MODEL,TRAIN,QUERIES (QUERIES: a file or sim:N)")
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args()
+    from cernet_cli.compute import apply_threads
+
+    apply_threads(0)
+    results = []
+    for c in a.case:
+        name, rest = c.split("=", 1)
+        model, train, q = rest.split(",")
+        print(f"[{name}] {model} (train {train}, queries {q})", flush=True)
+        results.append(run_case(name, model, train, q))
+        if a.json is not None:
+            a.json.write_text(json.dumps(results, indent=1))
+    print(table(results))
+
+
+if __name__ == "__main__":
+    main()
