@@ -25,8 +25,6 @@ bench/temperature_curve.py (QUERIES a dataset file or ``sim:N``)::
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -34,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from temperature_curve import default_cfg, queries  # noqa: E402
+from temperature_curve import default_cfg, queries, run_cases  # noqa: E402
 
 FRACTIONS = (0.25, 0.5)
 STRENGTHS = (0.1, 1.0, 10.0, 100.0)
@@ -159,22 +157,7 @@ def table(results: list[dict]) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--case", action="append", required=True, help="name=MODEL,TRAIN,QUERIES (QUERIES: a file or sim:N)")
-    ap.add_argument("--json", type=Path, default=None)
-    a = ap.parse_args()
-    from cernet_cli.compute import apply_threads
-
-    apply_threads(0)
-    results = []
-    for c in a.case:
-        name, rest = c.split("=", 1)
-        model, train, q = rest.split(",")
-        print(f"[{name}] {model} (train {train}, queries {q})", flush=True)
-        results.append(run_case(name, model, train, q))
-        if a.json is not None:
-            a.json.write_text(json.dumps(results, indent=1))
-    print(table(results))
+    run_cases(__doc__, run_case, table)
 
 
 if __name__ == "__main__":

@@ -149,8 +149,11 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def run_cases(doc: str, run_case, table, report=None) -> None:
+    """The command line of a bench over cases ``--case name=MODEL,TRAIN,QUERIES`` (repeated) and
+    ``--json``: ``run_case(name, model, train, queries)`` each, ``report(result)`` after each, the
+    results written as they come, then ``table(results)`` printed."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("--case", action="append", required=True, help="name=MODEL,TRAIN,QUERIES (QUERIES: a file or sim:N)")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
@@ -163,11 +166,19 @@ def main() -> None:
         model, train, q = rest.split(",")
         print(f"[{name}] {model} (train {train}, queries {q})", flush=True)
         results.append(run_case(name, model, train, q))
-        for kind, row in results[-1]["fits"].items():
-            print(f"  {kind:<6} temperature {row['curve']}", flush=True)
+        if report is not None:
+            report(results[-1])
         if a.json is not None:
             a.json.write_text(json.dumps(results, indent=1))
     print(table(results))
+
+
+def main() -> None:
+    def report(result):
+        for kind, row in result["fits"].items():
+            print(f"  {kind:<6} temperature {row['curve']}", flush=True)
+
+    run_cases(__doc__, run_case, table, report)
 
 
 if __name__ == "__main__":
