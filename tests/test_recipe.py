@@ -34,12 +34,12 @@ def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_wh
         assert (r["nodes"], r["tau"], r["alpha"]) == ([100], [10.0], [1e-2])
     # PbDlib 3-shot's size: full batch, 12,000 epochs, the rate held until the feedback is 0, half the loss on prefixes
     assert (three["schedule"], three["epochs"], three.get("batch"), three["prefix_share"]) == ("hold", 12000, None, 0.5)
-    # both: lr 2e-2, held until the feedback is 0 at a quarter of the epochs (one take a class: 1.5e-2, constant)
-    assert all((r["alpha_decay"], r["lr"]) == (0.25, 2e-2) for r in (three, five))
+    # full batches: the feedback falls to 0 at half the epochs, at the rate of one take a class
+    assert (three["alpha_decay"], three["lr"]) == (0.5, 1.5e-2)
     # 5-shot's: a full batch would leave 7,200 steps, so mini-batches of 39, fewer (costlier) epochs, half on
-    # prefixes too
+    # prefixes too, at a higher rate with the feedback at 0 from a quarter of the epochs
     assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 5500, BATCH, 0.5)
-    assert BATCH == 39
+    assert (BATCH, five["lr"], five["alpha_decay"]) == (39, 2e-2, 0.25)
     ten = auto_recipe(takes(10, 26, 100))  # twice the takes: half the epochs
     assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"], ten["lr"]) == ("hold", BATCH, 2800, 0.5, 2e-2)
     assert auto_recipe(takes(4, 26, 100))["epochs"] == 9000 and "batch" not in auto_recipe(takes(4, 26, 100))
@@ -74,13 +74,13 @@ def test_bare_cli_takes_the_recipe_and_each_option_given_overrides_its_part(monk
     want = auto_recipe(takes(3))
     assert (bare["nodes"], bare["lr"], bare["alpha_decay_at"], bare["take_codes"], bare["prefix_loss"]) == (
         [100],
-        2e-2,
-        0.25,
+        1.5e-2,
+        0.5,
         True,
         True,
     )
     mine = _train_args(monkeypatch, [*out, "--lr", "1e-3", "--no-take-codes", "--preset", "B"])
-    assert (mine["preset"], mine["lr"], mine["alpha_decay_at"], mine["take_codes"]) == ("B", 1e-3, 0.25, False)
+    assert (mine["preset"], mine["lr"], mine["alpha_decay_at"], mine["take_codes"]) == ("B", 1e-3, 0.5, False)
     explicit = _train_args(monkeypatch, [*out, "--epochs", "50"])  # an explicit length: as before the recipe
     assert (explicit["epochs"], explicit["lr"], explicit["alpha_decay_at"], explicit["take_codes"]) == (50, 3e-3, None, False)
     assert (explicit["prefix_loss"], explicit["batch"]) == (False, None)
@@ -181,7 +181,7 @@ def test_api_fills_only_the_options_left_auto(monkeypatch):
     monkeypatch.setattr(T, "run", fake)
     T.train(takes(3))
     c = seen["config"]
-    assert (c.preset, c.nodes, c.rule.lr, c.rule.take_codes) == (None, [100], 2e-2, True)
+    assert (c.preset, c.nodes, c.rule.lr, c.rule.take_codes) == (None, [100], 1.5e-2, True)
     T.train(takes(3), lr=1e-3, epochs=7)
     c = seen["config"]
     assert (c.epochs, c.rule.lr, c.rule.take_codes) == (7, 1e-3, False)

@@ -98,15 +98,15 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     authors' released regime (--rule release: local deltas, last epoch kept).
 
     A bare [bold]cernet train[/] chooses its recipe from the data's size (each option given overrides
-    its part; an explicit --epochs keeps lr 3e-3, constant, no take codes): tanh, 1 seed; one take per
-    class: C (300 units), lr 1.5e-2, 2,000 epochs; several takes of a class: one layer of 100 units (--nodes 100
+    its part; an explicit --epochs keeps lr 3e-3, constant, no take codes): tanh, 1 seed, lr 1.5e-2; one take per
+    class: C (300 units), 2,000 epochs; several takes of a class: one layer of 100 units (--nodes 100
     --tau 10 --alpha 1e-2; a --preset or --nodes given replaces it), a learnt class vector per take (--take-codes),
-    lr 2e-2, --alpha-decay-at 0.25, --schedule hold, half the loss weighting the first steps most (--prefix-loss
+    --alpha-decay-at 0.5, --schedule hold, half the loss weighting the first steps most (--prefix-loss
     --prefix-share 0.5: recognition scores prefixes; --no-prefix-loss regenerates whole takes more
     faithfully), and 93.6M / (takes x steps) full-batch epochs rounded to 100 (at most 12,000; PbDlib
-    3-shot 12,000, ~12 min on one core); where that is under 9,000, mini-batches of 39 (--batch 39)
-    for 71.5M / (takes x steps) epochs (at least 300; PbDlib 5-shot 5,500, ~14 min; 10-shot 2,800).
-    A seed whose loss
+    3-shot 12,000, ~14 min on one core); where that is under 9,000, mini-batches of 39 (--batch 39) at
+    lr 2e-2 with --alpha-decay-at 0.25 for 71.5M / (takes x steps) epochs (at least 300; PbDlib 5-shot
+    5,500, ~14 min; 10-shot 2,800). A seed whose loss
     blows up goes back to its best weights (--no-recover: not). [bold]--epochs-scale K[/]: the same
     recipe K times longer (or shorter), for a memory closer to each take (docs/evaluation.md).
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
@@ -335,7 +335,7 @@ def _report(res, data, out, json_out, ds=None, projected_s=None) -> None:
         if per_take and fid["ratio"] > FIDELITY_HINT_ABOVE:
             console.print(
                 "a memory closer to each take: the same recipe trained longer, --epochs-scale K "
-                "(PbDlib 3-shot: 0.40 at 1; docs/evaluation.md)"
+                "(PbDlib 3-shot: 0.45 at 1, 0.35 at 1.33; docs/evaluation.md)"
             )
     write_json(json_out, s)
     if res.interrupted:

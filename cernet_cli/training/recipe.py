@@ -16,30 +16,30 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
 * **Several takes of a class**: the network also learns one class vector per take
   (``take_codes``, centred on the class's one-hot: training/take_codes.py), so it can regenerate
   each take and not only their mean (the checkpoint keeps them: recognition uses them as its
-  per-take hypotheses); the posterior feedback falls to 0 at a quarter of the epochs
-  (``alpha_decay`` 0.25: the last three quarters train the open-loop regeneration that
-  recognition uses); lr 2e-2 held until the feedback is 0, then lowered along a cosine to 0
-  (``hold``); half the loss
+  per-take hypotheses); the posterior feedback falls to 0 at half the epochs (``alpha_decay``
+  0.5: the second half trains the open-loop regeneration that recognition uses); half the loss
   weights the first steps most (``prefix_loss`` with ``prefix_share`` 0.5: the mean over every
   prefix length of that prefix's mean error, as recognition scores prefixes; the other half is
   Eq. 7's mean over steps, for the regeneration of the whole take).
   An epoch costs takes x steps, so epochs fall with the set's size (``TAKE_STEP_BUDGET``): while
-  that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is one full-batch Adam step: PbDlib
-  3-shot 12,000 epochs, ~11-12 min on one core at load ~2.  The loss still blows up now and then
+  that leaves at least ``FULL_BATCH_STEPS`` epochs, each epoch is one full-batch Adam step at lr
+  1.5e-2 held until the feedback is 0 and then lowered along a cosine to 0 (``hold``): PbDlib
+  3-shot 12,000 epochs, ~13-14 min on one core at load ~2.  The loss still blows up now and then
   at the full rate, and the run then goes back to its best weights, take codes and Adam moments
   at half the step (``recover``, training/recovery.py).  A larger set would get too few
   full-batch steps (5-shot's full batch would be 7,200 steps; with C, 2,400 full-batch epochs
   left 5-shot's fidelity at 1.24, above the 0.95 of a memory of each class's mean take), so it
   trains in mini-batches of ``BATCH`` takes (several Adam steps an epoch, ``BATCH_STEP_BUDGET``;
-  an epoch's loss is its batches' mean, with no pass over the whole set of its own): PbDlib 5-shot
-  5,500 epochs (22,000 Adam steps), 10-shot 2,800.
+  an epoch's loss is its batches' mean, with no pass over the whole set of its own), ``hold``,
+  ``prefix_share`` 0.5, at ``MINI_BATCH`` (lr 2e-2, the feedback at 0 from a quarter of the
+  epochs: three quarters of them train the open-loop regeneration): PbDlib 5-shot 5,500 epochs
+  (22,000 Adam steps), 10-shot 2,800.
   Measured in docs/evaluation.md "A smaller network, more epochs" (the twelfth session, one
-  thread, load 2-3, at 1.5e-2 with the feedback to half the epochs): PbDlib 3-shot seeds 0 / 1
-  fidelity 0.45 / 0.48 in 692 / 888 s, against C's 0.83 / 0.97 in 465-598 s.  The rate and
-  feedback now ("Batches of 39, a higher rate, an earlier open loop", the thirteenth session):
-  3-shot seeds 0 / 1 0.40 / 0.39 in 678 / 715 s, Top-1 at 25 % 0.77 / 0.78, AUROC 0.83 / 0.85;
-  5-shot 0.47 / 0.48 in 834 / 823 s (batches of 26 at 1.5e-2 and feedback to half the epochs,
-  5,000 epochs: 0.475 / 0.55 in 1,015-1,032 s), Top-1 0.81 / 0.97-0.98 / 1 / 1, AUROC 0.86.
+  thread, load 2-3): PbDlib 3-shot seeds 0 / 1 fidelity 0.45 / 0.48 in 692 / 888 s, against C's
+  0.83 / 0.97 in 465-598 s; Top-1 at 25 % 0.77 / 0.76, AUROC 0.83-0.84, as with C.  5-shot
+  ("Batches of 39, a higher rate, an earlier open loop", the thirteenth session): seeds 0 / 1
+  0.47 / 0.48 in 834 / 823 s (batches of 26 at 1.5e-2 and feedback to half the epochs, 5,000
+  epochs: 0.475 / 0.55 in 1,015-1,032 s); Top-1 0.81 / 0.97-0.98 / 1 / 1, AUROC at 25 % 0.86.
   The earlier recipes' numbers are in the sections before it.  ``--epochs-scale K``
   (training.config.resolve) multiplies these epochs, the rest as it is.
 
@@ -58,11 +58,10 @@ TAKE_STEP_BUDGET = 12000 * 78 * 100  # take-steps x epochs of a full-batch run: 
 FULL_BATCH_STEPS = 9000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
 BATCH = 39  # takes per mini-batch (PbDlib 5-shot: 4 Adam steps an epoch)
 BATCH_STEP_BUDGET = 5500 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 5,500
-SEVERAL = {"lr": 2e-2, "alpha_decay": 0.25}  # several takes: the rate, and the feedback at 0 from a quarter
+MINI_BATCH = {"lr": 2e-2, "alpha_decay": 0.25}  # mini-batches' rate and feedback schedule
 # (the thirteenth session, PbDlib 5-shot seed 1 at 6,000 epochs of 39: fidelity 0.513 at 1.5e-2 and
 # alpha_decay 0.5; 0.459 at 2e-2; 0.480 with the feedback at 0 from a quarter; both at 5,500: seeds 0 / 1
-# 0.47 / 0.48 in ~14 min; batches of 26 at 5,000 epochs: 0.475 / 0.55 in ~17 min; 3-shot, full batches,
-# seeds 0 / 1: 0.40 / 0.39 against 0.45 / 0.48 at 1.5e-2 and half)
+# 0.47 / 0.48 in ~14 min; batches of 26 at 5,000 epochs: 0.475 / 0.55 in ~17 min)
 # (the twelfth session: 100 units train an epoch ~2.2x faster than C's 300 on one core and reach the
 # same fidelity per epoch, so the budgets are those of ~13-15 min; with C they were 4,000 x 78 x 100
 # and 1,700 x 130 x 100, ~8-10 min: docs/evaluation.md "A smaller network, more epochs")
@@ -94,7 +93,8 @@ def auto_recipe(ds) -> dict[str, object]:
     several = {
         **NETWORK,
         "activation": "tanh",
-        **SEVERAL,
+        "lr": 1.5e-2,
+        "alpha_decay": 0.5,
         "schedule": "hold",
         "take_codes": True,
         "prefix_loss": True,
@@ -104,7 +104,7 @@ def auto_recipe(ds) -> dict[str, object]:
     if full >= FULL_BATCH_STEPS:
         return {**several, "epochs": int(min(MAX_EPOCHS, round(full, -2)))}
     epochs = int(min(MAX_EPOCHS, max(MIN_BATCH_EPOCHS, round(BATCH_STEP_BUDGET // size, -2))))
-    return {**several, "batch": BATCH, "epochs": epochs}
+    return {**several, **MINI_BATCH, "batch": BATCH, "epochs": epochs}
 
 
 def describe(ds, recipe: dict) -> str:
