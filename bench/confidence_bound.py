@@ -34,6 +34,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from temperature_curve import default_cfg, queries, run_cases  # noqa: E402
 
+from cernet_cli.metrics.calibration import auroc  # noqa: E402
+
 FRACTIONS = (0.25, 0.5)
 STRENGTHS = (0.1, 1.0, 10.0, 100.0)
 
@@ -78,26 +80,9 @@ def cost_features(C: np.ndarray, t: int, history: bool) -> np.ndarray:
     return np.concatenate(X, 1)
 
 
-def calibration_costs(mem, cfg, cal, x: np.ndarray, labels) -> tuple[np.ndarray, np.ndarray]:
-    """Class costs (N, T, K) of the calibration takes `cernet infer` fits its temperature on, and their classes."""
-    from cernet_cli.inference import synthesis as S
-
-    cls = np.array(mem.class_ids(labels))
-    hyp = S.Hypotheses.build(mem, cfg, cal, x.shape[1])
-    demos = cal.demo_C is not None
-    takes, leave_out, truth = S.CalibrationFit().takes_and_truth(x, cls, S._own_hypothesis(hyp, cls, demos))
-    return hyp.batch_costs(mem.scaler.to_norm(takes), leave_out).astype(np.float64), truth
-
-
-def auroc_of(score, ok):
-    from cernet_cli.metrics.calibration import auroc
-
-    return auroc(score, ok)
-
-
 def best_cv(X: np.ndarray, ok: np.ndarray):
     """The best out-of-fold AUROC over the strengths (optimistic: a bound)."""
-    scores = [auroc_of(cross_validated(X, ok.astype(float), lam), ok) for lam in STRENGTHS]
+    scores = [auroc(cross_validated(X, ok.astype(float), lam), ok) for lam in STRENGTHS]
     return None if any(s is None for s in scores) else max(scores)
 
 
@@ -119,15 +104,16 @@ def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
     truth = np.array(mem.class_ids(qlabels))
     Cq = S.synthesis_batch(mem, obs, cfg, cal).cost_history.astype(np.float64)
     tau = S.temperature_curve(cfg, cal).per_step(Cq.shape[1])
-    Cc, ct = calibration_costs(mem, cfg, cal, x, labels)
+    _, Cc, ct = S.calibration_costs(mem, cfg, cal, x, np.array(mem.class_ids(labels)), S.CalibrationFit())
+    Cc = Cc.astype(np.float64)
     rows = []
     for frac in FRACTIONS:
         tq, tc = int(round(frac * Cq.shape[1])) - 1, int(round(frac * Cc.shape[1])) - 1
         ok, okc = Cq[:, tq].argmin(1) == truth, Cc[:, tc].argmin(1) == ct
         row = {"fraction": frac, "top1": float(ok.mean()), "calibration_top1": float(okc.mean()), "n_errors": int((~ok).sum())}
-        row["p(top)"] = auroc_of(S.probabilities(Cq[:, tq], tau[tq]).max(1), ok)
+        row["p(top)"] = auroc(S.probabilities(Cq[:, tq], tau[tq]).max(1), ok)
         Xc, Xq = cost_features(Cc, tc, False), cost_features(Cq, tq, False)
-        row["calib-fit"] = None if okc.all() or not okc.any() else auroc_of(fit_logistic(Xc, okc.astype(float), 1.0)(Xq), ok)
+        row["calib-fit"] = None if okc.all() or not okc.any() else auroc(fit_logistic(Xc, okc.astype(float), 1.0)(Xq), ok)
         Xh = cost_features(Cq, tq, True)
         row["cv-costs"] = best_cv(Xh, ok)
         row["cv-costs+class"] = best_cv(np.c_[Xh, np.eye(Cq.shape[2])[Cq[:, tq].argmin(1)]], ok)

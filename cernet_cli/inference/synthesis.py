@@ -408,6 +408,16 @@ class CalibrationFit:
 _LEGACY_FIT = {"augment_level": "level", "copies": "copies", "seed": "seed"}  # calibrate's old keywords
 
 
+def calibration_costs(mem, cfg: InferConfig, cal: "Calibration", x: np.ndarray, cls: np.ndarray, fit: CalibrationFit):
+    """The hypotheses of ``cal`` and the class costs (N, T, K) of the calibration takes ``fit``
+    draws from the demonstrations x (B, T, D) metres of classes ``cls`` (each scored without its
+    own hypothesis where its class has others), with their classes (N,): what the temperature is
+    fitted on."""
+    hyp = Hypotheses.build(mem, cfg, cal, x.shape[1])
+    takes, leave_out, truth = fit.takes_and_truth(x, cls, _own_hypothesis(hyp, cls, cal.demo_C is not None))
+    return hyp, hyp.batch_costs(mem.scaler.to_norm(takes), leave_out), truth
+
+
 def calibrate(
     mem,
     trajectories_m: np.ndarray,
@@ -445,9 +455,7 @@ def calibrate(
         demo_C = None
     T = x.shape[1]
     cal = Calibration(1.0, demo_C, labels if demos else None, steps=T)
-    hyp = Hypotheses.build(mem, cfg, cal, T)
-    takes, leave_out, truth = fit.takes_and_truth(x, cls, _own_hypothesis(hyp, cls, demos))
-    costs = hyp.batch_costs(mem.scaler.to_norm(takes), leave_out)
+    hyp, costs, truth = calibration_costs(mem, cfg, cal, x, cls, fit)
     steps = fit.steps(T)
     cal.curve = fit_temperature_curve(costs[:, [n - 1 for n in steps]], truth, steps, fit.kind)
     cal.temperature = cal.curve.at(T)

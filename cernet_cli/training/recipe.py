@@ -54,17 +54,19 @@ from collections import Counter
 PRESET = "C"  # one take per class: the paper's single-large (300 units)
 NETWORK = {"nodes": [100], "tau": [10.0], "alpha": [1e-2]}  # several takes: one layer of 100 (C's tau and alpha)
 ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
+# (the twelfth session: 100 units train an epoch ~2.2x faster than C's 300 on one core and reach the
+# same fidelity per epoch, so the budgets are those of ~13-15 min; with C they were 4,000 x 78 x 100
+# and 1,700 x 130 x 100, ~8-10 min: docs/evaluation.md "A smaller network, more epochs")
 TAKE_STEP_BUDGET = 12000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 12,000
 FULL_BATCH_STEPS = 9000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
 BATCH = 39  # takes per mini-batch (PbDlib 5-shot: 4 Adam steps an epoch)
 BATCH_STEP_BUDGET = 5500 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 5,500
-MINI_BATCH = {"lr": 2e-2, "alpha_decay": 0.25}  # mini-batches' rate and feedback schedule
-# (the thirteenth session, PbDlib 5-shot seed 1 at 6,000 epochs of 39: fidelity 0.513 at 1.5e-2 and
-# alpha_decay 0.5; 0.459 at 2e-2; 0.480 with the feedback at 0 from a quarter; both at 5,500: seeds 0 / 1
-# 0.47 / 0.48 in ~14 min; batches of 26 at 5,000 epochs: 0.475 / 0.55 in ~17 min)
-# (the twelfth session: 100 units train an epoch ~2.2x faster than C's 300 on one core and reach the
-# same fidelity per epoch, so the budgets are those of ~13-15 min; with C they were 4,000 x 78 x 100
-# and 1,700 x 130 x 100, ~8-10 min: docs/evaluation.md "A smaller network, more epochs")
+# the mini-batches' rate and feedback schedule (the thirteenth session, PbDlib 5-shot seed 1 at 6,000
+# epochs of 39: fidelity 0.513 at 1.5e-2 and alpha_decay 0.5; 0.459 at 2e-2; 0.480 with the feedback at
+# 0 from a quarter; both at 5,500: seeds 0 / 1 0.47 / 0.48 in ~14 min; batches of 26 at 5,000 epochs:
+# 0.475 / 0.55 in ~17 min). Full batches keep 1.5e-2 and half: there the same gave a sharper memory
+# (3-shot 0.40 / 0.39 against 0.45 / 0.48) at a worse ECE at 25 % (the sim recording 0.14 -> 0.18)
+MINI_BATCH = {"lr": 2e-2, "alpha_decay": 0.25}
 MAX_EPOCHS = 12000
 PREFIX_SHARE = 0.5  # half the loss on prefixes, half Eq. 7's mean
 MIN_BATCH_EPOCHS = 300
