@@ -281,7 +281,7 @@ def main():
     ap.add_argument("--trials", type=int, default=10, help="sim: trials per letter")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hypotheses", default="auto")
-    ap.add_argument("--velocity-weight", type=float, default=5.0)
+    ap.add_argument("--velocity-weight", type=float, default=None, help="default: fitted with the temperature (calibration)")
     ap.add_argument("--offset-prior", type=float, default=30.0, help="translation prior weight (steps); < 0: none")
     ap.add_argument("--cost", default="grid", help="grid (re-timing grid) | dtw (DTW of the prefix, no translation)")
     ap.add_argument("--band", type=int, default=0, help="dtw: Sakoe-Chiba band (steps, 0: none)")

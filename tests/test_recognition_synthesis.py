@@ -213,6 +213,57 @@ def test_an_old_flat_calibration_is_refitted_or_used_flat(small, monkeypatch):
         p.unlink(missing_ok=True)
 
 
+def test_the_velocity_weight_is_fitted_with_the_temperature(small, monkeypatch):
+    """By default (no weight given) calibration fits the cost's velocity weight too: of
+    VELOCITY_WEIGHTS, the one whose fitted curve has the lowest NLL on the calibration takes;
+    recognition then scores with it.  A weight given is kept.  A calibration stored before the
+    weight was fitted (at 5) is used at 5 when the training data is gone, refitted when found."""
+    from cernet_cli.data import provenance
+    from cernet_cli.inference.config import VELOCITY_WEIGHTS
+
+    _, mem, ds = small
+    x, labels = np.concatenate([ds.trajectories] * 2), ds.labels * 2
+    cal = S.calibrate(mem, x, labels, InferConfig(), iters=5)
+    nll = cal.fitted_with["velocity_weight_nll"]
+    assert list(nll) == [f"{w:g}" for w in VELOCITY_WEIGHTS] and cal.fitted_with["velocity_weight"] is None
+    assert cal.velocity_weight == min(VELOCITY_WEIGHTS, key=lambda w: nll[f"{w:g}"])
+    cls = np.array(mem.class_ids(labels))
+    for w in VELOCITY_WEIGHTS:  # each NLL is the one of the curve fitted at that weight, by hand
+        one = S.calibrate(mem, x, labels, InferConfig(velocity_weight=w), demo_C=cal.demo_C)
+        assert list(one.fitted_with["velocity_weight_nll"]) == [f"{w:g}"] and one.velocity_weight == w
+        _, costs, truth = S.calibration_costs(mem, InferConfig(velocity_weight=w), one, x, cls, S.CalibrationFit())
+        steps = S.CalibrationFit().steps(x.shape[1])
+        z = -costs[:, [n - 1 for n in steps]] / np.array([one.curve.at(n) for n in steps])[None, :, None]
+        logp = z - z.max(-1, keepdims=True) - np.log(np.exp(z - z.max(-1, keepdims=True)).sum(-1, keepdims=True))
+        assert -logp[np.arange(len(truth)), :, truth].mean() == pytest.approx(nll[f"{w:g}"], abs=1e-4)
+    res = S.synthesis_batch(mem, ds.trajectories, InferConfig(), cal)
+    fixed = S.synthesis_batch(mem, ds.trajectories, InferConfig(velocity_weight=cal.velocity_weight), cal)
+    assert res.hypotheses["velocity_weight"] == cal.velocity_weight and np.allclose(res.cost_history, fixed.cost_history)
+    other = next(w for w in VELOCITY_WEIGHTS if w != cal.velocity_weight)
+    assert S.synthesis_batch(mem, ds.trajectories, InferConfig(velocity_weight=other), cal).hypotheses["velocity_weight"] == other
+    assert S.Calibration.from_json(json.loads(json.dumps(cal.to_json()))).velocity_weight == cal.velocity_weight
+    assert S.Hypotheses.build(mem, InferConfig(), None, 10).cfg.velocity_weight == 5.0  # uncalibrated
+    old = cal.to_json()  # as stored before the weight was fitted
+    del old["velocity_weight"], old["fitted_with"]["velocity_weight_nll"]
+    old["fitted_with"]["velocity_weight"] = 5.0
+    p = S.calibration_path(mem)
+    try:
+        p.write_text(json.dumps(old))
+
+        class Missing:
+            dataset, reason = None, "the training data is not found"
+
+        monkeypatch.setattr(provenance, "resolve", lambda m: Missing())
+        used, why = S.find_calibration(mem, InferConfig(), save=False)
+        assert why is None and used.velocity_weight == 5.0
+        assert S.synthesis_batch(mem, ds.trajectories, InferConfig(), used).hypotheses["velocity_weight"] == 5.0
+        monkeypatch.undo()
+        refit, why = S.find_calibration(mem, InferConfig(), save=False)  # the model's train.npz: the weight fitted
+        assert why is None and refit.fitted_with["velocity_weight"] is None and refit.velocity_weight in VELOCITY_WEIGHTS
+    finally:
+        p.unlink(missing_ok=True)
+
+
 def test_recognise_scoring_settings_and_keywords(small):
     from cernet_cli.experiments.recognise import Scoring, Trials, recognise
 
@@ -263,6 +314,9 @@ def test_infer_json_is_consistent(small, tmp_path):
     assert 0 < s["early"]["earliness"] <= 1 and s["early"]["threshold"] == 0.9
     assert [d["mode"] for d in s["dtw_nn_open_end"]] == ["open_end"] * 4
     assert s["hypotheses"]["kind"] == "onehot" and s["temperature"] > 0
+    stored = S.load_calibration(mem)  # the weight the calibration fitted is the one the cost used
+    assert stored.fitted_with["velocity_weight"] is None and s["hypotheses"]["velocity_weight"] == stored.velocity_weight
+    assert f"velocity weight {stored.velocity_weight:g} (fitted)" in " ".join(r.output.split())  # however rich wraps it
     curve = s["temperature_curve"]  # the curve recognition used, and its value at 100 % as `temperature`
     assert curve["fraction"] == list(S.TEMPERATURE_GRID) and curve["steps"] == list(range(10, 101, 10))
     assert curve["temperature"][-1] == pytest.approx(s["temperature"]) and len(set(curve["temperature"])) > 1
@@ -273,6 +327,7 @@ def test_infer_json_is_consistent(small, tmp_path):
     assert r.exit_code == 0, r.output
     live = json.loads(js.read_text())
     assert live["method"] == "synthesis" and 1 <= live["commit"]["step"] <= 100 and live["commit"]["label"] in "aco"
+    assert live["velocity_weight"] == stored.velocity_weight
 
 
 def test_calibration_scores_each_demo_without_its_own_hypothesis(small):

@@ -126,13 +126,14 @@ def infer(
         ),
     ] = Hypotheses.auto,
     velocity_weight: Annotated[
-        float,
+        Optional[float],
         typer.Option(
             "--velocity-weight",
-            help="synthesis: weight of the velocity error beside the position error.",
+            help="synthesis: weight of the velocity error beside the position error (default: fitted with the "
+            "temperature on the training takes, the one of 2, 3, 5, 8 of lowest NLL; uncalibrated 5).",
             **ranged("weight", True),
         ),
-    ] = 5.0,
+    ] = None,
     cost: Annotated[
         str,
         typer.Option(
@@ -437,7 +438,7 @@ def _batch(
         )
         console.print(
             f"recognising {len(observed)} trials of {observed.shape[1]} steps by synthesis: hypotheses "
-            f"{cfg.hypotheses}, {how}, velocity weight {cfg.velocity_weight:g}"
+            f"{cfg.hypotheses}, {how}, velocity weight {_weight_text(cfg, calibration)}"
         )
     else:
         console.print(
@@ -466,6 +467,14 @@ def _batch(
     _print_batch(rec)
     write_json(json_out, summary)
     return summary
+
+
+def _weight_text(cfg, calibration) -> str:
+    """'3 (fitted)' or the weight asked for."""
+    from cernet_cli.inference.synthesis import scoring_config
+
+    w = scoring_config(cfg, calibration).velocity_weight
+    return f"{w:g}" + (" (fitted)" if cfg.velocity_weight is None and calibration is not None else "")
 
 
 def _replay(rerun, mem, rec, ref):
@@ -572,9 +581,10 @@ def _live_summary(mem, backend, cfg, obs, results, calibration, commit_at, out) 
         "method": cfg.method,
     }
     if cfg.method == "synthesis":
-        from cernet_cli.inference.synthesis import temperature_curve, temperature_report
+        from cernet_cli.inference.synthesis import scoring_config, temperature_curve, temperature_report
 
         summary["calibrated"] = calibration is not None and cfg.temperature is None
+        summary["velocity_weight"] = scoring_config(cfg, calibration).velocity_weight  # the one the cost used
         summary["temperature"], summary["temperature_curve"] = temperature_report(
             temperature_curve(cfg, calibration), calibration
         )

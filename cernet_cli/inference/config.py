@@ -72,6 +72,9 @@ class Hypotheses(str, enum.Enum):
 
 TIME_SCALES = (0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15)
 TIME_SHIFTS = (-4.0, -2.0, 0.0, 2.0, 4.0)
+VELOCITY_WEIGHTS = (2.0, 3.0, 5.0, 8.0)  # the velocity weights calibration chooses from (by the NLL)
+DEFAULT_VELOCITY_WEIGHT = 5.0  # the weight of an uncalibrated recogniser (and of every calibration
+# before the weight was fitted)
 
 
 @dataclass
@@ -79,7 +82,8 @@ class InferConfig:
     method: str = "synthesis"  # "past": the paper's past reconstruction (the settings below to seed)
     # --- recognition by synthesis (inference/synthesis.py) ---
     hypotheses: str = "auto"  # onehot | demos (one fitted C per training demo) | both | auto
-    velocity_weight: float = 5.0  # cost = |dx|^2 + w^2 |dv|^2 per step (scaled units)
+    velocity_weight: float | None = None  # cost = |dx|^2 + w^2 |dv|^2 per step (scaled units); None:
+    # fitted with the temperature on the calibration takes, from VELOCITY_WEIGHTS (uncalibrated: 5)
     time_scales: tuple = TIME_SCALES  # re-timings of every hypothesis: t -> a t + b
     time_shifts: tuple = TIME_SHIFTS
     offset_prior: float | None = 30.0  # infer a translation (its Gaussian prior's weight, steps); None: none
@@ -142,7 +146,7 @@ class InferConfig:
         self.time_shifts = tuple(float(b) for b in self.time_shifts)
         if not self.time_scales or not self.time_shifts or min(self.time_scales) <= 0:
             raise ValueError("time_scales (each > 0) and time_shifts must be non-empty")
-        if not (math.isfinite(self.velocity_weight) and self.velocity_weight >= 0):
+        if self.velocity_weight is not None and not (math.isfinite(self.velocity_weight) and self.velocity_weight >= 0):
             raise ValueError(f"velocity_weight must be >= 0, got {self.velocity_weight}")
         if self.cost not in ("grid", "dtw") or int(self.band) < 0:
             raise ValueError(f"cost must be 'grid' or 'dtw' and band >= 0, got {self.cost!r}, {self.band}")

@@ -17,9 +17,11 @@ gradient at recognition time:
    is inferred in closed form (the mean difference along the prefix, with a Gaussian prior of
    weight ``offset_prior`` steps).
 3. **Cost.**  After n observed steps, the cost of (j, a, b) is the summed squared error over the
-   prefix of position and velocity (``velocity_weight`` times the step difference), in the
+   prefix of position and velocity (``velocity_weight`` w times the step difference), in the
    network's scaled units; a class's cost is the lowest over its hypotheses and re-timings.  It
-   is updated incrementally, O(hypotheses x re-timings) per control step.
+   is updated incrementally, O(hypotheses x re-timings) per control step.  w is a parameter of
+   the likelihood below: fitted with the temperature, by the same NLL on the same calibration
+   takes, from ``VELOCITY_WEIGHTS`` (unless given).
 4. **Confidence.**  p(class | prefix) = softmax(-cost / temperature(n)), n the observed steps.  The
    cost is a sum over the prefix and grows with it, so one temperature for every prefix length is
    under-confident at some lengths and over-confident at others: the temperature is a curve
@@ -44,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cernet_cli.inference.config import InferConfig, InferResult, StepResult
+from cernet_cli.inference.config import DEFAULT_VELOCITY_WEIGHT, VELOCITY_WEIGHTS, InferConfig, InferResult, StepResult
 
 CALIBRATION_FORMAT = "cernet-recognition/2"  # /2: the temperature is a curve over the observed steps
 OLD_CALIBRATION_FORMATS = ("cernet-recognition/1",)  # one temperature: read as a flat curve (refitted when the data is found)
@@ -204,6 +206,14 @@ def fit_temperature_curve(costs: np.ndarray, truth: np.ndarray, steps, kind: str
     return TemperatureCurve(tuple(steps), tuple(np.exp(a + b * ln)))
 
 
+def curve_nll(costs: np.ndarray, truth: np.ndarray, steps, curve: TemperatureCurve) -> float:
+    """The mean NLL of the true class under ``curve``: costs (N, S, K) after ``steps`` (S,)
+    observed steps, truth (N,); what ``fit_temperature_curve`` minimises."""
+    tr = np.asarray(truth, dtype=int)
+    p = probabilities(costs, np.asarray(curve.at(np.asarray(steps, dtype=float)), dtype=float).reshape(1, -1, 1))
+    return float(-np.log(np.clip(p[np.arange(len(tr)), :, tr], 1e-300, None)).mean())
+
+
 def fit_demo_C(mem, y: np.ndarray, cls, iters: int = 300, lr: float = 0.05) -> np.ndarray:
     """One class vector per demonstration (J, K): from the demo's one-hot, Adam on raw C so that
     the open-loop generation from the zero state reconstructs the whole demo (y (J, T, D) scaled;
@@ -240,6 +250,7 @@ class Calibration:
     fitted_with: dict = field(default_factory=dict)  # the settings and data it was fitted with
     curve: TemperatureCurve | None = None
     steps: int | None = None  # the training demonstrations' length (the curve's 100 %)
+    velocity_weight: float | None = None  # the cost's velocity weight it was fitted at (None: 5, as before it was fitted)
 
     def __post_init__(self):
         if not (math.isfinite(self.temperature) and self.temperature > 0):
@@ -255,6 +266,7 @@ class Calibration:
             "temperature": self.temperature,
             "temperature_curve": self.temperature_curve.to_json(self.steps),
             "steps": self.steps,
+            "velocity_weight": self.velocity_weight,
             "demo_C": None if self.demo_C is None else np.asarray(self.demo_C).round(7).tolist(),
             "demo_labels": self.demo_labels,
             "fitted_with": self.fitted_with,
@@ -276,7 +288,23 @@ class Calibration:
             dict(d.get("fitted_with") or {}),
             None if curve is None else TemperatureCurve.from_json(curve),
             None if d.get("steps") is None else int(d["steps"]),
+            _weight(d.get("velocity_weight", (d.get("fitted_with") or {}).get("velocity_weight"))),
         )
+
+
+def _weight(w) -> float | None:
+    return None if w is None else float(w)
+
+
+def scoring_config(cfg: InferConfig, cal: Calibration | None) -> InferConfig:
+    """``cfg`` with the velocity weight the cost uses: its own when given, else the one ``cal`` was
+    fitted at, else ``DEFAULT_VELOCITY_WEIGHT`` (uncalibrated, or a calibration from before)."""
+    if cfg.velocity_weight is not None:
+        return cfg
+    from dataclasses import replace
+
+    w = cal.velocity_weight if cal is not None and cal.velocity_weight is not None else DEFAULT_VELOCITY_WEIGHT
+    return replace(cfg, velocity_weight=w)
 
 
 def calibration_path(mem) -> Path | None:
@@ -317,6 +345,15 @@ def _settings(cfg: InferConfig) -> dict:
         "band": cfg.band,
         "refine": refine_settings(cfg),
     }
+
+
+def _same_settings(cal: "Calibration", cfg: InferConfig) -> bool:
+    """The stored calibration was fitted with ``cfg``'s scoring settings; a weight asked to be
+    fitted (None) is also met by one fitted at a fixed weight (before the weight was fitted)."""
+    got = cal.fitted_with
+    return all(
+        got.get(k) == v or (k == "velocity_weight" and v is None and got.get(k) is not None) for k, v in _settings(cfg).items()
+    )
 
 
 def _own_hypothesis(hyp: "Hypotheses", cls: np.ndarray, demos: bool) -> np.ndarray:
@@ -435,8 +472,10 @@ def calibrate(
     demonstration.  The temperature curve is fitted as ``fit`` says (default ``CalibrationFit()``;
     its fields may also be given as keywords: ``augment_level``, ``copies``, ``seed``), scored with
     the hypotheses the recogniser will use, less each demonstration's own fitted hypothesis where
-    its class has others (``_own_hypothesis``).  ``demo_C`` given (fitted before on the same
-    demonstrations): reused, only the temperature is fitted."""
+    its class has others (``_own_hypothesis``).  ``cfg.velocity_weight`` None: the cost's velocity
+    weight too, the one of ``VELOCITY_WEIGHTS`` whose fitted curve has the lowest NLL on those
+    takes.  ``demo_C`` given (fitted before on the same demonstrations): reused, only the
+    temperature (and weight) is fitted."""
     from dataclasses import replace
 
     unknown = set(fit_keywords) - set(_LEGACY_FIT) - set(CalibrationFit.__dataclass_fields__)
@@ -455,12 +494,19 @@ def calibrate(
         demo_C = None
     T = x.shape[1]
     cal = Calibration(1.0, demo_C, labels if demos else None, steps=T)
-    hyp, costs, truth = calibration_costs(mem, cfg, cal, x, cls, fit)
     steps = fit.steps(T)
-    cal.curve = fit_temperature_curve(costs[:, [n - 1 for n in steps]], truth, steps, fit.kind)
+    nll: dict[float, float] = {}
+    for w in VELOCITY_WEIGHTS if cfg.velocity_weight is None else (cfg.velocity_weight,):
+        hyp_w, costs, truth = calibration_costs(mem, replace(cfg, velocity_weight=w), cal, x, cls, fit)
+        at = costs[:, [n - 1 for n in steps]]
+        curve = fit_temperature_curve(at, truth, steps, fit.kind)
+        nll[w] = curve_nll(at, truth, steps, curve)
+        if nll[w] == min(nll.values()):
+            hyp, cal.curve, cal.velocity_weight = hyp_w, curve, float(w)
     cal.temperature = cal.curve.at(T)
     cal.fitted_with = {
         **_settings(cfg),
+        "velocity_weight_nll": {f"{w:g}": round(v, 5) for w, v in nll.items()},
         "rule": CALIBRATION_RULE,
         "hypotheses": hyp.kind,
         "demonstrations": len(x),
@@ -491,13 +537,11 @@ def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, lo
     if training is not None:
         check_classes(mem, training)
     cal = load_calibration(mem)
-    stale = None  # fitted with these settings, by an older temperature fit
-    if (
-        cal is not None
-        and cal.fitted_with.get("rule") == CALIBRATION_RULE
-        and all(cal.fitted_with.get(k) == v for k, v in _settings(cfg).items())
-    ):
-        if cal.fitted_with.get("temperature_fit") == CalibrationFit().temperature_fit():
+    stale = None  # fitted with these settings, by an older temperature fit (or at a fixed weight)
+    if cal is not None and cal.fitted_with.get("rule") == CALIBRATION_RULE and _same_settings(cal, cfg):
+        if cal.fitted_with.get("temperature_fit") == CalibrationFit().temperature_fit() and (
+            cal.fitted_with.get("velocity_weight") == cfg.velocity_weight
+        ):
             return cal, None
         stale = cal
     if training is None:
@@ -535,6 +579,7 @@ class Hypotheses:
     """Regenerated hypotheses, re-timed, as feature templates: ``bank`` (S, J, T, F)."""
 
     def __init__(self, mem, C: np.ndarray, cls: np.ndarray, T: int, cfg: InferConfig, kind: str = "custom"):
+        cfg = scoring_config(cfg, None)  # a weight left to calibration: the default one (build() resolves it first)
         self.C, self.cls, self.cfg, self.kind = np.asarray(C, dtype=float), np.asarray(cls, dtype=int), cfg, kind
         self.mem = mem
         self.K = len(mem.classes)
@@ -544,6 +589,7 @@ class Hypotheses:
             self.positions = self.G[None]
         else:
             self.positions = retime(self.G, cfg.time_scales, cfg.time_shifts)  # (S, J, T, D)
+        assert cfg.velocity_weight is not None
         self.bank = features(self.positions, cfg.velocity_weight)  # (S, J, T, F)
         self._order = np.argsort(self.cls, kind="stable")  # hypotheses by class
         cs = self.cls[self._order]
@@ -553,6 +599,7 @@ class Hypotheses:
     @classmethod
     def build(cls, mem, cfg: InferConfig, cal: Calibration | None, T: int) -> "Hypotheses":
         K = len(mem.classes)
+        cfg = scoring_config(cfg, cal)  # the velocity weight the calibration was fitted at
         kind = cfg.hypotheses
         have_demos = cal is not None and cal.demo_C is not None
         if kind == "auto":
@@ -618,7 +665,7 @@ class _StreamCost:
         y_t = np.asarray(y_t, dtype=float).reshape(self.B, self.D)
         v = np.zeros_like(y_t) if self.prev is None else y_t - self.prev
         self.prev = y_t
-        return np.concatenate([y_t, self.hyp.cfg.velocity_weight * v], axis=-1)
+        return np.concatenate([y_t, float(self.hyp.cfg.velocity_weight or 0.0) * v], axis=-1)
 
     def path(self, b: int, k: int) -> np.ndarray:
         """The positions (T, D) of class k's best hypothesis (as re-timed) for trial b."""
@@ -745,7 +792,12 @@ def synthesis_batch(
     res = InferResult(p.astype(np.float32), mse.astype(np.float32), list(mem.classes), cfg, time.perf_counter() - t0, step_ms, 0)
     res.cost_history = costs.astype(np.float32)
     res.temperature, res.temperature_curve = temperature_report(curve, calibration)
-    res.hypotheses = {"kind": hyp.kind, "count": int(len(hyp.C)), "retimings": int(hyp.bank.shape[0])}
+    res.hypotheses = {
+        "kind": hyp.kind,
+        "count": int(len(hyp.C)),
+        "retimings": int(hyp.bank.shape[0]),
+        "velocity_weight": float(hyp.cfg.velocity_weight),
+    }
     if hasattr(run, "stats"):
         res.hypotheses["refine"] = {**(refine_settings(cfg) or {}), **run.stats()}
     return res
