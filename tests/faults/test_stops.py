@@ -87,6 +87,33 @@ def test_train_sigterm_keeps_best_so_far(data_file, tmp_path, monkeypatch):
     assert json.loads((tmp_path / "R" / "run.json").read_text())["interrupted"]
 
 
+def _cpu_seconds(pid: int) -> float | None:
+    """The process's user + system CPU time (Linux /proc), None where it cannot be read."""
+    import os
+
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _let_it_compute(pid: int, cpu_s: float, wall_limit_s: float = 90.0) -> None:
+    """Wait until the process has run ``cpu_s`` more seconds of CPU (at most ``wall_limit_s`` of
+    wall time): a fixed sleep gave it too little on a loaded machine (killed before its first
+    epoch ended, nothing to keep: seen once with three jobs on the two cores)."""
+    start, t0 = _cpu_seconds(pid), time.monotonic()
+    if start is None:
+        time.sleep(cpu_s)
+        return
+    while time.monotonic() - t0 < wall_limit_s:
+        now = _cpu_seconds(pid)
+        if now is None or now - start >= cpu_s:
+            return
+        time.sleep(0.2)
+
+
 def test_train_sigterm_real_process(data_file, tmp_path):
     """The same, as a separate process killed from outside (what `kill PID` does)."""
     out = tmp_path / "R"
@@ -117,7 +144,7 @@ def test_train_sigterm_real_process(data_file, tmp_path):
         deadline = time.monotonic() + 120
         while not (out / ".cernet.lock").exists() and time.monotonic() < deadline and p.poll() is None:
             time.sleep(0.2)
-        time.sleep(8.0)  # some epochs (~10/s here), far fewer than the first periodic save
+        _let_it_compute(p.pid, 8.0)  # some epochs (~10/s here), far fewer than the first periodic save
         p.send_signal(signal.SIGTERM)
         _, err = p.communicate(timeout=120)
     finally:
