@@ -14,7 +14,7 @@ stored takes as a training take lies from its siblings. This bench measures it o
   nearest training take (what recognition meets), and the same with two training takes as
   candidates for both (``--shots`` 3: the same number of candidates).
 
-    python bench/take_drift.py runs/pbd3/pbdlib.npz --shots 3 --json drift.json
+    python bench/take_drift.py runs/pbd3/pbdlib.npz --shots 3 --json drift.json --figure docs/take_drift.png
 """
 
 from __future__ import annotations
@@ -71,11 +71,35 @@ def gap(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
     }
 
 
+def figure(out: dict, path: str) -> None:
+    """The drift rows as lines: DTW over the letter's median against the separation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for row in out["by_fraction"]:
+        k = sorted(row["drift"])
+        g = row["gap"]
+        label = f"first {row['fraction']:.0%} of each take ({out['shots']} trained: a later take x{g['ratio']:.2f} farther)"
+        ax.plot(k, [row["drift"][i] for i in k], "o-", label=label)
+    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel("how far apart the two takes are in the order recorded (1 = one after the other)")
+    ax.set_ylabel("DTW between them / the letter's median")
+    ax.set_title(f"A person's takes drift ({out['data'].split('/')[-1]}, {out['letters']} letters)", fontsize=10)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("data", help="a cernet dataset (.npz), takes of a letter in the order recorded")
     ap.add_argument("--shots", type=int, default=3, help="training takes per letter (the first ones), >= 2")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--figure", default=None, help="a PNG of the drift rows")
     a = ap.parse_args(argv)
     if a.shots < 2:
         raise SystemExit("--shots must be >= 2: a training take needs a sibling")
@@ -83,7 +107,7 @@ def main(argv=None) -> dict:
 
     ds = load_dataset(a.data)
     x, labels = ds.trajectories.astype(np.float64), np.array(ds.labels)
-    out: dict = {"data": a.data, "shots": a.shots, "by_fraction": []}
+    out: dict = {"data": a.data, "shots": a.shots, "letters": len(set(labels)), "by_fraction": []}
     for f in FRACTIONS:
         n = max(2, int(round(f * x.shape[1])))
         d, g = drift(x, labels, n), gap(x, labels, a.shots, n)
@@ -94,6 +118,8 @@ def main(argv=None) -> dict:
             f"{g['new']:.4f} (x{g['ratio']:.2f}; with the same {a.shots - 1} candidates {g['new_same_candidates']:.4f})"
         )
     write_json(a.json, out)
+    if a.figure:
+        figure(out, a.figure)
     return out
 
 
