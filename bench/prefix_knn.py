@@ -43,19 +43,18 @@ def _builtin_trials(trials: int, draws: int):
 
 
 def _data_trials(path: str, shots: int, copies: int, level: str):
+    from recognition_user import split_indices
+
     from cernet_cli.data.augment import augment
     from cernet_cli.data.dataset import load_dataset
 
     ds = load_dataset(path)
-    classes, seen, train = sorted(set(ds.labels)), {}, []
-    for l in ds.labels:
-        seen[l] = seen.get(l, 0) + 1
-        train.append(seen[l] <= shots)
-    tr = np.array(train)
+    tr, te = split_indices(ds.labels, shots)
+    classes = sorted(set(ds.labels))
     y = np.array([classes.index(l) for l in ds.labels])
     x = ds.trajectories.astype(np.float64)
     S = np.concatenate([x[tr], augment(x[tr], level, copies, 1)]) if copies else x[tr]
-    return x[~tr], y[~tr], S, np.concatenate([y[tr]] * (copies + 1))
+    return x[te], y[te], S, np.concatenate([y[tr]] * (copies + 1))
 
 
 def knn_scores(Q, qy, S, sy, n: int, ks=KS) -> list[dict]:

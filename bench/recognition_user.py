@@ -49,15 +49,22 @@ def cernet(*args, log=None) -> float:
     return time.perf_counter() - t0
 
 
+def split_indices(labels, k: int) -> tuple[list[int], list[int]]:
+    """The as-user split: (the first k takes of each label in the file's order, the rest)."""
+    seen: dict[str, int] = {}
+    tr: list[int] = []
+    te: list[int] = []
+    for i, l in enumerate(labels):
+        seen[l] = seen.get(l, 0) + 1
+        (tr if seen[l] <= k else te).append(i)
+    return tr, te
+
+
 def _split(all_npz: Path, k: int, train: Path, query: Path) -> None:
     from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
 
     ds = load_dataset(all_npz)
-    seen: dict[str, int] = {}
-    tr, te = [], []
-    for i, l in enumerate(ds.labels):
-        seen[l] = seen.get(l, 0) + 1
-        (tr if seen[l] <= k else te).append(i)
+    tr, te = split_indices(ds.labels, k)
     for idx, path in ((tr, train), (te, query)):
         save_dataset(Dataset(ds.trajectories[idx], [ds.labels[i] for i in idx], ds.dt, dict(ds.metadata)), path)
 

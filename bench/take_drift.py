@@ -50,13 +50,9 @@ def drift(x: np.ndarray, labels: np.ndarray, n: int) -> dict[int, float]:
 
 def gap(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
     """The calibration's view (a training take to its nearest sibling) against a new take's."""
-    seen: dict[str, int] = defaultdict(int)
-    train = []
-    for i, l in enumerate(labels):
-        seen[l] += 1
-        train.append(seen[l] <= shots)
-    train_ = np.array(train)
-    tr, te = np.flatnonzero(train_), np.flatnonzero(~train_)
+    from recognition_user import split_indices
+
+    tr, te = split_indices(list(labels), shots)
     sib = [min(_dtw(x[i, :n], x[j, :n]) for j in tr if j != i and labels[j] == labels[i]) for i in tr]
     new = [min(_dtw(x[i, :n], x[j, :n]) for j in tr if labels[j] == labels[i]) for i in te]
     # the same number of candidates as a sibling has: the later training takes of the letter only

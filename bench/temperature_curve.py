@@ -2,7 +2,8 @@
 function of the prefix observed (issue 23, confidence), measured against one flat temperature on
 the SAME models, calibration data and queries, in one run.
 
-Per case (a trained model, its training data, queries): the default `cernet infer` settings; the
+Per case (a trained model, its training data, queries): the default `cernet infer` settings, at the
+velocity weight its default calibration fits (the same for every fit); the
 per-demo class vectors fitted once; the query costs computed once (``synthesis_batch``); then each
 temperature fit (``CalibrationFit``) on the same training takes:
 
@@ -72,6 +73,8 @@ def queries(mem, train, spec: str):
 
 
 def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
+    from dataclasses import replace
+
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.inference.synthesis import (
         CalibrationFit,
@@ -92,7 +95,11 @@ def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
     obs, qlabels = queries(mem, train, query_spec)
     truth = np.array(mem.class_ids(qlabels))
     t0 = time.perf_counter()
-    demo_C, out = None, {"case": name, "model": model, "train": train_path, "queries": query_spec, "n_queries": len(truth)}
+    # every fit at the velocity weight the default calibration picks, so the query costs are one set
+    default = calibrate(mem, x, labels, cfg, demo_C=mem.take_codes(labels))
+    cfg, demo_C = replace(cfg, velocity_weight=default.velocity_weight), default.demo_C
+    out = {"case": name, "model": model, "train": train_path, "queries": query_spec, "n_queries": len(truth)}
+    out["velocity_weight"] = default.velocity_weight
     costs, rows = None, {}
     for kind, fit in fits().items():
         tc = time.perf_counter()

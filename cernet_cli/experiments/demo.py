@@ -117,10 +117,8 @@ def _rerun_line(sink) -> str:
 
 def _weight(h: dict, icfg) -> str:
     """The velocity weight recognition used ('3, fitted with the temperature' when calibration chose it)."""
-    w = h.get("velocity_weight", icfg.velocity_weight)
-    if w is None:
-        return "5"
-    return f"{w:g}" + (", fitted with the temperature" if icfg.velocity_weight is None else "")
+    w = h.get("velocity_weight")  # the one the cost used (synthesis_batch's hypotheses)
+    return ("?" if w is None else f"{w:g}") + (", fitted with the temperature" if icfg.velocity_weight is None else "")
 
 
 def recogniser_text(rec, icfg) -> str:

@@ -226,10 +226,8 @@ class PrefixLoss:
     @classmethod
     def from_config(cls, cfg) -> PrefixLoss:
         """From an ``InferConfig`` (``velocity_weight``, ``band``, ``refine_prior``)."""
-        from cernet_cli.inference.config import DEFAULT_VELOCITY_WEIGHT
-
-        w = DEFAULT_VELOCITY_WEIGHT if cfg.velocity_weight is None else cfg.velocity_weight  # resolved by Hypotheses
-        return cls(float(w), int(cfg.band), float(cfg.refine_prior))
+        assert cfg.velocity_weight is not None, "the weight is resolved first (synthesis.scoring_config, in Hypotheses)"
+        return cls(float(cfg.velocity_weight), int(cfg.band), float(cfg.refine_prior))
 
 
 def prefix_loss(net: Network, C, C0, fy: np.ndarray, T: int, loss: PrefixLoss, want: bool = True):

@@ -590,7 +590,8 @@ class Hypotheses:
         else:
             self.positions = retime(self.G, cfg.time_scales, cfg.time_shifts)  # (S, J, T, D)
         assert cfg.velocity_weight is not None
-        self.bank = features(self.positions, cfg.velocity_weight)  # (S, J, T, F)
+        self.velocity_weight = cfg.velocity_weight  # what the observed steps' features are weighted by
+        self.bank = features(self.positions, self.velocity_weight)  # (S, J, T, F)
         self._order = np.argsort(self.cls, kind="stable")  # hypotheses by class
         cs = self.cls[self._order]
         self._starts = np.flatnonzero(np.r_[True, cs[1:] != cs[:-1]])
@@ -665,7 +666,7 @@ class _StreamCost:
         y_t = np.asarray(y_t, dtype=float).reshape(self.B, self.D)
         v = np.zeros_like(y_t) if self.prev is None else y_t - self.prev
         self.prev = y_t
-        return np.concatenate([y_t, float(self.hyp.cfg.velocity_weight or 0.0) * v], axis=-1)
+        return np.concatenate([y_t, self.hyp.velocity_weight * v], axis=-1)
 
     def path(self, b: int, k: int) -> np.ndarray:
         """The positions (T, D) of class k's best hypothesis (as re-timed) for trial b."""
@@ -796,7 +797,7 @@ def synthesis_batch(
         "kind": hyp.kind,
         "count": int(len(hyp.C)),
         "retimings": int(hyp.bank.shape[0]),
-        "velocity_weight": float(hyp.cfg.velocity_weight),
+        "velocity_weight": hyp.velocity_weight,
     }
     if hasattr(run, "stats"):
         res.hypotheses["refine"] = {**(refine_settings(cfg) or {}), **run.stats()}
