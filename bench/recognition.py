@@ -302,6 +302,7 @@ def main():
         help="run `cernet train` + `cernet infer` as subprocesses with the defaults (bench/recognition_user.py)",
     )
     ap.add_argument("--train-args", default="", help="--as-user: extra `cernet train` options (not the defaults)")
+    ap.add_argument("--infer-args", default="", help="--as-user: extra `cernet infer` options (not the defaults)")
     ap.add_argument("--letters", default=None, help="--as-user: only these letters (recorded, lerobot, pbd*)")
     ap.add_argument("--repeats", type=int, default=3, help="--as-user recorded/lerobot: takes per letter trained")
     ap.add_argument(

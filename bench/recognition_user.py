@@ -3,7 +3,8 @@
 Per protocol, exactly what a user types, as subprocesses, with the defaults:
 
     cernet train --data D --out R                 (+ --train-args, said in the table when given)
-    cernet infer --model R --from Q --json J      (or --letter-trials N for the simulated person)
+    cernet infer --model R --from Q --json J      (or --letter-trials N for the simulated person;
+                                                   + --infer-args, said in the table when given)
 
 and the table is read from J: Top-1 at 25/50/75/100 % observed, ECE (and the ECE perfectly
 calibrated confidences would score on those queries, with the chance of the observed one from them:
@@ -132,15 +133,17 @@ def run(name: str, a, log) -> dict:
         train_s = None
     for p in model.glob("seed_*.recognition.json"):  # calibrated by infer itself, as for a user
         p.unlink()
-    infer_s = cernet("infer", "--model", model, *queries, "--json", js, log=log)
+    infer_extra = shlex.split(getattr(a, "infer_args", "") or "")
+    infer_s = cernet("infer", "--model", model, *queries, *infer_extra, "--json", js, log=log)
     s = json.loads(js.read_text())
     cal = {r["fraction"]: r for r in s["calibration"]}
     return {
         "protocol": desc,
         "data": data,
         "train": ["cernet", "train", "--data", data, "--out", str(model), *extra],
-        "infer": ["cernet", "infer", "--model", str(model), *queries],
-        "defaults": not extra,
+        "infer": ["cernet", "infer", "--model", str(model), *queries, *infer_extra],
+        "defaults": not extra and not infer_extra,
+        "given": {"train": extra, "infer": infer_extra},  # the options beside the defaults
         "train_s": train_s,
         "infer_s": infer_s,
         "trials": s["trials"],
@@ -171,7 +174,8 @@ def table(rows: dict) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, r in rows.items():
-        settings = "defaults" if r["defaults"] else "train " + " ".join(r["train"][6:])
+        given = r.get("given") or {"train": r["train"][6:], "infer": []}
+        settings = "defaults" if r["defaults"] else "; ".join(f"{c} " + " ".join(v) for c, v in given.items() if v)
         out.append(
             f"| {name}: {r['protocol']} ({r['trials']} queries) | {settings} | "
             f"{'yes, T ' + format(r['temperature'], '.3g') if r['calibrated'] else 'NO'} | "
@@ -192,7 +196,13 @@ def table(rows: dict) -> str:
 def main(a) -> None:
     from cernet_cli.files import write_json
 
-    out = {"mode": "as-user", "fractions": list(FRACTIONS), "train_args": a.train_args, "protocols": {}}
+    out = {
+        "mode": "as-user",
+        "fractions": list(FRACTIONS),
+        "train_args": a.train_args,
+        "infer_args": a.infer_args,
+        "protocols": {},
+    }
     Path(a.models).mkdir(parents=True, exist_ok=True)
     with open(Path(a.models) / "as_user.log", "a") as log:
         for name in a.protocols.split(","):

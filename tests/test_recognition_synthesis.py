@@ -65,6 +65,62 @@ def test_dtw_cost_is_the_prefix_dtw(small, band):
             assert np.allclose(c[b, n - 1], ref, rtol=1e-6)
 
 
+def _dtw_matrix(a: np.ndarray, b: np.ndarray, band: int) -> np.ndarray:
+    """The accumulated squared-distance DTW matrix C (len(a)+1, len(b)+1), cells |i - j| <= band
+    (0: all): C[n, m] is the DTW of a[:n] against b[:m], both ends aligned."""
+    C = np.full((len(a) + 1, len(b) + 1), np.inf)
+    C[0, 0] = 0.0
+    for i in range(1, len(a) + 1):
+        for j in range(1, len(b) + 1):
+            if not band or abs(i - j) <= band:
+                C[i, j] = ((a[i - 1] - b[j - 1]) ** 2).sum() + min(C[i - 1, j - 1], C[i - 1, j], C[i, j - 1])
+    return C
+
+
+@pytest.mark.parametrize("band", [0, 3])
+def test_dtw_end_window_is_the_best_prefix_end(small, band):
+    """end_window e: after n steps, the DTW of the prefix against the hypothesis's first m steps,
+    the best m within n +- round(e n) (by a plain DTW matrix; without a band also by dtaidistance)."""
+    from dtaidistance import dtw_ndim
+
+    _, mem, ds = small
+    e = 0.1
+    cfg = InferConfig(cost="dtw", band=band, velocity_weight=2.0, end_window=e)
+    hyp = S.Hypotheses.build(mem, cfg, None, mem.steps)
+    y = mem.scaler.to_norm(ds.trajectories[:2].astype(np.float64)) + 0.01
+    c = hyp.batch_costs(y)
+    f = S.features(y, 2.0)
+    T = hyp.bank.shape[2]
+    at_n = S.Hypotheses.build(mem, InferConfig(cost="dtw", band=band, velocity_weight=2.0), None, mem.steps).batch_costs(y)
+    for b in range(2):
+        for j in range(3):
+            C = _dtw_matrix(f[b], hyp.bank[0, j], band)
+            for n in (2, 30, 95):
+                ends = range(max(1, n - round(e * n)), min(T, n + round(e * n)) + 1)
+                assert c[b, n - 1, j] == pytest.approx(min(C[n, m] for m in ends), rel=1e-9)
+                if not band:
+                    ref = min(dtw_ndim.distance(f[b, :n], hyp.bank[0, j, :m], use_c=True) ** 2 for m in ends)
+                    assert c[b, n - 1, j] == pytest.approx(ref, rel=1e-6)
+    assert (c <= at_n + 1e-12).all() and not np.allclose(c[:, 94], at_n[:, 94])  # a window only adds ends
+
+
+def test_end_window_settings():
+    assert InferConfig().end_window == 0.0
+    for bad in (dict(end_window=1.0), dict(end_window=-0.1), dict(end_window=float("nan")), dict(end_window=0.1, cost="grid")):
+        with pytest.raises(ValueError, match="end_window"):
+            InferConfig(**bad)
+    with pytest.raises(ValueError, match="end_window"):
+        InferConfig(end_window=0.1, refine=2)
+    # a calibration stored before the setting existed was fitted with the end at n
+    cal = S.Calibration(0.1, None, None, fitted_with=S._settings(InferConfig(velocity_weight=3.0)))
+    del cal.fitted_with["end_window"]
+    assert S._same_settings(cal, InferConfig(velocity_weight=3.0))
+    assert not S._same_settings(cal, InferConfig(velocity_weight=3.0, end_window=0.12))
+    cal.fitted_with = S._settings(InferConfig(velocity_weight=3.0, end_window=0.12))
+    assert S._same_settings(cal, InferConfig(velocity_weight=3.0, end_window=0.12))
+    assert not S._same_settings(cal, InferConfig(velocity_weight=3.0))
+
+
 def test_offset_in_closed_form_is_the_map_translation(small):
     from scipy.optimize import minimize
 
@@ -328,6 +384,24 @@ def test_infer_json_is_consistent(small, tmp_path):
     live = json.loads(js.read_text())
     assert live["method"] == "synthesis" and 1 <= live["commit"]["step"] <= 100 and live["commit"]["label"] in "aco"
     assert live["velocity_weight"] == stored.velocity_weight
+
+
+def test_infer_end_window_reaches_the_cost_and_the_calibration(small, tmp_path):
+    from cernet_cli.cli import app
+
+    root, mem, ds = small
+    js = tmp_path / "e.json"
+    args = ["infer", "--model", str(root / "model"), "--letter-trials", "2", "--json", str(js), "--out", str(tmp_path / "o")]
+    r = CliRunner().invoke(app, [*args, "--end-window", "0.1"])
+    assert r.exit_code == 0, r.output
+    s = json.loads(js.read_text())
+    assert s["config"]["end_window"] == 0.1 and "end within +-0.1 n" in " ".join(r.output.split())
+    stored = S.load_calibration(mem)  # fitted with the window (a bare infer refits it without)
+    assert stored.fitted_with["end_window"] == 0.1
+    assert not S._same_settings(stored, InferConfig()) and S._same_settings(stored, InferConfig(end_window=0.1))
+    r = CliRunner().invoke(app, [*args, "--cost", "grid", "--end-window", "0.1"])
+    assert r.exit_code != 0 and "end_window" in r.output and "Traceback" not in r.output
+    S.calibration_path(mem).unlink()
 
 
 def test_calibration_scores_each_demo_without_its_own_hypothesis(small):

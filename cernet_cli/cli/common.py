@@ -48,6 +48,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "weight": (0.0, 1e6),  # a cost weight, an offset prior
     "rate": (0.0, 1e3),  # a step size on C, a temperature
     "probability": (0.0, 1.0),
+    "window_fraction": (0.0, 0.9),  # a window as a fraction of the steps observed
     "seed": (0, 2**32 - 1),
 }
 

@@ -66,6 +66,7 @@ RECIPE_FIELDS = (
     "velocity_weight",
     "cost",
     "band",
+    "end_window",
     "temperature",
 )
 RECIPE_FIELDS += ("refine", "refine_top", "refine_prior")  # inference/refine.py
@@ -146,6 +147,17 @@ def infer(
             help="synthesis, dtw: Sakoe-Chiba band in steps (0: none; 3 is best on PbDlib handwriting).", **ranged("band")
         ),
     ] = 0,
+    end_window: Annotated[
+        float,
+        typer.Option(
+            "--end-window",
+            help="synthesis, dtw: after n observed steps the prefix may end anywhere within n +- this "
+            "fraction of n of each hypothesis (0: at step n). For takes whose timing varies within a "
+            "take, as the simulated person's (0.12 measured there); on PbDlib handwriting it makes the "
+            "confidence at 25 % observed over-sure (docs/inference.md, 'Where the prefix ends').",
+            **ranged("window_fraction", True),
+        ),
+    ] = 0.0,
     offset: Annotated[
         bool, typer.Option("--offset/--no-offset", help="synthesis, grid: also infer a translation of the letter (closed form).")
     ] = True,
@@ -431,7 +443,7 @@ def _batch(
     observed, labels = trials.observed, trials.labels
     if cfg.method == "synthesis":
         how = (
-            f"DTW (band {cfg.band or 'none'})"
+            f"DTW (band {cfg.band or 'none'}" + (f", end within +-{cfg.end_window:g} n" if cfg.end_window else "") + ")"
             if cfg.cost == "dtw"
             else f"{len(cfg.time_scales)}x{len(cfg.time_shifts)} re-timings"
             + (f", offset prior {cfg.offset_prior:g}" if cfg.offset_prior is not None else "")

@@ -90,6 +90,9 @@ class InferConfig:
     cost: str = "dtw"  # "dtw": DTW of the prefix against each hypothesis's same-length prefix
     # (position + velocity, no translation); "grid": the re-timing grid
     band: int = 0  # dtw: Sakoe-Chiba band |i - j| <= band steps (0: none)
+    end_window: float = 0.0  # dtw: after n observed steps the prefix may end at any hypothesis step
+    # within +- round(end_window * n) of n (0: at n, both ends aligned); for timing that drifts
+    # during a demonstration (docs/inference.md "Where the prefix ends")
     temperature: float | None = None  # softmax temperature, flat; None: the calibrated curve (or 1)
     refine: int = 0  # gradient steps on C per control step refining the best classes'
     # hypotheses on the observed prefix (inference/refine.py); 0: off
@@ -151,6 +154,9 @@ class InferConfig:
         if self.cost not in ("grid", "dtw") or int(self.band) < 0:
             raise ValueError(f"cost must be 'grid' or 'dtw' and band >= 0, got {self.cost!r}, {self.band}")
         self.band = int(self.band)
+        if not (math.isfinite(self.end_window) and 0 <= self.end_window < 1) or (self.end_window and self.cost != "dtw"):
+            raise ValueError(f"end_window must be in [0, 1) and needs cost 'dtw', got {self.end_window} (cost {self.cost!r})")
+        self.end_window = float(self.end_window)
         if self.offset_prior is not None and not self.offset_prior >= 0:
             raise ValueError(f"offset_prior must be >= 0 (or None), got {self.offset_prior}")
         self._check_refine()
@@ -166,6 +172,8 @@ class InferConfig:
             )
         if self.refine and self.cost != "dtw":
             raise ValueError("refine needs cost 'dtw' (the refinement descends the DTW of the prefix)")
+        if self.refine and self.end_window:
+            raise ValueError("refine aligns the prefix's end with step n: it cannot be combined with end_window")
 
     @classmethod
     def paper(cls, **kw) -> "InferConfig":

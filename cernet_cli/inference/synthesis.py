@@ -343,14 +343,18 @@ def _settings(cfg: InferConfig) -> dict:
         "offset_prior": cfg.offset_prior if cfg.cost == "grid" else None,
         "cost": cfg.cost,
         "band": cfg.band,
+        "end_window": cfg.end_window,
         "refine": refine_settings(cfg),
     }
+
+
+_SETTINGS_ADDED = {"end_window": 0.0}  # what a calibration stored before a setting existed was fitted at
 
 
 def _same_settings(cal: "Calibration", cfg: InferConfig) -> bool:
     """The stored calibration was fitted with ``cfg``'s scoring settings; a weight asked to be
     fitted (None) is also met by one fitted at a fixed weight (before the weight was fitted)."""
-    got = cal.fitted_with
+    got = {**_SETTINGS_ADDED, **cal.fitted_with}
     return all(
         got.get(k) == v or (k == "velocity_weight" and v is None and got.get(k) is not None) for k, v in _settings(cfg).items()
     )
@@ -711,7 +715,9 @@ class RunningCost(_StreamCost):
 class DTWCost(_StreamCost):
     """cost = "dtw": after n steps, the DTW (summed squared feature distance along the best path,
     both ends aligned, Sakoe-Chiba band ``band``; 0: none) of the observed prefix against each
-    hypothesis's first n steps, i.e. the diagonal C[n, n] of the DTW matrix, one row per step."""
+    hypothesis's first n steps, i.e. the diagonal C[n, n] of the DTW matrix, one row per step;
+    with ``end_window`` e, against its first j steps for the best j within n +- round(e n):
+    min over those j of C[n, j] (the start stays aligned)."""
 
     def __init__(self, hyp: Hypotheses, batch: int):
         self.hyp = hyp
@@ -742,7 +748,8 @@ class DTWCost(_StreamCost):
             new[:, :, 0] = np.inf
         self.row = new
         self.t += 1
-        c = new[:, :, min(i, T)][:, None, :]  # (B, 1, J): C[i, i]
+        n, k = min(i, T), int(round(self.hyp.cfg.end_window * min(i, T)))
+        c = new[:, :, max(1, n - k) : min(T, n + k) + 1].min(-1)[:, None, :]  # (B, 1, J): min over |j - n| <= k of C[i, j]
         if self.exclude is not None:
             c = np.where(self.exclude[:, None, :], np.inf, c)
         ck, self.best_flat = self.hyp.class_min(c)
