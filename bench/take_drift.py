@@ -12,7 +12,11 @@ stored takes as a training take lies from its siblings. This bench measures it o
   ``bench/recognition.py --as-user``), the median DTW of a training take to its nearest other
   training take of its letter (what calibration sees) against that of a later take to its
   nearest training take (what recognition meets), and the same with two training takes as
-  candidates for both (``--shots`` 3: the same number of candidates).
+  candidates for both (``--shots`` 3: the same number of candidates);
+* **timing**: where two training takes of a letter are in step with each other: on the DTW
+  warping path between them, the steps j of one matched with step n of the other, |j - n|
+  (median over pairs, and its 90th percentile), at 25 and 50 % of a take: what `cernet infer
+  --end-window` would have to absorb (docs/inference.md "Where the prefix ends").
 
     python bench/take_drift.py runs/pbd3/pbdlib.npz --shots 3 --json drift.json --figure docs/take_drift.png
 """
@@ -27,6 +31,7 @@ import numpy as np
 from cernet_cli.files import write_json
 
 FRACTIONS = (0.25, 1.0)
+TIMING_FRACTIONS = (0.25, 0.5)  # the end of the prefix is aligned at 100 %
 
 
 def _dtw(a: np.ndarray, b: np.ndarray) -> float:
@@ -65,6 +70,22 @@ def gap(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
         "n_train": len(tr),
         "n_new": len(te),
     }
+
+
+def timing(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
+    """|j - n| on the warping path of two training takes of a letter (both orders) at step n."""
+    from dtaidistance import dtw_ndim
+    from recognition_user import split_indices
+
+    tr, _ = split_indices(list(labels), shots)
+    dev = []
+    for i in tr:
+        for j in tr:
+            if i != j and labels[i] == labels[j]:
+                path = dtw_ndim.warping_path(np.ascontiguousarray(x[i]), np.ascontiguousarray(x[j]))
+                dev.append(np.mean([abs(b - (n - 1)) for a, b in path if a == n - 1]))
+    med, p90 = float(np.median(dev)), float(np.percentile(dev, 90))
+    return {"step": n, "median": med, "p90": p90, "median_of_n": med / n, "pairs": len(dev)}
 
 
 def figure(out: dict, path: str) -> None:
@@ -112,6 +133,12 @@ def main(argv=None) -> dict:
         print(
             f"   a training take to its nearest sibling {g['sibling']:.4f}; a later take to its nearest training take "
             f"{g['new']:.4f} (x{g['ratio']:.2f}; with the same {a.shots - 1} candidates {g['new_same_candidates']:.4f})"
+        )
+    out["timing"] = [timing(x, labels, a.shots, max(2, int(round(f * x.shape[1])))) for f in TIMING_FRACTIONS]
+    for f, t in zip(TIMING_FRACTIONS, out["timing"]):
+        print(
+            f"timing at {f:.0%} (step {t['step']}): two training takes of a letter matched {t['median']:.1f} steps "
+            f"apart (median; p90 {t['p90']:.1f}), {t['median_of_n']:.2f} of the steps observed"
         )
     write_json(a.json, out)
     if a.figure:
