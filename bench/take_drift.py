@@ -73,19 +73,13 @@ def gap(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
 
 
 def timing(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
-    """|j - n| on the warping path of two training takes of a letter (both orders) at step n."""
-    from dtaidistance import dtw_ndim
+    """How far two training takes of a letter are out of step at step n (metrics.dtw.takes_out_of_step)."""
     from recognition_user import split_indices
 
+    from cernet_cli.metrics.dtw import takes_out_of_step
+
     tr, _ = split_indices(list(labels), shots)
-    dev = []
-    for i in tr:
-        for j in tr:
-            if i != j and labels[i] == labels[j]:
-                path = dtw_ndim.warping_path(np.ascontiguousarray(x[i]), np.ascontiguousarray(x[j]))
-                dev.append(np.mean([abs(b - (n - 1)) for a, b in path if a == n - 1]))
-    med, p90 = float(np.median(dev)), float(np.percentile(dev, 90))
-    return {"step": n, "median": med, "p90": p90, "median_of_n": med / n, "pairs": len(dev)}
+    return takes_out_of_step(x[tr], labels[tr], n / x.shape[1]) or {}
 
 
 def figure(out: dict, path: str) -> None:

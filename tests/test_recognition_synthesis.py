@@ -121,6 +121,27 @@ def test_end_window_settings():
     assert not S._same_settings(cal, InferConfig(velocity_weight=3.0))
 
 
+def test_takes_out_of_step_and_the_end_window_hint():
+    from cernet_cli.metrics.dtw import takes_out_of_step
+
+    T = 100
+    t = np.arange(T)
+    a = np.stack([np.cos(2 * np.pi * t / T), np.sin(4 * np.pi * t / T), 0 * t], axis=1)
+    late = a[np.clip(t - 3, 0, T - 1)]  # the same letter drawn 3 steps late
+    x = np.stack([a, late, a + 0.5, a + 0.5])  # class "p": out of step by 3; class "q": in step
+    r = takes_out_of_step(x, ["p", "p", "q", "q"])
+    assert r["step"] == 25 and r["pairs"] == 4 and r["median"] == pytest.approx(1.5) and r["p90"] == pytest.approx(3.0)
+    assert takes_out_of_step(x[:2], ["p", "p"])["median_of_n"] == pytest.approx(3 / 25)
+    assert takes_out_of_step(x[[0, 2]], ["p", "q"]) is None  # one take a class: nothing to compare
+    cal = S.Calibration(0.1, None, None, fitted_with={"takes_out_of_step": takes_out_of_step(x[:2], ["p", "p"])})
+    hint = S.end_window_hint(cal, InferConfig())
+    assert "out of step by a median 3 steps at 25%" in hint and "--end-window 0.12" in hint
+    assert S.end_window_hint(cal, InferConfig(end_window=0.1)) is None  # a window is set
+    cal.fitted_with["takes_out_of_step"] = takes_out_of_step(x[2:], ["q", "q"])
+    assert S.end_window_hint(cal, InferConfig()) is None  # in step
+    assert S.end_window_hint(S.Calibration(0.1), InferConfig()) is None  # one take a class, or an older file
+
+
 def test_offset_in_closed_form_is_the_map_translation(small):
     from scipy.optimize import minimize
 

@@ -73,6 +73,9 @@ class Hypotheses(str, enum.Enum):
 TIME_SCALES = (0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15)
 TIME_SHIFTS = (-4.0, -2.0, 0.0, 2.0, 4.0)
 VELOCITY_WEIGHTS = (2.0, 3.0, 5.0, 8.0)  # the velocity weights calibration chooses from (by the NLL)
+OUT_OF_STEP_HINT = 0.08  # calibration suggests --end-window when the training takes of a class are
+# out of step by more than this fraction of the steps observed at 25 % (median; the simulated
+# person's recordings 0.12, where the window helped; PbDlib handwriting 0.04, where it did not)
 DEFAULT_VELOCITY_WEIGHT = 5.0  # the weight of an uncalibrated recogniser (and of every calibration
 # before the weight was fitted)
 

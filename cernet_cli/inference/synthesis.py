@@ -46,7 +46,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cernet_cli.inference.config import DEFAULT_VELOCITY_WEIGHT, VELOCITY_WEIGHTS, InferConfig, InferResult, StepResult
+from cernet_cli.inference.config import (
+    DEFAULT_VELOCITY_WEIGHT,
+    OUT_OF_STEP_HINT,
+    VELOCITY_WEIGHTS,
+    InferConfig,
+    InferResult,
+    StepResult,
+)
+from cernet_cli.metrics.dtw import takes_out_of_step
 
 CALIBRATION_FORMAT = "cernet-recognition/2"  # /2: the temperature is a curve over the observed steps
 OLD_CALIBRATION_FORMATS = ("cernet-recognition/1",)  # one temperature: read as a flat curve (refitted when the data is found)
@@ -568,6 +576,7 @@ def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, lo
     if learnt is not None:
         cal.fitted_with["demo_C_iters"] = "learnt in training (take codes)"
     cal.fitted_with["data"] = {"where": where, "sha256": content_hash(training)}
+    cal.fitted_with["takes_out_of_step"] = takes_out_of_step(training.trajectories[keep], labels)
     if save and calibration_path(mem) is not None:
         p = save_calibration(mem, cal)
         if log is not None:
@@ -575,7 +584,23 @@ def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, lo
                 f"calibrated recognition on {len(keep)} training demonstrations in {time.perf_counter() - t0:.0f} s "
                 f"(temperature {cal.temperature_curve.describe(cal.steps)}) -> {p}"
             )
+    hint = end_window_hint(cal, cfg)
+    if hint and log is not None:
+        log(hint)
     return cal, None
+
+
+def end_window_hint(cal: Calibration, cfg: InferConfig) -> str | None:
+    """One line suggesting ``--end-window`` when the training takes are out of step as the
+    simulated person's are (``OUT_OF_STEP_HINT``) and no window is set; else None."""
+    t = cal.fitted_with.get("takes_out_of_step")
+    if not t or cfg.end_window or cfg.cost != "dtw" or t["median_of_n"] < OUT_OF_STEP_HINT:
+        return None
+    return (
+        f"the training takes of a class are out of step by a median {t['median']:.0f} steps at "
+        f"{t['fraction']:.0%} of a take ({t['median_of_n']:.2f} of the steps observed): --end-window "
+        f"{round(t['median_of_n'], 2):g} may recognise such takes better (docs/inference.md, 'Where the prefix ends')"
+    )
 
 
 # --- the hypotheses and their running costs ---------------------------------------------------

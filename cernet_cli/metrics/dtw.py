@@ -57,3 +57,29 @@ def nearest_letters(generated, reference, labels) -> tuple[list[str], np.ndarray
         raise ValueError(f"{len(labels)} labels for {len(reference)} reference paths")
     D = np.array([[dtw_score(g, r) for r in reference] for g in generated]).reshape(len(generated), len(reference))
     return [labels[int(i)] for i in D.argmin(axis=1)], D
+
+
+# --- how far a person's takes are out of step ---------------------------------------------------
+def takes_out_of_step(trajectories: np.ndarray, labels, fraction: float = 0.25, max_takes: int = 8) -> dict | None:
+    """How far two takes of a class are out of step at ``fraction`` of a take: on the DTW warping
+    path between them (dtaidistance, positions), the steps j of one matched with step n of the
+    other, mean |j - n| per pair (both orders); the median and 90th percentile over every pair of
+    takes of a class (its first ``max_takes``), in steps and over n. None when no class has two takes."""
+    from dtaidistance import dtw_ndim
+
+    x = np.asarray(trajectories, dtype=np.double)
+    lab = np.asarray(list(labels))
+    n = max(2, int(round(fraction * x.shape[1])))
+    dev = []
+    for c in dict.fromkeys(lab.tolist()):
+        idx = np.flatnonzero(lab == c)[:max_takes]
+        for i in idx:
+            for j in idx:
+                if i != j:
+                    path = dtw_ndim.warping_path(np.ascontiguousarray(x[i]), np.ascontiguousarray(x[j]), use_c=True)
+                    dev.append(np.mean([abs(b - (n - 1)) for a, b in path if a == n - 1]))
+    if not dev:
+        return None
+    med = float(np.median(dev))
+    p90 = float(np.percentile(dev, 90))
+    return {"fraction": float(fraction), "step": n, "median": med, "p90": p90, "median_of_n": med / n, "pairs": len(dev)}
