@@ -133,7 +133,7 @@ def run(name: str, a, log) -> dict:
         train_s = None
     for p in model.glob("seed_*.recognition.json"):  # calibrated by infer itself, as for a user
         p.unlink()
-    infer_extra = shlex.split(getattr(a, "infer_args", "") or "")
+    infer_extra = shlex.split(a.infer_args or "")
     infer_s = cernet("infer", "--model", model, *queries, *infer_extra, "--json", js, log=log)
     s = json.loads(js.read_text())
     cal = {r["fraction"]: r for r in s["calibration"]}
@@ -174,8 +174,7 @@ def table(rows: dict) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, r in rows.items():
-        given = r.get("given") or {"train": r["train"][6:], "infer": []}
-        settings = "defaults" if r["defaults"] else "; ".join(f"{c} " + " ".join(v) for c, v in given.items() if v)
+        settings = "defaults" if r["defaults"] else "; ".join(f"{c} " + " ".join(v) for c, v in r["given"].items() if v)
         out.append(
             f"| {name}: {r['protocol']} ({r['trials']} queries) | {settings} | "
             f"{'yes, T ' + format(r['temperature'], '.3g') if r['calibrated'] else 'NO'} | "

@@ -53,11 +53,14 @@ def drift(x: np.ndarray, labels: np.ndarray, n: int) -> dict[int, float]:
     return {k: float(np.median(v)) for k, v in sorted(by.items())}
 
 
-def gap(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
-    """The calibration's view (a training take to its nearest sibling) against a new take's."""
+def gap(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict | None:
+    """The calibration's view (a training take to its nearest sibling) against a new take's (None:
+    no letter has a take after its first ``shots``, as in a training file alone)."""
     from recognition_user import split_indices
 
     tr, te = split_indices(list(labels), shots)
+    if not te:
+        return None
     sib = [min(_dtw(x[i, :n], x[j, :n]) for j in tr if j != i and labels[j] == labels[i]) for i in tr]
     new = [min(_dtw(x[i, :n], x[j, :n]) for j in tr if labels[j] == labels[i]) for i in te]
     # the same number of candidates as a sibling has: the later training takes of the letter only
@@ -72,14 +75,14 @@ def gap(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
     }
 
 
-def timing(x: np.ndarray, labels: np.ndarray, shots: int, n: int) -> dict:
-    """How far two training takes of a letter are out of step at step n (metrics.dtw.takes_out_of_step)."""
+def timing(x: np.ndarray, labels: np.ndarray, shots: int, fraction: float) -> dict | None:
+    """How far two training takes of a letter are out of step (metrics.dtw.takes_out_of_step)."""
     from recognition_user import split_indices
 
     from cernet_cli.metrics.dtw import takes_out_of_step
 
     tr, _ = split_indices(list(labels), shots)
-    return takes_out_of_step(x[tr], labels[tr], n / x.shape[1]) or {}
+    return takes_out_of_step(x[tr], labels[tr], fraction)
 
 
 def figure(out: dict, path: str) -> None:
@@ -93,7 +96,9 @@ def figure(out: dict, path: str) -> None:
     for row in out["by_fraction"]:
         k = sorted(row["drift"])
         g = row["gap"]
-        label = f"first {row['fraction']:.0%} of each take ({out['shots']} trained: a later take x{g['ratio']:.2f} farther)"
+        label = f"first {row['fraction']:.0%} of each take" + (
+            f" ({out['shots']} trained: a later take x{g['ratio']:.2f} farther)" if g else ""
+        )
         ax.plot(k, [row["drift"][i] for i in k], "o-", label=label)
     ax.axhline(1.0, color="grey", lw=0.8, ls=":")
     ax.set_xlabel("how far apart the two takes are in the order recorded (1 = one after the other)")
@@ -124,11 +129,14 @@ def main(argv=None) -> dict:
         d, g = drift(x, labels, n), gap(x, labels, a.shots, n)
         out["by_fraction"].append({"fraction": f, "drift": d, "gap": g})
         print(f"{f:.0%} observed: DTW / the letter's median, by separation: " + " ".join(f"{k}:{v:.2f}" for k, v in d.items()))
-        print(
-            f"   a training take to its nearest sibling {g['sibling']:.4f}; a later take to its nearest training take "
-            f"{g['new']:.4f} (x{g['ratio']:.2f}; with the same {a.shots - 1} candidates {g['new_same_candidates']:.4f})"
-        )
-    out["timing"] = [timing(x, labels, a.shots, max(2, int(round(f * x.shape[1])))) for f in TIMING_FRACTIONS]
+        if g is None:
+            print(f"   no letter has a take after its first {a.shots}: no gap to measure (it needs later takes)")
+        else:
+            print(
+                f"   a training take to its nearest sibling {g['sibling']:.4f}; a later take to its nearest training take "
+                f"{g['new']:.4f} (x{g['ratio']:.2f}; with the same {a.shots - 1} candidates {g['new_same_candidates']:.4f})"
+            )
+    out["timing"] = [timing(x, labels, a.shots, f) for f in TIMING_FRACTIONS]  # --shots >= 2: pairs exist
     for f, t in zip(TIMING_FRACTIONS, out["timing"]):
         print(
             f"timing at {f:.0%} (step {t['step']}): two training takes of a letter matched {t['median']:.1f} steps "

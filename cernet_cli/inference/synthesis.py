@@ -289,6 +289,7 @@ class Calibration:
             raise ValueError(f"not a recognition calibration (format {d.get('format')!r})")
         C = d.get("demo_C")
         curve = d.get("temperature_curve") if d.get("format") == CALIBRATION_FORMAT else None
+        w = d.get("velocity_weight", (d.get("fitted_with") or {}).get("velocity_weight"))
         return cls(
             float(d["temperature"]),
             None if C is None else np.asarray(C, dtype=np.float64),
@@ -296,12 +297,8 @@ class Calibration:
             dict(d.get("fitted_with") or {}),
             None if curve is None else TemperatureCurve.from_json(curve),
             None if d.get("steps") is None else int(d["steps"]),
-            _weight(d.get("velocity_weight", (d.get("fitted_with") or {}).get("velocity_weight"))),
+            None if w is None else float(w),
         )
-
-
-def _weight(w) -> float | None:
-    return None if w is None else float(w)
 
 
 def scoring_config(cfg: InferConfig, cal: Calibration | None) -> InferConfig:
@@ -756,6 +753,7 @@ class DTWCost(_StreamCost):
         self.t = 0
         self.best_flat: np.ndarray | None = None
         self.exclude: np.ndarray | None = None  # (B, J) hypotheses left out (calibration)
+        self.end_window = hyp.cfg.end_window  # read once: observe() is the per-step loop
 
     def observe(self, y_t: np.ndarray) -> np.ndarray:
         f = self._features(y_t)  # (B, F)
@@ -773,8 +771,10 @@ class DTWCost(_StreamCost):
             new[:, :, 0] = np.inf
         self.row = new
         self.t += 1
-        n, k = min(i, T), int(round(self.hyp.cfg.end_window * min(i, T)))
-        c = new[:, :, max(1, n - k) : min(T, n + k) + 1].min(-1)[:, None, :]  # (B, 1, J): min over |j - n| <= k of C[i, j]
+        n = min(i, T)
+        k = int(round(self.end_window * n)) if self.end_window else 0
+        c = new[:, :, n] if k == 0 else new[:, :, max(1, n - k) : min(T, n + k) + 1].min(-1)  # min over |j - n| <= k of C[i, j]
+        c = c[:, None, :]  # (B, 1, J)
         if self.exclude is not None:
             c = np.where(self.exclude[:, None, :], np.inf, c)
         ck, self.best_flat = self.hyp.class_min(c)
