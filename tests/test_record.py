@@ -57,6 +57,31 @@ def test_interrupted_session_keeps_finished_letters_and_resumes(tmp_path):
     assert sorted(ds.labels) == sorted("aabbccdd")
 
 
+def test_a_resumed_recording_goes_on_with_new_takes_of_the_person(tmp_path):
+    """The simulated person varies each take of a file by the take's index in it: a session that
+    resumes a file does not replay the takes on disk (it did: seeds restarted at each session, so
+    `--repeats 4` after `--repeats 2` gave the first letter's two takes twice), and a recording
+    interrupted between letters and resumed is the one an uninterrupted session records."""
+    ref = _reference()
+    one = tmp_path / "one.npz"
+    with session(SimBackend(seed=3, noise=0.0)) as b:
+        record(b, "ab", out=one, reference=ref, repeats=2)
+    split = tmp_path / "split.npz"
+    with session(SimBackend(seed=3, noise=0.0)) as b:
+        record(b, "a", out=split, reference=ref, repeats=2)
+    with session(SimBackend(seed=3, noise=0.0)) as b:
+        record(b, "ab", out=split, reference=ref, repeats=2)
+    a, c = load_dataset(one), load_dataset(split)
+    assert a.labels == c.labels == list("aabb") and np.array_equal(a.trajectories, c.trajectories)
+    with session(SimBackend(seed=3, noise=0.0)) as b:
+        record(b, "ab", out=one, reference=ref, repeats=4)
+    ds = load_dataset(one)
+    assert sorted(ds.labels) == sorted("aaaabbbb") and np.array_equal(ds.trajectories[:4], a.trajectories)
+    x = ds.trajectories
+    gaps = [np.abs(x[i] - x[j]).max() for i in range(len(x)) for j in range(i) if ds.labels[i] == ds.labels[j]]
+    assert min(gaps) > 1e-3  # every take of a letter is its own
+
+
 def test_errors(tmp_path):
     with session(SimBackend()) as b:
         with pytest.raises(DatasetError, match="no letter"):

@@ -378,9 +378,10 @@ class ReachyBackend(Backend):
                 raise self._lost(_describe(e)) from None
         return bool(got.get("person"))
 
-    def start_demonstration(self, traj) -> None:
+    def start_demonstration(self, traj, variation=None, seed=None, take=None) -> None:
         """Rehearsal only (``features.can_demonstrate``): the simulated person will draw ``traj``,
-        then the arm turns compliant and they take it."""
+        then the arm turns compliant and they take it (the server's person draws its own
+        variation: ``variation``, ``seed`` and ``take`` are not sent)."""
         if not self._rehearsal(traj):
             raise BackendError(f"the simulated Reachy at {self.where} has no simulated person any more")
         self.set_compliant(True)

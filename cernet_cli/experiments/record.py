@@ -73,14 +73,16 @@ def record_one(
     on_step: Callable[[int, np.ndarray], None] | None = None,
     loop: ControlLoop | None = None,
     log: dict | None = None,
+    take: int | None = None,
 ) -> np.ndarray:
     """One kinesthetic demonstration: (steps, 3) measured tip positions (m).  Ctrl-C propagates.
+    ``take``: its index in the recording (``Backend.start_demonstration``).
 
     ``log`` (a dict) receives ``joints`` (a list of name -> rad dicts, or None) and ``timestamps``
     (s since the first sample), one per sample."""
     loop = loop or ControlLoop(backend)
     out = np.empty((steps, 3))
-    with loop.handed_over(reference, countdown, "record"):
+    with loop.handed_over(reference, countdown, "record", take):
         start = time.perf_counter()
         for t in range(steps):
             out[t] = loop.observe()
@@ -287,7 +289,7 @@ def record(
 
                 def take(r=r, cd=cd):
                     log: dict = {}
-                    return record_one(backend, steps, r, cd, on_step, loop, log=log), log
+                    return record_one(backend, steps, r, cd, on_step, loop, log=log, take=len(trajs)), log
 
                 traj, log = _checked_take(backend, letter, take, o.min_extent, o.on_refused)
                 extras.add(log)

@@ -217,9 +217,13 @@ class Backend(ABC):
         return None
 
     # --- a built-in demonstrator (only where features.can_demonstrate) ------------------------
-    def start_demonstration(self, trajectory: np.ndarray, variation=None, seed: int | None = None) -> Any:
+    def start_demonstration(
+        self, trajectory: np.ndarray, variation=None, seed: int | None = None, take: int | None = None
+    ) -> Any:
         """Make the arm compliant and have a built-in demonstrator move it along ``trajectory``
-        (T, 3) m, one step per ``tick()``: a simulated person for record and live infer."""
+        (T, 3) m, one step per ``tick()``: a simulated person for record and live infer.
+        ``take``: the take's index in the recording it goes to (record passes how many takes the
+        file holds), so that a resumed recording's person does not replay the takes on disk."""
         raise BackendError(f"backend {self.name!r} has no built-in demonstrator; move the arm by hand")
 
     def simulate_demonstrations(self, trajectories: np.ndarray, variation="human", seed: int | None = None) -> np.ndarray:
