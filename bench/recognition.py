@@ -51,6 +51,7 @@ from cernet_cli.files import write_json  # noqa: E402
 PBD = SHARED / "data" / "pbdlib_2Dletters"
 FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 THRESHOLDS = (0.8, 0.9, 0.95)
+AS_USER_TRIALS = 40  # --as-user queries per letter (sim person, recordings): enough that the ECE goal can be told from noise
 
 
 def protocol_data(name: str, trials: int, seed: int):
@@ -278,7 +279,13 @@ def main():
     ap.add_argument("--preset", default="F")
     ap.add_argument("--epochs", type=int, default=1500)
     ap.add_argument("--augment", default=None, help="train with cernet train --augment LEVEL")
-    ap.add_argument("--trials", type=int, default=10, help="sim: trials per letter")
+    ap.add_argument(
+        "--trials",
+        type=int,
+        default=None,
+        help=f"sim: trials per letter (default 10; --as-user {AS_USER_TRIALS}: 1,040 queries, on which calibrated "
+        "confidences score an ECE of ~0.03 at 25 %%, under the goal's 0.05; on 260, ~0.07)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hypotheses", default="auto")
     ap.add_argument("--velocity-weight", type=float, default=None, help="default: fitted with the temperature (calibration)")
@@ -308,10 +315,13 @@ def main():
     ap.add_argument(
         "--query-repeats",
         type=int,
-        default=10,
-        help="--as-user recorded/lerobot: takes recognised per letter (3 x 10 letters: calibrated confidences would score an ECE of ~0.2 on so few)",
+        default=AS_USER_TRIALS,
+        help="--as-user recorded/lerobot: takes recognised per letter (10 letters x 40: calibrated confidences "
+        "score an ECE of ~0.05 at 25 %%; x 10, ~0.1)",
     )
     a = ap.parse_args()
+    if a.trials is None:
+        a.trials = AS_USER_TRIALS if a.as_user else 10
     torch.set_num_threads(1)
     if a.as_user:
         import recognition_user

@@ -82,7 +82,7 @@ def prepare(name: str, work: Path, a, log) -> tuple[str, list[str], str]:
         rec = {}
         for part, seed in (("train", 0), ("query", 1)):
             f = work.parent / f"recorded_{part}" / "demonstrations.npz"
-            if not f.exists():
+            if part == "query" or not f.exists():  # record resumes a file: more --query-repeats add takes
                 cernet(
                     "record",
                     "--backend",
