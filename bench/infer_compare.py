@@ -3,7 +3,8 @@
 Each run is named ``SET/SETTING`` (say ``recording/default`` and ``recording/--end-window 0.12``):
 one colour a set, one line style a setting. Printed: Top-1, AUROC and ECE of p(class) at each
 fraction observed that the JSONs score (25 / 50 / 75 / 100 %); ``--figure F`` draws them as three
-panels against the fraction observed::
+panels against the fraction observed (``--floor``: with each run's ``ece_floor``, the ECE that
+perfectly calibrated confidences would score on its trials, as a thin line of its colour)::
 
     python bench/infer_compare.py --run "recording/default=runs/a/infer.json" \\
         --run "recording/end window 0.12=runs/b/infer.json" --figure docs/end_window.png
@@ -30,7 +31,7 @@ def load(runs: list[str]) -> list[dict]:
     return out
 
 
-def figure(rows: list[dict], path: str) -> None:
+def figure(rows: list[dict], path: str, floor: bool = False) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -48,6 +49,8 @@ def figure(rows: list[dict], path: str) -> None:
             v = [b[key] for b in r["by_fraction"]]
             pts = [(x, y) for x, y in zip(f, v) if y is not None]  # no AUROC where no error is left
             ax.plot(*zip(*pts), style, color=colour, marker="o", ms=3)
+        if floor:
+            axes[2].plot(f, [b["ece_floor"] for b in r["by_fraction"]], style, color=colour, lw=0.7, alpha=0.6)
     for ax, (_, title) in zip(axes, PANELS):
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("% of the take observed")
@@ -57,10 +60,12 @@ def figure(rows: list[dict], path: str) -> None:
     axes[2].axhline(0.05, color="grey", lw=0.8, ls=":")
     from matplotlib.lines import Line2D
 
-    trials = {r["set"]: r["trials"] for r in rows}
+    trials = {s: " / ".join(dict.fromkeys(str(r["trials"]) for r in rows if r["set"] == s)) for s in sets}
     handles = [Line2D([], [], color=f"C{i}", marker="o", ms=3, label=f"{s} ({trials[s]} trials)") for i, s in enumerate(sets)]
     handles += [Line2D([], [], color="black", ls=styles[i % len(styles)], label=s) for i, s in enumerate(settings)]
-    rows_of_legend = 1 if len(handles) <= 6 else 2
+    if floor:
+        handles.append(Line2D([], [], color="black", lw=0.7, alpha=0.6, label="ECE of calibrated confidences"))
+    rows_of_legend = 1 if len(handles) <= 5 else 2
     fig.legend(handles=handles, loc="lower center", ncol=-(-len(handles) // rows_of_legend), fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.06 + 0.05 * rows_of_legend, 1, 1))
     fig.savefig(path, dpi=120)
@@ -71,6 +76,7 @@ def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", action="append", required=True, help="SET/SETTING=path of a `cernet infer --json` file")
     ap.add_argument("--figure", default=None, help="a PNG of Top-1, AUROC and ECE against the fraction observed")
+    ap.add_argument("--floor", action="store_true", help="--figure: each run's ECE floor (calibrated confidences) beside its ECE")
     a = ap.parse_args(argv)
     rows = load(a.run)
     for r in rows:
@@ -80,7 +86,7 @@ def main(argv=None) -> list[dict]:
         ]
         print(f"{r['set']}, {r['setting']} ({r['trials']} trials; Top-1 / AUROC / ECE): " + "   ".join(cells))
     if a.figure:
-        figure(rows, a.figure)
+        figure(rows, a.figure, a.floor)
     return rows
 
 
