@@ -151,12 +151,20 @@ def test_a_run_with_take_codes_ends_with_the_takes_command_and_the_longer_hint(t
     )
     assert r.exit_code == 0, r.output
     assert "--takes --out" in r.output and "--epochs-scale K" in r.output  # 8 epochs: far from faithful
+    assert "2 takes of a letter at the fewest: more takes recognise" in " ".join(r.output.split())
     one = str(save_dataset(takes(1), tmp_path / "one.npz"))
     r = CliRunner().invoke(
         app, ["train", "--data", one, "--out", str(tmp_path / "o"), "--epochs-scale", "0.005"], env={"COLUMNS": "200"}
     )
     assert r.exit_code == 0, r.output
     assert "next:" in r.output and "--takes" not in r.output and "--epochs-scale K" not in r.output
+    assert "1 take of a letter at the fewest" in " ".join(r.output.split())
+    five = str(save_dataset(takes(5), tmp_path / "five.npz"))
+    r = CliRunner().invoke(
+        app, ["train", "--data", five, "--out", str(tmp_path / "f"), "--epochs-scale", "0.002"], env={"COLUMNS": "200"}
+    )
+    assert r.exit_code == 0, r.output
+    assert "next:" in r.output and "at the fewest" not in r.output
 
 
 def test_help_states_the_rule():

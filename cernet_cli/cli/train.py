@@ -24,6 +24,7 @@ from cernet_cli.cli.common import (
 from cernet_cli.progress import StepProgress, fmt_time, heartbeat, train_callback
 
 FIDELITY_HINT_ABOVE = 0.5  # a per-take memory less faithful than this gets the --epochs-scale hint (issue 23's goal)
+MORE_TAKES_HINT_BELOW = 5  # a file with fewer takes of some letter gets the more-takes hint (docs/inference.md)
 PROJECT_AFTER_S, PROJECT_AFTER_EPOCHS = 10.0, 20  # and at least 5 % of the epochs: early rates are noisy
 
 
@@ -340,7 +341,24 @@ def _report(res, data, out, json_out, ds=None, projected_s=None) -> None:
     write_json(json_out, s)
     if res.interrupted:
         raise stopped_exit()
+    hint = _more_takes_hint(ds) if ds is not None and data != "builtin" else None
+    if hint:
+        console.print(hint, style="dim")
     _next_commands(out, data, per_take)
+
+
+def _more_takes_hint(ds) -> str | None:
+    """One line when some letter of the training file has few takes: more recognise earlier."""
+    from collections import Counter
+
+    fewest = min(Counter(ds.labels).values())
+    if fewest >= MORE_TAKES_HINT_BELOW:
+        return None
+    return (
+        f"{fewest} take{'s' if fewest > 1 else ''} of a letter at the fewest: more takes recognise a letter earlier "
+        "(Top-1 at 25 % of a take, PbDlib handwriting: 1 take 0.62, 3 0.77, 5 0.82, 10 0.86; the simulated person, "
+        "3 -> 10: 0.67 -> 0.81). cernet record resumes its file: the same command with a larger --repeats adds takes"
+    )
 
 
 def _fidelity(out, ds) -> dict | None:
