@@ -2,8 +2,9 @@
 
 A subclass sets ``self.arm`` in ``connect()`` to an arm with ``tip_position``, ``set_compliant``,
 ``compliant``, ``teleport``/``home_q``, ``kin.ik``/``q_goal``, ``set_joint_goals``, ``apply_push``,
-``step(dt)``, ``joint_names``/``q``; and ``self.demo``/``self._t``/``self.n_ticks`` in ``__init__``.
-Its options include ``max_joint_step``, ``ik_iters`` and ``realtime``.
+``step(dt)``, ``joint_names``/``q``; and ``self.demo``/``self._t``/``self.n_ticks`` in ``__init__``
+(``self._demo_count`` 0 in ``connect()``).  Its options include ``max_joint_step``, ``ik_iters``,
+``realtime``, ``seed`` and ``variation`` (the simulated person's).
 """
 
 from __future__ import annotations
@@ -59,6 +60,26 @@ class SimulatedArmBackend(Backend):
         self.n_ticks += 1
         if self.opts["realtime"]:
             super().tick()
+
+    # --- the simulated person ----------------------------------------------------------------
+    def start_demonstration(self, trajectory, variation=None, seed=None, take=None):
+        """Make the arm compliant and have the simulated person bring it to the trajectory's start;
+        each later ``tick()`` their hand moves it one step along the (varied) trajectory.  Take k
+        of a session is varied by seed ``seed option * 100003 + k``; ``take`` (its index in the
+        recording) moves k on past the takes already on disk when a session resumes a file (a
+        fresh recording: the same k)."""
+        from .sim.demonstrator import Demonstrator
+
+        arm = self._need()
+        if take is not None:
+            self._demo_count = max(self._demo_count, int(take))
+        if seed is None:
+            seed = int(self.opts["seed"]) * 100_003 + self._demo_count
+        self._demo_count += 1
+        self.demo = Demonstrator(trajectory, self.opts["variation"] if variation is None else variation, seed)
+        self.demo.start(arm)
+        self._t = 0
+        return self.demo
 
     def joint_positions(self) -> dict[str, float]:
         arm = self._need()

@@ -115,18 +115,3 @@ class MujocoBackend(SimulatedArmBackend):
         options); the measured tip positions, same shape."""
         arm = self._make_arm(seed=seed)
         return demonstrate(trajectories, variation, seed=seed, arm=arm, dt=self.features.control_period)
-
-    # --- the simulated person ----------------------------------------------------------------
-    def start_demonstration(self, trajectory, variation=None, seed=None, take=None) -> Demonstrator:
-        """Torque off and the simulated person brings the tip to the trajectory's start; each
-        later ``tick()`` their hand moves it one step along the (varied) trajectory."""
-        arm = self._need()
-        if take is not None:  # a resumed recording: go on past the takes on disk (fresh ones: the same)
-            self._demo_count = max(self._demo_count, int(take))
-        if seed is None:
-            seed = int(self.opts["seed"]) * 100_003 + self._demo_count
-        self._demo_count += 1
-        self.demo = Demonstrator(trajectory, self.opts["variation"] if variation is None else variation, seed)
-        self.demo.start(arm)
-        self._t = 0
-        return self.demo

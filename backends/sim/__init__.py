@@ -97,18 +97,3 @@ class SimBackend(SimulatedArmBackend):
         """The simulated person performs each trajectory on a fresh simulated arm (``SimArm``'s
         default dynamics, this backend's sensor ``noise``); the measured tip positions, same shape."""
         return demonstrate(trajectories, variation, seed=seed, dt=self.features.control_period, noise=float(self.opts["noise"]))
-
-    # --- the simulated person ----------------------------------------------------------------
-    def start_demonstration(self, trajectory, variation=None, seed=None, take=None) -> Demonstrator:
-        """Make the arm compliant and have the simulated person bring it to the trajectory's start;
-        each later ``tick()`` moves it one step along the (varied) trajectory."""
-        arm = self._need()
-        if take is not None:  # a resumed recording: go on past the takes on disk (fresh ones: the same)
-            self._demo_count = max(self._demo_count, int(take))
-        if seed is None:
-            seed = int(self.opts["seed"]) * 100_003 + self._demo_count
-        self._demo_count += 1
-        self.demo = Demonstrator(trajectory, self.opts["variation"] if variation is None else variation, seed)
-        self.demo.start(arm)
-        self._t = 0
-        return self.demo
