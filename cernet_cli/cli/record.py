@@ -40,7 +40,13 @@ def record(
     steps: Annotated[
         int, typer.Option(help="Samples per letter at the control period (paper: 100 at 20 Hz).", **ranged("steps"))
     ] = K.STEPS_PER_LETTER,
-    repeats: Annotated[int, typer.Option(help="Demonstrations per letter.", **ranged("count"))] = 1,
+    repeats: Annotated[
+        int,
+        typer.Option(
+            help="Demonstrations per letter; a file holding fewer gets the rest, so re-running with a larger number adds takes (new ones, from a simulated person too).",
+            **ranged("count"),
+        ),
+    ] = 1,
     reference: Annotated[
         str, typer.Option(help="Simulated person only (sim, a rehearsal server): what they draw, 'builtin' or a dataset path.")
     ] = "builtin",
