@@ -105,7 +105,7 @@ def prepare(name: str, work: Path, a, log) -> tuple[str, list[str], str]:
         out = {}
         for part, f in rec.items():
             lr, npz = work / f"lerobot_{part}", work / f"{part}.npz"
-            if not npz.exists():
+            if part == "query" or not npz.exists():  # the recorded queries may have grown (above)
                 shutil.rmtree(lr, ignore_errors=True)
                 cernet("data", "export", f, "--format", "lerobot", "--out", lr, log=log)
                 cernet("data", "import", lr, "--out", npz, log=log)
