@@ -568,7 +568,7 @@ def _print_confidence(c):
     if small_sample_notes(c):
         console.print(
             f"[yellow]small sample:[/] n/a marks a statistic with a group under {MIN_GROUP_N} trials; "
-            "more --letter-trials give it meaning."
+            "more trials give it meaning (--letter-trials N, or more takes in the --from file)."
         )
 
 

@@ -133,7 +133,7 @@ def small_sample_notes(conf: dict) -> list[str]:
     if n is not None and not conf.get("auroc_enough", min(n) >= m):
         notes.append(
             f"AUROC (Top-1 correct vs not): n = {n[0]} and {n[1]}, below {m} per group (n/a); "
-            "more trials per letter (--letter-trials) give it meaning."
+            "more trials give it meaning (--letter-trials N, or more takes in the --from file)."
         )
     return notes
 
