@@ -213,9 +213,12 @@ def test_infer_prints_n_and_na_below_the_minimum(capsys):
     C = np.tile(np.eye(3)[0], (4, 1))
     C[3] = [0, 0.5, 1]
     _print_confidence(confidence_stats(np.array([1e-3, 2e-3, 3e-3, 4e-3]), C, truth))
-    out = " ".join(capsys.readouterr().out.split())
+    got = capsys.readouterr()
+    out = " ".join(got.out.split())
     assert "AUROC, Top-1 correct vs not (n=3, 1): n/a" in out
     assert "Top-1 correct vs incorrect (n=3, 1): n/a" in out
+    said = " ".join((got.out + got.err).split())  # both ways to more trials, not only the simulated person's
+    assert "small sample" in said and "--letter-trials N, or more takes in the --from file" in said
 
 
 def test_recognition_captions_cover_every_figure(tmp_path):
