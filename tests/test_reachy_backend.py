@@ -304,6 +304,33 @@ def test_server_stopped_mid_recording(server, tmp_path):
         srv.stop()
 
 
+def test_a_recording_resumed_against_a_restarted_server_gets_new_takes(server, tmp_path):
+    """The rehearsal person varies a take by its index in the file (sent with the letter asked
+    for), so a fresh person (a restarted server) resuming a file does not draw its first variation
+    again; a take index that is not one is refused."""
+    import grpc
+
+    class Person_(Person):  # which variation (seed) each compliant period drew
+        def begin(self):
+            super().begin()
+            self.drawn = [*getattr(self, "drawn", []), self.seed + self.count - 1]
+
+    firsts = []
+    for repeats in (1, 2):  # the second: a fresh person, as after a restart, resumes the file
+        server.set_person(Person_(person_letters("a"), variation="high", delay=0.0))
+        with backend(server) as be:
+            record(be, "a", steps=20, out=tmp_path / "rec.npz", repeats=repeats)
+        firsts.append(server.person.drawn[0])  # the take (then the close's release)
+    assert firsts == [0, 1] and len(load_dataset(tmp_path / "rec.npz")) == 2  # it drew 0 again before
+    with grpc.insecure_channel(f"127.0.0.1:{server.port}") as ch:
+        from cernet_backends.reachy import REHEARSAL_DRAW, REHEARSAL_SERVICE
+
+        call = ch.unary_unary(f"/{REHEARSAL_SERVICE}/{REHEARSAL_DRAW}", lambda d: json.dumps(d).encode(), json.loads)
+        for bad in (-1, 1.5, "2", True):
+            with pytest.raises(grpc.RpcError, match="a take is an index"):
+                call({"trajectory": [[0.3, 0.2, -0.4]] * 3, "take": bad}, timeout=2)
+
+
 # --- through the command line ---------------------------------------------------------------------
 def cli(*args):
     return CliRunner().invoke(app, [str(a) for a in args])

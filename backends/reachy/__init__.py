@@ -355,9 +355,10 @@ class ReachyBackend(Backend):
             self._call(lambda: sdk.turn_on(self.part), "turn_on")  # holds where it is
             self._q = self._present()
 
-    def _rehearsal(self, trajectory=None) -> bool | None:
+    def _rehearsal(self, trajectory=None, take: int | None = None) -> bool | None:
         """Ask a simulated Reachy's person to draw ``trajectory`` next (None: only whether there is
-        one).  True / False: a simulator with / without a person; None: a real robot (no such service)."""
+        one), as take ``take`` of its recording.  True / False: a simulator with / without a person;
+        None: a real robot (no such service)."""
         import json
 
         import grpc
@@ -369,9 +370,10 @@ class ReachyBackend(Backend):
                 response_deserializer=json.loads,
             )
             try:
-                got = call(
-                    {"trajectory": None if trajectory is None else np.asarray(trajectory, float).tolist()}, timeout=self.timeout
-                )
+                ask = {"trajectory": None if trajectory is None else np.asarray(trajectory, float).tolist()}
+                if take is not None:
+                    ask["take"] = int(take)
+                got = call(ask, timeout=self.timeout)
             except grpc.RpcError as e:
                 if e.code() == grpc.StatusCode.UNIMPLEMENTED:
                     return None
@@ -379,10 +381,10 @@ class ReachyBackend(Backend):
         return bool(got.get("person"))
 
     def start_demonstration(self, traj, variation=None, seed=None, take=None) -> None:
-        """Rehearsal only (``features.can_demonstrate``): the simulated person will draw ``traj``,
-        then the arm turns compliant and they take it (the server's person draws its own
-        variation: ``variation``, ``seed`` and ``take`` are not sent)."""
-        if not self._rehearsal(traj):
+        """Rehearsal only (``features.can_demonstrate``): the simulated person will draw ``traj``
+        as take ``take`` of the recording, then the arm turns compliant and they take it (the
+        server's person draws its own variation: ``variation`` and ``seed`` are not sent)."""
+        if not self._rehearsal(traj, take):
             raise BackendError(f"the simulated Reachy at {self.where} has no simulated person any more")
         self.set_compliant(True)
 

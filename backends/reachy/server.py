@@ -95,6 +95,7 @@ class Person:
         self.path: np.ndarray | None = None
         self.t = 0.0
         self.asked: np.ndarray | None = None  # what the recording asked for next (``Rehearsal``)
+        self.asked_take: int | None = None  # and the take's index in its file
 
     def begin(self) -> None:
         """The arm turned compliant: take it and draw what the recording asked for (``ask``), else the
@@ -103,14 +104,19 @@ class Person:
             base, self.asked = self.asked, None
         else:
             base = self.trajectories[self.count % len(self.trajectories)]
+        if self.asked_take is not None:  # a resumed recording: go on past the takes on disk
+            self.count, self.asked_take = max(self.count, self.asked_take), None
         self.path = varied_path(base, self.variation, self.seed + self.count)
         self.count += 1
         self.t = 0.0
 
-    def ask(self, trajectory) -> None:
+    def ask(self, trajectory, take: int | None = None) -> None:
         """Draw ``trajectory`` (T, 3) at the next compliant period (a rehearsed `cernet record` asks
-        for the letter it is recording, so a compliant period it did not make cannot shift the labels)."""
+        for the letter it is recording, so a compliant period it did not make cannot shift the labels);
+        ``take``: its index in the recording's file, so that a recording resumed against a restarted
+        server gets new variations, not the first ones again."""
         self.asked = np.asarray(trajectory, float).reshape(-1, 3)
+        self.asked_take = None if take is None else int(take)
 
     def hand(self, dt: float) -> np.ndarray | None:
         """Where the hand is after another ``dt`` seconds."""
@@ -555,7 +561,10 @@ def rehearsal_handler(sim: "ReachySimServer"):
                 traj = np.asarray(request["trajectory"], float)
                 if traj.ndim != 2 or traj.shape[1] != 3 or not np.all(np.isfinite(traj)):
                     context.abort(grpc.StatusCode.INVALID_ARGUMENT, "a trajectory is a (T, 3) list of finite numbers")
-                sim.person.ask(traj)
+                take = request.get("take")
+                if take is not None and (isinstance(take, bool) or not isinstance(take, int) or take < 0):
+                    context.abort(grpc.StatusCode.INVALID_ARGUMENT, "a take is an index >= 0")
+                sim.person.ask(traj, take)
         return {"person": True}
 
     handler = grpc.unary_unary_rpc_method_handler(
