@@ -63,8 +63,9 @@ def nearest_letters(generated, reference, labels) -> tuple[list[str], np.ndarray
 def takes_out_of_step(trajectories: np.ndarray, labels, fraction: float = 0.25, max_takes: int = 8) -> dict | None:
     """How far two takes of a class are out of step at ``fraction`` of a take: on the DTW warping
     path between them (dtaidistance, positions), the steps j of one matched with step n of the
-    other, mean |j - n| per pair (both orders); the median and 90th percentile over every pair of
-    takes of a class (its first ``max_takes``), in steps and over n. None when no class has two takes."""
+    other, mean |j - n| per pair, both orders read off one path (a warping path is its reverse's
+    transposed); the median and 90th percentile over every pair of takes of a class (its first
+    ``max_takes``), in steps and over n. None when no class has two takes."""
     from dtaidistance import dtw_ndim
 
     x = np.asarray(trajectories, dtype=np.double)
@@ -73,11 +74,11 @@ def takes_out_of_step(trajectories: np.ndarray, labels, fraction: float = 0.25, 
     dev = []
     for c in dict.fromkeys(lab.tolist()):
         idx = np.flatnonzero(lab == c)[:max_takes]
-        for i in idx:
-            for j in idx:
-                if i != j:
-                    path = dtw_ndim.warping_path(np.ascontiguousarray(x[i]), np.ascontiguousarray(x[j]), use_c=True)
-                    dev.append(np.mean([abs(b - (n - 1)) for a, b in path if a == n - 1]))
+        for k, i in enumerate(idx):
+            for j in idx[k + 1 :]:
+                path = dtw_ndim.warping_path(np.ascontiguousarray(x[i]), np.ascontiguousarray(x[j]), use_c=True)
+                dev.append(np.mean([abs(b - (n - 1)) for a, b in path if a == n - 1]))  # step n of i
+                dev.append(np.mean([abs(a - (n - 1)) for a, b in path if b == n - 1]))  # step n of j
     if not dev:
         return None
     med = float(np.median(dev))
