@@ -35,6 +35,7 @@ def atomic_write(path: Path, write, suffix: str | None = None) -> None:
     interrupted write never leaves half a file.  The file gets the usual umask permissions
     (mkstemp would leave it 0600).  ``suffix`` of the temporary name (np.savez needs ".npz")."""
     path = Path(path)
+    _replaceable(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix or path.suffix + ".tmp")
     os.close(fd)
     try:
@@ -48,6 +49,23 @@ def atomic_write(path: Path, write, suffix: str | None = None) -> None:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _replaceable(path: Path) -> None:
+    """``path`` is absent or a regular file (a symlink to one): a device, FIFO, socket or folder
+    the user owns is never replaced by a file (the commands check their outputs before the work;
+    this is the last guard of every write)."""
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return
+    except OSError as e:
+        raise FileError(f"{path}: cannot write there ({e.strerror or e})") from None
+    if not stat.S_ISREG(st.st_mode):
+        what = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (a device, FIFO or socket)"
+        raise FileError(f"{path} is {what}; cernet writes only regular files and did not replace it")
 
 
 def write_text(path: Path, text: str) -> None:

@@ -225,7 +225,9 @@ def stopped_exit() -> typer.Exit:
 
 
 def check_output_file(path: Path) -> None:
-    """Before any work: ``path`` can be written as a file (not a folder, its folder writable)."""
+    """Before any work: ``path`` can be written as a file (not a folder, nor a device, FIFO or
+    socket, nor a symlink to one: those are never replaced; its folder writable, a file can be made
+    there)."""
     import os
 
     path = Path(path)
@@ -233,12 +235,49 @@ def check_output_file(path: Path) -> None:
     if path.is_dir():
         raise ValueError(f"{path} is a folder; give a file name")
     if path.exists() and not path.is_file():
-        raise ValueError(f"{path} is not a regular file")
+        raise ValueError(f"{path} is {_kind(path)}, not a regular file; cernet writes only regular files")
     parent = _existing_parent(path.parent)
     if not parent.is_dir():
         raise ValueError(f"{path}: {parent} is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise ValueError(f"{path}: not writable here")
+    _probe(parent, str(path))
+
+
+def _kind(path: Path) -> str:
+    """What a path that is neither a folder nor a regular file is, in words."""
+    import os
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return "not a regular file"
+    kinds = [
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISSOCK, "a socket"),
+        (stat.S_ISREG, "an existing file"),
+    ]
+    what = next((w for test, w in kinds if test(mode)), "not a regular file")
+    if Path(path).is_symlink():
+        return "a symlink to " + ("a file" if what == "an existing file" else what)
+    return what
+
+
+def _probe(folder: Path, what: str) -> None:
+    """A file can be made in ``folder`` (what atomic writes do): a folder that says it is writable
+    but makes no file (/proc, a read-only mount seen by root) is refused before the work."""
+    import os
+    import tempfile
+
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".cernet-probe-")
+    except OSError as e:
+        raise ValueError(f"{what}: cannot create a file in {folder} ({e.strerror or e})") from None
+    os.close(fd)
+    os.unlink(tmp)
 
 
 def _check_names(path: Path) -> None:
@@ -268,12 +307,13 @@ def check_output_dir(path: Path | None, need_bytes: int = 0) -> None:
     path = Path(path)
     _check_names(path)
     if path.exists() and not path.is_dir():
-        raise ValueError(f"--out {path} is an existing file; give a folder")
+        raise ValueError(f"--out {path} is {_kind(path)}; give a folder")
     parent = _existing_parent(path)
     if not parent.is_dir():
         raise ValueError(f"--out {path}: {parent} is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise ValueError(f"--out {path}: {parent} is not writable")
+    _probe(parent, f"--out {path}")
     free = shutil.disk_usage(parent).free
     if need_bytes and free < need_bytes:
         raise ValueError(f"--out {path}: only {free / 1e6:.1f} MB free there, the results need about {need_bytes / 1e6:.1f} MB")

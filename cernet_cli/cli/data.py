@@ -10,7 +10,16 @@ from typing import Annotated, Optional
 import typer
 from rich.markup import escape
 
-from cernet_cli.cli.common import RANGES, _check_json_path, console, friendly_errors, out, write_json
+from cernet_cli.cli.common import (
+    RANGES,
+    _check_json_path,
+    check_output_dir,
+    check_output_file,
+    console,
+    friendly_errors,
+    out,
+    write_json,
+)
 
 app = typer.Typer(
     help="Look at, describe and convert trajectory datasets (the built-in alphabet, "
@@ -137,6 +146,7 @@ def show(
     from cernet_cli.report.figures import plot_letters
 
     with friendly_errors():
+        check_output_file(out_png)  # before the work: a device or FIFO is refused, never replaced
         ds = load_source(src, letters=letters)
         ov = load_source(overlay, letters=letters) if overlay else None
         path = plot_letters(ds, out_png, title=title if title is not None else src, overlay=ov, labels=(src, overlay or ""))
@@ -186,6 +196,19 @@ def info(
         write_json(json_out, d)
 
 
+def import_target(out_npz: Path, src: str) -> Path:
+    """The file ``data import`` writes, checked before any work: ``--out DIR`` is DIR/<source
+    name>.npz; a file name gets .npz as ``save_dataset`` adds it.  A device, FIFO or socket (or a
+    symlink to one) is refused, never replaced or written beside (``--out /dev/full``)."""
+    if out_npz.is_dir():  # --out DIR: DIR/<source name>.npz, inside it
+        out_npz = out_npz / (Path(src.rstrip("/")).stem + ".npz")
+    check_output_file(out_npz)
+    if out_npz.suffix != ".npz":
+        final = out_npz.with_suffix(out_npz.suffix + ".npz") if out_npz.suffix else out_npz.with_suffix(".npz")
+        check_output_file(final)
+    return out_npz
+
+
 @app.command("import")
 def import_(
     src: Annotated[
@@ -226,7 +249,9 @@ def import_(
     label_key: Annotated[
         Optional[str], typer.Option("--label-key", help="LeRobot: labels from this episode or frame column, not the tasks.")
     ] = None,
-    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write a summary (JSON) here.")] = None,
+    json_out: Annotated[
+        Optional[Path], typer.Option("--json", help="Write a summary (JSON) here.", callback=_check_json_path)
+    ] = None,
 ):
     """Convert a raw .npy, a PbDlib folder or a LeRobot dataset into a cernet .npz dataset.
 
@@ -241,9 +266,8 @@ def import_(
 
     opts = {"ee_key": ee_key, "urdf": urdf, "tip_frame": tip_frame, "label_key": label_key, "degrees": degrees}
     with friendly_errors():
+        out_npz = import_target(out_npz, src)
         ds = load_source(src, fmt, letters, steps, lerobot=opts)
-        if out_npz.is_dir():  # --out DIR: DIR/<source name>.npz, inside it
-            out_npz = out_npz / (Path(src.rstrip("/")).stem + ".npz")
         path = save_dataset(ds, out_npz)
         console.print(escape(f"wrote {path}: {len(ds)} trajectories x {ds.steps} steps, classes {''.join(ds.classes)}"))
         write_json(
@@ -261,7 +285,9 @@ def export(
     robot_type: Annotated[
         Optional[str], typer.Option("--robot-type", help="info.json's robot_type (default: the dataset's robot).")
     ] = None,
-    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write a summary (JSON) here.")] = None,
+    json_out: Annotated[
+        Optional[Path], typer.Option("--json", help="Write a summary (JSON) here.", callback=_check_json_path)
+    ] = None,
 ):
     """Write a dataset (a recording, a generation's steps.npz, ...) as a LeRobotDataset v3.0 folder.
 
@@ -273,6 +299,7 @@ def export(
     from cernet_cli.data.lerobot import export_lerobot
 
     with friendly_errors():
+        check_output_dir(out_dir)  # before the work: a folder (a device, FIFO or file is refused)
         ds = load_source(src, letters=letters)
         path = export_lerobot(ds, out_dir, robot_type=robot_type)
         extra = [k for k in ("joints", "commands", "timestamps") if getattr(ds, k) is not None]

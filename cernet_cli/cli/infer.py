@@ -275,8 +275,10 @@ def infer(
     from cernet_cli.model.memory import load_model
 
     with friendly_errors():
+        from cernet_cli.cli.common import check_output_dir
         from cernet_cli.compute import apply_threads
 
+        check_output_dir(out)  # before the work (None: no --out)
         apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
         recipe = Recipe(new_spelling("--recipe", recipe.value))
         mem = load_model(model, seed=model_seed)

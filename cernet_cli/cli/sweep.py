@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 from rich.markup import escape
 
-from cernet_cli.cli.common import JsonOpt, console, friendly_errors, new_spelling, write_json
+from cernet_cli.cli.common import JsonOpt, check_output_dir, console, friendly_errors, new_spelling, write_json
 from cernet_cli.progress import StepProgress
 
 
@@ -123,6 +123,7 @@ def sweep(
     from cernet_cli.training.sweep import expand_grid, run_sweep
 
     with friendly_errors():
+        check_output_dir(out)  # before the work: a folder (a device, FIFO or file is refused)
         if rule is not None:
             rule = ",".join(new_spelling("--rule", r) for r in rule.split(","))
         flags = {"preset": preset, "rule": rule, "lr": lr, "seeds": seeds, "first_seed": first_seed, "epochs": epochs}
