@@ -105,7 +105,7 @@ def test_json_at_a_node_is_refused_untouched(model_dir, data_file, tmp_path, nam
     assert not out.exists()  # refused before the work
 
 
-@pytest.mark.parametrize("name", ["generate", "data export", "data import", "train"])
+@pytest.mark.parametrize("name", [n for n in NAMES if n not in NO_JSON])
 def test_json_where_no_file_can_be_made_is_refused_first(model_dir, data_file, tmp_path, name):
     # before: `generate --json /proc/version` ran the whole generation, then failed to write it
     out = tmp_path / ("out.npz" if name in FILE_OUT else "out")
@@ -114,9 +114,11 @@ def test_json_where_no_file_can_be_made_is_refused_first(model_dir, data_file, t
     assert not out.exists()
 
 
-def test_out_where_no_folder_can_be_made_is_refused_first(model_dir, tmp_path):
+@pytest.mark.parametrize("name", NAMES)
+def test_out_where_no_file_can_be_made_is_refused_first(model_dir, data_file, tmp_path, name):
     summary = tmp_path / "summary.json"
-    r = invoke("generate", "--model", model_dir, "--letters", "a", "--out", "/proc/cernet_G", "--json", summary)
+    out = "/proc/cernet_out.npz" if name in FILE_OUT else "/proc/cernet_out"
+    r = invoke(*_args(_commands(model_dir, data_file)[name], out, None if name in NO_JSON else summary))
     assert "/proc" in _refused(r) and not summary.exists()
 
 
