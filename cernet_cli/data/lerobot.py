@@ -42,6 +42,8 @@ CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000  # files per chunk folder
 DATA_FILE_MB = 100  # largest data file
 VIDEO_FILE_MB = 200
+MAX_TEMPLATE = 1024  # longest data_path template
+MAX_SPEC_WIDTH = 32  # widest field a data_path's format spec may ask for (LeRobot's are :03d, :06d)
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EE_KEY, STATE_KEY, ACTION_KEY, TIME_KEY = "observation.ee_pos", "observation.state", "action", "observation.sample_time"
@@ -322,6 +324,7 @@ def read_info(root: Path) -> dict:
 
 def _check_template(template: str, fields: tuple[str, ...], where: Path) -> None:
     """A ``data_path`` may name only ``fields`` (plain, with a format spec such as ``:03d``)."""
+    import re
     import string
 
     try:
@@ -334,6 +337,33 @@ def _check_template(template: str, fields: tuple[str, ...], where: Path) -> None
             f"{where}: data_path {readers.short(template)} names {readers.short(wrong[0])}; it may "
             f"name only {' and '.join('{' + f + '}' for f in fields)}"
         )
+    if len(template) > MAX_TEMPLATE:
+        raise LeRobotError(f"{where}: data_path is {len(template):,} characters; a path template is at most {MAX_TEMPLATE:,}")
+    for _, f, spec, _ in string.Formatter().parse(template):  # bounded before anything is formatted
+        if f is None or not spec:
+            continue
+        sizes = [int(n) for n in re.findall(r"\d+", spec)]
+        if not re.fullmatch(r"[0-9a-zA-Z<>=^+\- #,_.]*", spec) or any(n > MAX_SPEC_WIDTH for n in sizes):
+            raise LeRobotError(
+                f"{where}: data_path {readers.short(template)} formats {{{f}}} as {readers.short(spec)}; "
+                f"a format spec is a plain width of at most {MAX_SPEC_WIDTH} (such as :03d)"
+            )
+
+
+def check_totals(root: Path, info: dict, eps: list[dict], frames: list[dict] | None = None, key: str = "") -> None:
+    """meta/info.json's ``total_episodes`` (against the episode index) and ``total_frames`` (against
+    the frames of the data files, ``frames[i][key]``), where it gives them: a count that is not the
+    dataset's (a folder edited or copied in part) is refused, not read as something else."""
+    where = str(root / "meta" / "info.json")
+    n = readers.get(info, "total_episodes", "int", where, default=None, lo=0, hi=readers.MAX_INT, error=LeRobotError)
+    if n is not None and n != len(eps):
+        raise LeRobotError(f"{where}: total_episodes is {n:,}, but the episode index lists {len(eps):,} episode(s)")
+    if frames is None:
+        return
+    n = readers.get(info, "total_frames", "int", where, default=None, lo=0, hi=readers.MAX_INT, error=LeRobotError)
+    real = sum(len(f[key]) for f in frames)
+    if n is not None and n != real:
+        raise LeRobotError(f"{where}: total_frames is {n:,}, but the data files hold {real:,} frames of these episodes")
 
 
 def _data_file(root: Path, info: dict, **fields) -> Path:
@@ -644,6 +674,7 @@ def import_lerobot(
     eps, tasks = read_episodes(root, info)
     if not eps:
         raise LeRobotError(f"{root}: no episodes")
+    check_totals(root, info, eps)
     source, widths = plan_columns(feats, ee_key, urdf)
     raw: tuple[str, ...] = ()
     if label_key is not None and label_key not in eps[0]:
@@ -651,6 +682,7 @@ def import_lerobot(
             raise LeRobotError(f"no episode column or feature {label_key!r} for --label-key")
         raw = (label_key,)
     frames = read_frames(eps, {k: w for k, w in widths.items() if k not in raw}, raw)
+    check_totals(root, info, eps, frames, source)
     check_frames(frames, eps, fps, [k for k in (source, STATE_KEY, ACTION_KEY, TIME_KEY) if k in widths])
     names = _names(feats[STATE_KEY], widths[STATE_KEY]) if STATE_KEY in widths else None
     for f in frames:
