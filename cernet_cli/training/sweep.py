@@ -54,6 +54,7 @@ DEFAULTS = {
     "epochs": FALLBACK["epochs"],
 }
 SETTINGS = ("data", "save_every")  # of the whole sweep, not axes
+MAX_RUNS = 10_000  # runs in one sweep: a larger grid is refused up front (its every run is checked before any starts)
 
 
 def grid_options() -> dict[str, tuple[str, Option]]:
@@ -156,6 +157,7 @@ def expand_grid(grid: dict) -> list[RunSpec]:
     g = {**DEFAULTS, **grid}
     g["preset"] = [str(p).upper() if isinstance(p, str) and len(p) == 1 else p for p in _as_list(g["preset"])]
     axes = {k: _as_list(v) for k, v in g.items()}
+    _check_size(axes)
     several = [k for k, v in axes.items() if len(v) > 1 and k not in ("preset", "rule")]
     specs: dict[str, RunSpec] = {}
     for combo in itertools.product(*axes.values()):
@@ -184,6 +186,28 @@ def expand_grid(grid: dict) -> list[RunSpec]:
     if specs and all(s.error for s in specs.values()):
         raise ConfigError(next(iter(specs.values())).error)
     return list(specs.values())
+
+
+def grid_size(axes: dict[str, list]) -> int:
+    """How many runs the grid's ``axes`` make (per rule, the axes that apply to it), before any is built."""
+    total = 0
+    for r in dict.fromkeys(axes["rule"]):
+        rule = rule_name(r) if isinstance(r, str) else r
+        n = 1
+        for k, v in axes.items():
+            if k != "rule" and (k not in TRAIN_OPTIONS or _applies(rule, k)):
+                n *= len(v)
+        total += n
+    return total
+
+
+def _check_size(axes: dict[str, list]) -> None:
+    n = grid_size(axes)
+    if n > MAX_RUNS:
+        sizes = " x ".join(f"{len(v):,} {k}" for k, v in axes.items() if len(v) > 1)
+        raise ConfigError(
+            f"the grid is {n:,} runs ({sizes}), more than one sweep takes ({MAX_RUNS:,}); give fewer values, or split it into several sweeps"
+        )
 
 
 def _value(conf: TrainConfig, key: str):
