@@ -35,7 +35,6 @@ def atomic_write(path: Path, write, suffix: str | None = None) -> None:
     interrupted write never leaves half a file.  The file gets the usual umask permissions
     (mkstemp would leave it 0600).  ``suffix`` of the temporary name (np.savez needs ".npz")."""
     path = Path(path)
-    _replaceable(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix or path.suffix + ".tmp")
     os.close(fd)
     try:
@@ -53,8 +52,9 @@ def atomic_write(path: Path, write, suffix: str | None = None) -> None:
 
 def _replaceable(path: Path) -> None:
     """``path`` is absent or a regular file (a symlink to one): a device, FIFO, socket or folder
-    the user owns is never replaced by a file (the commands check their outputs before the work;
-    this is the last guard of every write)."""
+    a user names is never replaced by a JSON file (the commands check their outputs before the
+    work; this is the last guard of every ``write_json``).  ``atomic_write`` itself renames over
+    whatever is there: cernet's own files in its folders (a calibration cache) are replaced."""
     import stat
 
     try:
@@ -112,6 +112,7 @@ def write_json(path: str | os.PathLike | None, data, indent: int | None = 2) -> 
     if path is None:
         return None
     path = Path(path)
+    _replaceable(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_text(path, json_text(data, indent) + "\n")
     return path

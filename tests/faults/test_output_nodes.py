@@ -123,8 +123,8 @@ def test_out_where_no_file_can_be_made_is_refused_first(model_dir, data_file, tm
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_no_write_replaces_a_node(tmp_path, kind):
-    # the last guard under every command: an atomic write never renames a file over a node
+def test_no_json_write_replaces_a_node(tmp_path, kind):
+    # the last guard under every command's --json: write_json never renames a file over a node
     from cernet_cli.files import FileError, write_json
 
     node = _make(kind, tmp_path / "null")
