@@ -17,8 +17,13 @@ from __future__ import annotations
 
 import os
 
+from cernet_cli.readers import env_number
+
 # units x sequences in one step at which a second thread starts to pay on an idle machine
 LARGE_WORK = 50_000
+# most threads one process asks for (--threads, CERNET_THREADS, OMP_NUM_THREADS): more are never
+# faster at these sizes (bench/threads.py), and 100,000 ran out of memory starting them
+MAX_THREADS = 256
 
 
 def cpu_count() -> int:
@@ -64,13 +69,12 @@ def free_cores(interval: float = 0.25) -> float:
 def choose_threads(work: int = 0, requested: int | None = None) -> tuple[int, str]:
     """(threads, why) for a job of ``work`` units x sequences per step."""
     if requested is not None:
-        if requested < 1:
-            raise ValueError(f"threads must be >= 1, got {requested}")
+        if not 1 <= requested <= MAX_THREADS:
+            raise ValueError(f"threads must be in 1..{MAX_THREADS}, got {requested}")
         return int(requested), "--threads"
     for var in ("CERNET_THREADS", "OMP_NUM_THREADS"):
-        v = os.environ.get(var, "").strip()
-        if v.isdigit() and int(v) >= 1:
-            return int(v), var
+        if os.environ.get(var, "").strip():  # set: a whole number in range, or one line naming it
+            return int(env_number(var, 1, 1, MAX_THREADS, whole=True, unset="cernet's thread policy")), var
     if work < LARGE_WORK:
         return 1, "small ops: one thread is fastest"
     n = max(1, min(cpu_count(), int(free_cores())))

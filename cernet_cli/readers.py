@@ -27,13 +27,51 @@ MAX_JSON_BYTES = 64 * 2**20  # a config, a summary, LeRobot metadata
 MAX_TOML_BYTES = 2**20  # a joint map, a sweep grid
 MAX_DEPTH = 32  # nesting of JSON/TOML objects and lists
 MAX_INT = 2**63 - 1  # an integer in a file fits an int64
-MAX_ARCHIVE_BYTES = int(os.environ.get("CERNET_MAX_READ_MB", "4096")) * 2**20  # inflated .npz members, all together
+MAX_ARCHIVE_BYTES: int | None = None  # inflated .npz members, all together; None: CERNET_MAX_READ_MB (archive_limit)
+MAX_READ_MB = (1, 10**7, 4096)  # CERNET_MAX_READ_MB: lowest, highest, default (MB)
 MAX_MEMBERS = 4096  # files in one archive
 MAX_TEXT = 200  # longest value quoted in a message
 
 
 class ReadError(ValueError):
     """A file cernet will not read; the message names it and says why."""
+
+
+class EnvError(ValueError):
+    """An environment variable cernet reads holds a value it will not use (one line, exit 2)."""
+
+
+def env_number(
+    name: str, default: float, lo: float, hi: float, whole: bool = False, unit: str = "", unset: str | None = None
+) -> float:
+    """The environment variable ``name`` as a finite number in ``[lo, hi]`` (``whole``: an
+    integer); unset or empty: ``default``.  Anything else is an :class:`EnvError` naming the
+    variable, its value and its range (``unset``: what its absence means, default ``default``),
+    where the value is used (never at import)."""
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        v = int(text) if whole else float(text)
+    except ValueError:
+        v = None
+    if v is None or not math.isfinite(v) or not lo <= v <= hi:
+        kind = "a whole number" if whole else "a number"
+        shown = text if len(text) <= 40 else text[:37] + "..."
+        raise EnvError(
+            f"environment variable {name}={shown}: must be {kind}{unit} in {lo:g}..{hi:g} "
+            f"(unset: {unset or f'{default:g}'}); fix or unset it"
+        )
+    return v
+
+
+def archive_limit() -> int:
+    """Bytes the members of one archive may inflate to: ``MAX_ARCHIVE_BYTES``, else
+    ``CERNET_MAX_READ_MB`` megabytes (default 4096)."""
+    if MAX_ARCHIVE_BYTES is not None:
+        return MAX_ARCHIVE_BYTES
+    lo, hi, default = MAX_READ_MB
+    return int(env_number("CERNET_MAX_READ_MB", default, lo, hi, unit=" of megabytes") * 2**20)
 
 
 def short(v: Any, n: int = 60) -> str:
@@ -279,9 +317,9 @@ def check_archive(
 ) -> list[zipfile.ZipInfo]:
     """The members of a zip (``.npz``) archive, sized from its central directory before anything is
     inflated: refused when they would inflate to more than ``limit`` bytes (default
-    ``MAX_ARCHIVE_BYTES``) or are too many.  (zipfile never inflates a member past the size the
+    ``archive_limit()``) or are too many.  (zipfile never inflates a member past the size the
     directory gives, so the directory's sizes bound what is read.)"""
-    limit = MAX_ARCHIVE_BYTES if limit is None else limit
+    limit = archive_limit() if limit is None else limit
     path = check_regular(path, what, error)
     try:
         with zipfile.ZipFile(path) as z:
