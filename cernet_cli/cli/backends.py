@@ -12,51 +12,68 @@ from cernet_cli.cli.common import JsonOpt, console, friendly_errors, out, write_
 
 def backend_info() -> list[dict]:
     """What each discovered backend is, whether it works here, and what is missing if not."""
-    from cernet_cli.robot.backend import BackendError
-    from cernet_cli.robot.registry import discover, install_hint
+    from cernet_cli.robot.registry import discover, plugin_error
 
     rows = []
     for name, entry in discover().items():
-        row = {
-            "name": name,
-            "entry_point": entry.value,
-            "distribution": entry.dist,
-            "usable": False,
-            "missing": [],
-            "install": None,
-            "description": "",
-            "options": [],
-            "features": {},
-            "shadowed": entry.shadowed,
-        }
         try:
-            cls = entry.load()
-            miss = cls.missing()
-        except Exception as e:  # a broken plugin must not hide the others
-            row["broken"] = True
-            row["error"] = str(e) if isinstance(e, BackendError) else f"{type(e).__name__}: {e}"
-            row["install"] = f"fix or uninstall {entry.dist}" if entry.dist else install_hint(name)
-            rows.append(row)
-            continue
-        row.update(
-            description=cls.description,
-            missing=miss,
-            usable=not miss,
-            features=asdict(cls.features),
-            options=[{"name": o.name, "default": o.default, "help": o.help} for o in cls.options],
-        )
-        if miss:
-            row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
-        by = cls.missing_by_variant()
-        if by:
-            row["variants"] = {v: {"usable": not m and not miss, "missing": m} for v, m in by.items()}
-            if not miss and all(by.values()):  # no way of reaching the robot works here
-                row["usable"] = False
-                row["missing"] = sorted({m for ms in by.values() for m in ms})
-            if any(by.values()):
-                row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
-        rows.append(row)
+            rows.append(_backend_row(name, entry))
+        except BaseException as e:  # a plugin failing anywhere (its import, a property of its class) is its own row
+            why = plugin_error(e)
+            if why is None:  # a real Ctrl-C or stop signal: the command stops
+                raise
+            rows.append(_broken_row(name, entry, why))
     return rows
+
+
+def _blank_row(name: str, entry) -> dict:
+    return {
+        "name": name,
+        "entry_point": entry.value,
+        "distribution": entry.dist,
+        "usable": False,
+        "missing": [],
+        "install": None,
+        "description": "",
+        "options": [],
+        "features": {},
+        "shadowed": entry.shadowed,
+    }
+
+
+def _broken_row(name: str, entry, why: str) -> dict:
+    from cernet_cli.robot.registry import install_hint
+
+    row = _blank_row(name, entry)
+    row.update(broken=True, error=why, install=f"fix or uninstall {entry.dist}" if entry.dist else install_hint(name))
+    return row
+
+
+def _backend_row(name: str, entry) -> dict:
+    """One backend's row; whatever its plugin raises (importing it, reading its options) goes up."""
+    from cernet_cli.robot.registry import install_hint
+
+    row = _blank_row(name, entry)
+    cls = entry.load()
+    miss = cls.missing()
+    row.update(
+        description=str(cls.description),
+        missing=miss,
+        usable=not miss,
+        features=asdict(cls.features),
+        options=[{"name": o.name, "default": o.default, "help": o.help} for o in cls.options],
+    )
+    if miss:
+        row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
+    by = cls.missing_by_variant()
+    if by:
+        row["variants"] = {v: {"usable": not m and not miss, "missing": m} for v, m in by.items()}
+        if not miss and all(by.values()):  # no way of reaching the robot works here
+            row["usable"] = False
+            row["missing"] = sorted({m for ms in by.values() for m in ms})
+        if any(by.values()):
+            row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
+    return row
 
 
 def backends(json_out: JsonOpt = None):

@@ -24,14 +24,17 @@ class BackendEntry:
 
     def load(self) -> type[Backend]:
         """The backend class; a plugin that fails to import (it raises, has a SyntaxError, calls
-        sys.exit) is a BackendError naming it, so it never takes the command or the others down."""
+        sys.exit, raises KeyboardInterrupt itself) is a BackendError naming it, so it never takes the
+        command or the others down."""
         try:
             cls = self._ep.load()
         except ImportError as e:
             what = f"the distribution {self.dist!r}" if self.dist else "the package that provides it"
             raise BackendError(f"backend {self.name!r} could not be imported ({e}); reinstall {what}") from None
-        except (Exception, SystemExit) as e:  # noqa: BLE001 -- a broken plugin, said in one line
-            why = f"called sys.exit({e.code!r})" if isinstance(e, SystemExit) else f"{type(e).__name__}: {e}"
+        except (Exception, SystemExit, KeyboardInterrupt) as e:  # noqa: BLE001 -- a broken plugin, said in one line
+            if plugin_error(e) is None:  # a real Ctrl-C or stop signal while importing: the command stops
+                raise
+            why = f"called sys.exit({e.code!r})" if isinstance(e, SystemExit) else plugin_error(e)
             raise BackendError(
                 f"backend {self.name!r} ({self.value}, from {self.dist or 'an unknown package'}) is "
                 f"broken: importing it {'' if isinstance(e, SystemExit) else 'raised '}{why}"
@@ -39,6 +42,25 @@ class BackendEntry:
         if not (isinstance(cls, type) and issubclass(cls, Backend)):
             raise BackendError(f"entry point {self.name!r} = {self.value} is not a cernet Backend class")
         return cls
+
+
+def plugin_error(e: BaseException) -> str | None:
+    """What a plugin's failure ``e`` says in one line, or None when ``e`` is a stop the command
+    must go on with: a Ctrl-C or stop signal that really arrived (``cernet_cli.signals`` saw it),
+    not a KeyboardInterrupt the plugin's own code raised."""
+    from cernet_cli import signals
+
+    if isinstance(e, BackendError):
+        return str(e)
+    if isinstance(e, SystemExit):
+        return f"called sys.exit({e.code!r})"
+    if isinstance(e, KeyboardInterrupt):
+        if isinstance(e, signals.Stopped) or signals.received() is not None:
+            return None
+        return f"KeyboardInterrupt{f': {e}' if str(e) else ''} (its own code raised it; no Ctrl-C came)"
+    if isinstance(e, Exception):
+        return f"{type(e).__name__}: {e}"
+    return None
 
 
 def install_hint(name: str) -> str:

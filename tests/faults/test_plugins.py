@@ -93,3 +93,66 @@ def test_the_builtin_sim_is_what_backend_sim_gets(site, monkeypatch):
         registry.get_backend_class("quit")
     with pytest.raises(registry.BackendError, match="SyntaxError"):
         registry.get_backend_class("syn")
+
+
+# issue 42, item 15: a plugin class whose options raise when read, and a module that raises
+# KeyboardInterrupt at import (no Ctrl-C came): each its own broken row, every other backend listed.
+MORE = {
+    "optplug": (
+        "opts",
+        "from cernet_cli.robot.backend import Backend\n\n"
+        "class _Meta(type(Backend)):\n"
+        "    @property\n"
+        "    def options(cls):\n"
+        "        raise RuntimeError('options lookup failed')\n\n"
+        "class X(Backend, metaclass=_Meta):\n    description = 'its options raise'\n",
+        "X",
+    ),
+    "propplug": (
+        "prop",
+        "from cernet_cli.robot.backend import Backend\n\n"
+        "class X(Backend):\n    @property\n    def options(self):\n        return ()\n",
+        "X",
+    ),
+    "intplug": ("int", "raise KeyboardInterrupt\n", "X"),
+}
+
+
+@pytest.fixture(scope="module")
+def site_more(tmp_path_factory):
+    root = tmp_path_factory.mktemp("site_more")
+    for dist, (name, code, cls) in MORE.items():
+        (root / f"{dist}.py").write_text(code)
+        info = root / f"{dist}-0.1.dist-info"
+        info.mkdir()
+        (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
+        (info / "entry_points.txt").write_text(f"[cernet.backends]\n{name} = {dist}:{cls}\n")
+    return root
+
+
+def test_backends_lists_plugins_whose_options_or_import_fail(site_more, tmp_path):
+    # before: a traceback (options raised), or "interrupted" and nothing listed (KeyboardInterrupt at import)
+    r = _cernet(site_more, "backends", "--json", tmp_path / "b.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr and "interrupted" not in r.stderr
+    rows = {row["name"]: row for row in json.loads((tmp_path / "b.json").read_text())["backends"]}
+    assert rows["opts"]["broken"] and "RuntimeError: options lookup failed" in rows["opts"]["error"]
+    assert rows["prop"]["broken"] and "TypeError" in rows["prop"]["error"]  # a property, not a tuple of options
+    assert rows["int"]["broken"] and "KeyboardInterrupt" in rows["int"]["error"] and "no Ctrl-C" in rows["int"]["error"]
+    assert {"sim", "reachy", "dynamixel"} <= set(rows) and rows["sim"]["usable"]
+    for name in ("opts", "prop", "int"):
+        assert name in r.stdout  # a row in the table too
+
+
+def test_a_real_ctrl_c_while_a_plugin_imports_still_stops(site_more, monkeypatch):
+    from cernet_cli import signals
+    from cernet_cli.robot import registry
+
+    monkeypatch.syspath_prepend(str(site_more))
+    entry = registry.discover()["int"]
+    monkeypatch.setitem(signals._state, "signal", 2)  # cernet's SIGINT handler saw a Ctrl-C
+    with pytest.raises(KeyboardInterrupt):
+        entry.load()
+    monkeypatch.setitem(signals._state, "signal", None)
+    with pytest.raises(registry.BackendError, match="KeyboardInterrupt"):
+        entry.load()
