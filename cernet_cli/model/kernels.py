@@ -104,3 +104,78 @@ class NumbaWindow:
             torch.as_tensor(np.stack(dCs)).to(dev, dt),
             torch.as_tensor(np.stack(preds)).to(dev, dt),
         )
+
+
+# --- the numba training kernel: loss_and_grads for a whole ensemble in one call -----------------
+def numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+_POOL: dict = {}
+
+
+def _pool():
+    """Threads for the members (torch's intra-op thread count, set by ``compute.apply_threads``);
+    None for one."""
+    n = torch.get_num_threads()
+    if n <= 1:
+        return None
+    if n not in _POOL:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL[n] = ThreadPoolExecutor(n, thread_name_prefix="cernet-bptt")
+    return _POOL[n]
+
+
+def _layers(ps, E: int) -> tuple:
+    # per-layer (E, ...) float32 arrays sharing the tensors' memory; an empty list (a single layer's
+    # W_hh) becomes one unused (E, 1, 1) array, which keeps the tuple's type
+    arrs = tuple(p.detach().numpy() for p in ps)
+    return arrs or (np.zeros((E, 1, 1), dtype=np.float32),)
+
+
+def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, weight, truncate, want):
+    """``bptt.loss_and_grads`` (zero start state, float32, CPU) by the compiled ensemble kernel
+    (model/bptt_numba.py): the same (loss (E,), {name: grad} or None, dL/dC or None, predictions)."""
+    from cernet_cli.model.bptt_numba import member
+
+    E, B, T, D = net.E, C.shape[1], y.shape[2], y.shape[3]
+    weight = 1.0 / (B * T) if weight is None else weight  # the mean over steps and takes
+    w = weight.detach().numpy() if torch.is_tensor(weight) else np.full(T, float(weight), np.float32)
+    weights = (
+        _layers(net.W_r, E),
+        _layers(net.b_r, E),
+        _layers(net.W_hh, E),
+        net.W_c.detach().numpy(),
+        net.W_o.detach().numpy(),
+        net.b_o.detach().numpy(),
+        net.inv_tau.numpy().astype(np.float32),
+        net.alpha.numpy().astype(np.float32),
+    )
+    Cn = np.ascontiguousarray(C.detach().expand(E, B, C.shape[2]).numpy())
+    yn = np.ascontiguousarray(y.detach().numpy().transpose(0, 2, 1, 3))  # (E or 1, T, B, D): a step's rows together
+    out = (np.empty(E, np.float64), np.empty((E, B, T, D), np.float32), np.zeros((E, B, C.shape[2]), np.float32))
+    grads = tuple(tuple(np.empty_like(a) for a in layer) for layer in weights[:3]) + tuple(np.empty_like(a) for a in weights[3:6])
+    flags = (bool(feedback), net.cfg.activation == "leaky_relu", int(truncate or 0), bool(want.want_params), bool(want.want_C))
+    w = w.astype(np.float32)
+    pool = _pool()
+    if pool is None or E == 1:
+        for e in range(E):
+            member(e, weights, Cn, yn, w, flags, out, grads)
+    else:
+        list(pool.map(lambda e: member(e, weights, Cn, yn, w, flags, out, grads), range(E)))
+    loss = torch.from_numpy(out[0]).to(torch.float32)
+    pred = torch.from_numpy(out[1])
+    dC = torch.from_numpy(out[2]) if want.want_C else None
+    if not want.want_params:
+        return loss, None, dC, pred
+    g_r, g_br, g_hh, g_c, g_o, g_bo = grads
+    named = {f"W_r.{n}": g_r[n] for n in range(net.n_layers)}
+    named.update({f"b_r.{n}": g_br[n] for n in range(net.n_layers)})
+    named.update({f"W_hh.{n}": g_hh[n] for n in range(net.n_layers - 1)})
+    named.update({"W_c": g_c, "W_o": g_o, "b_o": g_bo})
+    return loss, {k: torch.from_numpy(v) for k, v in named.items()}, dC, pred

@@ -63,34 +63,61 @@ def prefix_weights(T: int, B: int, share: float = 1.0) -> torch.Tensor:
     return (1 - share) * torch.full((T,), 1.0 / (T * B)) + share * prefix
 
 
+def gradient_kernel(config: TrainConfig) -> str:
+    """What computes a BPTT run's gradients: "autograd" (the check), "numba" (model/bptt_numba.py)
+    or "torch" (model/bptt.py), from ``config.kernel`` (auto: numba for float32 on the CPU)."""
+    from cernet_cli.model.kernels import numba_available
+    from cernet_cli.training.config import ConfigError
+
+    if config.rule.autograd:
+        return "autograd"
+    fits = config.device == "cpu" and config.dtype == "float32"
+    if config.kernel == "numba":
+        if not fits:
+            raise ConfigError(f"--kernel numba computes float32 on the CPU, not {config.dtype} on {config.device}")
+        if not numba_available():
+            raise ConfigError("--kernel numba needs numba: pip install numba (or --kernel torch)")
+        return "numba"
+    return "numba" if config.kernel == "auto" and fits and numba_available() else "torch"
+
+
+def gradients(by: str, net: CERNet, C: torch.Tensor, x: torch.Tensor, truncate, want_C: bool, weight):
+    """``bptt.loss_and_grads`` of Eq. 7 with feedback from a zero state, by the kernel ``by`` ("numba" | "torch")."""
+    if by == "numba":
+        from cernet_cli.model.bptt import Want
+        from cernet_cli.model.kernels import numba_loss_and_grads
+
+        return numba_loss_and_grads(net, C, x, True, weight, truncate, Want(True, want_C))
+    return loss_and_grads(net, C, x, truncate=truncate, want_C=want_C, weight=weight)
+
+
 def bptt_epoch(
     net: CERNet,
     C: torch.Tensor,
     x: torch.Tensor,
     named,
-    autograd: bool = False,
+    by: str = "torch",
     truncate: int | None = None,
     codes=None,
     weight=None,
 ) -> torch.Tensor:
     """Gradients of Eq. 7 into every parameter's ``.grad``; returns the per-seed loss (E,).
+    ``by``: what computes them, "numba" | "torch" (``gradients``) or "autograd" (the check).
     ``codes`` (training/take_codes.py): the per-take class vectors replace ``C``; dL/dC goes to ``codes.grad``.
     ``weight``: per-step loss weights (``prefix_weights``; None: the mean)."""
-    if codes is not None:
-        if autograd:
+    if by == "autograd":  # reference path
+        if codes is not None:
             raise ValueError("take_codes is implemented in the hand-written BPTT only (autograd=False)")
-        per_seed, grads, codes.grad, _ = loss_and_grads(net, codes.C, x, truncate=truncate, want_C=True, weight=weight)
-        for name, p in named:
-            p.grad = grads[name]
-        return per_seed.detach()
-    if autograd:  # reference path
         _, terms, _ = net(C, x)
         per_seed = terms.mean(dim=(1, 2))  # (E,)
         for _, p in named:
             p.grad = None
         per_seed.sum().backward()
         return per_seed.detach()
-    per_seed, grads, _, _ = loss_and_grads(net, C.expand(net.E, -1, -1), x, truncate=truncate, weight=weight)  # bptt.py
+    Cs = codes.C if codes is not None else C.expand(net.E, -1, -1)
+    per_seed, grads, dC, _ = gradients(by, net, Cs, x, truncate, codes is not None, weight)
+    if codes is not None:
+        codes.grad = dC
     for name, p in named:
         p.grad = grads[name]
     return per_seed.detach()
@@ -205,7 +232,8 @@ class BPTTRule:
         r, cfg, device = config.rule, data.cfg, config.device
         check_settings(cfg, r.lr)
         self.cfg, self.epochs, self.out, self.seed_list = cfg, config.epochs, out, data.seed_list
-        self.lr, self.truncate, self.autograd, self.identity = r.lr, r.truncate, r.autograd, data.identity
+        self.lr, self.truncate, self.identity = r.lr, r.truncate, data.identity
+        self.by = gradient_kernel(config)  # autograd | numba | torch
         self.batch = r.batch
         self.prefix_loss = bool(r.prefix_loss)
         self.prefix_share = float(r.prefix_share)  # resolve: 1 unless given or the recipe's
@@ -261,7 +289,7 @@ class BPTTRule:
         if self.batch is not None and self.batch < self.x.shape[1]:
             return self.minibatch_epoch(epoch)
         w = self.weight(self.x.shape[1])
-        loss = bptt_epoch(self.net, self.C, self.x, self.named, self.autograd, self.truncate, self.codes, w).cpu().numpy()
+        loss = bptt_epoch(self.net, self.C, self.x, self.named, self.by, self.truncate, self.codes, w).cpu().numpy()
         if not self.keep_best(epoch, loss):
             return None
         clip_per_member(self.params, K.GRAD_CLIP)
@@ -314,14 +342,8 @@ class BPTTRule:
             self.codes.t += 1  # one step per take per epoch (TakeCodes.step)
         loss = torch.zeros(self.net.E, dtype=torch.float64)
         for rows in order.to(self.x.device).split(self.batch):
-            batch_loss, grads, dC, _ = loss_and_grads(
-                self.net,
-                self.class_vectors(rows),
-                self.x[:, rows],
-                truncate=self.truncate,
-                want_C=self.codes is not None,
-                weight=self.weight(len(rows)),
-            )
+            C, x, w = self.class_vectors(rows), self.x[:, rows], self.weight(len(rows))
+            batch_loss, grads, dC, _ = gradients(self.by, self.net, C, x, self.truncate, self.codes is not None, w)
             loss += batch_loss.detach().cpu().double() * (len(rows) / N)
             for name, p in self.named:
                 p.grad = grads[name]

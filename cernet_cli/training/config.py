@@ -37,6 +37,7 @@ MAX_SEEDS = 100
 MAX_COPIES = 100
 MAX_LR = 10.0
 
+KERNELS = ("auto", "numba", "torch")
 MODEL_OPTIONS = ("preset", "nodes", "tau", "alpha", "activation")
 FALLBACK = {"preset": "E", "seeds": 1, "epochs": 1500, "activation": "tanh"}  # what no recipe set
 
@@ -516,6 +517,15 @@ class TrainConfig:
         cli=False,
     )
     dtype: str = opt("float32", "str", "torch dtype of the weights.", choices=("float32", "float64"), cli=False, sweep=False)
+    kernel: str = opt(
+        "auto",
+        "str",
+        "bptt: what computes the gradients: numba (one compiled function an epoch, the seeds on "
+        "parallel threads: model/bptt_numba.py) or torch (torch's ops: model/bptt.py); the same "
+        "numbers to float tolerance. Default auto: numba for float32 on the CPU, torch elsewhere.",
+        choices=KERNELS,
+        sweep=False,
+    )
     rule: BPTTConfig | ReleaseConfig = field(default_factory=BPTTConfig)
 
     def validate(self) -> TrainConfig:
@@ -731,7 +741,7 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
     return out.validate()
 
 
-RUN_SETTINGS = ("data", "save_every", "threads", "device")  # where and how often, not what is trained
+RUN_SETTINGS = ("data", "save_every", "threads", "device", "kernel")  # where and how often, not what is trained
 
 
 def resume_key(config: dict) -> dict:

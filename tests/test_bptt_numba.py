@@ -1,0 +1,87 @@
+"""The compiled training kernel (model/bptt_numba.py) must give the torch path's loss, gradients,
+dL/dC and predictions (model/bptt.py, itself checked against autograd in tests/test_bptt.py)."""
+
+import numpy as np
+import pytest
+import torch
+
+from cernet_cli.model.bptt import Want, loss_and_grads
+from cernet_cli.model.network import CERNet, ModelConfig
+
+pytest.importorskip("numba")
+
+from cernet_cli.model.bptt_numba import tanh  # noqa: E402
+from cernet_cli.model.kernels import numba_loss_and_grads  # noqa: E402
+from cernet_cli.training.bptt_adam import prefix_weights  # noqa: E402
+
+
+def test_the_kernels_tanh_is_tanh_to_float_precision():
+    x = np.linspace(-20, 20, 400_001).astype(np.float32)
+    got = np.array([tanh(v) for v in x[::97]], dtype=np.float64)
+    assert np.abs(got - np.tanh(x[::97].astype(np.float64))).max() < 3e-7
+    assert tanh(np.float32(0.0)) == 0.0 and tanh(np.float32(30.0)) <= 1.0
+
+
+def _rel(a, b):
+    return float((a - b).abs().max() / (b.abs().max() + 1e-12))
+
+
+@pytest.mark.parametrize("nodes", [[7], [9, 5, 4]])
+@pytest.mark.parametrize("activation", ["tanh", "leaky_relu"])
+@pytest.mark.parametrize("feedback", [True, False])
+@pytest.mark.parametrize("truncate", [None, 3])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_numba_kernel_matches_the_torch_path(nodes, activation, feedback, truncate, threads, monkeypatch):
+    torch.manual_seed(len(nodes) + 3 * feedback)
+    cfg = ModelConfig(
+        nodes, [2.0 + n for n in range(len(nodes))], [0.3, 0.05, 0.01][: len(nodes)], n_classes=4, activation=activation
+    )
+    E, B, T = 3, 5, 11
+    net = CERNet(cfg, E)
+    C = torch.randn(E, B, 4)
+    y = torch.rand(E, B, T, 3) - 0.5
+    w = prefix_weights(T, B, 0.5)  # per-step weights, not the plain mean
+    monkeypatch.setattr(torch, "get_num_threads", lambda: threads)  # the members on 1 or 2 threads
+    l1, g1, d1, p1 = numba_loss_and_grads(net, C, y, feedback, w, truncate, Want(True, True))
+    l0, g0, d0, p0 = loss_and_grads(net, C, y, feedback=feedback, truncate=truncate, weight=w, want_C=True)
+    assert _rel(l1, l0) < 1e-5
+    assert _rel(p1, p0) < 1e-5
+    assert _rel(d1, d0) < 1e-4
+    assert set(g1) == set(g0)
+    for k in g0:
+        assert g1[k].shape == g0[k].shape, k
+        assert _rel(g1[k], g0[k]) < 1e-4, k
+
+
+def test_one_observation_set_for_every_member_and_the_mean_weight():
+    torch.manual_seed(0)
+    net = CERNet(ModelConfig([6], [3.0], [0.1], n_classes=3), 2)
+    C, y = torch.eye(3).expand(2, 3, 3), torch.rand(1, 3, 8, 3)
+    l1, g1, d1, _ = numba_loss_and_grads(net, C, y, True, None, None, Want(True, False))
+    l0, g0, _, _ = loss_and_grads(net, C, y)
+    assert d1 is None and _rel(l1, l0) < 1e-5
+    assert all(_rel(g1[k], g0[k]) < 1e-4 for k in g0)
+
+
+def test_training_by_either_kernel_gives_the_same_run(tmp_path):
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.training.bptt_adam import train
+
+    ds = load_dataset("builtin").select(list("abc"))
+    runs = {k: train(ds, "D", seeds=2, epochs=4, lr=1e-2, kernel=k, threads=1) for k in ("numba", "torch")}
+    a, b = (np.array(runs[k].history, dtype=np.float64) for k in ("numba", "torch"))
+    assert a.shape == b.shape == (4, 2)
+    assert np.allclose(a, b, rtol=1e-4)
+    assert a[-1].max() < a[0].min()  # it learns
+
+
+def test_the_kernel_is_chosen_from_the_run(tmp_path):
+    from cernet_cli.training.bptt_adam import gradient_kernel
+    from cernet_cli.training.config import BPTTConfig, ConfigError, TrainConfig
+
+    assert gradient_kernel(TrainConfig(device="cpu")) == "numba"
+    assert gradient_kernel(TrainConfig(device="cpu", dtype="float64")) == "torch"
+    assert gradient_kernel(TrainConfig(device="cpu", kernel="torch")) == "torch"
+    assert gradient_kernel(TrainConfig(device="cpu", rule=BPTTConfig(autograd=True))) == "autograd"
+    with pytest.raises(ConfigError, match="float32 on the CPU"):
+        gradient_kernel(TrainConfig(device="cpu", dtype="float64", kernel="numba"))
