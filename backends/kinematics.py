@@ -37,6 +37,18 @@ def _import_placo():
     return placo, pinocchio
 
 
+class IKError(BackendError):
+    """PlaCo's IK found no step (an infeasible QP, a model it cannot linearise): one line naming the
+    arm's model; ``at(where)`` adds when it happened (the control step, the home pose)."""
+
+    def __init__(self, model: str, why: str, where: str = ""):
+        self.model, self.why, self.where = model, why, where
+        super().__init__(f"the IK of the arm model {model} failed{' ' + where if where else ''}: {why}")
+
+    def at(self, where: str) -> IKError:
+        return IKError(self.model, self.why, where)
+
+
 class ArmKinematics:
     """FK and IK of one serial chain ``base_frame -> tip_frame`` of a URDF."""
 
@@ -161,6 +173,7 @@ class ArmKinematics:
 
         ``iters`` PlaCo QP steps (each a linearised, joint-limited step), then each joint's change
         is bounded by ``max_joint_step`` (rad) when given.  The result is within the joint limits.
+        A solver failure is an ``IKError`` naming the model.
         """
         q0 = self.clip(self._check(q0))
         target = np.asarray(target_xyz, dtype=float).reshape(3)
@@ -168,10 +181,15 @@ class ArmKinematics:
         q_full[self._qi] = q0
         self.robot.state.q = q_full
         self.task.target_world = self.T_world_base[:3, :3] @ target + self._p_world_base
-        for _ in range(max(1, int(iters))):
-            self.robot.update_kinematics()
-            self.solver.solve(True)
+        try:
+            for _ in range(max(1, int(iters))):
+                self.robot.update_kinematics()
+                self.solver.solve(True)
+        except RuntimeError as e:  # PlaCo's QPError ("Infeasible QP"), raised as a RuntimeError
+            raise IKError(str(self.urdf_path), " ".join(str(e).split()) or type(e).__name__) from None
         q = np.asarray(self.robot.state.q)[self._qi].copy()
+        if not np.all(np.isfinite(q)):
+            raise IKError(str(self.urdf_path), "the solver returned non-finite joint angles (is the model's geometry sane?)")
         if max_joint_step is not None:
             q = q0 + np.clip(q - q0, -max_joint_step, max_joint_step)
         return self.clip(q)

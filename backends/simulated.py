@@ -4,18 +4,47 @@ A subclass sets ``self.arm`` in ``connect()`` to an arm with ``tip_position``, `
 ``compliant``, ``teleport``/``home_q``, ``kin.ik``/``q_goal``, ``set_joint_goals``, ``apply_push``,
 ``step(dt)``, ``joint_names``/``q``; and ``self.demo``/``self._t``/``self.n_ticks`` in ``__init__``
 (``self._demo_count`` 0 in ``connect()``).  Its options include ``max_joint_step``, ``ik_iters``,
-``realtime``, ``seed`` and ``variation`` (the simulated person's).
+``realtime``, ``seed`` (``seed_option()``: unset, drawn fresh) and ``variation`` (the simulated person's).
 """
 
 from __future__ import annotations
 
+import secrets
+
 import numpy as np
 
-from cernet_cli.robot.backend import Backend, BackendError
+from cernet_cli.robot.backend import SEED_MAX, Backend, BackendError, Option
+
+from .kinematics import IKError
+
+
+def seed_option() -> Option:
+    """The simulated person's and the sensor noise's seed.  Unset, each backend object draws a fresh
+    one (``fresh_seed``): a new recording gets new takes, and the seed drawn is in ``opts``, so the
+    recording (its metadata) and the --json summary say it and ``-o seed=S`` repeats the session."""
+    return Option(
+        "seed",
+        None,
+        f"seed of the sensor noise and the simulated person, 0..{SEED_MAX} (unset: drawn fresh each "
+        "session, so a new recording gets new takes; the recording keeps it)",
+        min=0,
+        max=SEED_MAX,
+        integer=True,
+    )
+
+
+def fresh_seed() -> int:
+    """A seed no earlier session chose: from the operating system's randomness, 0..SEED_MAX."""
+    return secrets.randbelow(SEED_MAX + 1)
 
 
 class SimulatedArmBackend(Backend):
     """The backend methods shared by the simulated arms: sensing, acting, compliance, ticks."""
+
+    def __init__(self, **opts):
+        super().__init__(**opts)
+        if self.opts.get("seed", 0) is None:  # unset: this session's own
+            self.opts["seed"] = fresh_seed()
 
     def _need(self):
         if self.arm is None:
@@ -40,7 +69,12 @@ class SimulatedArmBackend(Backend):
         arm = self._need()
         if arm.compliant:
             raise BackendError("the arm is compliant; stiffen it (set_compliant(False)) before commanding it")
-        q = arm.kin.ik(arm.q_goal, target, max_joint_step=float(self.opts["max_joint_step"]), iters=int(self.opts["ik_iters"]))
+        try:
+            q = arm.kin.ik(
+                arm.q_goal, target, max_joint_step=float(self.opts["max_joint_step"]), iters=int(self.opts["ik_iters"])
+            )
+        except IKError as e:
+            raise e.at(f"at control step {self.n_ticks}") from None
         arm.set_joint_goals(q)
 
     def set_compliant(self, on: bool) -> None:
@@ -56,7 +90,10 @@ class SimulatedArmBackend(Backend):
         if self.demo is not None and arm.compliant:
             self.demo.drive(arm, self._t)
         self._t += 1
-        arm.step(self.features.control_period)
+        try:
+            arm.step(self.features.control_period)  # a hand or a push moves the joints through IK
+        except IKError as e:
+            raise e.at(f"at control step {self.n_ticks}") from None
         self.n_ticks += 1
         if self.opts["realtime"]:
             super().tick()

@@ -49,11 +49,16 @@ class DynamixelBackend(Backend):
         Option("config", "reachy2021_left", "joint map TOML: a path, or a bundled one (reachy2021_left, small_arm)"),
         Option("transport", "serial", "serial (dynamixel-sdk) or can (CAN2DYNAMIXEL via python-can)"),
         Option("port", "/dev/ttyUSB0", "serial port of the U2D2/USB adapter (serial transport)"),
-        Option("baudrate", 0, "serial baud rate (0: the joint map's, default 1000000)", min=0, integer=True),
+        Option("baudrate", 0, "serial baud rate (0: the joint map's, default 1000000)", min=0, max=10_500_000, integer=True),
         Option("can_interface", "socketcan", "python-can interface: socketcan, slcan, pcan, kvaser, virtual..."),
         Option("can_channel", "can0", "python-can channel, e.g. can0, /dev/ttyACM0@1000000, PCAN_USBBUS1"),
         Option(
-            "can_bitrate", 1_000_000, "CAN bit rate (interfaces that set it; socketcan is set with ip link)", min=1, integer=True
+            "can_bitrate",
+            1_000_000,
+            "CAN bit rate (interfaces that set it; socketcan is set with ip link)",
+            min=1,
+            max=8_000_000,  # CAN FD's fastest data phase
+            integer=True,
         ),
         Option(
             "timeout_ms",

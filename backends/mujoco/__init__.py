@@ -24,13 +24,13 @@ from cernet_cli.robot.backend import ArmDescription, Features, Option
 
 from ..reachy2021 import REACH_ENVELOPE, TABLE_WORKSPACE, TIP_FRAME, URDF
 from ..sim.demonstrator import VARIATIONS, Demonstrator, demonstrate, variation_gain
-from ..simulated import SimulatedArmBackend
+from ..simulated import SimulatedArmBackend, seed_option
 
 __all__ = ["MujocoBackend"]
 
 # the table's top: 1 cm under the built-in alphabet's table (TABLE_Z), just under the lowest
 # point of the paper's Reachy recordings (z = -0.4086 m): every recorded letter is above it
-DEFAULT_TABLE_Z = TABLE_Z - 0.01
+DEFAULT_TABLE_Z = round(TABLE_Z - 0.01, 6)  # -0.41, not -0.41000000000000003
 
 
 class MujocoBackend(SimulatedArmBackend):
@@ -60,7 +60,7 @@ class MujocoBackend(SimulatedArmBackend):
         Option("max_joint_step", 0.2, "largest joint change per IK call (rad)", min=1e-6, max=1.0),
         Option("ik_iters", 2, "PlaCo QP steps per tick", min=1, max=1000, integer=True),
         Option("variation", "human", f"demonstrator variation: {'|'.join(VARIATIONS)} or a gain"),
-        Option("seed", 0, "seed of the sensor noise and the demonstrations", min=0, integer=True),
+        seed_option(),
         Option("realtime", False, "pace ticks at the 20 Hz control period"),
         Option("urdf", "", "arm description (default: the built-in Reachy 2021 left arm)"),
     )

@@ -18,7 +18,7 @@ from cernet_cli.constants import DT
 from cernet_cli.robot.backend import ArmDescription, BackendError, Features, Option
 
 from ..reachy2021 import REACH_ENVELOPE, TABLE_WORKSPACE
-from ..simulated import SimulatedArmBackend
+from ..simulated import SimulatedArmBackend, seed_option
 from .arm import HOME_TIP, JOINTS, TIP_FRAME, URDF, SimArm
 from .demonstrator import VARIATIONS, Demonstrator, demonstrate, variation_gain, varied_path
 
@@ -57,7 +57,7 @@ class SimBackend(SimulatedArmBackend):
         Option("ik_iters", 2, "PlaCo QP steps per tick", min=1, max=1000, integer=True),
         Option("noise", 0.0, "sensor noise on the measured tip position (m, one sd)", min=0, max=0.05),
         Option("variation", "human", f"demonstrator variation: {'|'.join(VARIATIONS)} or a gain"),
-        Option("seed", 0, "seed of the sensor noise and the demonstrations", min=0, integer=True),
+        seed_option(),
         Option("realtime", False, "pace ticks at the 20 Hz control period"),
         Option("urdf", "", "arm description (default: the built-in Reachy 2021 left arm)"),
     )

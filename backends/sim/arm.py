@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..kinematics import ArmKinematics
+from ..kinematics import ArmKinematics, IKError
 from ..reachy2021 import HOME_POSE_LEFT, JOINTS, TIP_FRAME, URDF  # noqa: F401 (JOINTS re-exported)
 
 # tip position of the authors' home pose (reachy2021.HOME_POSE_LEFT), torso frame
@@ -35,8 +35,11 @@ ELBOW_90 = np.array([0.0, 0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0])
 def _home_q(urdf: str, tip: str) -> tuple[float, ...]:
     kin = ArmKinematics(urdf, tip)
     q = ELBOW_90[: kin.n].copy() if kin.n == len(ELBOW_90) else np.zeros(kin.n)
-    for _ in range(100):
-        q = kin.ik(q, HOME_TIP)
+    try:
+        for _ in range(100):
+            q = kin.ik(q, HOME_TIP)
+    except IKError as e:
+        raise e.at("while finding the home pose") from None
     return tuple(q)
 
 

@@ -25,6 +25,7 @@ and register it in your package's ``pyproject.toml``::
 from __future__ import annotations
 
 import importlib.util
+import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -38,6 +39,10 @@ from cernet_cli.constants import DT, FRAME
 NEUTRAL_WORKSPACE = ((-0.5, -0.5, -0.5), (0.5, 0.5, 0.5))  # m, around the base frame's origin
 DEFAULT_ENVELOPE = ((-1.5, -1.5, -1.5), (1.5, 1.5, 1.5))  # m: no arm cernet drives reaches further
 HARD_MAX_STEP = 0.1  # m per tick: 2 m/s at 20 Hz, never more
+# the largest magnitude a number option takes when it declares no bound of its own: an int64
+# (a C library underneath) and far inside a float's range
+MAX_OPTION_NUMBER = 2**63 - 1
+SEED_MAX = 2**32 - 1  # a seed option's range, 0..2**32-1 (numpy's legacy seeding takes no more)
 
 
 class BackendError(RuntimeError):
@@ -127,15 +132,27 @@ class Option:
         if isinstance(self.default, (int, float)) or self.min is not None or self.max is not None:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise bad("must be a number")
-            if not np.isfinite(value):
+            if isinstance(value, float) and not math.isfinite(value):  # an int of any size is finite
                 raise bad("must be finite")
             if self.integer and int(value) != value:
                 raise bad("must be a whole number")
             if self.min is not None and value < self.min:
-                raise bad(f"must be >= {self.min:g}")
+                raise bad(f"must be >= {_bound(self.min)}")
             if self.max is not None and value > self.max:
-                raise bad(f"must be <= {self.max:g}")
+                raise bad(f"must be <= {_bound(self.max)}")
+            if abs(value) > MAX_OPTION_NUMBER:  # an option with no bound of its own
+                raise bad(f"must be within +-{MAX_OPTION_NUMBER}")
+            return int(value) if self.integer else value
+        if isinstance(self.default, str) and not isinstance(value, str):
+            if isinstance(value, bool):  # `-o urdf=yes`: parse_options read it as a switch
+                raise bad("must be text, not true/false")
+            return str(value)  # `-o host=5`: the text it was written as
         return value
+
+
+def _bound(x: float) -> str:
+    """A bound as a user writes it: a whole number in full (4294967295), others short (1e-06)."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
 
 
 class Backend(ABC):
@@ -260,10 +277,18 @@ class Backend(ABC):
         raise BackendError(f"backend {cls.name!r} has no simulated server")
 
     @classmethod
-    def install_hint(cls) -> str:
-        """How to install what ``missing()`` lists."""
+    def install_command(cls) -> str | None:
+        """The command that installs what ``missing()`` lists (``install``, else the extra's pip
+        line), or None when the backend names none: the one source of every install hint that
+        `cernet backends`, `cernet doctor` and a refused ``--backend`` print."""
         if cls.install:
-            return f"install it with: {cls.install}"
+            return cls.install
         if cls.extra:
-            return f"install it with: pip install 'cernet[{cls.extra}]'"
-        return "install the package that provides it"
+            return f"pip install 'cernet[{cls.extra}]'"
+        return None
+
+    @classmethod
+    def install_hint(cls) -> str:
+        """How to install what ``missing()`` lists, as a clause of a sentence."""
+        command = cls.install_command()
+        return f"install it with: {command}" if command else "install the package that provides it"
