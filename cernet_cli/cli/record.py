@@ -73,8 +73,9 @@ def record(
 
     With [bold]--backend sim[/] the person is simulated (see `cernet backends` for its variation levels).
     """
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.experiments.record import check_resume, resolve_out
     from cernet_cli.experiments.record import record as record_api
-    from cernet_cli.experiments.record import resolve_out
     from cernet_cli.files import output_lock
     from cernet_cli.robot.loop import session
     from cernet_cli.robot.registry import make_backend, parse_options
@@ -85,6 +86,8 @@ def record(
         be = make_backend(backend, parse_options(backend_opt))
         path = resolve_out(out)
         check_output_dir(path.parent)
+        if not fresh and path.is_file():  # another robot's or rate's file: refused before the arm moves
+            check_resume(load_dataset(path), path, be)
         simulated = be.features.simulated
         vz = open_viz(rerun, title=f"cernet record --backend {backend}", console=console)
         hook = LoopViz(vz, be) if vz.enabled else None
@@ -108,15 +111,11 @@ def record(
             def on_letter(letter, k):
                 bar.reset(task, total=steps, letter=f"{letter} ({k + 1}/{repeats})")
 
-            def cd(letter, k):
-                if simulated or countdown <= 0:
-                    return
-                for s in range(int(round(countdown)), 0, -1):
-                    console.print(f"letter [bold]{escape(letter)}[/]: take the arm to the start; recording in {s} s")
-                    time.sleep(1.0)
-                console.print(f"[bold green]draw {escape(letter)}![/]")
+            def saved(letter, k, n):  # a line per finished take: the file grows as the session goes
+                bar.print(escape(f"take {k + 1}/{repeats} of {letter!r} saved ({_takes(n)} in {path})"))
 
             demonstrator = be.features.can_demonstrate  # known once connected (a rehearsal server's person)
+            _say_seed(be)
             res = record_api(
                 be,
                 letters,
@@ -124,9 +123,10 @@ def record(
                 out=path,
                 reference=reference if demonstrator else None,
                 repeats=repeats,
-                countdown=cd,
+                countdown=_countdown(0 if simulated else countdown),
                 min_extent=min_extent,
                 on_refused=lambda letter, why: bar.print(f"[yellow]refused[/]: {why}"),
+                on_saved=saved,
                 on_letter=chain(on_letter, hook and hook.on_letter),
                 on_step=chain(lambda t, x: bar.update(task, completed=t + 1), hook and hook.on_record_step),
             )
@@ -134,8 +134,33 @@ def record(
         s.update(backend=backend, options=be.opts)
         if res.skipped:
             console.print(escape(f"already recorded, skipped: {''.join(res.skipped)}"))
-        console.print(escape(f"recorded {''.join(res.recorded) or 'nothing'}; {s['trajectories']} trajectories in {res.path}"))
+        console.print(escape(f"recorded {''.join(res.recorded) or 'nothing'}; {_takes(s['trajectories'])} in {res.path}"))
         write_json(json_out, s)
         if res.interrupted:
             console.print("[yellow]interrupted[/]: the finished letters are saved; run again to resume")
             raise stopped_exit()
+
+
+def _countdown(seconds: float):
+    """What a real robot's person hears before each take (nothing on a simulator: ``seconds`` 0)."""
+
+    def cd(letter, k):
+        if seconds <= 0:
+            return
+        for s in range(int(round(seconds)), 0, -1):
+            console.print(f"letter [bold]{escape(letter)}[/]: take the arm to the start; recording in {s} s")
+            time.sleep(1.0)
+        console.print(f"[bold green]draw {escape(letter)}![/]")
+
+    return cd
+
+
+def _say_seed(be) -> None:
+    """A simulated person's seed (drawn fresh unless given) and how to record the same takes again."""
+    if be.features.can_demonstrate and be.opts.get("seed") is not None:
+        seed = be.opts["seed"]
+        console.print(f"simulated person: seed {seed} (-o seed={seed} repeats these takes)")
+
+
+def _takes(n: int) -> str:
+    return f"{n} trajectory" if n == 1 else f"{n} trajectories"

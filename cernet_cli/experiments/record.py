@@ -13,10 +13,15 @@ Beside the tip positions, every sample keeps the joint positions (``backend.join
 where the backend reports them) and its timestamp (seconds since the letter's first sample:
 the simulated clock on a simulator, the wall clock on a robot): the dataset's optional
 ``joints``/``joint_names``/``timestamps`` (see ``cernet_cli.data.dataset``).
+
+The metadata says what made the takes: ``robot``, ``frame``, ``dt`` and ``sessions`` (per session
+its backend, the backend's options, the simulated person's ``seed`` among them, and its first
+take).  A session resumes a file only on the same robot, frame and dt (``check_resume``).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -188,6 +193,54 @@ def _demonstrated(backend: Backend, reference, letters) -> Dataset | None:
     return ref
 
 
+def recorded_with(ds: Dataset) -> dict:
+    """What a recording was made on: its robot (the backend's name), frame and dt (s), where known."""
+    return {"robot": ds.metadata.get("robot"), "frame": ds.metadata.get("frame"), "dt": ds.dt}
+
+
+def _describe(what: dict) -> str:
+    return ", ".join(f"{k} {v:g} s" if k == "dt" else f"{k} {v!r}" for k, v in what.items() if v is not None)
+
+
+def check_resume(old: Dataset, path: Path, backend: Backend) -> None:
+    """A recording holds the takes of one robot, frame and rate: resuming ``old`` on a backend that
+    would change any of them (another robot's file, a sim file resumed on mujoco) is a DatasetError
+    naming both, before any take."""
+    have = recorded_with(old)
+    now = {"robot": backend.name, "frame": backend.features.frame, "dt": float(backend.features.control_period)}
+    differ = [
+        k
+        for k, v in have.items()
+        if v is not None and (not math.isclose(float(v), now[k], rel_tol=1e-6) if k == "dt" else str(v) != now[k])
+    ]
+    if differ:
+        raise DatasetError(
+            f"{path} was recorded with {_describe(have)}; this session records {_describe(now)}: resuming would "
+            f"mix the two in one file ({' and '.join(differ)} {'differs' if len(differ) == 1 else 'differ'}); "
+            "use another --out, or --fresh to replace it"
+        )
+
+
+def _resumed(path: Path, steps: int, backend: Backend) -> Dataset:
+    """The recording a session resumes: the same number of steps, robot, frame and dt."""
+    old = load_dataset(path)
+    if old.steps != steps:
+        raise DatasetError(f"{path} holds {old.steps}-step trajectories, not {steps}; use another --out")
+    check_resume(old, path, backend)
+    return old
+
+
+def _sessions(metadata: dict) -> list:
+    """The sessions a recording's metadata lists (none in a file from elsewhere)."""
+    sessions = metadata.get("sessions")
+    return list(sessions) if isinstance(sessions, list) else []
+
+
+def _plain(opts: dict) -> dict:
+    """Backend options as JSON values (a path given through the API is kept as its text)."""
+    return {k: v if v is None or isinstance(v, (bool, int, float, str)) else str(v) for k, v in opts.items()}
+
+
 @dataclass
 class RecordOptions:
     """How a recording session runs and what it calls (``record``): ``record(..., options=
@@ -198,7 +251,8 @@ class RecordOptions:
     output file; ``metadata`` added to the dataset's; a take whose tip spans less than
     ``min_extent`` m is refused.  Hooks: ``countdown(letter, k)`` before a take (the person takes
     the arm to the start), ``on_letter(letter, k)`` as take k of a letter starts, ``on_step(t, x)``
-    per sample, ``on_refused(letter, why)`` when a take is refused."""
+    per sample, ``on_refused(letter, why)`` when a take is refused, ``on_saved(letter, k, n)`` once
+    take k of a letter is on disk (the file then holds ``n`` takes)."""
 
     repeats: int = 1
     resume: bool = True
@@ -208,6 +262,7 @@ class RecordOptions:
     on_letter: Callable[[str, int], None] | None = None
     on_step: Callable[[int, np.ndarray], None] | None = None
     on_refused: Callable[[str, str], None] | None = None
+    on_saved: Callable[[str, int, int], None] | None = None
 
     @classmethod
     def of(cls, options: RecordOptions | None, settings: dict) -> RecordOptions:
@@ -249,19 +304,19 @@ def record(
     labels: list[str] = []
     meta = {
         "robot": backend.name,
+        "frame": backend.features.frame,
         "source": f"cernet record --backend {backend.name}",
         "dt": backend.features.control_period,
         **(o.metadata or {}),
     }
-    if path is not None and path.exists() and o.resume:
-        old = load_dataset(path)
-        if old.steps != steps:
-            raise DatasetError(f"{path} holds {old.steps}-step trajectories, not {steps}; use another --out")
+    old = _resumed(path, steps, backend) if path is not None and path.exists() and o.resume else None
+    session = {"backend": backend.name, "options": _plain(backend.opts), "first_take": 0 if old is None else len(old)}
+    if old is not None:
         trajs, labels = list(old.trajectories.astype(np.float64)), list(old.labels)
-        meta = {**old.metadata, **meta}
-        extras = _Extras(old)
+        meta = {**old.metadata, **meta, "sessions": [*_sessions(old.metadata), session]}
     else:
-        old, extras = None, _Extras()
+        meta["sessions"] = [session]
+    extras = _Extras(old)
     result = RecordResult(path, old)  # what the file holds until the next save
     loop = ControlLoop(backend)
 
@@ -296,6 +351,8 @@ def record(
                 trajs.append(traj)
                 labels.append(letter)
                 save()
+                if o.on_saved is not None:
+                    o.on_saved(letter, k, len(trajs))
             result.recorded.append(letter)
     except KeyboardInterrupt:
         result.interrupted = True
