@@ -333,14 +333,11 @@ def check_backends() -> list[Check]:
             )
             continue
         miss = cls.missing()
-        if miss:
-            if cls.extra:
-                fix = f"pip install 'cernet[{cls.extra}]'"
-            elif entry.dist and entry.dist != "cernet":  # a plugin: its own dependencies
+        if miss:  # the command the backend names (Backend.install_command), the one `cernet backends` prints
+            fix = cls.install_command()
+            if fix is None and entry.dist and entry.dist != "cernet":  # a plugin: its own dependencies
                 fix = f"pip install --force-reinstall {entry.dist} (it brings its dependencies)"
-            else:
-                fix = install_hint(name)
-            out.append(Check(label, WARN, f"{src}: needs {', '.join(miss)}, not installed", fix))
+            out.append(Check(label, WARN, f"{src}: needs {', '.join(miss)}, not installed", fix or install_hint(name)))
         else:
             f = cls.features
             what = ", ".join(

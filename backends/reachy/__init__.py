@@ -38,6 +38,7 @@ from cernet_cli.constants import DT, WORKSPACE_ABORT
 from cernet_cli.robot.backend import ArmDescription, Backend, BackendError, Features, Option
 
 from ..reachy2021 import REACH_ENVELOPE, TABLE_WORKSPACE, TIP_FRAME, URDF, home_pose, mirror_workspace
+from .sdk import INSTALL_COMMAND
 
 # not part of the Reachy's API: `cernet sim serve --as reachy` serves it (server.rehearsal_handler),
 # a real Reachy answers UNIMPLEMENTED
@@ -137,8 +138,7 @@ class ReachyBackend(Backend):
     )
     requires = ("reachy_sdk", "reachy_sdk_api", "grpc", "google.protobuf", "pyquaternion", "cv2")
     extra = "reachy"
-    # reachy-sdk itself goes in with --no-deps (mobile-base-sdk pins numpy<=1.26)
-    install = "bash scripts/install_reachy.sh (pip install 'cernet[reachy]' plus reachy-sdk==0.7.0 --no-deps)"
+    install = INSTALL_COMMAND  # more than the extra: reachy-sdk itself with --no-deps (sdk.py)
 
     def __init__(self, **opts):
         super().__init__(**opts)

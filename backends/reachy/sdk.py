@@ -17,9 +17,10 @@ import sys
 
 from cernet_cli.robot.backend import BackendError
 
-INSTALL = (
-    "install it with: pip install 'cernet[reachy]' && pip install --no-deps reachy-sdk==0.7.0 (or scripts/install_reachy.sh)"
-)
+# how reachy-sdk goes in: the one hint ReachyBackend.install (cernet backends, cernet doctor) and
+# the messages below give; reachy-sdk itself goes in with --no-deps (mobile-base-sdk pins numpy<=1.26)
+INSTALL_COMMAND = "bash scripts/install_reachy.sh (pip install 'cernet[reachy]' plus reachy-sdk==0.7.0 --no-deps)"
+INSTALL = f"install it with: {INSTALL_COMMAND}"
 
 
 def import_reachy_sdk():
