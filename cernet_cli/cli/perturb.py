@@ -130,17 +130,22 @@ def perturb(
             "kinds": {},
             "interrupted": interrupted,
         }
-        _save_and_print(results, summary, out, f"{size * 100:.1f} cm, steps {start}-{end}")
+        runs = _save_and_print(results, summary, out, f"{size * 100:.1f} cm, steps {start}-{end}")
+        if out is not None:
+            _figures(runs, perts, ref, labels, out)
         if out is not None:
             console.print(f"per-step runs in {escape(str(out))}")
         _finish(summary, interrupted, results, json_out)
 
 
 def _save_and_print(results, summary, out, what):
-    """Each kind's per-step runs to ``out`` (if given) and its recovery table on stdout."""
+    """Each kind's per-step runs to ``out`` (if given) and its recovery table on stdout; returns
+    {kind: {mode: (clean, perturbed)}}, the runs themselves."""
+    kept = {}
     for k, r in results.items():
         runs = r.pop("runs")
         summary["kinds"][k] = r
+        kept[k] = runs
         if out is not None:
             for mode, (clean, pert) in runs.items():
                 clean.save_steps(out / f"{k}_{mode}_clean.npz")
@@ -160,6 +165,31 @@ def _save_and_print(results, summary, out, what):
                 f"{s['dtw_after_unperturbed_mean'] * 10:.3f}",
             )
         stdout.print(t)
+    return kept
+
+
+def _figures(runs_by_kind, perts, ref, labels, out) -> None:
+    """One figure per disturbance kind, of the first letter, in ``out``: the main model's layer
+    errors, its deviation from the clean run and the paths (the other modes' perturbed paths beside)."""
+    from cernet_cli.data.reference import reference_array
+    from cernet_cli.report.figures import perturbation_figure
+
+    names = {"open_loop": "open loop", "compare": "compare model"}
+    for k, runs in runs_by_kind.items():
+        clean, pert = runs["model"]
+        p = perts[k]
+        R = reference_array(ref, labels[:1], clean.observed.shape[1])[0]
+        what = "push" if k == "push" else "observation offset"
+        path = perturbation_figure(
+            clean,
+            pert,
+            R,
+            p,
+            Path(out) / f"{k}_perturbation.png",
+            title=f"letter {labels[0]}, closed loop: {p.size * 100:.1f} cm {what}, steps {p.start}-{p.end} (shaded)",
+            others={names.get(m, m): v for m, v in runs.items() if m != "model"},
+        )
+        console.print(f"figure: {escape(str(path))}")
 
 
 def _finish(summary, interrupted, results, json_out):

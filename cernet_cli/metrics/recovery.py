@@ -30,8 +30,9 @@ def parse_direction(direction) -> np.ndarray:
                 raise ValueError(f"direction {direction!r}: use x, -y, z ... or three numbers 'dx,dy,dz'") from None
     else:
         v = np.asarray(direction, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or not np.any(v):
         raise ValueError(f"direction {direction!r} must be a non-zero 3-vector")
+    v = v / np.abs(v).max()  # first to the unit box: the norm of 1e200 or 1e-200 neither overflows nor underflows
     return v / np.linalg.norm(v)
 
 
