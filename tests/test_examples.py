@@ -72,7 +72,7 @@ def test_train_and_generate_equals_the_cli_on_the_same_seed(abc, tmp_path, monke
     want = json.loads((tmp_path / "gen.json").read_text())["dtw"]["per_letter"]
     got = {m.group(1): m.group(2) for m in re.finditer(r"^│ ([a-z])\s+│ ([\d.]+)\s+│$", out, re.M)}
     assert got == {k: f"{v * 10:.3f}" for k, v in want.items()}, out  # the CLI's DTW table, x1e-1
-    assert "DTW (m, x1e-1)" in out
+    assert "DTW (x1e-1 m)" in out
 
 
 def test_infer_from_recording_equals_the_cli(abc, tmp_path, monkeypatch):

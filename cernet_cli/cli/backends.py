@@ -131,7 +131,7 @@ def backends_table(rows: list[dict]) -> Table:
 
 def _value(v) -> str:
     """An option's default as it is written after ``-o key=``."""
-    return str(v).lower() if isinstance(v, bool) else str(v)
+    return str(v).lower() if isinstance(v, bool) else f"{v:.6g}" if isinstance(v, float) else "unset" if v is None else str(v)
 
 
 def options_table(rows: list[dict]) -> Table:

@@ -96,8 +96,9 @@ def generate(
     take's own; --one-hot: the one-hot anyway); each step the model predicts, the robot moves there
     (bounded), and the measured position is fed back.
 
-    Example: [bold]cernet generate --model runs/F --backend sim --letters abc --out runs/gen --json gen.json[/]
-    Each of your takes: [bold]cernet generate --model runs/mine --takes --letters a --out runs/gen_a[/]
+    Examples:
+      [bold]cernet generate --model runs/F --backend sim --letters abc --out runs/gen --json gen.json[/]
+      [bold]cernet generate --model runs/mine --takes --letters a --out runs/gen_a[/]   (each of your takes)
 
     DTW per letter is the paper's (dtaidistance per axis, metres, mean over axes).
     """
@@ -173,7 +174,7 @@ def generate(
 def dtw_table(table: dict, open_loop: bool) -> Table:
     """The DTW of every letter; the unit in the column header, so the short title never wraps."""
     t = Table(title=f"DTW per letter, {'open' if open_loop else 'closed'} loop")
-    for c in ("letter", "DTW (m, x1e-1)"):
+    for c in ("letter", "DTW (x1e-1 m)"):
         t.add_column(c, no_wrap=True)
     for l, v in table["per_letter"].items():
         t.add_row(escape(l), f"{v * 10:.3f}")

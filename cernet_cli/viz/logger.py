@@ -151,15 +151,15 @@ class RerunViz(Viz):
                 f"--rerun connect: no Rerun viewer is listening at {sink.target}; start one with "
                 f"`rerun` (it listens on port 9876), or use --rerun save:FILE.rrd"
             )
+        if sink.kind == "save" and not Path(sink.target).parent.is_dir():  # a mistyped folder: said, never created
+            raise VizError(f"--rerun save:{sink.target}: the folder {Path(sink.target).parent} does not exist; create it first")
         # the sink is attached straight away: a stream with no sink buffers without bound
         rec = rr.RecordingStream(app, make_default=False, make_thread_default=False)
         self.rec = rec
         self.url = None
         try:
             if sink.kind == "save":
-                path = Path(sink.target)
-                path.parent.mkdir(parents=True, exist_ok=True)
-                rec.save(path)
+                rec.save(Path(sink.target))
             elif sink.kind == "spawn":
                 rec.spawn(memory_limit="25%")
             elif sink.kind == "connect":
