@@ -10,7 +10,16 @@ import numpy as np
 
 from cernet_cli.viz.arm import ArmModel
 from cernet_cli.viz.blueprint import DEFAULT_WINDOW, WORLD, WORLD_FRAME, camera_for, default_blueprint
-from cernet_cli.viz.sinks import APP_ID, SERVE_MEMORY_LIMIT, Sink, VizError, _listening, has_display, parse_sink
+from cernet_cli.viz.sinks import (
+    APP_ID,
+    SERVE_MEMORY_LIMIT,
+    Sink,
+    VizError,
+    _listening,
+    analytics_off,
+    has_display,
+    parse_sink,
+)
 from cernet_cli.viz.style import (
     ARM,
     AXES,
@@ -153,6 +162,7 @@ class RerunViz(Viz):
             )
         if sink.kind == "save" and not Path(sink.target).parent.is_dir():  # a mistyped folder: said, never created
             raise VizError(f"--rerun save:{sink.target}: the folder {Path(sink.target).parent} does not exist; create it first")
+        analytics_off()  # a machine that never ran Rerun gets its analytics off (docs/rerun.md)
         # the sink is attached straight away: a stream with no sink buffers without bound
         rec = rr.RecordingStream(app, make_default=False, make_thread_default=False)
         self.rec = rec

@@ -6,6 +6,7 @@ import os
 import socket
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 from urllib.parse import urlparse
 
 APP_ID = "cernet"
@@ -127,6 +128,46 @@ def has_display() -> bool:
     if sys.platform.startswith("linux"):
         return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     return True  # macOS / Windows always have a desktop session
+
+
+def analytics_config() -> Path | None:
+    """Where Rerun keeps its analytics setting (what ``rerun analytics config`` names): the
+    platform's config folder, then ``rerun/analytics.json``; None where cernet does not know it."""
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Application Support" / "rerun" / "analytics.json"
+    if sys.platform.startswith("win"):
+        return None
+    xdg = os.environ.get("XDG_CONFIG_HOME", "")
+    base = Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".config"
+    return base / "rerun" / "analytics.json"
+
+
+def analytics_off() -> bool:
+    """Rerun's analytics is off unless the user turned it on.  The Rerun viewer (the ``rerun``
+    program: ``--rerun spawn`` starts it, ``rerun FILE.rrd`` opens a recording) sends anonymous
+    usage data to the Rerun team, and its first run writes a config that enables it.  Before a
+    Rerun stream starts, a machine with no such config yet gets one that disables it, from
+    Rerun's own ``rerun analytics disable`` (run with ``CI`` set, which keeps that command from
+    recording anything itself).  A config that exists is the user's choice (``rerun analytics
+    enable`` or ``disable``) and is left as it is.  True when a config was written
+    (docs/rerun.md)."""
+    import subprocess
+
+    path = analytics_config()
+    if path is None or os.path.lexists(path):
+        return False
+    try:
+        subprocess.run(
+            [sys.executable, "-m", "rerun_cli", "analytics", "disable"],
+            env={**os.environ, "CI": "true"},
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            timeout=60,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return path.exists()
 
 
 def _listening(url: str, timeout: float = 0.5) -> bool:
