@@ -12,7 +12,16 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cernet_cli.cli.common import BackendOpt, BackendOptsOpt, JsonOpt, console, friendly_errors, ranged, write_json
+from cernet_cli.cli.common import (
+    BackendOpt,
+    BackendOptsOpt,
+    JsonOpt,
+    check_output_dir,
+    console,
+    friendly_errors,
+    ranged,
+    write_json,
+)
 from cernet_cli.cli.common import out as stdout
 from cernet_cli.progress import heartbeat
 
@@ -85,6 +94,7 @@ def evaluate(
     from cernet_cli.robot.registry import parse_options
 
     with friendly_errors():
+        check_output_dir(out)  # before the work: a folder (a device, FIFO or file is refused)
         dirs = expand_runs(list(runs_opt or []) + list(runs or []))
         if not dirs:
             raise typer.BadParameter("give at least one run folder: --runs runs/F (or a folder of run folders)")
