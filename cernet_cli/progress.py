@@ -163,9 +163,10 @@ class StepProgress:
 
 
 @contextmanager
-def heartbeat(label: str, console=None, every: float | None = None) -> Iterator[Callable[[str], None]]:
+def heartbeat(label: str, console=None, every: float | None = None, start: bool = False) -> Iterator[Callable[[str], None]]:
     """A step of unknown length: a spinner with the elapsed time on a terminal, else a plain line
-    ``label: elapsed 0:10`` every ``every`` s from a background thread.  Yields ``set_label(str)``."""
+    ``label: elapsed 0:10`` every ``every`` s from a background thread (``start``: and ``label ...``
+    when it starts, for a step that may take seconds).  Yields ``set_label(str)``."""
     state = {"label": label}
     if is_terminal(console):
         from rich.markup import escape
@@ -181,6 +182,8 @@ def heartbeat(label: str, console=None, every: float | None = None) -> Iterator[
         return
     emit, gap = _plain_emit(console), plain_every() if every is None else every
     stop, t0 = threading.Event(), time.monotonic()
+    if start:
+        emit(f"{label} ...")
 
     def beat() -> None:
         while not stop.wait(max(gap, 0.05)):
@@ -224,8 +227,8 @@ class Reporter:
     def steps(self, label: str, total: int | None, transient: bool = False) -> StepProgress:
         return StepProgress(label, total, self.console, self.every, transient=transient)
 
-    def busy(self, label: str):
-        return heartbeat(label, self.console, self.every)
+    def busy(self, label: str, start: bool = False):
+        return heartbeat(label, self.console, self.every, start)
 
     def log(self, message: str) -> None:
         if self.console is not None:

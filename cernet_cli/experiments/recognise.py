@@ -150,6 +150,7 @@ def recognise(
     progress: Callable[[int, int], None] | None = None,
     calibration=None,
     log=None,
+    reporter=None,
     **scoring_keywords,
 ) -> Recognition:
     """Recognise every trial (batched), score it when its labels are the model's classes, and run
@@ -159,7 +160,11 @@ def recognise(
     Synthesis uses ``calibration`` (default: the one stored beside the checkpoint, fitted on the
     training data now if missing; ``rec.calibrated`` says whether one was used, and if not,
     ``rec.uncalibrated_reason`` why).  The stats then also hold the calibration of p(class | prefix)
-    at 25/50/75/100 % (``calibration``) and, with ``commit_at`` P, the early decisions (``early``)."""
+    at 25/50/75/100 % (``calibration``) and, with ``commit_at`` P, the early decisions (``early``).
+
+    ``reporter`` (a ``cernet_cli.progress.Reporter``): the calibration, the recognition (unless
+    ``progress`` is given) and the DTW peer show their progress there."""
+    from contextlib import nullcontext
     from dataclasses import replace
 
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_nn
@@ -181,8 +186,12 @@ def recognise(
         )
     why = None
     if cfg.method == "synthesis" and calibration is None:
-        calibration, why = find_calibration(mem, cfg, log=log)
-    res = recognise_batch(mem, trials.observed, cfg, calibration, progress=progress)
+        calibration, why = find_calibration(mem, cfg, log=log, reporter=reporter)
+    if progress is None and reporter is not None:
+        with reporter.steps(f"recognising {len(trials.labels)} trials", T, transient=True) as bar:
+            res = recognise_batch(mem, trials.observed, cfg, calibration, progress=lambda d, _: bar.update(d))
+    else:
+        res = recognise_batch(mem, trials.observed, cfg, calibration, progress=progress)
     rec = Recognition(trials, res, list(mem.classes))
     if cfg.method == "synthesis":
         rec.calibrated = calibration is not None and cfg.temperature is None
@@ -197,6 +206,8 @@ def recognise(
         tpl = sc.templates if sc.templates is not None else training_templates(mem, sc.reference)
         if sc.dtw and tpl is not None:
             x, lab = tpl.trajectories.astype(np.float64), list(tpl.labels)
-            rec.dtw_nn = dtw_nn(trials.observed, np.array(trials.labels), x, lab)
-            rec.dtw_nn_open_end = dtw_nn(trials.observed, np.array(trials.labels), x, lab, mode="open_end")
+            busy = reporter.busy(f"DTW nearest-neighbour peer on {len(lab)} templates", start=True) if reporter else nullcontext()
+            with busy:
+                rec.dtw_nn = dtw_nn(trials.observed, np.array(trials.labels), x, lab)
+                rec.dtw_nn_open_end = dtw_nn(trials.observed, np.array(trials.labels), x, lab, mode="open_end")
     return rec

@@ -222,10 +222,11 @@ def curve_nll(costs: np.ndarray, truth: np.ndarray, steps, curve: TemperatureCur
     return float(-np.log(np.clip(p[np.arange(len(tr)), :, tr], 1e-300, None)).mean())
 
 
-def fit_demo_C(mem, y: np.ndarray, cls, iters: int = 300, lr: float = 0.05) -> np.ndarray:
+def fit_demo_C(mem, y: np.ndarray, cls, iters: int = 300, lr: float = 0.05, progress=None) -> np.ndarray:
     """One class vector per demonstration (J, K): from the demo's one-hot, Adam on raw C so that
     the open-loop generation from the zero state reconstructs the whole demo (y (J, T, D) scaled;
-    the loss is the mean over steps of 0.5 ||x - y||^2, gradients by the hand-written BPTT)."""
+    the loss is the mean over steps of 0.5 ||x - y||^2, gradients by the hand-written BPTT);
+    ``progress(i)`` after each Adam step i = 1..iters."""
     from cernet_cli.model.bptt import loss_and_grads
 
     net = mem.net
@@ -241,6 +242,8 @@ def fit_demo_C(mem, y: np.ndarray, cls, iters: int = 300, lr: float = 0.05) -> n
         m.mul_(0.9).add_(g, alpha=0.1)
         v.mul_(0.999).addcmul_(g, g, value=0.001)
         C = C - lr * (m / (1 - 0.9**i)) / ((v / (1 - 0.999**i)).sqrt() + 1e-8)
+        if progress is not None:
+            progress(i)
     return C.cpu().numpy().astype(np.float64)
 
 
@@ -454,14 +457,16 @@ class CalibrationFit:
 _LEGACY_FIT = {"augment_level": "level", "copies": "copies", "seed": "seed"}  # calibrate's old keywords
 
 
-def calibration_costs(mem, cfg: InferConfig, cal: "Calibration", x: np.ndarray, cls: np.ndarray, fit: CalibrationFit):
+def calibration_costs(
+    mem, cfg: InferConfig, cal: "Calibration", x: np.ndarray, cls: np.ndarray, fit: CalibrationFit, progress=None
+):
     """The hypotheses of ``cal`` and the class costs (N, T, K) of the calibration takes ``fit``
     draws from the demonstrations x (B, T, D) metres of classes ``cls`` (each scored without its
     own hypothesis where its class has others), with their classes (N,): what the temperature is
-    fitted on."""
+    fitted on (``progress(t)`` after each of the T steps)."""
     hyp = Hypotheses.build(mem, cfg, cal, x.shape[1])
     takes, leave_out, truth = fit.takes_and_truth(x, cls, _own_hypothesis(hyp, cls, cal.demo_C is not None))
-    return hyp, hyp.batch_costs(mem.scaler.to_norm(takes), leave_out), truth
+    return hyp, hyp.batch_costs(mem.scaler.to_norm(takes), leave_out, progress), truth
 
 
 def calibrate(
@@ -484,46 +489,79 @@ def calibrate(
     its class has others (``_own_hypothesis``).  ``cfg.velocity_weight`` None: the cost's velocity
     weight too, the one of ``VELOCITY_WEIGHTS`` whose fitted curve has the lowest NLL on those
     takes.  ``demo_C`` given (fitted before on the same demonstrations): reused, only the
-    temperature (and weight) is fitted."""
+    temperature (and weight) is fitted.  Its progress goes to ``logging`` (``Calibrator`` with a
+    ``progress.Reporter`` shows it on a console)."""
     from dataclasses import replace
 
     unknown = set(fit_keywords) - set(_LEGACY_FIT) - set(CalibrationFit.__dataclass_fields__)
     if unknown:
         raise TypeError(f"calibrate() got unexpected keyword argument(s) {sorted(unknown)}")
     fit = replace(fit or CalibrationFit(), **{_LEGACY_FIT.get(k, k): v for k, v in fit_keywords.items()})
-    cfg = cfg or InferConfig()
-    x = np.asarray(trajectories_m, dtype=np.float64)
-    labels = list(labels)
-    cls = np.array(mem.class_ids(labels))
-    if demos is None:
-        demos = len(set(labels)) < len(labels)
-    if demos and (demo_C is None or len(demo_C) != len(x)):
-        demo_C = fit_demo_C(mem, mem.scaler.to_norm(x), cls, iters)
-    elif not demos:
-        demo_C = None
-    T = x.shape[1]
-    cal = Calibration(1.0, demo_C, labels if demos else None, steps=T)
-    steps = fit.steps(T)
-    nll: dict[float, float] = {}
-    for w in VELOCITY_WEIGHTS if cfg.velocity_weight is None else (cfg.velocity_weight,):
-        hyp_w, costs, truth = calibration_costs(mem, replace(cfg, velocity_weight=w), cal, x, cls, fit)
-        at = costs[:, [n - 1 for n in steps]]
-        curve = fit_temperature_curve(at, truth, steps, fit.kind)
-        nll[w] = curve_nll(at, truth, steps, curve)
-        if nll[w] == min(nll.values()):
-            hyp, cal.curve, cal.velocity_weight = hyp_w, curve, float(w)
-    cal.temperature = cal.curve.at(T)
-    cal.fitted_with = {
-        **_settings(cfg),
-        "velocity_weight_nll": {f"{w:g}": round(v, 5) for w, v in nll.items()},
-        "rule": CALIBRATION_RULE,
-        "hypotheses": hyp.kind,
-        "demonstrations": len(x),
-        "augment": {"level": fit.level, "copies": int(fit.copies), "seed": int(fit.seed), "takes": fit.takes},
-        "temperature_fit": fit.temperature_fit(),
-        "demo_C_iters": int(iters) if demos else 0,
-    }
-    return cal
+    return Calibrator(mem, cfg or InferConfig(), fit, iters).run(trajectories_m, labels, demos, demo_C)
+
+
+@dataclass
+class Calibrator:
+    """``calibrate``'s work, each long part with its progress on ``reporter`` (a
+    ``cernet_cli.progress.Reporter``; None: the default one, plain lines into ``logging``): the
+    per-take class vectors (``iters`` Adam steps, when fitted), then the temperature curve, one
+    pass over the calibration takes' steps per velocity weight tried."""
+
+    mem: object
+    cfg: InferConfig
+    fit: CalibrationFit
+    iters: int = 300
+    reporter: object = None
+
+    def run(self, trajectories_m, labels, demos: bool | None = None, demo_C: np.ndarray | None = None) -> Calibration:
+        from dataclasses import replace
+
+        from cernet_cli.progress import Reporter
+
+        mem, cfg, fit, iters = self.mem, self.cfg, self.fit, int(self.iters)
+        rep = self.reporter if self.reporter is not None else Reporter()
+        x = np.asarray(trajectories_m, dtype=np.float64)
+        labels = list(labels)
+        cls = np.array(mem.class_ids(labels))
+        if demos is None:
+            demos = len(set(labels)) < len(labels)
+        if demos and (demo_C is None or len(demo_C) != len(x)):
+            with rep.steps(f"calibration: fitting a class vector to each of {len(x)} takes", iters) as bar:
+                demo_C = fit_demo_C(mem, mem.scaler.to_norm(x), cls, iters, progress=bar.update)
+        elif not demos:
+            demo_C = None
+        T = x.shape[1]
+        cal = Calibration(1.0, demo_C, labels if demos else None, steps=T)
+        steps = fit.steps(T)
+        nll: dict[float, float] = {}
+        weights = VELOCITY_WEIGHTS if cfg.velocity_weight is None else (cfg.velocity_weight,)
+        label = f"calibration: fitting the confidence on {len(x)} takes" + (
+            f" x {len(weights)} velocity weights" if len(weights) > 1 else ""
+        )
+        with rep.steps(label, len(weights) * T) as bar:
+            for i, w in enumerate(weights):
+
+                def tick(t, i=i, w=w):
+                    bar.update(i * T + t, info=f"velocity weight {w:g}")
+
+                hyp_w, costs, truth = calibration_costs(mem, replace(cfg, velocity_weight=w), cal, x, cls, fit, tick)
+                at = costs[:, [n - 1 for n in steps]]
+                curve = fit_temperature_curve(at, truth, steps, fit.kind)
+                nll[w] = curve_nll(at, truth, steps, curve)
+                if nll[w] == min(nll.values()):
+                    hyp, cal.curve, cal.velocity_weight = hyp_w, curve, float(w)
+        cal.temperature = cal.curve.at(T)
+        cal.fitted_with = {
+            **_settings(cfg),
+            "velocity_weight_nll": {f"{w:g}": round(v, 5) for w, v in nll.items()},
+            "rule": CALIBRATION_RULE,
+            "hypotheses": hyp.kind,
+            "demonstrations": len(x),
+            "augment": {"level": fit.level, "copies": int(fit.copies), "seed": int(fit.seed), "takes": fit.takes},
+            "temperature_fit": fit.temperature_fit(),
+            "demo_C_iters": iters if demos else 0,
+        }
+        return cal
 
 
 def calibration_for(mem, cfg: InferConfig, training=None, save: bool = True, log=None) -> Calibration | None:
@@ -531,7 +569,9 @@ def calibration_for(mem, cfg: InferConfig, training=None, save: bool = True, log
     return find_calibration(mem, cfg, training, save, log)[0]
 
 
-def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, log=None) -> tuple[Calibration | None, str | None]:
+def find_calibration(
+    mem, cfg: InferConfig, training=None, save: bool = True, log=None, reporter=None
+) -> tuple[Calibration | None, str | None]:
     """(calibration, None), or (None, why recognition is uncalibrated).
 
     The stored calibration when it was fitted with these settings; else fitted now on
@@ -539,7 +579,9 @@ def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, lo
     the model's own training data as ``data.provenance.resolve`` finds it (by path and content
     hash, never by the metadata's source text), and stored beside the checkpoint.  A stored one
     fitted with these settings but an older temperature fit (a flat temperature, format /1) is
-    refitted when the data is found, else used as it is (flat)."""
+    refitted when the data is found, else used as it is (flat).  A fit shows its progress on
+    ``reporter`` (a ``progress.Reporter``; None: plain lines into ``logging``), after one ``log``
+    line saying what it fits and why."""
     from cernet_cli.data.dataset import content_hash
     from cernet_cli.data.provenance import check_classes, resolve
 
@@ -569,11 +611,21 @@ def find_calibration(mem, cfg: InferConfig, training=None, save: bool = True, lo
     reuse = learnt = mem.take_codes(labels)  # the per-take class vectors learnt in training, when it learnt them
     if reuse is None and cal is not None and cal.demo_C is not None and cal.demo_labels == labels:
         reuse = cal.demo_C  # the per-demo class vectors do not depend on the scoring settings
-    cal = calibrate(mem, training.trajectories[keep], labels, cfg, demo_C=reuse)
+    if log is not None:
+        log(
+            f"calibrating recognition on the {len(keep)} training takes ({where}): "
+            + ("the stored calibration was fitted with other settings" if cal is not None else "once per model")
+            + f", stored beside the checkpoint{'' if save else ' (not saved)'}"
+        )
+    from cernet_cli.progress import Reporter
+
+    rep = reporter if reporter is not None else Reporter()
+    cal = Calibrator(mem, cfg, CalibrationFit(), reporter=rep).run(training.trajectories[keep], labels, demo_C=reuse)
     if learnt is not None:
         cal.fitted_with["demo_C_iters"] = "learnt in training (take codes)"
     cal.fitted_with["data"] = {"where": where, "sha256": content_hash(training)}
-    cal.fitted_with["takes_out_of_step"] = takes_out_of_step(training.trajectories[keep], labels)
+    with rep.busy("calibration: how far out of step the takes of a class are"):
+        cal.fitted_with["takes_out_of_step"] = takes_out_of_step(training.trajectories[keep], labels)
     if save and calibration_path(mem) is not None:
         p = save_calibration(mem, cal)
         if log is not None:
@@ -667,14 +719,17 @@ class Hypotheses:
         arg[:, present] = np.take_along_axis(s_best, j_best, axis=1) * J + j_best
         return out, arg
 
-    def batch_costs(self, y: np.ndarray, exclude: np.ndarray | None = None) -> np.ndarray:
+    def batch_costs(self, y: np.ndarray, exclude: np.ndarray | None = None, progress=None) -> np.ndarray:
         """y (B, T', D) scaled -> class costs after every step (B, T', K) (vectorised over steps).
-        ``exclude`` (B, J) bool: hypotheses left out of each trial's class minimum."""
+        ``exclude`` (B, J) bool: hypotheses left out of each trial's class minimum; ``progress(t)``
+        after each step t = 1..T'."""
         run = running_cost(self, len(y))
         run.exclude = exclude
         out = np.empty((len(y), y.shape[1], self.K))
         for t in range(y.shape[1]):
             out[:, t] = run.observe(y[:, t])
+            if progress is not None:
+                progress(t + 1)
         return out
 
 
@@ -746,7 +801,10 @@ class DTWCost(_StreamCost):
         _, J, T, F = hyp.bank.shape
         self.D = F // 2
         self.B = int(batch)
-        self.s = hyp.bank[0]  # (J, T, F)
+        from cernet_cli.inference.dtw_row import dtw_row
+
+        self.s = np.ascontiguousarray(hyp.bank[0], dtype=np.float64)  # (J, T, F)
+        self._row = dtw_row  # compiled (numba, cached on disk): one pass over trials x hypotheses x band
         self.row = np.full((self.B, J, T + 1), np.inf)  # C[i, 0..T] of the last row
         self.row[:, :, 0] = 0.0
         self.prev: np.ndarray | None = None
@@ -761,14 +819,9 @@ class DTWCost(_StreamCost):
         i = self.t + 1  # DP row (1-based)
         band = self.hyp.cfg.band or T
         lo, hi = max(1, i - band), min(T, i + band)
-        local = ((f[:, None, None, :] - self.s[None, :, lo - 1 : hi, :]) ** 2).sum(-1)  # (B, J, hi-lo+1)
-        up = self.row  # C[i-1, :]
-        new = np.full_like(up, np.inf)
-        for k, j in enumerate(range(lo, hi + 1)):
-            best = np.minimum(np.minimum(up[:, :, j - 1], up[:, :, j]), new[:, :, j - 1])
-            new[:, :, j] = best + local[:, :, k]
-        if self.t == 0:
-            new[:, :, 0] = np.inf
+        new = np.full_like(self.row, np.inf)
+        # C[i, j] = |f - s[j-1]|^2 + min(C[i-1, j-1], C[i-1, j], C[i, j-1]) for j in lo..hi (inference/dtw_row.py)
+        self._row(np.ascontiguousarray(f, dtype=np.float64), self.s, self.row, lo, hi, new)
         self.row = new
         self.t += 1
         n = min(i, T)
