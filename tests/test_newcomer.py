@@ -205,7 +205,7 @@ def test_small_groups_are_flagged_and_explained():
     assert not any("AUROC" in n for n in small_sample_notes(conf))
 
 
-def test_infer_prints_n_and_na_below_the_minimum(capsys):
+def test_infer_says_once_why_small_groups_have_no_test(capsys):
     from cernet_cli.cli.infer import _print_confidence
     from cernet_cli.metrics.recognition import confidence_stats
 
@@ -215,10 +215,10 @@ def test_infer_prints_n_and_na_below_the_minimum(capsys):
     _print_confidence(confidence_stats(np.array([1e-3, 2e-3, 3e-3, 4e-3]), C, truth))
     got = capsys.readouterr()
     out = " ".join(got.out.split())
-    assert "AUROC, Top-1 correct vs not (n=3, 1): n/a" in out
-    assert "Top-1 correct vs incorrect (n=3, 1): n/a" in out
+    assert "n/a" not in out and "Mann-Whitney" not in out  # no rows of n/a: one line says why they are left out
+    assert "need 5 trials in each group (here Top-1 correct 3, Top-2 correct 0, incorrect 1)" in out
     said = " ".join((got.out + got.err).split())  # both ways to more trials, not only the simulated person's
-    assert "small sample" in said and "--letter-trials N, or more takes in the --from file" in said
+    assert "--letter-trials N, or more takes in the --from file" in said
 
 
 def test_recognition_captions_cover_every_figure(tmp_path):

@@ -98,6 +98,7 @@ def evaluate(
         dirs = expand_runs(list(runs_opt or []) + list(runs or []))
         if not dirs:
             raise typer.BadParameter("give at least one run folder: --runs runs/F (or a folder of run folders)")
+        copies = training_copies_of(dirs, data)
         p = None if perturb_kind == PerturbKind.none else Perturbation(perturb_kind.value, perturb_size, perturb_direction)
         command = "cernet " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
         with heartbeat("evaluate: starting", console=console) as say:
@@ -119,9 +120,34 @@ def evaluate(
                 progress=progress,
                 command=command,
             )
+        res["training_copies"] = copies
         show(res)
         console.print("report:", escape(str(res["report"])), soft_wrap=True)
         write_json(json_out, res)
+
+
+def training_copies_of(dirs: list[Path], data) -> dict:
+    """Per run folder, how many takes of ``data`` are (near-)copies of its model's training takes
+    (data.provenance.training_copies); one line for each different count."""
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.data.provenance import training_copies
+    from cernet_cli.model.memory import load_model
+
+    out, said = {}, set()
+    with heartbeat("evaluate: comparing the data with each run's training takes", console=console, start=True):
+        takes = load_dataset(data).trajectories
+        for d in dirs:
+            found = training_copies(load_model(d), takes)
+            out[str(d)] = None if found is None else {"n": found.n, "of": len(found.of), "tolerance_m": found.tolerance_m}
+            line = (
+                None
+                if found is None
+                else found.line("takes of --data", "the scores below measure how well it keeps what it learnt, not new takes")
+            )
+            if line and line not in said:
+                said.add(line)
+                console.print(f"{escape(d.name)}: {escape(line)}", soft_wrap=True, highlight=False)
+    return out
 
 
 def show(res: dict) -> None:

@@ -26,7 +26,7 @@ from cernet_cli.cli.common import (
 )
 from cernet_cli.cli.common import out as stdout
 from cernet_cli.inference.config import Hypotheses, Init, Kernel, Method, Optimizer, Param, Regen
-from cernet_cli.progress import StepProgress, heartbeat
+from cernet_cli.progress import heartbeat
 
 
 def _top_table(r, classes, k: int = 3):
@@ -261,6 +261,15 @@ def infer(
     ] = None,
     rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
+    verbose: Annotated[
+        bool,
+        typer.Option(
+            "--verbose",
+            "-v",
+            help="Also a line per trial (letter, predicted, confidence, the step it committed) and the paper's "
+            "reconstruction-error statistics (Fig. 5).",
+        ),
+    ] = False,
 ):
     """Recognise which class is being performed, online, with a calibrated confidence p(class).
 
@@ -272,16 +281,17 @@ def infer(
       [bold]cernet infer --model runs/F --from my_recordings.npz --refine 1[/]   (also refine C online by gradient on the prefix)
       [bold]cernet infer --model runs/F --backend reachy -o host=192.168.1.42[/]   (live: move the arm, watch the Top-3)
     """
-    from cernet_cli.model.memory import load_model
-
     with friendly_errors():
         from cernet_cli.cli.common import check_output_dir
         from cernet_cli.compute import apply_threads
 
         check_output_dir(out)  # before the work (None: no --out)
-        apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
         recipe = Recipe(new_spelling("--recipe", recipe.value))
-        mem = load_model(model, seed=model_seed)
+        with heartbeat(f"loading {model}", console=console):
+            from cernet_cli.model.memory import load_model
+
+            apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
+            mem = load_model(model, seed=model_seed)
         cfg = _config(ctx, recipe, mem.net.n_layers, seed)
         cal = _calibration(mem, cfg, calibrate)
         if from_file is None and (live or backend != "sim"):
@@ -316,6 +326,7 @@ def infer(
             rerun=rerun,
             calibration=cal,
             commit_at=commit_at,
+            verbose=verbose,
         )
 
 
@@ -340,9 +351,24 @@ def default_config(mem, seed: int = 0):
     return cfg, _calibration(mem, cfg, None)
 
 
-def print_batch(rec) -> None:
+def calibrate_default(mem, training=None):
+    """Fit and store beside the checkpoint the calibration a bare `cernet infer --model M` uses, with
+    its progress on the console (what `cernet train` does at its end); returns its path, or None."""
+    from cernet_cli.inference.synthesis import calibration_path, find_calibration
+    from cernet_cli.progress import Reporter
+
+    cfg = _config(_Defaults(infer), Recipe.default, mem.net.n_layers, 0)
+    say = lambda m: console.print(f"[dim]{escape(m)}[/]", soft_wrap=True)  # noqa: E731
+    cal, why = find_calibration(mem, cfg, training, log=say, reporter=Reporter(console))
+    if cal is None:
+        console.print(f"[yellow]recognition is not calibrated yet: {escape(why)}; cernet infer --calibrate DATA does it[/]")
+        return None
+    return calibration_path(mem)
+
+
+def print_batch(rec, verbose: bool = False) -> None:
     """What `cernet infer` prints for a batch of trials (accuracy, confidence), for the examples."""
-    _print_batch(rec)
+    _print_batch(rec, verbose)
 
 
 def _calibration(mem, cfg, data):
@@ -366,7 +392,10 @@ def _calibration(mem, cfg, data):
         p = calibration_path(mem)
         if p is not None and p.exists():
             p.unlink()  # refit on the data asked for
-    cal, why = find_calibration(mem, cfg, training, log=lambda m: console.print(f"[dim]{escape(m)}[/]"))
+    from cernet_cli.progress import Reporter
+
+    say = lambda m: console.print(f"[dim]{escape(m)}[/]", soft_wrap=True)  # noqa: E731
+    cal, why = find_calibration(mem, cfg, training, log=say, reporter=Reporter(console))
     if cal is None:
         stored = (mem.meta.get("data") or {}).get("path")
         console.print(
@@ -416,6 +445,7 @@ def _batch(
     rerun="off",
     calibration=None,
     commit_at=None,
+    verbose=False,
 ):
     from cernet_cli.data.dataset import DatasetError, load_dataset
     from cernet_cli.data.reference import reference_for
@@ -429,8 +459,10 @@ def _batch(
             ref = None
     else:
         ref = reference_for(mem, reference)
+    copies = None
     if from_file is not None:
         trials = recorded_trials(load_dataset(from_file), str(from_file))
+        copies = _copies(mem, trials.observed)
     else:
         robot = make_backend(backend, parse_options(backend_opt))
         if not robot.features.can_demonstrate:
@@ -461,26 +493,48 @@ def _batch(
             f"W {cfg.window if cfg.window < observed.shape[1] else 'whole past'}, {cfg.iters} iters every "
             f"{cfg.every} step(s), regen {cfg.regen}, restarts {cfg.restarts}, C step {cfg.c_step} on {cfg.param} C"
         )
-    with StepProgress("infer", observed.shape[1], console, transient=True) as bar:
-        rec = recognise(
-            mem,
-            trials,
-            cfg,
-            reference=ref,
-            dtw=dtw,
-            calibration=calibration,
-            commit_at=commit_at,
-            progress=lambda d, T: bar.update(d),
-        )
+    from cernet_cli.progress import Reporter
+
+    rec = recognise(
+        mem,
+        trials,
+        cfg,
+        reference=ref,
+        dtw=dtw,
+        calibration=calibration,
+        commit_at=commit_at,
+        reporter=Reporter(console),
+    )
     _replay(rerun, mem, rec, ref)
     if rec.stats is None:
         console.print("[yellow]labels are not classes of this model: predictions only, no accuracy[/]")
     if out is not None:
-        console.print(f"[dim]wrote {escape(str(rec.save(out)))}[/]")
+        with heartbeat(f"writing {out} (trials and figures)", console=console, start=True):
+            wrote = rec.save(out)
+        console.print(f"[dim]wrote {escape(str(wrote))}[/]")
     summary = {"model": str(model), "config": cfg.to_dict(), **rec.summary()}
-    _print_batch(rec)
+    if from_file is not None:
+        summary["training_copies"] = copies
+    from cernet_cli.data.provenance import trained_on_paper_letters
+
+    paper = trained_on_paper_letters(mem) and set(labels) == set(mem.classes)
+    _print_batch(rec, verbose, paper, commit_at)
     write_json(json_out, summary)
     return summary
+
+
+def _copies(mem, observed) -> dict | None:
+    """How many queries are (near-)copies of the model's training takes; one yellow line when some are."""
+    from cernet_cli.data.provenance import training_copies
+
+    with heartbeat("comparing the queries with the training takes", console=console, start=True):
+        found = training_copies(mem, observed)
+    if found is None:
+        return None
+    line = found.line("queries")
+    if line:
+        console.print(f"[yellow]{escape(line)}[/]", soft_wrap=True)
+    return {"n": found.n, "of": len(found.of), "tolerance_m": found.tolerance_m, "take": found.of}
 
 
 def _weight_text(cfg, calibration) -> str:
@@ -509,68 +563,139 @@ def _replay(rerun, mem, rec, ref):
             )
 
 
-def _print_batch(rec):
-    stats, labels = rec.stats, rec.trials.labels
+def _print_batch(rec, verbose: bool = False, paper: bool = False, commit_at: float | None = None) -> None:
+    """One table of accuracy and confidence by the fraction observed, each missing number said once;
+    ``verbose``: a line per trial first, and the paper's reconstruction-error statistics."""
+    stats = rec.stats
+    if verbose or stats is None:
+        stdout.print(_trials_table(rec, commit_at))
     if stats is None:
-        for l, a, b, m in zip(labels, rec.top1, rec.top2, rec.result.mse):
-            stdout.print(escape(f"{l}: Top-1 {a}  Top-2 {b}  MSE {m:.2e}"))
         return
-    c = stats["confidence"]
-    stdout.print(
-        f"Top-1 {stats['top1']:.3f}  Top-2 {stats['top2']:.3f}  (paper {K.PAPER_TOP1:.2f} / {K.PAPER_TOP2:.2f}), "
-        f"{len(labels)} trials, {rec.result.wall_s:.1f} s"
-    )
-    stdout.print(
-        "Top-1/2 observed "
-        + "  ".join(f"{r['fraction']:.0%} {r['top1']:.2f}/{r['top2']:.2f}" for r in stats["accuracy_vs_fraction"])
-    )
-    if rec.dtw_nn:
+    stdout.print(f"{len(rec.trials.labels)} trials, recognised in {rec.result.wall_s:.1f} s")
+    stdout.print(_accuracy_table(rec))
+    for note in _table_notes(rec):
+        stdout.print(note, style="dim", soft_wrap=True)
+    if paper:
         stdout.print(
-            "DTW NN Top-1     "
-            + "  ".join(f"{r['fraction']:.0%} {r['top1']:.2f}" for r in rec.dtw_nn)
-            + "   (open-end "
-            + "  ".join(f"{r['top1']:.2f}" for r in rec.dtw_nn_open_end or [])
-            + ")"
+            f"the paper (Sec. 4.4: model F on these 26 letters, 260 trials): Top-1 {K.PAPER_TOP1:.2f}, Top-2 {K.PAPER_TOP2:.2f} at 100 %",
+            soft_wrap=True,
         )
-    if stats.get("calibration"):
-
-        def f(v):
-            return "n/a" if v is None else f"{v:.2f}"
-
-        stdout.print("confidence (p of the top class; ECE ~: what perfectly calibrated confidences would score on these trials)")
-        for r in stats["calibration"]:
-            stdout.print(
-                f"  {r['fraction']:>4.0%}: AUROC {f(r['auroc'])}  ECE {r['ece']:.3f} (~{r['ece_floor']:.3f}, "
-                f"p {r['ece_p']:.2f}{': more than noise' if r['ece_p'] < 0.05 else ''})  Brier {r['brier']:.3f}"
-            )
     if stats.get("early"):
         e = stats["early"]
         stdout.print(
             f"commit at p >= {e['threshold']:g}: accuracy {e['accuracy']:.3f}, earliness {e['earliness']:.2f}, "
             f"harmonic mean {e['harmonic_mean']:.3f}"
         )
-    _print_confidence(c)
+    if verbose or rec.result.config.method == "past":  # past reconstruction: the error is its confidence
+        _print_confidence(stats["confidence"])
+
+
+def _accuracy_table(rec):
+    """fraction observed | Top-1 | Top-2 | (DTW-1NN) | ECE (floor) | AUROC."""
+    from rich.table import Table
+
+    stats = rec.stats
+    cal = stats.get("calibration") or []
+    peer = {r["fraction"]: r["top1"] for r in rec.dtw_nn or []}
+    t = Table(title=None, expand=False, pad_edge=False)
+    t.add_column("observed", justify="right")
+    for c in ("Top-1", "Top-2") + (("DTW-1NN Top-1",) if peer else ()) + (("ECE (floor)", "AUROC") if cal else ()):
+        t.add_column(c, justify="right")
+    for i, r in enumerate(stats["accuracy_vs_fraction"]):
+        row = [f"{r['fraction']:.0%}", f"{r['top1']:.2f}", f"{r['top2']:.2f}"]
+        if peer:
+            row.append(f"{peer[r['fraction']]:.2f}" if r["fraction"] in peer else "–")
+        if cal:
+            c = cal[i]
+            star = "*" if c["ece_p"] < 0.05 else ""
+            row += [f"{c['ece']:.3f} ({c['ece_floor']:.3f}){star}", "–" if c["auroc"] is None else f"{c['auroc']:.2f}"]
+        t.add_row(*row)
+    return t
+
+
+def _table_notes(rec) -> list[str]:
+    """What the table's columns mean, and why a number is missing (each once)."""
+    cal = rec.stats.get("calibration") or []
+    notes = []
+    if rec.dtw_nn:
+        notes.append("DTW-1NN: the nearest training take by DTW of the same prefix (the peer to beat)")
+    if cal:
+        notes.append(
+            f"ECE: the gap between confidence (p of the top class) and accuracy; in brackets what perfectly "
+            f"calibrated confidences would score on these {len(rec.trials.labels)} trials (an ECE under it is noise)"
+            + ("; *: more than noise (p < 0.05)" if any(c["ece_p"] < 0.05 for c in cal) else "")
+        )
+        notes.append("AUROC: how well p of the top class ranks the right trials above the wrong ones (0.5 chance, 1 perfect)")
+        missing = [f"{c['fraction']:.0%}" for c in cal if c["auroc"] is None]
+        if missing:
+            notes.append(
+                f"AUROC –: at {', '.join(missing)} every trial was right (or every one wrong), so there is nothing to rank"
+            )
+    return notes
+
+
+def _committed(rec, commit_at: float | None):
+    """Per trial, the 0-based step it committed at and whether it did: with ``commit_at`` P the first
+    step whose top p reached P; else the step from which its last prediction no longer changed."""
+    import numpy as np
+
+    p = rec.result.probabilities
+    if commit_at is not None:
+        from cernet_cli.metrics.calibration import commit_steps
+
+        return commit_steps(p.max(-1), commit_at)
+    top = p.argmax(-1)  # (B, T)
+    changed = top != top[:, -1:]
+    last = np.where(changed.any(axis=1), p.shape[1] - 1 - np.argmax(changed[:, ::-1], axis=1), -1)
+    return last + 1, np.ones(len(top), dtype=bool)
+
+
+def _trials_table(rec, commit_at: float | None):
+    """A row per trial: its letter, the prediction, p of it, the second guess, the step it committed."""
+    from rich.table import Table
+
+    p = rec.result.probabilities
+    T = p.shape[1]
+    step, reached = _committed(rec, commit_at)
+    how = f"the first step p reached {commit_at:g}" if commit_at is not None else "from then on the prediction held"
+    t = Table(title=None, caption=f"committed: {how}", expand=False, pad_edge=False)
+    for c in ("trial", "letter", "predicted", "p", "Top-2", "committed"):
+        t.add_column(c, justify="right" if c in ("trial", "p") else "left")
+    for b, (label, a, second) in enumerate(zip(rec.trials.labels, rec.top1, rec.top2)):
+        mark = "" if rec.stats is None else (" ✓" if a == label else " ✗")
+        when = f"step {int(step[b]) + 1}/{T}" if reached[b] else f"never (p < {commit_at:g})"
+        t.add_row(str(b + 1), escape(label), escape(a) + mark, f"{p[b, -1].max():.2f}", escape(second), when)
+    return t
 
 
 def _print_confidence(c):
-    """Medians, tests and AUROC, each with its n; "n/a" and a plain warning below the minimum n."""
+    """The paper's confidence signal (Fig. 5): the reconstruction error of the three groups, their
+    Mann-Whitney tests and the AUROC of the error (not of p, as the table's); one line instead when a
+    group has fewer than MIN_GROUP_N trials."""
     from cernet_cli.metrics.recognition import GROUP_NAMES, MIN_GROUP_N, pair_label, small_sample_notes
 
     g = c["groups"]
-    stdout.print("MSE median: " + ", ".join(f"{GROUP_NAMES[k]} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]))
-    for k, v in c["mann_whitney_u"].items():
-        ok = v.get("enough", min(v["n"]) >= MIN_GROUP_N) and v["U"] is not None
-        stdout.print(
-            f"Mann-Whitney U, {pair_label(k)} (n={v['n'][0]}, {v['n'][1]}): "
-            + (f"U={v['U']:.0f} p={v['p']:.2g}" if ok else "n/a")
-        )
+    sizes = ", ".join(f"{GROUP_NAMES[k]} {v['n']}" for k, v in g.items())
+    stdout.print(
+        "reconstruction error (the paper's confidence signal, Fig. 5), median: "
+        + ", ".join(f"{GROUP_NAMES[k]} {v['median']:.2e} (n={v['n']})" for k, v in g.items() if v["n"]),
+        soft_wrap=True,
+    )
+    tests = [(k, v) for k, v in c["mann_whitney_u"].items() if v.get("enough", min(v["n"]) >= MIN_GROUP_N) and v["U"] is not None]
+    for k, v in tests:
+        stdout.print(f"  Mann-Whitney U, {pair_label(k)} (n={v['n'][0]}, {v['n'][1]}): U={v['U']:.0f} p={v['p']:.2g}")
     n = c.get("auroc_n", [0, 0])
-    ok = c["auroc_top1_correct"] is not None and c.get("auroc_enough", min(n) >= MIN_GROUP_N)
-    stdout.print(f"AUROC, Top-1 correct vs not (n={n[0]}, {n[1]}): " + (f"{c['auroc_top1_correct']:.3f}" if ok else "n/a"))
+    if c["auroc_top1_correct"] is not None and c.get("auroc_enough", min(n) >= MIN_GROUP_N):
+        stdout.print(
+            f"  AUROC of the error, Top-1 correct vs not (n={n[0]}, {n[1]}): {c['auroc_top1_correct']:.3f} "
+            "(the table's AUROC ranks by p of the top class)"
+        )
     if small_sample_notes(c):
-        console.print(
-            f"[yellow]small sample:[/] n/a marks a statistic with a group under {MIN_GROUP_N} trials; "
-            "more trials give it meaning (--letter-trials N, or more takes in the --from file)."
+        stdout.print(
+            f"  its tests need {MIN_GROUP_N} trials in each group (here {sizes}); the others are left out: more "
+            "trials give them meaning (--letter-trials N, or more takes in the --from file)",
+            style="dim",
+            soft_wrap=True,
         )
 
 

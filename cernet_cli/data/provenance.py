@@ -13,13 +13,16 @@ data_identity``, both rules).  ``resolve(mem)`` finds those trajectories again, 
 Calibration and per-demonstration hypotheses (``inference.synthesis.calibration_for``), the
 DTW-1NN peer (``baselines.dtw_nn.training_templates``) and ``--reference auto``
 (``data.reference.reference_for``) all go through here; when the data is gone or changed,
-``resolve`` says why instead of guessing.
+``resolve`` says why instead of guessing.  ``training_copies`` names the queries (``cernet infer
+--from``, ``cernet evaluate --data``) that are the training takes again.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from cernet_cli.data.dataset import Dataset, DatasetError, content_hash, load_dataset
 
@@ -117,3 +120,82 @@ def check_classes(mem, ds: Dataset, what: str = "the calibration data") -> None:
         [f"{extra[:40]!r} {'is not a class' if len(have - want) == 1 else 'are not classes'} of the model"] if extra else []
     )
     raise DatasetError(f"{what} does not hold the model's classes ({', '.join(mem.classes)[:60]}): {'; '.join(parts)}")
+
+
+# --- queries that are the training takes again ---------------------------------------------------
+COPY_FRACTION = 0.02  # a query within 2 % of the takes' size (bounding-box diagonal) of a training take at
+# every step is one of them again: a recording replayed, or re-recorded with the same seed. The simulated
+# person's takes of the built-in letters (seeds 0 and 1) are at their farthest step 8-36 % of that size away
+# with variation "low" (median 15 %), 15-63 % with "human" (median 31 %): new takes; with "none", 0 %
+
+
+@dataclass
+class Copies:
+    """Which queries are (near-)copies of the model's training takes (``training_copies``)."""
+
+    of: list[int]  # per query: the index of the training take it copies, or -1
+    tolerance_m: float  # the largest distance (m) at the farthest step that counted as a copy
+    where: str | None = None  # the training data they were compared with
+
+    @property
+    def n(self) -> int:
+        return sum(1 for i in self.of if i >= 0)
+
+    def line(
+        self,
+        what: str = "queries",
+        so: str = "recognising them measures the memory, not new takes; record new ones (cernet record with another --seed)",
+    ) -> str | None:
+        """One sentence for the user (``so``: what that means for the numbers), or None when no query is a copy."""
+        if not self.n:
+            return None
+        every = self.n == len(self.of)
+        return (
+            f"{'all ' if every else ''}{self.n} of the {len(self.of)} {what} {'are' if self.n > 1 else 'is'} (near-)copies of the "
+            f"model's training takes (within {self.tolerance_m * 1000:.1f} mm at every step of {self.where}): "
+            f"{so}"
+        )
+
+
+def near_copies(queries: np.ndarray, takes: np.ndarray, fraction: float = COPY_FRACTION) -> tuple[np.ndarray, float]:
+    """(per query, the index of the take it is within ``fraction`` of the takes' median size of at
+    every step (after resampling to the takes' length), else -1; that tolerance in metres).
+    queries (N, T', D), takes (M, T, D), metres."""
+    q, x = np.asarray(queries, dtype=np.float64), np.asarray(takes, dtype=np.float64)
+    if q.ndim != 3 or x.ndim != 3 or q.shape[2] != x.shape[2] or not len(q) or not len(x):
+        return np.full(len(q), -1), 0.0
+    T = x.shape[1]
+    if q.shape[1] != T:  # a copy resampled to another length is still a copy
+        s, src = np.linspace(0, q.shape[1] - 1, T), np.arange(q.shape[1])
+        q = np.stack([np.stack([np.interp(s, src, a[:, d]) for d in range(a.shape[1])], -1) for a in q])
+    size = float(np.median(np.linalg.norm(x.max(axis=1) - x.min(axis=1), axis=-1)))
+    tol = fraction * size
+    out = np.full(len(q), -1)
+    for a in range(0, len(q), 32):  # (32, M, T) distances at a time
+        far = np.linalg.norm(q[a : a + 32, None] - x[None], axis=-1).max(axis=-1)  # (32, M) the farthest step
+        best = far.argmin(axis=1)
+        hit = far[np.arange(len(best)), best] <= tol
+        out[a : a + 32][hit] = best[hit]
+    return out, tol
+
+
+def training_copies(mem, queries: np.ndarray) -> Copies | None:
+    """Which of ``queries`` (N, T, D) metres are (near-)copies of the model's own training takes
+    (``near_copies``), found by ``resolve``; None when its training data cannot be found."""
+    found = resolve(mem)
+    if found.dataset is None:
+        return None
+    of, tol = near_copies(queries, found.dataset.trajectories)
+    return Copies([int(i) for i in of], tol, found.where)
+
+
+# the content hash (``data.format.content_hash``) of the paper's 26 letters, the authors' released
+# reachy_alphabet_26x100x3.npy as `cernet data import` reads it: the data of the paper's Sec. 4.4 protocol
+PAPER_LETTERS_SHA256 = "20fd1e83820d8afe53bc0444165557f6b1d9c53ce0469d39f73b1e64c9b87527"
+
+
+def trained_on_paper_letters(mem) -> bool:
+    """The model learnt the paper's 26 letters (by the stored content hash of its training data):
+    where the paper's recognition numbers (Sec. 4.4) are a yardstick for its own."""
+    data = (getattr(mem, "meta", None) or {}).get("data") or {}
+    return data.get("sha256") == PAPER_LETTERS_SHA256 and len(getattr(mem, "classes", None) or []) == 26
