@@ -33,8 +33,9 @@ def ok(*args):
 
 
 def train(data, out, *extra):
-    """`cernet train` with no recognition flag, tiny (preset A, a few epochs)."""
-    ok("train", "--data", data, "--out", out, "--preset", "A", "--epochs", 3, *extra)
+    """`cernet train` with no recognition flag, tiny (preset A, a few epochs), without the calibration
+    at its end: `cernet infer` finds (or misses) the training data and calibrates itself."""
+    ok("train", "--data", data, "--out", out, "--preset", "A", "--epochs", 3, "--no-calibrate", *extra)
     return out
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import enum
 import inspect
+import re
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -28,9 +29,10 @@ MORE_TAKES_HINT_BELOW = 5  # a file with fewer takes of some letter gets the mor
 PROJECT_AFTER_S, PROJECT_AFTER_EPOCHS = 10.0, 20  # and at least 5 % of the epochs: early rates are noisy
 
 
-def projected_progress(bar: StepProgress, epochs: int):
+def projected_progress(bar: StepProgress, epochs: int, scalable: bool = False):
     """The progress callback, which also prints the projected time once a few epochs are timed
-    (the first epoch is left out of the rate: it pays for warm-up)."""
+    (the first epoch is left out of the rate: it pays for warm-up); ``scalable`` (the epochs were
+    chosen from the data): with what --epochs-scale 0.5 and 2 would take."""
     import time
 
     inner, state = train_callback(bar), {"t1": None, "d1": 0, "said": False}
@@ -49,9 +51,14 @@ def projected_progress(bar: StepProgress, epochs: int):
             per = timed / n
             left = epochs - state["d1"] + 1  # all of them, or those left after --resume
             progress.projected_s = per * left
+            trade = (
+                f"; --epochs-scale 0.5: about {fmt_time(per * epochs / 2)}, 2: about {fmt_time(per * epochs * 2)}"
+                if scalable
+                else ""
+            )
             bar.print(
                 f"projected: {left:,} epochs in about {fmt_time(per * left)} "
-                f"({per:.3g} s/epoch, timed over epochs {state['d1'] + 1}-{done})"
+                f"({per:.3g} s/epoch, timed over epochs {state['d1'] + 1}-{done}){trade}"
             )
 
     progress.projected_s = None
@@ -65,12 +72,50 @@ class Rule(str, enum.Enum):
 
 
 METAVAR = {"int": "INTEGER", "float": "FLOAT", "ints": "LIST", "floats": "LIST", "level": "LEVEL", "str": "TEXT"}
+FROM_DATA = "chosen from the data"  # the help's default of an option training.recipe.auto_recipe fills
+# the options the recipe fills (its keys; alpha_decay is the bptt rule's alpha_decay_at), and the defaults
+# of those it does not fill where the config's None means something (training.config.FALLBACK, resolve)
+RECIPE_FIELDS = ("preset", "nodes", "tau", "alpha", "epochs", "lr", "schedule", "alpha_decay_at", "take_codes", "batch")
+RECIPE_FIELDS += ("prefix_loss", "prefix_share")
+SHOWN = {
+    "activation": "tanh; leaky_relu with --rule release",
+    "seeds": "1; 10 with --paper",
+    "warmup": "0",
+    "truncate": "full BPTT",
+    "augment": "no augmentation",
+    "clamp": "on",
+}
+DEFAULT_SENTENCE = re.compile(r"\s*\bDefault\b.*$", re.S)  # the config's help ends with its default, if it states one
+
+
+def shown_default(name: str, o, default) -> str:
+    """The default `cernet train --help` shows for an option: what a bare run uses."""
+    if name in RECIPE_FIELDS:
+        extra = {
+            "preset": "; E with --rule release, F with --paper",
+            "epochs": "; 1,500 with --rule release, 10,000 with --paper",
+            "lr": "; 3e-3 with --epochs or --paper; --rule release: the released per-group rates",
+        }
+        return FROM_DATA + ", the start line says what" + extra.get(name, "")
+    if name in SHOWN:
+        return SHOWN[name]
+    if o.kind == "bool" or o.on_off:
+        return "on" if default else "off"
+    if default is None:
+        return o.none_means
+    return f"{default:,}" if isinstance(default, int) else f"{default:g}" if isinstance(default, float) else str(default)
+
+
+def option_help(name: str, o) -> str:
+    """The config's help, without its own statement of the default where the help shows another
+    (the one a bare run uses)."""
+    return DEFAULT_SENTENCE.sub("", o.help).strip() if name in RECIPE_FIELDS or name in SHOWN else o.help
 
 
 def config_options() -> list[inspect.Parameter]:
     """`cernet train`'s options, one per field of TrainConfig / BPTTConfig / ReleaseConfig marked ``cli``
     (training/config.py): the values arrive as given (None: not given) and the config coerces them."""
-    from dataclasses import fields
+    from dataclasses import MISSING, fields
 
     from cernet_cli.training.config import BPTTConfig, ReleaseConfig, TrainConfig
 
@@ -81,12 +126,13 @@ def config_options() -> list[inspect.Parameter]:
             if o is None or not o.cli:
                 continue
             names = [o.flag or "--" + f.name.replace("_", "-")] + ([o.short] if o.short else [])
+            shown = shown_default(f.name, o, f.default if f.default is not MISSING else f.default_factory())
             if o.kind == "bool" or o.on_off:
-                info = typer.Option(*names, help=o.help, show_default=False)
+                info = typer.Option(*names, help=option_help(f.name, o), show_default=shown)
                 typ = Optional[bool]
             else:
                 meta = "[" + "|".join(o.choices) + "]" if o.choices else METAVAR[o.kind]
-                info = typer.Option(*names, help=o.help, metavar=meta, show_default=False)
+                info = typer.Option(*names, help=option_help(f.name, o), metavar=meta, show_default=shown)
                 typ = Optional[str]
             params.append(
                 inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Annotated[typ, info])
@@ -94,7 +140,7 @@ def config_options() -> list[inspect.Parameter]:
     return params
 
 
-def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, device, json_out, **given):
+def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, device, json_out, calibrate, **given):
     """Train CERNet: by BPTT on Eq. 7 (Adam, clipping 1.0, lowest-loss epoch kept), or by the
     authors' released regime (--rule release: local deltas, last epoch kept).
 
@@ -154,9 +200,33 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
                 f"{seeds} seed(s) x {epochs} epochs on {config.data} ({dev}, {nthreads} thread(s)), "
                 f"{describe(config)} -> {out}"
             )
-            progress = projected_progress(bar, epochs)
+            why = chosen_line(config, ds, given, paper, resume)
+            if why:
+                console.print(why, soft_wrap=True, highlight=False)
+            progress = projected_progress(bar, epochs, scalable=bool(why))
             res = T.train(ds, cfg, **config.keywords(), out=out, progress=progress, resume=resume)
-        _report(res, config.data, out, json_out, ds, progress.projected_s)
+        _report(res, config.data, out, json_out, ds, progress.projected_s, calibrate)
+
+
+def chosen_line(config, ds, given: dict, paper: bool, resume: bool) -> str | None:
+    """What the data's recipe chose (training.recipe) and why that many epochs, with how to trade
+    time for a closer memory (--epochs-scale); None when the epochs were given (or --paper, --resume,
+    the release rule: nothing was chosen from the data)."""
+    from cernet_cli.training.recipe import auto_recipe, epochs_reason
+
+    if resume or paper or given.get("epochs") is not None or config.rule_name != "bptt":
+        return None
+    scale = given.get("epochs_scale")
+    chosen = {k: v for k, v in auto_recipe(ds).items() if given.get(k) is None and k != "epochs"}
+    if given.get("preset") is not None or given.get("nodes") is not None:  # the user's network replaces the recipe's
+        chosen = {k: v for k, v in chosen.items() if k not in ("preset", "nodes", "tau", "alpha")}
+    shown = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in chosen.items())
+    return (
+        f"chosen from the data: {epochs_reason(ds)}"
+        + (f", times --epochs-scale {float(scale):g} = {config.epochs:,}" if scale is not None else "")
+        + (f"; {shown}" if shown else "")
+        + ". More epochs, a closer memory of each take: --epochs-scale 2 trains twice as long, 0.5 half (docs/evaluation.md)"
+    )
 
 
 def cli_config(rule, given: dict, paper: bool, threads, device, saved):
@@ -284,6 +354,19 @@ def _signature():
         P("threads", P.KEYWORD_ONLY, default=None, annotation=ThreadsOpt),
         P("device", P.KEYWORD_ONLY, default="auto", annotation=DeviceOpt),
         P("json_out", P.KEYWORD_ONLY, default=None, annotation=JsonOpt),
+        P(
+            "calibrate",
+            P.KEYWORD_ONLY,
+            default=True,
+            annotation=Annotated[
+                bool,
+                typer.Option(
+                    "--calibrate/--no-calibrate",
+                    help="At the end, calibrate recognition on the training takes and store it beside the checkpoint, "
+                    "so that the first cernet infer starts at once (--no-calibrate: that infer does it).",
+                ),
+            ],
+        ),
     ]
     return inspect.Signature(own + config_options())
 
@@ -297,7 +380,7 @@ train.__signature__ = _signature()
 train.__annotations__ = {p.name: p.annotation for p in train.__signature__.parameters.values()}
 
 
-def _report(res, data, out, json_out, ds=None, projected_s=None) -> None:
+def _report(res, data, out, json_out, ds=None, projected_s=None, calibrate: bool = False) -> None:
     s = res.summary()
     s["data"] = data
     if ds is not None and not res.interrupted:
@@ -338,6 +421,8 @@ def _report(res, data, out, json_out, ds=None, projected_s=None) -> None:
                 "a memory closer to each take: the same recipe trained longer, --epochs-scale K "
                 "(PbDlib 3-shot: 0.45 at 1, 0.35 at 1.33; docs/evaluation.md)"
             )
+    if calibrate and ds is not None and not res.interrupted and any(Path(out).glob("seed_*.safetensors")):
+        s["calibration"] = _calibrate(out, ds)
     write_json(json_out, s)
     if res.interrupted:
         raise stopped_exit()
@@ -370,6 +455,17 @@ def _fidelity(out, ds) -> dict | None:
         return None
     with heartbeat("fidelity: regenerating the training takes", console=console):
         return model_fidelity(load_model(out), ds)
+
+
+def _calibrate(out, ds) -> str | None:
+    """The best seed's recognition calibration, fitted now and stored beside it (cli.infer's
+    ``calibrate_default``): the first `cernet infer` then starts at once."""
+    from cernet_cli.cli.infer import calibrate_default
+    from cernet_cli.model.memory import load_model
+
+    console.print("recognition: calibrating the confidence on the training takes, so that cernet infer starts at once")
+    p = calibrate_default(load_model(out), ds)
+    return None if p is None else str(p)
 
 
 def _next_commands(out, data, per_take: bool = False) -> None:

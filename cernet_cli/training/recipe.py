@@ -117,3 +117,24 @@ def describe(ds, recipe: dict) -> str:
         f"chosen from the data ({n['classes']} classes, {n['takes']} takes, up to {n['max_takes']} a class, "
         f"{n['steps']} steps): {shown}"
     )
+
+
+def epochs_reason(ds) -> str:
+    """Why ``auto_recipe(ds)`` trains that many epochs, in one phrase (the module docstring's rule)."""
+    n = data_size(ds)
+    epochs = auto_recipe(ds)["epochs"]
+    if n["max_takes"] <= 1:
+        return f"{epochs:,} epochs: one take a class, the demo's recipe (the built-in letters: closed-loop DTW 0.213 x1e-1)"
+    size = max(1, n["takes"] * n["steps"])
+    shape = f"{n['takes']} takes x {n['steps']} steps"
+    full = TAKE_STEP_BUDGET // size
+    if full >= FULL_BATCH_STEPS:
+        bound = f" = {round(full, -2):,}, capped at {MAX_EPOCHS:,}" if round(full, -2) > MAX_EPOCHS else ", rounded to 100"
+        return (
+            f"{epochs:,} full-batch epochs: {TAKE_STEP_BUDGET / 1e6:.1f}M take-steps / ({shape}){bound} "
+            "(PbDlib 3-shot: 12,000, memory fidelity 0.45)"
+        )
+    return (
+        f"{epochs:,} epochs of mini-batches of {BATCH}: {BATCH_STEP_BUDGET / 1e6:.1f}M take-steps / ({shape}), "
+        f"rounded to 100, {MIN_BATCH_EPOCHS:,} to {MAX_EPOCHS:,} (PbDlib 5-shot: 5,500, memory fidelity 0.47)"
+    )
