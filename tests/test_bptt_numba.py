@@ -85,3 +85,13 @@ def test_the_kernel_is_chosen_from_the_run(tmp_path):
     assert gradient_kernel(TrainConfig(device="cpu", rule=BPTTConfig(autograd=True))) == "autograd"
     with pytest.raises(ConfigError, match="float32 on the CPU"):
         gradient_kernel(TrainConfig(device="cpu", dtype="float64", kernel="numba"))
+
+
+def test_mini_batches_with_take_codes_by_either_kernel_give_the_same_run():
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.training.bptt_adam import train
+
+    ds = load_dataset("builtin").select(list("ab"))
+    kw = dict(seeds=2, epochs=3, lr=1e-2, take_codes=True, batch=1, threads=1, prefix_loss=True)
+    a, b = (np.array(train(ds, "A", kernel=k, **kw).history, dtype=np.float64) for k in ("numba", "torch"))
+    assert np.allclose(a, b, rtol=1e-4)

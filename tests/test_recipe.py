@@ -278,7 +278,10 @@ def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeyp
 
     ds = takes(3)  # 9 takes
     config = resolve(
-        from_options("bptt", data=ds, preset="A", epochs=3, lr=1e-2, take_codes=True, batch=4, threads=1, device="cpu"), ds
+        from_options(
+            "bptt", data=ds, preset="A", epochs=3, lr=1e-2, take_codes=True, batch=4, threads=1, device="cpu", kernel="torch"
+        ),
+        ds,
     )
     r = bptt_adam.BPTTRule(config, RunData.load(config, ds), None)
     x = r.x[0].numpy()
@@ -317,7 +320,19 @@ def test_with_mini_batches_best_so_far_keeps_what_its_best_epoch_started_from_an
 
     ds = takes(3)  # 9 takes: batches of 4, 4, 1
     config = resolve(
-        from_options("bptt", data=ds, preset="A", seeds=2, epochs=6, lr=1e-2, take_codes=True, batch=4, threads=1, device="cpu"),
+        from_options(
+            "bptt",
+            data=ds,
+            preset="A",
+            seeds=2,
+            epochs=6,
+            lr=1e-2,
+            take_codes=True,
+            batch=4,
+            threads=1,
+            device="cpu",
+            kernel="torch",
+        ),
         ds,
     )
     r = bptt_adam.BPTTRule(config, RunData.load(config, ds), None)
@@ -418,7 +433,7 @@ def test_a_stop_inside_a_mini_batch_epoch_waits_for_its_end_and_resumes_exactly(
     from cernet_cli.training import bptt_adam
 
     data = str(save_dataset(takes(2), tmp_path / "two.npz"))  # 6 takes: 2 batches of 4 an epoch
-    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=100, threads=1, batch=4)
+    kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=100, threads=1, batch=4, kernel="torch")
     a, b = tmp_path / "straight", tmp_path / "stopped"
     ra = bptt_adam.train(data, out=a, **kw)
     steps, real = [], bptt_adam.loss_and_grads

@@ -209,3 +209,61 @@ def test_ctrl_c_stops_a_local_sweep_and_leaves_the_runs_pending(tmp_path, data, 
     assert len(calls) == 1  # the second run never started
     runs = json.loads((tmp_path / "sweep.json").read_text())["runs"]
     assert {r["status"] for r in runs.values()} == {"pending"}
+
+
+def test_status_says_what_is_finished_in_flight_stopped_and_left(tmp_path, data):
+    """`cernet sweep --status DIR`: every run's state from the folder alone, and the time left
+    projected from the rates the finished runs measured."""
+    from cernet_cli.files import output_lock
+    from cernet_cli.training.bptt_adam import train
+
+    out = tmp_path / "sw"
+    r = runner.invoke(
+        app,
+        [
+            "sweep",
+            "--preset",
+            "A",
+            "--seeds",
+            "2",
+            "--epochs",
+            str(EPOCHS),
+            "--engine",
+            "local",
+            "--data",
+            data,
+            "--out",
+            str(out),
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    doc = json.loads((out / "sweep.json").read_text())
+    for name, preset in (("D_bptt", "D"), ("E_bptt", "E")):  # two more runs of the same sweep, not trained yet
+        doc["runs"][name] = {**doc["runs"]["A_bptt"], "name": name, "preset": preset, "status": "pending"}
+    (out / "sweep.json").write_text(json.dumps(doc))
+    # D stopped after 2 of its 4 epochs (its resume state is what a stop leaves), E never started
+    spec = S.RunSpec("D_bptt", "D", "bptt", 2, 0, EPOCHS)
+    assert train(data, out=out / "D_bptt", save_every=2, progress=_stop_after(2), **spec.train_kwargs()).interrupted
+    st = S.sweep_status(out)
+    state = {r["run"]: (r["state"], r["epoch"]) for r in st["runs"]}
+    assert state == {"A_bptt": ("finished", EPOCHS), "D_bptt": ("stopped", 2), "E_bptt": ("left", 0)}
+    assert st["counts"] == {"finished": 1, "in flight": 0, "stopped": 1, "left": 1, "failed": 0}
+    rows = {r["run"]: r for r in st["runs"]}
+    assert rows["A_bptt"]["left_s"] == 0 and rows["D_bptt"]["left_s"] > 0 and rows["E_bptt"]["left_s"] > 0
+    assert st["left_s"] == pytest.approx(rows["D_bptt"]["left_s"] + rows["E_bptt"]["left_s"])
+    with output_lock(out / "D_bptt" / S.LOCK, "run folder"):  # a process training there now
+        assert {r["run"]: r["state"] for r in S.sweep_status(out)["runs"]}["D_bptt"] == "in flight"
+    r = runner.invoke(app, ["sweep", "--status", str(out), "--json", str(tmp_path / "st.json")])
+    assert r.exit_code == 0, r.output
+    assert "1 finished, 0 in flight, 1 stopped, 1 not started, 0 failed" in " ".join(r.output.split())
+    assert json.loads((tmp_path / "st.json").read_text())["counts"]["stopped"] == 1
+    r = runner.invoke(app, ["sweep", "--status", str(tmp_path)])
+    assert r.exit_code != 0 and "sweep.json" in r.output and "Traceback" not in r.output
+
+
+def _stop_after(n: int):
+    def progress(done, loss, best):
+        if done >= n:
+            raise KeyboardInterrupt
+
+    return progress

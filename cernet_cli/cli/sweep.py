@@ -108,6 +108,13 @@ def sweep(
             help="Train again a run folder that holds a cernet run this sweep did not write (only its run files are removed; a folder holding anything else is never touched).",
         ),
     ] = False,
+    status: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--status",
+            help="Print where the sweep in this folder stands (each run finished, in flight, stopped at its epoch, left or failed; the time left at the rates its runs measured) and exit: trains nothing. Works on a copy of the folder on another machine.",
+        ),
+    ] = None,
     json_out: JsonOpt = None,
 ):
     """Train a grid of runs (presets x rule x lr x any train option), each an ordinary run folder
@@ -119,9 +126,14 @@ def sweep(
       [bold]cernet sweep --preset A,B,C,D,E,F --rule bptt,release --seeds 10 --epochs 10000 --out runs/paper[/]
       [bold]cernet sweep --preset F --lr 3e-3,1e-2 --set truncate=10,20 --engine local --out runs/lr[/]
       [bold]cernet sweep --grid sweep.toml --address ray://head:10001 --out runs/cluster[/]
+      [bold]cernet sweep --status runs/paper[/]   (where it stands; re-run the sweep to go on)
     """
     from cernet_cli.training.sweep import expand_grid, run_sweep
 
+    if status is not None:
+        with friendly_errors():
+            _status(status, json_out)
+        return
     with friendly_errors():
         check_output_dir(out)  # before the work: a folder (a device, FIFO or file is refused)
         if rule is not None:
@@ -164,3 +176,31 @@ def _report(res, json_out) -> None:
     write_json(json_out, {"out": str(res.out), "counts": c, "wall_s": res.wall_s, "runs": res.runs})
     if c["failed"]:
         raise typer.Exit(1)
+
+
+def _hours(s: float | None) -> str:
+    if s is None:
+        return "?"
+    return f"{s / 3600:.1f} h" if s >= 3600 else f"{s / 60:.0f} min"
+
+
+def _status(folder: Path, json_out) -> None:
+    """`cernet sweep --status DIR`: one line a run, then the counts and the time left."""
+    from cernet_cli.training.sweep import sweep_status
+
+    st = sweep_status(folder)
+    for r in st["runs"]:
+        rate = f"{r['s_per_epoch']:.3f} s/epoch" if r["s_per_epoch"] else "no rate yet"
+        state = r["state"] if r["state"] != "stopped" else "stopped (re-run the sweep to go on)"
+        extra = f": {escape(str(r['error']))}" if r.get("error") else ""
+        console.print(
+            f"  {escape(r['run']):14s} {state:12s} epoch {r['epoch']:>6,} / {r['epochs']:,}  {rate:18s} left {_hours(r['left_s'])}{extra}",
+            soft_wrap=True,
+        )
+    c = st["counts"]
+    console.print(
+        f"sweep {escape(str(folder))}: {c['finished']} finished, {c['in flight']} in flight, {c['stopped']} stopped, "
+        f"{c['left']} not started, {c['failed']} failed; about {_hours(st['left_s'])} left at one run at a time "
+        "(projected from the rates its runs measured)"
+    )
+    write_json(json_out, st)

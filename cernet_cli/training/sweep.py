@@ -573,3 +573,96 @@ def _run_ray(todo: list[RunSpec], out: Path, data: str, st: Status, run: "_Engin
     finally:
         if started:
             ray.shutdown()
+
+
+# --- where a sweep stands: `cernet sweep --status DIR` -------------------------------------------
+# relative cost of one epoch, for projecting runs that have not started: the matrix products of a
+# step (sum h^2 + 2 sum h h') plus a fixed share of the per-step work, per seed, half for the release
+# rule (a forward pass, no backward); scaled by the s/epoch the sweep's own runs measured
+STEP_OVERHEAD = 5_000
+
+
+def epoch_cost(nodes: list[int], seeds: int, rule: str) -> float:
+    sq = sum(h * h for h in nodes) + 2 * sum(a * b for a, b in zip(nodes[:-1], nodes[1:]))
+    return seeds * (sq + STEP_OVERHEAD) * (0.5 if api_rule_name(rule) == "release" else 1.0)
+
+
+def _in_flight(folder: Path) -> bool:
+    """Another process holds the run folder's lock (a run is training there now)."""
+    import fcntl
+
+    lock = folder / LOCK
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+
+
+def _run_state(folder: Path, spec: RunSpec) -> dict:
+    """One run's state from its folder: finished (run.json), in flight or stopped (resume.json's
+    epoch and wall time), or not started."""
+    from cernet_cli.readers import read_json
+
+    if run_finished(folder, spec):
+        s = read_json(folder / "run.json", "run summary")
+        wall = s.get("wall_s")
+        rate = wall / spec.epochs if isinstance(wall, (int, float)) and spec.epochs else None
+        return {"state": "finished", "epoch": spec.epochs, "s_per_epoch": rate}
+    busy = folder.is_dir() and _in_flight(folder)
+    try:
+        doc = read_json(folder / "resume.json", "resume state")
+        epoch = int(doc.get("epoch", 0))
+        wall = (doc.get("meta") or {}).get("wall_s")
+    except (OSError, ValueError):
+        epoch, wall = 0, None
+    rate = wall / epoch if isinstance(wall, (int, float)) and epoch else None
+    state = "in flight" if busy else ("stopped" if epoch else "left")
+    return {"state": state, "epoch": epoch, "s_per_epoch": rate}
+
+
+def sweep_status(out: str | Path) -> dict:
+    """Where the sweep in ``out`` stands (its sweep.json and its run folders, on any machine the
+    folder is copied to): per run its state (finished / in flight / stopped at epoch N / left /
+    failed), epochs done, s/epoch measured, and the time left projected from the runs' own rates
+    (one run at a time, as ``--engine local`` trains)."""
+    from cernet_cli.constants import get_preset
+    from cernet_cli.readers import read_json
+
+    out = Path(out)
+    doc = read_json(out / "sweep.json", "sweep summary")
+    runs = doc.get("runs") if isinstance(doc, dict) else None
+    if not isinstance(runs, dict) or not runs:
+        raise ValueError(f"{out / 'sweep.json'} lists no runs: is {out} a cernet sweep folder?")
+    rows = []
+    for name, r in runs.items():
+        if not isinstance(r, dict):
+            continue
+        spec = RunSpec(**{k: r[k] for k in ("name", "preset", "rule", "seeds", "first_seed", "epochs", "options") if k in r})
+        row = {"run": name, "preset": spec.preset, "rule": spec.rule, "epochs": spec.epochs, **_run_state(out / name, spec)}
+        if r.get("status") == "failed" and row["state"] != "finished":
+            row["state"], row["error"] = "failed", r.get("error")
+        nodes = spec.options.get("nodes") or list(get_preset(spec.preset).nodes)
+        row["cost"] = epoch_cost(nodes, spec.seeds, spec.rule) * spec.epochs
+        rows.append(row)
+    scales = [r["s_per_epoch"] * r["epochs"] / r["cost"] for r in rows if r["s_per_epoch"]]
+    scale = float(sorted(scales)[len(scales) // 2]) if scales else None
+    for r in rows:
+        left = 1 - r["epoch"] / r["epochs"] if r["epochs"] else 0.0
+        if r["state"] == "finished":
+            r["left_s"] = 0.0
+        elif r["s_per_epoch"]:
+            r["left_s"] = r["s_per_epoch"] * (r["epochs"] - r["epoch"])
+        else:
+            r["left_s"] = scale * r["cost"] * left if scale else None
+        del r["cost"]
+    count = {s: sum(r["state"] == s for r in rows) for s in ("finished", "in flight", "stopped", "left", "failed")}
+    known = [r["left_s"] for r in rows if r["left_s"] is not None]
+    total = sum(known) if len(known) == len(rows) else None
+    return {"out": str(out), "runs": rows, "counts": count, "left_s": total}
