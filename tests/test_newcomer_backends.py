@@ -84,11 +84,6 @@ def test_the_physics_arms_person_writes_each_letter_the_trials_asked():
 
 
 @pytest.mark.skipif(not HAS_MUJOCO, reason="mujoco is not installed (pip install 'cernet[mujoco]')")
-@pytest.mark.xfail(
-    strict=True,
-    reason="cernet_cli/cli/infer.py sends every backend but sim to --live (`backend != 'sim'`); "
-    "it should send a backend with a simulated person (features.simulated and can_demonstrate) to the batch",
-)
 def test_infer_letter_trials_on_mujoco_runs_every_letter_the_trials_asked(tiny_model, tmp_path):
     js = tmp_path / "infer.json"
     r = invoke(

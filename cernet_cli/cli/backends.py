@@ -64,7 +64,7 @@ def _backend_row(name: str, entry) -> dict:
         options=[{"name": o.name, "default": o.default, "help": o.help} for o in cls.options],
     )
     if miss:
-        row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
+        row["install"] = cls.install_command() or install_hint(name)
     by = cls.missing_by_variant()
     if by:
         row["variants"] = {v: {"usable": not m and not miss, "missing": m} for v, m in by.items()}
@@ -72,7 +72,7 @@ def _backend_row(name: str, entry) -> dict:
             row["usable"] = False
             row["missing"] = sorted({m for ms in by.values() for m in ms})
         if any(by.values()):
-            row["install"] = install_hint(name) if cls.extra in (None, name) else f"pip install 'cernet[{cls.extra}]'"
+            row["install"] = cls.install_command() or install_hint(name)
     return row
 
 

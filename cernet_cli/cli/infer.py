@@ -294,7 +294,7 @@ def infer(
             mem = load_model(model, seed=model_seed)
         cfg = _config(ctx, recipe, mem.net.n_layers, seed)
         cal = _calibration(mem, cfg, calibrate)
-        if from_file is None and (live or backend != "sim"):
+        if from_file is None and (live or not _simulates_person(backend)):
             return _live(
                 mem,
                 backend,
@@ -697,6 +697,15 @@ def _print_confidence(c):
             style="dim",
             soft_wrap=True,
         )
+
+
+def _simulates_person(name: str) -> bool:
+    """A simulated backend with a person of its own (sim, mujoco): its trials run as a batch, every
+    letter --letter-trials times; any other backend is a live session with a real person."""
+    from cernet_cli.robot.registry import get_backend_class
+
+    f = get_backend_class(name).features
+    return bool(f.simulated and f.can_demonstrate)
 
 
 def _live_summary(mem, backend, cfg, obs, results, calibration, commit_at, out) -> dict:
