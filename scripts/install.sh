@@ -23,8 +23,11 @@ if [ "$what" = "test" ]; then
   if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1 \
      && command -v apt-get >/dev/null 2>&1 && [ -z "${CERNET_NO_APT:-}" ]; then
     echo "install $(date +%T): apt-get install chromium (Debian's, for tests/test_viewer_real.py; CERNET_NO_APT=1 skips it)" >&2
-    if [ "$(id -u)" = 0 ]; then apt-get install -y -q chromium || (apt-get update -q && apt-get install -y -q chromium) || true
-    elif command -v sudo >/dev/null 2>&1; then sudo -n apt-get install -y -q chromium || true
+    # --no-install-recommends: the browser alone, not the desktop daemons Debian recommends with it
+    # (avahi-daemon, cups-pk-helper, ...)
+    apt=(apt-get install -y -q --no-install-recommends chromium)
+    if [ "$(id -u)" = 0 ]; then "${apt[@]}" || (apt-get update -q && "${apt[@]}") || true
+    elif command -v sudo >/dev/null 2>&1; then sudo -n "${apt[@]}" || true
     fi
   fi
   bash scripts/install_reachy.sh
