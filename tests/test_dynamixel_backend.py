@@ -150,7 +150,10 @@ def test_goals_never_beyond_the_joint_map_limits(rig):
         for j in REACHY.joints:
             lo, hi = sorted((j.to_ticks(j.lower), j.to_ticks(j.upper)))
             assert lo <= rig.chain.servos[j.id].goal <= hi
-        assert b.joint_positions() is not None
+        q = b.joint_positions()  # the joints the backend reports are the clamped goals' joints
+        assert set(q) == {j.name for j in REACHY.joints}
+        for j in REACHY.joints:
+            assert min(j.lower, j.upper) - 1e-3 <= q[j.name] <= max(j.lower, j.upper) + 1e-3, j.name
         b.kin.ik = real_ik
         # an unreachable target: every goal stays within limits, joint steps stay bounded
         prev = None

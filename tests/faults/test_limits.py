@@ -80,9 +80,12 @@ def test_recording_a_hand_moving_the_arm_out_is_not_stopped():
     """Only a loop that drives the arm is stopped: a person may move a compliant arm anywhere."""
     with Drifting() as be:
         loop = ControlLoop(be)
+        seen = []
         for _ in range(20):
             be.x = be.x + [0, 0, 0.05]
-            loop.observe()
+            seen.append(loop.observe())
+        assert len(seen) == 20 and be.commands == 0  # every tick observed, the arm never driven
+        assert seen[-1][2] == pytest.approx(1.25)  # the hand took the tip 0.75 m above the box top (0.5 m)
 
 
 def test_model_predicting_outside_the_workspace_is_refused_before_the_arm_moves(model_dir, tmp_path, monkeypatch):
