@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 from helpers import toy_dataset
-from test_newcomer import _train_args
+from test_cli_messages import _train_args
 
 from cernet_cli.data.alphabet import builtin_alphabet
 from cernet_cli.data.dataset import Dataset, save_dataset

@@ -1,4 +1,4 @@
-"""Things in the right room (issue 25): the file plumbing on the ground floor, the commit-at
+"""Each thing in its home module: the file plumbing on the ground floor, the commit-at
 decision and the latency percentiles in the library (the CLI only prints them)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What a newcomer tripped on around the backends (issue 41, items 5, 6 and 10): the doctor's install
+"""What the backends tell a user: the doctor's install
 hint, --letter-trials on mujoco, and the small things (help examples, unit labels, rounded option
 defaults, a missing --rerun folder, .gitignore, plurals, a line per take, perturb's figure)."""
 

@@ -1,4 +1,4 @@
-"""What a newcomer sees (issue 16): progress lines when output is not a terminal, install hints
+"""The command line's messages: progress lines when output is not a terminal, install hints
 that keep their [extras], small-sample warnings, the bare `cernet train` default and --paper,
 clipping explained, --help at 80 columns."""
 

@@ -1,4 +1,4 @@
-"""Figures and tables a newcomer reads (issue 26, item 10): footers that fit, one scale, labelled
+"""Figures and tables as a reader sees them: footers that fit, one scale, labelled
 log axes, small groups drawn as points, captions that match the model, a title that never wraps."""
 
 from __future__ import annotations
