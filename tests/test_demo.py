@@ -31,6 +31,10 @@ def test_demo_writes_one_report_folder(tmp_path):
     assert set(s["generate"]["dtw"]["per_letter"]) == set("bek")
     assert 0 <= s["infer"]["top1"] <= s["infer"]["top2"] <= 1 and s["infer"]["trials"] == 3
     assert s["train"]["epochs"] == 40 and (out / "model" / "seed_00.safetensors").exists()
+    # the disturbance is a push, on the physics body where it is installed, that visibly moves the path
+    pert = s["perturb"]
+    assert pert["perturbation"]["kind"] == "push" and pert["backend"] in ("mujoco", "sim")
+    assert pert["closed_loop"]["summary"]["peak_deviation_mean"] > 0.01, pert  # > 1 cm of a 3 cm push
     md = (out / "report.md").read_text()
     for fig in ("generated.png", "perturbation.png", "recognition/confusion.png"):
         assert f"({fig})" in md and (out / fig).stat().st_size > 1000

@@ -41,8 +41,9 @@ class DemoConfig:
     trials: int = 2  # recognition trials per letter
     variation: str = "human"  # the simulated person's variation (see cernet_backends.sim)
     perturb_letters: str = "bekm"
-    perturb_kind: str = "offset"  # an observation offset: where closed-loop feedback shows (see _PUSH_NOTE)
+    perturb_kind: str = "push"  # a push moves the path where a reader sees it (see _PUSH_NOTE)
     perturb_size: float = 0.03
+    perturb_backend: str | None = None  # None: the physics body (mujoco) when it is installed, else sim
     rerun: str | None = "save"  # "save": <out>/demo.rrd; "off"; or any --rerun spec
     seed: int = 0
 
@@ -64,18 +65,32 @@ class DemoConfig:
         )
 
 
-# Why a push barely separates closed loop from open loop on the simulator (issue 16).
+# What the disturbance shows, and why a push (issue 41, item 8).
 _PUSH_NOTE = (
-    "Why an observation offset and not a push: the simulated arm tracks its commanded target with a "
-    "30 ms joint lag against a 50 ms control period, so once a push is released the arm is back on the "
-    "model's command within a tick or two, in "
-    "closed loop and in open-loop playback alike; the arm's own position control does the recovering, "
-    "and both modes score nearly the same (`cernet perturb --kind push` shows it). An observation offset "
-    "changes only what the model sees: open-loop playback ignores observations, so it is untouched by "
-    "construction, while in closed loop the posterior pulls the hidden states towards the wrong "
-    "observation. That is where the feedback shows: in the layer errors during the offset, and in how "
-    "fast the letter returns to its learned path once the offset ends."
+    "Why a push: it moves the arm itself, so the path leaves the letter while the tip is pushed and "
+    "comes back once it is released. What brings it back is the arm's own position control (on the "
+    "simulator a 30 ms joint lag against the 50 ms control period; on the physics body its servos), in "
+    "closed loop and in open-loop playback alike, so both modes score nearly the same. An observation "
+    "offset instead (`cernet perturb --kind offset`) changes only what the model sees; with the default "
+    "model's posterior update rates (the paper's Table I) the network's feedback is weak, and a 3 cm "
+    "offset moved the closed-loop path by about 0.03 cm: too little to see in a figure."
 )
+
+
+def perturb_backend(cfg: "DemoConfig") -> str:
+    """Where the demo pushes the arm: the given backend, else the physics body (mujoco) when it is
+    installed (a push there is a force on a body with mass and servos), else the kinematic simulator."""
+    if cfg.perturb_backend:
+        return cfg.perturb_backend
+    from cernet_cli.robot.registry import discover, get_backend_class
+
+    if "mujoco" in discover():
+        try:
+            if not get_backend_class("mujoco").missing():
+                return "mujoco"
+        except Exception:  # noqa: BLE001 -- a broken plugin install: the simulator it is
+            pass
+    return "sim"
 
 
 def _stage(log, name):
@@ -100,9 +115,12 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] | None = None, reporter
     d = _Demo(cfg, log or reporter.log, reporter)
     mem = d.train()
     vz = open_viz(sink, classes=mem.classes, title="cernet demo")
-    with vz, session(make_backend("sim", {"seed": cfg.seed})) as robot:
-        d.generate(mem, robot, vz)
-        d.perturb(mem, robot)
+    body = perturb_backend(cfg)
+    with vz:
+        with session(make_backend("sim", {"seed": cfg.seed})) as robot:
+            d.generate(mem, robot, vz)
+        with session(make_backend(body, {"seed": cfg.seed})) as robot:
+            d.perturb(mem, robot, body)
     d.recognise(mem)
     return d.finish(sink if vz.enabled else None)
 
@@ -288,7 +306,7 @@ class _Demo:
             + f" — **{ok}/{len(labels)} read correctly**."
         )
 
-    def perturb(self, mem, robot):
+    def perturb(self, mem, robot, body: str = "sim"):
         from cernet_cli.experiments.perturb import perturb
         from cernet_cli.metrics.recovery import Perturbation
         from cernet_cli.viz.loop import chain
@@ -300,7 +318,7 @@ class _Demo:
         _stage(
             log,
             f"3/4 perturbation: a {cfg.perturb_size * 100:.0f} cm {what} over steps "
-            f"{K.PERTURB_START}-{K.PERTURB_END} on {''.join(pl)}",
+            f"{K.PERTURB_START}-{K.PERTURB_END} on {''.join(pl)} ({body} backend)",
         )
         p = Perturbation(kind=cfg.perturb_kind, size=cfg.perturb_size, direction="x")
         # closed loop and open loop, each unperturbed and perturbed: 4 runs of every letter
@@ -319,11 +337,12 @@ class _Demo:
             )
         summary["perturb"] = {
             "perturbation": p.to_dict(),
+            "backend": body,
             **{mode: {"summary": v["summary"], "dtw_unperturbed": v["dtw_unperturbed"]} for mode, v in pr["modes"].items()},
         }
-        self._perturb_report(mem, pl, p, pr)
+        self._perturb_report(mem, pl, p, pr, body)
 
-    def _perturb_report(self, mem, pl, p, pr):
+    def _perturb_report(self, mem, pl, p, pr, body: str = "sim"):
         from cernet_cli.experiments.generate import Generation
         from cernet_cli.report.figures import perturbation_figure
 
@@ -335,7 +354,8 @@ class _Demo:
                 f"An observation offset of {size}: the model is fed the measured position plus the offset, "
                 "the arm is not touched."
                 if p.kind == "offset"
-                else f"A push of {size}."
+                else f"A push of {size} on the {'physics body (MuJoCo)' if body == 'mujoco' else 'kinematic simulator'}: "
+                "the arm's tip is pushed, the model goes on."
             )
             + " The model in closed loop beside open-loop playback of the same model, each against its own "
             f"unperturbed run, on {len(pl)} letters ({''.join(pl)})."
