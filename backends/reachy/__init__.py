@@ -12,8 +12,10 @@
 - ``home``: a minimum-jerk move (the SDK's interpolation) to the authors' home pose (``reachy2021.HOME_POSE_LEFT``);
 - ``set_compliant``: ``turn_off`` / ``turn_on`` of the arm;
 - ``close``: ``on_close=release`` (default) ``turn_off_smoothly`` (torque ramped to 0 over
-  ``release_s`` s, then compliant), ``on_close=hold`` leaves it stiff at its last goal.  Then the
-  SDK's background streams are stopped.  Safe to call twice.
+  ``release_s`` s, then compliant), ``on_close=hold`` leaves every joint stiff, holding where it
+  is, whatever the moment of the stop (mid-take too).  Then the SDK's background streams are
+  stopped, and one command sets every joint of the arm compliant (release) or stiff (hold),
+  read back from the robot until each one is.  Safe to call twice.
 
 The SDK keeps the robot state in a background thread fed by four gRPC streams; if one fails the
 thread dies and every later joint write blocks forever (docs/reachy.md).  Here every SDK call runs in a
@@ -251,18 +253,67 @@ class ReachyBackend(Backend):
             return
         self._closed = True
         sdk = self.sdk
+        hold = self.opts["on_close"] == "hold"
+        joints = [j.name for j in self.arm.joints.values()] if self.arm is not None else []
+        gone = False
         try:
-            if self.opts["on_close"] == "release":
+            if not hold:
                 r = float(self.opts["release_s"])
                 self._call(lambda: sdk.turn_off_smoothly(self.part, duration=r), "turn_off_smoothly", timeout=r + self.timeout)
         except BackendError:
-            pass  # the robot is gone: nothing more can be done from here
+            gone = True  # the robot is gone: nothing more can be done from here
         finally:
             _stop_sdk(sdk)
             if self._guard is not None:
                 self._guard.close()
             self.sdk = self.arm = None
             self.chain = []
+        # The SDK sends a joint's register at a time from its background stream, so stopping the
+        # stream can drop the last ones (a stop mid-take left shoulder_pitch stiff, the rest
+        # compliant).  With the stream stopped, nothing of it can come later: one command sets every
+        # joint of the arm, and the robot's own state is read back until every joint says so.
+        if gone:
+            return
+        try:
+            self._settle(joints, compliant=not hold)
+        except BackendError:
+            if hold:  # the arm may be left limp: say so (robot.loop.session prints it)
+                raise
+
+    def _settle(self, joints: list[str], compliant: bool) -> None:
+        """Set every joint in ``joints`` compliant (or stiff) in one command and read the robot's
+        state back until each one is, within ``timeout`` s; a BackendError names those that are not."""
+        import grpc
+        from google.protobuf.wrappers_pb2 import BoolValue
+        from reachy_sdk_api import joint_pb2, joint_pb2_grpc
+
+        if not joints:
+            return
+        ids = [joint_pb2.JointId(name=n) for n in joints]
+        command = joint_pb2.JointsCommand(
+            commands=[joint_pb2.JointCommand(id=i, compliant=BoolValue(value=compliant)) for i in ids]
+        )
+        ask = joint_pb2.JointsStateRequest(ids=ids, requested_fields=[joint_pb2.JointField.COMPLIANT])
+        end = time.monotonic() + self.timeout
+        left = list(joints)
+        try:
+            with grpc.insecure_channel(self.where) as ch:
+                stub = joint_pb2_grpc.JointServiceStub(ch)
+                while True:
+                    wait = max(0.05, end - time.monotonic())
+                    stub.SendJointsCommands(command, timeout=wait)
+                    states = stub.GetJointsState(ask, timeout=wait).states
+                    left = [n for n, st in zip(joints, states) if st.compliant.value != compliant]
+                    if not left or time.monotonic() >= end:
+                        break
+                    time.sleep(0.02)
+        except grpc.RpcError as e:
+            raise self._lost(f"making the arm {'compliant' if compliant else 'stiff'} on close: {_describe(e)}") from None
+        if left:
+            raise BackendError(
+                f"the Reachy at {self.where} did not make {', '.join(left)} {'compliant' if compliant else 'stiff'} "
+                f"within {self.timeout:g} s on close"
+            )
 
     # --- motion -------------------------------------------------------------------------------
     def _present(self) -> list[float]:
