@@ -23,14 +23,15 @@ from cernet_cli.cli.common import (
 
 app = typer.Typer(
     help="Look at, describe and convert trajectory datasets (the built-in alphabet, "
-    "the paper's Reachy .npy, PbDlib 2Dletters, cernet .npz, LeRobot v3 folders).",
+    "the paper's Reachy .npy, PbDlib 2Dletters, $1 unistroke gesture logs, cernet .npz, LeRobot v3 folders).",
     no_args_is_help=True,
 )
 
 SourceArg = Annotated[
     str,
     typer.Argument(
-        help="'builtin', a cernet .npz, a raw (K, T, 3) .npy, a PbDlib 2Dletters folder, or a LeRobot dataset folder."
+        help="'builtin', a cernet .npz, a raw (K, T, 3) .npy, a PbDlib 2Dletters folder, a $1 gesture log folder, "
+        "or a LeRobot dataset folder."
     ),
 ]
 LettersOpt = Annotated[Optional[str], typer.Option("--letters", "-l", help="Only these classes, e.g. 'abc'.")]
@@ -40,6 +41,7 @@ class Format(str, enum.Enum):
     auto = "auto"
     npy = "npy"
     pbdlib = "pbdlib"
+    dollar = "dollar"
     lerobot = "lerobot"
 
 
@@ -48,11 +50,17 @@ class ExportFormat(str, enum.Enum):
 
 
 def load_source(
-    src: str, fmt: Format = Format.auto, letters: str | None = None, steps: int | None = None, lerobot: dict | None = None
+    src: str,
+    fmt: Format = Format.auto,
+    letters: str | None = None,
+    steps: int | None = None,
+    lerobot: dict | None = None,
+    dollar: dict | None = None,
 ):
-    """'builtin', a dataset file, a generation's steps.npz, a PbDlib or LeRobot folder -> Dataset
-    (optionally only ``letters``); ``lerobot``: import_lerobot's options."""
+    """'builtin', a dataset file, a generation's steps.npz, a PbDlib, $1 or LeRobot folder -> Dataset
+    (optionally only ``letters``); ``lerobot``, ``dollar``: import_lerobot's, import_dollar's options."""
     from cernet_cli.data.dataset import DatasetError, import_raw_npy, load_dataset
+    from cernet_cli.data.dollar import import_dollar, is_dollar
 
     path = Path(src)
     if fmt == Format.lerobot or (fmt == Format.auto and (path / "meta" / "info.json").is_file()):
@@ -60,6 +68,11 @@ def load_source(
 
         ds = import_lerobot(path, steps=steps, **(lerobot or {}))
         return ds.select(list(dict.fromkeys(letters))) if letters else ds
+    if fmt == Format.dollar or (fmt == Format.auto and src != "builtin" and is_dollar(path)):
+        ds = import_dollar(path, **({"steps": steps} if steps else {}), **(dollar or {}))
+        return ds.select(list(dict.fromkeys(_class_names(letters)))) if letters else ds
+    if dollar and any(v is not None for v in dollar.values()):
+        raise DatasetError(f"{src}: not $1 gesture logs (no .xml files); --subject, --speed and --takes select $1 takes")
     from cernet_cli.data.lerobot import dataset_from_steps, is_steps_file
 
     if fmt == Format.auto and is_steps_file(path):
@@ -87,6 +100,16 @@ def load_source(
     if letters:
         ds = ds.select(list(dict.fromkeys(letters)))
     return ds
+
+
+def _class_names(letters: str) -> list[str]:
+    """``--letters``: 'abc' is three classes, 'arrow,check' two (names longer than a letter)."""
+    return [c.strip() for c in letters.split(",") if c.strip()] if "," in letters else list(letters)
+
+
+def classes_text(classes: list[str]) -> str:
+    """'abc' for letters, 'arrow check ...' for longer class names."""
+    return "".join(classes) if all(len(c) == 1 for c in classes) else " ".join(classes)
 
 
 def describe(ds) -> dict:
@@ -215,6 +238,7 @@ def import_(
         str,
         typer.Argument(
             help="A raw (K, T, 3) .npy (labels a-z in order), a PbDlib 2Dletters folder, "
+            "a $1 gesture log folder (xml_logs, one subject's or one speed's), "
             "a LeRobot v3.0/v2.1 dataset folder, or a .npz."
         ),
     ],
@@ -224,15 +248,26 @@ def import_(
         typer.Option(
             "--format",
             "-f",
-            help="What SRC is (auto: a folder with meta/info.json is LeRobot, "
-            "another folder PbDlib, a file is read by its content).",
+            help="What SRC is (auto: a folder with meta/info.json is LeRobot, one with .xml files "
+            "(or sNN/speed/*.xml) $1 gesture logs, another folder PbDlib, a file is read by its content).",
         ),
     ] = Format.auto,
-    letters: LettersOpt = None,
+    letters: Annotated[
+        Optional[str], typer.Option("--letters", "-l", help="Only these classes: 'abc', or names: 'arrow,check'.")
+    ] = None,
+    subject: Annotated[
+        Optional[str], typer.Option("--subject", help="$1 logs: only these subjects, e.g. 's05,s07' (or '5,7').")
+    ] = None,
+    speed: Annotated[
+        Optional[str], typer.Option("--speed", help="$1 logs: only these speeds: slow, medium, fast (e.g. 'medium').")
+    ] = None,
+    takes: Annotated[
+        Optional[str], typer.Option("--takes", help="$1 logs: only these take numbers, e.g. '1-3' or '1,4-6'.")
+    ] = None,
     steps: Annotated[
         Optional[int],
         typer.Option(
-            help="PbDlib/builtin/LeRobot: resample to this many steps (default 100; "
+            help="PbDlib/$1/builtin/LeRobot: resample to this many steps (default 100; "
             "LeRobot: the episodes' length when they all have one).",
             min=10,
             max=RANGES["steps"][1],
@@ -253,13 +288,20 @@ def import_(
         Optional[Path], typer.Option("--json", help="Write a summary (JSON) here.", callback=_check_json_path)
     ] = None,
 ):
-    """Convert a raw .npy, a PbDlib folder or a LeRobot dataset into a cernet .npz dataset.
+    """Convert a raw .npy, a PbDlib folder, $1 gesture logs or a LeRobot dataset into a cernet .npz dataset.
 
     The .npz holds trajectories (K, T, 3) float32 metres, labels, dt and JSON metadata (and joints,
     commands and timestamps where the source has them).  See docs/lerobot.md.
 
+    $1 unistroke logs (sNN/speed/<gesture>NN.xml): each take resampled in time from its stamps,
+    placed on the table like the PbDlib letters, labelled by its gesture; each keeps its subject,
+    speed, take number and wall-clock time.  A broken or hostile file is skipped with one line
+    naming it and the rest of the folder imports (nothing is written when no take imports).
+    See docs/inference.md.
+
     Example: [bold]cernet data import ../shared/data/reachy_alphabet_26x100x3.npy --out data/reachy.npz[/]
     Example: [bold]cernet data import ../shared/data/pbdlib_2Dletters --out data/pbdlib.npz[/]
+    Example: [bold]cernet data import ../shared/data/dollar_unistroke/xml_logs --subject s05 --speed medium --takes 1-3 --out data/s05.npz[/]
     Example: [bold]cernet data import my_lerobot_ds --urdf arm.urdf --tip-frame tip --out data/mine.npz[/]
     """
     from cernet_cli.data.dataset import save_dataset
@@ -267,13 +309,25 @@ def import_(
     opts = {"ee_key": ee_key, "urdf": urdf, "tip_frame": tip_frame, "label_key": label_key, "degrees": degrees}
     with friendly_errors():
         out_npz = import_target(out_npz, src)
-        ds = load_source(src, fmt, letters, steps, lerobot=opts)
+        ds = load_source(src, fmt, letters, steps, lerobot=opts, dollar={"subjects": subject, "speeds": speed, "takes": takes})
+        print_skipped(ds.metadata.get("skipped") or [], Path(src) if Path(src).is_dir() else Path(src).parent)
         path = save_dataset(ds, out_npz)
-        console.print(escape(f"wrote {path}: {len(ds)} trajectories x {ds.steps} steps, classes {''.join(ds.classes)}"))
+        console.print(escape(f"wrote {path}: {len(ds)} trajectories x {ds.steps} steps, classes {classes_text(ds.classes)}"))
         write_json(
             json_out,
             {"out": str(path), "trajectories": len(ds), "steps": ds.steps, "classes": ds.classes, "metadata": ds.metadata},
         )
+
+
+def print_skipped(skipped: list[dict], root: Path, shown: int = 20) -> None:
+    """One yellow line per file an importer refused (the first ``shown``; ``file`` is relative to
+    ``root``), then how many in all."""
+    for s in skipped[:shown]:
+        console.print(f"[yellow]skipped {escape(str(root / str(s['file'])))}: {escape(str(s['why']))}[/]", soft_wrap=True)
+    if len(skipped) > shown:
+        console.print(f"[yellow]... and {len(skipped) - shown} more[/]")
+    if skipped:
+        console.print(f"[yellow]{len(skipped)} file(s) skipped; the rest imported[/]")
 
 
 @app.command("export")

@@ -11,6 +11,8 @@ them still load):
   joint_names   (J,) unicode: the backend's joint names, unique, in the order of ``joints``
   commands      (K, T, 3) float32, metres: the commanded tip target at each step, where one was sent
   timestamps    (K, T) float64, seconds since each trajectory's first sample, non-decreasing
+  takes         () unicode: a JSON list of one object per trajectory (who drew it, when, ...: strings,
+                numbers, booleans or null), written by importers that know them (``data/dollar.py``)
 and is always read with ``allow_pickle=False``.  Importers turn the paper's raw ``(K, T, 3)``
 ``.npy`` (labels a-z) and folders of several demonstrations per class into this format.
 """
@@ -72,6 +74,8 @@ def save_dataset(ds: Dataset, path: str | os.PathLike) -> Path:
     extras = {k: getattr(ds, k) for k in EXTRAS if getattr(ds, k) is not None}
     if ds.joint_names is not None:
         extras["joint_names"] = np.array(ds.joint_names, dtype=str)
+    if ds.takes is not None:
+        extras["takes"] = np.array(json.dumps(ds.takes, allow_nan=False))
     atomic_write(
         path,
         lambda tmp: np.savez(
@@ -100,12 +104,13 @@ def _read_npz(path: Path) -> Dataset:
                 f"{path}: missing {' and '.join(missing)} (a cernet dataset has trajectories, labels, dt, metadata)"
             )
         try:
-            for k in ("trajectories", "labels", "dt", "metadata", *EXTRAS, "joint_names"):
+            for k in ("trajectories", "labels", "dt", "metadata", *EXTRAS, "joint_names", "takes"):
                 if k in z.files:
                     _check_member(z, k, path)
             traj, labels = z["trajectories"], z["labels"]
             dt = _scalar_dt(z["dt"], path) if "dt" in z.files else DT
             meta_text = str(z["metadata"]) if "metadata" in z.files else "{}"
+            takes_text = str(z["takes"]) if "takes" in z.files else None
             extras = {k: z[k] for k in (*EXTRAS, "joint_names") if k in z.files}
         except ValueError as e:  # object arrays refuse to load without pickle
             if "pickle" in str(e):
@@ -114,6 +119,7 @@ def _read_npz(path: Path) -> Dataset:
         except (zipfile.BadZipFile, OSError, EOFError) as e:
             raise DatasetError(f"{path}: truncated or corrupt .npz file ({e})") from None
     meta = readers.loads_json(meta_text, f"{path}: metadata", error=DatasetError)
+    takes = None if takes_text is None else readers.loads_json(takes_text, f"{path}: takes", error=DatasetError)
     if labels.dtype.kind not in "US":
         raise DatasetError(f"{path}: labels must be strings, got dtype {labels.dtype}")
     if labels.ndim != 1:
@@ -130,6 +136,7 @@ def _read_npz(path: Path) -> Dataset:
             joint_names=None if names is None else names.tolist(),
             **extras,
             path=path,
+            takes=takes,
         )
     except DatasetError as e:
         raise DatasetError(f"{path}: {e}") from None

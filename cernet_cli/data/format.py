@@ -1,5 +1,5 @@
-"""The one trajectory dataset in memory: ``Dataset`` (trajectories, labels, dt, metadata and the
-optional per-step arrays), its checks and its content hash.
+"""The one trajectory dataset in memory: ``Dataset`` (trajectories, labels, dt, metadata, the
+optional per-step arrays and the optional per-take records), its checks and its content hash.
 
 Reading and writing it (the ``.npz`` format, the raw ``.npy`` importer, ``load_dataset``) is
 ``data/dataset.py``, which re-exports these names; this module imports no loader, so a module that
@@ -33,10 +33,13 @@ class Dataset:
     commands: np.ndarray | None = None  # (K, T, 3) float32, m
     timestamps: np.ndarray | None = None  # (K, T) float64, s since each trajectory's first sample
     path: Path | None = field(default=None, compare=False)  # the file it was read from, if any
+    # optional: one record per trajectory (who, when, ...): a dict of JSON scalars each; None where not kept
+    takes: list[dict] | None = None
 
     def __post_init__(self):
         self.trajectories = validate_trajectories(self.trajectories)
         validate_extras(self)
+        self.takes = validate_takes(self.takes, len(self.trajectories))
         self.labels = [str(l) for l in self.labels]
         if len(self.labels) != len(self.trajectories):
             raise DatasetError(f"{len(self.labels)} labels for {len(self.trajectories)} trajectories")
@@ -94,6 +97,7 @@ class Dataset:
             dict(self.metadata),
             joint_names=self.joint_names,
             **part,
+            takes=None if self.takes is None else [dict(self.takes[i]) for i in keep],
         )
 
 
@@ -134,6 +138,27 @@ def validate_extras(ds: "Dataset") -> None:
         if np.any(np.diff(ds.timestamps, axis=1) < 0):
             k = int(np.argwhere(np.diff(ds.timestamps, axis=1) < 0)[0, 0])
             raise DatasetError(f"timestamps go backwards in trajectory {k}")
+
+
+def validate_takes(takes, n: int) -> list[dict] | None:
+    """``takes`` (None, or one dict per trajectory whose keys are strings and whose values are
+    strings, whole or finite numbers, booleans or null) as a list of plain dicts."""
+    if takes is None:
+        return None
+    if not isinstance(takes, (list, tuple)):
+        raise DatasetError(f"takes must be a list of one record per trajectory, got {type(takes).__name__}")
+    if len(takes) != n:
+        raise DatasetError(f"{len(takes)} take records for {n} trajectories")
+    out = []
+    for k, rec in enumerate(takes):
+        if not isinstance(rec, dict):
+            raise DatasetError(f"take record {k} must be an object of names and values, got {type(rec).__name__}")
+        for key, v in rec.items():
+            ok = v is None or isinstance(v, (str, bool, int)) or (isinstance(v, float) and np.isfinite(v))
+            if not isinstance(key, str) or not ok:
+                raise DatasetError(f"take record {k}: {key!r} must be a name with a string, number, boolean or null value")
+        out.append(dict(rec))
+    return out
 
 
 def validate_trajectories(a) -> np.ndarray:

@@ -71,9 +71,11 @@ def read_demos(path: Path) -> list[np.ndarray]:
     return out
 
 
-def place(uv: np.ndarray, steps: int = STEPS_PER_LETTER, dt: float = DT, lifts: bool = True) -> np.ndarray:
-    """One (m, 2) PbDlib demonstration -> a (steps, 3) trajectory on Reachy's table."""
-    xy = alphabet.page_to_torso(uv * SCALE)
+def place(uv: np.ndarray, steps: int = STEPS_PER_LETTER, dt: float = DT, lifts: bool = True, scale: float = SCALE) -> np.ndarray:
+    """One (m, 2) demonstration (u right, v up, origin at its centre, ``scale`` metres per unit;
+    its samples evenly spaced in time) -> a (steps, 3) trajectory on Reachy's table.  The PbDlib
+    letters and the $1 gestures (``data/dollar.py``) are both placed here."""
+    xy = alphabet.page_to_torso(uv * scale)
     if not lifts:
         return np.column_stack([_resample(xy, steps), np.full(steps, TABLE_Z)])
     src = np.linspace(0.0, 1.0, len(xy))
