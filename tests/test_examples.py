@@ -97,7 +97,8 @@ def test_infer_from_recording_equals_the_cli(abc, tmp_path, monkeypatch):
     want = json.loads((tmp_path / "i.json").read_text())
     rows = re.findall(r"^drawn ([a-z]): top-1 ([a-z]), top-2 ([a-z])$", out, re.M)
     assert [(r["label"], r["top1"], r["top2"]) for r in want["per_trial"]] == rows, out
-    assert f"Top-1 {want['top1']:.3f}  Top-2 {want['top2']:.3f}" in out  # the CLI's summary line
+    full = next(r for r in want["accuracy_vs_fraction"] if r["fraction"] == 1.0)  # the CLI's table, its 100 % row
+    assert re.search(rf"^\W*100%\W+{full['top1']:.2f}\W+{full['top2']:.2f}\W", out, re.M), out
     assert "infer: " in out  # the CLI's progress lines
 
 

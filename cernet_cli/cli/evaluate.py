@@ -132,9 +132,12 @@ def training_copies_of(dirs: list[Path], data) -> dict:
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.data.provenance import training_copies
     from cernet_cli.model.memory import load_model
+    from cernet_cli.training.runs import load_run
 
     out, said = {}, set()
     with heartbeat("evaluate: comparing the data with each run's training takes", console=console, start=True):
+        for d in dirs:
+            load_run(d)  # a folder that is no run is refused in the evaluation's words, before any model loads
         takes = load_dataset(data).trajectories
         for d in dirs:
             found = training_copies(load_model(d), takes)

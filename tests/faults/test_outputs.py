@@ -47,7 +47,8 @@ def test_run_folder_is_one_run(data_file, tmp_path):
     assert "already holds a run" in line and "--overwrite" in line
     r = _train(data_file, out, "--overwrite")
     assert r.exit_code == 0, r.output
-    assert sorted(p.name for p in out.glob("seed_*")) == ["seed_00.json", "seed_00.safetensors"]
+    # the new run's files only: its checkpoint and the calibration cernet train stores beside it
+    assert sorted(p.name for p in out.glob("seed_*")) == ["seed_00.json", "seed_00.recognition.json", "seed_00.safetensors"]
     assert load_model(out).meta["seed"] == 0
 
 
