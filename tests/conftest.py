@@ -47,3 +47,15 @@ def ctrl_c_as_in_a_terminal():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     else:
         yield
+
+
+SLOW_TESTS = Path(__file__).with_name("slow_tests.txt")
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests listed in slow_tests.txt (measured at >= 2 s) are marked ``slow``: the fast lane
+    (``bash scripts/test.sh --fast``) leaves them out, the full suite runs them."""
+    listed = {ln.strip() for ln in SLOW_TESTS.read_text().splitlines() if ln.strip() and not ln.startswith("#")}
+    for item in items:
+        if item.nodeid in listed:
+            item.add_marker(pytest.mark.slow)
