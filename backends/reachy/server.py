@@ -235,7 +235,8 @@ class ReachySimServer:
         sgrpc.add_SensorServiceServicer_to_server(_SensorService(self), self._server)
         akgrpc.add_ArmKinematicsServicer_to_server(_ArmKinematicsService(self), self._server)
         self._server.add_generic_rpc_handlers((rehearsal_handler(self),))
-        port = self._server.add_insecure_port(f"{self.host}:{self.requested_port}")
+        host = f"[{self.host.strip('[]')}]" if ":" in self.host else self.host  # gRPC's form of an IPv6 address
+        port = self._server.add_insecure_port(f"{host}:{self.requested_port}")
         if port == 0:
             raise OSError(f"cannot listen on {self.host}:{self.requested_port} (port in use?)")
         self.port = port

@@ -106,4 +106,6 @@ _register()
 
 
 def main():
-    app()
+    from cernet_cli.signals import run_process
+
+    run_process(app)  # stops handled for the whole process, before and after the command too

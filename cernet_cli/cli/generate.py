@@ -142,33 +142,45 @@ def generate(
             class_vectors=vectors,
             takes=own,
         )
-        table = res.score(ref, own)
-        (gen_path, steps_path), failed = _save(res, be, model, open_loop, out)
-        summary = {
-            "model": str(model),
-            "checkpoint": mem.meta.get("path"),
-            "preset": mem.config.preset,
-            "backend": be.name,
-            "options": be.opts,
-            "closed_loop": not open_loop,
-            "letters": res.labels,
-            "takes": takes,
-            "class_vectors": "per take" if takes else "first take" if vectors is not None else "one-hot",
-            "steps": T,
-            "dtw": table,
-            "clipping": res.clipping,
-            "limits": limits.to_dict(),
-            "reference": str((ref.metadata or {}).get("source", reference)),
-            "interrupted": res.interrupted,
-            "generated": str(gen_path) if gen_path else None,
-            "steps_file": str(steps_path) if steps_path else None,
-            "finished": [res.labels[i] for i in res.finished],
-            "steps_done": res.steps_done,
-        }
-        stdout.print(dtw_table(table, open_loop))
-        summary["clipping_explained"] = _explain(res, limits, ref, open_loop, out, failed, own)
-        summary["error"] = str(error) if error else None
-        _finish(res, error, failed, summary, json_out, gen_path, steps_path, keeper)
+        from cernet_cli.signals import deferred
+
+        # the run is over: a stop from here on is held (the exit code), the files, the summary and
+        # the figure are still written
+        with deferred(raise_after=False):
+            table = res.score(ref, own)
+            (gen_path, steps_path), failed = _save(res, be, model, open_loop, out)
+            summary = _summary(
+                mem, be, res, model, open_loop, takes, vectors, T, table, limits, ref, reference, gen_path, steps_path
+            )
+            stdout.print(dtw_table(table, open_loop))
+            summary["clipping_explained"] = _explain(res, limits, ref, open_loop, out, failed, own)
+            summary["error"] = str(error) if error else None
+            _finish(res, error, failed, summary, json_out, gen_path, steps_path, keeper)
+
+
+def _summary(mem, be, res, model, open_loop, takes, vectors, T, table, limits, ref, reference, gen_path, steps_path) -> dict:
+    """The --json summary of a generation."""
+    return {
+        "model": str(model),
+        "checkpoint": mem.meta.get("path"),
+        "preset": mem.config.preset,
+        "backend": be.name,
+        "options": be.opts,
+        "closed_loop": not open_loop,
+        "letters": res.labels,
+        "takes": takes,
+        "class_vectors": "per take" if takes else "first take" if vectors is not None else "one-hot",
+        "steps": T,
+        "dtw": table,
+        "clipping": res.clipping,
+        "limits": limits.to_dict(),
+        "reference": str((ref.metadata or {}).get("source", reference)),
+        "interrupted": res.interrupted,
+        "generated": str(gen_path) if gen_path else None,
+        "steps_file": str(steps_path) if steps_path else None,
+        "finished": [res.labels[i] for i in res.finished],
+        "steps_done": res.steps_done,
+    }
 
 
 def dtw_table(table: dict, open_loop: bool) -> Table:
@@ -210,10 +222,10 @@ def _finish(res, error, failed, summary, json_out, gen_path, steps_path, keeper)
         raise OSError(f"could not write {', '.join(failed)}; kept: {kept}")
     if error:
         raise BackendError(f"{error} ({kept})")
-    if res.interrupted:
-        import signal
+    from cernet_cli.signals import pending, received
 
-        from cernet_cli.signals import received
+    if res.interrupted or pending() is not None:  # a stop during the run, or held after it
+        import signal
 
         sig = received()
         why = "interrupted" if sig in (None, signal.SIGINT) else f"stopped by {signal.Signals(sig).name}"
@@ -278,24 +290,35 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_
     vz = open_viz(rerun, classes=mem.classes, title=f"cernet generate --model {model}", console=console)
     mode = "open loop" if open_loop else "closed loop"
     hook = LoopViz(vz, be, reference=ref, mode=mode, takes=takes) if vz.enabled else None
-    with vz, session(be), StepProgress("generate", len(labels) * T, console, transient=True) as bar:
-        try:
-            res = generate_api(
-                mem,
-                be,
-                labels,
-                steps=T,
-                closed_loop=not open_loop,
-                limits=limits,
-                realtime=realtime,
-                on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), hook and hook.on_step),
-                on_letter=on_letter,
-                class_vectors=class_vectors,
-                **(hook.future if hook else {}),
-            )
-            return res, None
-        except GenerationAborted as e:  # the robot failed: save what was measured, then say so
-            return e.partial, e
+    result = None
+    try:
+        with vz, session(be), StepProgress("generate", len(labels) * T, console, transient=True) as bar:
+            try:
+                result = (
+                    generate_api(
+                        mem,
+                        be,
+                        labels,
+                        steps=T,
+                        closed_loop=not open_loop,
+                        limits=limits,
+                        realtime=realtime,
+                        on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), hook and hook.on_step),
+                        on_letter=on_letter,
+                        class_vectors=class_vectors,
+                        **(hook.future if hook else {}),
+                    ),
+                    None,
+                )
+            except GenerationAborted as e:  # the robot failed: save what was measured, then say so
+                result = (e.partial, e)
+    except KeyboardInterrupt as e:
+        if result is None:
+            raise
+        from cernet_cli.signals import hold
+
+        hold(e)  # a stop while the viewer or the arm closed after the run: its files are still written
+    return result
 
 
 class _Keeper:

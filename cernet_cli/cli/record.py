@@ -92,51 +92,67 @@ def record(
         vz = open_viz(rerun, title=f"cernet record --backend {backend}", console=console)
         hook = LoopViz(vz, be) if vz.enabled else None
         lock = output_lock(path.with_name(f".{path.name}.lock"), str(path))  # one recorder per file
-        with (
-            lock,
-            vz,
-            session(be),
-            Progress(
-                TextColumn("[bold]record {task.fields[letter]}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                console=console,
-                transient=True,
-            ) as bar,
-        ):
-            if fresh and path.exists():  # under the lock: never another run's file
-                path.unlink()
-            task = bar.add_task("record", total=steps, letter="")
+        res = None
+        try:
+            with (
+                lock,
+                vz,
+                session(be),
+                Progress(
+                    TextColumn("[bold]record {task.fields[letter]}"),
+                    BarColumn(),
+                    MofNCompleteColumn(),
+                    console=console,
+                    transient=True,
+                ) as bar,
+            ):
+                if fresh and path.exists():  # under the lock: never another run's file
+                    path.unlink()
+                task = bar.add_task("record", total=steps, letter="")
 
-            def on_letter(letter, k):
-                bar.reset(task, total=steps, letter=f"{letter} ({k + 1}/{repeats})")
+                def on_letter(letter, k):
+                    bar.reset(task, total=steps, letter=f"{letter} ({k + 1}/{repeats})")
 
-            def saved(letter, k, n):  # a line per finished take: the file grows as the session goes
-                bar.print(escape(f"take {k + 1}/{repeats} of {letter!r} saved ({_takes(n)} in {path})"))
+                def saved(letter, k, n):  # a line per finished take: the file grows as the session goes
+                    bar.print(escape(f"take {k + 1}/{repeats} of {letter!r} saved ({_takes(n)} in {path})"))
 
-            demonstrator = be.features.can_demonstrate  # known once connected (a rehearsal server's person)
-            _say_seed(be)
-            res = record_api(
-                be,
-                letters,
-                steps=steps,
-                out=path,
-                reference=reference if demonstrator else None,
-                repeats=repeats,
-                countdown=_countdown(0 if simulated else countdown),
-                min_extent=min_extent,
-                on_refused=lambda letter, why: bar.print(f"[yellow]refused[/]: {why}"),
-                on_saved=saved,
-                on_letter=chain(on_letter, hook and hook.on_letter),
-                on_step=chain(lambda t, x: bar.update(task, completed=t + 1), hook and hook.on_record_step),
-            )
+                demonstrator = be.features.can_demonstrate  # known once connected (a rehearsal server's person)
+                _say_seed(be)
+                res = record_api(
+                    be,
+                    letters,
+                    steps=steps,
+                    out=path,
+                    reference=reference if demonstrator else None,
+                    repeats=repeats,
+                    countdown=_countdown(0 if simulated else countdown),
+                    min_extent=min_extent,
+                    on_refused=lambda letter, why: bar.print(f"[yellow]refused[/]: {why}"),
+                    on_saved=saved,
+                    on_letter=chain(on_letter, hook and hook.on_letter),
+                    on_step=chain(lambda t, x: bar.update(task, completed=t + 1), hook and hook.on_record_step),
+                )
+        except KeyboardInterrupt as e:
+            if res is None:
+                raise
+            from cernet_cli.signals import hold
+
+            hold(e)  # a stop while the arm or the viewer closed after the last take: the summary is still written
+        _report(res, be, backend, json_out)
+
+
+def _report(res, be, backend: str, json_out) -> None:
+    """What was recorded, the --json summary; a stop (during the session or held after it): exit 130 / 143 / 129."""
+    from cernet_cli.signals import deferred, pending
+
+    with deferred(raise_after=False):  # the session is over: a stop now still leaves the summary
         s = res.summary()
         s.update(backend=backend, options=be.opts)
         if res.skipped:
             console.print(escape(f"already recorded, skipped: {''.join(res.skipped)}"))
         console.print(escape(f"recorded {''.join(res.recorded) or 'nothing'}; {_takes(s['trajectories'])} in {res.path}"))
         write_json(json_out, s)
-        if res.interrupted:
+        if res.interrupted or pending() is not None:
             console.print("[yellow]interrupted[/]: the finished letters are saved; run again to resume")
             raise stopped_exit()
 

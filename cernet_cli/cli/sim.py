@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cernet_cli.cli.common import JsonOpt, console, friendly_errors, ranged, write_json
+from cernet_cli.cli.common import JsonOpt, console, friendly_errors, ranged, stopped_exit, write_json
 
 app = typer.Typer(
     help="Serve the simulator over a real robot's protocol, to rehearse a session without the robot.", no_args_is_help=True
@@ -90,6 +90,7 @@ def serve(
                 trajs = [ds.trajectories[ds.classes.index(c)] for c in letters]
             else:
                 trajs = list(ds.trajectories)
+        _check_address(host)
         if port:  # a port in use: one line, before anything starts
             from cernet_cli.viz.sinks import check_port_free
 
@@ -97,20 +98,22 @@ def serve(
         cls = discover()[as_.value].load()  # the class only: serving needs no connection to a robot
         extra = {} if physics == Physics.kinematic else {"physics": physics.value}
         srv = cls.simulation_server(host, port, trajs, variation=variation, seed=seed, delay=delay, right_arm=right_arm, **extra)
-        try:
-            bound = srv.start()
-        except (OSError, RuntimeError) as e:
-            raise ValueError(f"cannot serve on {host}:{port} ({e}); is another server on that port?") from None
-        console.print(
-            f"simulated Reachy ({as_.value}) on [bold]{host}:{bound}[/] "
-            f"- connect with: --backend reachy -o host={host} -o port={bound}   (Ctrl-C stops)"
-        )
-        t0 = time.monotonic()
-        try:
+        t0, bound, stopped = time.monotonic(), port, False
+        try:  # a stop from the moment it serves: the server stopped, the summary written, exit 130 / 143 / 129
+            try:
+                bound = srv.start()
+            except (OSError, RuntimeError) as e:
+                hint = "; is another server on that port?" if port else ""
+                raise ValueError(f"cannot serve on {_shown(host)}:{port} ({e}){hint}") from None
+            console.print(
+                f"simulated Reachy ({as_.value}) on [bold]{_shown(host)}:{bound}[/] "
+                f"- connect with: --backend reachy -o host={host} -o port={bound}   (Ctrl-C stops)"
+            )
+            t0 = time.monotonic()
             while duration is None or time.monotonic() - t0 < duration:
                 time.sleep(0.2)
-        except KeyboardInterrupt:
-            pass
+        except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP
+            stopped = True
         finally:
             srv.stop()
         console.print(
@@ -127,5 +130,47 @@ def serve(
                 "seconds": time.monotonic() - t0,
                 "calls": srv.counts,
                 "demonstrations": 0 if srv.person is None else srv.person.count,
+                "stopped_by": None if not stopped else signal_name(),
             },
         )
+        if stopped:
+            raise stopped_exit()
+
+
+def _shown(host: str) -> str:
+    """``host`` as it is written before a port: an IPv6 address in brackets ([::]:50055)."""
+    return f"[{host.strip('[]')}]" if ":" in host else host
+
+
+def signal_name() -> str:
+    """What stopped the server: SIGINT (Ctrl-C), SIGTERM or SIGHUP."""
+    import signal
+
+    from cernet_cli.signals import received
+
+    return signal.Signals(received() or signal.SIGINT).name
+
+
+def _check_address(host: str) -> None:
+    """An IPv6 address (``--host ::``) where this machine has no IPv6 is one plain line, before
+    the gRPC server tries it (it would log its own error line first)."""
+    import errno
+    import ipaddress
+    import socket
+
+    try:
+        v6 = ipaddress.ip_address(host.strip("[]")).version == 6
+    except ValueError:
+        return  # a host name: the server resolves it
+    if not v6:
+        return
+    try:
+        with socket.socket(socket.AF_INET6, socket.SOCK_STREAM) as s:
+            s.bind((host.strip("[]"), 0))
+    except OSError as e:
+        if e.errno in (errno.EAFNOSUPPORT, errno.EADDRNOTAVAIL, errno.EPROTONOSUPPORT):
+            raise ValueError(
+                f"cannot serve on [{host.strip('[]')}]: IPv6 is not available on this machine ({e.strerror or e}); "
+                "use --host 127.0.0.1 (this machine) or 0.0.0.0 (every IPv4 interface)"
+            ) from None
+        raise ValueError(f"cannot serve on [{host.strip('[]')}] ({e.strerror or e})") from None

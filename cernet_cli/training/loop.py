@@ -287,7 +287,9 @@ def run_rule(
         interrupted = True
     wall = wall_before + time.perf_counter() - t0
     res = rule.result(done, wall, interrupted, start if resume else None)
-    with deferred():  # a second signal cannot cut the last save short
+    # a signal cannot cut the last save short; once the run was stopped, a second one cannot cut
+    # short what the command reports after it either: it is held for the exit code (signals.pending)
+    with deferred(raise_after=not interrupted):
         rule.write(done, final=True)
         if interrupted and diverged is None:
             save(done, wall)  # Ctrl-C loses nothing: --resume goes on from here
