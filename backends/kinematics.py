@@ -62,9 +62,10 @@ class ArmKinematics:
     ):
         placo, pin = _import_placo()
         self._pin = pin
+        from cernet_cli.readers import read_urdf
+
         urdf_path = Path(urdf_path)
-        if not urdf_path.is_file():
-            raise BackendError(f"{urdf_path}: no such URDF file")
+        read_urdf(urdf_path, BackendError)  # a regular file, bounded in bytes and links, before PlaCo reads it
         self.urdf_path = urdf_path
         self.robot = placo.RobotWrapper(str(urdf_path), placo.Flags.ignore_collisions)
         model = self.robot.model

@@ -7,7 +7,8 @@
 * parsed **JSON/TOML** is bounded in nesting depth (no RecursionError), holds no NaN/Infinity and
   no number beyond what a float or an int64 holds;
 * **values** are taken with :func:`get` (type, finiteness, range; the message names the file and key);
-* a **path named inside a file** (a LeRobot ``data_path``) stays inside its root (:func:`inside`).
+* a **path named inside a file** (a LeRobot ``data_path``) stays inside its root (:func:`inside`);
+* an **arm description** (a URDF, ``-o urdf=``) is bounded in bytes and in links (:func:`read_urdf`).
 
 Every refusal is a :class:`ReadError` (a ``ValueError``: the CLI prints it as one line, exit 2) or
 the ``error`` class the caller passes.  Only the standard library and numpy: importing it is cheap.
@@ -31,6 +32,8 @@ MAX_ARCHIVE_BYTES: int | None = None  # inflated .npz members, all together; Non
 MAX_READ_MB = (1, 10**7, 4096)  # CERNET_MAX_READ_MB: lowest, highest, default (MB)
 MAX_MEMBERS = 4096  # files in one archive
 MAX_TEXT = 200  # longest value quoted in a message
+MAX_URDF_BYTES = 4 * 2**20  # an arm description (-o urdf=): the Reachy 2021 arm's is 3 kB
+MAX_URDF_LINKS = 1000  # links (and joints) of one: PlaCo and MuJoCo build every one before anything runs
 
 
 class ReadError(ValueError):
@@ -133,6 +136,21 @@ def read_text(
         return read_bytes(path, what, limit, error).decode("utf-8")
     except UnicodeDecodeError as e:
         raise error(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+
+
+def read_urdf(path: str | os.PathLike, error: type[Exception] = ReadError) -> str:
+    """The text of an arm description (a URDF) before PlaCo or MuJoCo is given it: a regular file
+    (``read_bytes``: no FIFO, no device) of at most ``MAX_URDF_BYTES``, UTF-8, with at most
+    ``MAX_URDF_LINKS`` links and as many joints, counted in the text before any XML parser runs (a
+    20,000-link URDF took PlaCo more than 500 s)."""
+    import re
+
+    text = read_text(path, "URDF", MAX_URDF_BYTES, error)
+    for tag in ("link", "joint"):
+        n = len(re.findall(rf"<{tag}[\s/>]", text))
+        if n > MAX_URDF_LINKS:
+            raise error(f"{path}: {n:,} {tag}s, more than an arm description may have ({MAX_URDF_LINKS:,})")
+    return text
 
 
 def check_tree(obj: Any, where: str, max_depth: int = MAX_DEPTH, error: type[Exception] = ReadError) -> Any:

@@ -123,10 +123,13 @@ def _inertial_xml(name: str) -> str:
 def urdf_for_physics(urdf: str | Path) -> str:
     """The URDF's text ready for MuJoCo: links without ``<inertial>`` get ``INERTIALS`` (by name),
     the URDF's own ``<mujoco>`` element is replaced by the compiler settings used here."""
+    from cernet_cli.readers import read_urdf
+
     path = Path(urdf)
+    text = read_urdf(path, BackendError)  # a regular file, bounded in bytes and links (cernet_cli.readers)
     try:
-        root = ET.fromstring(path.read_text())
-    except (OSError, ET.ParseError) as e:
+        root = ET.fromstring(text)
+    except ET.ParseError as e:
         raise BackendError(f"{path}: cannot read the URDF ({e})") from None
     if root.tag != "robot":
         raise BackendError(f"{path}: not a URDF (root element <{root.tag}>, expected <robot>)")
