@@ -21,6 +21,15 @@ One episode per demonstration; its task is its class label.  Frame columns writt
     timestamp                float32 (1,)  frame_index / fps (LeRobot's nominal clock)
     frame_index, episode_index, index, task_index   int64 (1,)
 
+Episode columns beside LeRobot's own (meta/episodes), where the dataset's take records have them
+(``Dataset.takes``: ``cernet record`` writes both)::
+
+    recorded_at  string  the wall clock at the take's first sample, ISO 8601 with the time zone (null: unknown)
+    sitting      int64   the session that recorded it (0: the file's first; a resumed recording: one more)
+
+Import reads them back from the episode index (v3.0 parquet, v2.1 episodes.jsonl); a dataset
+without them imports with no take records: one sitting, no times.
+
 Written with pyarrow only (no lerobot dependency).  Import reads v3.0 and v2.1 folders.
 """
 
@@ -49,6 +58,7 @@ EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.par
 EE_KEY, STATE_KEY, ACTION_KEY, TIME_KEY = "observation.ee_pos", "observation.state", "action", "observation.sample_time"
 XYZ = ["x", "y", "z"]
 INDEX_KEYS = ("frame_index", "episode_index", "index", "task_index")
+TAKE_KEYS = ("recorded_at", "sitting")  # per-episode columns from the take records (Dataset.takes)
 
 
 class LeRobotError(DatasetError):
@@ -183,9 +193,28 @@ def write_episodes(root: Path, ds: Dataset, cols: dict[str, np.ndarray], files) 
             table[f"stats/{key}/{s}"] = _lists(v)
     table["meta/episodes/chunk_index"] = pa.array(np.zeros(K, dtype=np.int64))
     table["meta/episodes/file_index"] = pa.array(np.zeros(K, dtype=np.int64))
+    table.update(take_columns(ds))
     path = root / EPISODES_PATH.format(chunk_index=0, file_index=0)
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.table(table), path)
+
+
+def take_columns(ds: Dataset) -> dict:
+    """The episode columns ``TAKE_KEYS`` that some take record of ``ds`` has (none without records):
+    ``recorded_at`` as strings (null where a take has none), ``sitting`` as int64 (0 where none)."""
+    import pyarrow as pa
+
+    from cernet_cli.data.provenance import take_sittings
+
+    recs = ds.takes or []
+    out = {}
+    if any(r.get("recorded_at") is not None for r in recs):
+        out["recorded_at"] = pa.array(
+            [None if r.get("recorded_at") is None else str(r["recorded_at"]) for r in recs], pa.string()
+        )
+    if any("sitting" in r for r in recs):
+        out["sitting"] = pa.array(take_sittings(ds), pa.int64())
+    return out
 
 
 def info_json(ds: Dataset, cols: dict[str, np.ndarray], robot_type: str | None) -> dict:
@@ -649,6 +678,31 @@ def _labels(frames, eps, tasks, label_key: str | None) -> list[str]:
     return out
 
 
+def take_records(eps: list[dict], root: Path) -> list[dict] | None:
+    """The episodes' take records from their ``TAKE_KEYS`` columns, None when no episode has one (one
+    sitting, no times): ``recorded_at`` an ISO 8601 text (null: unknown), ``sitting`` a whole number
+    >= 0 (missing: 0); anything else is refused, naming the episode."""
+    from datetime import datetime
+
+    if not any(k in e for e in eps for k in TAKE_KEYS):
+        return None
+    out = []
+    for e in eps:
+        at, sitting = e.get("recorded_at"), e.get("sitting")
+        where = f"{root}: episode {e['episode_index']}"
+        if at is not None:
+            try:
+                datetime.fromisoformat(at)
+            except (TypeError, ValueError):
+                raise LeRobotError(f"{where}: recorded_at {readers.short(at)} is not an ISO 8601 time") from None
+        if isinstance(sitting, float) and sitting.is_integer():  # a whole number written as a float (1.0)
+            sitting = int(sitting)
+        if sitting is not None and (isinstance(sitting, bool) or not isinstance(sitting, int) or sitting < 0):
+            raise LeRobotError(f"{where}: sitting {readers.short(sitting)} is not a whole number >= 0")
+        out.append({"recorded_at": at, "sitting": sitting or 0})
+    return out
+
+
 def import_lerobot(
     root: str | os.PathLike,
     ee_key: str | None = None,
@@ -664,7 +718,8 @@ def import_lerobot(
     kinematics of ``observation.state`` through ``urdf`` to ``tip_frame`` (``degrees``: the
     joints are in degrees, as on SO-100 arms).  Episodes are resampled to ``steps`` (default:
     their length when all are equal, else the model's 100); labels from the tasks, or the
-    episode or frame column ``label_key``.  Joints, tip commands and sample times come along.
+    episode or frame column ``label_key``.  Joints, tip commands and sample times come along, and
+    each episode's ``recorded_at`` and ``sitting`` where the episode index has them (``take_records``).
     """
     root = Path(root)
     if urdf is not None:
@@ -711,6 +766,7 @@ def import_lerobot(
             **({"resampled_from": sorted(set(lengths))} if set(lengths) != {S} else {}),
         },
     }
+    takes = take_records(eps, root)
     try:
         return Dataset(
             stack("ee"),
@@ -721,6 +777,7 @@ def import_lerobot(
             joint_names=names,
             commands=stack(ACTION_KEY) if ACTION_KEY in widths else None,
             timestamps=None if "time" not in frames[0] else np.maximum.accumulate(stack("time")[..., 0], axis=1),
+            takes=takes,
         )
     except DatasetError as e:
         raise LeRobotError(f"{root}: {e}") from None

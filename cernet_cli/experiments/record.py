@@ -17,6 +17,12 @@ the simulated clock on a simulator, the wall clock on a robot): the dataset's op
 The metadata says what made the takes: ``robot``, ``frame``, ``dt`` and ``sessions`` (per session
 its backend, the backend's options, the simulated person's ``seed`` among them, and its first
 take).  A session resumes a file only on the same robot, frame and dt (``check_resume``).
+
+Each take's record (the dataset's ``takes``) says when it was recorded: ``recorded_at``, the wall
+clock at its first sample (ISO 8601 with the time zone), and ``sitting``, the session that recorded
+it: 0 for a file's first session, one more than the file's last for each resumed one
+(``data.provenance.next_sitting``; the takes of a file recorded before sittings are sitting 0, with
+no time).  Calibration leaves one sitting out where a file holds several (``inference.synthesis``).
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import numpy as np
 
 from cernet_cli.constants import MIN_TAKE_EXTENT, STEPS_PER_LETTER
 from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
+from cernet_cli.data.provenance import next_sitting
 from cernet_cli.data.reference import reference_array
 from cernet_cli.robot.backend import Backend
 from cernet_cli.robot.loop import ControlLoop
@@ -57,6 +64,7 @@ class RecordResult:
     recorded: list[str] = field(default_factory=list)  # letters recorded in this session
     skipped: list[str] = field(default_factory=list)  # already on disk (resume)
     interrupted: bool = False
+    sitting: int | None = None  # the sitting of this session's takes (0: a new file; resumed: one more)
 
     def summary(self) -> dict:
         return {
@@ -67,6 +75,7 @@ class RecordResult:
             "trajectories": 0 if self.dataset is None else len(self.dataset),
             "classes": [] if self.dataset is None else self.dataset.classes,
             "steps": None if self.dataset is None else self.dataset.steps,
+            "sitting": self.sitting,
         }
 
 
@@ -126,11 +135,31 @@ def _checked_take(backend, letter, take, min_extent, on_refused) -> tuple[np.nda
 
 
 def log_sample(log: dict, backend: Backend, t: int, start: float) -> None:
-    """Append the joint positions and the timestamp of sample ``t`` to ``log``."""
+    """Append the joint positions and the timestamp of sample ``t`` to ``log``; at the first sample,
+    the wall clock (``recorded_at``, ISO 8601 with the time zone)."""
+    if t == 0:
+        log["recorded_at"] = wall_clock()
     log.setdefault("joints", []).append(backend.joint_positions())
     simulated = backend.features.simulated  # its clock: one control period per tick
     stamp = t * backend.features.control_period if simulated else time.perf_counter() - start
     log.setdefault("timestamps", []).append(stamp)
+
+
+def wall_clock() -> str:
+    """Now, as ISO 8601 with the local time zone (microseconds: takes of one session sort by it)."""
+    from datetime import datetime
+
+    return datetime.now().astimezone().isoformat()
+
+
+def take_records(old: Dataset | None) -> list[dict]:
+    """The take records a resumed file goes on from: its own (each with a ``sitting``, 0 where it
+    had none, and a ``recorded_at``, None where unknown), or one such record per take of a file from
+    before records."""
+    if old is None:
+        return []
+    recs = old.takes if old.takes is not None else [{} for _ in range(len(old))]
+    return [{**r, "recorded_at": r.get("recorded_at"), "sitting": r.get("sitting") or 0} for r in recs]
 
 
 def logged_arrays(log: dict) -> tuple[list[str] | None, np.ndarray | None, np.ndarray | None]:
@@ -145,15 +174,18 @@ def logged_arrays(log: dict) -> tuple[list[str] | None, np.ndarray | None, np.nd
 
 
 class _Extras:
-    """The optional per-step arrays of a recording session, kept only while every trajectory has them."""
+    """The optional per-step arrays of a recording session, kept only while every trajectory has
+    them, and the take records (``take_records``; this session's takes: ``sitting``)."""
 
-    def __init__(self, old: Dataset | None = None):
+    def __init__(self, old: Dataset | None = None, sitting: int = 0):
         self.names = None if old is None else old.joint_names
         self.joints = [] if old is None or old.joints is None else list(old.joints)
         self.stamps = [] if old is None or old.timestamps is None else list(old.timestamps)
         self.n = 0 if old is None else len(old)
+        self.records, self.sitting = take_records(old), sitting
 
     def add(self, log: dict) -> None:
+        self.records.append({"recorded_at": log.get("recorded_at"), "sitting": self.sitting})
         names, joints, stamps = logged_arrays(log)
         if joints is not None and (self.n == 0 or names == self.names):
             self.names = names
@@ -168,6 +200,7 @@ class _Extras:
             "joints": np.stack(self.joints) if full and self.n else None,
             "joint_names": self.names if full and self.n else None,
             "timestamps": np.stack(self.stamps) if len(self.stamps) == self.n and self.n else None,
+            "takes": list(self.records) if self.n else None,
         }
 
 
@@ -234,6 +267,12 @@ def _sessions(metadata: dict) -> list:
     """The sessions a recording's metadata lists (none in a file from elsewhere)."""
     sessions = metadata.get("sessions")
     return list(sessions) if isinstance(sessions, list) else []
+
+
+def _session(backend: Backend, old: Dataset | None) -> dict:
+    """This session's entry in the metadata's ``sessions``: a resumed recording is a new sitting."""
+    first = 0 if old is None else len(old)
+    return {"backend": backend.name, "options": _plain(backend.opts), "first_take": first, "sitting": next_sitting(old)}
 
 
 def _plain(opts: dict) -> dict:
@@ -310,14 +349,14 @@ def record(
         **(o.metadata or {}),
     }
     old = _resumed(path, steps, backend) if path is not None and path.exists() and o.resume else None
-    session = {"backend": backend.name, "options": _plain(backend.opts), "first_take": 0 if old is None else len(old)}
+    session = _session(backend, old)
     if old is not None:
         trajs, labels = list(old.trajectories.astype(np.float64)), list(old.labels)
         meta = {**old.metadata, **meta, "sessions": [*_sessions(old.metadata), session]}
     else:
         meta["sessions"] = [session]
-    extras = _Extras(old)
-    result = RecordResult(path, old)  # what the file holds until the next save
+    extras = _Extras(old, session["sitting"])  # per take too: its recorded_at and sitting
+    result = RecordResult(path, old, sitting=session["sitting"])  # what the file holds until the next save
     loop = ControlLoop(backend)
 
     def save():
