@@ -29,7 +29,10 @@ gradient at recognition time:
    fitted on training data (``calibrate``, ``CalibrationFit``: NLL of the true class on every
    training take of a class with others, scored without its own hypothesis, and on augmented
    copies of a class's only take), constant outside, and stored beside the checkpoint
-   (``<seed>.recognition.json``).
+   (``<seed>.recognition.json``).  Where the training file holds takes of several sittings (the
+   take records' ``sitting``: ``cernet record`` starts a new one each time it resumes a file), a
+   calibration take is scored against the other sittings' takes only (``leave_sitting_out``): a new
+   take comes from a new sitting; with one sitting, the rule above.
 
 Pruning is not needed: the hypotheses are generated once and each step costs a few microseconds
 per hypothesis; no gradient is computed at recognition time.
@@ -60,6 +63,7 @@ CALIBRATION_FORMAT = "cernet-recognition/2"  # /2: the temperature is a curve ov
 OLD_CALIBRATION_FORMATS = ("cernet-recognition/1",)  # one temperature: read as a flat curve (refitted when the data is found)
 CALIBRATION_STEPS_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # the fractions recognition is scored at
 CALIBRATION_RULE = "leave-own-demo-out"  # how the temperature is fitted (a stored one of another rule is refitted)
+ONE_SITTING, OTHER_SITTINGS = "one sitting", "leave one sitting out"  # fitted_with["sitting_rule"]
 TEMPERATURE_GRID = tuple(round(0.1 * i, 1) for i in range(1, 11))  # the fractions observed the curve is fitted at
 TEMPERATURE_KINDS = ("grid", "power", "flat")  # one temperature per grid fraction | a n^b | one for all
 
@@ -382,6 +386,33 @@ def _own_hypothesis(hyp: "Hypotheses", cls: np.ndarray, demos: bool) -> np.ndarr
     return out
 
 
+def leave_sitting_out(hyp: "Hypotheses", cls: np.ndarray, sittings, own: np.ndarray) -> np.ndarray:
+    """``own`` (B, J) with, for each training take whose class has takes in another sitting, every
+    per-take hypothesis of its own sitting left out too, of each class that has takes in another
+    sitting (so every class keeps a hypothesis): the take is scored against the other sittings'
+    takes only.  ``sittings`` (B,) ints, or None; with one sitting ``own`` is returned as it is."""
+    s = None if sittings is None else np.asarray(sittings)
+    B, J = len(cls), len(hyp.C)
+    if s is None or len(np.unique(s)) < 2 or hyp.kind not in ("demos", "both"):
+        return own
+    if len(s) != B:
+        raise ValueError(f"{len(s)} sittings for {B} training takes")
+    out, first = own.copy(), J - B  # the per-take hypotheses come last, in order
+    for i in range(B):
+        same = s == s[i]
+        elsewhere = np.isin(cls, np.unique(cls[~same]))  # takes of a class recorded in another sitting too
+        if elsewhere[i]:
+            out[i, first:] |= same & elsewhere
+    return out
+
+
+def sitting_rule(sittings, kind: str) -> str:
+    """``OTHER_SITTINGS`` where the takes come from more than one sitting and hypotheses of ``kind``
+    include the per-take ones (``leave_sitting_out`` has some to leave out), else ``ONE_SITTING``."""
+    several = sittings is not None and len(np.unique(np.asarray(sittings))) > 1
+    return OTHER_SITTINGS if several and kind in ("demos", "both") else ONE_SITTING
+
+
 def refine_settings(cfg: InferConfig) -> dict | None:
     """The refinement's settings (inference/refine.py), None when it is off."""
     if not cfg.refine:
@@ -458,14 +489,16 @@ _LEGACY_FIT = {"augment_level": "level", "copies": "copies", "seed": "seed"}  # 
 
 
 def calibration_costs(
-    mem, cfg: InferConfig, cal: "Calibration", x: np.ndarray, cls: np.ndarray, fit: CalibrationFit, progress=None
+    mem, cfg: InferConfig, cal: "Calibration", x: np.ndarray, cls: np.ndarray, fit: CalibrationFit, progress=None, sittings=None
 ):
     """The hypotheses of ``cal`` and the class costs (N, T, K) of the calibration takes ``fit``
     draws from the demonstrations x (B, T, D) metres of classes ``cls`` (each scored without its
-    own hypothesis where its class has others), with their classes (N,): what the temperature is
+    own hypothesis where its class has others; with ``sittings`` (B,) of more than one, without
+    its own sitting's, ``leave_sitting_out``), with their classes (N,): what the temperature is
     fitted on (``progress(t)`` after each of the T steps)."""
     hyp = Hypotheses.build(mem, cfg, cal, x.shape[1])
-    takes, leave_out, truth = fit.takes_and_truth(x, cls, _own_hypothesis(hyp, cls, cal.demo_C is not None))
+    own = leave_sitting_out(hyp, cls, sittings, _own_hypothesis(hyp, cls, cal.demo_C is not None))
+    takes, leave_out, truth = fit.takes_and_truth(x, cls, own)
     return hyp, hyp.batch_costs(mem.scaler.to_norm(takes), leave_out, progress), truth
 
 
@@ -513,7 +546,11 @@ class Calibrator:
     iters: int = 300
     reporter: object = None
 
-    def run(self, trajectories_m, labels, demos: bool | None = None, demo_C: np.ndarray | None = None) -> Calibration:
+    def run(
+        self, trajectories_m, labels, demos: bool | None = None, demo_C: np.ndarray | None = None, sittings=None
+    ) -> Calibration:
+        """``sittings`` (one int per take, or None: one sitting): the sitting each take was recorded
+        in; with more than one, each take is scored against the other sittings' (``leave_sitting_out``)."""
         from dataclasses import replace
 
         from cernet_cli.progress import Reporter
@@ -544,7 +581,7 @@ class Calibrator:
                 def tick(t, i=i, w=w):
                     bar.update(i * T + t, info=f"velocity weight {w:g}")
 
-                hyp_w, costs, truth = calibration_costs(mem, replace(cfg, velocity_weight=w), cal, x, cls, fit, tick)
+                hyp_w, costs, truth = calibration_costs(mem, replace(cfg, velocity_weight=w), cal, x, cls, fit, tick, sittings)
                 at = costs[:, [n - 1 for n in steps]]
                 curve = fit_temperature_curve(at, truth, steps, fit.kind)
                 nll[w] = curve_nll(at, truth, steps, curve)
@@ -555,6 +592,8 @@ class Calibrator:
             **_settings(cfg),
             "velocity_weight_nll": {f"{w:g}": round(v, 5) for w, v in nll.items()},
             "rule": CALIBRATION_RULE,
+            "sitting_rule": sitting_rule(sittings, hyp.kind),
+            "sittings": 1 if sittings is None else len(np.unique(np.asarray(sittings))),
             "hypotheses": hyp.kind,
             "demonstrations": len(x),
             "augment": {"level": fit.level, "copies": int(fit.copies), "seed": int(fit.seed), "takes": fit.takes},
@@ -583,7 +622,7 @@ def find_calibration(
     ``reporter`` (a ``progress.Reporter``; None: plain lines into ``logging``), after one ``log``
     line saying what it fits and why."""
     from cernet_cli.data.dataset import content_hash
-    from cernet_cli.data.provenance import check_classes, resolve
+    from cernet_cli.data.provenance import check_classes, resolve, take_sittings
 
     if training is not None:
         check_classes(mem, training)
@@ -608,19 +647,23 @@ def find_calibration(
     keep = [i for i, l in enumerate(training.labels) if l in mem.classes]
     t0 = time.perf_counter()
     labels = [training.labels[i] for i in keep]
+    sittings = take_sittings(training, where)[keep]
+    rule = f"{OTHER_SITTINGS} of {len(set(sittings.tolist()))}" if len(set(sittings.tolist())) > 1 else ONE_SITTING
     reuse = learnt = mem.take_codes(labels)  # the per-take class vectors learnt in training, when it learnt them
     if reuse is None and cal is not None and cal.demo_C is not None and cal.demo_labels == labels:
         reuse = cal.demo_C  # the per-demo class vectors do not depend on the scoring settings
     if log is not None:
         log(
-            f"calibrating recognition on the {len(keep)} training takes ({where}): "
+            f"calibrating recognition on the {len(keep)} training takes ({where}; {rule}): "
             + ("the stored calibration was fitted with other settings" if cal is not None else "once per model")
             + f", stored beside the checkpoint{'' if save else ' (not saved)'}"
         )
     from cernet_cli.progress import Reporter
 
     rep = reporter if reporter is not None else Reporter()
-    cal = Calibrator(mem, cfg, CalibrationFit(), reporter=rep).run(training.trajectories[keep], labels, demo_C=reuse)
+    cal = Calibrator(mem, cfg, CalibrationFit(), reporter=rep).run(
+        training.trajectories[keep], labels, demo_C=reuse, sittings=sittings
+    )
     if learnt is not None:
         cal.fitted_with["demo_C_iters"] = "learnt in training (take codes)"
     cal.fitted_with["data"] = {"where": where, "sha256": content_hash(training)}
@@ -631,12 +674,19 @@ def find_calibration(
         if log is not None:
             log(
                 f"calibrated recognition on {len(keep)} training demonstrations in {time.perf_counter() - t0:.0f} s "
-                f"(temperature {cal.temperature_curve.describe(cal.steps)}) -> {p}"
+                f"(temperature {cal.temperature_curve.describe(cal.steps)}; {describe_sittings(cal)}) -> {p}"
             )
     hint = end_window_hint(cal, cfg)
     if hint and log is not None:
         log(hint)
     return cal, None
+
+
+def describe_sittings(cal: Calibration) -> str:
+    """How the calibration takes were scored, for a line: "one sitting" or "leave one sitting out
+    of 3" (a calibration stored before sittings: one sitting)."""
+    rule = cal.fitted_with.get("sitting_rule", ONE_SITTING)
+    return f"{rule} of {cal.fitted_with.get('sittings')}" if rule == OTHER_SITTINGS else str(rule)
 
 
 def end_window_hint(cal: Calibration, cfg: InferConfig) -> str | None:
