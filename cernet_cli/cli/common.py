@@ -158,12 +158,13 @@ def write_json(path: Path | None, data) -> None:
 
 def user_errors():
     """Exception types that are the user's to fix: shown as one line, exit code 2.  OSError covers
-    a full disk, a read-only folder or a missing file: the environment, not a bug."""
+    a full disk, a read-only folder or a missing file: the environment, not a bug.  A checkpoint's
+    error (``model.checkpoint.CheckpointError``) is a ValueError: that module is not imported here,
+    it imports torch (seconds on a busy machine, after a lost robot too)."""
     from cernet_cli.data.dataset import DatasetError
-    from cernet_cli.model.checkpoint import CheckpointError
     from cernet_cli.robot.backend import BackendError
 
-    return (DatasetError, CheckpointError, BackendError, OSError, ValueError)
+    return (DatasetError, BackendError, OSError, ValueError)
 
 
 @contextmanager
