@@ -194,6 +194,12 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
         config.device = dev = resolve_device(config.device)
         seeds, epochs = len(config.seed_list()), config.epochs
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), config.threads)
+        if config.rule.name == "bptt" and T.gradient_kernel(config) == "numba":
+            from cernet_cli.model.kernels import prepare_training_kernel
+
+            label = "preparing the compiled training kernel (numba compiles it once per machine, then loads it in a second)"
+            with heartbeat(label, console=console, start=True):
+                prepare_training_kernel(len(cfg.nodes))
         with run_folder(out, overwrite, resume=resume), StepProgress("train", epochs, console) as bar:
             console.print(
                 f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "

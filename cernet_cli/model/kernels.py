@@ -179,3 +179,15 @@ def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, 
     named.update({f"W_hh.{n}": g_hh[n] for n in range(net.n_layers - 1)})
     named.update({"W_c": g_c, "W_o": g_o, "b_o": g_bo})
     return loss, {k: torch.from_numpy(v) for k, v in named.items()}, dC, pred
+
+
+def prepare_training_kernel(n_layers: int) -> None:
+    """Compile the training kernel for networks of ``n_layers`` layers, or load it from numba's
+    on-disk cache (a second; the first time on a machine, tens of seconds): a tiny network's
+    gradients, so that the caller can show that wait instead of a silent first epoch."""
+    from cernet_cli.model.bptt import Want
+    from cernet_cli.model.network import CERNet, ModelConfig
+
+    cfg = ModelConfig([2] * n_layers, [2.0] * n_layers, [0.1] * n_layers, n_classes=2)
+    net = CERNet(cfg, 1)
+    numba_loss_and_grads(net, torch.eye(2).unsqueeze(0), torch.zeros(1, 2, 3, 3), True, None, None, Want(True, True))
