@@ -284,3 +284,17 @@ def test_the_real_logs_s05_medium(shared):
         assert all(b > a for a, b in zip(when, when[1:])), c
         assert all(25 <= t["points"] <= 209 and t["duration_s"] > 0.1 for t in recs)
     assert np.all(np.isfinite(ds.trajectories)) and np.abs(ds.trajectories[:, :, 2] - TABLE_Z).min() < 1e-6
+
+
+def test_each_subjects_speeds_are_its_sittings_in_the_order_recorded(tmp_path):
+    """The later-sitting protocol's sittings: a subject's speed recorded first is sitting 0."""
+    for speed, clock in (("slow", "9:55:00 PM"), ("medium", "9:50:00 PM"), ("fast", "10:01:00 PM")):
+        for s in ("s05", "s07"):
+            xml = take_xml(subject=s[1:], speed=speed).replace('TimeOfDay="9:53:43 PM"', f'TimeOfDay="{clock}"')
+            write(tmp_path / s / speed / "arrow01.xml", xml)
+    ds = dollar.import_dollar(tmp_path)
+    got = {(r["subject"], r["speed"]): r["sitting"] for r in ds.takes}
+    assert got == {(s, sp): k for s in ("s05", "s07") for sp, k in (("medium", 0), ("slow", 1), ("fast", 2))}
+    from cernet_cli.data.provenance import take_sittings
+
+    assert sorted(set(take_sittings(ds))) == [0, 1, 2]  # what calibration reads (leave one sitting out)

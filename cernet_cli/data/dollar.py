@@ -288,4 +288,28 @@ def _dataset(found: list, src: Path, steps: int, lifts: bool, dt: float, skipped
         "files_skipped": len(skipped),
         "skipped": skipped,
     }
-    return Dataset(np.round(np.stack(trajs), 6), [f[1] for f in found], dt, meta, takes=[f[2] for f in found])
+    records = [dict(f[2]) for f in found]
+    for r, k in zip(records, sittings(records)):
+        r["sitting"] = k
+    return Dataset(np.round(np.stack(trajs), 6), [f[1] for f in found], dt, meta, takes=records)
+
+
+SPEEDS = ("slow", "medium", "fast")
+
+
+def sittings(records: list[dict]) -> list[int]:
+    """A sitting index per take: each subject's speeds, recorded one after another minutes apart
+    (README of the logs), are that subject's sittings, numbered in the order they were recorded (the
+    earliest recorded_at of each; slow, medium, fast where no time says)."""
+    first: dict = {}
+    for r in records:
+        key = (r.get("subject"), r.get("speed"))
+        t = r.get("recorded_at") or "~"  # no time: after every time
+        first[key] = min(first.get(key, "~"), t)
+    order: dict = {}
+    for subject in {k[0] for k in first}:
+        speeds = sorted(
+            (k for k in first if k[0] == subject), key=lambda k: (first[k], SPEEDS.index(k[1]) if k[1] in SPEEDS else 3)
+        )
+        order.update({k: i for i, k in enumerate(speeds)})
+    return [order[(r.get("subject"), r.get("speed"))] for r in records]
