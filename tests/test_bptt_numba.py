@@ -95,3 +95,36 @@ def test_mini_batches_with_take_codes_by_either_kernel_give_the_same_run():
     kw = dict(seeds=2, epochs=3, lr=1e-2, take_codes=True, batch=1, threads=1, prefix_loss=True)
     a, b = (np.array(train(ds, "A", kernel=k, **kw).history, dtype=np.float64) for k in ("numba", "torch"))
     assert np.allclose(a, b, rtol=1e-4)
+
+
+@pytest.mark.parametrize("nodes", [[7], [9, 5, 4]])
+@pytest.mark.parametrize("activation", ["leaky_relu", "tanh"])
+@pytest.mark.parametrize("clamp,learn_upper,mean", [(2.0, False, False), (None, True, True), (0.05, False, True)])
+def test_numba_release_pass_matches_local_pass(nodes, activation, clamp, learn_upper, mean):
+    """The release rule's pass (training/release.py local_pass): losses, predictions, every delta."""
+    from cernet_cli.model.kernels import numba_local_pass
+    from cernet_cli.training.release import local_pass
+
+    torch.manual_seed(len(nodes))
+    cfg = ModelConfig(
+        nodes, [2.0 + n for n in range(len(nodes))], [0.3, 0.05, 0.01][: len(nodes)], n_classes=4, activation=activation
+    )
+    net = CERNet(cfg, 3)
+    C, y = torch.eye(4)[:3].expand(3, 3, 4), torch.rand(1, 3, 9, 3) - 0.5
+    released, loss, deltas, pred = numba_local_pass(net, C, y, 0.2, 0.05, clamp, learn_upper, mean)
+    ref = local_pass(net, C, y, 0.2, 0.05, clamp, learn_upper, mean)
+    assert _rel(released, ref.loss_released) < 1e-5 and _rel(loss, ref.loss) < 1e-5 and _rel(pred, ref.pred) < 1e-5
+    assert set(deltas) == set(ref.deltas)
+    top = max(float(v.abs().max()) for v in ref.deltas.values())  # a small delta (W_c) sums terms that cancel in float32
+    for k, v in ref.deltas.items():
+        assert deltas[k].shape == v.shape, k
+        torch.testing.assert_close(deltas[k], v, rtol=1e-4, atol=1e-6 * top, msg=k)
+
+
+def test_the_release_rule_by_either_kernel_gives_the_same_run():
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.training.bptt_adam import train
+
+    ds = load_dataset("builtin").select(list("abc"))
+    a, b = (np.array(train(ds, "D", seeds=2, epochs=4, rule="release", kernel=k, threads=1).history) for k in ("numba", "torch"))
+    assert a.shape == (4, 2) and np.allclose(a, b, rtol=1e-4)

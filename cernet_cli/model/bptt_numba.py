@@ -57,7 +57,7 @@ def f(x, leaky):  # the activation: tanh, or leaky ReLU
 def _forward(e, weights, C, y, w, flags, tape, X):
     """One member's forward pass over all steps, storing the tape (A, G, Ex, Sx, EPS); returns its loss (Eq. 7)."""
     W_r, b_r, W_hh, W_c, W_o, b_o, k, al = weights
-    feedback, leaky = flags[0], flags[1]
+    feedback, leaky, clamp = flags[0], flags[1], flags[5]
     A, G, Ex, Sx, EPS = tape
     N = len(k)
     T, B, D = y.shape[1], y.shape[2], y.shape[3]
@@ -107,11 +107,15 @@ def _forward(e, weights, C, y, w, flags, tape, X):
                 sx = Sx[n][t]
                 qn = q[n]
                 an = al[n]
+                bound = clamp >= 0 and n == 0  # the release rule's clamp of the bottom posterior
                 for i in range(B):
                     for j in range(qn.shape[1]):
                         s = S[i, j]
                         sx[i, j] = s
                         ev = an * df(g[i, j], leaky) * s
+                        if bound:
+                            pv = qn[i, j]
+                            ev = pv - min(max(pv - ev, -clamp), clamp)
                         ex[i, j] = ev
                         qn[i, j] -= ev
                         lt += an * ev * ev
@@ -235,8 +239,9 @@ def member(e, weights, C, y, w, flags, out, grads):
 
     weights: (W_r, b_r, W_hh, W_c, W_o, b_o, k, al), per-layer tuples of (E, ...) arrays (a single
     layer's W_hh is one unused (E, 1, 1) array); C (E, B, K); y (E or 1, T, B, D), time-major;
-    w (T,) loss weights; flags (feedback, leaky, truncate (0: full BPTT), want_params, want_C);
-    out (loss (E,), predictions (E, B, T, D), dL/dC (E, B, K)); grads: the weights' shapes."""
+    w (T,) loss weights; flags (feedback, leaky, truncate (0: full BPTT), want_params, want_C,
+    clamp of the bottom posterior (< 0: none; the release rule's)); out (loss (E,), predictions
+    (E, B, T, D), dL/dC (E, B, K)); grads: the weights' shapes."""
     feedback, want_params, want_C = flags[0], flags[3], flags[4]
     W_r = weights[0]
     N = len(W_r)
@@ -258,3 +263,46 @@ def member(e, weights, C, y, w, flags, out, grads):
         out[2][e] = np.dot(dcd, weights[3][e])
     if want_params:
         _weight_grads(e, C, feedback, tape, adjoint, dcd, grads)
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def release_member(e, weights, C, y, flags, out, deltas):
+    """The released regime's pass of member e (training/release.py ``local_pass``): the forward
+    pass above with the released posterior (``weights``' rates are [alpha_x, alpha_h, ...], the
+    bottom posterior clamped), then the local deltas, each summed over all T*B samples:
+    dW_o = eps^T f(h_p[0]), db_o = sum eps, dW_c = (sum_t e_h[top])^T C, dW_r[n] = e_h[n]^T f(h_q[n]_{t-1})
+    (the bottom layer's only, unless learn_upper), db_r[n] = sum e_h[n], dW_hh[n] = e_h[n]^T
+    f(h_p[n+1]_{t-1}). flags (leaky, clamp (< 0: none), learn_upper, mean_deltas); out (released
+    loss (E,), Eq. 7 loss (E,), predictions (E, B, T, D)); deltas: the weights' shapes."""
+    leaky, clamp, learn_upper, mean = flags
+    W_r = weights[0]
+    N = len(W_r)
+    T, B, D = y.shape[1], y.shape[2], y.shape[3]
+    A = [np.empty((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
+    G = [np.empty((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
+    Ex = [np.zeros((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
+    Sx = [np.zeros((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
+    EPS = np.empty((T, B, D), dtype=F32)
+    w = np.full(T, 1.0 / (T * B), dtype=F32)
+    out[1][e] = _forward(e, weights, C, y, w, (True, leaky, 0, False, False, clamp), (A, G, Ex, Sx, EPS), out[2])
+    TB = T * B
+    eps = EPS.reshape((TB, D))
+    out[0][e] = float(np.sum(eps.astype(np.float64) ** 2)) / TB
+    scale = F32(1.0 / TB) if mean else F32(1.0)
+    for n in range(N):
+        H = W_r[n].shape[1]
+        eh = Ex[n].reshape((TB, H))
+        if n == 0 or learn_upper:
+            deltas[0][n][e] = np.dot(eh.T, A[n].reshape((TB, H))) * scale
+        else:
+            deltas[0][n][e] = 0  # the stored upper posterior is zero in the release
+        deltas[1][n][e] = eh.sum(axis=0) * scale
+        if n + 1 < N:
+            Hu = W_r[n + 1].shape[1]
+            prev = np.zeros((T, B, Hu), dtype=F32)  # f(h_p[n+1]_{t-1}), zero before the first step
+            prev[1:] = G[n + 1][: T - 1]
+            deltas[2][n][e] = np.dot(eh.T, prev.reshape((TB, Hu))) * scale
+    top = Ex[N - 1].sum(axis=0)  # (B, H_top): e_h[top] summed over t
+    deltas[3][e] = np.dot(top.T, C[e]) * scale
+    deltas[4][e] = np.dot(eps.T, G[0].reshape((TB, G[0].shape[2]))) * scale
+    deltas[5][e] = eps.sum(axis=0) * scale

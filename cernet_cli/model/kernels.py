@@ -138,6 +138,57 @@ def _layers(ps, E: int) -> tuple:
     return arrs or (np.zeros((E, 1, 1), dtype=np.float32),)
 
 
+def leaky(net) -> bool:
+    return net.cfg.activation == "leaky_relu"
+
+
+def _weights(net, rates) -> tuple:
+    """The kernels' weights argument: per-layer tuples of (E, ...) arrays sharing the tensors'
+    memory, then W_c, W_o, b_o, 1/tau and the posterior rates."""
+    E = net.E
+    return (
+        _layers(net.W_r, E),
+        _layers(net.b_r, E),
+        _layers(net.W_hh, E),
+        net.W_c.detach().numpy(),
+        net.W_o.detach().numpy(),
+        net.b_o.detach().numpy(),
+        net.inv_tau.numpy().astype(np.float32),
+        np.asarray(rates, dtype=np.float32),
+    )
+
+
+def _on_threads(fn, E: int) -> None:
+    """fn(e) for every member e: on the members' threads (``_pool``), or one after the other."""
+    pool = _pool()
+    if pool is None or E == 1:
+        for e in range(E):
+            fn(e)
+    else:
+        list(pool.map(fn, range(E)))
+
+
+def _empty_like(weights: tuple) -> tuple:
+    return tuple(tuple(np.empty_like(a) for a in layer) for layer in weights[:3]) + tuple(np.empty_like(a) for a in weights[3:6])
+
+
+def _named(net, grads: tuple) -> dict:
+    """{parameter name: tensor} of the kernels' gradient (or delta) tuple."""
+    g_r, g_br, g_hh, g_c, g_o, g_bo = grads
+    named = {f"W_r.{n}": g_r[n] for n in range(net.n_layers)}
+    named.update({f"b_r.{n}": g_br[n] for n in range(net.n_layers)})
+    named.update({f"W_hh.{n}": g_hh[n] for n in range(net.n_layers - 1)})
+    named.update({"W_c": g_c, "W_o": g_o, "b_o": g_bo})
+    return {k: torch.from_numpy(v) for k, v in named.items()}
+
+
+def _inputs(net, C: torch.Tensor, y: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """C (E, B, K) and y time-major (E or 1, T, B, D): a step's rows together."""
+    E, B = net.E, C.shape[1]
+    Cn = np.ascontiguousarray(C.detach().expand(E, B, C.shape[2]).numpy())
+    return Cn, np.ascontiguousarray(y.detach().numpy().transpose(0, 2, 1, 3))
+
+
 def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, weight, truncate, want):
     """``bptt.loss_and_grads`` (zero start state, float32, CPU) by the compiled ensemble kernel
     (model/bptt_numba.py): the same (loss (E,), {name: grad} or None, dL/dC or None, predictions)."""
@@ -146,39 +197,33 @@ def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, 
     E, B, T, D = net.E, C.shape[1], y.shape[2], y.shape[3]
     weight = 1.0 / (B * T) if weight is None else weight  # the mean over steps and takes
     w = weight.detach().numpy() if torch.is_tensor(weight) else np.full(T, float(weight), np.float32)
-    weights = (
-        _layers(net.W_r, E),
-        _layers(net.b_r, E),
-        _layers(net.W_hh, E),
-        net.W_c.detach().numpy(),
-        net.W_o.detach().numpy(),
-        net.b_o.detach().numpy(),
-        net.inv_tau.numpy().astype(np.float32),
-        net.alpha.numpy().astype(np.float32),
-    )
-    Cn = np.ascontiguousarray(C.detach().expand(E, B, C.shape[2]).numpy())
-    yn = np.ascontiguousarray(y.detach().numpy().transpose(0, 2, 1, 3))  # (E or 1, T, B, D): a step's rows together
+    w = np.ascontiguousarray(w, dtype=np.float32)
+    weights = _weights(net, net.alpha.numpy())
+    Cn, yn = _inputs(net, C, y)
     out = (np.empty(E, np.float64), np.empty((E, B, T, D), np.float32), np.zeros((E, B, C.shape[2]), np.float32))
-    grads = tuple(tuple(np.empty_like(a) for a in layer) for layer in weights[:3]) + tuple(np.empty_like(a) for a in weights[3:6])
-    flags = (bool(feedback), net.cfg.activation == "leaky_relu", int(truncate or 0), bool(want.want_params), bool(want.want_C))
-    w = w.astype(np.float32)
-    pool = _pool()
-    if pool is None or E == 1:
-        for e in range(E):
-            member(e, weights, Cn, yn, w, flags, out, grads)
-    else:
-        list(pool.map(lambda e: member(e, weights, Cn, yn, w, flags, out, grads), range(E)))
+    grads = _empty_like(weights)
+    flags = (bool(feedback), leaky(net), int(truncate or 0), bool(want.want_params), bool(want.want_C), -1.0)
+    _on_threads(lambda e: member(e, weights, Cn, yn, w, flags, out, grads), E)
     loss = torch.from_numpy(out[0]).to(torch.float32)
     pred = torch.from_numpy(out[1])
     dC = torch.from_numpy(out[2]) if want.want_C else None
-    if not want.want_params:
-        return loss, None, dC, pred
-    g_r, g_br, g_hh, g_c, g_o, g_bo = grads
-    named = {f"W_r.{n}": g_r[n] for n in range(net.n_layers)}
-    named.update({f"b_r.{n}": g_br[n] for n in range(net.n_layers)})
-    named.update({f"W_hh.{n}": g_hh[n] for n in range(net.n_layers - 1)})
-    named.update({"W_c": g_c, "W_o": g_o, "b_o": g_bo})
-    return loss, {k: torch.from_numpy(v) for k, v in named.items()}, dC, pred
+    return loss, (_named(net, grads) if want.want_params else None), dC, pred
+
+
+def numba_local_pass(net, C: torch.Tensor, y: torch.Tensor, alpha_x: float, alpha_h: float, clamp, learn_upper: bool, mean: bool):
+    """``training.release.local_pass`` by the compiled kernel (model/bptt_numba.py
+    ``release_member``): (released loss (E,), Eq. 7 loss (E,), {name: delta}, predictions)."""
+    from cernet_cli.model.bptt_numba import release_member
+
+    E, B, T, D = net.E, C.shape[1], y.shape[2], y.shape[3]
+    weights = _weights(net, [float(alpha_x)] + [float(alpha_h)] * (net.n_layers - 1))
+    Cn, yn = _inputs(net, C, y)
+    out = (np.empty(E, np.float64), np.empty(E, np.float64), np.empty((E, B, T, D), np.float32))
+    deltas = _empty_like(weights)
+    flags = (leaky(net), -1.0 if clamp is None else float(clamp), bool(learn_upper), bool(mean))
+    _on_threads(lambda e: release_member(e, weights, Cn, yn, flags, out, deltas), E)
+    f32 = torch.float32
+    return torch.from_numpy(out[0]).to(f32), torch.from_numpy(out[1]).to(f32), _named(net, deltas), torch.from_numpy(out[2])
 
 
 def prepare_training_kernel(n_layers: int) -> None:

@@ -31,6 +31,7 @@ from cernet_cli.training.loop import (  # noqa: F401 -- BestSoFar, TrainResult, 
     TrainResult,
     _only,
     data_identity,
+    gradient_kernel,
     init_ensemble,
     run_rule,
     saved_config,
@@ -61,24 +62,6 @@ def prefix_weights(T: int, B: int, share: float = 1.0) -> torch.Tensor:
     if share == 1.0:
         return prefix
     return (1 - share) * torch.full((T,), 1.0 / (T * B)) + share * prefix
-
-
-def gradient_kernel(config: TrainConfig) -> str:
-    """What computes a BPTT run's gradients: "autograd" (the check), "numba" (model/bptt_numba.py)
-    or "torch" (model/bptt.py), from ``config.kernel`` (auto: numba for float32 on the CPU)."""
-    from cernet_cli.model.kernels import numba_available
-    from cernet_cli.training.config import ConfigError
-
-    if config.rule.autograd:
-        return "autograd"
-    fits = config.device == "cpu" and config.dtype == "float32"
-    if config.kernel == "numba":
-        if not fits:
-            raise ConfigError(f"--kernel numba computes float32 on the CPU, not {config.dtype} on {config.device}")
-        if not numba_available():
-            raise ConfigError("--kernel numba needs numba: pip install numba (or --kernel torch)")
-        return "numba"
-    return "numba" if config.kernel == "auto" and fits and numba_available() else "torch"
 
 
 def gradients(by: str, net: CERNet, C: torch.Tensor, x: torch.Tensor, truncate, want_C: bool, weight):

@@ -520,9 +520,9 @@ class TrainConfig:
     kernel: str = opt(
         "auto",
         "str",
-        "bptt: what computes the gradients: numba (one compiled function an epoch, the seeds on "
-        "parallel threads: model/bptt_numba.py) or torch (torch's ops: model/bptt.py); the same "
-        "numbers to float tolerance. Default auto: numba for float32 on the CPU, torch elsewhere.",
+        "What computes an epoch's gradients (bptt) or pass (release): numba (one compiled function "
+        "an epoch and seed, the seeds on parallel threads: model/bptt_numba.py) or torch (torch's ops); "
+        "the same numbers to float tolerance. Default auto: numba for float32 on the CPU, torch elsewhere.",
         choices=KERNELS,
         sweep=False,
     )

@@ -14,7 +14,6 @@ short) and run.json, written atomically with the same "data" and "config" blocks
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ import torch
 from cernet_cli.data.dataset import Dataset
 from cernet_cli.model.checkpoint import Scaler, save_checkpoint
 from cernet_cli.model.network import CERNet, ModelConfig, n_params
+from cernet_cli.run_layout import RUN_JSON, seed_checkpoint
 from cernet_cli.training.config import TrainConfig, resume_key
 from cernet_cli.training.resume import ResumeError, clear_state, copy_into, load_state, save_state
 
@@ -155,7 +155,7 @@ def write_checkpoints(
         for q, b in zip(snap.parameters(), weights):
             q.copy_(b.detach().cpu())
     for i, s in enumerate(seed_list):
-        save_checkpoint(out / f"seed_{s:02d}", snap, i, {**info, "seed": s, **per_seed(i)}, extra)
+        save_checkpoint(seed_checkpoint(out, s), snap, i, {**info, "seed": s, **per_seed(i)}, extra)
 
 
 @dataclass
@@ -296,10 +296,10 @@ def run_rule(
         else:
             clear_state(out)
         if out is not None:
-            from cernet_cli.files import atomic_write
+            from cernet_cli.files import write_json
 
-            text = json.dumps({**res.summary(), "data": identity, "config": config}, indent=2, default=lambda v: None)
-            atomic_write(out / "run.json", lambda tmp: Path(tmp).write_text(text))
+            summary = {**res.summary(), "data": identity, "config": config}  # what JSON cannot hold (a Dataset): null
+            write_json(out / RUN_JSON, summary, indent=2, unknown=lambda v: None, own=True)
     if diverged is not None:
         raise rule.diverged(diverged)
     return res
@@ -348,3 +348,22 @@ def data_identity(spec, ds: Dataset) -> dict:
         "sha256": content_hash(ds),
         "n": len(ds),
     }
+
+
+def gradient_kernel(config: TrainConfig) -> str:
+    """What computes a run's gradients (BPTT) or pass (the release rule): "autograd" (BPTT's check),
+    "numba" (model/bptt_numba.py) or "torch" (model/bptt.py, training/release.py), from
+    ``config.kernel`` (auto: numba for float32 on the CPU)."""
+    from cernet_cli.model.kernels import numba_available
+    from cernet_cli.training.config import ConfigError
+
+    if getattr(config.rule, "autograd", False):
+        return "autograd"
+    fits = config.device == "cpu" and config.dtype == "float32"
+    if config.kernel == "numba":
+        if not fits:
+            raise ConfigError(f"--kernel numba computes float32 on the CPU, not {config.dtype} on {config.device}")
+        if not numba_available():
+            raise ConfigError("--kernel numba needs numba: pip install numba (or --kernel torch)")
+        return "numba"
+    return "numba" if config.kernel == "auto" and fits and numba_available() else "torch"

@@ -296,12 +296,18 @@ class ReferenceRule:
     def decay_end_epoch(self) -> int | None:
         return decay_end_epoch(self.epochs, self.rc.decay_end) if self.rc.alpha_decay else None
 
+    kernel = "torch"  # "numba": the compiled pass (model/kernels.numba_local_pass), the same numbers to float tolerance
+
     def forward(self, epoch: int) -> LocalPass:
         """The pass of epoch ``epoch`` with the current weights: its losses and (unclipped) deltas."""
         rc = self.rc
-        return local_pass(
-            self.net, self.C, self.y, self.alpha_x(epoch), rc.alpha_h, rc.clamp, rc.learn_upper_recurrent, rc.mean_deltas
-        )
+        args = (self.net, self.C, self.y, self.alpha_x(epoch), rc.alpha_h, rc.clamp, rc.learn_upper_recurrent, rc.mean_deltas)
+        if self.kernel == "numba":
+            from cernet_cli.model.kernels import numba_local_pass
+
+            released, loss, deltas, pred = numba_local_pass(*args)
+            return LocalPass(released, loss, deltas, pred)
+        return local_pass(*args)
 
     def update(self, out: LocalPass) -> None:
         """Clip the pass's deltas (per network, all together) and take one Adam step."""

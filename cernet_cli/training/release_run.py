@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from cernet_cli.training.config import TrainConfig
-from cernet_cli.training.loop import BestSoFar, RunData, TrainResult, saved_config, write_checkpoints
+from cernet_cli.training.loop import BestSoFar, RunData, TrainResult, gradient_kernel, saved_config, write_checkpoints
 from cernet_cli.training.release import ReferenceRule, init_network
 from cernet_cli.training.resume import copy_into
 
@@ -108,6 +108,7 @@ class ReleaseRun:
         self.cfg, self.epochs, self.out, self.seed_list, self.rc = cfg, config.epochs, out, data.seed_list, rc
         self.net = init_network(cfg, self.seed_list, rc).to(device=config.device, dtype=data.dtype)
         self.rule = ReferenceRule(self.net, data.C, data.x, self.epochs, rc)
+        self.rule.kernel = gradient_kernel(config)  # numba | torch: what computes the pass
         self.rec = _Record(list(self.net.parameters()), self.epochs)
         self.names = list(self.rule.params)
         self.info = {**data.info(), "training": _info(self.rule, self.epochs, config.device)}
