@@ -101,29 +101,6 @@ PAPER_STEP_MS = 130.0  # inference time per step on the paper's machine
 DTW_NN_PBDLIB_TOP1 = {0.25: 0.69, 0.50: 0.92, 0.75: 0.99}
 
 
-# The files a run folder holds (``cernet train``, each run of ``cernet sweep``): ``--overwrite``
-# and the sweep remove only these; a folder holding anything else is never cleared.
-RUN_FILES = (
-    "seed_*.safetensors",
-    "seed_*.json",
-    "run.json",
-    "resume.safetensors",
-    "resume.json",
-    "*.tmp",
-    "tmp*.safetensors",
-    "tmp*.json",
-    ".cernet.lock",
-)
-
-
-def foreign_files(folder) -> list[str]:
-    """Names in ``folder`` that are not a cernet run's files (sub-folders included), sorted."""
-    import fnmatch
-    from pathlib import Path
-
-    return sorted(p.name for p in Path(folder).iterdir() if p.is_dir() or not any(fnmatch.fnmatch(p.name, g) for g in RUN_FILES))
-
-
 def get_preset(key: str) -> Preset:
     """A preset by letter (``F``) or by name (``multi-large``), case-insensitive."""
     k = key.strip()

@@ -1,5 +1,6 @@
 """File plumbing every floor uses: atomic writes, JSON written one way, the output lock, and the
-regular-file check.
+regular-file check.  Every file the tool writes goes through here (``write_json``, ``write_npz``,
+``write_text``, ``write_figure``, ``atomic_write``); tests/test_file_homes.py keeps it so.
 
 The ground floor (it imports nothing of cernet_cli): model/, data/, training/, experiments/ and
 cli/ write their files through it, so none of them imports another floor for its plumbing.
@@ -68,9 +69,40 @@ def _replaceable(path: Path) -> None:
         raise FileError(f"{path} is {what}; cernet writes only regular files and did not replace it")
 
 
-def write_text(path: Path, text: str) -> None:
-    """``atomic_write`` of a text file."""
-    atomic_write(Path(path), lambda tmp: Path(tmp).write_text(text))
+def write_text(path: Path, text: str, own: bool = False) -> Path:
+    """``text`` to ``path``, atomically, its folder made.  A path a user names is refused when it
+    is a device, FIFO, socket or folder (``_replaceable``); ``own``: cernet's own file in its own
+    folder (a run's run.json, a calibration cache), replaced whatever is there."""
+    path = Path(path)
+    if not own:
+        _replaceable(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+    return path
+
+
+def write_npz(path: str | os.PathLike, arrays: dict, own: bool = False) -> Path:
+    """``arrays`` (name -> array) as an uncompressed ``.npz`` (``np.savez``) at ``path``,
+    atomically, its folder made; refused and ``own`` as for ``write_text``."""
+    import numpy as np
+
+    path = Path(path)
+    if not own:
+        _replaceable(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda tmp: np.savez(tmp, **arrays), suffix=".npz")  # np.savez appends .npz to other names
+    return path
+
+
+def write_figure(path: str | os.PathLike, fig, **savefig) -> Path:
+    """A matplotlib figure to ``path`` (its format from the suffix, png by default), atomically:
+    a full disk leaves the previous file or none, never half an image; refused as ``write_text``."""
+    path = Path(path)
+    _replaceable(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format=fmt, **savefig))
+    return path
 
 
 def json_default(o):
@@ -86,11 +118,20 @@ def json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
-def json_text(data, indent: int | None = 2) -> str:
-    """``data`` as strict JSON: NaN and infinity (a statistic of nothing) become ``null``, never
-    the ``NaN`` tokens other JSON readers refuse."""
+def json_plain(data, unknown=None):
+    """``data`` as the plain values its JSON holds (numpy, paths -> plain; tuples -> lists; NaN and
+    infinity -> None): what ``json_text`` writes and a reader reads back.  ``unknown``: what an
+    object JSON cannot hold becomes (``str``: its text; ``lambda v: None``: null); None: TypeError."""
     import json
     import math
+
+    def default(o):
+        try:
+            return json_default(o)
+        except TypeError:
+            if unknown is None:
+                raise
+            return unknown(o)
 
     def clean(o):
         if isinstance(o, float):
@@ -101,21 +142,47 @@ def json_text(data, indent: int | None = 2) -> str:
             return [clean(v) for v in o]
         return o
 
-    plain = json.loads(json.dumps(data, default=json_default))  # numpy, paths -> plain (NaN kept)
-    return json.dumps(clean(plain), indent=indent, allow_nan=False)
+    return clean(json.loads(json.dumps(data, default=default)))  # numpy, paths -> plain (NaN kept), then cleaned
 
 
-def write_json(path: str | os.PathLike | None, data, indent: int | None = 2) -> Path | None:
+def json_text(data, indent: int | None = 2, unknown=None) -> str:
+    """``data`` as strict JSON: NaN and infinity (a statistic of nothing) become ``null``, never
+    the ``NaN`` tokens other JSON readers refuse (``json_plain``; ``unknown`` as there).  The one
+    JSON serialiser of the tool: files, ``--json`` on stdout, JSON inside an ``.npz``."""
+    import json
+
+    return json.dumps(json_plain(data, unknown), indent=indent, allow_nan=False)
+
+
+def write_json(path: str | os.PathLike | None, data, indent: int | None = 2, unknown=None, own: bool = False) -> Path | None:
     """``data`` as strict JSON (``json_text``) to ``path``, atomically, its folder made; ``path``
     None (an optional ``--json`` not given): nothing.  Every JSON file the tool and its benchmarks
-    write goes through here (the CLI's ``--json``, evaluation.json, ``bench/*.py --json``)."""
+    write goes through here (the CLI's ``--json``, evaluation.json, run.json, resume.json,
+    sweep.json, a calibration, ``bench/*.py --json``); refused and ``own`` as for ``write_text``."""
     if path is None:
         return None
+    return write_text(Path(path), json_text(data, indent, unknown) + "\n", own=own)
+
+
+@contextmanager
+def atomic_folder(path: str | os.PathLike):
+    """Yield a new folder beside ``path`` to fill; when the block ends without an error it is renamed
+    into place (an empty folder at ``path`` is replaced), else removed: an interrupted build leaves
+    nothing half-written (a LeRobot export)."""
+    import shutil
+
     path = Path(path)
-    _replaceable(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_text(path, json_text(data, indent) + "\n")
-    return path
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o755)  # mkdtemp leaves it 0700
+        if path.exists():
+            path.rmdir()
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
 
 
 @contextmanager

@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from cernet_cli.constants import MAX_STEPS, RUN_FILES  # noqa: F401  (RUN_FILES re-exported: the files a run folder holds)
+from cernet_cli.constants import MAX_STEPS
 
 
 class _Console(Console):
@@ -326,13 +326,13 @@ def run_folder(out: Path, overwrite: bool = False, what: str = "run folder", res
     (another process holds it) and so is a folder holding an earlier run, unless ``overwrite``
     (which clears that run's files; a folder holding anything else is never cleared) or
     ``resume`` (which keeps an unfinished run's files, so that training goes on from them)."""
-    from cernet_cli.constants import foreign_files
     from cernet_cli.files import output_lock
-    from cernet_cli.training.resume import META_FILE
+    from cernet_cli.run_layout import LOCK, foreign_files
+    from cernet_cli.run_layout import RESUME_META as META_FILE
 
     check_output_dir(out)
-    with output_lock(Path(out) / ".cernet.lock", f"{what} {out}"):
-        present = [p for p in Path(out).iterdir() if p.name != ".cernet.lock"]
+    with output_lock(Path(out) / LOCK, f"{what} {out}"):
+        present = [p for p in Path(out).iterdir() if p.name != LOCK]
         unfinished = (Path(out) / META_FILE).exists()
         if resume:
             if not unfinished:

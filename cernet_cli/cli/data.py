@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import enum
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -20,6 +19,7 @@ from cernet_cli.cli.common import (
     out,
     write_json,
 )
+from cernet_cli.files import json_text
 
 app = typer.Typer(
     help="Look at, describe and convert trajectory datasets (the built-in alphabet, "
@@ -192,7 +192,7 @@ def info(
     with friendly_errors():
         d = describe(load_source(src))
         if json_out is not None and str(json_out) == "-":
-            out.print_json(json.dumps(d))
+            out.print_json(json_text(d, None))
             return
         from rich.table import Table
 
@@ -211,7 +211,7 @@ def info(
             ("letter width (m)", "{min:.3f} / {mean:.3f} / {max:.3f}".format(**d["letter_width_m"])),
             ("pen lift start/end (m)", f"{d['start_lift_m']:.3f} / {d['end_lift_m']:.3f}"),
             ("speed mean/max (m/s)", f"{d['mean_speed_m_s']:.3f} / {d['max_speed_m_s']:.3f}"),
-            ("metadata", json.dumps(d["metadata"])),
+            ("metadata", json_text(d["metadata"], None)),
         ]
         for k, v in rows:
             t.add_row(k, escape(v))

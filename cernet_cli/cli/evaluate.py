@@ -24,6 +24,7 @@ from cernet_cli.cli.common import (
 )
 from cernet_cli.cli.common import out as stdout
 from cernet_cli.progress import heartbeat
+from cernet_cli.run_layout import seed_configs
 
 
 class PerturbKind(str, enum.Enum):
@@ -37,8 +38,8 @@ def expand_runs(paths: list[Path]) -> list[Path]:
     found: list[Path] = []
     for p in paths:
         p = Path(p)
-        if p.is_dir() and not any(p.glob("seed_*.json")):
-            subs = sorted(d for d in p.iterdir() if d.is_dir() and any(d.glob("seed_*.json")))
+        if p.is_dir() and not seed_configs(p):
+            subs = sorted(d for d in p.iterdir() if d.is_dir() and seed_configs(d))
             if not subs:
                 raise FileNotFoundError(f"{p}: neither a run folder (seed_*.json) nor a folder of run folders")
             found += subs

@@ -760,7 +760,7 @@ def _live_summary(mem, backend, cfg, obs, results, calibration, commit_at, out) 
     )
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        from cernet_cli.files import atomic_write
+        from cernet_cli.files import write_npz
 
         arrays = dict(
             observed=obs,
@@ -769,7 +769,7 @@ def _live_summary(mem, backend, cfg, obs, results, calibration, commit_at, out) 
             step_ms=ms,
             classes=np.array(mem.classes, dtype=str),
         )
-        atomic_write(out / "live.npz", lambda tmp: np.savez(tmp, **arrays), suffix=".npz")  # never half a file
+        write_npz(out / "live.npz", arrays, own=True)  # atomic: never half a file
     return summary
 
 

@@ -20,7 +20,6 @@ and is always read with ``allow_pickle=False``.  Importers turn the paper's raw 
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import os
 import zipfile
 from pathlib import Path
@@ -65,6 +64,8 @@ def check_npy_header(fh, path: Path, available: int) -> None:
 
 def save_dataset(ds: Dataset, path: str | os.PathLike) -> Path:
     """Write atomically (temp file + rename) so an interrupted save never leaves half a file."""
+    from cernet_cli.files import json_text, write_npz
+
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
@@ -75,20 +76,15 @@ def save_dataset(ds: Dataset, path: str | os.PathLike) -> Path:
     if ds.joint_names is not None:
         extras["joint_names"] = np.array(ds.joint_names, dtype=str)
     if ds.takes is not None:
-        extras["takes"] = np.array(json.dumps(ds.takes, allow_nan=False))
-    atomic_write(
-        path,
-        lambda tmp: np.savez(
-            tmp,
-            trajectories=ds.trajectories.astype(np.float32),
-            labels=np.array(ds.labels, dtype=str),
-            dt=np.float64(ds.dt),
-            metadata=np.array(json.dumps(meta)),
-            **extras,
-        ),
-        suffix=".npz",
+        extras["takes"] = np.array(json_text(ds.takes, None))
+    arrays = dict(
+        trajectories=ds.trajectories.astype(np.float32),
+        labels=np.array(ds.labels, dtype=str),
+        dt=np.float64(ds.dt),
+        metadata=np.array(json_text(meta, None)),
+        **extras,
     )
-    return path
+    return write_npz(path, arrays)
 
 
 def _read_npz(path: Path) -> Dataset:

@@ -35,10 +35,7 @@ Written with pyarrow only (no lerobot dependency).  Import reads v3.0 and v2.1 f
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +43,7 @@ import numpy as np
 from cernet_cli import readers
 from cernet_cli.constants import DT, MAX_STEPS, STEPS_PER_LETTER
 from cernet_cli.data.dataset import Dataset, DatasetError
+from cernet_cli.files import atomic_folder, json_text, write_json
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000  # files per chunk folder
@@ -140,7 +138,7 @@ def _stats(a: np.ndarray, axis) -> dict[str, np.ndarray]:
 
 def write_stats(root: Path, cols: dict[str, np.ndarray]) -> None:
     stats = {k: {s: v.tolist() for s, v in _stats(a.reshape(len(a), -1), 0).items()} for k, a in cols.items()}
-    (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=4))
+    write_json(root / "meta" / "stats.json", stats, indent=4)
 
 
 def write_tasks(root: Path, tasks: list[str]) -> None:
@@ -159,7 +157,9 @@ def write_tasks(root: Path, tasks: list[str]) -> None:
         "pandas_version": "2.2.0",
     }
     table = pa.table({"task_index": pa.array(np.arange(len(tasks), dtype=np.int64)), "task": pa.array(tasks)})
-    pq.write_table(table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()}), root / "meta" / "tasks.parquet")
+    pq.write_table(
+        table.replace_schema_metadata({b"pandas": json_text(pandas_meta, None).encode()}), root / "meta" / "tasks.parquet"
+    )
 
 
 def data_files(K: int, T: int, cols: dict[str, np.ndarray], file_mb: float = DATA_FILE_MB) -> list[tuple[int, int, int, int]]:
@@ -248,9 +248,7 @@ def export_lerobot(ds: Dataset, out: str | os.PathLike, robot_type: str | None =
     robot_type = robot_type or ds.metadata.get("robot")
     cols = frame_columns(ds)
     K, T = ds.trajectories.shape[:2]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
+    with atomic_folder(out) as tmp:
         (tmp / "meta").mkdir()
         files = data_files(K, T, cols, file_mb)
         for chunk, file, e0, e1 in files:
@@ -261,14 +259,7 @@ def export_lerobot(ds: Dataset, out: str | os.PathLike, robot_type: str | None =
         write_episodes(tmp, ds, cols, files)
         write_tasks(tmp, ds.classes)
         write_stats(tmp, cols)
-        (tmp / "meta" / "info.json").write_text(json.dumps(info_json(ds, cols, robot_type), indent=4))
-        os.chmod(tmp, 0o755)
-        if out.exists():
-            out.rmdir()
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
+        write_json(tmp / "meta" / "info.json", info_json(ds, cols, robot_type), indent=4)
     return out
 
 

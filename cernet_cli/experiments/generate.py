@@ -155,29 +155,21 @@ class Generation:
         """Per-step predictions, observations, commands and layer errors (.npz, atomic); where the
         run logged them, joint positions (``joints``, ``joint_names``) and ``timestamps``.  A letter
         stopped part-way is marked by ``finished`` False and its ``steps_done`` (NaN after them)."""
-        from cernet_cli.files import atomic_write
+        from cernet_cli.files import write_npz
 
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        extra = self.joint_arrays()
-        atomic_write(
-            path,
-            lambda tmp: np.savez(
-                tmp,
-                labels=np.array(self.labels, dtype=str),
-                observed=self.observed,
-                predictions=self.predictions,
-                commands=self.commands,
-                eps=self.eps,
-                layer_error=self.layer_error,
-                steps_done=np.array(self.steps_done or [self.observed.shape[1]] * len(self.labels), dtype=np.int64),
-                finished=np.array([i in set(self.finished) for i in range(len(self.labels))], dtype=bool),
-                closed_loop=np.bool_(self.closed_loop),
-                **extra,
-            ),
-            suffix=".npz",
+        arrays = dict(
+            labels=np.array(self.labels, dtype=str),
+            observed=self.observed,
+            predictions=self.predictions,
+            commands=self.commands,
+            eps=self.eps,
+            layer_error=self.layer_error,
+            steps_done=np.array(self.steps_done or [self.observed.shape[1]] * len(self.labels), dtype=np.int64),
+            finished=np.array([i in set(self.finished) for i in range(len(self.labels))], dtype=bool),
+            closed_loop=np.bool_(self.closed_loop),
+            **self.joint_arrays(),
         )
-        return path
+        return write_npz(path, arrays)
 
 
 def take_names(labels) -> list[str]:

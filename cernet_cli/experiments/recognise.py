@@ -92,14 +92,15 @@ class Recognition:
         return s
 
     def save(self, out: str | Path, figures: bool = True) -> Path:
-        """trials.npz (and the figures, when the labels are the model's classes) in ``out``."""
+        """trials.npz (atomic: never half a file; and the figures, when the labels are the model's
+        classes) in ``out``."""
+        from cernet_cli.files import write_npz
         from cernet_cli.report.recognition_figures import write_figures
 
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         r = self.result
-        np.savez(
-            out / "trials.npz",
+        arrays = dict(
             labels=np.array(self.trials.labels, dtype=str),
             C=r.C,
             C_history=r.C_history,
@@ -110,6 +111,7 @@ class Recognition:
             observed=self.trials.observed.astype(np.float32),
             classes=np.array(self.classes, dtype=str),
         )
+        write_npz(out / "trials.npz", arrays)
         if figures and self.stats is not None:
             peer = {x["fraction"]: x["top1"] for x in self.dtw_nn} if self.dtw_nn else None
             self.figures = write_figures(out, r.C_history, r.mse, self.truth, self.classes, self.stats, peer, r.config.method)

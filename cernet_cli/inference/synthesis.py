@@ -40,7 +40,6 @@ per hypothesis; no gradient is computed at recognition time.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -320,8 +319,10 @@ def scoring_config(cfg: InferConfig, cal: Calibration | None) -> InferConfig:
 
 
 def calibration_path(mem) -> Path | None:
+    from cernet_cli.run_layout import recognition_file
+
     p = mem.meta.get("path")
-    return None if p is None else Path(p).with_suffix(".recognition.json")
+    return None if p is None else recognition_file(p)
 
 
 def load_calibration(mem) -> Calibration | None:
@@ -340,9 +341,9 @@ def save_calibration(mem, cal: Calibration) -> Path:
     p = calibration_path(mem)
     if p is None:
         raise ValueError("the model was not loaded from a checkpoint file: nowhere to store its calibration")
-    from cernet_cli.data.dataset import atomic_write  # a temp file renamed over p: never opens a FIFO there
+    from cernet_cli.files import write_json
 
-    atomic_write(p, lambda tmp: Path(tmp).write_text(json.dumps(cal.to_json(), indent=1)))
+    write_json(p, cal.to_json(), indent=1, own=True)  # a temp file renamed over p: never opens a FIFO there
     return p
 
 

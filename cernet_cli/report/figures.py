@@ -19,12 +19,11 @@ import os
 def save_figure(fig, path, dpi: int = 110, **kw) -> Path:
     """Write ``fig`` atomically (a full disk leaves the previous file or none, never a 0-byte or
     half PNG) and close it."""
-    from cernet_cli.files import atomic_write
+    from cernet_cli.files import write_figure
 
     path = Path(path)
     try:
-        fmt = path.suffix.lstrip(".").lower() or "png"
-        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt, **kw))
+        write_figure(path, fig, dpi=dpi, **kw)
     finally:
         _plt().close(fig)
     return path

@@ -112,8 +112,6 @@ class Report:
         return "\n".join(self.parts).rstrip() + f"\n\n---\n*written by cernet on {stamp}*\n"
 
     def write(self) -> Path:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(".md.tmp")
-        tmp.write_text(self.markdown())
-        os.replace(tmp, self.path)
-        return self.path
+        from cernet_cli.files import write_text
+
+        return write_text(self.path, self.markdown())  # atomic: a full disk leaves the previous report

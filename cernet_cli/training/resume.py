@@ -18,7 +18,6 @@ kill between the two writes leaves the previous pair or a mismatch that is refus
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -26,9 +25,10 @@ import torch
 from safetensors import safe_open
 
 from cernet_cli import readers
-from cernet_cli.files import atomic_write
+from cernet_cli.files import atomic_write, json_plain, write_json
+from cernet_cli.run_layout import RESUME_META as META_FILE
+from cernet_cli.run_layout import RESUME_STATE as STATE_FILE
 
-STATE_FILE, META_FILE = "resume.safetensors", "resume.json"
 FORMAT = "cernet-resume/1"
 RESUME_FIELDS = {
     "format": "str",
@@ -46,8 +46,9 @@ class ResumeError(ValueError):
 
 
 def _plain(v):
-    """Settings as JSON sees them (tuples -> lists, floats exact), so that two runs compare equal."""
-    return json.loads(json.dumps(v, default=str))
+    """Settings as their JSON holds them (tuples -> lists, floats exact, NaN -> None; what JSON
+    cannot hold as its text), so that two runs compare equal."""
+    return json_plain(v, unknown=str)
 
 
 def has_state(out: str | Path | None) -> bool:
@@ -65,8 +66,7 @@ def save_state(out: Path | None, epoch: int, tensors: dict[str, torch.Tensor], m
 
     atomic_write(out / STATE_FILE, lambda tmp: save_tensors(flat, tmp, {"epoch": str(epoch)}))
     doc = {"format": FORMAT, "epoch": int(epoch), "meta": _plain(meta), "settings": _plain(settings)}
-    text = json.dumps(doc, indent=1)
-    atomic_write(out / META_FILE, lambda tmp: Path(tmp).write_text(text))
+    write_json(out / META_FILE, doc, indent=1, unknown=str, own=True)
 
 
 def load_state(out: str | Path, settings: dict) -> tuple[int, dict[str, torch.Tensor], dict]:

@@ -15,6 +15,7 @@ import numpy as np
 from cernet_cli import constants as K
 from cernet_cli import readers
 from cernet_cli.data.dataset import DatasetError
+from cernet_cli.run_layout import RUN_JSON, seed_configs
 
 
 @dataclass
@@ -54,7 +55,7 @@ def load_run(path: str | Path) -> Run:
     if not path.is_dir():
         raise FileNotFoundError(f"{path}: not a run folder (give folders written by `cernet train --out DIR`)")
     metas = []
-    for p in sorted(q for q in path.glob("seed_*.json") if q.stem[5:].isdigit()):  # not seed_NN.recognition.json
+    for p in seed_configs(path):  # never a seed_NN.recognition.json
         try:
             m = readers.fields(readers.read_json(p, "checkpoint config"), str(p), SEED_FIELDS)
         except (OSError, ValueError, KeyError, TypeError) as e:
@@ -72,9 +73,9 @@ def load_run(path: str | Path) -> Run:
         if m["model"].get("nodes") != metas[0]["model"].get("nodes"):
             raise DatasetError(f"{path}: the seeds have different layer sizes; one run folder must hold one preset")
     summary = {}
-    if (path / "run.json").exists():
+    if (path / RUN_JSON).exists():
         try:
-            summary = readers.read_json(path / "run.json", "run summary")
+            summary = readers.read_json(path / RUN_JSON, "run summary")
         except ValueError:
             summary = {}
     pid = cfg.preset or path.name

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import importlib.util
 import itertools
-import json
 import logging
 import os
 import time
@@ -29,6 +28,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
+from cernet_cli.run_layout import LOCK, RESUME_META, RUN_JSON, SWEEP_JSON, foreign_files
 from cernet_cli.training.config import (
     FALLBACK,
     RULES,
@@ -255,7 +255,7 @@ def run_finished(folder: Path, spec: RunSpec) -> bool:
     from cernet_cli.readers import read_json
 
     try:
-        s = read_json(folder / "run.json", "run summary")
+        s = read_json(folder / RUN_JSON, "run summary")
     except (OSError, ValueError):
         return False
     return s.get("epochs") == spec.epochs and not s.get("interrupted") and len(s.get("seeds", [])) == spec.seeds
@@ -267,7 +267,7 @@ def train_one(spec: dict, folder: str, data: str, save_every: int, device: str =
 
     The folder is held (``.cernet.lock``, as ``cernet train`` holds its own) for the whole run: a
     folder another cernet process is writing is refused, never written into.  Starting again
-    removes the run's own files only (``constants.RUN_FILES``); anything else refuses the run.
+    removes the run's own files only (``run_layout.RUN_FILES``); anything else refuses the run.
     ``clear=False`` (a cernet run this sweep did not write): go on from its state, never start it again."""
     t0 = time.perf_counter()
     try:
@@ -317,17 +317,12 @@ def train_one(spec: dict, folder: str, data: str, save_every: int, device: str =
         }
 
 
-LOCK = ".cernet.lock"
-
-
 class ForeignFiles(ValueError):
     """A run folder holds files that are not a cernet run's: the sweep never removes them."""
 
 
 def clear_run(path: Path) -> None:
     """Remove a run folder's cernet files (never anything else: ``ForeignFiles`` if there is)."""
-    from cernet_cli.constants import foreign_files
-
     if not path.is_dir():
         return
     foreign = foreign_files(path)
@@ -347,7 +342,6 @@ def claim(out: Path, specs: list[RunSpec], overwrite: bool = False) -> tuple[lis
     up front (ValueError, one line) when a run folder holds files that are not a cernet run, or a
     cernet run this sweep did not write (not in its sweep.json) unless ``overwrite`` -- except an
     unfinished one with a resume state, which is gone on from, never cleared (the third value)."""
-    from cernet_cli.constants import foreign_files
     from cernet_cli.files import Busy, output_lock
     from cernet_cli.training.resume import has_state
 
@@ -372,7 +366,7 @@ def claim(out: Path, specs: list[RunSpec], overwrite: bool = False) -> tuple[lis
             resume_only.add(s.name)
         elif present and s.name not in mine and not overwrite:
             raise ValueError(
-                f"{folder} holds a cernet run this sweep did not write (not in {out / 'sweep.json'}); "
+                f"{folder} holds a cernet run this sweep did not write (not in {out / SWEEP_JSON}); "
                 "--overwrite trains it again (removing only its run files), or give another --out"
             )
         try:
@@ -392,7 +386,7 @@ def _listed(out: Path) -> set[str]:
     try:
         from cernet_cli.readers import read_json
 
-        doc = read_json(out / "sweep.json", "sweep summary")
+        doc = read_json(out / SWEEP_JSON, "sweep summary")
         runs = doc.get("runs") if isinstance(doc, dict) else None
         return {n for n, r in runs.items() if isinstance(r, dict) and not r.get("foreign")} if isinstance(runs, dict) else set()
     except (OSError, ValueError, RecursionError):
@@ -436,7 +430,7 @@ class Status:
             self.on_change(self.res)
 
     def write(self) -> None:
-        from cernet_cli.files import atomic_write
+        from cernet_cli.files import write_json
 
         self.res.wall_s = round(time.perf_counter() - self.t0, 2)
         doc = {
@@ -445,8 +439,7 @@ class Status:
             "wall_s": self.res.wall_s,
             "runs": {n: {**asdict(self.specs[n]), **r} for n, r in self.res.runs.items()},
         }
-        text = json.dumps(doc, indent=2, default=str)
-        atomic_write(self.out / "sweep.json", lambda tmp: Path(tmp).write_text(text))
+        write_json(self.out / SWEEP_JSON, doc, indent=2, unknown=str, own=True)
 
 
 def ray_available() -> bool:
@@ -611,13 +604,13 @@ def _run_state(folder: Path, spec: RunSpec) -> dict:
     from cernet_cli.readers import read_json
 
     if run_finished(folder, spec):
-        s = read_json(folder / "run.json", "run summary")
+        s = read_json(folder / RUN_JSON, "run summary")
         wall = s.get("wall_s")
         rate = wall / spec.epochs if isinstance(wall, (int, float)) and spec.epochs else None
         return {"state": "finished", "epoch": spec.epochs, "s_per_epoch": rate}
     busy = folder.is_dir() and _in_flight(folder)
     try:
-        doc = read_json(folder / "resume.json", "resume state")
+        doc = read_json(folder / RESUME_META, "resume state")
         epoch = int(doc.get("epoch", 0))
         wall = (doc.get("meta") or {}).get("wall_s")
     except (OSError, ValueError):
@@ -636,10 +629,10 @@ def sweep_status(out: str | Path) -> dict:
     from cernet_cli.readers import read_json
 
     out = Path(out)
-    doc = read_json(out / "sweep.json", "sweep summary")
+    doc = read_json(out / SWEEP_JSON, "sweep summary")
     runs = doc.get("runs") if isinstance(doc, dict) else None
     if not isinstance(runs, dict) or not runs:
-        raise ValueError(f"{out / 'sweep.json'} lists no runs: is {out} a cernet sweep folder?")
+        raise ValueError(f"{out / SWEEP_JSON} lists no runs: is {out} a cernet sweep folder?")
     rows = []
     for name, r in runs.items():
         if not isinstance(r, dict):

@@ -190,8 +190,9 @@ def preview(rrd, png, title: str | None = None) -> Path:
     _draw_errors(fig.add_subplot(gs[3, 1]), rec)
     _draw_class(fig.add_subplot(gs[3, 0]), rec)
     fig.suptitle(title or f"cernet live view: {Path(rrd).name}")
-    png = Path(png)
-    png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=90, bbox_inches="tight")
-    plt.close(fig)
-    return png
+    from cernet_cli.files import write_figure
+
+    try:
+        return write_figure(png, fig, dpi=90, bbox_inches="tight")  # atomic: never half a PNG
+    finally:
+        plt.close(fig)
