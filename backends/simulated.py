@@ -3,27 +3,30 @@
 A subclass sets ``self.arm`` in ``connect()`` to an arm with ``tip_position``, ``set_compliant``,
 ``compliant``, ``teleport``/``home_q``, ``kin.ik``/``q_goal``, ``set_joint_goals``, ``apply_push``,
 ``step(dt)``, ``joint_names``/``q``; and ``self.demo``/``self._t``/``self.n_ticks`` in ``__init__``
-(``self._demo_count`` 0 in ``connect()``).  Its options include ``max_joint_step``, ``ik_iters``,
-``realtime``, ``seed`` (``seed_option()``: unset, drawn fresh) and ``variation`` (the simulated person's).
+(``self._demo_count`` 0 in ``connect()``).  Its ``config_type`` has the fields ``max_joint_step``,
+``ik_iters``, ``realtime``, ``seed`` (``seed_option()``: unset, drawn fresh) and ``variation`` (the
+simulated person's, ``sim_world.Demonstrator``).
 """
 
 from __future__ import annotations
 
 import secrets
+from typing import Any
 
 import numpy as np
 
-from cernet_cli.robot.backend import SEED_MAX, Backend, BackendError, Option
+from cernet_cli.robot.backend import SEED_MAX, Backend, BackendError, option
 
 from .kinematics import IKError
+from .sim_world import Demonstrator
 
 
-def seed_option() -> Option:
-    """The simulated person's and the sensor noise's seed.  Unset, each backend object draws a fresh
-    one (``fresh_seed``): a new recording gets new takes, and the seed drawn is in ``opts``, so the
-    recording (its metadata) and the --json summary say it and ``-o seed=S`` repeats the session."""
-    return Option(
-        "seed",
+def seed_option() -> Any:
+    """The config field of the simulated person's and the sensor noise's seed.  Unset, each backend
+    object draws a fresh one (``fresh_seed``): a new recording gets new takes, and the seed drawn is
+    in ``config`` and ``opts``, so the recording (its metadata) and the --json summary say it and
+    ``-o seed=S`` repeats the session."""
+    return option(
         None,
         f"seed of the sensor noise and the simulated person, 0..{SEED_MAX} (unset: drawn fresh each "
         "session, so a new recording gets new takes; the recording keeps it)",
@@ -42,9 +45,9 @@ class SimulatedArmBackend(Backend):
     """The backend methods shared by the simulated arms: sensing, acting, compliance, ticks."""
 
     def __init__(self, **opts):
+        if opts.get("seed") is None:  # unset: this session's own
+            opts["seed"] = fresh_seed()
         super().__init__(**opts)
-        if self.opts.get("seed", 0) is None:  # unset: this session's own
-            self.opts["seed"] = fresh_seed()
 
     def _need(self):
         if self.arm is None:
@@ -70,9 +73,7 @@ class SimulatedArmBackend(Backend):
         if arm.compliant:
             raise BackendError("the arm is compliant; stiffen it (set_compliant(False)) before commanding it")
         try:
-            q = arm.kin.ik(
-                arm.q_goal, target, max_joint_step=float(self.opts["max_joint_step"]), iters=int(self.opts["ik_iters"])
-            )
+            q = arm.kin.ik(arm.q_goal, target, max_joint_step=self.config.max_joint_step, iters=self.config.ik_iters)
         except IKError as e:
             raise e.at(f"at control step {self.n_ticks}") from None
         arm.set_joint_goals(q)
@@ -95,7 +96,7 @@ class SimulatedArmBackend(Backend):
         except IKError as e:
             raise e.at(f"at control step {self.n_ticks}") from None
         self.n_ticks += 1
-        if self.opts["realtime"]:
+        if self.config.realtime:
             super().tick()
 
     # --- the simulated person ----------------------------------------------------------------
@@ -105,15 +106,13 @@ class SimulatedArmBackend(Backend):
         of a session is varied by seed ``seed option * 100003 + k``; ``take`` (its index in the
         recording) moves k on past the takes already on disk when a session resumes a file (a
         fresh recording: the same k)."""
-        from .sim.demonstrator import Demonstrator
-
         arm = self._need()
         if take is not None:
             self._demo_count = max(self._demo_count, int(take))
         if seed is None:
-            seed = int(self.opts["seed"]) * 100_003 + self._demo_count
+            seed = self.config.seed * 100_003 + self._demo_count
         self._demo_count += 1
-        self.demo = Demonstrator(trajectory, self.opts["variation"] if variation is None else variation, seed)
+        self.demo = Demonstrator(trajectory, self.config.variation if variation is None else variation, seed)
         self.demo.start(arm)
         self._t = 0
         return self.demo

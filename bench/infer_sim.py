@@ -1,6 +1,6 @@
 """Recognition accuracy on the simulator's demonstrations, against the variation level.
 
-The simulated person (cernet_backends.sim.demonstrate: timing warp, scale, offset, hand jitter,
+The simulated person (cernet_backends.sim_world.demonstrate: timing warp, scale, offset, hand jitter,
 measured through the simulated arm's joints) writes each training letter N times; the model
 only observes.  For every variation level and every inference setting: Top-1/Top-2 accuracy,
 accuracy at 25/50/75/100 % observed, the confidence statistics, and the DTW nearest-neighbour
@@ -45,7 +45,7 @@ def main():
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
 
-    from cernet_backends.sim import demonstrate
+    from cernet_backends.sim_world import demonstrate
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_eval
     from cernet_cli.data.reference import reference_array, reference_for
     from cernet_cli.inference.reconstruction import infer_batch

@@ -81,7 +81,7 @@ def main(argv=None):
         res["npz_load_s"], _ = best_of(lambda: load_dataset(npz), a.repeats)
         if a.fk:
             urdf = Path(__file__).resolve().parents[1] / "backends" / "sim" / "reachy2021_left_arm.urdf"
-            from cernet_backends.sim import JOINTS
+            from cernet_backends.reachy2021 import JOINTS
 
             ds.joint_names = list(JOINTS)
             fk_out = export_lerobot(ds, tmp / "fk")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from cernet_backends.kinematics import ArmKinematics
-from cernet_backends.sim.arm import JOINTS, URDF
+from cernet_backends.reachy2021 import JOINTS, URDF
 from cernet_cli.robot.backend import BackendError
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"

@@ -142,26 +142,50 @@ def test_no_import_circle(floor):
     assert _cycles(_import_graph(), (floor,)) == []
 
 
-# functions over 8 parameters allowed outside the CLI: none (settings travel as one object)
-MANY_PARAMS_OK: set[tuple[str, str]] = set()
+# functions over 8 parameters allowed outside the CLI (settings travel as one object): the older
+# ones left, which only shrink (each with its ``**keywords`` counted)
+MANY_PARAMS_OK: set[tuple[str, str]] = {
+    ("cernet_cli/experiments/generate.py", "generate"),
+    ("cernet_cli/experiments/perturb.py", "perturb"),
+    ("cernet_cli/experiments/recognise.py", "recognise"),
+    ("cernet_cli/inference/synthesis.py", "calibrate"),
+    ("cernet_cli/model/bptt.py", "loss_and_grads"),
+}
+
+
+def _parameters(node) -> int:
+    """What a caller must know: every named parameter (``self``/``cls`` aside), and ``*args`` and
+    ``**kwargs`` one each."""
+    a = node.args
+    names = [x.arg for x in a.posonlyargs + a.args + a.kwonlyargs]
+    return len(names) - (names[:1] in (["self"], ["cls"])) + (a.vararg is not None) + (a.kwarg is not None)
+
+
+def _library_modules():
+    """The package outside ``cli/``, the built-in backends and the example plugins."""
+    yield from (p for p in _modules() if p.relative_to(PKG).parts[0] != "cli")
+    for folder in ("backends", "plugins"):
+        yield from sorted(p for p in (ROOT / folder).rglob("*.py") if "__pycache__" not in p.parts)
 
 
 def test_no_library_function_over_8_parameters():
-    """Settings travel as one config object (training/config.py, inference/config.py), not as
-    long parameter lists; the CLI's commands (one parameter per option) are not library functions."""
+    """Settings travel as one config object (training/config.py, inference/config.py, a backend's
+    ``BackendConfig``), not as long parameter lists; the CLI's commands (one parameter per option)
+    are not library functions."""
     many = []
-    for path in _modules():
-        rel = str(path.relative_to(PKG))
-        if rel.startswith("cli/"):
-            continue
+    for path in _library_modules():
+        rel = str(path.relative_to(ROOT))
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                a = node.args
-                names = [x.arg for x in a.posonlyargs + a.args + a.kwonlyargs]
-                n = len(names) - (names[:1] in (["self"], ["cls"]))
+                n = _parameters(node)
                 if n > 8 and (rel, node.name) not in MANY_PARAMS_OK:
                     many.append(f"{rel}:{node.name} ({n})")
     assert many == []
+
+
+def test_the_parameter_count_counts_what_a_caller_must_know():
+    tree = ast.parse("def f(self, a, b=1, *rest, c, **more): ...\ndef g(cls): ...")
+    assert [_parameters(node) for node in tree.body] == [5, 0]
 
 
 # --- docstrings name modules that exist -----------------------------------------------------------

@@ -11,7 +11,8 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from cernet_backends.sim import JOINTS, TIP_FRAME, URDF, SimBackend
+from cernet_backends.reachy2021 import JOINTS, TIP_FRAME, URDF
+from cernet_backends.sim import SimBackend
 from cernet_cli.cli import app
 from cernet_cli.data.dataset import Dataset, DatasetError, import_raw_npy, load_dataset, save_dataset
 from cernet_cli.data.lerobot import LeRobotError, export_lerobot, import_lerobot

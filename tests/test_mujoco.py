@@ -15,10 +15,10 @@ from cernet_cli.robot.registry import get_backend_class, make_backend
 
 mujoco = pytest.importorskip("mujoco")
 
-from cernet_backends.mujoco import MujocoBackend  # noqa: E402
+from cernet_backends.mujoco import MujocoBackend, MujocoConfig  # noqa: E402
 from cernet_backends.mujoco.arm import PhysicsArm  # noqa: E402
 from cernet_backends.mujoco.servos import MX64, MX106, REACHY2021_LEFT  # noqa: E402
-from cernet_backends.sim import HOME_TIP, URDF  # noqa: E402
+from cernet_backends.sim_world import HOME_TIP, URDF  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_servos_hold_the_arm_with_the_sag_their_stiffness_implies(arm):
 
 
 def test_torque_off_the_arm_falls():
-    a = PhysicsArm(table_z=-1.0)  # no table under it
+    a = PhysicsArm(MujocoConfig(table_z=-1.0))  # no table under it
     x0 = a.true_tip_position()
     a.set_compliant(True)
     for _ in range(10):
@@ -145,7 +145,7 @@ def test_torque_off_the_arm_falls():
 
 
 def test_table_stops_the_pen():
-    a = PhysicsArm(table_z=-0.38)
+    a = PhysicsArm(MujocoConfig(table_z=-0.38))
     a.set_compliant(True)
     for _ in range(20):
         a.step(0.05)
@@ -261,12 +261,12 @@ def test_urdf_mujoco_cannot_compile_is_one_line(tmp_path):
     )
     bad.write_text(text)  # a moving link with no mass and no inertial of ours
     with pytest.raises(BackendError) as e:
-        PhysicsArm(bad)
+        PhysicsArm(MujocoConfig(urdf=str(bad)))
     assert "\n" not in str(e.value) and "MuJoCo cannot compile" in str(e.value) and "l_forearm_x" in str(e.value)
     junk = tmp_path / "junk.urdf"
     junk.write_text("<robot><link")
     with pytest.raises(BackendError, match="cannot read"):
-        PhysicsArm(junk)
+        PhysicsArm(MujocoConfig(urdf=str(junk)))
 
 
 def test_cli_bad_option_and_bad_urdf_one_line(tmp_path, data_model):

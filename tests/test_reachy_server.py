@@ -16,7 +16,7 @@ if importlib.util.find_spec("reachy_sdk") is None:
 from cernet_backends.reachy import _stop_sdk, _watch  # noqa: E402
 from cernet_backends.reachy.sdk import import_reachy_sdk  # noqa: E402
 from cernet_backends.reachy.server import GRIPPER, HOME_POSE, Person, ReachySimServer  # noqa: E402
-from cernet_backends.sim.arm import JOINTS  # noqa: E402
+from cernet_backends.reachy2021 import JOINTS  # noqa: E402
 
 rs = import_reachy_sdk()
 

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cernet_backends.sim import HOME_TIP, SimArm, SimBackend, demonstrate, varied_path
-from cernet_backends.sim.demonstrator import variation_gain
+from cernet_backends.sim import SimBackend
+from cernet_backends.sim_world import HOME_TIP, SimArm, SimArmConfig, demonstrate, variation_gain, varied_path
 from cernet_cli.robot.backend import BackendError
 from cernet_cli.robot.registry import get_backend_class
 
@@ -30,7 +30,7 @@ def test_registered_as_entry_point_and_home():
 
 
 def test_joint_tracking_has_lag_and_velocity_limit():
-    arm = SimArm(lag=0.1, max_velocity=1.0)
+    arm = SimArm(SimArmConfig(lag=0.1, max_velocity=1.0))
     goal = arm.q + 0.5
     arm.set_joint_goals(goal)
     q0 = arm.q.copy()
@@ -40,7 +40,7 @@ def test_joint_tracking_has_lag_and_velocity_limit():
     for _ in range(200):
         arm.step(0.05)
     np.testing.assert_allclose(arm.q, arm.kin.clip(goal), atol=1e-6)
-    fast = SimArm(lag=0.1, max_velocity=100.0)
+    fast = SimArm(SimArmConfig(lag=0.1, max_velocity=100.0))
     fast.set_joint_goals(fast.q + 0.01)
     q0 = fast.q.copy()
     fast.step(0.05)  # first-order lag: 1 - exp(-0.5) of the way
@@ -48,12 +48,12 @@ def test_joint_tracking_has_lag_and_velocity_limit():
 
 
 def test_joint_limits_and_measured_position_comes_from_joints():
-    arm = SimArm(lag=0.0, max_velocity=1e3)
+    arm = SimArm(SimArmConfig(lag=0.0, max_velocity=1e3))
     arm.set_joint_goals(np.full(7, 10.0))
     arm.step(0.05)
     assert np.all(arm.q <= arm.kin.upper + 1e-12)
     np.testing.assert_allclose(arm.tip_position(), arm.kin.fk(arm.q))
-    noisy = SimArm(noise=0.01, seed=0)
+    noisy = SimArm(SimArmConfig(noise=0.01, seed=0))
     d = np.array([noisy.tip_position() - noisy.true_tip_position() for _ in range(200)])
     assert 0.007 < d.std() < 0.013
 

@@ -243,8 +243,8 @@ def record_session(path, T: int = 30, classes=("a", "b")):
     """Log what `cernet generate` logs, without a model: the command is the "prediction", the
     simulator's measured tip the observation; one-hot C; a disturbance window in the second letter.
     ``T`` steps a letter: the viewer plays them all before its picture settles (~1 s a step under load)."""
+    from cernet_backends.reachy2021 import TIP_FRAME, URDF
     from cernet_backends.sim import SimBackend
-    from cernet_backends.sim.arm import TIP_FRAME, URDF
     from cernet_cli.viz import open_viz
 
     classes = list(classes)

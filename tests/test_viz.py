@@ -274,7 +274,7 @@ def test_serve_listens_with_a_memory_limit(monkeypatch):
 
 # --- a known synthetic session, saved and read back ------------------------------------------
 def test_saved_session_reads_back(tmp_path):
-    from cernet_backends.sim.arm import JOINTS, TIP_FRAME, URDF
+    from cernet_backends.reachy2021 import JOINTS, TIP_FRAME, URDF
 
     path = tmp_path / "s.rrd"
     classes = list("abc")
@@ -428,7 +428,7 @@ def test_the_frame_check_catches_an_arm_outside_the_world_frame(tmp_path):
     transform path from tf#/world/... to the view's target frame"); the check must say so."""
     import rerun.blueprint as rrb
 
-    from cernet_backends.sim.arm import URDF
+    from cernet_backends.reachy2021 import URDF
 
     path = tmp_path / "old.rrd"
     rec = rr.RecordingStream("cernet", make_default=False, make_thread_default=False)

@@ -23,16 +23,12 @@ from dataclasses import replace
 import numpy as np
 
 from cernet_cli.constants import DT
-from cernet_cli.robot.backend import Backend, BackendError, Features, Option
+from cernet_cli.robot.backend import Backend, BackendError, Features
 from cernet_cli.robot.safety import check_limits
 
 from . import protocol as P
-from .config import ArmConfig, load_config
+from .config import ArmConfig, DynamixelConfig, load_config
 from .transport import CanTransport, LinkError, SerialTransport, ServoError, Transport
-
-TRANSPORTS = ("serial", "can")
-MAX_JOINT_STEP = 0.5  # rad per 50 ms tick (10 rad/s): the hard bound of max_joint_step
-ON_CLOSE = ("release", "hold")
 
 
 class DynamixelBackend(Backend):
@@ -45,53 +41,15 @@ class DynamixelBackend(Backend):
     features = Features(
         control_period=DT, can_move=True, can_compliant=True, envelope=((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), max_step_limit=0.05
     )
-    options = (
-        Option("config", "reachy2021_left", "joint map TOML: a path, or a bundled one (reachy2021_left, small_arm)"),
-        Option("transport", "serial", "serial (dynamixel-sdk) or can (CAN2DYNAMIXEL via python-can)"),
-        Option("port", "/dev/ttyUSB0", "serial port of the U2D2/USB adapter (serial transport)"),
-        Option("baudrate", 0, "serial baud rate (0: the joint map's, default 1000000)", min=0, max=10_500_000, integer=True),
-        Option("can_interface", "socketcan", "python-can interface: socketcan, slcan, pcan, kvaser, virtual..."),
-        Option("can_channel", "can0", "python-can channel, e.g. can0, /dev/ttyACM0@1000000, PCAN_USBBUS1"),
-        Option(
-            "can_bitrate",
-            1_000_000,
-            "CAN bit rate (interfaces that set it; socketcan is set with ip link)",
-            min=1,
-            max=8_000_000,  # CAN FD's fastest data phase
-            integer=True,
-        ),
-        Option(
-            "timeout_ms",
-            0.0,
-            "wait for a reply at most this long (0: CAN 20 ms; serial the SDK's ~34 ms at 1 Mbit/s)",
-            min=0,
-            max=10_000,
-        ),
-        Option("retries", 1, "retries after a missed or corrupted reply before giving up", min=0, max=100, integer=True),
-        Option(
-            "max_joint_step",
-            0.1,
-            "largest joint move per tick (rad), on top of the loop's tip step",
-            min=1e-4,
-            max=MAX_JOINT_STEP,
-        ),
-        Option("ik_iters", 3, "PlaCo QP steps per tick", min=1, max=1000, integer=True),
-        Option("on_close", "release", "release (torque off gently) or hold (keep holding the last pose)"),
-        Option("release_s", 0.5, "seconds over which on_close=release lowers the P gain before torque off", min=0, max=30),
-        Option("emulate", False, "serve an emulated servo chain in-process instead of a real arm (try-out, tests)"),
-    )
+    config_type = DynamixelConfig  # the options (config.py)
+    config: DynamixelConfig
     extra = "dynamixel"
     requires = ("placo", "pinocchio")  # the arm's FK/IK
     variants = {"serial": ("dynamixel_sdk",), "can": ("can",)}  # per transport
 
     def __init__(self, **opts):
         super().__init__(**opts)
-        o = self.opts
-        if o["transport"] not in TRANSPORTS:
-            raise BackendError(f"dynamixel: transport must be one of {', '.join(TRANSPORTS)}, not {o['transport']!r}")
-        if o["on_close"] not in ON_CLOSE:
-            raise BackendError(f"dynamixel: on_close must be one of {', '.join(ON_CLOSE)}, not {o['on_close']!r}")
-        self.cfg: ArmConfig = load_config(o["config"])
+        self.cfg: ArmConfig = load_config(self.config.config)  # the joint map
         ws = self.cfg.workspace or type(self).features.workspace
         step = type(self).features.max_step if self.cfg.max_step is None else self.cfg.max_step
         try:  # a joint map cannot switch the limits off
@@ -110,22 +68,17 @@ class DynamixelBackend(Backend):
 
     # --- lifecycle -------------------------------------------------------------------------------
     def _make_transport(self) -> Transport:
-        o, label = self.opts, self.cfg.label
-        if o["transport"] == "serial":
+        c, label = self.config, self.cfg.label
+        if c.transport == "serial":
             return SerialTransport(
-                str(o["port"]),
-                int(o["baudrate"]) or self.cfg.baudrate,
-                timeout=float(o["timeout_ms"]) / 1000.0 if o["timeout_ms"] else 0.0,
+                c.port,
+                c.baudrate or self.cfg.baudrate,
+                timeout=c.timeout_ms / 1000.0 if c.timeout_ms else 0.0,
                 label=label,
-                retries=o["retries"],
+                retries=c.retries,
             )
         return CanTransport(
-            str(o["can_interface"]),
-            str(o["can_channel"]),
-            int(o["can_bitrate"]),
-            timeout=float(o["timeout_ms"] or 20.0) / 1000.0,
-            label=label,
-            retries=o["retries"],
+            c.can_interface, c.can_channel, c.can_bitrate, timeout=(c.timeout_ms or 20.0) / 1000.0, label=label, retries=c.retries
         )
 
     def _start_emulator(self) -> None:
@@ -133,13 +86,12 @@ class DynamixelBackend(Backend):
 
         home = {j.id: j.direction * (j.home or 0.0) + j.zero_offset for j in self.cfg.joints}
         chain = ServoChain(self.cfg.ids, positions=home)
-        if self.opts["transport"] == "serial":
+        if self.config.transport == "serial":
             server = PtyServer(chain).start()
-            self.opts["port"] = server.port
+            self.reconfigure(port=server.port)
         else:
-            self.opts["can_interface"] = "virtual"
-            self.opts["can_channel"] = f"cernet-dxl-emulator-{id(chain)}"
-            server = CanServer(chain, "virtual", self.opts["can_channel"]).start()
+            self.reconfigure(can_interface="virtual", can_channel=f"cernet-dxl-emulator-{id(chain)}")
+            server = CanServer(chain, "virtual", self.config.can_channel).start()
         self.emulator = (chain, server)
 
     def connect(self) -> None:
@@ -150,7 +102,7 @@ class DynamixelBackend(Backend):
         # never command beyond the joint map's limits nor the URDF's
         self.lower = np.maximum(cfg.lower, self.kin.lower)
         self.upper = np.minimum(cfg.upper, self.kin.upper)
-        if self.opts["emulate"] and self.emulator is None:
+        if self.config.emulate and self.emulator is None:
             self._start_emulator()
         t = self._make_transport()
         t.open()
@@ -217,8 +169,8 @@ class DynamixelBackend(Backend):
         q = self.kin.ik(
             q0,
             np.asarray(target, dtype=float),
-            max_joint_step=float(self.opts["max_joint_step"]),
-            iters=int(self.opts["ik_iters"]),
+            max_joint_step=self.config.max_joint_step,
+            iters=self.config.ik_iters,
         )
         self._write_q(q)
 
@@ -239,7 +191,7 @@ class DynamixelBackend(Backend):
         q_start = self._read_q().copy()
         q_home = np.array([q if j.home is None else j.home for j, q in zip(self.cfg.joints, q_start)])
         q_home = np.clip(q_home, self.lower, self.upper)
-        n = max(1, int(np.ceil(np.max(np.abs(q_home - q_start)) / (0.5 * float(self.opts["max_joint_step"])))))
+        n = max(1, int(np.ceil(np.max(np.abs(q_home - q_start)) / (0.5 * self.config.max_joint_step))))
         self.reset_clock()
         for k in range(1, n + 1):
             s = k / n
@@ -308,7 +260,7 @@ class DynamixelBackend(Backend):
             raise
         except BackendError:
             pass
-        if self.opts["on_close"] == "hold" or not self._torque:
+        if self.config.on_close == "hold" or not self._torque:
             if not self._torque:
                 each(lambda i: t.write(i, P.ADDR_TORQUE_ENABLE, 1, 0))
             return
@@ -318,7 +270,7 @@ class DynamixelBackend(Backend):
             steps = 5
             for k in range(1, steps + 1):
                 each(lambda i: t.write(i, P.ADDR_POSITION_P_GAIN, 2, int(gains[i] * (1 - k / steps))), list(gains))
-                time.sleep(float(self.opts["release_s"]) / steps)
+                time.sleep(self.config.release_s / steps)
         finally:
             each(lambda i: t.write(i, P.ADDR_TORQUE_ENABLE, 1, 0))
             each(lambda i: t.write(i, P.ADDR_POSITION_P_GAIN, 2, gains[i]), list(gains))

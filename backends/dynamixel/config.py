@@ -1,4 +1,5 @@
-"""The joint map of a Dynamixel arm: a TOML file naming the URDF, the tip frame and, per joint,
+"""The ``dynamixel`` backend's options, typed (``DynamixelConfig``: ``-o key=value``), and the
+joint map of a Dynamixel arm (``ArmConfig``, the option ``config``): a TOML file naming the URDF, the tip frame and, per joint,
 the servo ID, zero offset, direction, limits and protocol.
 
     [arm]
@@ -28,11 +29,53 @@ from pathlib import Path
 import numpy as np
 
 from cernet_cli import readers
-from cernet_cli.robot.backend import BackendError
+from cernet_cli.robot.backend import BackendConfig, BackendError, option
 
 from . import protocol as P
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+TRANSPORTS = ("serial", "can")
+MAX_JOINT_STEP = 0.5  # rad per 50 ms tick (10 rad/s): the hard bound of max_joint_step
+ON_CLOSE = ("release", "hold")
+
+
+@dataclass(frozen=True)
+class DynamixelConfig(BackendConfig):
+    backend = "dynamixel"
+
+    config: str = option("reachy2021_left", "joint map TOML: a path, or a bundled one (reachy2021_left, small_arm)")
+    transport: str = option("serial", "serial (dynamixel-sdk) or can (CAN2DYNAMIXEL via python-can)")
+    port: str = option("/dev/ttyUSB0", "serial port of the U2D2/USB adapter (serial transport)")
+    baudrate: int = option(0, "serial baud rate (0: the joint map's, default 1000000)", min=0, max=10_500_000, integer=True)
+    can_interface: str = option("socketcan", "python-can interface: socketcan, slcan, pcan, kvaser, virtual...")
+    can_channel: str = option("can0", "python-can channel, e.g. can0, /dev/ttyACM0@1000000, PCAN_USBBUS1")
+    can_bitrate: int = option(
+        1_000_000,
+        "CAN bit rate (interfaces that set it; socketcan is set with ip link)",
+        min=1,
+        max=8_000_000,  # CAN FD's fastest data phase
+        integer=True,
+    )
+    timeout_ms: float = option(
+        0.0, "wait for a reply at most this long (0: CAN 20 ms; serial the SDK's ~34 ms at 1 Mbit/s)", min=0, max=10_000
+    )
+    retries: int = option(1, "retries after a missed or corrupted reply before giving up", min=0, max=100, integer=True)
+    max_joint_step: float = option(
+        0.1, "largest joint move per tick (rad), on top of the loop's tip step", min=1e-4, max=MAX_JOINT_STEP
+    )
+    ik_iters: int = option(3, "PlaCo QP steps per tick", min=1, max=1000, integer=True)
+    on_close: str = option("release", "release (torque off gently) or hold (keep holding the last pose)")
+    release_s: float = option(0.5, "seconds over which on_close=release lowers the P gain before torque off", min=0, max=30)
+    emulate: bool = option(False, "serve an emulated servo chain in-process instead of a real arm (try-out, tests)")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.transport not in TRANSPORTS:
+            raise BackendError(f"dynamixel: transport must be one of {', '.join(TRANSPORTS)}, not {self.transport!r}")
+        if self.on_close not in ON_CLOSE:
+            raise BackendError(f"dynamixel: on_close must be one of {', '.join(ON_CLOSE)}, not {self.on_close!r}")
 
 
 @dataclass(frozen=True)

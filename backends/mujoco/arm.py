@@ -1,8 +1,9 @@
 """The Reachy 2021 left arm as a body in MuJoCo: servos, gravity, a table, a hand and pushes.
 
-``PhysicsArm`` has the same surface as ``sim.SimArm`` (``q``, ``q_goal``, ``set_joint_goals``,
+``PhysicsArm`` has the same surface as ``sim_world.SimArm`` (``q``, ``q_goal``, ``set_joint_goals``,
 ``set_compliant``, ``tip_position``, ``move_hand``, ``apply_push``, ``teleport``, ``step``), so
-the simulated person of ``sim.demonstrator`` moves it unchanged.  Each ``step(dt)`` integrates
+the simulated person of ``sim_world.py`` moves it unchanged; its settings are the ``mujoco``
+backend's options (``config.py``: ``MujocoConfig``).  Each ``step(dt)`` integrates
 ``dt / timestep`` MuJoCo steps with the servos as MuJoCo actuators (``model.build``): each aims
 at the goal it received ``latency`` control ticks ago, less its dead band (evaluated once per
 tick); compliant = torque off (the servos' actuator group disabled).
@@ -20,13 +21,13 @@ tick); compliant = torque off (the servos' actuator group disabled).
 from __future__ import annotations
 
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 
 from ..kinematics import ArmKinematics
 from ..reachy2021 import TIP_FRAME, URDF
-from ..sim.arm import _home_q
+from ..sim_world import home_q
+from .config import MujocoConfig
 from .model import build, urdf_for_physics
 from .servos import ServoBank, servos_for
 
@@ -38,21 +39,14 @@ def _import_mujoco():
 
 
 class PhysicsArm:
-    def __init__(
-        self,
-        urdf: str | Path = URDF,
-        tip_frame: str = TIP_FRAME,
-        table_z: float = -0.41,
-        timestep: float = 0.002,
-        noise: float = 0.0,
-        seed: int | None = None,
-        latency: int = 0,
-        stiffness_scale: float = 1.0,
-        hand_timeconst: float = 0.03,
-        friction: float = 0.3,
-        gravity: bool = True,
-        settle: float = 0.5,
-    ):
+    HAND_TIMECONST = 0.03  # s, the hand's soft constraint
+    STIFFNESS_SCALE = 1.0  # on the servos' datasheet stiffness
+    SETTLE = 0.5  # s the stiff arm settles under its weight after a teleport
+
+    def __init__(self, config: MujocoConfig | None = None):
+        c = self.config = config or MujocoConfig()
+        urdf, tip_frame, table_z, timestep = c.urdf or URDF, TIP_FRAME, c.table_z, c.timestep
+        friction, hand_timeconst, stiffness_scale = c.friction, self.HAND_TIMECONST, self.STIFFNESS_SCALE
         self._mj = _import_mujoco()
         urdf_for_physics(urdf)  # a URDF that cannot be read: one clear error, first
         self.kin = ArmKinematics(urdf, tip_frame)
@@ -60,13 +54,13 @@ class PhysicsArm:
         self.model, self.ids = build(
             urdf, tip_frame, self.kin.joint_names, self.servos, table_z, timestep, friction, hand_timeconst
         )
-        if not gravity:
+        if not c.gravity:
             self.model.opt.gravity[:] = 0.0
         self.data = self._mj.MjData(self.model)
-        self.timestep, self.noise, self.latency = float(timestep), float(noise), int(latency)
-        self.settle_time = float(settle)
-        self.rng = np.random.default_rng(seed)
-        self.home_q = np.array(_home_q(str(self.kin.urdf_path), self.kin.tip_frame))
+        self.timestep, self.noise, self.latency = float(timestep), float(c.noise), int(c.latency)
+        self.settle_time = float(self.SETTLE)
+        self.rng = np.random.default_rng(c.seed)
+        self.home_q = home_q(self.kin)
         self.compliant = False
         self._hand: np.ndarray | None = None
         self._hand_prev: np.ndarray | None = None
@@ -133,7 +127,7 @@ class PhysicsArm:
 
     def teleport(self, q) -> None:
         """Put the joints at ``q`` at rest (resets, tests), then let the servos take the arm's
-        weight for ``settle`` s (it sags to where they hold it)."""
+        weight for ``SETTLE`` s (it sags to where they hold it)."""
         mj, d = self._mj, self.data
         q = self.kin.clip(np.asarray(q, dtype=float))
         d.qpos[:] = 0.0

@@ -37,9 +37,10 @@ from dataclasses import replace
 import numpy as np
 
 from cernet_cli.constants import DT, WORKSPACE_ABORT
-from cernet_cli.robot.backend import ArmDescription, Backend, BackendError, Features, Option
+from cernet_cli.robot.backend import ArmDescription, Backend, BackendError, Features
 
 from ..reachy2021 import REACH_ENVELOPE, TABLE_WORKSPACE, TIP_FRAME, URDF, home_pose, mirror_workspace
+from .config import ReachyConfig
 from .sdk import INSTALL_COMMAND
 
 # not part of the Reachy's API: `cernet sim serve --as reachy` serves it (server.rehearsal_handler),
@@ -128,42 +129,20 @@ class ReachyBackend(Backend):
         envelope=REACH_ENVELOPE,
         max_step_limit=0.05,
     )
-    options = (
-        Option("host", "reachy.local", "the robot's address (127.0.0.1 for `cernet sim serve --as reachy`)"),
-        Option("port", 50055, "the SDK's gRPC port", min=1, max=65535, integer=True),
-        Option("arm", "left", "left | right (the right arm's home pose and workspace mirror the left)"),
-        Option("timeout", 3.0, "seconds an SDK call may take before the robot is declared lost", min=0.01, max=60),
-        Option("home_duration", 2.0, "seconds of the minimum-jerk move home", min=0.1, max=60),
-        Option("on_close", "release", "release (turn_off_smoothly) | hold (stay stiff)"),
-        Option("release_s", 2.0, "seconds of the torque ramp of turn_off_smoothly on close", min=0, max=30),
-        Option("max_joint_step", 30.0, "largest joint change (deg) one command may ask for", min=0.01, max=90),
-    )
+    config_type = ReachyConfig  # the options (config.py)
+    config: ReachyConfig
     requires = ("reachy_sdk", "reachy_sdk_api", "grpc", "google.protobuf", "pyquaternion", "cv2")
     extra = "reachy"
     install = INSTALL_COMMAND  # more than the extra: reachy-sdk itself with --no-deps (sdk.py)
 
     def __init__(self, **opts):
         super().__init__(**opts)
-        o = self.opts
-        if o["arm"] not in ("left", "right"):
-            raise BackendError(f"reachy option arm must be left or right, got {o['arm']!r}")
-        if o["on_close"] not in ("release", "hold"):
-            raise BackendError(f"reachy option on_close must be release or hold, got {o['on_close']!r}")
-        for k in ("timeout", "home_duration", "release_s", "max_joint_step"):
-            try:
-                ok = float(o[k]) > 0 or (k == "release_s" and float(o[k]) == 0)
-            except (TypeError, ValueError):
-                ok = False
-            if not ok:
-                raise BackendError(f"reachy option {k} must be a positive number, got {o[k]!r}")
-        if not isinstance(o["port"], int) or not 0 < o["port"] < 65536:
-            raise BackendError(f"reachy option port must be a TCP port number, got {o['port']!r}")
-        self.side = o["arm"]
+        self.side = self.config.arm
         self.part = "l_arm" if self.side == "left" else "r_arm"
         self.home_pose = home_pose(self.side)
         if self.side == "right":  # the right arm's table area mirrors the left one's
             self.features = replace(self.features, workspace=mirror_workspace(self.features.workspace))
-        self.timeout = float(o["timeout"])
+        self.timeout = self.config.timeout
         self.sdk = None
         self.arm = None
         self.chain: list = []  # the 7 joints of the kinematic chain (SDK Joint objects)
@@ -175,7 +154,7 @@ class ReachyBackend(Backend):
     # --- the guarded SDK ----------------------------------------------------------------------
     @property
     def where(self) -> str:
-        return f"{self.opts['host']}:{self.opts['port']}"
+        return f"{self.config.host}:{self.config.port}"
 
     def _lost(self, why: str) -> BackendError:
         return BackendError(
@@ -216,7 +195,7 @@ class ReachyBackend(Backend):
 
         self._guard = _Guard()
         self._stream_error = None
-        host, port = self.opts["host"], self.opts["port"]
+        host, port = self.config.host, self.config.port
         try:
             sdk = self._guard.call(lambda: rs.ReachySDK(host, sdk_port=port), self.timeout + 2.0, "ReachySDK()")
         except TimeoutError:
@@ -253,12 +232,12 @@ class ReachyBackend(Backend):
             return
         self._closed = True
         sdk = self.sdk
-        hold = self.opts["on_close"] == "hold"
+        hold = self.config.on_close == "hold"
         joints = [j.name for j in self.arm.joints.values()] if self.arm is not None else []
         gone = False
         try:
             if not hold:
-                r = float(self.opts["release_s"])
+                r = self.config.release_s
                 self._call(lambda: sdk.turn_off_smoothly(self.part, duration=r), "turn_off_smoothly", timeout=r + self.timeout)
         except BackendError:
             gone = True  # the robot is gone: nothing more can be done from here
@@ -367,10 +346,10 @@ class ReachyBackend(Backend):
         pose[:3, 3] = x
         q = self._ik(pose, self._q if self._q is not None else self._present())
         step = np.abs(np.subtract(q, self._q if self._q is not None else self._present())).max()
-        if step > float(self.opts["max_joint_step"]):
+        if step > self.config.max_joint_step:
             raise BackendError(
                 f"the IK solution for {np.round(x, 3).tolist()} m moves a joint by {step:.0f}° "
-                f"in one tick (limit max_joint_step={self.opts['max_joint_step']}°); refusing"
+                f"in one tick (limit max_joint_step={self.config.max_joint_step}°); refusing"
             )
         self._write_goals(q)
         self._q = q
@@ -385,7 +364,7 @@ class ReachyBackend(Backend):
             self._call(lambda: sdk.turn_on(self.part), "turn_on")
         start = np.array(self._present())
         goal = np.array(self._ik(self.home_pose, start))
-        duration = float(self.opts["home_duration"])
+        duration = self.config.home_duration
         traj = InterpolationMode.MINIMUM_JERK(start, goal, duration)  # (an Enum of plain functions)
         t0 = time.perf_counter()
         while True:
@@ -451,7 +430,7 @@ class ReachyBackend(Backend):
         """The simulated Reachy 2021 behind the SDK's gRPC API (``cernet sim serve --as reachy``).
         ``physics="mujoco"``: the left arm is the MuJoCo body of ``--backend mujoco`` (gravity,
         Dynamixel servo models, the table); a right arm stays kinematic."""
-        from cernet_backends.sim.demonstrator import variation_gain
+        from cernet_backends.sim_world import variation_gain
 
         from .sdk import import_reachy_sdk
         from .server import Person, ReachySimServer

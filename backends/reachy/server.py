@@ -17,7 +17,7 @@ Beside the Reachy's API, ``cernet.rehearsal.Person/Draw`` (JSON, ``rehearsal_han
 rehearsed ``cernet record`` say which letter the simulated person is to draw next.
 The right arm (``right_arm=True``) is the left one mirrored through the torso's y = 0 plane.
 
-The joints are the simulator's joint-level arm (``cernet_backends.sim.arm.SimArm``): stiff
+The joints are the simulator's joint-level arm (``cernet_backends.sim_world.SimArm``): stiff
 joints track their goal positions with a first-order lag and a velocity limit, compliant joints
 follow a simulated person's hand (``Person``, set with ``set_person``) and otherwise stay where
 they are.  FK/IK are the project's ``ArmKinematics`` (Pinocchio/PlaCo).  Time is real time: a
@@ -53,10 +53,9 @@ from cernet_cli.constants import DT
 
 # the authors' home pose (backends/reachy2021.py) and the left <-> right reflection
 from ..reachy2021 import HOME_POSE_LEFT as HOME_POSE  # noqa: F401 (HOME_POSE re-exported)
+from ..reachy2021 import JOINTS as ARM_JOINTS
 from ..reachy2021 import MIRROR
-from ..sim.arm import ELBOW_90, SimArm
-from ..sim.arm import JOINTS as ARM_JOINTS
-from ..sim.demonstrator import varied_path
+from ..sim_world import ELBOW_90, SimArm, varied_path
 
 GRIPPER = "l_gripper"
 # The right arm is the left one mirrored through the torso's y = 0 plane: its pitch joints (y axis)

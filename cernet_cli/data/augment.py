@@ -47,7 +47,7 @@ TRUNCATE = 2.0  # every draw is clipped to +- TRUNCATE sd
 
 def level_gain(level: str | float, what: str = "augmentation level") -> float:
     """'none' | 'low' | 'human' | 'high' or a number >= 0 (a gain on 'human').  The same levels
-    name the simulated person's variation (cernet_backends.sim.demonstrator)."""
+    name the simulated person's variation (cernet_backends.sim_world)."""
     if isinstance(level, str):
         v = level.strip().lower()
         if v in LEVELS:

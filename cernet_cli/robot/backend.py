@@ -28,7 +28,7 @@ import importlib.util
 import math
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -150,6 +150,42 @@ class Option:
         return value
 
 
+def option(default: Any, help: str = "", min: float | None = None, max: float | None = None, integer: bool = False) -> Any:
+    """A field of a ``BackendConfig``: its default and, as for ``Option``, its help and bounds."""
+    return field(default=default, metadata={"option": (help, min, max, integer)})
+
+
+@dataclass(frozen=True)
+class BackendConfig:
+    """A backend's options, typed: one field per option, each declared with ``option(...)``.
+
+    A subclass is the one declaration of its backend's options (``Backend.config_type``: the
+    backend's ``options`` are derived from its fields, names and order kept) and is validated
+    once, when built: every field given something other than its default is checked by its
+    ``Option`` (coerced as ``Option.check`` does); a subclass adds checks across fields in its
+    own ``__post_init__`` after calling this one.  ``backend`` names the backend in messages."""
+
+    backend: ClassVar[str] = "backend"
+
+    @classmethod
+    def options(cls) -> tuple[Option, ...]:
+        """The ``Option`` of each field, in the fields' order."""
+        return tuple(Option(f.name, f.default, *f.metadata["option"]) for f in fields(cls))
+
+    def __post_init__(self) -> None:
+        for o in self.options():
+            value = getattr(self, o.name)
+            if value is not o.default:
+                value = o.check(value, self.backend)
+                if isinstance(o.default, float) and isinstance(value, int) and not isinstance(value, bool):
+                    value = float(value)  # a float option given a whole number: its float
+                object.__setattr__(self, o.name, value)
+
+    def values(self) -> dict[str, Any]:
+        """The options' values by name (what a recording's metadata keeps)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
 def _bound(x: float) -> str:
     """A bound as a user writes it: a whole number in full (4294967295), others short (1e-06)."""
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
@@ -174,6 +210,15 @@ class Backend(ABC):
     # modules each way of reaching the robot needs on top of ``requires`` (e.g. a transport
     # option): `cernet backends` says which of them are usable here
     variants: ClassVar[dict[str, tuple[str, ...]]] = {}
+    # the options as a typed dataclass (``BackendConfig``): set, it declares ``options`` and each
+    # object gets ``self.config``, built and validated once from the options given
+    config_type: ClassVar[type[BackendConfig] | None] = None
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        config_type = cls.__dict__.get("config_type")
+        if config_type is not None:
+            cls.options = config_type.options()
 
     def __init__(self, **opts):
         known = {o.name: o.default for o in self.options}
@@ -181,9 +226,19 @@ class Backend(ABC):
         if unknown:
             have = ", ".join(known) or "none"
             raise BackendError(f"backend {self.name!r} has no option {', '.join(unknown)} (options: {have})")
-        by_name = {o.name: o for o in self.options}
-        self.opts = {**known, **{k: by_name[k].check(v, self.name) for k, v in opts.items()}}
+        if self.config_type is not None:
+            self.config = self.config_type(**opts)
+            self.opts = self.config.values()  # the values as the options say them (metadata, --json)
+        else:
+            by_name = {o.name: o for o in self.options}
+            self.opts = {**known, **{k: by_name[k].check(v, self.name) for k, v in opts.items()}}
         self._pacer = Pacer(self.features.control_period)
+
+    def reconfigure(self, **changes) -> None:
+        """Change options after construction (a backend that picks a value itself, e.g. the port of
+        the emulator it started): ``self.config`` and ``self.opts`` stay one."""
+        self.config = replace(self.config, **changes)
+        self.opts = self.config.values()
 
     # --- what every backend implements -----------------------------------------------------
     @abstractmethod

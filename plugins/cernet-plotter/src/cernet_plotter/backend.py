@@ -36,12 +36,10 @@ import time
 import numpy as np
 
 from cernet_cli.constants import DT, FRAME, TABLE_Z
-from cernet_cli.robot.backend import Backend, BackendError, Features, Option
+from cernet_cli.robot.backend import Backend, BackendError, Features
 
+from .config import PlotterConfig
 from .grbl import FEED_HOLD, GrblClient, GrblError
-
-PEN_MODES = ("z", "m3")
-RELEASE_MODES = ("slp", "m18")
 
 
 class PlotterBackend(Backend):
@@ -56,44 +54,18 @@ class PlotterBackend(Backend):
         workspace=((0.15, 0.03, TABLE_Z - 0.05), (0.45, 0.33, TABLE_Z + 0.08)),
         max_step=0.02,
     )
-    options = (
-        Option("port", "", "serial port of the plotter, e.g. /dev/ttyUSB0 (required)"),
-        Option("baud", 115200, "serial baud rate"),
-        Option("origin_x", 0.15, "robot-frame x (m) of the plotter's X0"),
-        Option("origin_y", 0.03, "robot-frame y (m) of the plotter's Y0"),
-        Option("scale", 1.0, "plotter mm per robot-frame mm"),
-        Option("bed_x", 300.0, "X travel (mm)"),
-        Option("bed_y", 300.0, "Y travel (mm)"),
-        Option("table_z", TABLE_Z, "robot-frame height of the paper (m)"),
-        Option("pen", "z", "pen mechanism: z (Z axis) or m3 (servo on the spindle output)"),
-        Option("pen_threshold", 0.003, "the pen is down within this height above table_z (m)"),
-        Option("z_scale", 0.25, "pen=z: Z mm per robot-frame mm of height"),
-        Option("z_max", 20.0, "pen=z: Z travel (mm), the pen's highest position"),
-        Option("pen_lift", 0.02, "pen=m3: the height reported while the pen is up (m)"),
-        Option("pen_s", 1000, "pen=m3: the S value of M3 that lowers the pen"),
-        Option("max_feed", 20000.0, "fastest feed rate sent (mm/min)"),
-        Option("max_queue", 4, "skip a tick's move while more than this many moves are still planned"),
-        Option("release", "slp", "how to switch the steppers off for recording: slp ($SLP) or m18 (M18/M17)"),
-        Option("unlock", True, "send $X when the plotter starts in alarm state"),
-        Option("timeout", 2.0, "seconds to wait for any GRBL reply"),
-    )
+    config_type = PlotterConfig  # the options (config.py)
+    config: PlotterConfig
     requires = ("serial",)  # pyserial
 
     def __init__(self, **opts):
         super().__init__(**opts)
-        o = self.opts
-        if o["pen"] not in PEN_MODES:
-            raise BackendError(f"plotter option pen must be one of {', '.join(PEN_MODES)}, got {o['pen']!r}")
-        if o["release"] not in RELEASE_MODES:
-            raise BackendError(f"plotter option release must be one of {', '.join(RELEASE_MODES)}, got {o['release']!r}")
-        for k in ("scale", "bed_x", "bed_y", "z_scale", "z_max", "max_feed", "timeout"):
-            if not float(o[k]) > 0:
-                raise BackendError(f"plotter option {k} must be > 0, got {o[k]!r}")
-        self.origin = np.array([float(o["origin_x"]), float(o["origin_y"])])
-        self.scale = float(o["scale"])
-        self.table_z = float(o["table_z"])
-        self.bed = np.array([float(o["bed_x"]), float(o["bed_y"])])
-        top = (float(o["z_max"]) / 1000.0 / float(o["z_scale"])) if o["pen"] == "z" else float(o["pen_lift"])
+        c = self.config
+        self.origin = np.array([c.origin_x, c.origin_y])
+        self.scale = float(c.scale)
+        self.table_z = float(c.table_z)
+        self.bed = np.array([c.bed_x, c.bed_y], dtype=float)
+        top = (c.z_max / 1000.0 / c.z_scale) if c.pen == "z" else float(c.pen_lift)
         hi_xy = self.origin + self.bed / 1000.0 / self.scale
         # the shared loop keeps every target on the bed and at most max_step from the pen
         self.features = Features(
@@ -123,9 +95,9 @@ class PlotterBackend(Backend):
         xy = (t[:2] - self.origin) * 1000.0 * self.scale
         xy = np.clip(xy, 0.0, self.bed)
         h = t[2] - self.table_z
-        down = bool(h <= float(self.opts["pen_threshold"]))
-        if self.opts["pen"] == "z":
-            z = 0.0 if down else float(np.clip(h * 1000.0 * float(self.opts["z_scale"]), 0.0, float(self.opts["z_max"])))
+        down = bool(h <= self.config.pen_threshold)
+        if self.config.pen == "z":
+            z = 0.0 if down else float(np.clip(h * 1000.0 * self.config.z_scale, 0.0, self.config.z_max))
         else:
             z = 0.0
         return np.array([xy[0], xy[1], z]), down
@@ -134,10 +106,10 @@ class PlotterBackend(Backend):
         """Plotter machine position (mm) -> robot-frame (3,) m."""
         x, y, z = (float(v) for v in mpos)
         xy = self.origin + np.array([x, y]) / 1000.0 / self.scale
-        if self.opts["pen"] == "z":
-            zr = self.table_z + z / 1000.0 / float(self.opts["z_scale"])
+        if self.config.pen == "z":
+            zr = self.table_z + z / 1000.0 / self.config.z_scale
         else:
-            zr = self.table_z if spindle_on else self.table_z + float(self.opts["pen_lift"])
+            zr = self.table_z if spindle_on else self.table_z + self.config.pen_lift
         return np.array([xy[0], xy[1], zr])
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -147,19 +119,19 @@ class PlotterBackend(Backend):
         return self.grbl
 
     def connect(self) -> None:
-        port = str(self.opts["port"] or "")
+        port = self.config.port
         if not port:
             raise BackendError(
                 "the plotter needs its serial port: -o port=/dev/ttyUSB0 "
                 "(or start an emulated one: python -m cernet_plotter.emulator)"
             )
         try:
-            self.grbl = GrblClient(port, int(self.opts["baud"]), float(self.opts["timeout"]))
+            self.grbl = GrblClient(port, int(self.config.baud), float(self.config.timeout))
             self.grbl.reset()  # known state; prints the banner
             alarm = any("'$X' to unlock" in m for m in self.grbl.take_messages())
             st = self.grbl.status()
             if alarm or st.state.startswith("Alarm"):
-                if not self.opts["unlock"]:
+                if not self.config.unlock:
                     raise BackendError(
                         "the plotter is in alarm state; check it and unlock it ($X), or connect with -o unlock=true"
                     )
@@ -235,15 +207,15 @@ class PlotterBackend(Backend):
         if self.compliant:
             raise BackendError("the plotter's motors are off; stiffen it (set_compliant(False)) before commanding it")
         xyz, down = self.to_machine(target)
-        if self._planner_free is not None and 15 - self._planner_free > int(self.opts["max_queue"]):
+        if self._planner_free is not None and 15 - self._planner_free > int(self.config.max_queue):
             self.skipped += 1  # it is behind: do not queue more
             return
         try:
-            if self.opts["pen"] == "m3" and down != self.pen_down:
+            if self.config.pen == "m3" and down != self.pen_down:
                 self._pen(down)
             here = self._mpos if self._mpos is not None else self._last_xyz
             dist = float(np.linalg.norm(xyz - here)) if here is not None else 0.0
-            feed = float(np.clip(dist / self.features.control_period * 60.0, 100.0, float(self.opts["max_feed"])))
+            feed = float(np.clip(dist / self.features.control_period * 60.0, 100.0, float(self.config.max_feed)))
             g.send(f"G1 X{xyz[0]:.3f} Y{xyz[1]:.3f} Z{xyz[2]:.3f} F{feed:.0f}")
             self._last_xyz = xyz
             self.pen_down = down
@@ -252,10 +224,10 @@ class PlotterBackend(Backend):
 
     def _pen(self, down: bool) -> None:
         g = self._need()
-        if self.opts["pen"] == "m3":
-            g.send(f"M3 S{int(self.opts['pen_s'])}" if down else "M5")
+        if self.config.pen == "m3":
+            g.send(f"M3 S{int(self.config.pen_s)}" if down else "M5")
         elif not down:
-            g.send(f"G0 Z{float(self.opts['z_max']):.3f}")
+            g.send(f"G0 Z{float(self.config.z_max):.3f}")
         self.pen_down = down
         self._last_xyz = None
 
@@ -265,10 +237,10 @@ class PlotterBackend(Backend):
         try:
             if on and not self.compliant:
                 g.wait_idle(timeout=10.0)
-                g.send("$SLP" if self.opts["release"] == "slp" else "M18")
+                g.send("$SLP" if self.config.release == "slp" else "M18")
                 self.compliant = True
             elif not on and self.compliant:
-                if self.opts["release"] == "slp":
+                if self.config.release == "slp":
                     g.reset()  # the only way out of sleep
                     g.take_messages()
                     g.send("$X")
