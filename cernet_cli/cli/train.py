@@ -194,23 +194,24 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
         config.device = dev = resolve_device(config.device)
         seeds, epochs = len(config.seed_list()), config.epochs
         nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), config.threads)
-        if config.rule.name == "bptt" and T.gradient_kernel(config) == "numba":
-            from cernet_cli.model.kernels import prepare_training_kernel
+        with run_folder(out, overwrite, resume=resume):  # the folder checked before any wait
+            if T.gradient_kernel(config) == "numba":
+                from cernet_cli.model.kernels import prepare_training_kernel
 
-            label = "preparing the compiled training kernel (numba compiles it once per machine, then loads it in a second)"
-            with heartbeat(label, console=console, start=True):
-                prepare_training_kernel(len(cfg.nodes))
-        with run_folder(out, overwrite, resume=resume), StepProgress("train", epochs, console) as bar:
-            console.print(
-                f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
-                f"{seeds} seed(s) x {epochs} epochs on {config.data} ({dev}, {nthreads} thread(s)), "
-                f"{describe(config)} -> {out}"
-            )
-            why = chosen_line(config, ds, given, paper, resume)
-            if why:
-                console.print(why, soft_wrap=True, highlight=False)
-            progress = projected_progress(bar, epochs, scalable=bool(why))
-            res = T.train(ds, cfg, **config.keywords(), out=out, progress=progress, resume=resume)
+                label = "preparing the compiled training kernel (numba compiles it once per machine, then loads it in a second)"
+                with heartbeat(label, console=console, start=True):
+                    prepare_training_kernel(len(cfg.nodes), config.rule_name)
+            with StepProgress("train", epochs, console) as bar:
+                console.print(
+                    f"training {cfg.preset or 'custom'} {cfg.nodes} ({n_params(cfg):,} params), "
+                    f"{seeds} seed(s) x {epochs} epochs on {config.data} ({dev}, {nthreads} thread(s)), "
+                    f"{describe(config)} -> {out}"
+                )
+                why = chosen_line(config, ds, given, paper, resume)
+                if why:
+                    console.print(why, soft_wrap=True, highlight=False)
+                progress = projected_progress(bar, epochs, scalable=bool(why))
+                res = T.train(ds, cfg, **config.keywords(), out=out, progress=progress, resume=resume)
         _report(res, config.data, out, json_out, ds, progress.projected_s, calibrate)
 
 

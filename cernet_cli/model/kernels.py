@@ -226,13 +226,17 @@ def numba_local_pass(net, C: torch.Tensor, y: torch.Tensor, alpha_x: float, alph
     return torch.from_numpy(out[0]).to(f32), torch.from_numpy(out[1]).to(f32), _named(net, deltas), torch.from_numpy(out[2])
 
 
-def prepare_training_kernel(n_layers: int) -> None:
-    """Compile the training kernel for networks of ``n_layers`` layers, or load it from numba's
-    on-disk cache (a second; the first time on a machine, tens of seconds): a tiny network's
-    gradients, so that the caller can show that wait instead of a silent first epoch."""
+def prepare_training_kernel(n_layers: int, rule: str = "bptt") -> None:
+    """Compile the training kernel of ``rule`` ("bptt" | "reference", the release rule's stored
+    name) for networks of ``n_layers`` layers, or load it from numba's on-disk cache (a second; the
+    first time on a machine, tens of seconds): a tiny network's pass, so that the caller can show
+    that wait instead of a silent first epoch."""
     from cernet_cli.model.bptt import Want
     from cernet_cli.model.network import CERNet, ModelConfig
 
     cfg = ModelConfig([2] * n_layers, [2.0] * n_layers, [0.1] * n_layers, n_classes=2)
-    net = CERNet(cfg, 1)
-    numba_loss_and_grads(net, torch.eye(2).unsqueeze(0), torch.zeros(1, 2, 3, 3), True, None, None, Want(True, True))
+    net, C, y = CERNet(cfg, 1), torch.eye(2).unsqueeze(0), torch.zeros(1, 2, 3, 3)
+    if rule == "bptt":
+        numba_loss_and_grads(net, C, y, True, None, None, Want(True, True))
+    else:
+        numba_local_pass(net, C, y, 0.01, 0.05, 2.0, False, False)
