@@ -247,7 +247,7 @@ def test_cernet_sim_serve_as_reachy(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, out
+    assert proc.returncode == 130, out  # stopped by Ctrl-C: 128 + SIGINT, its summary written (issue 42, item 19)
     import json
 
     s = json.loads((tmp_path / "s.json").read_text())
