@@ -233,7 +233,7 @@ def _weight_grads(e, C, feedback, tape, adjoint, dcd, grads):
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def member(e, weights, C, y, w, flags, out, grads):
+def member(e, weights, C, y, w, flags, out, grads, ws):
     """Loss (and gradients) of member e, written into ``out`` and ``grads``; the GIL released, so
     members run in parallel from Python threads.
 
@@ -241,23 +241,16 @@ def member(e, weights, C, y, w, flags, out, grads):
     layer's W_hh is one unused (E, 1, 1) array); C (E, B, K); y (E or 1, T, B, D), time-major;
     w (T,) loss weights; flags (feedback, leaky, truncate (0: full BPTT), want_params, want_C,
     clamp of the bottom posterior (< 0: none; the release rule's)); out (loss (E,), predictions
-    (E, B, T, D), dL/dC (E, B, K)); grads: the weights' shapes."""
+    (E, B, T, D), dL/dC (E, B, K)); grads: the weights' shapes; ws: the tape and the adjoint's
+    buffers (A, G, Ex, Sx, EPS, DU, DS, DEPS; per layer (T, B, H_n)), reused from epoch to epoch
+    (kernels.workspace): allocating them anew each epoch cost a third of it in page faults."""
     feedback, want_params, want_C = flags[0], flags[3], flags[4]
-    W_r = weights[0]
-    N = len(W_r)
-    T, B, D = y.shape[1], y.shape[2], y.shape[3]
-    Tf = T if feedback else 1  # the posterior's buffers only where it is applied
-    A = [np.empty((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    G = [np.empty((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    Ex = [np.zeros((Tf, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    Sx = [np.zeros((Tf, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    tape = (A, G, Ex, Sx, np.empty((T, B, D), dtype=F32))
+    A, G, Ex, Sx, EPS, DU, DS, DEPS = ws
+    tape = (A, G, Ex, Sx, EPS)
     out[0][e] = _forward(e, weights, C, y, w, flags, tape, out[1])
     if not (want_params or want_C):
         return
-    DU = [np.empty((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    DS = [np.zeros((Tf, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    adjoint = (DU, DS, np.empty((T, B, D), dtype=F32))
+    adjoint = (DU, DS, DEPS)
     dcd = _backward(e, weights, w, flags, tape, adjoint)
     if want_C:
         out[2][e] = np.dot(dcd, weights[3][e])
@@ -266,23 +259,20 @@ def member(e, weights, C, y, w, flags, out, grads):
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def release_member(e, weights, C, y, flags, out, deltas):
+def release_member(e, weights, C, y, flags, out, deltas, ws):
     """The released regime's pass of member e (training/release.py ``local_pass``): the forward
     pass above with the released posterior (``weights``' rates are [alpha_x, alpha_h, ...], the
     bottom posterior clamped), then the local deltas, each summed over all T*B samples:
     dW_o = eps^T f(h_p[0]), db_o = sum eps, dW_c = (sum_t e_h[top])^T C, dW_r[n] = e_h[n]^T f(h_q[n]_{t-1})
     (the bottom layer's only, unless learn_upper), db_r[n] = sum e_h[n], dW_hh[n] = e_h[n]^T
     f(h_p[n+1]_{t-1}). flags (leaky, clamp (< 0: none), learn_upper, mean_deltas); out (released
-    loss (E,), Eq. 7 loss (E,), predictions (E, B, T, D)); deltas: the weights' shapes."""
+    loss (E,), Eq. 7 loss (E,), predictions (E, B, T, D)); deltas: the weights' shapes; ws: the
+    buffers of ``member`` (the tape's are used)."""
     leaky, clamp, learn_upper, mean = flags
     W_r = weights[0]
     N = len(W_r)
     T, B, D = y.shape[1], y.shape[2], y.shape[3]
-    A = [np.empty((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    G = [np.empty((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    Ex = [np.zeros((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    Sx = [np.zeros((T, B, W_r[n].shape[1]), dtype=F32) for n in range(N)]
-    EPS = np.empty((T, B, D), dtype=F32)
+    A, G, Ex, Sx, EPS = ws[0], ws[1], ws[2], ws[3], ws[4]
     w = np.full(T, 1.0 / (T * B), dtype=F32)
     out[1][e] = _forward(e, weights, C, y, w, (True, leaky, 0, False, False, clamp), (A, G, Ex, Sx, EPS), out[2])
     TB = T * B
@@ -297,11 +287,12 @@ def release_member(e, weights, C, y, flags, out, deltas):
         else:
             deltas[0][n][e] = 0  # the stored upper posterior is zero in the release
         deltas[1][n][e] = eh.sum(axis=0) * scale
-        if n + 1 < N:
-            Hu = W_r[n + 1].shape[1]
-            prev = np.zeros((T, B, Hu), dtype=F32)  # f(h_p[n+1]_{t-1}), zero before the first step
-            prev[1:] = G[n + 1][: T - 1]
-            deltas[2][n][e] = np.dot(eh.T, prev.reshape((TB, Hu))) * scale
+        if n + 1 < N and T > 1:  # e_h[n]_t against f(h_p[n+1]_{t-1}): zero before the first step
+            Hu, R = W_r[n + 1].shape[1], (T - 1) * B
+            later, prev = Ex[n][1:].reshape((R, H)), G[n + 1][: T - 1].reshape((R, Hu))
+            deltas[2][n][e] = np.dot(later.T, prev) * scale
+        elif n + 1 < N:
+            deltas[2][n][e] = 0
     top = Ex[N - 1].sum(axis=0)  # (B, H_top): e_h[top] summed over t
     deltas[3][e] = np.dot(top.T, C[e]) * scale
     deltas[4][e] = np.dot(eps.T, G[0].reshape((TB, G[0].shape[2]))) * scale

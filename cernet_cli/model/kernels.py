@@ -4,6 +4,8 @@ in compiled code, so a live step with multi-large fits the 50 ms control period.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import torch
 
@@ -158,6 +160,24 @@ def _weights(net, rates) -> tuple:
     )
 
 
+_LOCAL = threading.local()
+
+
+def workspace(nodes: list[int], B: int, T: int, D: int) -> tuple:
+    """The kernels' buffers for a pass of B takes x T steps (bptt_numba.member's ``ws``), one set per
+    thread, kept for the next epoch (the same shapes every epoch)."""
+    key = (tuple(nodes), B, T, D)
+    ws = getattr(_LOCAL, "ws", None)
+    if ws is None or ws[0] != key:
+
+        def layers():
+            return tuple(np.empty((T, B, h), dtype=np.float32) for h in nodes)
+
+        bufs = (layers(), layers(), layers(), layers(), np.empty((T, B, D), np.float32), layers(), layers())
+        ws = _LOCAL.ws = (key, bufs + (np.empty((T, B, D), np.float32),))
+    return ws[1]
+
+
 def _on_threads(fn, E: int) -> None:
     """fn(e) for every member e: on the members' threads (``_pool``), or one after the other."""
     pool = _pool()
@@ -203,7 +223,8 @@ def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, 
     out = (np.empty(E, np.float64), np.empty((E, B, T, D), np.float32), np.zeros((E, B, C.shape[2]), np.float32))
     grads = _empty_like(weights)
     flags = (bool(feedback), leaky(net), int(truncate or 0), bool(want.want_params), bool(want.want_C), -1.0)
-    _on_threads(lambda e: member(e, weights, Cn, yn, w, flags, out, grads), E)
+    nodes = list(net.cfg.nodes)
+    _on_threads(lambda e: member(e, weights, Cn, yn, w, flags, out, grads, workspace(nodes, B, T, D)), E)
     loss = torch.from_numpy(out[0]).to(torch.float32)
     pred = torch.from_numpy(out[1])
     dC = torch.from_numpy(out[2]) if want.want_C else None
@@ -221,7 +242,8 @@ def numba_local_pass(net, C: torch.Tensor, y: torch.Tensor, alpha_x: float, alph
     out = (np.empty(E, np.float64), np.empty(E, np.float64), np.empty((E, B, T, D), np.float32))
     deltas = _empty_like(weights)
     flags = (leaky(net), -1.0 if clamp is None else float(clamp), bool(learn_upper), bool(mean))
-    _on_threads(lambda e: release_member(e, weights, Cn, yn, flags, out, deltas), E)
+    nodes = list(net.cfg.nodes)
+    _on_threads(lambda e: release_member(e, weights, Cn, yn, flags, out, deltas, workspace(nodes, B, T, D)), E)
     f32 = torch.float32
     return torch.from_numpy(out[0]).to(f32), torch.from_numpy(out[1]).to(f32), _named(net, deltas), torch.from_numpy(out[2])
 
