@@ -185,6 +185,24 @@ def atomic_folder(path: str | os.PathLike):
             shutil.rmtree(tmp)
 
 
+def is_held(lock_path: str | os.PathLike) -> bool:
+    """Another process holds ``lock_path`` (``output_lock``): a run is training there, a command is
+    writing that folder, now."""
+    import fcntl
+
+    try:
+        fd = os.open(lock_path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+
+
 @contextmanager
 def output_lock(lock_path: str | os.PathLike, what: str):
     """Hold an exclusive lock (``fcntl.flock`` on ``lock_path``) while writing ``what``; a second

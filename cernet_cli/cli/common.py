@@ -321,6 +321,22 @@ def check_output_dir(path: Path | None, need_bytes: int = 0) -> None:
 
 
 @contextmanager
+def output_folder(out: Path | None, what: str):
+    """A command's --out folder (None: none) checked, then held by this process while the command
+    writes it: a second command writing into the same folder is refused at once, as train and record
+    refuse theirs (the one lock, run_layout.LOCK; the OS drops it if the process dies)."""
+    if out is None:
+        yield None
+        return
+    from cernet_cli.files import output_lock
+    from cernet_cli.run_layout import LOCK
+
+    check_output_dir(out)
+    with output_lock(Path(out) / LOCK, f"{what} {out}"):
+        yield Path(out)
+
+
+@contextmanager
 def run_folder(out: Path, overwrite: bool = False, what: str = "run folder", resume: bool = False):
     """``out`` as the folder of one run, locked while it runs: a second run into it is refused
     (another process holds it) and so is a folder holding an earlier run, unless ``overwrite``

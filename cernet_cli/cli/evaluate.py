@@ -5,6 +5,7 @@ from __future__ import annotations
 import enum
 import shlex
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -19,6 +20,7 @@ from cernet_cli.cli.common import (
     check_output_dir,
     console,
     friendly_errors,
+    output_folder,
     ranged,
     write_json,
 )
@@ -94,8 +96,9 @@ def evaluate(
     from cernet_cli.metrics.recovery import Perturbation
     from cernet_cli.robot.registry import parse_options
 
-    with friendly_errors():
+    with friendly_errors(), ExitStack() as held:
         check_output_dir(out)  # before the work: a folder (a device, FIFO or file is refused)
+        held.enter_context(output_folder(out, "the evaluate report folder"))  # one command writes it at a time
         dirs = expand_runs(list(runs_opt or []) + list(runs or []))
         if not dirs:
             raise typer.BadParameter("give at least one run folder: --runs runs/F (or a folder of run folders)")

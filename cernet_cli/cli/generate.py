@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Optional
 
@@ -20,6 +21,7 @@ from cernet_cli.cli.common import (
     console,
     friendly_errors,
     letters_or_all,
+    output_folder,
     ranged,
     resolve_device,
     write_json,
@@ -109,8 +111,9 @@ def generate(
     from cernet_cli.robot.registry import make_backend, parse_options
     from cernet_cli.robot.safety import SafetyLimits
 
-    with friendly_errors():
+    with friendly_errors(), ExitStack() as held:
         check_output_dir(out)  # before the arm moves: a folder we can write
+        held.enter_context(output_folder(out, "the generate output folder"))  # one command writes it at a time
         apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=seed, device=resolve_device(device))
         labels = letters_or_all(mem, letters)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -281,11 +282,12 @@ def infer(
       [bold]cernet infer --model runs/F --from my_recordings.npz --refine 1[/]   (also refine C online by gradient on the prefix)
       [bold]cernet infer --model runs/F --backend reachy -o host=192.168.1.42[/]   (live: move the arm, watch the Top-3)
     """
-    with friendly_errors():
-        from cernet_cli.cli.common import check_output_dir
+    with friendly_errors(), ExitStack() as held:
+        from cernet_cli.cli.common import check_output_dir, output_folder
         from cernet_cli.compute import apply_threads
 
         check_output_dir(out)  # before the work (None: no --out)
+        held.enter_context(output_folder(out, "the infer output folder"))  # one command writes it at a time
         recipe = Recipe(new_spelling("--recipe", recipe.value))
         with heartbeat(f"loading {model}", console=console):
             from cernet_cli.model.memory import load_model

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -23,6 +24,7 @@ from cernet_cli.cli.common import (
     console,
     friendly_errors,
     letters_or_all,
+    output_folder,
     ranged,
     resolve_device,
     stopped_exit,
@@ -99,8 +101,9 @@ def perturb(
     from cernet_cli.robot.registry import make_backend, parse_options
     from cernet_cli.robot.safety import SafetyLimits
 
-    with friendly_errors():
+    with friendly_errors(), ExitStack() as held:
         check_output_dir(out)  # before the arm moves (None: no --out)
+        held.enter_context(output_folder(out, "the perturb output folder"))  # one command writes it at a time
         apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
         dev = resolve_device(device)
         mem = load_model(model, seed=seed, device=dev)

@@ -118,6 +118,14 @@ def _resolve(path: Path, seed: int | None) -> Path:
         return path
     ckpts = sorted(path.glob("seed_*.safetensors"))
     if not ckpts:
+        from cernet_cli.files import is_held
+        from cernet_cli.run_layout import LOCK
+
+        if is_held(path / LOCK):  # cernet train is writing it and has saved nothing yet
+            raise CheckpointError(
+                f"{path} is still training and holds no checkpoint yet (the first is saved after its "
+                "--save-every epochs, or at its end): wait for it, then its best-so-far loads"
+            )
         raise CheckpointError(f"{path}: no seed_*.safetensors checkpoints in this folder")
     if seed is not None:
         want = path / f"seed_{seed:02d}.safetensors"

@@ -580,27 +580,10 @@ def epoch_cost(nodes: list[int], seeds: int, rule: str) -> float:
     return seeds * (sq + STEP_OVERHEAD) * (0.5 if api_rule_name(rule) == "release" else 1.0)
 
 
-def _in_flight(folder: Path) -> bool:
-    """Another process holds the run folder's lock (a run is training there now)."""
-    import fcntl
-
-    lock = folder / LOCK
-    try:
-        fd = os.open(lock, os.O_RDONLY)
-    except OSError:
-        return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        return False
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(fd)
-
-
 def _run_state(folder: Path, spec: RunSpec) -> dict:
     """One run's state from its folder: finished (run.json), in flight or stopped (resume.json's
     epoch and wall time), or not started."""
+    from cernet_cli.files import is_held
     from cernet_cli.readers import read_json
 
     if run_finished(folder, spec):
@@ -608,7 +591,7 @@ def _run_state(folder: Path, spec: RunSpec) -> dict:
         wall = s.get("wall_s")
         rate = wall / spec.epochs if isinstance(wall, (int, float)) and spec.epochs else None
         return {"state": "finished", "epoch": spec.epochs, "s_per_epoch": rate}
-    busy = folder.is_dir() and _in_flight(folder)
+    busy = folder.is_dir() and is_held(folder / LOCK)
     try:
         doc = read_json(folder / RESUME_META, "resume state")
         epoch = int(doc.get("epoch", 0))
