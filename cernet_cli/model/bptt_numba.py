@@ -233,18 +233,19 @@ def _weight_grads(e, C, feedback, tape, adjoint, dcd, grads):
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def member(e, weights, C, y, w, flags, out, grads, ws):
+def member(e, weights, data, flags, out, grads, ws):
     """Loss (and gradients) of member e, written into ``out`` and ``grads``; the GIL released, so
     members run in parallel from Python threads.
 
     weights: (W_r, b_r, W_hh, W_c, W_o, b_o, k, al), per-layer tuples of (E, ...) arrays (a single
-    layer's W_hh is one unused (E, 1, 1) array); C (E, B, K); y (E or 1, T, B, D), time-major;
-    w (T,) loss weights; flags (feedback, leaky, truncate (0: full BPTT), want_params, want_C,
+    layer's W_hh is one unused (E, 1, 1) array); data (C (E, B, K), y (E or 1, T, B, D) time-major,
+    w (T,) loss weights); flags (feedback, leaky, truncate (0: full BPTT), want_params, want_C,
     clamp of the bottom posterior (< 0: none; the release rule's)); out (loss (E,), predictions
     (E, B, T, D), dL/dC (E, B, K)); grads: the weights' shapes; ws: the tape and the adjoint's
     buffers (A, G, Ex, Sx, EPS, DU, DS, DEPS; per layer (T, B, H_n)), reused from epoch to epoch
     (kernels.workspace): allocating them anew each epoch cost a third of it in page faults."""
     feedback, want_params, want_C = flags[0], flags[3], flags[4]
+    C, y, w = data
     A, G, Ex, Sx, EPS, DU, DS, DEPS = ws
     tape = (A, G, Ex, Sx, EPS)
     out[0][e] = _forward(e, weights, C, y, w, flags, tape, out[1])

@@ -224,7 +224,7 @@ def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, 
     grads = _empty_like(weights)
     flags = (bool(feedback), leaky(net), int(truncate or 0), bool(want.want_params), bool(want.want_C), -1.0)
     nodes = list(net.cfg.nodes)
-    _on_threads(lambda e: member(e, weights, Cn, yn, w, flags, out, grads, workspace(nodes, B, T, D)), E)
+    _on_threads(lambda e: member(e, weights, (Cn, yn, w), flags, out, grads, workspace(nodes, B, T, D)), E)
     loss = torch.from_numpy(out[0]).to(torch.float32)
     pred = torch.from_numpy(out[1])
     dC = torch.from_numpy(out[2]) if want.want_C else None
