@@ -42,7 +42,11 @@ def epoch_time(ds, pid: str, seeds: int, epochs: int, **kw) -> tuple[float, int]
     train(
         ds, pid, seeds=seeds, epochs=epochs, save_every=0, lr=3e-3, progress=lambda *a: stamps.append(time.perf_counter()), **kw
     )
-    return (stamps[-1] - stamps[0]) / (len(stamps) - 1), torch.get_num_threads()
+    from cernet_cli.model.kernels import member_threads
+
+    return (stamps[-1] - stamps[0]) / (len(stamps) - 1), member_threads() if kw.get(
+        "kernel"
+    ) != "torch" else torch.get_num_threads()
 
 
 def main():

@@ -21,6 +21,7 @@ from cernet_cli.readers import env_number
 
 # units x sequences in one step at which a second thread starts to pay on an idle machine
 LARGE_WORK = 50_000
+FREE_ENOUGH = 0.25  # the share of a core that may be busy for it to count as free
 # most threads one process asks for (--threads, CERNET_THREADS, OMP_NUM_THREADS): more are never
 # faster at these sizes (bench/threads.py), and 100,000 ran out of memory starting them
 MAX_THREADS = 256
@@ -77,7 +78,9 @@ def choose_threads(work: int = 0, requested: int | None = None) -> tuple[int, st
             return int(env_number(var, 1, 1, MAX_THREADS, whole=True, unset="cernet's thread policy")), var
     if work < LARGE_WORK:
         return 1, "small ops: one thread is fastest"
-    n = max(1, min(cpu_count(), int(free_cores())))
+    # a core at least 3/4 free counts: the kernel threads of an idle machine (a few % busy) must
+    # not make 1.97 free cores one
+    n = max(1, min(cpu_count(), int(free_cores() + FREE_ENOUGH)))
     return n, ("large batch on an idle machine" if n > 1 else "large batch, but the machine is busy")
 
 

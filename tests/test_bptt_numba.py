@@ -31,7 +31,7 @@ def _rel(a, b):
 @pytest.mark.parametrize("feedback", [True, False])
 @pytest.mark.parametrize("truncate", [None, 3])
 @pytest.mark.parametrize("threads", [1, 2])
-def test_numba_kernel_matches_the_torch_path(nodes, activation, feedback, truncate, threads, monkeypatch):
+def test_numba_kernel_matches_the_torch_path(nodes, activation, feedback, truncate, threads):
     torch.manual_seed(len(nodes) + 3 * feedback)
     cfg = ModelConfig(
         nodes, [2.0 + n for n in range(len(nodes))], [0.3, 0.05, 0.01][: len(nodes)], n_classes=4, activation=activation
@@ -41,8 +41,13 @@ def test_numba_kernel_matches_the_torch_path(nodes, activation, feedback, trunca
     C = torch.randn(E, B, 4)
     y = torch.rand(E, B, T, 3) - 0.5
     w = prefix_weights(T, B, 0.5)  # per-step weights, not the plain mean
-    monkeypatch.setattr(torch, "get_num_threads", lambda: threads)  # the members on 1 or 2 threads
-    l1, g1, d1, p1 = numba_loss_and_grads(net, C, y, feedback, w, truncate, Want(True, True))
+    from cernet_cli.model import kernels
+
+    kernels.set_member_threads(threads)  # the members on 1 or 2 threads
+    try:
+        l1, g1, d1, p1 = numba_loss_and_grads(net, C, y, feedback, w, truncate, Want(True, True))
+    finally:
+        kernels.set_member_threads(1)
     l0, g0, d0, p0 = loss_and_grads(net, C, y, feedback=feedback, truncate=truncate, weight=w, want_C=True)
     assert _rel(l1, l0) < 1e-5
     assert _rel(p1, p0) < 1e-5
@@ -128,3 +133,22 @@ def test_the_release_rule_by_either_kernel_gives_the_same_run():
     ds = load_dataset("builtin").select(list("abc"))
     a, b = (np.array(train(ds, "D", seeds=2, epochs=4, rule="release", kernel=k, threads=1).history) for k in ("numba", "torch"))
     assert a.shape == (4, 2) and np.allclose(a, b, rtol=1e-4)
+
+
+def test_an_almost_idle_core_counts_as_free_and_several_seeds_ask_for_it(monkeypatch):
+    """The thread policy (cernet_cli.compute): 1.8 free cores (an idle machine's own background
+    work) is two, 1.6 is one; with the compiled kernel several seeds of any size ask for them."""
+    from cernet_cli import compute
+    from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import run_work
+
+    monkeypatch.delenv("CERNET_THREADS", raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(compute, "cpu_count", lambda: 2)
+    for free, want in ((1.8, 2), (1.6, 1), (2.0, 2), (0.9, 1)):
+        monkeypatch.setattr(compute, "free_cores", lambda free=free: free)
+        assert compute.choose_threads(compute.LARGE_WORK)[0] == want, free
+    small = run_work(TrainConfig(device="cpu", preset="A", seeds=10), [50], 26)
+    assert small >= compute.LARGE_WORK  # 50 units x 26 x 10 = 13,000, below it for torch's ops
+    assert run_work(TrainConfig(device="cpu", preset="A", seeds=10, kernel="torch"), [50], 26) == 13_000
+    assert run_work(TrainConfig(device="cpu", preset="A", seeds=1), [50], 26) == 1_300  # one seed: nothing to share

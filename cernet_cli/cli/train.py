@@ -168,7 +168,7 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     where it stopped, with the options the run was started with (options given must agree).
     """
     import cernet_cli.training.bptt_adam as T
-    from cernet_cli.compute import choose_threads, model_work
+    from cernet_cli.compute import choose_threads
     from cernet_cli.model.network import n_params
 
     with friendly_errors():
@@ -193,7 +193,7 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
         T.check_settings(cfg, getattr(config.rule, "lr", None))  # a model too large: refused before anything starts
         config.device = dev = resolve_device(config.device)
         seeds, epochs = len(config.seed_list()), config.epochs
-        nthreads, _ = choose_threads(model_work(cfg.nodes, seeds, len(ds)), config.threads)
+        nthreads, _ = choose_threads(T.run_work(config, cfg.nodes, len(ds)), config.threads)
         with run_folder(out, overwrite, resume=resume):  # the folder checked before any wait
             if T.gradient_kernel(config) == "numba":
                 from cernet_cli.model.kernels import prepare_training_kernel

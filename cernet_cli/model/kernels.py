@@ -118,12 +118,31 @@ def numba_available() -> bool:
 
 
 _POOL: dict = {}
+_THREADS = {"members": 1}
+
+
+def set_member_threads(n: int) -> None:
+    """How many threads the training kernel runs an ensemble's members on (the run's thread count,
+    training.loop.RunData.load). With more than one, every BLAS library in the process (the one the
+    kernel's products call: scipy's OpenBLAS, loaded here first) is held at one thread a call: two
+    members each asking OpenBLAS for two threads ran slower than one member (F, 10 seeds: 1.31x the
+    time of torch on one thread, against 0.44x with BLAS at one; bench/train_throughput.py)."""
+    _THREADS["members"] = max(1, int(n))
+    if _THREADS["members"] > 1 and not _THREADS.get("blas_limited"):
+        import scipy.linalg.cython_blas  # noqa: F401 -- the library numba's products call, loaded before it is limited
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1, user_api="blas")
+        _THREADS["blas_limited"] = True
+
+
+def member_threads() -> int:
+    return _THREADS["members"]
 
 
 def _pool():
-    """Threads for the members (torch's intra-op thread count, set by ``compute.apply_threads``);
-    None for one."""
-    n = torch.get_num_threads()
+    """The members' threads (``set_member_threads``); None for one."""
+    n = _THREADS["members"]
     if n <= 1:
         return None
     if n not in _POOL:

@@ -34,6 +34,7 @@ from cernet_cli.training.loop import (  # noqa: F401 -- BestSoFar, TrainResult, 
     gradient_kernel,
     init_ensemble,
     run_rule,
+    run_work,
     saved_config,
     write_checkpoints,
 )

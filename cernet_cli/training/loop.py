@@ -175,7 +175,7 @@ class RunData:
 
     @classmethod
     def load(cls, config: TrainConfig, ds: Dataset) -> RunData:
-        from cernet_cli.compute import apply_threads, model_work
+        from cernet_cli.compute import apply_threads
 
         identity = data_identity(config.data, ds)  # the file as given: the reference is the unaugmented data
         if config.augment is not None:
@@ -186,7 +186,12 @@ class RunData:
             identity["n"] = len(ds)  # what was trained on: the originals and their copies
         cfg = config.model_config(n_classes=len(ds.classes))
         seeds, dtype, device = config.seed_list(), getattr(torch, config.dtype), config.device
-        apply_threads(model_work(cfg.nodes, len(seeds), len(ds)), config.threads)
+        threads = apply_threads(run_work(config, cfg.nodes, len(ds)), config.threads)
+        if gradient_kernel(config) == "numba":  # the kernel's members on those threads, torch's own ops on one
+            from cernet_cli.model.kernels import set_member_threads
+
+            set_member_threads(threads)
+            torch.set_num_threads(1)
         scaler = Scaler.fit(ds.trajectories)
         x = torch.as_tensor(scaler.to_norm(ds.trajectories.astype(np.float64)), dtype=dtype, device=device).unsqueeze(0)
         C = torch.nn.functional.one_hot(torch.as_tensor(ds.class_index, device=device), len(ds.classes)).to(dtype)
@@ -367,3 +372,17 @@ def gradient_kernel(config: TrainConfig) -> str:
             raise ConfigError("--kernel numba needs numba: pip install numba (or --kernel torch)")
         return "numba"
     return "numba" if config.kernel == "auto" and fits and numba_available() else "torch"
+
+
+def run_work(config: TrainConfig, nodes: list[int], sequences: int) -> int:
+    """The size the thread policy (cernet_cli.compute) looks at for this run: units x sequences x
+    seeds of one step; with the compiled kernel and several seeds at least ``LARGE_WORK``, since the
+    kernel runs the seeds on parallel threads and a free second core halves an epoch at any size
+    (bench/train_throughput.py; idle machine, 10 seeds: A 0.55x, D 0.50x, F 0.51x the time of one thread)."""
+    from cernet_cli.compute import LARGE_WORK, model_work
+
+    seeds = len(config.seed_list())
+    work = model_work(nodes, seeds, sequences)
+    if seeds > 1 and gradient_kernel(config) == "numba":
+        work = max(work, LARGE_WORK)
+    return work
