@@ -152,3 +152,16 @@ def test_an_almost_idle_core_counts_as_free_and_several_seeds_ask_for_it(monkeyp
     assert small >= compute.LARGE_WORK  # 50 units x 26 x 10 = 13,000, below it for torch's ops
     assert run_work(TrainConfig(device="cpu", preset="A", seeds=10, kernel="torch"), [50], 26) == 13_000
     assert run_work(TrainConfig(device="cpu", preset="A", seeds=1), [50], 26) == 1_300  # one seed: nothing to share
+
+
+def test_cernet_train_on_two_threads_ends(tmp_path):
+    """The members' threads never outlive an epoch: `cernet train` on two threads exits (a pool of
+    worker threads kept it waiting for them at exit, for ever)."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-c", "from cernet_cli.cli import main; main()", "train", "--preset", "A", "--seeds", "2"]
+    cmd += ["--epochs", "2", "--threads", "2", "--no-calibrate", "--out", str(tmp_path / "run")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "run" / "run.json").exists()

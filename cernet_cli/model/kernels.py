@@ -117,7 +117,6 @@ def numba_available() -> bool:
     return True
 
 
-_POOL: dict = {}
 _THREADS = {"members": 1}
 
 
@@ -138,18 +137,6 @@ def set_member_threads(n: int) -> None:
 
 def member_threads() -> int:
     return _THREADS["members"]
-
-
-def _pool():
-    """The members' threads (``set_member_threads``); None for one."""
-    n = _THREADS["members"]
-    if n <= 1:
-        return None
-    if n not in _POOL:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOL[n] = ThreadPoolExecutor(n, thread_name_prefix="cernet-bptt")
-    return _POOL[n]
 
 
 def _layers(ps, E: int) -> tuple:
@@ -179,32 +166,51 @@ def _weights(net, rates) -> tuple:
     )
 
 
-_LOCAL = threading.local()
+_WORKSPACES: dict = {}
 
 
-def workspace(nodes: list[int], B: int, T: int, D: int) -> tuple:
+def workspace(slot: tuple, nodes: list[int], B: int, T: int, D: int) -> tuple:
     """The kernels' buffers for a pass of B takes x T steps (bptt_numba.member's ``ws``), one set per
-    thread, kept for the next epoch (the same shapes every epoch)."""
+    thread slot (the calling thread and the slot of a member thread it started), kept for the next
+    epoch (the same shapes every epoch)."""
     key = (tuple(nodes), B, T, D)
-    ws = getattr(_LOCAL, "ws", None)
+    ws = _WORKSPACES.get(slot)
     if ws is None or ws[0] != key:
 
         def layers():
             return tuple(np.empty((T, B, h), dtype=np.float32) for h in nodes)
 
         bufs = (layers(), layers(), layers(), layers(), np.empty((T, B, D), np.float32), layers(), layers())
-        ws = _LOCAL.ws = (key, bufs + (np.empty((T, B, D), np.float32),))
+        ws = _WORKSPACES[slot] = (key, bufs + (np.empty((T, B, D), np.float32),))
     return ws[1]
 
 
 def _on_threads(fn, E: int) -> None:
-    """fn(e) for every member e: on the members' threads (``_pool``), or one after the other."""
-    pool = _pool()
-    if pool is None or E == 1:
+    """fn(e, slot) for every member e: the members split over ``member_threads()`` threads (this one
+    and daemon threads started for the call, so none outlives it or holds up the process's exit),
+    each with its thread slot for ``workspace``; or one after the other here."""
+    n, caller = min(member_threads(), E), threading.get_ident()
+    if n <= 1:
         for e in range(E):
-            fn(e)
-    else:
-        list(pool.map(fn, range(E)))
+            fn(e, (caller, 0))
+        return
+    errors: list[BaseException] = []
+
+    def run(slot: int) -> None:
+        try:
+            for e in range(slot, E, n):
+                fn(e, (caller, slot))
+        except BaseException as exc:  # noqa: BLE001 -- raised again in the calling thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=(slot,), daemon=True) for slot in range(1, n)]
+    for t in threads:
+        t.start()
+    run(0)
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
 
 
 def _empty_like(weights: tuple) -> tuple:
@@ -243,7 +249,7 @@ def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, 
     grads = _empty_like(weights)
     flags = (bool(feedback), leaky(net), int(truncate or 0), bool(want.want_params), bool(want.want_C), -1.0)
     nodes = list(net.cfg.nodes)
-    _on_threads(lambda e: member(e, weights, (Cn, yn, w), flags, out, grads, workspace(nodes, B, T, D)), E)
+    _on_threads(lambda e, slot: member(e, weights, (Cn, yn, w), flags, out, grads, workspace(slot, nodes, B, T, D)), E)
     loss = torch.from_numpy(out[0]).to(torch.float32)
     pred = torch.from_numpy(out[1])
     dC = torch.from_numpy(out[2]) if want.want_C else None
@@ -262,7 +268,7 @@ def numba_local_pass(net, C: torch.Tensor, y: torch.Tensor, alpha_x: float, alph
     deltas = _empty_like(weights)
     flags = (leaky(net), -1.0 if clamp is None else float(clamp), bool(learn_upper), bool(mean))
     nodes = list(net.cfg.nodes)
-    _on_threads(lambda e: release_member(e, weights, Cn, yn, flags, out, deltas, workspace(nodes, B, T, D)), E)
+    _on_threads(lambda e, slot: release_member(e, weights, Cn, yn, flags, out, deltas, workspace(slot, nodes, B, T, D)), E)
     f32 = torch.float32
     return torch.from_numpy(out[0]).to(f32), torch.from_numpy(out[1]).to(f32), _named(net, deltas), torch.from_numpy(out[2])
 
