@@ -332,8 +332,16 @@ def output_folder(out: Path | None, what: str):
     from cernet_cli.run_layout import LOCK
 
     check_output_dir(out)
-    with output_lock(Path(out) / LOCK, f"{what} {out}"):
-        yield Path(out)
+    out, made = Path(out), not Path(out).exists()
+    try:
+        with output_lock(out / LOCK, f"{what} {out}"):
+            yield out
+    finally:
+        if made:  # a folder this command made and wrote nothing into (it was refused) is not left behind
+            try:
+                out.rmdir()
+            except OSError:
+                pass
 
 
 @contextmanager
