@@ -122,6 +122,11 @@ def perturb(
             raise ValueError(f"backend {backend!r} cannot be pushed; use --kind offset")
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
         results, interrupted = _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, realtime, rerun, model)
+        from cernet_cli.signals import deferred
+
+        # the runs are over: a stop from here on is held (the exit code), the files, the tables,
+        # the figures and the summary are still written (as generate's last phase)
+        held.enter_context(deferred(raise_after=False))
         summary = {
             "model": str(model),
             "compare_model": str(compare_model) if compare_model else None,
@@ -204,7 +209,9 @@ def _finish(summary, interrupted, results, json_out):
     write_json(json_out, summary)
     if interrupted not in (True, False):
         raise BackendError(f"{interrupted} (the finished disturbance kinds, {', '.join(results) or 'none'}, are kept)")
-    if interrupted:
+    from cernet_cli.signals import pending
+
+    if interrupted or pending() is not None:  # a stop during the runs, or held after them
         raise stopped_exit()
 
 

@@ -239,3 +239,33 @@ def test_sim_serve_without_ipv6_says_so_plainly(monkeypatch):
     lines = [l for l in r.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and "IPv6 is not available on this machine" in lines[0], r.stderr
     assert "another server" not in r.stderr
+
+
+def test_perturb_stop_while_its_figure_is_drawn_keeps_the_summary(model_dir, tmp_path, monkeypatch):
+    """perturb's last phase (the per-step files, the tables, the figure, the summary) runs with stops
+    held, as generate's: a SIGTERM while the figure is drawn still writes the figure and the --json,
+    and the run exits 143."""
+    import cernet_cli.report.figures as F
+
+    SignalAt(monkeypatch, F, "perturbation_figure", 1, signal.SIGTERM)
+    out = tmp_path / "P"
+    r = invoke(
+        "perturb",
+        "--model",
+        model_dir,
+        "--letters",
+        "a",
+        "--kind",
+        "offset",
+        "--start",
+        10,
+        "--end",
+        14,
+        "--out",
+        out,
+        "--json",
+        tmp_path / "p.json",
+    )
+    assert r.exit_code == 143, r.output
+    s = json.loads((tmp_path / "p.json").read_text())
+    assert s["kinds"]["offset"]["modes"] and (out / "offset_perturbation.png").stat().st_size > 0
