@@ -198,6 +198,12 @@ class _Demo:
 
         cfg, rep = self.cfg, self.rep
         _stage(self.log, f"1/4 train {cfg.preset} on {cfg.data}")
+        from cernet_cli.model.kernels import numba_available, prepare_training_kernel
+        from cernet_cli.model.network import ModelConfig
+
+        if numba_available():  # what `cernet train` shows too: a fresh machine compiles the kernel once
+            with self.reporter.busy("train: preparing the compiled training kernel (compiled once per machine)", start=True):
+                prepare_training_kernel(len(ModelConfig.from_preset(cfg.preset).nodes))
         with self.reporter.steps("train", cfg.epochs) as bar:
             res = train(
                 self.ds,
