@@ -267,3 +267,20 @@ def _stop_after(n: int):
             raise KeyboardInterrupt
 
     return progress
+
+
+def test_a_local_sweep_trains_each_run_on_the_free_cores(tmp_path, data, monkeypatch):
+    """--engine local trains one run at a time: the thread policy gives it the free cores (the
+    compiled kernel's seeds on both), where a Ray task keeps one (one task a core)."""
+    from cernet_cli import compute
+    from cernet_cli.model import kernels
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.delenv("CERNET_THREADS", raising=False)
+    monkeypatch.setattr(compute, "cpu_count", lambda: 2)
+    monkeypatch.setattr(compute, "free_cores", lambda: 2.0)
+    try:
+        res = S.run_sweep(S.expand_grid(_grid()), tmp_path, data, engine="local")
+        assert res.counts()["done"] == 1 and kernels.member_threads() == 2
+    finally:
+        kernels.set_member_threads(1)

@@ -261,24 +261,29 @@ def run_finished(folder: Path, spec: RunSpec) -> bool:
     return s.get("epochs") == spec.epochs and not s.get("interrupted") and len(s.get("seeds", [])) == spec.seeds
 
 
-def train_one(spec: dict, folder: str, data: str, save_every: int, device: str = "cpu", clear: bool = True) -> dict:
+def train_one(
+    spec: dict, folder: str, data: str, save_every: int, device: str = "cpu", clear: bool = True, threads: int | None = 1
+) -> dict:
     """One run (a Ray task or a local call): train into ``folder``, going on from its resume state
     if it has one; never raises, a failure comes back as ``{"status": "failed", "error": ...}``.
 
     The folder is held (``.cernet.lock``, as ``cernet train`` holds its own) for the whole run: a
     folder another cernet process is writing is refused, never written into.  Starting again
     removes the run's own files only (``run_layout.RUN_FILES``); anything else refuses the run.
-    ``clear=False`` (a cernet run this sweep did not write): go on from its state, never start it again."""
+    ``clear=False`` (a cernet run this sweep did not write): go on from its state, never start it again.
+    ``threads``: 1 for a Ray task (one a core); None where the run trains alone (``--engine local``,
+    one run after the other): the thread policy gives it the free cores (cernet_cli.compute)."""
     t0 = time.perf_counter()
     try:
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        if threads == 1:
+            os.environ.setdefault("OMP_NUM_THREADS", "1")
         from cernet_cli.files import output_lock
         from cernet_cli.training.bptt_adam import train
         from cernet_cli.training.resume import ResumeError, has_state
 
         rs = RunSpec(**spec)
         path = Path(folder)
-        kw = dict(out=path, threads=1, save_every=save_every, device=device, progress=_quiet, **rs.train_kwargs())
+        kw = dict(out=path, threads=threads, save_every=save_every, device=device, progress=_quiet, **rs.train_kwargs())
         res, note = None, None
         with output_lock(path / LOCK, f"run folder {path}"):
             if has_state(path):
@@ -506,7 +511,10 @@ def _sweep(specs, todo, status: dict, keep: set, out: Path, data: str, run: _Eng
         if engine == "local":
             for s in todo:
                 st.set(s.name, status="running")
-                st.set(s.name, **train_one(asdict(s), str(out / s.name), data, save_every, clear=s.name not in keep))
+                # one run at a time in this process: it may use every free core (threads=None)
+                st.set(
+                    s.name, **train_one(asdict(s), str(out / s.name), data, save_every, clear=s.name not in keep, threads=None)
+                )
                 if st.res.runs[s.name].get("error") == "interrupted":  # Ctrl-C inside train: stop the sweep
                     raise KeyboardInterrupt
         else:
