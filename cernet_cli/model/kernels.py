@@ -122,12 +122,17 @@ _THREADS = {"members": 1}
 
 def set_member_threads(n: int) -> None:
     """How many threads the training kernel runs an ensemble's members on (the run's thread count,
-    training.loop.RunData.load). With more than one, every BLAS library in the process (the one the
-    kernel's products call: scipy's OpenBLAS, loaded here first) is held at one thread a call: two
-    members each asking OpenBLAS for two threads ran slower than one member (F, 10 seeds: 1.31x the
-    time of torch on one thread, against 0.44x with BLAS at one; bench/train_throughput.py)."""
+    training.loop.RunData.load)."""
     _THREADS["members"] = max(1, int(n))
-    if _THREADS["members"] > 1 and not _THREADS.get("blas_limited"):
+
+
+def _one_blas_thread() -> None:
+    """Every BLAS library in the process (the one the kernel's products call: scipy's OpenBLAS,
+    loaded here first) held at one thread a call, once: the kernel's results then do not depend on
+    how many threads BLAS would have taken (a run in another process came out different in the last
+    bits), and two members each asking OpenBLAS for two threads ran slower than one member (F, 10
+    seeds: 1.31x the time of torch on one thread, against 0.44x with BLAS at one)."""
+    if not _THREADS.get("blas_limited"):
         import scipy.linalg.cython_blas  # noqa: F401 -- the library numba's products call, loaded before it is limited
         from threadpoolctl import threadpool_limits
 
@@ -239,6 +244,7 @@ def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, 
     (model/bptt_numba.py): the same (loss (E,), {name: grad} or None, dL/dC or None, predictions)."""
     from cernet_cli.model.bptt_numba import member
 
+    _one_blas_thread()
     E, B, T, D = net.E, C.shape[1], y.shape[2], y.shape[3]
     weight = 1.0 / (B * T) if weight is None else weight  # the mean over steps and takes
     w = weight.detach().numpy() if torch.is_tensor(weight) else np.full(T, float(weight), np.float32)
@@ -261,6 +267,7 @@ def numba_local_pass(net, C: torch.Tensor, y: torch.Tensor, alpha_x: float, alph
     ``release_member``): (released loss (E,), Eq. 7 loss (E,), {name: delta}, predictions)."""
     from cernet_cli.model.bptt_numba import release_member
 
+    _one_blas_thread()
     E, B, T, D = net.E, C.shape[1], y.shape[2], y.shape[3]
     weights = _weights(net, [float(alpha_x)] + [float(alpha_h)] * (net.n_layers - 1))
     Cn, yn = _inputs(net, C, y)
