@@ -122,10 +122,10 @@ def check_classes(mem, ds: Dataset, what: str = "the calibration data") -> None:
     raise DatasetError(f"{what} does not hold the model's classes ({', '.join(mem.classes)[:60]}): {'; '.join(parts)}")
 
 
-# --- sittings: the session that recorded each take -----------------------------------------------
+# --- sittings: which recording (a file's first, or a resumed one) made each take -----------------------------------------------
 def take_sittings(ds: Dataset, where: str | None = None) -> np.ndarray:
     """(K,) int: each take's sitting, ``ds.takes[k]["sitting"]`` (``cernet record``: 0 for a file's
-    first session, one more for each resumed one; LeRobot export and import carry it), 0 where a
+    first recording, one more for each resumed one; LeRobot export and import carry it), 0 where a
     take has no record or no sitting (a file from before sittings: one sitting).  A sitting that is
     not a whole number >= 0 is a DatasetError naming the take (``where``: the file, for the message)."""
     out = np.zeros(len(ds), dtype=np.int64)
@@ -135,13 +135,15 @@ def take_sittings(ds: Dataset, where: str | None = None) -> np.ndarray:
             continue
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             at = where or (str(ds.path) if ds.path is not None else "the dataset")
-            raise DatasetError(f"{at}: take {k} has sitting {v!r}; a sitting is a whole number >= 0 (0: the first session)")
+            raise DatasetError(
+                f"{at}: take {k} has sitting {v!r}; a sitting is a whole number >= 0 (0: the file's first recording)"
+            )
         out[k] = v
     return out
 
 
 def next_sitting(ds: Dataset | None) -> int:
-    """The sitting a new session of a recording gets: 0 for a new file, else one more than its last."""
+    """The sitting a resumed recording's takes get: 0 for a new file, else one more than its last."""
     return 0 if ds is None or not len(ds) else int(take_sittings(ds).max()) + 1
 
 

@@ -3,7 +3,7 @@
 For each letter: home -> compliant -> countdown (the person takes the arm to the start; the
 simulator's demonstrator does it here) -> ``steps`` samples of ``observe()`` at the control
 period (20 Hz), the arm moved by hand -> stiffen (hold) -> home.  Every finished letter is
-written to disk at once (atomically, ``save_dataset``), so an interrupted session keeps all the
+written to disk at once (atomically, ``save_dataset``), so an interrupted recording keeps all the
 finished letters and a second run resumes where it stopped.
 
 On a simulator with a demonstrator (``features.can_demonstrate``), the person is simulated: it
@@ -14,13 +14,13 @@ where the backend reports them) and its timestamp (seconds since the letter's fi
 the simulated clock on a simulator, the wall clock on a robot): the dataset's optional
 ``joints``/``joint_names``/``timestamps`` (see ``cernet_cli.data.dataset``).
 
-The metadata says what made the takes: ``robot``, ``frame``, ``dt`` and ``sessions`` (per session
+The metadata says what made the takes: ``robot``, ``frame``, ``dt`` and ``sessions`` (per recording run
 its backend, the backend's options, the simulated person's ``seed`` among them, and its first
-take).  A session resumes a file only on the same robot, frame and dt (``check_resume``).
+take).  A recording resumes a file only on the same robot, frame and dt (``check_resume``).
 
 Each take's record (the dataset's ``takes``) says when it was recorded: ``recorded_at``, the wall
-clock at its first sample (ISO 8601 with the time zone), and ``sitting``, the session that recorded
-it: 0 for a file's first session, one more than the file's last for each resumed one
+clock at its first sample (ISO 8601 with the time zone), and ``sitting``, the recording run that made
+it: 0 for a file's first, one more than the file's last for each resumed one
 (``data.provenance.next_sitting``; the takes of a file recorded before sittings are sitting 0, with
 no time).  Calibration leaves one sitting out where a file holds several (``inference.synthesis``).
 """
@@ -44,7 +44,7 @@ from cernet_cli.robot.loop import ControlLoop
 
 DEFAULT_NAME = "demonstrations.npz"
 MIN_EXTENT = MIN_TAKE_EXTENT  # m: a take whose tip spans less than this on every axis drew nothing
-RETAKES = 2  # a refused take is asked for again this many times, then the session stops
+RETAKES = 2  # a refused take is asked for again this many times, then the recording stops
 
 
 def resolve_out(out: str | Path) -> Path:
@@ -61,10 +61,10 @@ def resolve_out(out: str | Path) -> Path:
 class RecordResult:
     path: Path | None
     dataset: Dataset | None
-    recorded: list[str] = field(default_factory=list)  # letters recorded in this session
+    recorded: list[str] = field(default_factory=list)  # letters recorded by this run
     skipped: list[str] = field(default_factory=list)  # already on disk (resume)
     interrupted: bool = False
-    sitting: int | None = None  # the sitting of this session's takes (0: a new file; resumed: one more)
+    sitting: int | None = None  # the sitting of this run's takes (0: a new file; resumed: one more)
 
     def summary(self) -> dict:
         return {
@@ -146,7 +146,7 @@ def log_sample(log: dict, backend: Backend, t: int, start: float) -> None:
 
 
 def wall_clock() -> str:
-    """Now, as ISO 8601 with the local time zone (microseconds: takes of one session sort by it)."""
+    """Now, as ISO 8601 with the local time zone (microseconds: takes of one recording sort by it)."""
     from datetime import datetime
 
     return datetime.now().astimezone().isoformat()
@@ -174,8 +174,8 @@ def logged_arrays(log: dict) -> tuple[list[str] | None, np.ndarray | None, np.nd
 
 
 class _Extras:
-    """The optional per-step arrays of a recording session, kept only while every trajectory has
-    them, and the take records (``take_records``; this session's takes: ``sitting``)."""
+    """The optional per-step arrays of a recording, kept only while every trajectory has
+    them, and the take records (``take_records``; this run's takes: ``sitting``)."""
 
     def __init__(self, old: Dataset | None = None, sitting: int = 0):
         self.names = None if old is None else old.joint_names
@@ -205,13 +205,13 @@ class _Extras:
 
 
 def _save(ds: Dataset, path: Path, before: Dataset | None) -> None:
-    """Write the session so far; a full disk stops it, saying what the file still holds (``before``)."""
+    """Write the recording so far; a full disk stops it, saying what the file still holds (``before``)."""
     try:
         save_dataset(ds, path)
     except OSError as e:
         held = "nothing" if before is None else f"{len(before)} demonstration(s) ({''.join(dict.fromkeys(before.labels))})"
         raise OSError(
-            f"could not write {path} ({e.strerror or e}), so the session stopped before the next letter; the file keeps {held}"
+            f"could not write {path} ({e.strerror or e}), so the recording stopped before the next letter; the file keeps {held}"
         ) from None
 
 
@@ -248,14 +248,14 @@ def check_resume(old: Dataset, path: Path, backend: Backend) -> None:
     ]
     if differ:
         raise DatasetError(
-            f"{path} was recorded with {_describe(have)}; this session records {_describe(now)}: resuming would "
+            f"{path} was recorded with {_describe(have)}; this recording is {_describe(now)}: resuming would "
             f"mix the two in one file ({' and '.join(differ)} {'differs' if len(differ) == 1 else 'differ'}); "
             "use another --out, or --fresh to replace it"
         )
 
 
 def _resumed(path: Path, steps: int, backend: Backend) -> Dataset:
-    """The recording a session resumes: the same number of steps, robot, frame and dt."""
+    """The recording this run resumes: the same number of steps, robot, frame and dt."""
     old = load_dataset(path)
     if old.steps != steps:
         raise DatasetError(f"{path} holds {old.steps}-step trajectories, not {steps}; use another --out")
@@ -270,7 +270,7 @@ def _sessions(metadata: dict) -> list:
 
 
 def _session(backend: Backend, old: Dataset | None) -> dict:
-    """This session's entry in the metadata's ``sessions``: a resumed recording is a new sitting."""
+    """This run's entry in the metadata's ``sessions``: a resumed recording is a new sitting."""
     first = 0 if old is None else len(old)
     return {"backend": backend.name, "options": _plain(backend.opts), "first_take": first, "sitting": next_sitting(old)}
 
@@ -282,7 +282,7 @@ def _plain(opts: dict) -> dict:
 
 @dataclass
 class RecordOptions:
-    """How a recording session runs and what it calls (``record``): ``record(..., options=
+    """How a recording runs and what it calls (``record``): ``record(..., options=
     RecordOptions(...))`` is the API; the keyword form ``record(..., repeats=2, on_step=f)`` sets
     the same fields.
 
@@ -328,7 +328,7 @@ def record(
     ``metadata``, ``min_extent``, ``countdown``, ``on_letter``, ``on_step``, ``on_refused``).
     Ctrl-C stops after saving every finished letter (``interrupted`` in the result).
     A take whose tip spans less than ``min_extent`` m is refused (``on_refused(letter, why)``)
-    and asked for again; after ``RETAKES`` more a ``DatasetError`` stops the session.
+    and asked for again; after ``RETAKES`` more a ``DatasetError`` stops the recording.
     """
     o = RecordOptions.of(options, settings)
     repeats, countdown, on_step = o.repeats, o.countdown, o.on_step

@@ -34,10 +34,10 @@ The rule (measured in docs/evaluation.md "Defaults from the data"; `cernet train
   ``prefix_share`` 0.5, at ``MINI_BATCH`` (lr 2e-2, the feedback at 0 from a quarter of the
   epochs: three quarters of them train the open-loop regeneration): PbDlib 5-shot 5,500 epochs
   (22,000 Adam steps), 10-shot 2,800.
-  Measured in docs/evaluation.md "A smaller network, more epochs" (the twelfth session, one
+  Measured in docs/evaluation.md "A smaller network, more epochs" (one
   thread, load 2-3): PbDlib 3-shot seeds 0 / 1 fidelity 0.45 / 0.48 in 692 / 888 s, against C's
   0.83 / 0.97 in 465-598 s; Top-1 at 25 % 0.77 / 0.76, AUROC 0.83-0.84, as with C.  5-shot
-  ("Batches of 39, a higher rate, an earlier open loop", the thirteenth session): seeds 0 / 1
+  ("Batches of 39, a higher rate, an earlier open loop"): seeds 0 / 1
   0.47 / 0.48 in 834 / 823 s (batches of 26 at 1.5e-2 and feedback to half the epochs, 5,000
   epochs: 0.475 / 0.55 in 1,015-1,032 s); Top-1 0.81 / 0.97-0.98 / 1 / 1, AUROC at 25 % 0.86.
   The earlier recipes' numbers are in the sections before it.  ``--epochs-scale K``
@@ -54,14 +54,14 @@ from collections import Counter
 PRESET = "C"  # one take per class: the paper's single-large (300 units)
 NETWORK = {"nodes": [100], "tau": [10.0], "alpha": [1e-2]}  # several takes: one layer of 100 (C's tau and alpha)
 ONE_TAKE = {"lr": 1.5e-2, "schedule": "constant", "epochs": 2000}
-# (the twelfth session: 100 units train an epoch ~2.2x faster than C's 300 on one core and reach the
+# (docs/evaluation.md "A smaller network, more epochs": 100 units train an epoch ~2.2x faster than C's 300 on one core and reach the
 # same fidelity per epoch, so the budgets are those of ~13-15 min; with C they were 4,000 x 78 x 100
 # and 1,700 x 130 x 100, ~8-10 min: docs/evaluation.md "A smaller network, more epochs")
 TAKE_STEP_BUDGET = 12000 * 78 * 100  # take-steps x epochs of a full-batch run: PbDlib 3-shot (78 takes of 100 steps) 12,000
 FULL_BATCH_STEPS = 9000  # fewer full-batch epochs (= Adam steps) than this in the budget: mini-batches
 BATCH = 39  # takes per mini-batch (PbDlib 5-shot: 4 Adam steps an epoch)
 BATCH_STEP_BUDGET = 5500 * 130 * 100  # take-steps x epochs of a mini-batch run: PbDlib 5-shot (130 takes) 5,500
-# the mini-batches' rate and feedback schedule (the thirteenth session, PbDlib 5-shot seed 1 at 6,000
+# the mini-batches' rate and feedback schedule (docs/evaluation.md "Batches of 39, a higher rate, an earlier open loop", PbDlib 5-shot seed 1 at 6,000
 # epochs of 39: fidelity 0.513 at 1.5e-2 and alpha_decay 0.5; 0.459 at 2e-2; 0.480 with the feedback at
 # 0 from a quarter; both at 5,500: seeds 0 / 1 0.47 / 0.48 in ~14 min; batches of 26 at 5,000 epochs:
 # 0.475 / 0.55 in ~17 min). Full batches keep 1.5e-2 and half: there the same gave a sharper memory
