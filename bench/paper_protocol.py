@@ -19,6 +19,15 @@ loop, open loop beside it, on sim and on the physics body where evaluated; mean 
 axes x seeds, per seed and per letter), and the paper's single-vs-multi tests (Mann-Whitney U on
 per-letter DTW, one value per letter and seed) for every size whose two presets are finished.
 Nothing in these files comes from a run shorter than the sweep's epochs.
+
+The screening step (paper Sec. 4.3: "all 60 trained network instances were first evaluated in
+simulation to verify closed-loop prediction stability across the full set of 26 alphabet
+characters"; four presets, B C E F, went on to the robot): every seed of every finished run draws
+the 26 letters in closed loop on the kinematic simulator (``sim``), and a letter counts as drawn
+stably when the loop finished it (no safety stop, no NaN) and the path's DTW-nearest training
+letter is the letter itself (legible: closer to its own letter than to any other). A network
+passes when all 26 are. The physics column is then given again over the networks that passed,
+for the paper's four presets (cached in ``<sweep>/_eval/<run>.screen.json``).
 """
 
 from __future__ import annotations
@@ -83,6 +92,67 @@ def columns(ev: dict, preset: str) -> tuple[dict | None, dict | None]:
     return sim, physics
 
 
+def screen(run: Path, work: Path) -> dict:
+    """The screening step for one run folder: per seed, which letters the closed loop on the
+    kinematic simulator drew stably (finished and DTW-nearest its own training letter)."""
+    js = work / f"{run.name}.screen.json"
+    if js.exists():
+        return json.loads(js.read_text())
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.data.reference import reference_array
+    from cernet_cli.experiments.tables import closed_loop_going_on
+    from cernet_cli.metrics.dtw import nearest_letters
+    from cernet_cli.model.memory import load_model
+    from cernet_cli.robot.loop import session
+    from cernet_cli.robot.registry import make_backend
+    from cernet_cli.training.runs import load_run
+
+    ds = load_dataset(PAPER_DATA).first_per_class()
+    seeds = []
+    be = make_backend("sim", {})
+    with session(be):
+        for s in load_run(run).seeds:
+            mem = load_model(run, seed=s)
+            labels = [c for c in mem.classes if c in ds.classes]
+            ref = reference_array(ds, labels, mem.steps)
+            failed: list = []
+            observed = closed_loop_going_on(mem, be, labels, failed, seed=s)
+            finished = np.isfinite(observed).all(axis=(1, 2))
+            nearest = ["" for _ in labels]
+            margin = [float("nan") for _ in labels]  # DTW to its own letter / to the nearest other
+            if finished.any():
+                got, D = nearest_letters(observed[finished], ref, labels)
+                for j, i in enumerate(np.flatnonzero(finished)):
+                    nearest[i] = got[j]
+                    others = np.delete(D[j], i)
+                    margin[i] = float(D[j, i] / others.min())
+            stable = [bool(f and n == c) for f, n, c in zip(finished, nearest, labels)]
+            seeds.append(
+                {
+                    "seed": int(s),
+                    "passes": all(stable) and len(stable) == 26,
+                    "stable": int(sum(stable)),
+                    "letters": labels,
+                    "unstable": [c for c, ok in zip(labels, stable) if not ok],
+                    "read_as": {c: n for c, n, ok in zip(labels, nearest, stable) if not ok},
+                    "margin": [round(m, 4) for m in margin],
+                    "safety_stops": failed,
+                }
+            )
+    res = {"run": run.name, "backend": "sim", "seeds": seeds}
+    write_json(js, res, indent=1)
+    return res
+
+
+def _screened(column: dict | None, seeds: list[int], passing: list[int]) -> dict | None:
+    """A Table III column over the networks that passed the screening only."""
+    if not column or not passing:
+        return None
+    keep = [seeds.index(s) for s in passing if s in seeds]
+    d = np.asarray(column["per_letter_seed"], float)[keep]
+    return {"seeds": passing, "closed_mean": float(d.mean()), "closed_sd": float(d.std(ddof=1)) if d.size > 1 else 0.0}
+
+
 def _seed_losses(run: Path, key: str) -> list[float] | None:
     vals = [json.loads(p.read_text()).get(key) for p in sorted(run.glob("seed_*.json")) if p.stem[5:].isdigit()]
     return [float(v) for v in vals] if vals and all(isinstance(v, (int, float)) for v in vals) else None
@@ -103,6 +173,17 @@ def collect(sweep: Path, backend: str) -> dict:
             row["min_loss_released"] = _seed_losses(sweep / r["run"], "min_loss_released")
             row["sim"], row["physics"] = columns(ev, r["preset"])
             row["evaluated_on"] = ev.get("backend")
+            sc = screen(sweep / r["run"], work)
+            passing = [x["seed"] for x in sc["seeds"] if x["passes"]]
+            row["screening"] = {
+                "backend": sc["backend"],
+                "passing": passing,
+                "n": len(sc["seeds"]),
+                "stable_letters": {str(x["seed"]): x["stable"] for x in sc["seeds"]},
+                "unstable": {str(x["seed"]): x["read_as"] for x in sc["seeds"] if x["unstable"]},
+                "worst_margin": max((m for x in sc["seeds"] for m in x["margin"] if m == m), default=None),
+            }
+            row["physics_screened"] = _screened(row["physics"], row["seeds"], passing)
         out.setdefault(rule, {})[r["preset"]] = row
     return out
 
@@ -184,6 +265,26 @@ def markdown(rule: str, rows: dict, found: list[dict], meta: dict) -> str:
                 f"| {t['column']} | {t['single']}–{t['multi']} | {10 * t['mean_single']:.3f} / {10 * t['mean_multi']:.3f} | "
                 f"{'yes' if t['multi_better'] else 'no'} | {t['u']:.0f} | {t['p_two_sided']:.2g} | {t['p_multi_lower']:.2g} |"
             )
+    screened = [(p, rows[p]) for p in "ABCDEF" if p in rows and rows[p].get("screening")]
+    if screened:
+        lines += [
+            "",
+            "Screening (paper Sec. 4.3): every network draws the 26 letters in closed loop on `sim`; a letter is drawn",
+            "stably when the loop finished it and its DTW-nearest training letter is itself. Networks passing (of the seeds),",
+            "letters drawn stably per network (min–max), the worst ratio of a path's DTW to its own letter over that to the",
+            "nearest other letter (< 1: legible), and the physics column again over the networks that passed:",
+            "",
+        ]
+        lines += [
+            "| preset | networks passing | stable letters | worst DTW ratio own/other | DTW physics closed ×10⁻¹, passing only |"
+        ]
+        lines += ["|---|---:|---:|---:|---:|"]
+        for p, r in screened:
+            sc, ph = r["screening"], r.get("physics_screened")
+            st = list(sc["stable_letters"].values())
+            cell = f"{10 * ph['closed_mean']:.3f} ± {10 * ph['closed_sd']:.3f} (n={len(ph['seeds'])})" if ph else "–"
+            wm = f"{sc['worst_margin']:.2f}" if sc["worst_margin"] is not None else "–"
+            lines.append(f"| {p} | {len(sc['passing'])} / {sc['n']} | {min(st)}–{max(st)} | {wm} | {cell} |")
     return "\n".join(lines) + "\n"
 
 
