@@ -10,7 +10,7 @@ Every number comes from the CLI a user runs, one call per seed and way of inferr
 backend's simulated person moves the compliant arm along the training letter itself, as the paper's
 experimenter did), with
   defaults   nothing else: the tool's own recogniser (synthesis, calibrated confidence);
-  release    ``--recipe release``: the authors' released rule (SPEC.md 2.2: past reconstruction
+  release    ``--recipe release``: the authors' released rule (cernet_cli/inference/release.py: past reconstruction
              over the whole past, 15 iterations a step, the local C step on raw C, C0 = 0.05 N(0,1));
   paper      ``--recipe paper``: the paper's text (sgd on raw C, alpha_c 2.5e-2, W 50).
 The paper ran one model (its best F); this runs every seed of the run and gives the mean, the spread
