@@ -88,7 +88,9 @@ def best_cv(X: np.ndarray, ok: np.ndarray):
 
 def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.inference import synthesis as S
+    from cernet_cli.inference import calibration as Cal
+    from cernet_cli.inference import recognisers as Rec
+    from cernet_cli.inference import temperature as Temp
     from cernet_cli.model.memory import load_model
 
     t0 = time.perf_counter()
@@ -97,21 +99,21 @@ def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
     train = load_dataset(train_path)
     keep = [i for i, lab in enumerate(train.labels) if lab in mem.classes]
     x, labels = train.trajectories[keep].astype(np.float64), [train.labels[i] for i in keep]
-    cal, why = S.find_calibration(mem, cfg, save=False)  # what `cernet infer` uses (its stored calibration, if any)
+    cal, why = Cal.find_calibration(mem, cfg, save=False)  # what `cernet infer` uses (its stored calibration, if any)
     if cal is None:
         raise SystemExit(f"[{name}] no calibration for {model}: {why}")
     obs, qlabels = queries(mem, train, query_spec)
     truth = np.array(mem.class_ids(qlabels))
-    Cq = S.synthesis_batch(mem, obs, cfg, cal).cost_history.astype(np.float64)
-    tau = S.temperature_curve(cfg, cal).per_step(Cq.shape[1])
-    _, Cc, ct = S.calibration_costs(mem, cfg, cal, x, np.array(mem.class_ids(labels)), S.CalibrationFit())
+    Cq = Rec.synthesis_batch(mem, obs, cfg, cal).cost_history.astype(np.float64)
+    tau = Temp.temperature_curve(cfg, cal).per_step(Cq.shape[1])
+    _, Cc, ct = Cal.calibration_costs(mem, cfg, cal, x, np.array(mem.class_ids(labels)), Cal.CalibrationFit())
     Cc = Cc.astype(np.float64)
     rows = []
     for frac in FRACTIONS:
         tq, tc = int(round(frac * Cq.shape[1])) - 1, int(round(frac * Cc.shape[1])) - 1
         ok, okc = Cq[:, tq].argmin(1) == truth, Cc[:, tc].argmin(1) == ct
         row = {"fraction": frac, "top1": float(ok.mean()), "calibration_top1": float(okc.mean()), "n_errors": int((~ok).sum())}
-        row["p(top)"] = auroc(S.probabilities(Cq[:, tq], tau[tq]).max(1), ok)
+        row["p(top)"] = auroc(Temp.probabilities(Cq[:, tq], tau[tq]).max(1), ok)
         Xc, Xq = cost_features(Cc, tc, False), cost_features(Cq, tq, False)
         row["calib-fit"] = None if okc.all() or not okc.any() else auroc(fit_logistic(Xc, okc.astype(float), 1.0)(Xq), ok)
         Xh = cost_features(Cq, tq, True)

@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 
 from cernet_cli.data.dataset import load_dataset  # noqa: E402
 from cernet_cli.experiments.fidelity import model_fidelity  # noqa: E402
-from cernet_cli.inference.synthesis import generate  # noqa: E402
+from cernet_cli.inference.hypotheses import generate
 from cernet_cli.model.memory import load_model  # noqa: E402
 from cernet_cli.report.figures import to_page_xy  # noqa: E402
 

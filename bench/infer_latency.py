@@ -64,8 +64,9 @@ def live_trial(mem, cfg, traj):
 def synthesis_live(mem, settings: str, data, n_trials: int) -> dict:
     """Per-step wall / CPU time of live synthesis with each refinement setting (0 = off)."""
     from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.inference.calibration import calibration_for
     from cernet_cli.inference.config import InferConfig
-    from cernet_cli.inference.synthesis import SynthesisRecogniser, calibration_for
+    from cernet_cli.inference.recognisers import SynthesisRecogniser
 
     train = load_dataset(data) if data else None
     out = {}

@@ -101,7 +101,7 @@ def model_for(name: str, train, a) -> tuple[object, dict]:
 
 
 def live_step_ms(mem, cfg, cal, trial) -> dict:
-    from cernet_cli.inference.synthesis import SynthesisRecogniser
+    from cernet_cli.inference.recognisers import SynthesisRecogniser
 
     t0 = time.perf_counter()
     rec = SynthesisRecogniser(mem, cfg, len(trial), cal)
@@ -206,8 +206,9 @@ def learned_peers(peers: set, x, lab, obs, labels, a) -> dict:
 def run_protocol(name: str, a) -> dict:
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_eval
     from cernet_cli.experiments.recognise import simulated_trials
+    from cernet_cli.inference.calibration import calibration_for
     from cernet_cli.inference.config import InferConfig
-    from cernet_cli.inference.synthesis import calibration_for, synthesis_batch
+    from cernet_cli.inference.recognisers import synthesis_batch
     from cernet_cli.metrics.calibration import by_fraction, early_decisions
     from cernet_cli.metrics.recognition import accuracy_vs_fraction
     from cernet_cli.robot.registry import make_backend

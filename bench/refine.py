@@ -52,8 +52,9 @@ def queries(name, a, train, mem):
 
 def run_protocol(name: str, a) -> dict:
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_eval
+    from cernet_cli.inference.calibration import calibration_for
     from cernet_cli.inference.config import InferConfig
-    from cernet_cli.inference.synthesis import calibration_for, synthesis_batch
+    from cernet_cli.inference.recognisers import synthesis_batch
     from cernet_cli.metrics.recognition import accuracy_vs_fraction
     from cernet_cli.model.memory import load_model
 

@@ -16,7 +16,9 @@ import numpy as np
 from cernet_cli import load_model
 from cernet_cli.data.dataset import load_dataset
 from cernet_cli.files import write_json
-from cernet_cli.inference import synthesis as S
+from cernet_cli.inference import calibration as Cal
+from cernet_cli.inference import hypotheses as Hyp
+from cernet_cli.inference import recognisers as Rec
 from cernet_cli.inference.config import InferConfig
 from cernet_cli.metrics.fidelity import fidelity_ratio
 from cernet_cli.metrics.recognition import accuracy_vs_fraction
@@ -32,16 +34,16 @@ def main(a) -> None:
         print("this model holds no take codes for these takes (trained without --take-codes?)")
         del variants["learnt"]
     t0 = time.perf_counter()
-    variants["fitted"] = S.fit_demo_C(mem, mem.to_norm(x), cls, 300)
+    variants["fitted"] = Hyp.fit_demo_C(mem, mem.to_norm(x), cls, 300)
     print(f"fitted 300 Adam steps x {len(x)} takes in {time.perf_counter() - t0:.0f} s")
     variants["onehot"] = None
     qx, truth = np.asarray(q.trajectories, dtype=np.float64), np.array(mem.class_ids(list(q.labels)))
     out = {}
     for name, C in variants.items():
         Cg = np.eye(len(mem.classes))[cls] if C is None else C
-        fid = fidelity_ratio(mem.from_norm(S.generate(mem, Cg, x.shape[1])), x, labels)
-        cal = S.calibrate(mem, x, labels, InferConfig(), demos=C is not None, demo_C=C)
-        acc = accuracy_vs_fraction(S.recognise_batch(mem, qx, InferConfig(), cal).probabilities, truth)
+        fid = fidelity_ratio(mem.from_norm(Hyp.generate(mem, Cg, x.shape[1])), x, labels)
+        cal = Cal.calibrate(mem, x, labels, InferConfig(), demos=C is not None, demo_C=C)
+        acc = accuracy_vs_fraction(Rec.recognise_batch(mem, qx, InferConfig(), cal).probabilities, truth)
         top1 = [r["top1"] for r in acc]
         out[name] = {"fidelity": fid["ratio"], "top1": top1, "fractions": [r["fraction"] for r in acc]}
         print(f"{name:8s} fidelity {fid['ratio']:.3f}  Top-1 " + " / ".join(f"{v:.3f}" for v in top1), flush=True)

@@ -1,7 +1,7 @@
 """`python bench/take_drift.py DATA`: do a person's takes drift, and does it reach the calibration?
 
 Recognition's temperature is fitted on the training takes, each scored against the other takes
-of its class (``inference/synthesis.calibrate``). That is right if a new take lies as far from the
+of its class (``inference.calibration.calibrate``). That is right if a new take lies as far from the
 stored takes as a training take lies from its siblings. This bench measures it on the data alone
 (no network), by DTW (dtaidistance, positions in metres) on the first 25 % and on 100 % of each take:
 

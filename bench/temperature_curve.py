@@ -36,7 +36,7 @@ FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
 
 def fits():
-    from cernet_cli.inference.synthesis import CalibrationFit
+    from cernet_cli.inference.calibration import CalibrationFit
 
     return {
         "flat-all": CalibrationFit(kind="flat", fractions=FRACTIONS, takes="all"),  # before: calibrate's old fit
@@ -76,14 +76,9 @@ def run_case(name: str, model: str, train_path: str, query_spec: str) -> dict:
     from dataclasses import replace
 
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.inference.synthesis import (
-        CalibrationFit,
-        calibrate,
-        fit_temperature_curve,
-        probabilities,
-        synthesis_batch,
-        temperature_curve,
-    )
+    from cernet_cli.inference.calibration import CalibrationFit, calibrate
+    from cernet_cli.inference.recognisers import synthesis_batch
+    from cernet_cli.inference.temperature import fit_temperature_curve, probabilities, temperature_curve
     from cernet_cli.metrics.calibration import by_fraction
     from cernet_cli.model.memory import load_model
 

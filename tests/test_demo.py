@@ -49,10 +49,10 @@ def test_demo_writes_one_report_folder(tmp_path):
 def test_demo_calibrates_before_the_recognition_bar_starts(tmp_path, monkeypatch):
     """The calibration (~13 s for 26 letters) is its own step: inside the steps' bar it made the
     first step's ETA read 20 minutes for a recognition of a few seconds."""
-    import cernet_cli.inference.synthesis as S
     import cernet_cli.progress as P
+    from cernet_cli.inference import calibration as Cal
 
-    order, real_fit, real_steps = [], S.find_calibration, P.Reporter.steps
+    order, real_fit, real_steps = [], Cal.find_calibration, P.Reporter.steps
 
     def fit(*a, **kw):
         order.append("calibrate")
@@ -62,7 +62,7 @@ def test_demo_calibrates_before_the_recognition_bar_starts(tmp_path, monkeypatch
         order.append(label)
         return real_steps(self, label, *a, **kw)
 
-    monkeypatch.setattr(S, "find_calibration", fit)
+    monkeypatch.setattr(Cal, "find_calibration", fit)
     monkeypatch.setattr(P.Reporter, "steps", steps)
     args = ["demo", "--epochs", "20", "--letters", "bk", "--letter-trials", "1", "--out", str(tmp_path / "d")]
     r = CliRunner().invoke(app, args)

@@ -84,29 +84,43 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+def _imported(node, me: str) -> list[str]:
+    """The module names an import statement names: ``from a.b import c`` names a.b and a.b.c (c may
+    be a module); a relative import is resolved against ``me``'s package."""
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names]
+    if not isinstance(node, ast.ImportFrom):
+        return []
+    base = node.module or ""
+    if node.level:
+        package = me.split(".")[: len(me.split(".")) - node.level]
+        base = ".".join(package + ([base] if base else []))
+    return [base] + [f"{base}.{a.name}".lstrip(".") for a in node.names]
+
+
+def _edges(source: str, me: str, names: set[str]) -> set[str]:
+    """The package's modules ``me`` imports, at the top or inside a function (both are edges: a lazy
+    import only hides a circle until the function runs); importing a package above itself is none."""
+    edges = set()
+    for node in ast.walk(ast.parse(source)):
+        edges |= {m for m in _imported(node, me) if m in names and m != me and not me.startswith(m + ".")}
+    return edges
+
+
 def _import_graph() -> dict[str, set[str]]:
-    """module -> the cernet_cli modules it imports, at the top or inside a function (both are
-    edges: a lazy import only hides a circle until the function runs)."""
+    """module -> the cernet_cli modules it imports (``_edges``)."""
     names = {_module_name(p) for p in _modules()}
-    graph: dict[str, set[str]] = {}
-    for p in _modules():
-        me = _module_name(p)
-        edges = set()
-        for node in ast.walk(ast.parse(p.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                mods = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
-            elif isinstance(node, ast.Import):
-                mods = [a.name for a in node.names]
-            else:
-                continue
-            edges |= {m for m in mods if m in names and m != me and not me.startswith(m + ".")}
-        graph[me] = edges
-    return graph
+    return {_module_name(p): _edges(p.read_text(), _module_name(p), names) for p in _modules()}
 
 
 def _cycles(graph: dict[str, set[str]], within: tuple[str, ...]) -> list[list[str]]:
-    """Every strongly connected set of more than one module among ``within`` (Tarjan)."""
-    sub = {m: {n for n in e if n.startswith(within)} for m, e in graph.items() if m.startswith(within)}
+    """Every strongly connected set of more than one module among ``within`` (packages: each with
+    the modules under it; Tarjan)."""
+
+    def inside(m: str) -> bool:
+        return any(m == w or m.startswith(w + ".") for w in within)
+
+    sub = {m: {n for n in e if inside(n)} for m, e in graph.items() if inside(m)}
     index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
 
     def visit(v):
@@ -137,9 +151,38 @@ def _cycles(graph: dict[str, set[str]], within: tuple[str, ...]) -> list[list[st
     return out
 
 
-@pytest.mark.parametrize("floor", ["cernet_cli.training", "cernet_cli.data"])
-def test_no_import_circle(floor):
-    assert _cycles(_import_graph(), (floor,)) == []
+def _packages() -> list[str]:
+    """cernet_cli and every subpackage of it."""
+    return sorted(_module_name(p) for p in _modules() if p.name == "__init__.py")
+
+
+@pytest.mark.parametrize("package", _packages())
+def test_no_import_circle(package):
+    """No import circle in any subpackage, nor across them (``cernet_cli`` itself: the whole graph)."""
+    assert _cycles(_import_graph(), (package,)) == []
+
+
+def test_every_subpackage_is_checked_for_circles():
+    assert {"cernet_cli", "cernet_cli.inference", "cernet_cli.training", "cernet_cli.data", "cernet_cli.cli"} <= set(_packages())
+
+
+def test_the_import_graph_sees_every_kind_of_import():
+    """Top-level and function-level imports, ``from package import module``, ``import a.b``,
+    relative imports; a circle of three modules is found, and one outside the package asked is not."""
+    names = {"p", "p.a", "p.b", "p.c", "p.d", "q", "q.x", "q.y"}
+    src = {
+        "p.a": "from p.b import thing\n",
+        "p.b": "def f():\n    from p import c\n",
+        "p.c": "import p.a\nfrom . import d\n",
+        "p.d": "from .. import q\nfrom p import a\n",
+        "q.x": "from q import y\n",
+        "q.y": "def g():\n    import q.x\n",
+    }
+    graph = {m: _edges(s, m, names) for m, s in src.items()}
+    assert graph == {"p.a": {"p.b"}, "p.b": {"p.c"}, "p.c": {"p.a", "p.d"}, "p.d": {"q", "p.a"}, "q.x": {"q.y"}, "q.y": {"q.x"}}
+    assert _cycles(graph, ("p",)) == [["p.a", "p.b", "p.c", "p.d"]]
+    assert _cycles(graph, ("q",)) == [["q.x", "q.y"]]
+    assert _cycles(graph, ("p.b",)) == []
 
 
 # functions over 8 parameters allowed outside the CLI (settings travel as one object): the older
@@ -148,7 +191,6 @@ MANY_PARAMS_OK: set[tuple[str, str]] = {
     ("cernet_cli/experiments/generate.py", "generate"),
     ("cernet_cli/experiments/perturb.py", "perturb"),
     ("cernet_cli/experiments/recognise.py", "recognise"),
-    ("cernet_cli/inference/synthesis.py", "calibrate"),
     ("cernet_cli/model/bptt.py", "loss_and_grads"),
 }
 

@@ -328,14 +328,14 @@ def test_fifo_as_every_cli_input(model, tmp_path):
 
     with pytest.raises(ResumeError, match="not a regular file"):
         load_state(out, {})
-    from cernet_cli.inference.synthesis import load_calibration
+    from cernet_cli.inference.calibration import load_calibration
     from cernet_cli.model.memory import load_model
 
     run = tmp_path / "m"
     shutil.copytree(model, run)
     os.mkfifo(run / "seed_00.recognition.json")
     assert load_calibration(load_model(run)) is None  # not read, not hung
-    from cernet_cli.inference.synthesis import Calibration, save_calibration
+    from cernet_cli.inference.calibration import Calibration, save_calibration
 
     save_calibration(load_model(run), Calibration(2.0))  # replaced by a file: the write never blocks on it
     assert load_calibration(load_model(run)).temperature == 2.0
@@ -620,7 +620,7 @@ def test_checkpoint_refusals(model, tmp_path):
 
 
 def test_calibration_temperature_refused():
-    from cernet_cli.inference.synthesis import Calibration
+    from cernet_cli.inference.calibration import Calibration
 
     for t in (float("nan"), -1.0, 0.0, float("inf")):
         with pytest.raises(ValueError, match="temperature"):

@@ -241,8 +241,8 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
     from safetensors.torch import load_file
 
     from cernet_cli import load_model
+    from cernet_cli.inference.calibration import find_calibration
     from cernet_cli.inference.config import InferConfig
-    from cernet_cli.inference.synthesis import find_calibration
     from cernet_cli.training.bptt_adam import train
 
     ds = takes(2)

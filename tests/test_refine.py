@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+from cernet_cli.inference import config as Cfg
+from cernet_cli.inference import costs as Costs
+from cernet_cli.inference import hypotheses as Hyp
+from cernet_cli.inference import recognisers as Rec
 from cernet_cli.inference import refine as R
+from cernet_cli.inference.config import InferConfig
 from cernet_cli.model.network import CERNet, ModelConfig
 
 
@@ -85,8 +90,6 @@ def test_compiled_dtw_is_dtaidistance(band):
 def _between_case(refine=2, refine_prior=1e-3, **kw):
     """An untrained network with two stored takes of class 'a' (C = 2 e_a +- d) and one of 'b';
     the query is the generation of the take halfway between the two of 'a', slowed a little."""
-    from cernet_cli.inference import synthesis as S
-    from cernet_cli.inference.config import InferConfig
     from cernet_cli.model.memory import MotorMemory
 
     net = _net([20, 8], K=3, seed=3).float()
@@ -95,17 +98,17 @@ def _between_case(refine=2, refine_prior=1e-3, **kw):
     d = np.array([0.0, 0.0, 1.5])
     C = np.stack([2 * np.eye(3)[0] + d, 2 * np.eye(3)[0] - d, 2 * np.eye(3)[1]])
     cfg = InferConfig(refine=refine, refine_prior=refine_prior, velocity_weight=2.0, **kw)
-    hyp = S.Hypotheses(mem, C, np.array([0, 0, 1]), T, cfg)
-    mid = S.generate(mem, 2 * np.eye(3)[:1], T)[0]
+    hyp = Hyp.Hypotheses(mem, C, np.array([0, 0, 1]), T, cfg)
+    mid = Hyp.generate(mem, 2 * np.eye(3)[:1], T)[0]
     t = np.clip(np.arange(T) * 0.93, 0, T - 1)  # the person is 7 % slower
     y = np.stack([np.interp(t, np.arange(T), mid[:, i]) for i in range(3)], -1)
-    return S, mem, cfg, hyp, y
+    return mem, cfg, hyp, y
 
 
 def test_refinement_reaches_a_take_between_two_stored_ones():
-    S, mem, cfg, hyp, y = _between_case()
-    base = hyp.__class__(mem, hyp.C, hyp.cls, hyp.T, S.InferConfig(velocity_weight=2.0)).batch_costs(y[None])[0]
-    run = S.running_cost(hyp, 1)
+    mem, cfg, hyp, y = _between_case()
+    base = Costs.batch_costs(hyp.__class__(mem, hyp.C, hyp.cls, hyp.T, Cfg.InferConfig(velocity_weight=2.0)), y[None])[0]
+    run = Costs.running_cost(hyp, 1)
     refined = np.stack([run.observe(y[None, t]) for t in range(len(y))])[:, 0]
     n = len(y) - 1
     assert refined[n, 0] < 0.5 * base[n, 0]  # class a: well below its best stored take
@@ -120,24 +123,22 @@ def test_refinement_reaches_a_take_between_two_stored_ones():
 
 
 def test_refinement_live_equals_batch():
-    S, mem, cfg, hyp, y = _between_case()
+    mem, cfg, hyp, y = _between_case()
     x = mem.scaler.from_norm(np.stack([y, y[::-1]]))
-    res = S.synthesis_batch(mem, x, cfg, None)  # one-hot hypotheses, batch of two
+    res = Rec.synthesis_batch(mem, x, cfg, None)  # one-hot hypotheses, batch of two
     assert res.hypotheses["refine"]["accepted"] > 0
-    off = S.synthesis_batch(mem, x, S.InferConfig(velocity_weight=2.0), None)
+    off = Rec.synthesis_batch(mem, x, Cfg.InferConfig(velocity_weight=2.0), None)
     assert np.all(res.cost_history <= off.cost_history + 1e-6) and np.any(res.cost_history < off.cost_history - 1e-6)
-    rec = S.SynthesisRecogniser(mem, cfg, len(y), None)
+    rec = Rec.SynthesisRecogniser(mem, cfg, len(y), None)
     steps = [rec.observe(v) for v in x[1]]
     assert np.allclose(np.stack([s.C for s in steps]), res.C_history[1], atol=1e-5)
     assert steps[-1].past is not None and len(steps[-1].past) > 0
 
 
 def test_refine_settings_are_checked():
-    from cernet_cli.inference import synthesis as S
-
     with pytest.raises(ValueError):
-        S.InferConfig(refine=1, cost="grid")
+        Cfg.InferConfig(refine=1, cost="grid")
     with pytest.raises(ValueError):
-        S.InferConfig(refine=-1)
-    assert S.refine_settings(S.InferConfig()) is None
-    assert S.refine_settings(S.InferConfig(refine=2))["steps"] == 2
+        Cfg.InferConfig(refine=-1)
+    assert Costs.refine_settings(Cfg.InferConfig()) is None
+    assert Costs.refine_settings(Cfg.InferConfig(refine=2))["steps"] == 2

@@ -20,9 +20,11 @@ from cernet_cli.cli import app
 from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
 from cernet_cli.data.lerobot import LeRobotError, export_lerobot, import_lerobot
 from cernet_cli.data.provenance import next_sitting, take_sittings
-from cernet_cli.experiments.record import record
-from cernet_cli.inference import synthesis as S
+from cernet_cli.experiments.record import RecordOptions, record
+from cernet_cli.inference import calibration as Cal
+from cernet_cli.inference import hypotheses as Hyp
 from cernet_cli.inference.config import InferConfig
+from cernet_cli.inference.costs import batch_costs
 from cernet_cli.robot.loop import session
 
 EPISODES = "meta/episodes/chunk-000/file-000.parquet"
@@ -38,7 +40,7 @@ def _ref(K=4, T=30):
 
 def _record(out, letters, repeats=1):
     with session(SimBackend(variation="low")) as b:
-        return record(b, letters, steps=30, out=out, reference=_ref(), repeats=repeats)
+        return record(b, letters, steps=30, out=out, reference=_ref(), options=RecordOptions(repeats=repeats))
 
 
 def _times(ds):
@@ -95,7 +97,7 @@ def test_an_old_file_without_records_reads_as_sitting_0_with_no_time(tmp_path):
 def test_a_fresh_recording_starts_at_sitting_0(two_sittings, tmp_path):
     (tmp_path / "demonstrations.npz").write_bytes(two_sittings[0].read_bytes())
     with session(SimBackend(variation="low")) as b:
-        res = record(b, "a", steps=30, out=tmp_path, reference=_ref(), resume=False)
+        res = record(b, "a", steps=30, out=tmp_path, reference=_ref(), options=RecordOptions(resume=False))
     assert res.sitting == 0 and take_sittings(res.dataset).tolist() == [0]
 
 
@@ -207,17 +209,17 @@ def test_leave_sitting_out_mask_by_hand():
     labels, sittings = list("aabab") + ["c", "c"], [0, 0, 0, 1, 1, 0, 0]
     cls = np.array(mem.class_ids(labels))
     B = len(labels)
-    hyp = S.Hypotheses(mem, np.eye(3)[cls], cls, 30, InferConfig(velocity_weight=2.0), kind="demos")
+    hyp = Hyp.Hypotheses(mem, np.eye(3)[cls], cls, 30, InferConfig(velocity_weight=2.0), kind="demos")
     own = np.eye(B, dtype=bool)  # every class here has several takes: each take's own is left out
-    got = S.leave_sitting_out(hyp, cls, sittings, own)
+    got = Cal.leave_sitting_out(hyp, cls, sittings, own)
     same_ab = [0, 1, 2]  # sitting 0's takes of a and b (classes with takes in sitting 1 too)
     want = own.copy()
     for i in (0, 1, 2):
         want[i, same_ab] = True
     want[3, [3, 4]] = want[4, [3, 4]] = True  # sitting 1's takes of a and b
     np.testing.assert_array_equal(got, want)
-    assert S.leave_sitting_out(hyp, cls, [0] * B, own) is own  # one sitting: as it was
-    assert S.leave_sitting_out(hyp, cls, None, own) is own
+    assert Cal.leave_sitting_out(hyp, cls, [0] * B, own) is own  # one sitting: as it was
+    assert Cal.leave_sitting_out(hyp, cls, None, own) is own
 
 
 def test_a_calibration_take_is_scored_against_the_other_sittings_takes_only():
@@ -228,16 +230,16 @@ def test_a_calibration_take_is_scored_against_the_other_sittings_takes_only():
     cls = np.array(mem.class_ids(ds.labels))
     x = ds.trajectories.astype(np.float64)
     demo_C = np.eye(2)[cls] + np.random.default_rng(1).normal(0, 0.3, (8, 2))
-    cal = S.Calibration(1.0, demo_C, ds.labels, steps=30)
+    cal = Cal.Calibration(1.0, demo_C, ds.labels, steps=30)
     cfg = InferConfig(velocity_weight=2.0)
     sit = take_sittings(ds)
-    _, costs, truth = S.calibration_costs(mem, cfg, cal, x, cls, S.CalibrationFit(), sittings=sit)
-    _, one, _ = S.calibration_costs(mem, cfg, cal, x, cls, S.CalibrationFit())
+    _, costs, truth = Cal.calibration_costs(mem, cfg, cal, x, cls, Cal.CalibrationFit(), sittings=sit)
+    _, one, _ = Cal.calibration_costs(mem, cfg, cal, x, cls, Cal.CalibrationFit())
     assert len(truth) == 8 and truth.tolist() == cls.tolist()  # every take scored once, as it is
     for i in range(8):
         other = np.flatnonzero(sit != sit[i])
-        by_hand = S.Hypotheses(mem, demo_C[other], cls[other], 30, cfg, kind="demos").batch_costs(
-            mem.scaler.to_norm(x[i : i + 1])
+        by_hand = batch_costs(
+            Hyp.Hypotheses(mem, demo_C[other], cls[other], 30, cfg, kind="demos"), mem.scaler.to_norm(x[i : i + 1])
         )
         np.testing.assert_allclose(costs[i], by_hand[0], rtol=1e-12)
     assert not np.allclose(costs, one)
@@ -252,7 +254,7 @@ def test_one_sitting_calibration_is_what_it_was_and_two_say_so():
 
     def fit(ds):
         lines = []
-        cal, why = S.find_calibration(mem, cfg, ds, save=False, log=lines.append)
+        cal, why = Cal.find_calibration(mem, cfg, ds, save=False, log=lines.append)
         assert why is None
         return cal, lines
 
@@ -266,6 +268,6 @@ def test_one_sitting_calibration_is_what_it_was_and_two_say_so():
         assert "one sitting" in lines[0]
     two, lines = fit(_takes([0, 0, 0, 0, 1, 1, 1, 1], labels))
     assert two.fitted_with["sitting_rule"] == "leave one sitting out" and two.fitted_with["sittings"] == 2
-    assert "leave one sitting out of 2" in lines[0] and S.describe_sittings(two) == "leave one sitting out of 2"
+    assert "leave one sitting out of 2" in lines[0] and Cal.describe_sittings(two) == "leave one sitting out of 2"
     assert two.fitted_with["rule"] == plain.fitted_with["rule"]  # still the leave-own-demo-out fit, less its sitting
-    assert S.describe_sittings(S.Calibration(1.0)) == "one sitting"  # stored before sittings
+    assert Cal.describe_sittings(Cal.Calibration(1.0)) == "one sitting"  # stored before sittings

@@ -356,7 +356,7 @@ def default_config(mem, seed: int = 0):
 def calibrate_default(mem, training=None):
     """Fit and store beside the checkpoint the calibration a bare `cernet infer --model M` uses, with
     its progress on the console (what `cernet train` does at its end); returns its path, or None."""
-    from cernet_cli.inference.synthesis import calibration_path, find_calibration
+    from cernet_cli.inference.calibration import calibration_path, find_calibration
     from cernet_cli.progress import Reporter
 
     cfg = _config(_Defaults(infer), Recipe.default, mem.net.n_layers, 0)
@@ -380,7 +380,7 @@ def _calibration(mem, cfg, data):
         return None
     from rich.markup import escape
 
-    from cernet_cli.inference.synthesis import find_calibration
+    from cernet_cli.inference.calibration import find_calibration
 
     training = None
     if data is not None:
@@ -389,7 +389,7 @@ def _calibration(mem, cfg, data):
 
         training = load_dataset(data)
         check_classes(mem, training, f"--calibrate {data}")
-        from cernet_cli.inference.synthesis import calibration_path
+        from cernet_cli.inference.calibration import calibration_path
 
         p = calibration_path(mem)
         if p is not None and p.exists():
@@ -541,7 +541,7 @@ def _copies(mem, observed) -> dict | None:
 
 def _weight_text(cfg, calibration) -> str:
     """'3 (fitted)' or the weight asked for."""
-    from cernet_cli.inference.synthesis import scoring_config
+    from cernet_cli.inference.config import scoring_config
 
     w = scoring_config(cfg, calibration).velocity_weight
     return f"{w:g}" + (" (fitted)" if cfg.velocity_weight is None and calibration is not None else "")
@@ -731,7 +731,8 @@ def _live_summary(mem, backend, cfg, obs, results, calibration, commit_at, out) 
         "method": cfg.method,
     }
     if cfg.method == "synthesis":
-        from cernet_cli.inference.synthesis import scoring_config, temperature_curve, temperature_report
+        from cernet_cli.inference.config import scoring_config
+        from cernet_cli.inference.temperature import temperature_curve, temperature_report
 
         summary["calibrated"] = calibration is not None and cfg.temperature is None
         summary["velocity_weight"] = scoring_config(cfg, calibration).velocity_weight  # the one the cost used

@@ -10,7 +10,7 @@ data_identity``, both rules).  ``resolve(mem)`` finds those trajectories again, 
 * the metadata ``source`` is a description ("cernet record --backend sim", "pbdlib:...", any text
   a user wrote): it is never resolved as a path.
 
-Calibration and per-demonstration hypotheses (``inference.synthesis.calibration_for``), the
+Calibration and per-demonstration hypotheses (``inference.calibration.calibration_for``), the
 DTW-1NN peer (``baselines.dtw_nn.training_templates``) and ``--reference auto``
 (``data.reference.reference_for``) all go through here; when the data is gone or changed,
 ``resolve`` says why instead of guessing.  ``training_copies`` names the queries (``cernet infer

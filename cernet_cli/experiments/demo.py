@@ -146,7 +146,7 @@ def recogniser_text(rec, icfg) -> str:
             f"C starts as N(0, 0.1²) noise and is updated by past reconstruction ({icfg.optimizer}, "
             f"alpha_c {icfg.alpha_c:g}, window {icfg.window}, {icfg.iters} iterations per step)."
         )
-    from cernet_cli.inference.synthesis import describe_temperature
+    from cernet_cli.inference.temperature import describe_temperature
 
     h = rec.result.hypotheses or {}
     kind = {
@@ -442,7 +442,7 @@ class _Demo:
             trials = simulated_trials(mem, ds, trial_labels, make_backend("sim"), cfg.variation, seed=cfg.seed)
         calibration = None
         if icfg.method == "synthesis":  # before the steps' bar, so that its rate and ETA are the steps'
-            from cernet_cli.inference.synthesis import find_calibration
+            from cernet_cli.inference.calibration import find_calibration
 
             with self.reporter.busy("recognition: calibrating the confidences on the training letters (once per model)"):
                 calibration, _ = find_calibration(mem, icfg)

@@ -2,7 +2,7 @@
 `cernet train` and `cernet evaluate` report.
 
 Each training take is regenerated open loop from the zero state with that take's class vector,
-the vector recognition by synthesis uses for it (``inference.synthesis``): with several takes of
+the vector recognition by synthesis uses for it (``inference.hypotheses``): with several takes of
 a class, the take's class vector learnt in training (``train(take_codes=True)``, the default with
 several takes), else one fitted per take (``fit_demo_C``, the recogniser's 300 Adam steps from the
 class's one-hot; the weights stay fixed); with one take per class, the class's one-hot.
@@ -17,14 +17,14 @@ import numpy as np
 
 from cernet_cli.data.dataset import Dataset
 
-DEMO_C_ITERS = 300  # as inference.synthesis.calibrate
+DEMO_C_ITERS = 300  # as inference.calibration.calibrate
 LEARNT = "per take (learnt in training)"  # fid["class_vectors"] of a model that learnt a vector per take
 
 
 def model_fidelity(mem, ds: Dataset, demo_C: np.ndarray | None = None, iters: int = DEMO_C_ITERS) -> dict:
     """The fidelity ratio of ``mem`` on the takes of ``ds`` whose class it knows.  ``demo_C``
     (N, K): the per-take class vectors already fitted (e.g. a stored calibration's)."""
-    from cernet_cli.inference.synthesis import fit_demo_C, generate
+    from cernet_cli.inference.hypotheses import fit_demo_C, generate
     from cernet_cli.metrics.fidelity import fidelity_ratio
 
     keep = [i for i, l in enumerate(ds.labels) if l in mem.classes]

@@ -171,7 +171,8 @@ def recognise(
 
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_nn
     from cernet_cli.baselines.dtw_nn import training_templates
-    from cernet_cli.inference.synthesis import find_calibration, recognise_batch
+    from cernet_cli.inference.calibration import find_calibration
+    from cernet_cli.inference.recognisers import recognise_batch
     from cernet_cli.metrics.calibration import by_fraction, early_decisions
     from cernet_cli.metrics.recognition import summarise
 

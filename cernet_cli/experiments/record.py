@@ -22,7 +22,7 @@ Each take's record (the dataset's ``takes``) says when it was recorded: ``record
 clock at its first sample (ISO 8601 with the time zone), and ``sitting``, the recording run that made
 it: 0 for a file's first, one more than the file's last for each resumed one
 (``data.provenance.next_sitting``; the takes of a file recorded before sittings are sitting 0, with
-no time).  Calibration leaves one sitting out where a file holds several (``inference.synthesis``).
+no time).  Calibration leaves one sitting out where a file holds several (``inference.calibration``).
 """
 
 from __future__ import annotations

@@ -59,7 +59,7 @@ class CStep(str, enum.Enum):
 
 
 class Method(str, enum.Enum):
-    synthesis = "synthesis"  # analysis by synthesis: one regenerated hypothesis per class (synthesis.py)
+    synthesis = "synthesis"  # analysis by synthesis: one regenerated hypothesis per class (recognisers.py)
     past = "past"  # the paper's past reconstruction: gradient steps on C (reconstruction.py)
 
 
@@ -83,7 +83,7 @@ DEFAULT_VELOCITY_WEIGHT = 5.0  # the weight of an uncalibrated recogniser (and o
 @dataclass
 class InferConfig:
     method: str = "synthesis"  # "past": the paper's past reconstruction (the settings below to seed)
-    # --- recognition by synthesis (inference/synthesis.py) ---
+    # --- recognition by synthesis (inference/recognisers.py) ---
     hypotheses: str = "auto"  # onehot | demos (one fitted C per training demo) | both | auto
     velocity_weight: float | None = None  # cost = |dx|^2 + w^2 |dv|^2 per step (scaled units); None:
     # fitted with the temperature on the calibration takes, from VELOCITY_WEIGHTS (uncalibrated: 5)
@@ -185,6 +185,18 @@ class InferConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def scoring_config(cfg: InferConfig, cal=None) -> InferConfig:
+    """``cfg`` with the velocity weight the cost uses: its own when given, else the one ``cal`` (a
+    ``calibration.Calibration`` or None) was fitted at, else ``DEFAULT_VELOCITY_WEIGHT``
+    (uncalibrated, or a calibration from before the weight was fitted)."""
+    if cfg.velocity_weight is not None:
+        return cfg
+    from dataclasses import replace
+
+    w = cal.velocity_weight if cal is not None and cal.velocity_weight is not None else DEFAULT_VELOCITY_WEIGHT
+    return replace(cfg, velocity_weight=w)
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""One row of the running DTW of ``synthesis.DTWCost``, compiled (numba): for every trial b and
+"""One row of the running DTW of ``costs.DTWCost``, compiled (numba): for every trial b and
 hypothesis j, C[i, c] = |f_b - s_j[c-1]|^2 + min(C[i-1, c-1], C[i-1, c], C[i, c-1]) over the band's
 columns lo..hi, in one pass (numpy would make a (B, J, T, F) difference and a Python loop over c).
 Imported only when a DTW cost is built, never by ``import cernet_cli.cli``."""

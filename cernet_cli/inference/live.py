@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from cernet_cli.inference.config import InferConfig, StepResult
-from cernet_cli.inference.synthesis import make_recogniser
+from cernet_cli.inference.recognisers import make_recogniser
 
 
 # --- live: a person moves the compliant arm, the model only observes -----------------------------
@@ -34,7 +34,7 @@ def recognise_live(
     loop = ControlLoop(backend)
     cfg = cfg or InferConfig()
     if cfg.method == "synthesis" and calibration is None:
-        from cernet_cli.inference.synthesis import calibration_for
+        from cernet_cli.inference.calibration import calibration_for
 
         calibration = calibration_for(mem, cfg)
     rec = make_recogniser(mem, cfg, T, calibration)

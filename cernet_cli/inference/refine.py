@@ -1,7 +1,7 @@
 """Online refinement of the class vector C by prediction-error minimisation (the paper's own
 mechanism), on top of recognition by synthesis (``InferConfig.refine`` > 0, ``cernet infer --refine N``).
 
-Synthesis (synthesis.py) scores a fixed set of hypotheses, the class vectors of the training
+Synthesis (inference/recognisers.py) scores a fixed set of hypotheses, the class vectors of the training
 demonstrations, each regenerated once: a person's take that lies *between* two stored takes is
 only as close as the nearer of the two.  Here, while the person moves, the class vectors of the
 best ``refine_top`` classes are moved by gradient steps so that the network's regeneration
@@ -23,7 +23,7 @@ feedback off, compiled with numba, float64; tests/test_refine.py checks it again
 
 Per control step, for every trial (live and batch run the same code):
 
-1. the stored hypotheses' costs are updated (synthesis.DTWCost), then every slot's DTW against
+1. the stored hypotheses' costs are updated (costs.DTWCost), then every slot's DTW against
    the grown prefix is recomputed (O(n^2) cells, compiled);
 2. the slots follow the best ``refine_top`` classes: a class that leaves them frees its slot; a
    slot starts from its class's best stored hypothesis, and starts again from it whenever a
@@ -54,7 +54,7 @@ GROW, SHRINK = 1.5, 0.5
 MIN_STEPS = 5  # no refinement before this many observations
 
 # The compiled kernels (numba, cached on disk: compiled once per machine).  This module is imported
-# only when the refinement is asked for (synthesis.running_cost), never by `import cernet_cli.cli`.
+# only when the refinement is asked for (costs.running_cost), never by `import cernet_cli.cli`.
 
 
 @numba.njit(cache=True, inline="always")
@@ -198,7 +198,7 @@ class Network:
 
 
 def template_features(X: np.ndarray, w: float) -> np.ndarray:
-    """synthesis.features of one trajectory (T, D) -> (T, 2D)."""
+    """hypotheses.features of one trajectory (T, D) -> (T, 2D)."""
     v = np.diff(X, axis=0, prepend=X[:1])
     return np.ascontiguousarray(np.concatenate([X, w * v], axis=-1))
 
@@ -226,7 +226,7 @@ class PrefixLoss:
     @classmethod
     def from_config(cls, cfg) -> PrefixLoss:
         """From an ``InferConfig`` (``velocity_weight``, ``band``, ``refine_prior``)."""
-        assert cfg.velocity_weight is not None, "the weight is resolved first (synthesis.scoring_config, in Hypotheses)"
+        assert cfg.velocity_weight is not None, "the weight is resolved first (config.scoring_config, in Hypotheses)"
         return cls(float(cfg.velocity_weight), int(cfg.band), float(cfg.refine_prior))
 
 
@@ -355,19 +355,18 @@ class TrialRefiner:
 
 
 class RefinedCost:
-    """synthesis.DTWCost with the refinement on top, for a batch of B trials (one TrialRefiner
-    each); the same interface (``observe``, ``t``, ``best_flat``, ``path``)."""
+    """A ``costs.DTWCost`` (``base``) with the refinement on top, for its batch of B trials (one
+    TrialRefiner each); the same interface (``observe``, ``t``, ``best_flat``, ``path``)."""
 
-    def __init__(self, hyp, batch: int, mem=None):
-        from cernet_cli.inference.synthesis import DTWCost
-
+    def __init__(self, base):
+        hyp = base.hyp
         if hyp.cfg.cost != "dtw":
             raise ValueError("refinement needs cost 'dtw'")
-        self.hyp, self.base = hyp, DTWCost(hyp, batch)
-        net = Network((mem or hyp.mem).net)
-        self.trials = [TrialRefiner(net, hyp, hyp.cfg) for _ in range(int(batch))]
+        self.hyp, self.base = hyp, base
+        net = Network(hyp.mem.net)
+        self.trials = [TrialRefiner(net, hyp, hyp.cfg) for _ in range(base.B)]
         self.best_flat: np.ndarray | None = None
-        self._won = np.zeros((int(batch), hyp.K), dtype=bool)
+        self._won = np.zeros((base.B, hyp.K), dtype=bool)
 
     @property
     def t(self) -> int:

@@ -2,7 +2,7 @@
 
 With several takes of a class, a network trained on the class's one-hot alone can only learn one
 path per class (near the takes' mean); recognition by synthesis then fits one class vector per
-take on the frozen network (``inference.synthesis.fit_demo_C``) and gets only what that network
+take on the frozen network (``inference.hypotheses.fit_demo_C``) and gets only what that network
 happens to offer.  Here every take i has its own class vector C_i = onehot(class_i) + d_i, learnt
 by the same BPTT gradient as the weights (Adam on d, the epoch's learning rate), so the network
 learns to draw each take from a vector next to its class's one-hot:
