@@ -710,107 +710,57 @@ def _simulates_person(name: str) -> bool:
     return bool(f.simulated and f.can_demonstrate)
 
 
-def _live_summary(mem, backend, cfg, obs, results, calibration, commit_at, out) -> dict:
-    """The live trial's summary (and its commit-at decision) on screen, its steps in ``out/live.npz``."""
-    last = results[-1]
-    import numpy as np
+def _live(mem, backend, backend_opt, cfg, letters, person_draws, out, json_out, rerun="off", calibration=None, commit_at=None):
+    """One live session (experiments/live_session.py), its steps shown as they come, its summary printed."""
+    from rich.live import Live
 
-    from cernet_cli.metrics.calibration import commit_steps, latency_ms
+    from cernet_cli.experiments.live_session import LiveSession, live_session
+    from cernet_cli.robot.registry import make_backend, parse_options
+    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.loop import LoopViz, chain
 
-    ms = np.array([r.step_ms for r in results])
-    summary = {
-        "backend": backend,
-        "steps": len(results),
-        "top1": last.top1,
-        "top2": last.top2,
-        "mse": last.mse,
-        "top3": last.labels[:3],
-        "C": last.C.tolist(),
-        **latency_ms(ms),
-        "config": cfg.to_dict(),
-        "method": cfg.method,
-    }
-    if cfg.method == "synthesis":
-        from cernet_cli.inference.config import scoring_config
-        from cernet_cli.inference.temperature import temperature_curve, temperature_report
-
-        summary["calibrated"] = calibration is not None and cfg.temperature is None
-        summary["velocity_weight"] = scoring_config(cfg, calibration).velocity_weight  # the one the cost used
-        summary["temperature"], summary["temperature_curve"] = temperature_report(
-            temperature_curve(cfg, calibration), calibration
+    be = make_backend(backend, parse_options(backend_opt))
+    if be.features.can_demonstrate:  # the simulated person writes the first letter asked
+        letter = letters_or_all(mem, letters)[0]
+        console.print(escape(f"the simulated person writes {letter!r}"))
+    else:
+        letter = None
+        console.print("[bold]move the arm[/] along a letter; Ctrl-C stops")
+    vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer --live --backend {backend}", console=console)
+    hook = LoopViz(vz, be, mode="infer, live") if vz.enabled else None
+    with vz, Live(console=console, refresh_per_second=10, transient=False) as view:
+        settings = LiveSession(
+            cfg,
+            calibration,
+            letter,
+            person_draws,
+            commit_at,
+            out,
+            on_letter=hook and (lambda name, path: hook.on_letter(name, reference=path)),
+            on_step=chain(lambda t, r: view.update(_top_table(r, mem.classes)), hook and hook.on_infer_step),
         )
-    if commit_at is not None:  # the first step whose top probability reached P
-        (i,), (hit,) = commit_steps([r.scores[0] for r in results], commit_at)
-        summary["commit"] = {
-            "threshold": commit_at,
-            "step": int(i) + 1,
-            "earliness": (int(i) + 1) / len(results),
-            "label": results[i].top1,
-            "p": float(results[i].scores[0]),
-            "reached": bool(hit),
-        }
+        rec = live_session(mem, be, settings)
+    if not rec.results:
+        console.print("[yellow]no step observed[/]")
+        return {}
+    _print_live(rec.summary)
+    write_json(json_out, rec.summary)
+    return rec.summary
+
+
+def _print_live(summary: dict) -> None:
+    """The live trial's decision (with --commit-at) and its last step's Top-1/2 and latency."""
+    c = summary.get("commit")
+    if c is not None:
         stdout.print(
             escape(
-                f"committed to {results[i].top1!r} at step {i + 1} (p {results[i].scores[0]:.2f})"
-                + ("" if hit else f": p never reached {commit_at:g}, the last step's top class")
+                f"committed to {c['label']!r} at step {c['step']} (p {c['p']:.2f})"
+                + ("" if c["reached"] else f": p never reached {c['threshold']:g}, the last step's top class")
             )
         )
     stdout.print(
         escape(
-            f"Top-1 {last.top1}  Top-2 {last.top2}  MSE {last.mse:.2e}  step p50 {summary['step_ms_p50']:.1f} ms "
+            f"Top-1 {summary['top1']}  Top-2 {summary['top2']}  MSE {summary['mse']:.2e}  step p50 {summary['step_ms_p50']:.1f} ms "
             f"p99 {summary['step_ms_p99']:.1f} ms"
         )
     )
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        from cernet_cli.files import write_npz
-
-        arrays = dict(
-            observed=obs,
-            C_history=np.stack([r.C for r in results]),
-            mse_history=np.array([r.mse for r in results]),
-            step_ms=ms,
-            classes=np.array(mem.classes, dtype=str),
-        )
-        write_npz(out / "live.npz", arrays, own=True)  # atomic: never half a file
-    return summary
-
-
-def _live(mem, backend, backend_opt, cfg, letters, reference, out, json_out, rerun="off", calibration=None, commit_at=None):
-    from rich.live import Live
-
-    from cernet_cli.data.reference import reference_array, reference_for
-    from cernet_cli.inference.live import recognise_live
-    from cernet_cli.robot.loop import session
-    from cernet_cli.robot.registry import make_backend, parse_options
-
-    be = make_backend(backend, parse_options(backend_opt))
-    ref_traj = None
-    if be.features.can_demonstrate:  # the simulated person writes the first letter asked
-        lab = letters_or_all(mem, letters)[0]
-        ref_traj = reference_array(reference_for(mem, reference), [lab], mem.steps)[0]
-        console.print(escape(f"the simulated person writes {lab!r}"))
-    else:
-        console.print("[bold]move the arm[/] along a letter; Ctrl-C stops")
-    from cernet_cli.viz.logger import open_viz
-    from cernet_cli.viz.loop import LoopViz, chain
-
-    vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer --live --backend {backend}", console=console)
-    hook = LoopViz(vz, be, mode="infer, live") if vz.enabled else None
-    with vz, session(be), Live(console=console, refresh_per_second=10, transient=False) as view:
-        if hook is not None:
-            hook.on_letter(lab if ref_traj is not None else "live", reference=ref_traj)
-        obs, results = recognise_live(
-            mem,
-            be,
-            cfg,
-            reference=ref_traj,
-            calibration=calibration,
-            on_step=chain(lambda t, r: view.update(_top_table(r, mem.classes)), hook and hook.on_infer_step),
-        )
-    if not results:
-        console.print("[yellow]no step observed[/]")
-        return {}
-    summary = _live_summary(mem, backend, cfg, obs, results, calibration, commit_at, out)
-    write_json(json_out, summary)
-    return summary
