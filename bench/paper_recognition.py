@@ -10,9 +10,9 @@ Every number comes from the CLI a user runs, one call per seed and way of inferr
 backend's simulated person moves the compliant arm along the training letter itself, as the paper's
 experimenter did), with
   defaults   nothing else: the tool's own recogniser (synthesis, calibrated confidence);
-  release    ``--recipe release``: the authors' released rule (cernet_cli/inference/release.py: past reconstruction
+  release    ``--settings release``: the authors' released rule (cernet_cli/inference/release.py: past reconstruction
              over the whole past, 15 iterations a step, the local C step on raw C, C0 = 0.05 N(0,1));
-  paper      ``--recipe paper``: the paper's text (sgd on raw C, alpha_c 2.5e-2, W 50).
+  paper      ``--settings paper``: the paper's text (sgd on raw C, alpha_c 2.5e-2, W 50).
 The paper ran one model (its best F); this runs every seed of the run and gives the mean, the spread
 and the seed with the lowest training loss. Each call's JSON is kept in ``<run>/../_eval/recognition/``
 (a call that has its JSON is not made again); the compact results go to
@@ -37,7 +37,7 @@ from cernet_cli.files import write_json, write_text
 from cernet_cli.training.runs import load_run
 
 OUT = Path(__file__).resolve().parent / "results" / "paper_protocol"
-WAYS = {"defaults": [], "release": ["--recipe", "release"], "paper": ["--recipe", "paper"]}
+WAYS = {"defaults": [], "release": ["--settings", "release"], "paper": ["--settings", "paper"]}
 
 
 def one(run: Path, seed: int, way: str, backend: str, work: Path, trials: int) -> dict:

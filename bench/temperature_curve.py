@@ -52,9 +52,9 @@ def fits():
 
 def default_cfg(mem):
     """The InferConfig of a bare `cernet infer --model M` (the command's own option defaults)."""
-    from cernet_cli.cli.infer import Recipe, _config, _Defaults, infer
+    from cernet_cli.cli.infer import Settings, _config, _Defaults, infer
 
-    return _config(_Defaults(infer), Recipe.default, mem.net.n_layers, 0)
+    return _config(_Defaults(infer), Settings.default, mem.net.n_layers, 0)
 
 
 def queries(mem, train, spec: str):

@@ -255,14 +255,12 @@ def test_cli_resume_reloads_the_saved_config(tmp_path):
 
 
 def test_the_release_rule_is_called_release_and_the_old_name_still_works(tmp_path):
-    from cernet_cli.inference.release import recipe_config
     from cernet_cli.training.bptt_adam import config_of_call
 
     assert isinstance(from_options("release").rule, ReleaseConfig)
     assert {s.rule for s in S.expand_grid({"preset": "A", "rule": ["release", "bptt"]})} == {"reference", "bptt"}
     with pytest.warns(DeprecationWarning, match="release"):
         config_of_call("builtin", "A", "reference", None, {})
-    assert recipe_config("release", 3) == recipe_config("reference", 3)
     r = runner.invoke(
         app, ["train", "--rule", "release", "--preset", "A", "--epochs", "1", "--threads", "1", "--out", str(tmp_path / "r")]
     )
@@ -291,5 +289,3 @@ def test_the_cli_says_one_line_for_an_old_spelling_and_cernet_itself_uses_the_ne
         assert [x for x in r.output.splitlines() if "is now" in x] == [line]
         assert {p.name for p in (tmp_path / "s").iterdir() if p.is_dir()} == {"A_bptt", "A_reference"}  # as before
     assert [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)] == []
-    r = runner.invoke(app, ["infer", "--model", str(tmp_path / "none"), "--recipe", "reference"])
-    assert r.exit_code == 2 and "--recipe reference is now --recipe release" in r.output  # said before the model is read

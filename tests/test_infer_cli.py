@@ -121,3 +121,29 @@ def test_bad_input_is_one_clear_error(model, tmp_path):
     assert r.exit_code == 2 and "unknown class" in flat(r)
     r = runner.invoke(app, ["infer", "--model", str(model / "model"), "--optimizer", "lbfgs"])
     assert r.exit_code != 0
+
+
+def test_renamed_options_are_refused_with_one_line_naming_the_new_one(tmp_path):
+    """--reference (what the simulated person draws) is --person-draws, --recipe is --settings (the
+    old name 'reference' of the release settings is 'release'): one line, exit 2, before the model is read."""
+    none = ["infer", "--model", str(tmp_path / "none")]
+    for old, line in (
+        (["--reference", "builtin"], "error: --reference is now --person-draws: --person-draws builtin"),
+        (["--recipe", "reference"], "error: --recipe is now --settings: --settings release"),
+        (["--recipe", "paper"], "error: --recipe is now --settings: --settings paper"),
+    ):
+        r = runner.invoke(app, [*none, *old])
+        assert r.exit_code == 2 and [x for x in r.output.splitlines() if x.strip()] == [line], r.output
+    r = runner.invoke(app, ["infer", "--help"], env={"COLUMNS": "200"})
+    assert "--person-draws" in r.output and "--settings" in r.output
+    assert "--reference" not in r.output and "--recipe" not in r.output
+
+
+def test_person_draws_is_what_the_simulated_person_draws(model, tmp_path):
+    js = tmp_path / "b.json"
+    args = ["infer", "--model", str(model / "model"), "--letter-trials", "1", "--letters", "a", "--no-dtw", "--json", str(js)]
+    r = runner.invoke(app, [*args, "--person-draws", "builtin", *FAST])
+    assert r.exit_code == 0, r.output
+    assert json.loads(js.read_text())["trials"] == 1
+    r = runner.invoke(app, [*args, "--person-draws", str(tmp_path / "missing.npz"), *FAST])
+    assert r.exit_code == 2 and "missing.npz" in flat(r)

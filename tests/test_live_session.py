@@ -78,3 +78,14 @@ def test_the_infer_command_runs_no_live_loop_itself():
     src = (ROOT / "cernet_cli" / "cli" / "infer.py").read_text()
     for name in ("recognise_live", "write_npz", "robot.loop import session", "latency_ms"):
         assert name not in src, name
+
+
+def test_a_missing_training_data_names_the_option_to_pass():
+    import pytest
+
+    from cernet_cli.data.dataset import DatasetError
+    from cernet_cli.experiments.recognise import person_draws
+
+    with pytest.raises(DatasetError, match="pass --person-draws PATH"):
+        person_draws(_memory(), "auto")  # a model with no stored training data
+    assert person_draws(_memory(), "builtin").classes[:3] == ["a", "b", "c"]

@@ -217,31 +217,34 @@ def test_reference_recognition_step_matches_a_hand_computation():
     assert pred.shape == (2, 3, 2)
 
 
-# --- the recipe and the engine -------------------------------------------------------------------
-def test_reference_recipe_sets_the_released_fields():
-    from cernet_cli.inference.release import recipe_config
+# --- the named settings and the engine ---------------------------------------------------------------
+def test_the_release_settings_set_the_released_fields():
+    from cernet_cli.inference.config import named_config
 
-    multi, single = recipe_config("reference", 3), recipe_config("reference", 1)
+    multi, single = named_config("release", 3), named_config("release", 1)
     assert (multi.alpha_c, single.alpha_c) == (1000.0, 40.0)
     assert multi.c_step == "local" and multi.param == "raw" and multi.optimizer == "sgd" and multi.regen == "zero"
     assert multi.iters == 15 and multi.window >= 10_000 and multi.c_std == 0.05
-    assert recipe_config("reference", 3, alpha_c=5.0).alpha_c == 5.0
-    assert recipe_config("default", 3).c_step == "grad"
+    assert named_config("release", 3, alpha_c=5.0).alpha_c == 5.0
+    assert named_config("default", 3).c_step == "grad"
     with pytest.raises(ValueError, match="regen"):
-        recipe_config("reference", 3, regen="open")
+        named_config("release", 3, regen="open")
+    with pytest.raises(ValueError, match="default, paper, release"):
+        named_config("reference", 3)  # the release's old name is gone
 
 
 def test_engine_takes_the_released_step_on_raw_c():
-    """One control step of the engine with the reference recipe = 15 local steps of -alpha_c * delta."""
+    """One control step of the engine with the release settings = 15 local steps of -alpha_c * delta."""
+    from cernet_cli.inference.config import named_config
     from cernet_cli.inference.reconstruction import PastReconstruction
-    from cernet_cli.inference.release import local_c_delta, recipe_config
+    from cernet_cli.inference.release import local_c_delta
 
     class Mem:  # what the engine reads of a motor memory
         steps = 3
 
     mem = Mem()
     mem.net = small_net(seed=4).float()
-    cfg = recipe_config("reference", 2, iters=3, alpha_c=100.0)
+    cfg = named_config("release", 2, iters=3, alpha_c=100.0)
     eng = PastReconstruction(mem, 2, cfg, T=3)
     C = C0 = eng.C.clone()
     y = torch.randn(2, 2) * 0.5
@@ -394,7 +397,7 @@ def test_api_interrupt_writes_the_reference_checkpoints(tmp_path):
     assert meta["min_loss_released"] == pytest.approx(min(meta["loss_history_released"]), rel=1e-6)
 
 
-def test_cli_infer_recipe_reference_runs_the_local_rule(tmp_path):
+def test_cli_infer_settings_release_runs_the_local_rule(tmp_path):
     import json
 
     from typer.testing import CliRunner
@@ -405,8 +408,8 @@ def test_cli_infer_recipe_reference_runs_the_local_rule(tmp_path):
     assert r.exit_code == 0, r.output
     runner = CliRunner()
     res = {}
-    for recipe, extra in (("reference", []), ("reference", ["--alpha-c", "7"]), ("default", [])):
-        js = tmp_path / f"{recipe}{len(extra)}.json"
+    for named, extra in (("release", []), ("release", ["--alpha-c", "7"]), ("default", [])):
+        js = tmp_path / f"{named}{len(extra)}.json"
         r = runner.invoke(
             app,
             [
@@ -415,8 +418,8 @@ def test_cli_infer_recipe_reference_runs_the_local_rule(tmp_path):
                 str(out),
                 "--from",
                 str(tmp_path / "toy.npz"),
-                "--recipe",
-                recipe,
+                "--settings",
+                named,
                 "--iters",
                 "2",
                 "--no-dtw",
@@ -426,8 +429,8 @@ def test_cli_infer_recipe_reference_runs_the_local_rule(tmp_path):
             ],
         )
         assert r.exit_code == 0, r.output
-        res[recipe + str(len(extra))] = json.loads(js.read_text())["config"]
-    ref, ref7, default = res["reference0"], res["reference2"], res["default0"]
+        res[named + str(len(extra))] = json.loads(js.read_text())["config"]
+    ref, ref7, default = res["release0"], res["release2"], res["default0"]
     assert ref["c_step"] == "local" and ref["alpha_c"] == 1000.0 and ref["param"] == "raw" and ref["iters"] == 2
-    assert ref7["alpha_c"] == 7.0 and ref7["c_step"] == "local"  # an option given wins over the recipe
+    assert ref7["alpha_c"] == 7.0 and ref7["c_step"] == "local"  # an option given wins over the named settings
     assert default["c_step"] == "grad" and default["optimizer"] == "adam"

@@ -21,7 +21,6 @@ from cernet_cli.cli.common import (
     console,
     friendly_errors,
     letters_or_all,
-    new_spelling,
     ranged,
     write_json,
 )
@@ -43,15 +42,19 @@ def _top_table(r, classes, k: int = 3):
     return t
 
 
-class Recipe(str, enum.Enum):
+class Settings(str, enum.Enum):
+    """``--settings``: a named set of recognition settings (``inference.config.named_config``)."""
+
     default = "default"
     paper = "paper"
     release = "release"
-    reference = "reference"  # the release's old name
 
 
-# InferConfig fields a recipe sets; an option given on the command line still wins
-RECIPE_FIELDS = (
+# old spellings of infer's options: refused with one line naming the new one
+RENAMED_OPTIONS = {"--reference": "--person-draws", "--recipe": "--settings"}
+
+# InferConfig fields a named set of settings sets; an option given on the command line still wins
+SETTINGS_FIELDS = (
     "alpha_c",
     "window",
     "iters",
@@ -70,7 +73,7 @@ RECIPE_FIELDS = (
     "end_window",
     "temperature",
 )
-RECIPE_FIELDS += ("refine", "refine_top", "refine_prior")  # inference/refine.py
+SETTINGS_FIELDS += ("refine", "refine_top", "refine_prior")  # inference/refine.py
 
 
 def infer(
@@ -100,21 +103,25 @@ def infer(
     variation: Annotated[
         str, typer.Option(help="Simulated demonstrator variation: none|low|human|high or a gain on 'human'.")
     ] = "human",
-    reference: Annotated[
+    person_draws: Annotated[
         str,
         typer.Option(
-            help="Trajectories the simulated person follows (and the DTW templates): 'auto' (the model's training data), 'builtin' or a dataset path."
+            "--person-draws",
+            help="What the simulated person draws (and the DTW peer's templates when the model's training data is not found): 'auto' (the model's training data), 'builtin' or a dataset path.",
         ),
     ] = "auto",
     live: Annotated[
         bool, typer.Option("--live", help="One live trial through the control loop (default for every backend but sim).")
     ] = False,
-    recipe: Annotated[
-        Recipe,
+    settings: Annotated[
+        Settings,
         typer.Option(
-            help="default: the options below as given | paper: the paper's text (sgd on raw C, alpha_c 2.5e-2, W 50) | release (formerly reference): the authors' released rule (whole past, 15 iterations, local C step alpha_c 1000 multi / 40 single on raw C, C0 = 0.05 N(0,1); inference/release.py). Options given on the command line override a recipe."
+            "--settings",
+            help="default: the options below as given | paper: the paper's text (sgd on raw C, alpha_c 2.5e-2, W 50) | release: the authors' released rule (whole past, 15 iterations, local C step alpha_c 1000 multi / 40 single on raw C, C0 = 0.05 N(0,1); inference/release.py). Options given on the command line override these settings.",
         ),
-    ] = Recipe.default,
+    ] = Settings.default,
+    old_reference: Annotated[Optional[str], typer.Option("--reference", hidden=True)] = None,
+    old_recipe: Annotated[Optional[str], typer.Option("--recipe", hidden=True)] = None,
     method: Annotated[
         Method,
         typer.Option(
@@ -288,13 +295,13 @@ def infer(
 
         check_output_dir(out)  # before the work (None: no --out)
         held.enter_context(output_folder(out, "the infer output folder"))  # one command writes it at a time
-        recipe = Recipe(new_spelling("--recipe", recipe.value))
+        _refuse_old_spellings({"--reference": old_reference, "--recipe": old_recipe})
         with heartbeat(f"loading {model}", console=console):
             from cernet_cli.model.memory import load_model
 
             apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
             mem = load_model(model, seed=model_seed)
-        cfg = _config(ctx, recipe, mem.net.n_layers, seed)
+        cfg = _config(ctx, settings, mem.net.n_layers, seed)
         cal = _calibration(mem, cfg, calibrate)
         if from_file is None and (live or not _simulates_person(backend)):
             return _live(
@@ -303,7 +310,7 @@ def infer(
                 backend_opt,
                 cfg,
                 letters,
-                reference,
+                person_draws,
                 out,
                 json_out,
                 rerun=rerun,
@@ -319,7 +326,7 @@ def infer(
             letter_trials,
             letters,
             variation,
-            reference,
+            person_draws,
             cfg,
             dtw,
             seed,
@@ -349,7 +356,7 @@ class _Defaults:
 def default_config(mem, seed: int = 0):
     """(InferConfig, calibration) of a bare `cernet infer --model M`: the command's own option
     defaults, so the Python examples recognise exactly as the CLI does and follow its changes."""
-    cfg = _config(_Defaults(infer), Recipe.default, mem.net.n_layers, seed)
+    cfg = _config(_Defaults(infer), Settings.default, mem.net.n_layers, seed)
     return cfg, _calibration(mem, cfg, None)
 
 
@@ -359,7 +366,7 @@ def calibrate_default(mem, training=None):
     from cernet_cli.inference.calibration import calibration_path, find_calibration
     from cernet_cli.progress import Reporter
 
-    cfg = _config(_Defaults(infer), Recipe.default, mem.net.n_layers, 0)
+    cfg = _config(_Defaults(infer), Settings.default, mem.net.n_layers, 0)
     say = lambda m: console.print(f"[dim]{escape(m)}[/]", soft_wrap=True)  # noqa: E731
     cal, why = find_calibration(mem, cfg, training, log=say, reporter=Reporter(console))
     if cal is None:
@@ -410,23 +417,34 @@ def _calibration(mem, cfg, data):
     return cal
 
 
-def _config(ctx: typer.Context, recipe: Recipe, n_layers: int, seed: int):
-    """The InferConfig of ``recipe``, with the options given on the command line on top."""
-    from cernet_cli.inference.release import recipe_config
+def _refuse_old_spellings(given: dict) -> None:
+    """One line naming the new spelling when an old one of ``RENAMED_OPTIONS`` was given."""
+    for old, value in given.items():
+        if value is not None:
+            new = RENAMED_OPTIONS[old]
+            value = "release" if old == "--recipe" and value.strip().lower() == "reference" else value
+            raise ValueError(f"{old} is now {new}: {new} {value}")
+
+
+def _config(ctx: typer.Context, settings: Settings, n_layers: int, seed: int):
+    """The InferConfig of the named ``settings``, with the options given on the command line on top."""
+    from cernet_cli.inference.config import named_config
 
     def value(v):
         return v.value if isinstance(v, enum.Enum) else v
 
     p = ctx.params
-    if recipe == Recipe.default:
+    if settings == Settings.default:
         offset_prior = p["offset_prior"] if p["offset"] and p["cost"] == "grid" else None
-        return recipe_config("default", n_layers, seed=seed, offset_prior=offset_prior, **{n: value(p[n]) for n in RECIPE_FIELDS})
+        return named_config(
+            "default", n_layers, seed=seed, offset_prior=offset_prior, **{n: value(p[n]) for n in SETTINGS_FIELDS}
+        )
     given = {}
-    for n in RECIPE_FIELDS:
+    for n in SETTINGS_FIELDS:
         src = ctx.get_parameter_source(n)
         if src is not None and src.name == "COMMANDLINE":
             given[n] = value(p[n])
-    return recipe_config(recipe.value, n_layers, seed=seed, **given)
+    return named_config(settings.value, n_layers, seed=seed, **given)
 
 
 def _batch(
@@ -438,7 +456,7 @@ def _batch(
     letter_trials,
     letters,
     variation,
-    reference,
+    person_draws,
     cfg,
     dtw,
     seed,
@@ -450,17 +468,17 @@ def _batch(
     verbose=False,
 ):
     from cernet_cli.data.dataset import DatasetError, load_dataset
-    from cernet_cli.data.reference import reference_for
+    from cernet_cli.experiments.recognise import person_draws as drawn
     from cernet_cli.experiments.recognise import recognise, recorded_trials, simulated_trials
     from cernet_cli.robot.registry import make_backend, parse_options
 
-    if from_file is not None and reference == "auto":  # recorded trials need no reference (replay, DTW only)
+    if from_file is not None and person_draws == "auto":  # recorded trials need no simulated person (replay, DTW only)
         try:
-            ref = reference_for(mem, reference)
+            ref = drawn(mem, person_draws)
         except DatasetError:
             ref = None
     else:
-        ref = reference_for(mem, reference)
+        ref = drawn(mem, person_draws)
     copies = None
     if from_file is not None:
         trials = recorded_trials(load_dataset(from_file), str(from_file))

@@ -58,10 +58,11 @@ def person_path(mem, backend, settings: LiveSession) -> tuple[str | None, np.nda
     for a backend without one (a real person moves the arm)."""
     if not backend.features.can_demonstrate:
         return None, None
-    from cernet_cli.data.reference import reference_array, reference_for
+    from cernet_cli.data.reference import reference_array
+    from cernet_cli.experiments.recognise import person_draws
 
     letter = settings.letter or mem.classes[0]
-    return letter, reference_array(reference_for(mem, settings.person_draws), [letter], mem.steps)[0]
+    return letter, reference_array(person_draws(mem, settings.person_draws), [letter], mem.steps)[0]
 
 
 def live_session(mem, backend, settings: LiveSession) -> LiveRecognition:

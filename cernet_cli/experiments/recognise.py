@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 
 from cernet_cli.data.dataset import Dataset
-from cernet_cli.data.reference import reference_array
+from cernet_cli.data.reference import reference_array, reference_for
 from cernet_cli.inference.config import InferConfig, InferResult
 
 
@@ -116,6 +116,19 @@ class Recognition:
             peer = {x["fraction"]: x["top1"] for x in self.dtw_nn} if self.dtw_nn else None
             self.figures = write_figures(out, r.C_history, r.mse, self.truth, self.classes, self.stats, peer, r.config.method)
         return out / "trials.npz"
+
+
+PERSON_DRAWS_HINT = "pass --person-draws PATH (the training data) or --person-draws builtin"
+
+
+def person_draws(mem, source: str | Path | Dataset = "auto") -> Dataset:
+    """The trajectories the simulated person draws, one per class: ``source`` 'auto' (the model's
+    training data, found by its stored path and hash: data.provenance), 'builtin' or a dataset."""
+    if str(source) == "auto":
+        from cernet_cli.data.provenance import training_data
+
+        source = training_data(mem, PERSON_DRAWS_HINT)
+    return reference_for(mem, source)
 
 
 def simulated_trials(mem, reference: Dataset, labels: list[str], backend, variation="human", seed: int | None = 0) -> Trials:

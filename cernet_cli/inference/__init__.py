@@ -1,3 +1,4 @@
-"""Online class inference by past reconstruction (paper Sec. 3, Eq. 10): the settings
-(config.py), past reconstruction and batch recognition (reconstruction.py) and the live loop on a robot (live.py).
+"""Online class inference: the settings (config.py); recognition by synthesis (hypotheses.py,
+costs.py, refine.py, temperature.py, calibration.py; batch and live in recognisers.py); the paper's
+past reconstruction (reconstruction.py, release.py); the live loop on a robot (live.py).
 """

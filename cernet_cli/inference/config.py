@@ -277,3 +277,48 @@ class InferResult:
         import numpy as np
 
         return np.argsort(-self.C_history, axis=2)[:, :, :k]
+
+
+# --- named sets of settings (cernet infer --settings) ----------------------------------------------
+RELEASE_ALPHA_C_MULTI = 1000.0
+RELEASE_ALPHA_C_SINGLE = 40.0
+RELEASE_ALPHA_H = 0.05
+RELEASE_C_STD = 0.05
+WHOLE_PAST = 1_000_000  # a window longer than any trial: the whole past [0, t]
+
+
+def release_config(n_layers: int, **kw) -> InferConfig:
+    """The released recognition rule for a model of ``n_layers`` layers (fields in ``kw`` win)."""
+    base = dict(
+        method="past",
+        alpha_c=RELEASE_ALPHA_C_MULTI if n_layers > 1 else RELEASE_ALPHA_C_SINGLE,
+        window=WHOLE_PAST,
+        iters=15,
+        optimizer="sgd",
+        param="raw",
+        regen="zero",
+        init="noise",
+        restarts=1,
+        every=1,
+        c_std=RELEASE_C_STD,
+        kernel="torch",
+        c_step="local",
+        alpha_h=RELEASE_ALPHA_H,
+    )
+    return InferConfig(**{**base, **kw})
+
+
+NAMED_SETTINGS = ("default", "paper", "release")
+
+
+def named_config(name: str, n_layers: int, **kw) -> InferConfig:
+    """The settings ``name``: ``default`` (today's defaults), ``paper`` (the paper's text: gradient on
+    raw C, alpha_c 2.5e-2, W 50) or ``release`` (the authors' released rule, inference/release.py);
+    fields in ``kw`` win."""
+    if name == "default":
+        return InferConfig(**kw)
+    if name == "paper":
+        return InferConfig.paper(**kw)
+    if name == "release":
+        return release_config(n_layers, **kw)
+    raise ValueError(f"the named settings are {', '.join(NAMED_SETTINGS)}, not {name!r}")

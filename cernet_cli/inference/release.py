@@ -1,4 +1,5 @@
-"""The released recognition rule (the facts below) as an inference recipe.
+"""The released recognition rule (the facts below): its local C step (``local_c_delta``); its
+settings are ``config.release_config`` (``cernet infer --settings release``).
 
 At every step t, 15 iterations, each regenerating the whole past [0, t] open loop from a zero
 state with the current C and stepping the raw C by the *local* rule
@@ -18,58 +19,12 @@ from __future__ import annotations
 
 import torch
 
-from cernet_cli.inference.config import InferConfig
+from cernet_cli.inference.config import RELEASE_ALPHA_H
 from cernet_cli.model.network import LEAKY_SLOPE
-
-REFERENCE_ALPHA_C_MULTI = 1000.0
-REFERENCE_ALPHA_C_SINGLE = 40.0
-REFERENCE_ALPHA_H = 0.05
-REFERENCE_C_STD = 0.05
-WHOLE_PAST = 1_000_000  # a window longer than any trial: the whole past [0, t]
-
-
-def reference_config(n_layers: int, **kw) -> InferConfig:
-    """The released recognition rule for a model of ``n_layers`` layers (fields in ``kw`` win)."""
-    base = dict(
-        method="past",
-        alpha_c=REFERENCE_ALPHA_C_MULTI if n_layers > 1 else REFERENCE_ALPHA_C_SINGLE,
-        window=WHOLE_PAST,
-        iters=15,
-        optimizer="sgd",
-        param="raw",
-        regen="zero",
-        init="noise",
-        restarts=1,
-        every=1,
-        c_std=REFERENCE_C_STD,
-        kernel="torch",
-        c_step="local",
-        alpha_h=REFERENCE_ALPHA_H,
-    )
-    return InferConfig(**{**base, **kw})
-
-
-def recipe_config(recipe: str, n_layers: int, **kw) -> InferConfig:
-    """``default`` (today's defaults), ``paper`` (the paper's text: gradient on raw C, alpha_c 2.5e-2,
-    W 50) or ``release`` (the released rule above; ``reference`` its old name); fields in ``kw`` win."""
-    if recipe == "default":
-        return InferConfig(**kw)
-    if recipe == "paper":
-        return InferConfig.paper(**kw)
-    if recipe == "reference":  # the release's old name, for one version
-        import warnings
-
-        warnings.warn(
-            "recipe 'reference' is now 'release' (the old name goes in the next version)", DeprecationWarning, stacklevel=2
-        )
-        recipe = "release"
-    if recipe == "release":
-        return reference_config(n_layers, **kw)
-    raise ValueError(f"recipe must be default, paper or release, not {recipe!r}")
 
 
 @torch.no_grad()
-def local_c_delta(net, C: torch.Tensor, y: torch.Tensor, w: torch.Tensor, alpha_h: float = REFERENCE_ALPHA_H):
+def local_c_delta(net, C: torch.Tensor, y: torch.Tensor, w: torch.Tensor, alpha_h: float = RELEASE_ALPHA_H):
     """sum_t w_t e_h[top]_t W_c over an open-loop regeneration from a zero state.
 
     C (B, K) the class vectors; y (B, L, D) observations from t = 0; w (L,) weight per step.
