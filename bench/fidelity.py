@@ -48,6 +48,7 @@ def recipe(name: str) -> dict:
 def train_with_snapshots(ds, preset, epochs, every, kw, work: Path, threads):
     """Train once; (history, wall and CPU time at each epoch end, snapshot dirs every ``every`` epochs)."""
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import from_options
 
     walls, cpus, snaps = [], [], {}
     t0, c0 = time.perf_counter(), time.process_time()
@@ -62,7 +63,12 @@ def train_with_snapshots(ds, preset, epochs, every, kw, work: Path, threads):
                 shutil.copy2(f, d / f.name)
             snaps[done - 1] = d
 
-    res = train(ds, preset, seeds=1, epochs=epochs, out=work, save_every=every, progress=progress, threads=threads, **kw)
+    res = train(
+        from_options(preset=preset, seeds=1, epochs=epochs, save_every=every, threads=threads, **kw),
+        ds,
+        out=work,
+        progress=progress,
+    )
     snaps[res.epochs_done] = work
     return res.history[:, 0], np.array(walls), np.array(cpus), snaps
 

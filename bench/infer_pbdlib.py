@@ -53,6 +53,7 @@ def main():
     from cernet_cli.metrics.recognition import summarise
     from cernet_cli.model.memory import load_model
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
     ds = import_pbdlib(a.data)
     train_ds = ds.first_per_class()
@@ -75,9 +76,8 @@ def main():
     else:
         t0 = time.perf_counter()
         r = train(
+            TrainConfig(preset=a.preset, epochs=a.epochs),
             Dataset(train_ds.trajectories, train_ds.labels, train_ds.dt, dict(train_ds.metadata)),
-            a.preset,
-            epochs=a.epochs,
             out=a.out,
         )
         mem = load_model(a.out)

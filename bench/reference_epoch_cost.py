@@ -32,14 +32,15 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     from cernet_cli.data.dataset import import_raw_npy
     from cernet_cli.training.bptt_adam import train
-    from cernet_cli.training.config import api_rule_name
+    from cernet_cli.training.config import from_options
 
     ds = import_raw_npy(PAPER_DATA)
     best = {"bptt": float("inf"), "reference": float("inf")}
     for _ in range(a.repeats):
         for rule in best:
             t = time.perf_counter()
-            train(ds, a.preset, seeds=a.seeds, epochs=a.epochs, save_every=0, threads=a.threads, rule=api_rule_name(rule))
+            config = from_options(rule, preset=a.preset, seeds=a.seeds, epochs=a.epochs, save_every=None, threads=a.threads)
+            train(config, ds)
             best[rule] = min(best[rule], (time.perf_counter() - t) / a.epochs)
     ratio = best["reference"] / best["bptt"]
     load = os.getloadavg()

@@ -78,7 +78,7 @@ def finished(run: Path, seeds: int, epochs: int) -> bool:
 
 def train_all(out: Path, seeds: int, epochs: int, abl_epochs: int) -> None:
     from cernet_cli.training.bptt_adam import train
-    from cernet_cli.training.config import ReleaseConfig
+    from cernet_cli.training.config import from_options
 
     for tag, p, ep, kw in jobs(epochs, abl_epochs):
         run = out / tag / p
@@ -89,19 +89,10 @@ def train_all(out: Path, seeds: int, epochs: int, abl_epochs: int) -> None:
         rule = "bptt" if kw is None else "release"
         kw = dict(kw or {})
         act = kw.pop("activation", None)
-        r = train(
-            PAPER_DATA,
-            p,
-            seeds=seeds,
-            epochs=ep,
-            out=run,
-            first_seed=1,
-            save_every=500,
-            threads=1,
-            rule=rule,
-            release=None if rule == "bptt" else ReleaseConfig(**kw),
-            activation=act,
+        config = from_options(
+            rule, preset=p, seeds=seeds, epochs=ep, first_seed=1, save_every=500, threads=1, activation=act, **kw
         )
+        r = train(config, PAPER_DATA, out=run)
         print(f"{tag}/{p}: {ep} epochs x {seeds} seeds in {time.perf_counter() - t0:.0f} s, min loss {r.min_loss}", flush=True)
 
 

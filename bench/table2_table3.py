@@ -117,6 +117,7 @@ def main(argv=None) -> int:
     from cernet_cli.experiments.tables import evaluate
     from cernet_cli.robot.registry import parse_options
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     if not Path(a.data).exists() and a.data != "builtin":
         print(f"no data at {a.data}; pass --data builtin or a dataset path", file=sys.stderr)
@@ -132,12 +133,8 @@ def main(argv=None) -> int:
                 continue
             t = time.perf_counter()
             r = train(
+                TrainConfig(preset=p, seeds=a.seeds, epochs=a.epochs, activation=a.activation, rule=BPTTConfig(lr=lr)),
                 a.data,
-                p,
-                seeds=a.seeds,
-                epochs=a.epochs,
-                lr=lr,
-                activation=a.activation,
                 out=run,
                 progress=lambda d, l, b: (d % 500 == 0) and print(f"  {p} epoch {d}: best {b.min():.3e}", flush=True),
             )

@@ -29,6 +29,7 @@ from cernet_cli.compute import choose_threads, model_work  # noqa: E402
 from cernet_cli.constants import get_preset  # noqa: E402
 from cernet_cli.data.dataset import import_raw_npy, load_dataset  # noqa: E402
 from cernet_cli.training.bptt_adam import train  # noqa: E402
+from cernet_cli.training.config import TrainConfig  # noqa: E402
 
 TORCH_DEFAULT = torch.get_num_threads()
 COMPETITOR = (
@@ -39,9 +40,9 @@ COMPETITOR = (
 
 def epoch_time(ds, preset: str, seeds: int, epochs: int, threads: int) -> float:
     torch.set_num_threads(threads)
-    train(ds, preset, seeds=seeds, epochs=2, save_every=0, threads=threads)  # warm-up
+    train(TrainConfig(preset=preset, seeds=seeds, epochs=2, save_every=None, threads=threads), ds)  # warm-up
     t = time.perf_counter()
-    train(ds, preset, seeds=seeds, epochs=epochs, save_every=0, threads=threads)
+    train(TrainConfig(preset=preset, seeds=seeds, epochs=epochs, save_every=None, threads=threads), ds)
     return (time.perf_counter() - t) / epochs
 
 

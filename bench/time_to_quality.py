@@ -67,6 +67,7 @@ def data_path(name: str) -> str:
 def train_with_snapshots(ds, preset, epochs, every, recipe, work: Path, threads):
     """Train once; returns (history (epochs,), wall time at each epoch end (epochs,), snapshot dirs)."""
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import from_options
 
     walls, snaps = [], {}
     t0 = time.perf_counter()
@@ -80,7 +81,12 @@ def train_with_snapshots(ds, preset, epochs, every, recipe, work: Path, threads)
                 shutil.copy2(f, d / f.name)
             snaps[done - 1] = d
 
-    res = train(ds, preset, seeds=1, epochs=epochs, out=work, save_every=every, progress=progress, threads=threads, **recipe)
+    res = train(
+        from_options(preset=preset, seeds=1, epochs=epochs, save_every=every, threads=threads, **recipe),
+        ds,
+        out=work,
+        progress=progress,
+    )
     snaps[res.epochs_done] = work  # the final checkpoint
     return res.history[:, 0], np.array(walls), snaps
 
@@ -175,8 +181,9 @@ def main():
     rows: list[dict] = []
     meta = {"load_before": os.getloadavg(), "threads": a.threads, "every": a.every}
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
-    train("builtin", "A", epochs=2, threads=a.threads)  # warm-up (imports, first-call costs) before timing
+    train(TrainConfig(preset="A", epochs=2, threads=a.threads), "builtin")  # warm-up (imports, first-call costs) before timing
     for case in a.cases.split(","):
         recipes = a.recipes.split(",")
         if "|" in case:  # per-case recipes: "paper:F:800|const3e-3,cosine1e-2"

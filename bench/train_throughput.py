@@ -32,6 +32,7 @@ from cernet_cli.constants import get_preset  # noqa: E402
 from cernet_cli.data.dataset import import_raw_npy  # noqa: E402
 from cernet_cli.files import write_json  # noqa: E402
 from cernet_cli.training.bptt_adam import train  # noqa: E402
+from cernet_cli.training.config import from_options  # noqa: E402
 
 PATHS = {"torch 1t": {"kernel": "torch", "threads": 1}, "numba 1t": {"kernel": "numba", "threads": 1}, "numba": {}}
 
@@ -40,7 +41,9 @@ def epoch_time(ds, pid: str, seeds: int, epochs: int, **kw) -> tuple[float, int]
     """(seconds per epoch, threads used) of one run, between its first and last epoch."""
     stamps: list[float] = []
     train(
-        ds, pid, seeds=seeds, epochs=epochs, save_every=0, lr=3e-3, progress=lambda *a: stamps.append(time.perf_counter()), **kw
+        from_options(preset=pid, seeds=seeds, epochs=epochs, save_every=None, lr=3e-3, **kw),
+        ds,
+        progress=lambda *a: stamps.append(time.perf_counter()),
     )
     from cernet_cli.model.kernels import member_threads
 
@@ -63,7 +66,7 @@ def main():
     print(f"torch {torch.__version__}, fp32 matmul peak {peak:.1f} GFLOP/s (1 thread); load {os.getloadavg()[0]:.2f}")
     for kw in PATHS.values():  # compile (or load numba's cache) and warm up, outside the timings
         for pid in a.presets:
-            train(ds, pid, seeds=2, epochs=2, save_every=0, lr=3e-3, **kw)
+            train(from_options(preset=pid, seeds=2, epochs=2, save_every=None, lr=3e-3, **kw), ds)
     print(
         f"{'preset':8s}{'path':>10s}{'threads':>8s}{'s/epoch':>9s}{'ratio':>7s}{'GFLOP/s':>9s}{'%peak':>7s}{'10x10k (min)':>14s}"
     )

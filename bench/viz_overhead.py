@@ -73,9 +73,10 @@ def main():
     tmp = Path(tempfile.mkdtemp(prefix="cernet-viz-bench-"))
     if args.model is None:
         from cernet_cli.training.bptt_adam import train
+        from cernet_cli.training.config import TrainConfig
 
         print("training a small E-preset model (5 epochs) on the built-in alphabet ...")
-        train("builtin", "E", seeds=1, epochs=5, out=tmp / "model")
+        train(TrainConfig(preset="E", seeds=1, epochs=5), "builtin", out=tmp / "model")
         args.model = tmp / "model"
     mem = load_model(args.model)
     labels = [c for c in args.letters if c in mem.classes]

@@ -377,10 +377,11 @@ def check_training(epochs: int = 20) -> Check:
 
     from cernet_cli.data.alphabet import builtin_alphabet
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     ds = builtin_alphabet(steps=30).select("abc")
     t0 = time.perf_counter()
-    res = train(ds, "A", seeds=1, epochs=epochs, lr=1e-2, save_every=0)
+    res = train(TrainConfig(preset="A", seeds=1, epochs=epochs, save_every=None, rule=BPTTConfig(lr=1e-2)), ds)
     wall = time.perf_counter() - t0
     h = np.asarray(res.history)[:, 0]
     if not np.isfinite(h).all() or not h[-1] < h[0]:

@@ -43,7 +43,7 @@ else:  # `cernet train --preset A --epochs N` on these letters
     ds = load_dataset("builtin").select(letters)
     config = config_for(ds, preset="A", epochs=60 if args.quick else 600)
     with StepProgress("train", config.epochs, console) as bar:
-        train(ds, config.model_config(), **config.keywords(), out=out, progress=projected_progress(bar, config.epochs))
+        train(config, ds, out=out, progress=projected_progress(bar, config.epochs))
     memory = load_model(out)
 
 if args.recording:

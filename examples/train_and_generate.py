@@ -43,7 +43,7 @@ cfg, seeds, epochs, lr = config.model_config(), len(config.seed_list()), config.
 preset = cfg.preset
 with StepProgress("train", epochs, console) as bar:
     console.print(f"training {preset} {cfg.nodes}, {seeds} seed(s) x {epochs} epochs, lr {lr:g} -> {out}")
-    result = train(data, cfg, **config.keywords(), out=out, progress=projected_progress(bar, epochs))
+    result = train(config, data, out=out, progress=projected_progress(bar, epochs))
 best = min(result.summary()["seeds"], key=lambda r: r["min_loss"])
 console.print(f"best seed {best['seed']}: min loss {best['min_loss']:.3e} at epoch {best['best_epoch']} -> {out}")
 

@@ -31,12 +31,15 @@ def train_paper_aco(root: Path, epochs: int) -> Dataset:
     the data saved as ``root/train.npz`` (the model stores its path and hash); returns that dataset."""
     from cernet_cli.data.dataset import import_raw_npy, save_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     torch.set_num_threads(1)
     ds = import_raw_npy(PAPER_DATA).select("aco")
     ds.metadata["source"] = str(root / "train.npz")
     f = save_dataset(ds, root / "train.npz")
-    train(str(f), "D", epochs=epochs, lr=1e-2, out=root / "model", save_every=0)  # the file: its path is stored
+    train(
+        TrainConfig(preset="D", epochs=epochs, save_every=None, rule=BPTTConfig(lr=1e-2)), str(f), out=root / "model"
+    )  # the file: its path is stored
     return ds
 
 

@@ -38,12 +38,13 @@ def tiny_model(tmp_path_factory):
     """Preset A trained for a few epochs on two built-in letters, shortened."""
     from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
     root = tmp_path_factory.mktemp("tiny")
     ds = load_dataset("builtin").select(list("ab"))
     idx = np.linspace(0, ds.steps - 1, STEPS).round().astype(int)
     save_dataset(Dataset(ds.trajectories[:, idx], ds.labels, ds.dt, {"source": "test"}), root / "ab.npz")
-    train(str(root / "ab.npz"), "A", seeds=1, epochs=5, out=root / "run", threads=1)
+    train(TrainConfig(preset="A", seeds=1, epochs=5, threads=1), str(root / "ab.npz"), out=root / "run")
     return root / "run"
 
 

@@ -67,16 +67,17 @@ def test_truncate_is_checked_and_recorded(tmp_path):
 
     from cernet_cli.data.alphabet import builtin_alphabet
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     net = CERNet(ModelConfig([4], [2.0], [0.1], n_classes=2), ensemble=1)
     with pytest.raises(ValueError):
         loss_and_grads(net, torch.zeros(1, 1, 2), torch.zeros(1, 1, 5, 3), truncate=0)
     ds = builtin_alphabet(steps=20).select("ab")
-    train(ds, "A", epochs=2, truncate=1, out=tmp_path)
+    train(TrainConfig(preset="A", epochs=2, rule=BPTTConfig(truncate=1)), ds, out=tmp_path)
     assert json.loads((tmp_path / "run.json").read_text())["truncate"] == 1
     assert json.loads((tmp_path / "seed_00.json").read_text())["training"]["truncate"] == 1
     with pytest.raises(ValueError):
-        train(ds, "A", epochs=1, truncate=1, autograd=True)
+        train(TrainConfig(preset="A", epochs=1, rule=BPTTConfig(truncate=1, autograd=True)), ds)
 
 
 def test_want_object_and_keywords_are_one_api():

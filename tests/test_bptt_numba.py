@@ -13,6 +13,7 @@ pytest.importorskip("numba")
 from cernet_cli.model.bptt_numba import tanh  # noqa: E402
 from cernet_cli.model.kernels import numba_loss_and_grads  # noqa: E402
 from cernet_cli.training.bptt_adam import prefix_weights  # noqa: E402
+from cernet_cli.training.config import BPTTConfig, ReleaseConfig, TrainConfig, from_options  # noqa: E402
 
 
 def test_the_kernels_tanh_is_tanh_to_float_precision():
@@ -71,9 +72,13 @@ def test_one_observation_set_for_every_member_and_the_mean_weight():
 def test_training_by_either_kernel_gives_the_same_run(tmp_path):
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
     ds = load_dataset("builtin").select(list("abc"))
-    runs = {k: train(ds, "D", seeds=2, epochs=4, lr=1e-2, kernel=k, threads=1) for k in ("numba", "torch")}
+    runs = {
+        k: train(TrainConfig(preset="D", seeds=2, epochs=4, kernel=k, threads=1, rule=BPTTConfig(lr=1e-2)), ds)
+        for k in ("numba", "torch")
+    }
     a, b = (np.array(runs[k].history, dtype=np.float64) for k in ("numba", "torch"))
     assert a.shape == b.shape == (4, 2)
     assert np.allclose(a, b, rtol=1e-4)
@@ -98,7 +103,7 @@ def test_mini_batches_with_take_codes_by_either_kernel_give_the_same_run():
 
     ds = load_dataset("builtin").select(list("ab"))
     kw = dict(seeds=2, epochs=3, lr=1e-2, take_codes=True, batch=1, threads=1, prefix_loss=True)
-    a, b = (np.array(train(ds, "A", kernel=k, **kw).history, dtype=np.float64) for k in ("numba", "torch"))
+    a, b = (np.array(train(from_options(preset="A", kernel=k, **kw), ds).history, dtype=np.float64) for k in ("numba", "torch"))
     assert np.allclose(a, b, rtol=1e-4)
 
 
@@ -129,9 +134,13 @@ def test_numba_release_pass_matches_local_pass(nodes, activation, clamp, learn_u
 def test_the_release_rule_by_either_kernel_gives_the_same_run():
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
     ds = load_dataset("builtin").select(list("abc"))
-    a, b = (np.array(train(ds, "D", seeds=2, epochs=4, rule="release", kernel=k, threads=1).history) for k in ("numba", "torch"))
+    a, b = (
+        np.array(train(TrainConfig(preset="D", seeds=2, epochs=4, kernel=k, threads=1, rule=ReleaseConfig()), ds).history)
+        for k in ("numba", "torch")
+    )
     assert a.shape == (4, 2) and np.allclose(a, b, rtol=1e-4)
 
 
@@ -139,7 +148,6 @@ def test_an_almost_idle_core_counts_as_free_and_several_seeds_ask_for_it(monkeyp
     """The thread policy (cernet_cli.compute): 1.8 free cores (an idle machine's own background
     work) is two, 1.6 is one; with the compiled kernel several seeds of any size ask for them."""
     from cernet_cli import compute
-    from cernet_cli.training.config import TrainConfig
     from cernet_cli.training.loop import run_work
 
     monkeypatch.delenv("CERNET_THREADS", raising=False)

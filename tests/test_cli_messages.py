@@ -92,8 +92,10 @@ def _train_args(monkeypatch, args):
 
     seen = {}
 
-    def fake(ds, cfg, **kw):
-        seen.update(kw, preset=cfg.preset, nodes=getattr(cfg, "nodes", None))
+    def fake(config, ds=None, **kw):
+        d = config.to_dict()
+        seen.update({k: v for k, v in d.items() if k != "rule"}, **{k: v for k, v in d["rule"].items() if k != "name"})
+        seen.update(preset=config.model_config().preset, nodes=config.model_config().nodes)
         raise _Captured
 
     monkeypatch.setattr(T, "train", fake)

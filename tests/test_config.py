@@ -80,7 +80,7 @@ def test_every_sweepable_option_is_a_grid_key_and_reaches_the_runs_config():
         grid = {"preset": "A", "rule": rule, "epochs": 2, **extra, key: [SAMPLE[key]]}
         (spec,) = S.expand_grid(grid)
         assert spec.error is None, (key, spec.error)
-        conf = spec.config()
+        conf = spec.config
         got = getattr(conf.rule if where != "run" else conf, key)
         want = from_options(rule, **{key: SAMPLE[key]}).validate()
         assert got == getattr(want.rule if where != "run" else want, key), key
@@ -220,6 +220,7 @@ def test_config_round_trips_through_run_json(tmp_path):
     from cernet_cli.data.alphabet import builtin_alphabet
     from cernet_cli.data.dataset import save_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     ds = str(save_dataset(builtin_alphabet().select(["a", "b"]), tmp_path / "ab.npz"))
     for rule in (BPTTConfig(lr=1e-2, schedule="cosine"), ReleaseConfig(keep="best")):
@@ -236,6 +237,7 @@ def test_cli_resume_reloads_the_saved_config(tmp_path):
     from cernet_cli.data.alphabet import builtin_alphabet
     from cernet_cli.data.dataset import save_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     class Killed(Exception):
         pass
@@ -247,7 +249,12 @@ def test_cli_resume_reloads_the_saved_config(tmp_path):
     data = str(save_dataset(builtin_alphabet().select(["a", "b"]), tmp_path / "ab.npz"))
     out = tmp_path / "run"
     with pytest.raises(Killed):
-        train(data, "A", epochs=5, save_every=2, lr=2e-2, schedule="cosine", out=out, threads=1, progress=stop)
+        train(
+            TrainConfig(preset="A", epochs=5, save_every=2, threads=1, rule=BPTTConfig(lr=2e-2, schedule="cosine")),
+            data,
+            out=out,
+            progress=stop,
+        )
     r = runner.invoke(app, ["train", "--resume", "--out", str(out), "--threads", "1", "--device", "cpu"])
     assert r.exit_code == 0, r.output  # no options: those of the run
     run = json.loads((out / "run.json").read_text())
@@ -255,12 +262,8 @@ def test_cli_resume_reloads_the_saved_config(tmp_path):
 
 
 def test_the_release_rule_is_called_release_and_the_old_name_still_works(tmp_path):
-    from cernet_cli.training.bptt_adam import config_of_call
-
     assert isinstance(from_options("release").rule, ReleaseConfig)
     assert {s.rule for s in S.expand_grid({"preset": "A", "rule": ["release", "bptt"]})} == {"reference", "bptt"}
-    with pytest.warns(DeprecationWarning, match="release"):
-        config_of_call("builtin", "A", "reference", None, {})
     r = runner.invoke(
         app, ["train", "--rule", "release", "--preset", "A", "--epochs", "1", "--threads", "1", "--out", str(tmp_path / "r")]
     )
@@ -289,3 +292,71 @@ def test_the_cli_says_one_line_for_an_old_spelling_and_cernet_itself_uses_the_ne
         assert [x for x in r.output.splitlines() if "is now" in x] == [line]
         assert {p.name for p in (tmp_path / "s").iterdir() if p.is_dir()} == {"A_bptt", "A_reference"}  # as before
     assert [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)] == []
+
+
+def test_train_takes_the_config_whole_and_the_cli_resolves_it_once(tmp_path, monkeypatch):
+    """`cernet train` hands train() its TrainConfig (no keyword round trip): the recipe and the
+    defaults are applied once, by one resolve; train() takes a resolved config as it is."""
+    from cernet_cli.training import config as C
+
+    assert not hasattr(TrainConfig, "keywords")
+    real, work = C.resolve, []
+
+    def counting(cfg, ds):
+        if not cfg.resolved:
+            work.append(cfg)
+        return real(cfg, ds)
+
+    monkeypatch.setattr(C, "resolve", counting)
+    r = runner.invoke(
+        app, ["train", "--preset", "A", "--epochs", "2", "--threads", "1", "--no-calibrate", "--out", str(tmp_path / "r")]
+    )
+    assert r.exit_code == 0, r.output
+    assert len(work) == 1
+    run = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert run["config"]["epochs"] == 2 and run["config"]["rule"]["lr"] == 3e-3
+
+
+def test_the_auto_options_take_their_declared_values_where_no_recipe_sets_them(monkeypatch):
+    """The values an auto option trains with when the data's recipe leaves it are declared on the
+    field (Option.auto), not written again in resolve."""
+    from cernet_cli import constants as K
+    from cernet_cli.data.alphabet import builtin_alphabet
+    from cernet_cli.training import recipe
+    from cernet_cli.training.config import auto_of
+
+    monkeypatch.setattr(recipe, "auto_recipe", lambda ds: {})
+    c = resolve(TrainConfig(), builtin_alphabet())
+    assert (c.preset, c.seeds, c.epochs, c.activation) == tuple(auto_of(k) for k in ("preset", "seeds", "epochs", "activation"))
+    assert c.rule.lr == auto_of("lr", BPTTConfig) == K.LEARNING_RATE
+    for f in fields(BPTTConfig):
+        if f.metadata["opt"].auto is not None:
+            assert getattr(c.rule, f.name) == f.metadata["opt"].auto, f.name
+    assert resolve(c, builtin_alphabet()) is c  # resolved once: taken as it is
+
+
+def test_the_clamp_switch_is_the_configs_on_off_pair():
+    """--clamp/--no-clamp (and clamp=true/false in a grid or the API) give the declared pair, (2.0, None)."""
+    assert from_options("release", clamp=True).rule.clamp == 2.0
+    assert from_options("release", clamp=False).rule.clamp is None
+    assert from_options("release", clamp=3.0).rule.clamp == 3.0
+    (spec,) = S.expand_grid({"preset": "A", "rule": "release", "clamp": [False]})
+    assert spec.config.rule.clamp is None
+
+
+def test_a_sweep_run_holds_its_train_config():
+    specs = S.expand_grid({"preset": "A", "rule": ["bptt", "release"], "lr": [1e-2], "keep": ["best"], "epochs": 3})
+    by = {s.rule: s.config for s in specs}
+    assert isinstance(by["bptt"], TrainConfig) and by["bptt"].rule.lr == 1e-2 and by["bptt"].epochs == 3
+    assert isinstance(by["reference"].rule, ReleaseConfig) and by["reference"].rule.keep == "best"
+    assert not hasattr(S.RunSpec, "train_kwargs")
+
+
+def test_the_demo_holds_a_train_config():
+    from cernet_cli.experiments.demo import DemoConfig
+
+    d = DemoConfig()
+    assert isinstance(d.train, TrainConfig) and (d.train.preset, d.train.epochs, d.train.rule.lr) == ("C", 2000, 1.5e-2)
+    assert not hasattr(DemoConfig, "paper") and not {"preset", "epochs", "lr", "alpha_decay"} & {
+        f.name for f in fields(DemoConfig)
+    }

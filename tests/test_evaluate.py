@@ -14,6 +14,7 @@ from cernet_cli.experiments.tables import compare, evaluate, load_run
 from cernet_cli.metrics.dtw import dtw_matrix, dtw_score
 from cernet_cli.report.markdown import Report, fmt_p, fmt_pm
 from cernet_cli.training.bptt_adam import train
+from cernet_cli.training.config import TrainConfig
 
 LETTERS = "bem"
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -29,7 +30,7 @@ def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval")
     data = save_dataset(load_dataset("builtin").select(LETTERS), root / "three.npz")
     for p in "AD":
-        train(str(data), p, seeds=2, epochs=3, out=root / "runs" / p)
+        train(TrainConfig(preset=p, seeds=2, epochs=3), str(data), out=root / "runs" / p)
     res = evaluate([root / "runs" / "A", root / "runs" / "D"], str(data), "sim", out=root / "report")
     yield root, data, res
     torch.set_num_threads(threads)

@@ -79,10 +79,11 @@ def test_model_fidelity_of_a_trained_model(tmp_path):
     from cernet_cli.experiments.fidelity import describe, model_fidelity
     from cernet_cli.model.memory import load_model
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     ds = toy_dataset(3, 30)
     two = Dataset(np.concatenate([ds.trajectories, ds.trajectories * 1.05]), ds.labels * 2, ds.dt, dict(ds.metadata))
-    train(two, "A", epochs=30, lr=1e-2, out=tmp_path / "m", save_every=0)
+    train(TrainConfig(preset="A", epochs=30, save_every=None, rule=BPTTConfig(lr=1e-2)), two, out=tmp_path / "m")
     mem = load_model(tmp_path / "m")
     f = model_fidelity(mem, two, iters=5)
     assert f["takes"] == 6 and f["against"] == AGAINST_CLASS and "per take" in f["class_vectors"]

@@ -234,10 +234,15 @@ def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_di
     from cernet_cli import load_model
     from cernet_cli.cli import app
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     ds = takes(2)  # a b c a b c
     data = save_dataset(ds, tmp_path / "two.npz")
-    train(str(data), out=tmp_path / "r", preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=20, threads=1)
+    train(
+        TrainConfig(preset="A", seeds=1, epochs=20, threads=1, rule=BPTTConfig(lr=1e-2, take_codes=True)),
+        str(data),
+        out=tmp_path / "r",
+    )
     mem = load_model(tmp_path / "r")
     V = mem.take_codes(ds.labels)
     # the API: each run starts from the vector given, and two takes of a class are two paths

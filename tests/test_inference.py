@@ -26,11 +26,12 @@ def trained(tmp_path_factory):
         pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
     from cernet_cli.data.dataset import import_raw_npy
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     torch.set_num_threads(1)
     ds = import_raw_npy(DATA).select(LETTERS)
     out = tmp_path_factory.mktemp("infer_model")
-    train(ds, "D", epochs=250, lr=1e-2, out=out, save_every=0)
+    train(TrainConfig(preset="D", epochs=250, save_every=None, rule=BPTTConfig(lr=1e-2)), ds, out=out)
     return load_model(out), ds
 
 

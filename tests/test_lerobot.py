@@ -238,8 +238,9 @@ def test_several_data_files_and_resampling(recording, tmp_path):
 
 def test_generation_steps_export_with_actions(recording, tmp_path):
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
-    train(load_dataset(recording), "A", epochs=3, out=tmp_path / "model", threads=1)
+    train(TrainConfig(preset="A", epochs=3, threads=1), load_dataset(recording), out=tmp_path / "model")
     r = cli("generate", "--model", tmp_path / "model", "--letters", "ab", "--out", tmp_path / "gen")
     assert r.exit_code == 0, r.output
     steps = np.load(tmp_path / "gen" / "steps.npz")
@@ -410,6 +411,7 @@ def _third_party(root, version="v3.0", ee=False, fps=20, lengths=(80, 95, 110, 1
 
 def test_third_party_dataset_imports_and_trains(tmp_path):
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     root, eps = _third_party(tmp_path / "theirs")
     r = cli("data", "import", root, "--urdf", URDF, "--tip-frame", TIP_FRAME, "--out", tmp_path / "mine.npz")
@@ -421,7 +423,7 @@ def test_third_party_dataset_imports_and_trains(tmp_path):
     assert ds.metadata["lerobot"]["resampled_from"] == [80, 90, 95, 100, 110, 120]
     with session(SimBackend()) as b:  # the tip of the episode of 100 frames, unresampled
         assert np.abs(b.arm.kin.fk(eps[3]["q"][42].astype(float)) - ds.trajectories[3, 42]).max() < 1e-5
-    res = train(ds, "A", epochs=4, lr=1e-2, threads=1)
+    res = train(TrainConfig(preset="A", epochs=4, threads=1, rule=BPTTConfig(lr=1e-2)), ds)
     assert res.history.shape == (4, 1) and np.all(np.isfinite(res.history))
     # a named end-effector feature instead of kinematics, labels from a frame column
     root2, _ = _third_party(tmp_path / "theirs_ee", ee=True)

@@ -288,13 +288,14 @@ def _gen(model, *args):
 def data_model(tmp_path_factory):
     from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
     ds = load_dataset("builtin").select(list("ab"))
     idx = np.linspace(0, ds.steps - 1, 30).round().astype(int)
     d = tmp_path_factory.mktemp("mjdata") / "ab.npz"
     save_dataset(Dataset(ds.trajectories[:, idx], ds.labels, ds.dt, {"source": "test"}), d)
     out = tmp_path_factory.mktemp("mjmodel") / "run"
-    train(str(d), "A", seeds=1, epochs=3, out=out, threads=1)
+    train(TrainConfig(preset="A", seeds=1, epochs=3, threads=1), str(d), out=out)
     return out
 
 
@@ -361,10 +362,11 @@ def test_evaluate_on_physics_adds_columns_beside_the_kinematic_one(tmp_path):
     from cernet_cli.experiments.generate import Perturbation
     from cernet_cli.experiments.tables import evaluate
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
     data = save_dataset(load_dataset("builtin").select("bem"), tmp_path / "three.npz")
     for p in "AD":
-        train(str(data), p, seeds=1, epochs=3, out=tmp_path / "runs" / p)
+        train(TrainConfig(preset=p, seeds=1, epochs=3), str(data), out=tmp_path / "runs" / p)
     res = evaluate(
         [tmp_path / "runs" / "A", tmp_path / "runs" / "D"],
         str(data),

@@ -391,10 +391,11 @@ def test_cernet_record_through_the_plotter(plugin, letters, tmp_path):
 def model_dir(letters, tmp_path_factory):
     from cernet_cli.data.dataset import save_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     out = tmp_path_factory.mktemp("plotter_model")
     data = save_dataset(letters, out.parent / "plotter_letters.npz")  # on disk, as a user's data is: --reference auto finds it
-    train(str(data), "A", seeds=1, epochs=150, lr=2e-2, out=out)
+    train(TrainConfig(preset="A", seeds=1, epochs=150, rule=BPTTConfig(lr=2e-2)), str(data), out=out)
     return out
 
 

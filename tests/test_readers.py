@@ -56,9 +56,10 @@ def calm(r) -> None:
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
     d = tmp_path_factory.mktemp("model")
-    train(toy_dataset(3, 30), "A", epochs=2, out=d / "m", save_every=0)
+    train(TrainConfig(preset="A", epochs=2, save_every=None), toy_dataset(3, 30), out=d / "m")
     return d / "m"
 
 

@@ -3,6 +3,8 @@ it only to the options not given."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -11,6 +13,8 @@ from test_cli_messages import _train_args
 
 from cernet_cli.data.alphabet import builtin_alphabet
 from cernet_cli.data.dataset import Dataset, save_dataset
+from cernet_cli.training.bptt_adam import train
+from cernet_cli.training.config import BPTTConfig, TrainConfig, from_options, resolve
 from cernet_cli.training.recipe import BATCH, MAX_EPOCHS, MIN_BATCH_EPOCHS, auto_recipe, data_size
 
 
@@ -127,6 +131,7 @@ def test_epochs_scale_trains_the_recipe_longer_with_its_own_schedule(tmp_path):
     from cernet_cli.cli.train import config_for
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import from_options
 
     cfg = config_for(load_dataset(data), data=data, epochs_scale=0.01, save_every=5)
     with pytest.raises(Killed):
@@ -177,21 +182,14 @@ def test_help_states_the_rule():
     assert "--prefix-share 0.5" in h and "--no-recover" in h and "--epochs-scale K" in h
 
 
-def test_api_fills_only_the_options_left_auto(monkeypatch):
-    import cernet_cli.training.bptt_adam as T
-    from cernet_cli.training.config import resolve
-
-    seen = {}
-
-    def fake(config, out=None, progress=None, resume=False):
-        seen["config"] = resolve(config, takes(3))
-
-    monkeypatch.setattr(T, "run", fake)
-    T.train(takes(3))
-    c = seen["config"]
+def test_api_fills_only_the_options_left_auto(tmp_path):
+    ds = takes(3)
+    train(TrainConfig(epochs=2, threads=1), ds, out=tmp_path / "a")
+    c = json.loads((tmp_path / "a" / "run.json").read_text())["config"]
+    assert (c["preset"], c["nodes"], c["rule"]["lr"], c["rule"]["take_codes"]) == (None, [100], 3e-3, False)
+    c = resolve(TrainConfig(), ds)
     assert (c.preset, c.nodes, c.rule.lr, c.rule.take_codes) == (None, [100], 1.5e-2, True)
-    T.train(takes(3), lr=1e-3, epochs=7)
-    c = seen["config"]
+    c = resolve(TrainConfig(epochs=7, rule=BPTTConfig(lr=1e-3)), ds)
     assert (c.epochs, c.rule.lr, c.rule.take_codes) == (7, 1e-3, False)
 
 
@@ -219,14 +217,15 @@ def test_a_run_with_take_codes_resumes_exactly(batch, tmp_path):
     from test_resume import Killed, _same_run, stop_at
 
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import from_options
 
     data = str(save_dataset(takes(2), tmp_path / "two.npz"))
     kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=4, threads=1, batch=batch)
     a, b = tmp_path / "straight", tmp_path / "killed"
-    ra = train(data, out=a, **kw)
+    ra = train(from_options(**kw), data, out=a)
     with pytest.raises(Killed):
-        train(data, out=b, progress=stop_at(6, Killed()), **kw)
-    rb = train(data, out=b, resume=True, **kw)
+        train(from_options(**kw), data, out=b, progress=stop_at(6, Killed()))
+    rb = train(from_options(**kw), data, out=b, resume=True)
     assert rb.resumed_from == 4
     _same_run(a, b, ra, rb)
 
@@ -244,10 +243,15 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
     from cernet_cli.inference.calibration import find_calibration
     from cernet_cli.inference.config import InferConfig
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     ds = takes(2)
     data = save_dataset(ds, tmp_path / "two.npz")
-    r = train(str(data), out=tmp_path / "r", preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=12, threads=1, batch=batch)
+    r = train(
+        TrainConfig(preset="A", seeds=1, epochs=12, threads=1, rule=BPTTConfig(lr=1e-2, take_codes=True, batch=batch)),
+        str(data),
+        out=tmp_path / "r",
+    )
     mem = load_model(tmp_path / "r")
     codes = mem.take_codes(ds.labels)
     assert codes.shape == (len(ds.labels), len(ds.classes))
@@ -369,9 +373,14 @@ def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_pa
     from cernet_cli import load_model
     from cernet_cli.model.checkpoint import CheckpointError
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     ds = takes(2)
-    train(save_dataset(ds, tmp_path / "two.npz"), out=tmp_path / "r", preset="A", take_codes=True, seeds=1, epochs=3, threads=1)
+    train(
+        TrainConfig(preset="A", seeds=1, epochs=3, threads=1, rule=BPTTConfig(take_codes=True)),
+        save_dataset(ds, tmp_path / "two.npz"),
+        out=tmp_path / "r",
+    )
     j = tmp_path / "r" / "seed_00.json"
     meta = json.loads(j.read_text())
     meta["take_code_labels"] = meta["take_code_labels"][:-1]
@@ -403,12 +412,13 @@ def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_p
     from cernet_cli import load_model
     from cernet_cli.model.bptt import loss_and_grads
     from cernet_cli.training.bptt_adam import prefix_weights, train
+    from cernet_cli.training.config import from_options
 
     ds = takes(2)
     data = save_dataset(ds, tmp_path / "two.npz")
     kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=10, threads=1, batch=batch)
-    r = train(str(data), out=tmp_path / "r", prefix_loss=True, **kw)
-    plain = train(str(data), **kw)
+    r = train(from_options(prefix_loss=True, **kw), str(data), out=tmp_path / "r")
+    plain = train(from_options(**kw), str(data))
     assert not np.allclose(r.history, plain.history)  # a different objective
     mem = load_model(tmp_path / "r")
     y = torch.as_tensor(mem.to_norm(np.asarray(ds.trajectories, dtype=np.float64)), dtype=mem.net.W_o.dtype).unsqueeze(0)
@@ -435,7 +445,7 @@ def test_a_stop_inside_a_mini_batch_epoch_waits_for_its_end_and_resumes_exactly(
     data = str(save_dataset(takes(2), tmp_path / "two.npz"))  # 6 takes: 2 batches of 4 an epoch
     kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=100, threads=1, batch=4, kernel="torch")
     a, b = tmp_path / "straight", tmp_path / "stopped"
-    ra = bptt_adam.train(data, out=a, **kw)
+    ra = bptt_adam.train(from_options(**kw), data, out=a)
     steps, real = [], bptt_adam.loss_and_grads
 
     def spy(*args, **k):
@@ -447,9 +457,9 @@ def test_a_stop_inside_a_mini_batch_epoch_waits_for_its_end_and_resumes_exactly(
 
     monkeypatch.setattr(bptt_adam, "loss_and_grads", spy)
     with handle_stops():
-        stopped = bptt_adam.train(data, out=b, **kw)
+        stopped = bptt_adam.train(from_options(**kw), data, out=b)
     monkeypatch.undo()
     assert stopped.interrupted and stopped.epochs_done == 4 and len(steps) == 8
-    rb = bptt_adam.train(data, out=b, resume=True, **kw)
+    rb = bptt_adam.train(from_options(**kw), data, out=b, resume=True)
     assert rb.resumed_from == 4
     _same_run(a, b, ra, rb)

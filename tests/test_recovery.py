@@ -128,14 +128,14 @@ def test_going_back_stops_after_max_backs_and_a_nan_run_then_stops_as_diverged(m
     data = str(save_dataset(takes(1), tmp_path / "one.npz"))
     kw = dict(preset="A", epochs=50, lr=1e-2, threads=1)
     with pytest.raises(B.TrainingDiverged, match=f"epoch {4 + R.MAX_BACKS}"):
-        train(data, out=tmp_path / "r", **kw)
+        train(from_options(**kw), data, out=tmp_path / "r")
     import json
 
     meta = json.loads((tmp_path / "r" / "seed_00.json").read_text())
     assert meta["went_back_at"] == [3, 4, 5, 6][: R.MAX_BACKS] and meta["best_epoch"] <= 2
     n["k"] = 0
     with pytest.raises(B.TrainingDiverged, match="epoch 4"):
-        train(data, out=tmp_path / "plain", recover=False, **kw)
+        train(from_options(recover=False, **kw), data, out=tmp_path / "plain")
     assert "went_back_at" not in json.loads((tmp_path / "plain" / "seed_00.json").read_text())
 
 
@@ -148,14 +148,14 @@ def test_a_run_that_went_back_resumes_exactly(monkeypatch, tmp_path):
     data = str(save_dataset(takes(2), tmp_path / "two.npz"))
     kw = dict(preset="A", lr=5e-2, take_codes=True, seeds=2, epochs=40, save_every=20, threads=1)
     a, b = tmp_path / "straight", tmp_path / "killed"
-    ra = train(data, out=a, **kw)
+    ra = train(from_options(**kw), data, out=a)
     import json
 
     backs = [json.loads((a / f"seed_0{i}.json").read_text())["went_back_at"] for i in range(2)]
     assert any(len(x) > 0 for x in backs)  # the check below covers a run that went back
     with pytest.raises(Killed):
-        train(data, out=b, progress=stop_at(30, Killed()), **kw)
-    rb = train(data, out=b, resume=True, **kw)
+        train(from_options(**kw), data, out=b, progress=stop_at(30, Killed()))
+    rb = train(from_options(**kw), data, out=b, resume=True)
     assert rb.resumed_from == 20
     _same_run(a, b, ra, rb)
     assert [json.loads((b / f"seed_0{i}.json").read_text())["went_back_at"] for i in range(2)] == backs

@@ -385,12 +385,15 @@ def test_api_interrupt_writes_the_reference_checkpoints(tmp_path):
     import json
 
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import ReleaseConfig, TrainConfig
 
     def stop(done, loss, best):
         if done == 3:
             raise KeyboardInterrupt
 
-    res = train(toy_data(tmp_path), "A", seeds=2, epochs=50, out=tmp_path / "run", rule="reference", progress=stop)
+    res = train(
+        TrainConfig(preset="A", seeds=2, epochs=50, rule=ReleaseConfig()), toy_data(tmp_path), out=tmp_path / "run", progress=stop
+    )
     assert res.interrupted and res.epochs_done == 3
     meta = json.loads((tmp_path / "run" / "seed_01.json").read_text())
     assert meta["epochs_done"] == 3 and len(meta["loss_history"]) == 3

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from typer.testing import CliRunner
 from cernet_cli.cli import app
 from cernet_cli.training import sweep as S
 from cernet_cli.training.bptt_adam import train
+from cernet_cli.training.config import TrainConfig, from_options
 from cernet_cli.training.resume import META_FILE, STATE_FILE, ResumeError
 
 runner = CliRunner()
@@ -67,11 +69,11 @@ def _same_run(a, b, ra, rb) -> None:
 def test_a_killed_run_resumes_from_its_last_checkpoint_and_equals_the_uninterrupted_one(tmp_path, data, rule):
     kw = dict(CASES[rule], seeds=2, epochs=12, save_every=4, threads=1)
     a, b = tmp_path / "straight", tmp_path / "killed"
-    ra = train(data, out=a, **kw)
+    ra = train(from_options(**kw), data, out=a)
     with pytest.raises(Killed):
-        train(data, out=b, progress=stop_at(7, Killed()), **kw)
+        train(from_options(**kw), data, out=b, progress=stop_at(7, Killed()))
     assert json.loads((b / META_FILE).read_text())["epoch"] == 4  # the last checkpoint before the kill
-    rb = train(data, out=b, resume=True, **kw)
+    rb = train(from_options(**kw), data, out=b, resume=True)
     assert rb.resumed_from == 4 and rb.epochs_done == 12 and not rb.interrupted
     _same_run(a, b, ra, rb)
     assert not (b / META_FILE).exists() and not (b / STATE_FILE).exists()  # finished: no state left
@@ -81,11 +83,11 @@ def test_a_killed_run_resumes_from_its_last_checkpoint_and_equals_the_uninterrup
 def test_ctrl_c_keeps_the_state_of_the_epoch_it_stopped_at(tmp_path, data):
     kw = dict(CASES["bptt"], seeds=1, epochs=10, save_every=4, threads=1)
     a, b = tmp_path / "straight", tmp_path / "stopped"
-    ra = train(data, out=a, **kw)
-    rs = train(data, out=b, progress=stop_at(6, KeyboardInterrupt()), **kw)
+    ra = train(from_options(**kw), data, out=a)
+    rs = train(from_options(**kw), data, out=b, progress=stop_at(6, KeyboardInterrupt()))
     assert rs.interrupted and rs.epochs_done == 6
     assert json.loads((b / META_FILE).read_text())["epoch"] == 6  # nothing lost
-    rb = train(data, out=b, resume=True, **kw)
+    rb = train(from_options(**kw), data, out=b, resume=True)
     assert rb.resumed_from == 6
     _same_run(a, b, ra, rb)
 
@@ -93,24 +95,24 @@ def test_ctrl_c_keeps_the_state_of_the_epoch_it_stopped_at(tmp_path, data):
 def test_resume_refuses_other_settings_a_missing_state_and_a_torn_write(tmp_path, data):
     kw = dict(CASES["bptt"], seeds=1, epochs=10, save_every=4, threads=1)
     with pytest.raises(Killed):
-        train(data, out=tmp_path, progress=stop_at(5, Killed()), **kw)
+        train(from_options(**kw), data, out=tmp_path, progress=stop_at(5, Killed()))
     with pytest.raises(ResumeError, match="lr"):
-        train(data, out=tmp_path, resume=True, **{**kw, "lr": 3e-3})
+        train(from_options(**{**kw, "lr": 3e-3}), data, out=tmp_path, resume=True)
     with pytest.raises(ResumeError, match="seeds"):
-        train(data, out=tmp_path, resume=True, **{**kw, "seeds": 2})
+        train(from_options(**{**kw, "seeds": 2}), data, out=tmp_path, resume=True)
     doc = json.loads((tmp_path / META_FILE).read_text())
     (tmp_path / META_FILE).write_text(json.dumps({**doc, "epoch": 8}))  # the JSON of a later save, older tensors
     with pytest.raises(ResumeError, match="disagree"):
-        train(data, out=tmp_path, resume=True, **kw)
+        train(from_options(**kw), data, out=tmp_path, resume=True)
     with pytest.raises(ResumeError, match="nothing to resume"):
-        train(data, out=tmp_path / "empty", resume=True, **kw)
+        train(from_options(**kw), data, out=tmp_path / "empty", resume=True)
 
 
 def test_cli_train_resume(tmp_path, data):
     out = tmp_path / "run"
     args = ["train", "--data", data, "--preset", "A", "--epochs", "9", "--save-every", "3", "--out", str(out), "--threads", "1"]
     with pytest.raises(Killed):
-        train(data, out=out, preset="A", epochs=9, save_every=3, progress=stop_at(5, Killed()), threads=1)
+        train(TrainConfig(preset="A", epochs=9, save_every=3, threads=1), data, out=out, progress=stop_at(5, Killed()))
     r = runner.invoke(app, args)
     assert r.exit_code != 0 and "--resume" in " ".join(r.output.split())  # refused, and says how to go on
     r = runner.invoke(app, args + ["--resume"])
@@ -128,7 +130,7 @@ def test_sweep_goes_on_with_an_unfinished_run_from_its_checkpoint(tmp_path, data
     cut = tmp_path / "cut"
     spec = next(s for s in specs if s.rule == "bptt")
     with pytest.raises(Killed):  # the bptt run killed at epoch 7: its state says 4
-        train(data, out=cut / spec.name, save_every=4, threads=1, progress=stop_at(7, Killed()), **spec.train_kwargs())
+        train(replace(spec.config, save_every=4, threads=1), data, out=cut / spec.name, progress=stop_at(7, Killed()))
     res = S.run_sweep(specs, cut, data, engine="local", save_every=4)
     assert res.runs[spec.name]["status"] == "done" and res.runs[spec.name]["resumed_from"] == 4
     for name in (s.name for s in specs):
@@ -184,7 +186,7 @@ def test_a_sweep_killed_by_sigkill_loses_at_most_one_checkpoint_interval(tmp_pat
     specs = S.expand_grid({"preset": "A", "seeds": 1, "epochs": epochs})
     res = S.run_sweep(specs, out, data, engine="local", save_every=every)
     assert res.runs["A_bptt"]["resumed_from"] == saved  # lost: only the epochs after the last state
-    ref = train(data, preset="A", seeds=1, epochs=epochs, threads=1, out=tmp_path / "straight")
+    ref = train(TrainConfig(preset="A", seeds=1, epochs=epochs, threads=1), data, out=tmp_path / "straight")
     got = json.loads((out / "A_bptt" / "seed_00.json").read_text())
     assert got["loss_history"] == json.loads((tmp_path / "straight" / "seed_00.json").read_text())["loss_history"]
     assert ref.epochs_done == epochs

@@ -10,6 +10,7 @@ from helpers import toy_dataset
 from typer.testing import CliRunner
 
 from cernet_cli.training import bptt_adam, schedules
+from cernet_cli.training.config import BPTTConfig, TrainConfig
 from cernet_cli.training.schedules import alpha_scale_at, lr_at
 
 
@@ -72,7 +73,12 @@ def _record(monkeypatch):
 
 def test_train_applies_the_lr_schedule_every_epoch(monkeypatch, tmp_path):
     seen, progress = _record(monkeypatch)
-    bptt_adam.train(toy_dataset(T=20), "D", epochs=10, lr=0.1, schedule="onecycle", warmup=4, progress=progress, out=tmp_path)
+    bptt_adam.train(
+        TrainConfig(preset="D", epochs=10, rule=BPTTConfig(lr=0.1, schedule="onecycle", warmup=4)),
+        toy_dataset(T=20),
+        progress=progress,
+        out=tmp_path,
+    )
     assert seen["done"] == list(range(1, 11))
     lrs = [g[0] for g in seen["lr"]]
     assert all(len(set(g)) == 1 for g in seen["lr"])  # every parameter group
@@ -84,7 +90,12 @@ def test_train_applies_the_lr_schedule_every_epoch(monkeypatch, tmp_path):
 
 def test_train_decays_alpha_and_restores_it_in_the_checkpoint(monkeypatch, tmp_path):
     seen, progress = _record(monkeypatch)
-    res = bptt_adam.train(toy_dataset(T=20), "E", epochs=10, lr=1e-2, alpha_decay=0.5, progress=progress, out=tmp_path)
+    res = bptt_adam.train(
+        TrainConfig(preset="E", epochs=10, rule=BPTTConfig(lr=1e-2, alpha_decay_at=0.5)),
+        toy_dataset(T=20),
+        progress=progress,
+        out=tmp_path,
+    )
     alpha0 = np.array(res.config.alpha, dtype=np.float32)
     a = np.stack(seen["alpha"])
     np.testing.assert_allclose(a[0], alpha0, rtol=1e-6)
@@ -98,7 +109,12 @@ def test_train_decays_alpha_and_restores_it_in_the_checkpoint(monkeypatch, tmp_p
 
 def test_hold_holds_the_rate_until_the_feedback_is_zero(monkeypatch, tmp_path):
     seen, progress = _record(monkeypatch)
-    bptt_adam.train(toy_dataset(T=20), "E", epochs=10, lr=1e-2, schedule="hold", alpha_decay=0.6, progress=progress, out=tmp_path)
+    bptt_adam.train(
+        TrainConfig(preset="E", epochs=10, rule=BPTTConfig(lr=1e-2, schedule="hold", alpha_decay_at=0.6)),
+        toy_dataset(T=20),
+        progress=progress,
+        out=tmp_path,
+    )
     lrs, a = [g[0] for g in seen["lr"]], np.stack(seen["alpha"])
     assert lrs[:7] == [1e-2] * 7 and (a[5] > 0).all() and (a[6:] == 0).all()  # the open-loop epochs start at 6
     assert lrs == pytest.approx([lr_at(e, 10, 1e-2, "hold", hold=0.6) for e in range(10)])
@@ -109,17 +125,17 @@ def test_hold_holds_the_rate_until_the_feedback_is_zero(monkeypatch, tmp_path):
 
 def test_defaults_leave_training_unchanged(monkeypatch):
     ds = toy_dataset(T=20)
-    default = bptt_adam.train(ds, "E", epochs=8, lr=1e-2).history
+    default = bptt_adam.train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2)), ds).history
 
     class NoSchedule(schedules.EpochSchedule):  # training as before the hook
         def __call__(self, epoch):
             pass
 
     monkeypatch.setattr(schedules, "EpochSchedule", NoSchedule)
-    before = bptt_adam.train(ds, "E", epochs=8, lr=1e-2).history
+    before = bptt_adam.train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2)), ds).history
     np.testing.assert_array_equal(default, before)
     monkeypatch.undo()
-    cosine = bptt_adam.train(ds, "E", epochs=8, lr=1e-2, schedule="cosine").history
+    cosine = bptt_adam.train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2, schedule="cosine")), ds).history
     assert not np.array_equal(cosine[2:], default[2:])  # ... and a schedule does change it
 
 
@@ -187,11 +203,14 @@ def test_nearest_letters_is_the_per_axis_dtw_1nn():
 
 
 def test_demo_reports_how_many_generated_letters_read(tmp_path):
-    from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.experiments.demo import DemoConfig, run_demo
+    from dataclasses import replace
 
+    from cernet_cli.data.dataset import load_dataset
+    from cernet_cli.experiments.demo import DemoConfig, demo_training, run_demo
+
+    training = replace(demo_training(), epochs=30)
     s = run_demo(
-        DemoConfig(out=tmp_path, letters="bek", epochs=30, trials=1, rerun="off", perturb_letters="b"), log=lambda *_: None
+        DemoConfig(out=tmp_path, train=training, letters="bek", trials=1, rerun="off", perturb_letters="b"), log=lambda *_: None
     )
     g = load_dataset(tmp_path / "generated.npz")
     train_ds = load_dataset("builtin").select(list("bek"))

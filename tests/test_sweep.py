@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 from typer.testing import CliRunner
@@ -34,8 +35,8 @@ def test_grid_from_flags_is_the_product_and_drops_options_of_the_other_rule():
     assert names == ["A_bptt_lr0.003", "A_bptt_lr0.01", "A_reference", "D_bptt_lr0.003", "D_bptt_lr0.01", "D_reference"]
     ref = next(s for s in specs if s.name == "A_reference")
     assert "lr" not in ref.options and ref.seeds == 3
-    assert ref.train_kwargs()["release"].keep == "last"
-    assert next(s for s in specs if s.name == "D_bptt_lr0.003").train_kwargs()["lr"] == 3e-3
+    assert ref.config.rule.keep == "last"
+    assert next(s for s in specs if s.name == "D_bptt_lr0.003").config.rule.lr == 3e-3
 
 
 def test_grid_refuses_unknown_keys_and_seed_axes():
@@ -199,8 +200,8 @@ def test_ray_resume_skips_what_finished(ray_sweep, data):
 def test_ctrl_c_stops_a_local_sweep_and_leaves_the_runs_pending(tmp_path, data, monkeypatch):
     calls = []
 
-    def interrupted(spec, folder, *a, **kw):
-        calls.append(spec["name"])
+    def interrupted(config, folder, *a, **kw):
+        calls.append(folder)
         return {"status": "failed", "error": "interrupted"}
 
     monkeypatch.setattr(S, "train_one", interrupted)
@@ -242,8 +243,8 @@ def test_status_says_what_is_finished_in_flight_stopped_and_left(tmp_path, data)
         doc["runs"][name] = {**doc["runs"]["A_bptt"], "name": name, "preset": preset, "status": "pending"}
     (out / "sweep.json").write_text(json.dumps(doc))
     # D stopped after 2 of its 4 epochs (its resume state is what a stop leaves), E never started
-    spec = S.RunSpec("D_bptt", "D", "bptt", 2, 0, EPOCHS)
-    assert train(data, out=out / "D_bptt", save_every=2, progress=_stop_after(2), **spec.train_kwargs()).interrupted
+    (spec,) = S.expand_grid({"preset": "D", "seeds": 2, "epochs": EPOCHS})
+    assert train(replace(spec.config, save_every=2), data, out=out / spec.name, progress=_stop_after(2)).interrupted
     st = S.sweep_status(out)
     state = {r["run"]: (r["state"], r["epoch"]) for r in st["runs"]}
     assert state == {"A_bptt": ("finished", EPOCHS), "D_bptt": ("stopped", 2), "E_bptt": ("left", 0)}

@@ -11,11 +11,12 @@ from helpers import toy_dataset
 from cernet_cli.model.checkpoint import CheckpointError, Scaler
 from cernet_cli.model.memory import load_model
 from cernet_cli.training.bptt_adam import train
+from cernet_cli.training.config import BPTTConfig, TrainConfig
 
 
 def test_training_reduces_loss_and_keeps_the_best_epoch(tmp_path):
     ds = toy_dataset()
-    res = train(ds, "A", seeds=2, epochs=60, lr=1e-2, out=tmp_path)
+    res = train(TrainConfig(preset="A", seeds=2, epochs=60, rule=BPTTConfig(lr=1e-2)), ds, out=tmp_path)
     h = res.history
     assert h.shape == (60, 2)
     assert (h[-1] < 0.5 * h[0]).all()
@@ -37,15 +38,15 @@ def test_training_reduces_loss_and_keeps_the_best_epoch(tmp_path):
 
 def test_batched_seeds_equal_single_runs(tmp_path):
     ds = toy_dataset()
-    both = train(ds, "D", seeds=[3, 4], epochs=15)
-    alone = train(ds, "D", seeds=[4], epochs=15)
+    both = train(TrainConfig(preset="D", seeds=[3, 4], epochs=15), ds)
+    alone = train(TrainConfig(preset="D", seeds=[4], epochs=15), ds)
     np.testing.assert_allclose(both.history[:, 1], alone.history[:, 0], rtol=2e-4)
 
 
 def test_fast_bptt_matches_autograd_training():
     ds = toy_dataset()
-    a = train(ds, "D", seeds=2, epochs=10, autograd=True)
-    b = train(ds, "D", seeds=2, epochs=10, autograd=False)
+    a = train(TrainConfig(preset="D", seeds=2, epochs=10, rule=BPTTConfig(autograd=True)), ds)
+    b = train(TrainConfig(preset="D", seeds=2, epochs=10, rule=BPTTConfig(autograd=False)), ds)
     np.testing.assert_allclose(a.history, b.history, rtol=1e-4)
 
 
@@ -59,7 +60,7 @@ def test_scaler_maps_to_plus_minus_0_9():
 
 def test_model_predicts_in_metres(tmp_path):
     ds = toy_dataset()
-    train(ds, "A", seeds=1, epochs=200, lr=1e-2, out=tmp_path)
+    train(TrainConfig(preset="A", seeds=1, epochs=200, rule=BPTTConfig(lr=1e-2)), ds, out=tmp_path)
     mem = load_model(tmp_path)
     gen = mem.open_loop(["a", "b"], steps=30)
     assert gen.shape == (2, 30, 3)
@@ -80,7 +81,7 @@ def test_interrupt_keeps_best_checkpoint(tmp_path):
         if done == 7:
             raise KeyboardInterrupt
 
-    res = train(ds, "A", seeds=1, epochs=100, out=tmp_path, progress=stop)
+    res = train(TrainConfig(preset="A", seeds=1, epochs=100), ds, out=tmp_path, progress=stop)
     assert res.interrupted and res.epochs_done == 7
     meta = json.loads((tmp_path / "seed_00.json").read_text())
     assert meta["epochs_done"] == 7 and len(meta["loss_history"]) == 7
@@ -89,7 +90,7 @@ def test_interrupt_keeps_best_checkpoint(tmp_path):
 
 @pytest.fixture()
 def run_dir(tmp_path):
-    train(toy_dataset(), "A", seeds=1, epochs=3, out=tmp_path)
+    train(TrainConfig(preset="A", seeds=1, epochs=3), toy_dataset(), out=tmp_path)
     return tmp_path
 
 

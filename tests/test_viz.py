@@ -526,11 +526,12 @@ def tiny_model(tmp_path_factory):
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.model.memory import load_model
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import BPTTConfig, TrainConfig
 
     torch.manual_seed(0)
     ds = load_dataset("builtin").select(list("ab"))
     out = tmp_path_factory.mktemp("tiny") / "run"
-    train(ds, "D", seeds=1, epochs=15, lr=3e-3, out=out)
+    train(TrainConfig(preset="D", seeds=1, epochs=15, rule=BPTTConfig(lr=3e-3)), ds, out=out)
     return out, load_model(out), ds
 
 

@@ -58,14 +58,13 @@ def demo(
         from cernet_cli.compute import apply_threads
 
         apply_threads(0, threads)
-        kw = dict(out=out, data=data, letters=letters, variation=variation, rerun=rerun)
-        if lr is not None:
-            kw["lr"] = lr
-        if preset is not None:
-            kw["preset"] = preset
-        if epochs is not None:
-            kw["epochs"] = epochs
-        cfg = DemoConfig.paper(**kw) if paper else DemoConfig(seeds=seeds, trials=trials, **kw)
+        from cernet_cli.experiments.demo import demo_training
+        from cernet_cli.training.config import from_options, paper_config
+
+        given = {k: v for k, v in (("data", data), ("lr", lr), ("preset", preset), ("epochs", epochs)) if v is not None}
+        training = from_options(base=paper_config() if paper else demo_training(), **given, **({} if paper else {"seeds": seeds}))
+        kw = dict(out=out, letters=letters, variation=variation, rerun=rerun)
+        cfg = DemoConfig(train=training, trials=10 if paper else trials, **kw)
         note = load_note(*_load())
         if note:
             console.print(note)

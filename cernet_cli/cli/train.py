@@ -211,7 +211,7 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
                 if why:
                     console.print(why, soft_wrap=True, highlight=False)
                 progress = projected_progress(bar, epochs, scalable=bool(why))
-                res = T.train(ds, cfg, **config.keywords(), out=out, progress=progress, resume=resume)
+                res = T.train(config, ds, out=out, progress=progress, resume=resume)
         _report(res, config.data, out, json_out, ds, progress.projected_s, calibrate)
 
 
@@ -239,26 +239,22 @@ def chosen_line(config, ds, given: dict, paper: bool, resume: bool) -> str | Non
 def cli_config(rule, given: dict, paper: bool, threads, device, saved):
     """The TrainConfig of the options given (None: not given), over the saved run's (--resume) or
     --paper's; options of the other rule are refused (ConfigError, one line)."""
-    from cernet_cli.training.config import PAPER, from_options
+    from cernet_cli.training.config import api_rule_name, from_options, paper_config, rule_name
 
     given = {k: v for k, v in given.items() if v is not None}
-    if "clamp" in given:  # --clamp/--no-clamp: the released bound or none
-        given["clamp"] = 2.0 if given["clamp"] else None
     given.update({k: v for k, v in (("threads", threads), ("device", device)) if v is not None})
-    base: dict = {}
+    base = None
     if saved is not None:
-        base = saved.keywords(model=True)
-        base["data"] = saved.data
-        from cernet_cli.training.config import rule_name
+        from dataclasses import replace
 
-        if rule is not None and rule_name(rule.value) != rule_name(base["rule"]):
-            raise ValueError(f"--resume: the run was started with --rule {base['rule']}, not {rule.value}")
-        rule = Rule(base.pop("rule"))
+        if rule is not None and rule_name(rule.value) != saved.rule.name:
+            raise ValueError(f"--resume: the run was started with --rule {api_rule_name(saved.rule.name)}, not {rule.value}")
+        base = saved
         if "epochs_scale" in given:  # the saved epochs are the scaled ones: the scale given says them again
-            base.pop("epochs", None)  # (resolve recomputes them; a different scale is refused by the resume check)
+            base = replace(saved, epochs=None)  # (resolve recomputes them; a different scale is refused by the resume check)
     elif paper:
-        base = {k: v for k, v in PAPER.items() if not (k == "lr" and rule in (Rule.reference, Rule.release))}
-    return from_options((rule or Rule.bptt).value, **{**base, **given}).validate()
+        base = paper_config((rule or Rule.bptt).value)
+    return from_options(rule.value if rule is not None else None, base=base, **given)
 
 
 def config_for(ds, **given):

@@ -9,7 +9,7 @@ paper's protocol (multi-large, 10 seeds, 10,000 epochs, 10 trials per letter: ho
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -17,27 +17,29 @@ import numpy as np
 
 from cernet_cli import constants as K
 from cernet_cli.files import write_json
+from cernet_cli.training.config import BPTTConfig, TrainConfig
+
+
+def demo_training() -> TrainConfig:
+    """The demo's training: the best that bench/time_to_quality.py found for its ~2 min budget on the
+    built-in alphabet (docs/evaluation.md, "Time to quality"): single-large (C, tanh) at a constant
+    lr 1.5e-2 for 2,000 epochs (~80 s of training). Over seeds 0/1/2: DTW 0.213/0.231/0.229e-1 and
+    26/26/25 letters read, against 0.252/0.236/0.349 and 25/26/24 at lr 1e-2 and 0.202/0.304/0.240,
+    26/25/26 at 2e-2. E for 1,200 epochs gave 0.64e-1 and 20/26; cosine lr and the alpha decay did
+    not pay at this length; leaky-ReLU reads 26/26 but recognises badly (Top-1 0.13)."""
+    return TrainConfig(
+        preset="C", seeds=1, epochs=2000, activation="tanh", rule=BPTTConfig(lr=1.5e-2, schedule="constant", warmup=0)
+    )
 
 
 @dataclass
 class DemoConfig:
+    """What ``cernet demo`` runs: the training (a TrainConfig: its data is the demo's data; the
+    paper's protocol is ``training.config.paper_config()`` with 10 trials), then the stages."""
+
     out: Path = Path("runs/demo")
-    data: str = "builtin"
+    train: TrainConfig = field(default_factory=demo_training)
     letters: str | None = None  # a subset of the classes (default: all)
-    # The recipe: the best that bench/time_to_quality.py found for the demo's ~2 min budget on the
-    # built-in alphabet (docs/evaluation.md, "Time to quality"): single-large (C, tanh) at a constant
-    # lr 1.5e-2 for 2,000 epochs (~80 s of training). Over seeds 0/1/2: DTW 0.213/0.231/0.229e-1 and
-    # 26/26/25 letters read, against 0.252/0.236/0.349 and 25/26/24 at lr 1e-2 and 0.202/0.304/0.240,
-    # 26/25/26 at 2e-2. E for 1,200 epochs gave 0.64e-1 and 20/26; cosine lr and the alpha decay did
-    # not pay at this length; leaky-ReLU reads 26/26 but recognises badly (Top-1 0.13).
-    preset: str = "C"
-    seeds: int = 1
-    epochs: int = 2000
-    lr: float = 1.5e-2
-    schedule: str = "constant"  # lr schedule / warm-up / feedback decay: training/schedules.py
-    warmup: int = 0
-    alpha_decay: float | None = None
-    activation: str = "tanh"
     trials: int = 2  # recognition trials per letter
     variation: str = "human"  # the simulated person's variation (see cernet_backends.sim)
     perturb_letters: str = "bekm"
@@ -45,24 +47,7 @@ class DemoConfig:
     perturb_size: float = 0.03
     perturb_backend: str | None = None  # None: the physics body (mujoco) when it is installed, else sim
     rerun: str | None = "save"  # "save": <out>/demo.rrd; "off"; or any --rerun spec
-    seed: int = 0
-
-    @classmethod
-    def paper(cls, **kw) -> "DemoConfig":
-        return cls(
-            **{
-                "preset": "F",
-                "seeds": K.SEEDS,
-                "epochs": K.EPOCHS,
-                "lr": K.LEARNING_RATE,
-                "trials": 10,
-                "schedule": "constant",
-                "warmup": 0,
-                "alpha_decay": None,
-                "activation": "tanh",
-                **kw,
-            }
-        )
+    seed: int = 0  # of every stage: the simulated arm and person, recognition and the first network (first_seed)
 
 
 # What the disturbance shows, and why a push (issue 41, item 8).
@@ -178,14 +163,18 @@ class _Demo:
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.t_start = time.perf_counter()
-        self.ds = load_dataset(cfg.data)
+        from cernet_cli.training.config import resolve
+
+        self.ds = load_dataset(cfg.train.data)
         if cfg.letters:
             self.ds = self.ds.select(list(cfg.letters))
-        self.summary: dict = {"config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}}
+        self.training = tc = resolve(replace(cfg.train, first_seed=cfg.seed), self.ds)  # once: train takes it as it is
+        own = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items() if k != "train"}
+        self.summary: dict = {"config": {**own, "train": tc.to_dict()}}
         self.rep = Report("cernet demo", self.out)
         self.rep.text(
-            f"Built-in defaults: data `{cfg.data}` ({len(self.ds)} trajectories), the simulated Reachy 2021 "
-            f"left arm (`sim` backend), preset {cfg.preset}, {cfg.seeds} seed(s) x {cfg.epochs} epochs. "
+            f"Built-in defaults: data `{tc.data}` ({len(self.ds)} trajectories), the simulated Reachy 2021 "
+            f"left arm (`sim` backend), preset {tc.preset}, {len(tc.seed_list())} seed(s) x {tc.epochs} epochs. "
             "Every number below was measured in this run."
         )
         self.hook = None
@@ -196,29 +185,15 @@ class _Demo:
         from cernet_cli.progress import train_callback
         from cernet_cli.training.bptt_adam import train
 
-        cfg, rep = self.cfg, self.rep
-        _stage(self.log, f"1/4 train {cfg.preset} on {cfg.data}")
+        tc, rep = self.training, self.rep
+        _stage(self.log, f"1/4 train {tc.preset or 'custom'} on {tc.data}")
         from cernet_cli.model.kernels import numba_available, prepare_training_kernel
-        from cernet_cli.model.network import ModelConfig
 
         if numba_available():  # what `cernet train` shows too: a fresh machine compiles the kernel once
             with self.reporter.busy("train: preparing the compiled training kernel (compiled once per machine)", start=True):
-                prepare_training_kernel(len(ModelConfig.from_preset(cfg.preset).nodes))
-        with self.reporter.steps("train", cfg.epochs) as bar:
-            res = train(
-                self.ds,
-                cfg.preset,
-                seeds=cfg.seeds,
-                epochs=cfg.epochs,
-                lr=cfg.lr,
-                out=self.out / "model",
-                progress=train_callback(bar),
-                first_seed=cfg.seed,
-                schedule=cfg.schedule,
-                warmup=cfg.warmup,
-                alpha_decay_at=cfg.alpha_decay,
-                activation=cfg.activation,
-            )
+                prepare_training_kernel(len(tc.model_config().nodes), tc.rule_name)
+        with self.reporter.steps("train", tc.epochs) as bar:
+            res = train(tc, self.ds, out=self.out / "model", progress=train_callback(bar))
         if res.interrupted:
             raise KeyboardInterrupt
         mem = load_model(self.out / "model")
@@ -228,7 +203,7 @@ class _Demo:
             ["preset", "nodes", "params", "epochs", "min loss (best seed)", "best epoch", "wall (s)"],
             [
                 [
-                    cfg.preset,
+                    tc.preset or "custom",
                     mem.config.nodes,
                     n_params(mem.config),
                     res.epochs_done,

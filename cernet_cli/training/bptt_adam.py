@@ -108,30 +108,19 @@ def bptt_epoch(
 
 
 def train(
-    data: TrainConfig | Dataset | str = "builtin",
-    preset: str | ModelConfig | None = None,
-    *,
+    config: TrainConfig,
+    data: Dataset | str | Path | None = None,
     out: str | Path | None = None,
     progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
     resume: bool = False,
-    rule: str = "bptt",
-    release=None,
-    **options,
 ) -> TrainResult:
-    """Train the run of ``config`` (a ``training.config.TrainConfig``); checkpoints to ``out`` if given.
+    """Train the run of ``config`` (a ``training.config.TrainConfig``) on ``data`` (a Dataset or a
+    file the caller already has; None: ``config.data``); checkpoints and run.json to ``out`` if given.
 
-    ``train(config, out=...)`` is the API; ``train(data, preset, seeds=..., epochs=..., lr=...,
-    rule=..., **options)`` is a convenience that builds the config from keyword options (any field
-    of TrainConfig and of the rule's config; ``release=`` a ReleaseConfig for the release rule).
-    An option left None is auto: ``training.config.resolve`` fills it from the data's recipe.
-
-    ``rule``: "bptt" (this module) or "reference", the authors' released regime
-    (``training/release.py``; ``lr``, ``autograd`` and ``truncate`` do not apply; ``activation``
-    defaults to leaky_relu there).  ``truncate`` K trains by truncated BPTT in chunks of K steps
-    (None: full BPTT, the paper).  ``augment`` LEVEL: train on the demonstrations plus
-    ``augment_copies`` seeded augmented copies of each (``cernet_cli.data.augment``), drawn once
-    before the first epoch.  ``schedule`` / ``warmup`` / ``alpha_decay_at``: the per-epoch learning
-    rate and posterior-feedback schedules of ``training/schedules.py``.
+    An option left None is auto: ``training.config.resolve`` fills it from the data's recipe, once
+    (a config the caller resolved already, as ``cernet train`` does to say what trains, is taken
+    as it is).  ``config.rule``: a ``BPTTConfig`` (this module) or a ``ReleaseConfig``, the
+    authors' released regime (``training/release.py``).
 
     On Ctrl-C the best checkpoints so far are written and the result is returned with
     ``interrupted=True`` (the caller decides whether to re-raise).  Every ``save_every`` epochs
@@ -139,57 +128,14 @@ def train(
     ``resume=True`` continues the run from it (same settings required), exactly as if it had not
     stopped; a finished run removes it.
     """
-    from cernet_cli.training.config import TrainConfig
-
-    if "reference" in options:  # the old name of ``release`` (it also meant the target letters)
-        from cernet_cli.training.config import warn_old_name
-
-        warn_old_name("train(reference=...) is now train(release=...)")
-        release = options.pop("reference")
-    if isinstance(data, TrainConfig):
-        if preset is not None or options or release is not None:
-            raise TypeError("train(config) takes the options in the config; give either a TrainConfig or keywords")
-        config = data
-    else:
-        config = config_of_call(data, preset, rule, release, options)
-    return run(config, out, progress, resume)
-
-
-def config_of_call(data, preset, rule: str, release, options: dict):
-    """The TrainConfig of ``train``'s keyword convenience (torch dtypes, ModelConfig presets and
-    ``save_every=0`` as they were accepted before the config)."""
-    from cernet_cli.training.config import from_options, warn_old_name
-
-    if rule == "reference":
-        warn_old_name("rule='reference' is now rule='release' (the old name goes in the next version)")
-    kw = dict(options)
-    if isinstance(kw.get("dtype"), torch.dtype):
-        kw["dtype"] = str(kw["dtype"]).removeprefix("torch.")
-    if kw.get("save_every") == 0:
-        kw["save_every"] = None  # 0: no periodic checkpoint (only at the end)
-    if isinstance(preset, ModelConfig):
-        same = preset.preset is not None and _is_preset(preset)
-        kw.update(
-            {"preset": preset.preset, "activation": preset.activation}
-            if same
-            else {"nodes": preset.nodes, "tau": preset.tau, "alpha": preset.alpha, "activation": preset.activation}
-        )
-    elif preset is not None:
-        kw["preset"] = preset
-    return from_options(rule, release=release, data=data, **kw)
-
-
-def _is_preset(m: ModelConfig) -> bool:
-    p = ModelConfig.from_preset(m.preset)
-    return (p.nodes, p.tau, p.alpha) == (m.nodes, m.tau, m.alpha)
-
-
-def run(config, out: str | Path | None = None, progress=None, resume: bool = False) -> TrainResult:
-    """``train(config)``: validate, load the data, resolve the auto options, train by the config's rule."""
     from cernet_cli.training.config import resolve
 
-    config.validate()
-    ds = load_dataset(config.data)
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"train(config, data=None, out=None, ...): config is a TrainConfig, not {type(config).__name__}")
+    if not config.resolved:
+        config.validate()
+    spec = config.data if data is None else data
+    ds = spec if isinstance(spec, Dataset) else load_dataset(spec)
     config = resolve(config, ds)
     if progress is None:  # the API logs through `logging` (logger cernet.progress, quiet by default)
         from cernet_cli.progress import log_progress, train_callback
@@ -199,14 +145,15 @@ def run(config, out: str | Path | None = None, progress=None, resume: bool = Fal
         from cernet_cli.compute import resolve_device
 
         config.device = resolve_device("auto")
-    data = RunData.load(config, ds)
+    run_data = RunData.load(config, ds, spec)
     if config.rule_name == "reference":
         from cernet_cli.training.release_run import ReleaseRun as rule_class
     else:
         rule_class = BPTTRule
     out = Path(out) if out is not None else None
-    rule = rule_class(config, data, out)
-    return run_rule(rule, saved_config(config, data.identity), data.identity, out, progress, config.save_every, resume)
+    rule = rule_class(config, run_data, out)
+    saved = saved_config(config, run_data.identity)
+    return run_rule(rule, saved, run_data.identity, out, progress, config.save_every, resume)
 
 
 class BPTTRule:

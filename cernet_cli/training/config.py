@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import MISSING, asdict, dataclass, field, fields, replace
-from typing import Any
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, ClassVar
 
 from cernet_cli import constants as K
 from cernet_cli.training.schedules import KINDS as SCHEDULES
@@ -38,14 +38,12 @@ MAX_COPIES = 100
 MAX_LR = 10.0
 
 KERNELS = ("auto", "numba", "torch")
-MODEL_OPTIONS = ("preset", "nodes", "tau", "alpha", "activation")
-FALLBACK = {"preset": "E", "seeds": 1, "epochs": 1500, "activation": "tanh"}  # what no recipe set
 
 # the recipe's training settings, tuned for its own epochs: with epochs given (--epochs, --paper, an
 # API call with epochs=) they give way and the run trains as before the recipe (training/recipe.py)
 WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes", "batch", "prefix_loss", "prefix_share")
 
-# --paper: the paper's protocol, for the options not given
+# --paper: the paper's protocol, for the options not given (the learning rate: bptt's)
 PAPER = {"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE}
 
 
@@ -55,7 +53,8 @@ class Option:
 
     ``kind``: int | float | bool | str | ints | floats (a list, e.g. '120,40,20') | level (an
     augmentation level name or a number).  ``lo``/``hi`` inclusive unless ``open_lo``;
-    ``none``: None is a value (auto, or off: ``none_means`` says which).
+    ``none``: None is a value (auto, or off: ``none_means`` says which); ``auto``: what an auto
+    option trains with when the data's recipe does not set it (``resolve``).
     """
 
     kind: str
@@ -71,7 +70,8 @@ class Option:
     sweep: bool = True  # an axis of `cernet sweep`
     flag: str | None = None  # the CLI spelling when not --field-name ("--alpha-decay/--no-alpha-decay")
     short: str | None = None
-    on_off: tuple | None = None  # a CLI on/off switch for a value: (value when on, value when off)
+    on_off: tuple | None = None  # an on/off switch for a value: (value when on, value when off)
+    auto: Any = None  # the value of an auto (None) option no recipe sets
     aliases: tuple[str, ...] = ()  # old spellings (API keywords, sweep keys), accepted with a warning
 
 
@@ -134,6 +134,8 @@ def _show(v) -> str:
 def coerce(name: str, o: Option, v):
     """``v`` (from the API, a CLI string or a sweep grid) as option ``name``'s type, in range; ConfigError if not."""
     label = _label(name, o)
+    if o.on_off and isinstance(v, bool):  # the switch (--clamp/--no-clamp, clamp=true in a grid): its value
+        v = o.on_off[0 if v else 1]
     if v is None or (isinstance(v, str) and o.none and v.strip().lower() in ("none", "auto", "")):
         if o.none:
             return None
@@ -186,6 +188,7 @@ class BPTTConfig:
         open_lo=True,
         hi=MAX_LR,
         none=True,
+        auto=K.LEARNING_RATE,
     )
     truncate: int | None = opt(
         None,
@@ -205,9 +208,10 @@ class BPTTConfig:
         "reaches 0 at --alpha-decay-at, half the epochs without it, then cosine to 0). Default: constant.",
         choices=SCHEDULES,
         none=True,
+        auto="constant",
     )
     warmup: int | None = opt(
-        None, "int", "bptt: warm-up epochs of the cosine / onecycle schedules. Default 0.", lo=0, hi=MAX_EPOCHS, none=True
+        None, "int", "bptt: warm-up epochs of the cosine / onecycle schedules. Default 0.", lo=0, hi=MAX_EPOCHS, none=True, auto=0
     )
     alpha_decay_at: float | None = opt(
         None,
@@ -228,6 +232,7 @@ class BPTTConfig:
         "(the data's recipe).",
         flag="--take-codes/--no-take-codes",
         none=True,
+        auto=False,
     )
     batch: int | None = opt(
         None,
@@ -249,6 +254,7 @@ class BPTTConfig:
         "prefixes, so the first steps count most). Default: off (every step alike, Eq. 7's mean).",
         flag="--prefix-loss/--no-prefix-loss",
         none=True,
+        auto=False,
     )
     prefix_share: float | None = opt(
         None,
@@ -258,6 +264,7 @@ class BPTTConfig:
         lo=0.0,
         hi=1.0,
         none=True,
+        auto=1.0,
     )
     recover: bool = opt(
         True,
@@ -272,6 +279,7 @@ class BPTTConfig:
     )
 
     name = "bptt"
+    run_defaults: ClassVar[dict] = {}  # the run's auto options this rule trains with when nothing sets them
 
     def check(self) -> None:
         if self.truncate is not None and self.autograd:
@@ -371,6 +379,7 @@ class ReleaseConfig:
     )
 
     name = "reference"
+    run_defaults: ClassVar[dict] = {"activation": "leaky_relu"}  # the released code's activation
 
     def __post_init__(self):
         for f in fields(self):  # the release's own errors, as before (ReferenceConfig(init="x"))
@@ -418,7 +427,7 @@ class TrainConfig:
         sweep=False,
     )
     preset: str | None = opt(
-        None, "str", "A-F or its name (F = multi-large). Default E, or F with --paper.", short="-p", none=True
+        None, "str", "A-F or its name (F = multi-large). Default E, or F with --paper.", short="-p", none=True, auto="E"
     )
     nodes: list[int] | None = opt(
         None,
@@ -455,9 +464,10 @@ class TrainConfig:
         "tanh (the paper; default of bptt) or leaky_relu (the released code; default of reference).",
         choices=("tanh", "leaky_relu"),
         none=True,
+        auto="tanh",
     )
     seeds: int | list[int] | None = opt(
-        None, "int", "Seeds trained side by side. Default 1, or 10 with --paper.", lo=1, hi=MAX_SEEDS, none=True
+        None, "int", "Seeds trained side by side. Default 1, or 10 with --paper.", lo=1, hi=MAX_SEEDS, none=True, auto=1
     )
     first_seed: int = opt(
         0,
@@ -468,7 +478,7 @@ class TrainConfig:
         aliases=("seed_offset",),
     )
     epochs: int | None = opt(
-        None, "int", "Training epochs. Default 1,500, or 10,000 with --paper.", lo=1, hi=MAX_EPOCHS, none=True
+        None, "int", "Training epochs. Default 1,500, or 10,000 with --paper.", lo=1, hi=MAX_EPOCHS, none=True, auto=1500
     )
     epochs_scale: float = opt(
         1.0,
@@ -527,6 +537,9 @@ class TrainConfig:
         sweep=False,
     )
     rule: BPTTConfig | ReleaseConfig = field(default_factory=BPTTConfig)
+    # set by ``resolve`` on the config it returns: every auto option filled for its data (not a field:
+    # not saved; a copy made by ``dataclasses.replace`` is resolved again)
+    resolved: ClassVar[bool] = False
 
     def validate(self) -> TrainConfig:
         """Every field coerced to its type and checked against its range (ConfigError, one line); returns self."""
@@ -591,21 +604,15 @@ class TrainConfig:
         rule_cls = RULES[rule_name(rd.pop("name", "bptt"))]
         return cls(**_known(cls, d), rule=rule_cls(**_known(rule_cls, rd))).validate()
 
-    def keywords(self, model: bool = False) -> dict:
-        """The config as ``train()``'s keyword options (``train(data, model_config, **keywords())``),
-        in the API's names (``rule="release"``); ``model``: with the model's options (preset, nodes,
-        tau, alpha, activation) too."""
-        skip = {"data", "rule"} | (set() if model else set(MODEL_OPTIONS))
-        kw = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
-        return {**kw, **asdict(self.rule), "rule": api_rule_name(self.rule.name)}
-
     def model_config(self, n_classes: int | None = None):
         """The network's ModelConfig: the preset, or the custom nodes/tau/alpha (tau/alpha default
         to the preset's first layers)."""
         from cernet_cli.model.network import ModelConfig
 
         extra = {"n_classes": n_classes} if n_classes is not None else {}
-        base = ModelConfig.from_preset(self.preset or FALLBACK["preset"], activation=self.activation or "tanh", **extra)
+        base = ModelConfig.from_preset(
+            self.preset or auto_of("preset"), activation=self.activation or auto_of("activation"), **extra
+        )
         if self.nodes is None and self.tau is None and self.alpha is None:
             return base
         n = list(self.nodes or base.nodes)
@@ -645,9 +652,9 @@ def aliases() -> dict[str, str]:
     return out
 
 
-def default_of(cls, name: str):
-    f = next(f for f in fields(cls) if f.name == name)
-    return f.default_factory() if f.default is MISSING else f.default
+def auto_of(name: str, cls=None):
+    """What option ``name`` (of ``cls``, by default the run's) trains with when it is auto and no recipe sets it."""
+    return next(f for f in fields(cls or TrainConfig) if f.name == name).metadata["opt"].auto
 
 
 def warn_old_name(message: str) -> None:
@@ -661,10 +668,12 @@ def warn_old_name(message: str) -> None:
     warnings.warn(message, DeprecationWarning, stacklevel=level)
 
 
-def from_options(rule: str = "bptt", release: ReleaseConfig | None = None, **kw) -> TrainConfig:
-    """A TrainConfig from flat keyword options (the API's convenience, the sweep's grid values):
-    run options, the rule's options, and old spellings (with a one-line deprecation warning)."""
-    r = rule_name(rule)
+def from_options(rule: str | None = None, base: TrainConfig | None = None, **kw) -> TrainConfig:
+    """A TrainConfig from flat options (the options given to ``cernet train``, a sweep grid's
+    values): run options and the rule's options (old spellings with a one-line deprecation
+    warning), over ``base`` (a saved run's config for --resume, ``paper_config()``); validated.
+    ``rule``: bptt | release (None: the base's rule, else bptt)."""
+    r = rule_name(rule) if rule is not None else (base.rule.name if base is not None else "bptt")
     old = aliases()
     flat: dict[str, Any] = {}
     for k, v in kw.items():
@@ -682,19 +691,29 @@ def from_options(rule: str = "bptt", release: ReleaseConfig | None = None, **kw)
     unknown = sorted(set(flat) - run_names - rule_names - other)
     if unknown:
         raise ConfigError(f"unknown train option(s) {', '.join(unknown)}")
-    if release is not None and r == "reference":
-        rc = replace(release, **{k: v for k, v in flat.items() if k in rule_names})
-    else:
-        rc = rule_cls(**{k: v for k, v in flat.items() if k in rule_names})
-    return TrainConfig(**{k: v for k, v in flat.items() if k in run_names}, rule=rc)
+    given = {k: v for k, v in flat.items() if k in rule_names}
+    rc = replace(base.rule, **given) if base is not None and base.rule.name == r else rule_cls(**given)
+    run = {f.name: getattr(base, f.name) for f in fields(TrainConfig) if f.name != "rule"} if base is not None else {}
+    run.update({k: v for k, v in flat.items() if k in run_names})
+    return TrainConfig(**run, rule=rc).validate()
+
+
+def paper_config(rule: str = "bptt") -> TrainConfig:
+    """The paper's protocol (``--paper``): F, 10 seeds, 10,000 epochs, and for bptt the paper's rate."""
+    r = rule_name(rule)
+    return from_options(r, **{k: v for k, v in PAPER.items() if k != "lr" or r == "bptt"})
 
 
 # --- auto: the defaults chosen from the data, resolved in one place -------------------------------
 def resolve(cfg: TrainConfig, ds) -> TrainConfig:
-    """``cfg`` with every auto (None) option filled: the rule's own default first (the release
-    trains leaky_relu), then ``training.recipe.auto_recipe(ds)`` for the options not set, then
-    the fixed fallbacks.  The learning rate of the recipe goes with its epochs: with epochs given,
-    an auto lr is the paper's 3e-3 (as before the recipe).  Validated; the input is not changed."""
+    """``cfg`` with every auto (None) option filled for the data ``ds``: the rule's own run
+    defaults first (the release trains leaky_relu), then ``training.recipe.auto_recipe(ds)`` for
+    the options not set, then each option's declared ``auto`` value.  The recipe's rate and
+    schedules go with its epochs: with epochs given, an auto lr is the paper's 3e-3 (the field's
+    auto).  Validated, and marked ``resolved``: a resolved config comes back as it is (the CLI
+    resolves it to say what trains, and ``train`` does not again).  The input is not changed."""
+    if cfg.resolved:
+        return cfg
     from cernet_cli.training.recipe import auto_recipe
 
     out = replace(cfg, rule=replace(cfg.rule))
@@ -712,33 +731,31 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
                 f"--epochs-scale scales the epochs chosen from the data; with --epochs {cfg.epochs} given "
                 "(or --paper) give that number alone"
             )
-    if isinstance(out.rule, ReleaseConfig) and out.activation is None:
-        out.activation = "leaky_relu"
+    for key, value in out.rule.run_defaults.items():
+        if getattr(out, key) is None:
+            setattr(out, key, value)
     run_names = {f.name for f in fields(TrainConfig)} - {"rule"}
     rule_names = {f.name for f in fields(out.rule)}
     old = aliases()
     for key, value in recipe.items():
-        key = old.get(key, key) if not (key == "alpha_decay" and isinstance(out.rule, ReleaseConfig)) else key
+        key = old.get(key, key)
         if key in run_names and getattr(out, key) is None:
             setattr(out, key, value)
-        elif key in rule_names and isinstance(out.rule, BPTTConfig) and getattr(out.rule, key) is None:
+        elif key in rule_names and getattr(out.rule, key) is None:
             setattr(out.rule, key, value)
-    for key, value in FALLBACK.items():
-        if getattr(out, key) is None and not (key == "preset" and out.nodes is not None):
-            setattr(out, key, value)
+    for obj in (out, out.rule):  # what no recipe set: each option's declared auto
+        for f in fields(obj):
+            o = f.metadata.get("opt")
+            if o is not None and o.auto is not None and getattr(obj, f.name) is None:
+                if not (f.name == "preset" and out.nodes is not None):  # a custom network has no preset
+                    setattr(obj, f.name, o.auto)
     if not epochs_given and scale != 1.0:  # the epochs chosen for the user, times the scale; the
         # resolved config says the epochs that train (as for every recipe value), so resolving it again
         # changes nothing
         out.epochs, out.epochs_scale = max(1, min(MAX_EPOCHS, int(round(out.epochs * scale)))), 1.0
-    if isinstance(out.rule, BPTTConfig):
-        r = out.rule
-        r.lr = r.lr if r.lr is not None else K.LEARNING_RATE
-        r.schedule = r.schedule or "constant"
-        r.warmup = r.warmup if r.warmup is not None else 0
-        r.take_codes = bool(r.take_codes)
-        r.prefix_loss = bool(r.prefix_loss)
-        r.prefix_share = r.prefix_share if r.prefix_share is not None else 1.0
-    return out.validate()
+    out.validate()
+    out.resolved = True
+    return out
 
 
 RUN_SETTINGS = ("data", "save_every", "threads", "device", "kernel")  # where and how often, not what is trained

@@ -174,10 +174,12 @@ class RunData:
     dtype: torch.dtype
 
     @classmethod
-    def load(cls, config: TrainConfig, ds: Dataset) -> RunData:
+    def load(cls, config: TrainConfig, ds: Dataset, spec=None) -> RunData:
+        """``ds`` loaded from ``spec`` (what the caller gave: a file, "builtin" or the Dataset; None: ``config.data``)."""
         from cernet_cli.compute import apply_threads
 
-        identity = data_identity(config.data, ds)  # the file as given: the reference is the unaugmented data
+        # the file as given: the reference is the unaugmented data
+        identity = data_identity(config.data if spec is None else spec, ds)
         if config.augment is not None:
             from cernet_cli.data.augment import augment_dataset
 

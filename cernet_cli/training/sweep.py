@@ -24,20 +24,19 @@ import logging
 import os
 import time
 import traceback
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 from cernet_cli.run_layout import LOCK, RESUME_META, RUN_JSON, SWEEP_JSON, foreign_files
 from cernet_cli.training.config import (
-    FALLBACK,
     RULES,
     ConfigError,
     Option,
-    ReleaseConfig,
     TrainConfig,
     all_options,
     api_rule_name,
+    auto_of,
     coerce,
     from_options,
     rule_name,
@@ -46,13 +45,7 @@ from cernet_cli.training.config import (
 RAY_HINT = "cernet sweep runs on Ray, which is not installed: pip install 'cernet[sweep]' (or use --engine local)"
 # grid keys that name the run (and its folder); every other axis is a train option of training/config.py
 RUN_KEYS = ("preset", "rule", "seeds", "first_seed", "epochs")
-DEFAULTS = {
-    "preset": FALLBACK["preset"],
-    "rule": "bptt",
-    "seeds": FALLBACK["seeds"],
-    "first_seed": 0,
-    "epochs": FALLBACK["epochs"],
-}
+DEFAULTS = {"preset": auto_of("preset"), "rule": "bptt", "seeds": auto_of("seeds"), "first_seed": 0, "epochs": auto_of("epochs")}
 SETTINGS = ("data", "save_every")  # of the whole sweep, not axes
 MAX_RUNS = 10_000  # runs in one sweep: a larger grid is refused up front (its every run is checked before any starts)
 
@@ -71,8 +64,10 @@ class RayMissing(ValueError):
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run of the grid: one ``train`` call, one run folder ``<out>/<name>``; ``error``: the
-    reason its values were refused (it is reported failed and never started)."""
+    """One run of the grid: one ``train`` call, one run folder ``<out>/<name>``.  The run's
+    TrainConfig is ``config`` (what trains); the other fields name it and are what sweep.json
+    records (its preset, rule, seeds and epochs, and the grid's ``options`` of this run); ``error``:
+    the reason its values were refused (it is reported failed and never started, ``config`` None)."""
 
     name: str
     preset: str
@@ -82,29 +77,11 @@ class RunSpec:
     epochs: int
     options: dict = field(default_factory=dict)
     error: str | None = None
+    config: TrainConfig | None = field(default=None, compare=False, repr=False)
 
-    def train_kwargs(self) -> dict:
-        """``train``'s keyword arguments, in the API's names: ``rule="release"`` and the release's
-        options in ``release=`` (a ReleaseConfig).  ``self.rule`` stays the name run folders record
-        ("reference": a sweep's folder ``A_reference``, the run.json of older runs), so a sweep
-        started before the rename finds and resumes its runs."""
-        kw: dict[str, Any] = {
-            "preset": self.preset,
-            "rule": api_rule_name(self.rule),
-            "first_seed": self.first_seed,
-            "seeds": self.seeds,
-            "epochs": self.epochs,
-        }
-        rel = {k: v for k, v in self.options.items() if TRAIN_OPTIONS[k][0] == "reference"}
-        kw.update({k: v for k, v in self.options.items() if k not in rel})
-        if kw["rule"] == "release":
-            kw["release"] = ReleaseConfig(**rel)
-        return kw
-
-    def config(self) -> TrainConfig:
-        """The run's TrainConfig (validated)."""
-        kw = self.train_kwargs()
-        return from_options(kw.pop("rule"), release=kw.pop("release", None), **kw).validate()
+    def record(self) -> dict:
+        """The run as sweep.json lists it (its config aside: that is in the run's own run.json)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "config"}
 
 
 def _as_list(v) -> list:
@@ -171,7 +148,7 @@ def expand_grid(grid: dict) -> list[RunSpec]:
             continue
         spec = RunSpec(name, c["preset"], rule, c["seeds"], c["first_seed"], c["epochs"], opts)
         try:
-            conf = spec.config()
+            conf = from_options(rule, **{k: c[k] for k in RUN_KEYS if k != "rule"}, **opts)
         except ValueError as e:
             specs[name] = replace(spec, error=str(e))
             continue
@@ -182,6 +159,7 @@ def expand_grid(grid: dict) -> list[RunSpec]:
             first_seed=conf.first_seed,
             epochs=conf.epochs,
             options={k: _value(conf, k) for k in opts},
+            config=conf,
         )
     if specs and all(s.error for s in specs.values()):
         raise ConfigError(next(iter(specs.values())).error)
@@ -262,9 +240,11 @@ def run_finished(folder: Path, spec: RunSpec) -> bool:
 
 
 def train_one(
-    spec: dict, folder: str, data: str, save_every: int, device: str = "cpu", clear: bool = True, threads: int | None = 1
+    config: dict, folder: str, data: str, save_every: int, device: str = "cpu", clear: bool = True, threads: int | None = 1
 ) -> dict:
-    """One run (a Ray task or a local call): train into ``folder``, going on from its resume state
+    """One run (a Ray task or a local call): the TrainConfig ``config`` (``to_dict``: it travels to
+    the Ray task as JSON does) with the sweep's ``data``, ``save_every``, ``device`` and ``threads``,
+    trained into ``folder``, going on from its resume state
     if it has one; never raises, a failure comes back as ``{"status": "failed", "error": ...}``.
 
     The folder is held (``.cernet.lock``, as ``cernet train`` holds its own) for the whole run: a
@@ -281,14 +261,13 @@ def train_one(
         from cernet_cli.training.bptt_adam import train
         from cernet_cli.training.resume import ResumeError, has_state
 
-        rs = RunSpec(**spec)
+        conf = replace(TrainConfig.from_dict(config), data=data, save_every=save_every, device=device, threads=threads)
         path = Path(folder)
-        kw = dict(out=path, threads=threads, save_every=save_every, device=device, progress=_quiet, **rs.train_kwargs())
         res, note = None, None
         with output_lock(path / LOCK, f"run folder {path}"):
             if has_state(path):
                 try:
-                    res = train(data, resume=True, **kw)
+                    res = train(conf, out=path, progress=_quiet, resume=True)
                 except ResumeError as e:  # other settings, or a damaged state: start again
                     if not clear:
                         raise ForeignFiles(
@@ -298,7 +277,7 @@ def train_one(
                     note = f"started again: {e}"
             if res is None:
                 clear_run(path)
-                res = train(data, **kw)
+                res = train(conf, out=path, progress=_quiet)
         if res.interrupted:
             return {"status": "failed", "error": "interrupted", "wall_s": time.perf_counter() - t0}
         out = {
@@ -442,7 +421,7 @@ class Status:
             **self.meta,
             "counts": self.res.counts(),
             "wall_s": self.res.wall_s,
-            "runs": {n: {**asdict(self.specs[n]), **r} for n, r in self.res.runs.items()},
+            "runs": {n: {**self.specs[n].record(), **r} for n, r in self.res.runs.items()},
         }
         write_json(self.out / SWEEP_JSON, doc, indent=2, unknown=str, own=True)
 
@@ -512,9 +491,8 @@ def _sweep(specs, todo, status: dict, keep: set, out: Path, data: str, run: _Eng
             for s in todo:
                 st.set(s.name, status="running")
                 # one run at a time in this process: it may use every free core (threads=None)
-                st.set(
-                    s.name, **train_one(asdict(s), str(out / s.name), data, save_every, clear=s.name not in keep, threads=None)
-                )
+                run = train_one(s.config.to_dict(), str(out / s.name), data, save_every, clear=s.name not in keep, threads=None)
+                st.set(s.name, **run)
                 if st.res.runs[s.name].get("error") == "interrupted":  # Ctrl-C inside train: stop the sweep
                     raise KeyboardInterrupt
         else:
@@ -557,7 +535,9 @@ def _run_ray(todo: list[RunSpec], out: Path, data: str, st: Status, run: "_Engin
             raise ValueError("--gpus-per-task was given but the Ray cluster has no GPU")
         slots = int(have.get("CPU", 1))
         device = "cuda" if gpus else "cpu"
-        refs = {task.remote(asdict(s), str(out / s.name), data, save_every, device, s.name not in keep): s.name for s in todo}
+        refs = {
+            task.remote(s.config.to_dict(), str(out / s.name), data, save_every, device, s.name not in keep): s.name for s in todo
+        }
         for name in list(refs.values())[:slots]:
             st.set(name, status="running")
         waiting = list(refs)

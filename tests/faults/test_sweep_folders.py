@@ -139,6 +139,7 @@ def test_an_unfinished_run_it_did_not_write_is_resumed_never_cleared(data_file, 
     """A `cernet train` killed in OUT/A_bptt: the sweep goes on from its state when the settings
     match; with other settings it refuses that run (said, files untouched) unless --overwrite."""
     from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.config import TrainConfig
 
     class Killed(Exception):
         pass
@@ -149,7 +150,7 @@ def test_an_unfinished_run_it_did_not_write_is_resumed_never_cleared(data_file, 
 
     run = tmp_path / "sw" / "A_bptt"
     with pytest.raises(Killed):
-        train(str(data_file), "A", seeds=1, epochs=3 + 2, out=run, save_every=2, threads=1, progress=stop)
+        train(TrainConfig(preset="A", seeds=1, epochs=3 + 2, save_every=2, threads=1), str(data_file), out=run, progress=stop)
     before = {f.name: f.stat().st_mtime_ns for f in run.iterdir()}
     r = _sweep(data_file, tmp_path / "sw")  # epochs 3, not 5: other settings
     assert r.exit_code == 1, r.output
