@@ -690,4 +690,4 @@ def test_infer_from_overlong_trials(model, tmp_path):
     path = tmp_path / "long.npz"
     t = np.linspace(0, 1, 3000)
     save_dataset(Dataset(np.stack([np.stack([0.3 + 0.01 * t, 0.1 + 0 * t, -0.4 + 0 * t], -1)]), ["a"], 0.05), path)
-    refused(cli("infer", "--model", model, "--from", path, "--reference", "builtin"), "at most 10 x")
+    refused(cli("infer", "--model", model, "--from", path, "--person-draws", "builtin"), "at most 10 x")
