@@ -26,7 +26,7 @@ import torch
 
 from cernet_backends.sim import SimBackend
 from cernet_cli.data.dataset import load_dataset
-from cernet_cli.experiments.generate import generate
+from cernet_cli.experiments.generate import LiveOptions, generate
 from cernet_cli.model.memory import load_model
 from cernet_cli.robot.loop import session
 from cernet_cli.viz.logger import open_viz
@@ -47,7 +47,7 @@ def one_run(mem, labels, steps, spec, reference, horizon, future_every):
                 hook_wall.append(time.perf_counter() - w)
                 hook_cpu.append(time.thread_time() - c)
 
-        generate(mem, be, labels, steps=steps, on_step=on_step)
+        generate(mem, be, labels, steps=steps, options=LiveOptions(on_step=on_step))
         t0 = time.perf_counter()
         vz.close()
         close_s = time.perf_counter() - t0

@@ -18,7 +18,7 @@ from cernet_cli.cli.generate import dtw_table
 from cernet_cli.cli.train import config_for, projected_progress
 from cernet_cli.data.dataset import load_dataset
 from cernet_cli.data.reference import reference_for
-from cernet_cli.experiments.generate import generate
+from cernet_cli.experiments.generate import LiveOptions, generate
 from cernet_cli.model.memory import load_model
 from cernet_cli.progress import StepProgress
 from cernet_cli.robot.loop import session
@@ -51,7 +51,8 @@ console.print(f"best seed {best['seed']}: min loss {best['min_loss']:.3e} at epo
 memory = load_model(out)
 labels = list(memory.classes)
 with session(make_backend("sim")) as robot, StepProgress("generate", len(labels) * memory.steps, console, transient=True) as bar:
-    g = generate(memory, robot, labels, on_step=lambda letter, t, r: bar.update(advance=1, info=f"letter {letter}"))
+    live = LiveOptions(on_step=lambda letter, t, r: bar.update(advance=1, info=f"letter {letter}"))
+    g = generate(memory, robot, labels, options=live)
 
 # 3. score it as `cernet generate` does: the paper's DTW per axis against the training letter
 console.print(dtw_table(g.score(reference_for(memory, "auto")), open_loop=False))

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from cernet_backends.sim import SimBackend
 from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
-from cernet_cli.experiments.generate import Perturbation, generate, parse_direction
+from cernet_cli.experiments.generate import LiveOptions, Perturbation, generate, parse_direction
 from cernet_cli.experiments.perturb import perturb
 from cernet_cli.metrics.dtw import dtw_score
 from cernet_cli.metrics.recovery import recovery_metrics
@@ -160,7 +160,7 @@ def test_ctrl_c_keeps_the_steps_done():
             raise KeyboardInterrupt
 
     with session(SimBackend()) as b:
-        g = generate(mem, b, "abc", on_step=on_step)
+        g = generate(mem, b, "abc", options=LiveOptions(on_step=on_step))
     assert g.interrupted and g.labels == ["a", "b"] and g.steps_done == [T, 31]
 
 
@@ -248,7 +248,8 @@ def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_di
     # the API: each run starts from the vector given, and two takes of a class are two paths
     first = []  # each run's class vector, at its first step
     with session(SimBackend()) as b:
-        g = generate(mem, b, ["a", "a"], class_vectors=V[[0, 3]], on_step=lambda l, t, r: t == 0 and first.append(r.C))
+        on_step = LiveOptions(on_step=lambda l, t, r: t == 0 and first.append(r.C))
+        g = generate(mem, b, ["a", "a"], class_vectors=V[[0, 3]], options=on_step)
     assert len(first) == 2 and np.allclose(first[0], V[0]) and np.allclose(first[1], V[3])
     assert np.abs(g.predictions[0] - g.predictions[1]).max() > 1e-4
     own = np.asarray(ds.trajectories[[0, 3]], dtype=np.float64)
@@ -399,22 +400,59 @@ def test_a_refused_approach_says_where_the_models_first_point_is(monkeypatch):
     assert e.value.partial.finished == [0]  # letter a kept
 
 
-def test_options_object_and_keywords_are_one_api():
-    """generate(..., options=LiveOptions(...)) is the API, the keyword form sets the same fields;
-    a keyword that is no field is refused with its name (generate and perturb)."""
-    from cernet_cli.experiments.generate import LiveOptions
-
-    seen_kw, seen_obj = [], []
+def test_generate_and_perturb_take_their_settings_as_one_options_object():
+    """generate(..., options=LiveOptions(...)) is the one way in (perturb hands its options to
+    every run): the options' hooks and approach drive the loop, a keyword of a field is refused
+    (no second, keyword form), and None is all the defaults."""
+    seen, runs = [], []
+    opts = LiveOptions(approach_steps=3, on_step=lambda l, t, r: seen.append(r.command))
     with session(SimBackend(noise=0.0)) as b:
-        a = generate(FakeMemory(), b, "a", approach_steps=3, on_step=lambda l, t, r: seen_kw.append(r.command))
-    opts = LiveOptions(approach_steps=3, on_step=lambda l, t, r: seen_obj.append(r.command))
+        generate(FakeMemory(), b, "a", options=opts)
+    assert len(seen) == T
     with session(SimBackend(noise=0.0)) as b:
-        o = generate(FakeMemory(), b, "a", options=opts)
-    np.testing.assert_array_equal(a.observed, o.observed)
-    np.testing.assert_array_equal(np.array(seen_kw), np.array(seen_obj))
-    assert len(seen_obj) == T
+        near = generate(FakeMemory(), b, "a", options=LiveOptions(approach_steps=0))
+        far = generate(FakeMemory(), b, "a")  # the default approach: 20 moves towards the first point
+    start = FakeMemory().ref[0, 0]  # the model's first point
+    assert np.linalg.norm(far.observed[0, 0] - start) < np.linalg.norm(near.observed[0, 0] - start)
     with session(SimBackend()) as b:
-        with pytest.raises(TypeError, match="approach_step"):
-            generate(FakeMemory(), b, "a", approach_step=3)
-        with pytest.raises(TypeError, match="on_stepp"):
-            perturb({"model": FakeMemory()}, b, "a", Perturbation("push", 0.03, "z"), on_stepp=print)
+        p = Perturbation("offset", 0.03, "z")
+        on_run = LiveOptions(on_run=lambda mode, pert: runs.append((mode, pert)))
+        perturb({"model": FakeMemory()}, b, "a", p, reference=Dataset(_reference(), list("abc")), options=on_run)
+        assert runs == [("model", False), ("model", True), ("open_loop", False), ("open_loop", True)]
+        with pytest.raises(TypeError, match="approach_steps"):
+            generate(FakeMemory(), b, "a", approach_steps=3)
+        with pytest.raises(TypeError, match="on_step"):
+            perturb({"model": FakeMemory()}, b, "a", p, on_step=print)
+        with pytest.raises(TypeError, match="LiveOptions"):
+            generate(FakeMemory(), b, "a", options={"realtime": True})
+        with pytest.raises(TypeError, match="LiveOptions"):
+            perturb({"model": FakeMemory()}, b, "a", p, options={"realtime": True})
+
+
+@pytest.mark.parametrize(
+    "field, value, said",
+    [
+        ("approach_steps", -1, "approach_steps must be in 0.., got -1"),
+        ("approach_steps", 2.5, "approach_steps must be a whole number"),
+        ("future_horizon", "8", "future_horizon must be a whole number"),
+        ("future_every", 0, "future_every must be in 1.., got 0"),
+        ("realtime", 1, "realtime must be true or false"),
+        ("limits", (0.1, 0.2), "limits must be a SafetyLimits or None"),
+        ("on_step", "print", "on_step must be a function or None"),
+        ("on_letter", 3, "on_letter must be a function or None"),
+    ],
+)
+def test_live_options_are_checked_once_when_built(field, value, said):
+    with pytest.raises(ValueError, match=f"LiveOptions: {said}"):
+        LiveOptions(**{field: value})
+
+
+def test_live_options_keep_a_numpy_count_as_an_int_and_are_frozen():
+    import dataclasses
+
+    o = LiveOptions(future_horizon=np.int64(8), future_every=np.int32(5))
+    assert (o.future_horizon, o.future_every) == (8, 5) and type(o.future_every) is int
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        o.realtime = True
+    with pytest.raises(ValueError, match="future_every must be in 1"):
+        dataclasses.replace(o, future_every=0)  # a changed copy is checked again

@@ -16,7 +16,7 @@ from cernet_backends.sim import SimBackend
 from cernet_cli.cli import app
 from cernet_cli.data.dataset import Dataset, DatasetError, import_raw_npy, load_dataset, save_dataset
 from cernet_cli.data.lerobot import LeRobotError, export_lerobot, import_lerobot
-from cernet_cli.experiments.record import record
+from cernet_cli.experiments.record import RecordOptions, record
 from cernet_cli.robot.loop import session
 
 
@@ -146,7 +146,7 @@ def test_record_on_a_robot_without_joints_uses_the_wall_clock():
         def set_compliant(self, on): ...
         def close(self): ...
 
-    ds = record(Plain(), "a", steps=6, min_extent=0).dataset  # a robot nobody moves: no extent floor here
+    ds = record(Plain(), "a", steps=6, options=RecordOptions(min_extent=0)).dataset  # a robot nobody moves: no extent floor here
     assert ds.joints is None and ds.joint_names is None
     d = np.diff(ds.timestamps[0])
     assert ds.timestamps[0, 0] < 0.005 and np.all(d > 0.005)  # paced at 10 ms by the wall clock

@@ -24,7 +24,7 @@ from cernet_backends.reachy import ReachyBackend, home_pose  # noqa: E402
 from cernet_backends.reachy.server import HOME_POSE, Person, ReachySimServer  # noqa: E402
 from cernet_cli.cli import app  # noqa: E402
 from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
-from cernet_cli.experiments.record import record
+from cernet_cli.experiments.record import RecordOptions, record
 from cernet_cli.robot.backend import BackendError
 from cernet_cli.robot.registry import make_backend
 
@@ -247,7 +247,7 @@ def test_record_follows_the_person_at_20_hz(server, tmp_path):
             steps=30,
             out=tmp_path / "rec.npz",
             reference=first30,
-            on_step=lambda t, x: stamps.append(time.perf_counter()),
+            options=RecordOptions(on_step=lambda t, x: stamps.append(time.perf_counter())),
         )
     ds = load_dataset(tmp_path / "rec.npz")
     assert ds.labels == ["a", "b"] and ds.trajectories.shape == (2, 30, 3)
@@ -286,7 +286,8 @@ def test_server_stopped_mid_recording(server, tmp_path):
     be = backend(server)
     with pytest.raises(BackendError, match="lost the connection"):
         with be:
-            record(be, "abc", steps=20, out=tmp_path / "rec.npz", on_step=cb, on_letter=lambda l, k: letters.append(l))
+            hooks = RecordOptions(on_step=cb, on_letter=lambda l, k: letters.append(l))
+            record(be, "abc", steps=20, out=tmp_path / "rec.npz", options=hooks)
     lost_after = time.monotonic() - state["t"]
     assert lost_after < 3.0, lost_after  # a clear error within seconds, no hang
     ds = load_dataset(tmp_path / "rec.npz")  # the finished letter is kept
@@ -319,7 +320,7 @@ def test_a_recording_resumed_against_a_restarted_server_gets_new_takes(server, t
     for repeats in (1, 2):  # the second: a fresh person, as after a restart, resumes the file
         server.set_person(Person_(person_letters("a"), variation="high", delay=0.0))
         with backend(server) as be:
-            record(be, "a", steps=20, out=tmp_path / "rec.npz", repeats=repeats)
+            record(be, "a", steps=20, out=tmp_path / "rec.npz", options=RecordOptions(repeats=repeats))
         firsts.append(server.person.drawn[0])  # the take (then the close's release)
     assert firsts == [0, 1] and len(load_dataset(tmp_path / "rec.npz")) == 2  # it drew 0 again before
     with grpc.insecure_channel(f"127.0.0.1:{server.port}") as ch:
@@ -534,7 +535,7 @@ def test_server_stopped_mid_generation(server, model, tmp_path):
     be = backend(server)
     with pytest.raises(BackendError, match="lost the connection"):
         with be:
-            generation.generate(mem, be, ["a", "b"], steps=20, on_step=cb)
+            generation.generate(mem, be, ["a", "b"], steps=20, options=generation.LiveOptions(on_step=cb))
     lost_after = time.monotonic() - state["t"]
     assert lost_after < 3.0, lost_after
     print(f"lost connection detected {lost_after:.2f} s after the server stopped")

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from cernet_backends.sim import SimBackend
 from cernet_cli.cli import app
 from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset
-from cernet_cli.experiments.record import record, resolve_out
+from cernet_cli.experiments.record import RecordOptions, record, resolve_out
 from cernet_cli.robot.backend import Backend, BackendError, Features
 from cernet_cli.robot.loop import session
 
@@ -46,12 +46,12 @@ def test_interrupted_session_keeps_finished_letters_and_resumes(tmp_path):
 
     b = SimBackend()
     with session(b):
-        res = record(b, "abcd", out=tmp_path / "demo.npz", reference=ref, on_step=on_step)
+        res = record(b, "abcd", out=tmp_path / "demo.npz", reference=ref, options=RecordOptions(on_step=on_step))
     assert res.interrupted and res.recorded == ["a", "b"]
     assert not b.arm.compliant  # stiffened after the interruption
     assert load_dataset(tmp_path / "demo.npz").labels == ["a", "b"]
     with session(SimBackend()) as b:
-        res2 = record(b, "abcd", out=tmp_path / "demo.npz", reference=ref, repeats=2)
+        res2 = record(b, "abcd", out=tmp_path / "demo.npz", reference=ref, options=RecordOptions(repeats=2))
     assert res2.skipped == [] and res2.recorded == list("abcd")
     ds = load_dataset(tmp_path / "demo.npz")
     assert sorted(ds.labels) == sorted("aabbccdd")
@@ -65,16 +65,16 @@ def test_a_resumed_recording_goes_on_with_new_takes_of_the_person(tmp_path):
     ref = _reference()
     one = tmp_path / "one.npz"
     with session(SimBackend(seed=3, noise=0.0)) as b:
-        record(b, "ab", out=one, reference=ref, repeats=2)
+        record(b, "ab", out=one, reference=ref, options=RecordOptions(repeats=2))
     split = tmp_path / "split.npz"
     with session(SimBackend(seed=3, noise=0.0)) as b:
-        record(b, "a", out=split, reference=ref, repeats=2)
+        record(b, "a", out=split, reference=ref, options=RecordOptions(repeats=2))
     with session(SimBackend(seed=3, noise=0.0)) as b:
-        record(b, "ab", out=split, reference=ref, repeats=2)
+        record(b, "ab", out=split, reference=ref, options=RecordOptions(repeats=2))
     a, c = load_dataset(one), load_dataset(split)
     assert a.labels == c.labels == list("aabb") and np.array_equal(a.trajectories, c.trajectories)
     with session(SimBackend(seed=3, noise=0.0)) as b:
-        record(b, "ab", out=one, reference=ref, repeats=4)
+        record(b, "ab", out=one, reference=ref, options=RecordOptions(repeats=4))
     ds = load_dataset(one)
     assert sorted(ds.labels) == sorted("aaaabbbb") and np.array_equal(ds.trajectories[:4], a.trajectories)
     x = ds.trajectories
@@ -168,14 +168,16 @@ class _Hand(Backend):
 
 def test_a_take_that_never_moved_is_refused_said_and_asked_again(tmp_path):
     said = []
-    res = record(_Hand([False, True]), "a", steps=40, out=tmp_path, on_refused=lambda l, why: said.append((l, why)))
+    opts = RecordOptions(on_refused=lambda l, why: said.append((l, why)))
+    res = record(_Hand([False, True]), "a", steps=40, out=tmp_path, options=opts)
     assert res.recorded == ["a"] and len(said) == 1 and said[0][0] == "a"
     assert "spans 0.0 cm, under the 1 cm floor" in said[0][1] and "asking again (1/2)" in said[0][1]
     ds = load_dataset(tmp_path / "demonstrations.npz")
     assert len(ds) == 1 and np.ptp(ds.trajectories[0][:, 0]) > 0.03  # the second take, the one that moved
     said.clear()
     with pytest.raises(DatasetError, match="3 takes of 'b' in a row moved less than 1 cm"):
-        record(_Hand([True]), "ab", steps=40, out=tmp_path / "still.npz", on_refused=lambda l, why: said.append(why))
+        opts = RecordOptions(on_refused=lambda l, why: said.append(why))
+        record(_Hand([True]), "ab", steps=40, out=tmp_path / "still.npz", options=opts)
     assert len(said) == 2
     assert load_dataset(tmp_path / "still.npz").labels == ["a"]  # the finished letter is kept, no 'b' of nothing
 
@@ -213,19 +215,44 @@ def test_cernet_backends_shows_each_options_default_and_help():
     assert "variation=human" in r.output  # the summary names defaults too
 
 
-def test_record_options_object_and_keywords_are_one_api():
-    """record(..., options=RecordOptions(...)) is the API; the keyword form sets the same fields;
-    a keyword that is no field is refused with its name."""
-    from cernet_cli.experiments.record import RecordOptions
-
+def test_record_takes_its_settings_as_one_options_object():
+    """record(..., options=RecordOptions(...)) is the one way in: the options' hooks and repeats
+    drive the recording, a keyword of a field is refused (no second, keyword form), and None is
+    all the defaults."""
     ref = _reference()
     letters = []
+    opts = RecordOptions(repeats=2, on_letter=lambda l, k: letters.append((l, k)))
     with session(SimBackend(variation="none")) as b:
-        kw = record(b, "ab", steps=20, reference=ref, repeats=2, on_letter=lambda l, k: letters.append((l, k)))
-    with session(SimBackend(variation="none")) as b:
-        obj = record(b, "ab", steps=20, reference=ref, options=RecordOptions(repeats=2))
+        got = record(b, "ab", steps=20, reference=ref, options=opts)
     assert letters == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
-    assert kw.dataset.labels == obj.dataset.labels == list("aabb")
-    np.testing.assert_array_equal(kw.dataset.trajectories, obj.dataset.trajectories)
-    with pytest.raises(TypeError, match="repeat"):
-        record(SimBackend(), "a", repeat=2)
+    assert got.dataset.labels == list("aabb")
+    with session(SimBackend(variation="none")) as b:
+        default = record(b, "ab", steps=20, reference=ref)
+    assert default.dataset.labels == list("ab")  # RecordOptions(): one take a letter
+    with pytest.raises(TypeError, match="repeats"):
+        record(SimBackend(), "a", repeats=2)
+    with pytest.raises(TypeError, match="RecordOptions"):
+        record(SimBackend(), "a", options={"repeats": 2})
+
+
+@pytest.mark.parametrize(
+    "field, value, said",
+    [
+        ("repeats", 0, "repeats must be in 1.., got 0"),
+        ("repeats", 1.5, "repeats must be a whole number"),
+        ("resume", "yes", "resume must be true or false"),
+        ("min_extent", -0.01, "min_extent must be in 0"),
+        ("min_extent", float("nan"), "min_extent must be a number"),
+        ("metadata", ["robot"], "metadata must be a table/object"),
+        ("on_saved", "print", "on_saved must be a function or None"),
+        ("countdown", 3, "countdown must be a function or None"),
+    ],
+)
+def test_record_options_are_checked_once_when_built(field, value, said):
+    with pytest.raises(DatasetError, match=f"RecordOptions: {said}"):
+        RecordOptions(**{field: value})
+
+
+def test_record_options_keep_a_numpy_count_as_an_int():
+    o = RecordOptions(repeats=np.int64(3), metadata={"who": "me"}, min_extent=0)
+    assert o.repeats == 3 and type(o.repeats) is int and o.metadata == {"who": "me"}

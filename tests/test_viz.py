@@ -537,7 +537,7 @@ def tiny_model(tmp_path_factory):
 
 def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     from cernet_backends.sim import SimBackend
-    from cernet_cli.experiments.generate import Perturbation, generate
+    from cernet_cli.experiments.generate import LiveOptions, Perturbation, generate
     from cernet_cli.robot.loop import session
 
     _, mem, ds = tiny_model
@@ -549,7 +549,7 @@ def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     with session(SimBackend()) as be:
         hook.backend = be
         hook.on_run("model", True)
-        g = generate(mem, be, ["a", "b"], steps=T, perturbation=p, on_step=hook.on_step, **hook.future)
+        g = generate(mem, be, ["a", "b"], steps=T, perturbation=p, options=LiveOptions(on_step=hook.on_step, **hook.future))
     v.close()
     r = Rrd(path)
     n = 2 * T

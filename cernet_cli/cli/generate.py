@@ -107,6 +107,7 @@ def generate(
     from cernet_cli.cli.common import check_output_dir
     from cernet_cli.compute import apply_threads
     from cernet_cli.data.reference import reference_for
+    from cernet_cli.experiments.generate import LiveOptions
     from cernet_cli.model.memory import load_model
     from cernet_cli.robot.registry import make_backend, parse_options
     from cernet_cli.robot.safety import SafetyLimits
@@ -130,21 +131,9 @@ def generate(
         T = steps or mem.steps
         # what steps.npz + generated.npz will need (float64 per step: 4 xyz arrays + layer errors), x2 for the temp file
         check_output_dir(out, need_bytes=2 * len(labels) * T * (12 + len(mem.config.nodes)) * 8)
-        res, error = _run(
-            mem,
-            be,
-            labels,
-            T,
-            open_loop,
-            limits,
-            realtime,
-            ref,
-            rerun,
-            model,
-            keeper := _Keeper(be, model, open_loop, out),
-            class_vectors=vectors,
-            takes=own,
-        )
+        keeper = _Keeper(be, model, open_loop, out)
+        live = LiveOptions(limits=limits, realtime=realtime, on_letter=keeper)
+        res, error = _run(mem, be, labels, T, open_loop, live, ref, rerun, model, class_vectors=vectors, takes=own)
         from cernet_cli.signals import deferred
 
         # the run is over: a stop from here on is held (the exit code), the files, the summary and
@@ -281,9 +270,12 @@ def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np
     return [names[i] for i in keep], codes[keep], np.asarray(ds.trajectories[keep], dtype=np.float64)
 
 
-def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_letter=None, class_vectors=None, takes=None):
-    """The live part: every letter through the backend, with progress and the Rerun view (each
-    run's own training take as its reference with ``takes``, else the class's first take)."""
+def _run(mem, be, labels, T, open_loop, live, ref, rerun, model, class_vectors=None, takes=None):
+    """The live part: every letter through the backend, ``live`` (the command's ``LiveOptions``)
+    with the progress and the Rerun view's hooks added (each run's own training take as its
+    reference with ``takes``, else the class's first take)."""
+    from dataclasses import replace
+
     from cernet_cli.experiments.generate import GenerationAborted
     from cernet_cli.experiments.generate import generate as generate_api
     from cernet_cli.robot.loop import session
@@ -304,12 +296,12 @@ def _run(mem, be, labels, T, open_loop, limits, realtime, ref, rerun, model, on_
                         labels,
                         steps=T,
                         closed_loop=not open_loop,
-                        limits=limits,
-                        realtime=realtime,
-                        on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), hook and hook.on_step),
-                        on_letter=on_letter,
+                        options=replace(
+                            live,
+                            on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), hook and hook.on_step),
+                            **(hook.future if hook else {}),
+                        ),
                         class_vectors=class_vectors,
-                        **(hook.future if hook else {}),
                     ),
                     None,
                 )

@@ -96,6 +96,7 @@ def perturb(
     """
     from cernet_cli.compute import apply_threads
     from cernet_cli.data.reference import reference_for
+    from cernet_cli.experiments.generate import LiveOptions
     from cernet_cli.metrics.recovery import Perturbation
     from cernet_cli.model.memory import load_model
     from cernet_cli.robot.registry import make_backend, parse_options
@@ -121,7 +122,8 @@ def perturb(
         if "push" in kinds and not be.features.can_push:
             raise ValueError(f"backend {backend!r} cannot be pushed; use --kind offset")
         limits = SafetyLimits.from_features(be.features, max_step=max_step)
-        results, interrupted = _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, realtime, rerun, model)
+        live = LiveOptions(limits=limits, realtime=realtime)
+        results, interrupted = _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, live, rerun, model)
         from cernet_cli.signals import deferred
 
         # the runs are over: a stop from here on is held (the exit code), the files, the tables,
@@ -215,8 +217,12 @@ def _finish(summary, interrupted, results, json_out):
         raise stopped_exit()
 
 
-def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, realtime, rerun, model):
-    """Each disturbance kind in turn on one connected backend; Ctrl-C keeps the kinds done."""
+def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, live, rerun, model):
+    """Each disturbance kind in turn on one connected backend, ``live`` (the command's
+    ``LiveOptions``) with the progress lines and the Rerun view's hooks added; Ctrl-C keeps the
+    kinds done."""
+    from dataclasses import replace
+
     from cernet_cli.experiments.perturb import perturb as perturb_api
     from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.loop import session
@@ -244,14 +250,15 @@ def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, limits, rea
                     reference=ref,
                     tolerance=tolerance,
                     open_loop=open_loop,
-                    limits=limits,
-                    realtime=realtime,
-                    on_run=chain(
-                        lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
-                        hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert)),
+                    options=replace(
+                        live,
+                        on_run=chain(
+                            lambda mode, pert: console.print(f"  {mode} {'perturbed' if pert else 'unperturbed'}"),
+                            hook and (lambda mode, pert, k=k: hook.on_run(f"{k}, {mode}", pert)),
+                        ),
+                        on_step=hook and hook.on_step,
+                        **(hook.future if hook else {}),
                     ),
-                    on_step=hook and hook.on_step,
-                    **(hook.future if hook else {}),
                 )
         except KeyboardInterrupt:  # the arm is made safe by session(); keep the kinds done
             interrupted = True

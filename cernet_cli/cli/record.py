@@ -74,7 +74,7 @@ def record(
     With [bold]--backend sim[/] the person is simulated (see `cernet backends` for its variation levels).
     """
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.experiments.record import check_resume, resolve_out
+    from cernet_cli.experiments.record import RecordOptions, check_resume, resolve_out
     from cernet_cli.experiments.record import record as record_api
     from cernet_cli.files import output_lock
     from cernet_cli.robot.loop import session
@@ -118,12 +118,7 @@ def record(
 
                 demonstrator = be.features.can_demonstrate  # known once connected (a rehearsal server's person)
                 _say_seed(be)
-                res = record_api(
-                    be,
-                    letters,
-                    steps=steps,
-                    out=path,
-                    reference=reference if demonstrator else None,
+                options = RecordOptions(
                     repeats=repeats,
                     countdown=_countdown(0 if simulated else countdown),
                     min_extent=min_extent,
@@ -132,6 +127,8 @@ def record(
                     on_letter=chain(on_letter, hook and hook.on_letter),
                     on_step=chain(lambda t, x: bar.update(task, completed=t + 1), hook and hook.on_record_step),
                 )
+                person = reference if demonstrator else None
+                res = record_api(be, letters, steps=steps, out=path, reference=person, options=options)
         except KeyboardInterrupt as e:
             if res is None:
                 raise

@@ -222,7 +222,7 @@ class _Demo:
 
     def generate(self, mem, robot, vz):
         from cernet_cli.data.dataset import save_dataset
-        from cernet_cli.experiments.generate import generate
+        from cernet_cli.experiments.generate import LiveOptions, generate
         from cernet_cli.metrics.dtw import dtw_table, nearest_letters
         from cernet_cli.report.figures import plot_letters
         from cernet_cli.report.markdown import fmt_pm
@@ -233,13 +233,8 @@ class _Demo:
         _stage(log, f"2/4 generate {len(labels)} letters in closed loop on the simulator")
         self.hook = hook = LoopViz(vz, robot, reference=ds, mode="closed loop") if vz.enabled else None
         with self.reporter.steps("generate", len(labels) * mem.steps) as bar:
-            g = generate(
-                mem,
-                robot,
-                labels,
-                on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), hook and hook.on_step),
-                **(hook.future if hook else {}),
-            )
+            on_step = chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), hook and hook.on_step)
+            g = generate(mem, robot, labels, options=LiveOptions(on_step=on_step, **(hook.future if hook else {})))
         if g.interrupted:
             raise KeyboardInterrupt
         table = dtw_table(g.observed, R, labels)
@@ -288,6 +283,7 @@ class _Demo:
         )
 
     def perturb(self, mem, robot, body: str = "sim"):
+        from cernet_cli.experiments.generate import LiveOptions
         from cernet_cli.experiments.perturb import perturb
         from cernet_cli.metrics.recovery import Perturbation
         from cernet_cli.viz.loop import chain
@@ -312,9 +308,11 @@ class _Demo:
                 pl,
                 p,
                 reference=ds,
-                on_run=self.hook and (lambda mode, pert: self.hook.on_run(f"perturbation, {mode}", pert)),
-                on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), self.hook and self.hook.on_step),
-                **(self.hook.future if self.hook else {}),
+                options=LiveOptions(
+                    on_run=self.hook and (lambda mode, pert: self.hook.on_run(f"perturbation, {mode}", pert)),
+                    on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), self.hook and self.hook.on_step),
+                    **(self.hook.future if self.hook else {}),
+                ),
             )
         summary["perturb"] = {
             "perturbation": p.to_dict(),

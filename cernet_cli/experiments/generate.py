@@ -18,13 +18,14 @@ generated and the training trajectory, averaged over the axes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from cernet_cli.data.dataset import Dataset
+from cernet_cli.experiments.record import check_options
 from cernet_cli.metrics.recovery import AXES, Perturbation, parse_direction  # noqa: F401 -- their old home
 from cernet_cli.robot.backend import Backend, BackendError
 from cernet_cli.robot.loop import ControlLoop
@@ -235,11 +236,10 @@ def _class_vector(stepper) -> np.ndarray:
     return np.zeros(0) if C is None else np.asarray(C[0].cpu().numpy() if hasattr(C, "cpu") else C[0])
 
 
-@dataclass
+@dataclass(frozen=True)
 class LiveOptions:
     """How a live run on a backend is driven and watched (``generate``, ``perturb``): the settings
-    of the loop and the hooks it calls.  ``generate(..., options=LiveOptions(...))`` is the API; the
-    keyword form ``generate(..., realtime=True, on_step=f)`` sets the same fields.
+    of the loop and the hooks it calls, checked once when built (a ValueError names the field).
 
     ``limits``: the safety box and max step (None: the backend's); ``realtime``: one control period
     per tick on the wall clock; ``approach_steps``: bounded moves from home towards the model's first
@@ -258,11 +258,30 @@ class LiveOptions:
     on_letter: Callable[[Generation], None] | None = None
     on_run: Callable[[str, bool], None] | None = None
 
-    @classmethod
-    def of(cls, options: LiveOptions | None, settings: dict) -> LiveOptions:
-        """``options`` (default: all defaults) with the keyword ``settings`` applied; a name that is
-        not a field raises TypeError with it."""
-        return replace(options or cls(), **settings)
+    def __post_init__(self) -> None:
+        counts = {"approach_steps": ("int", 0, 0), "future_horizon": ("int", 0, 0), "future_every": ("int", 1, 1)}
+        check_options(self, {"realtime": "bool", **counts}, ValueError)
+        if self.limits is not None and not isinstance(self.limits, SafetyLimits):
+            raise ValueError(f"LiveOptions: limits must be a SafetyLimits or None, got {type(self.limits).__name__}")
+
+
+def live_options(options: LiveOptions | None) -> LiveOptions:
+    """``options``, or the defaults for None; anything else (a dict of them) is a TypeError."""
+    if options is None:
+        return LiveOptions()
+    if not isinstance(options, LiveOptions):
+        raise TypeError(f"options must be a LiveOptions, got {type(options).__name__}")
+    return options
+
+
+def _check_run(mem, backend: Backend, labels: list, perturbation: Perturbation | None) -> None:
+    """Before the arm moves: the letters are the model's, the backend follows targets (and can be
+    pushed, for a push)."""
+    mem.class_ids(labels)  # unknown letters: one clear error
+    if not backend.features.can_move:
+        raise BackendError(f"backend {backend.name!r} cannot follow targets")
+    if perturbation is not None and perturbation.kind == "push" and not backend.features.can_push:
+        raise BackendError(f"backend {backend.name!r} cannot be pushed; use the 'offset' perturbation")
 
 
 def generate(
@@ -274,7 +293,6 @@ def generate(
     perturbation: Perturbation | None = None,
     options: LiveOptions | None = None,
     class_vectors: np.ndarray | None = None,
-    **settings,
 ) -> Generation:
     """Generate ``labels`` one after the other on a connected ``backend`` with the model ``mem``;
     ``class_vectors`` (B, K): each run's class vector instead of its class's one-hot (a training
@@ -282,19 +300,12 @@ def generate(
 
     Before each letter the arm goes home, then towards the model's first prediction for up to
     ``approach_steps`` ticks (bounded moves, the model not stepped), as a robot would.
-    ``options`` (a ``LiveOptions``, or its fields as keywords: ``limits``, ``realtime``,
-    ``approach_steps``, ``future_horizon``, ``future_every``, ``on_step``, ``on_letter``) drive
-    the loop and its hooks; ``on_letter`` is where the CLI writes the letters finished so far, so
-    a SIGKILL loses at most the current one.  Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
+    ``options`` (a ``LiveOptions``; None: its defaults) drive the loop and its hooks; ``on_letter``
+    is where the CLI writes the letters finished so far, so a SIGKILL loses at most the current one.
+    Ctrl-C stops cleanly: the letters (and steps) done so far are kept.
     """
-    o = LiveOptions.of(options, settings)
-    labels = list(labels)
-    error = None
-    mem.class_ids(labels)  # unknown letters: one clear error
-    if not backend.features.can_move:
-        raise BackendError(f"backend {backend.name!r} cannot follow targets")
-    if perturbation is not None and perturbation.kind == "push" and not backend.features.can_push:
-        raise BackendError(f"backend {backend.name!r} cannot be pushed; use the 'offset' perturbation")
+    o, labels, error = live_options(options), list(labels), None
+    _check_run(mem, backend, labels, perturbation)
     T, B, N = int(steps or mem.steps), len(labels), len(mem.config.nodes)
     vectors = _run_vectors(mem, class_vectors, B)
     g = Generation(

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from cernet_cli.data.dataset import Dataset
 from cernet_cli.data.reference import reference_array, reference_for
-from cernet_cli.experiments.generate import LiveOptions, Perturbation, generate
+from cernet_cli.experiments.generate import LiveOptions, Perturbation, generate, live_options
 from cernet_cli.metrics.dtw import dtw_table
 from cernet_cli.metrics.recovery import recovery_metrics, summarize_recovery
 from cernet_cli.robot.backend import Backend
@@ -23,15 +23,14 @@ def perturb(
     tolerance: float = 0.005,
     open_loop: bool = True,
     options: LiveOptions | None = None,
-    **settings,
 ) -> dict:
     """Side by side: each model in closed loop (and the first one open loop), unperturbed and
     perturbed, on the same backend.  ``models`` is {name: MotorMemory}, the first being the main.
-    ``options`` (a ``LiveOptions``, or its fields as keywords: ``limits``, ``realtime``,
-    ``on_run(mode, perturbed)`` before each run, ``on_step``, ``future_horizon``, ...) go to every run.
+    ``options`` (a ``LiveOptions``; None: its defaults: ``limits``, ``realtime``, ``on_run(mode,
+    perturbed)`` before each run, ``on_step``, ``future_horizon``, ...) go to every run.
     Returns {"modes": {mode: {"per_letter": ..., "summary": ...}}, "runs": {mode: (clean, pert)}}.
     """
-    o = LiveOptions.of(options, settings)
+    o = live_options(options)
     labels = list(labels)
     names = list(models)
     short = [n for n in names if perturbation.end >= models[n].steps - 1]

@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Callable
 
@@ -280,11 +281,31 @@ def _plain(opts: dict) -> dict:
     return {k: v if v is None or isinstance(v, (bool, int, float, str)) else str(v) for k, v in opts.items()}
 
 
-@dataclass
+def check_options(options, spec: dict, error: type[Exception]) -> None:
+    """Check a settings dataclass once, when built: the fields in ``spec`` (``readers.fields``
+    kinds: "bool", or (kind, default, lo[, hi])) have their kind and range (a whole number of
+    numpy's type is kept as an int), every ``on_*`` / ``countdown`` field is None or callable;
+    ``error`` names the class and the field."""
+    from numbers import Integral
+
+    from cernet_cli.readers import fields as typed
+
+    where = type(options).__name__
+    for name in spec:
+        v = getattr(options, name)
+        if isinstance(v, Integral) and not isinstance(v, (bool, int)):
+            object.__setattr__(options, name, int(v))
+    typed({n: getattr(options, n) for n in spec}, where, spec, error)
+    for f in dataclass_fields(options):
+        hook = getattr(options, f.name)
+        if (f.name.startswith("on_") or f.name == "countdown") and hook is not None and not callable(hook):
+            raise error(f"{where}: {f.name} must be a function or None, got {type(hook).__name__}")
+
+
+@dataclass(frozen=True)
 class RecordOptions:
-    """How a recording runs and what it calls (``record``): ``record(..., options=
-    RecordOptions(...))`` is the API; the keyword form ``record(..., repeats=2, on_step=f)`` sets
-    the same fields.
+    """How a recording runs and what it calls (``record``), checked once when built (a
+    ``DatasetError`` names the field).
 
     ``repeats`` demonstrations of each letter; ``resume``: keep (and skip) the ones already in the
     output file; ``metadata`` added to the dataset's; a take whose tip spans less than
@@ -303,11 +324,9 @@ class RecordOptions:
     on_refused: Callable[[str, str], None] | None = None
     on_saved: Callable[[str, int, int], None] | None = None
 
-    @classmethod
-    def of(cls, options: RecordOptions | None, settings: dict) -> RecordOptions:
-        """``options`` (default: all defaults) with the keyword ``settings`` applied; a name that is
-        not a field raises TypeError with it."""
-        return replace(options or cls(), **settings)
+    def __post_init__(self) -> None:
+        spec = {"repeats": ("int", 1, 1), "resume": "bool", "min_extent": ("number", MIN_EXTENT, 0)}
+        check_options(self, spec if self.metadata is None else {**spec, "metadata": "dict"}, DatasetError)
 
 
 def record(
@@ -317,26 +336,27 @@ def record(
     out: str | Path | None = None,
     reference: str | Path | Dataset | None = None,
     options: RecordOptions | None = None,
-    **settings,
 ) -> RecordResult:
-    """Record ``repeats`` demonstrations of each letter on a connected ``backend``.
+    """Record ``options.repeats`` demonstrations of each letter on a connected ``backend``.
 
     ``reference`` (``builtin``, a dataset path or a Dataset): what the simulated person draws;
     needed on a simulator, ignored on a real robot (the person there is real).  With ``out``,
     each finished demonstration is saved at once and existing ones are kept (``resume``).
-    ``options`` (a ``RecordOptions``, or its fields as keywords: ``repeats``, ``resume``,
-    ``metadata``, ``min_extent``, ``countdown``, ``on_letter``, ``on_step``, ``on_refused``).
-    Ctrl-C stops after saving every finished letter (``interrupted`` in the result).
-    A take whose tip spans less than ``min_extent`` m is refused (``on_refused(letter, why)``)
-    and asked for again; after ``RETAKES`` more a ``DatasetError`` stops the recording.
+    ``options`` (a ``RecordOptions``; None: its defaults): the repeats, resume, metadata, the
+    extent floor and the hooks.  Ctrl-C stops after saving every finished letter (``interrupted``
+    in the result).  A take whose tip spans less than ``min_extent`` m is refused
+    (``on_refused(letter, why)``) and asked for again; after ``RETAKES`` more a ``DatasetError``
+    stops the recording.
     """
-    o = RecordOptions.of(options, settings)
+    o = options if options is not None else RecordOptions()
+    if not isinstance(o, RecordOptions):
+        raise TypeError(f"options must be a RecordOptions, got {type(o).__name__}")
     repeats, countdown, on_step = o.repeats, o.countdown, o.on_step
     letters = list(dict.fromkeys(letters))
     if not letters:
         raise DatasetError("no letters to record")
-    if repeats < 1 or steps < 2:
-        raise DatasetError("need repeats >= 1 and steps >= 2")
+    if steps < 2:  # repeats: checked by RecordOptions
+        raise DatasetError("need steps >= 2")
     ref = _demonstrated(backend, reference, letters)
     path = resolve_out(out) if out is not None else None
     trajs: list[np.ndarray] = []

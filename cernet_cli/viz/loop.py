@@ -21,10 +21,11 @@ def chain(*fns):
 class LoopViz:
     """Adapts the live loops' callbacks to a Viz (record, generate, perturb).
 
-    ``on_step`` matches ``experiments.generate.generate(on_step=...)`` (label, t, record), ``on_record_step``
-    and ``on_letter`` match ``experiments.record.record``; ``on_run`` matches ``experiments.perturb.perturb``.
+    ``on_step`` matches ``experiments.generate.LiveOptions(on_step=...)`` (label, t, record), ``on_record_step``
+    and ``on_letter`` match ``experiments.record.RecordOptions``' ``on_step`` and ``on_letter``; ``on_run`` matches
+    ``LiveOptions(on_run=...)``.
     ``horizon`` steps of future prediction every ``future_every`` steps are what it asks the
-    generation loop for (``generate(..., **hook.future)``); the loop computes them, the hook only logs.
+    generation loop for (``LiveOptions(..., **hook.future)``); the loop computes them, the hook only logs.
     ``reference`` (a Dataset) draws each letter's training trajectory; ``takes`` ((B, T, 3), one
     per run in run order, as ``cernet generate --takes`` reproduces them) draws each run's own take
     instead, each letter's runs noted "take #1", "take #2", ... in the viewer.
@@ -110,11 +111,11 @@ class LoopViz:
 
     @property
     def future(self) -> dict:
-        """What to ask the generation loop for: ``generate(..., **hook.future)``."""
+        """What to ask the generation loop for: ``LiveOptions(..., **hook.future)``."""
         return {"future_horizon": self.horizon, "future_every": self.future_every}
 
     def on_step(self, label: str, t: int, rec) -> None:
-        """``generate(on_step=...)``: (label, t, GenStep); logs only, computes nothing."""
+        """``LiveOptions(on_step=...)``: (label, t, GenStep); logs only, computes nothing."""
         if label != self._label or t == 0:
             self._arm()
             self._label, self._run = label, self._run + 1
