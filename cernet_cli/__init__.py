@@ -54,7 +54,7 @@ _API = {
     "SafetyLimits": "robot.safety",
     "generate": "experiments.generate",
     "LiveOptions": "experiments.generate",
-    "Perturbation": "experiments.generate",
+    "Perturbation": "metrics.recovery",
     "perturb": "experiments.perturb",
     "record": "experiments.record",
     "RecordOptions": "experiments.record",

@@ -9,10 +9,10 @@ from typer.testing import CliRunner
 
 from cernet_backends.sim import SimBackend
 from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
-from cernet_cli.experiments.generate import LiveOptions, Perturbation, generate, parse_direction
+from cernet_cli.experiments.generate import LiveOptions, generate
 from cernet_cli.experiments.perturb import perturb
 from cernet_cli.metrics.dtw import dtw_score
-from cernet_cli.metrics.recovery import recovery_metrics
+from cernet_cli.metrics.recovery import Perturbation, parse_direction, recovery_metrics
 from cernet_cli.model.memory import StepOutput
 from cernet_cli.robot.loop import session
 
@@ -148,6 +148,9 @@ def test_recovery_metrics():
     with pytest.raises(ValueError):
         parse_direction("w")
     np.testing.assert_allclose(parse_direction("1,1,0"), [2**-0.5, 2**-0.5, 0])
+    import cernet_cli.experiments.generate as G
+
+    assert not hasattr(G, "parse_direction") and not hasattr(G, "AXES")  # one home: metrics/recovery.py
     with pytest.raises(ValueError, match="kind"):
         Perturbation("kick")
 

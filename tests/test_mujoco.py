@@ -359,8 +359,8 @@ def test_reachy_server_on_physics_the_sdk_sees_the_arm_sag_and_fall():
 # --- `cernet evaluate --backend mujoco`: the physics column of Table III -------------------------
 def test_evaluate_on_physics_adds_columns_beside_the_kinematic_one(tmp_path):
     from cernet_cli.data.dataset import load_dataset, save_dataset
-    from cernet_cli.experiments.generate import Perturbation
     from cernet_cli.experiments.tables import evaluate
+    from cernet_cli.metrics.recovery import Perturbation
     from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
 

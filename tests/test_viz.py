@@ -537,7 +537,8 @@ def tiny_model(tmp_path_factory):
 
 def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     from cernet_backends.sim import SimBackend
-    from cernet_cli.experiments.generate import LiveOptions, Perturbation, generate
+    from cernet_cli.experiments.generate import LiveOptions, generate
+    from cernet_cli.metrics.recovery import Perturbation
     from cernet_cli.robot.loop import session
 
     _, mem, ds = tiny_model

@@ -26,7 +26,7 @@ import numpy as np
 
 from cernet_cli.data.dataset import Dataset
 from cernet_cli.experiments.record import check_options
-from cernet_cli.metrics.recovery import AXES, Perturbation, parse_direction  # noqa: F401 -- their old home
+from cernet_cli.metrics.recovery import Perturbation
 from cernet_cli.robot.backend import Backend, BackendError
 from cernet_cli.robot.loop import ControlLoop
 from cernet_cli.robot.safety import SafetyLimits

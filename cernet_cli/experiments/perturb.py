@@ -6,9 +6,9 @@ from __future__ import annotations
 
 from cernet_cli.data.dataset import Dataset
 from cernet_cli.data.reference import reference_array, reference_for
-from cernet_cli.experiments.generate import LiveOptions, Perturbation, generate, live_options
+from cernet_cli.experiments.generate import LiveOptions, generate, live_options
 from cernet_cli.metrics.dtw import dtw_table
-from cernet_cli.metrics.recovery import recovery_metrics, summarize_recovery
+from cernet_cli.metrics.recovery import Perturbation, recovery_metrics, summarize_recovery
 from cernet_cli.robot.backend import Backend
 
 # --- perturbation ---------------------------------------------------------------------------
