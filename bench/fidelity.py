@@ -47,8 +47,8 @@ def recipe(name: str) -> dict:
 
 def train_with_snapshots(ds, preset, epochs, every, kw, work: Path, threads):
     """Train once; (history, wall and CPU time at each epoch end, snapshot dirs every ``every`` epochs)."""
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import from_options
+    from cernet_cli.training.loop import train
 
     walls, cpus, snaps = [], [], {}
     t0, c0 = time.perf_counter(), time.process_time()

@@ -52,8 +52,8 @@ def main():
     from cernet_cli.inference.reconstruction import infer_batch
     from cernet_cli.metrics.recognition import summarise
     from cernet_cli.model.memory import load_model
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = import_pbdlib(a.data)
     train_ds = ds.first_per_class()

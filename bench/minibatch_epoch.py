@@ -28,9 +28,9 @@ from harness import SHARED  # noqa: E402
 from cernet_cli.data.dataset import Dataset  # noqa: E402
 from cernet_cli.data.pbdlib import import_pbdlib  # noqa: E402
 from cernet_cli.model.bptt import loss_and_grads  # noqa: E402
-from cernet_cli.training.bptt_adam import BPTTRule  # noqa: E402
 from cernet_cli.training.config import from_options, resolve  # noqa: E402
-from cernet_cli.training.loop import RunData  # noqa: E402
+from cernet_cli.training.parts import RunData  # noqa: E402
+from cernet_cli.training.rules.bptt import BPTTRule  # noqa: E402
 
 
 def k_shot(ds: Dataset, k: int) -> Dataset:

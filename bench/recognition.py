@@ -79,7 +79,7 @@ def protocol_data(name: str, trials: int, seed: int):
 def model_for(name: str, train, a) -> tuple[object, dict]:
     from cernet_cli.data.dataset import save_dataset
     from cernet_cli.model.memory import load_model
-    from cernet_cli.training.bptt_adam import train as train_api
+    from cernet_cli.training.loop import train as train_api
 
     given = dict(m.split("=", 1) for m in a.model) if a.model else {}
     key = "sim" if name.startswith("sim-") else name

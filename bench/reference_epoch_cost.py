@@ -1,7 +1,7 @@
 """Cost of one reference-rule epoch against one BPTT epoch, measured in the same run (goal: <= 0.5x).
 
 Both train the same preset on the paper's Reachy letters for a few epochs through the public
-API (``cernet_cli.training.bptt_adam.train``, rule "bptt" vs "reference"), interleaved and
+API (``cernet_cli.training.loop.train``, rule "bptt" vs "reference"), interleaved and
 repeated; the figure is the fastest repeat of each (seconds per epoch) and their ratio.
 
     OMP_NUM_THREADS=1 python bench/reference_epoch_cost.py --preset F --seeds 1 --epochs 20 --repeats 3
@@ -31,8 +31,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     from cernet_cli.data.dataset import import_raw_npy
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import from_options
+    from cernet_cli.training.loop import train
 
     ds = import_raw_npy(PAPER_DATA)
     best = {"bptt": float("inf"), "reference": float("inf")}

@@ -77,8 +77,8 @@ def finished(run: Path, seeds: int, epochs: int) -> bool:
 
 
 def train_all(out: Path, seeds: int, epochs: int, abl_epochs: int) -> None:
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import from_options
+    from cernet_cli.training.loop import train
 
     for tag, p, ep, kw in jobs(epochs, abl_epochs):
         run = out / tag / p

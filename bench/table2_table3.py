@@ -116,8 +116,8 @@ def main(argv=None) -> int:
     from cernet_cli import constants as K
     from cernet_cli.experiments.tables import evaluate
     from cernet_cli.robot.registry import parse_options
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     if not Path(a.data).exists() and a.data != "builtin":
         print(f"no data at {a.data}; pass --data builtin or a dataset path", file=sys.stderr)

@@ -28,12 +28,12 @@ from harness import PAPER_DATA  # noqa: E402
 from cernet_cli.compute import choose_threads, model_work  # noqa: E402
 from cernet_cli.constants import get_preset  # noqa: E402
 from cernet_cli.data.dataset import import_raw_npy, load_dataset  # noqa: E402
-from cernet_cli.training.bptt_adam import train  # noqa: E402
 from cernet_cli.training.config import TrainConfig  # noqa: E402
+from cernet_cli.training.loop import train  # noqa: E402
 
 TORCH_DEFAULT = torch.get_num_threads()
 COMPETITOR = (
-    "import torch, time; torch.set_num_threads(1); from cernet_cli.training.bptt_adam import train; "
+    "import torch, time; torch.set_num_threads(1); from cernet_cli.training.loop import train; "
     "t = time.time()\nwhile time.time() - t < {s}: train('builtin', 'E', epochs=20, save_every=0, threads=1)"
 )
 

@@ -7,7 +7,7 @@ A case may name its own recipes: --cases "builtin:C:2000|const1e-2,paper:F:1200|
 A recipe name may end in @sN to train seed N instead of seed 0 (const1.5e-2@s2): seeds differ by
 more than most recipes do, so compare recipes over a few seeds.
 
-For each case (data:preset:epochs) and recipe, one seed trains (training/bptt_adam.train); every
+For each case (data:preset:epochs) and recipe, one seed trains (training.loop.train); every
 ``--every`` epochs the best-so-far checkpoint is copied aside. After training each snapshot
 generates all letters in closed loop on the simulator (experiments/generate.generate, sim
 backend) and is scored by the paper's DTW (Generation.score) and by DTW-1NN against the training
@@ -66,8 +66,8 @@ def data_path(name: str) -> str:
 
 def train_with_snapshots(ds, preset, epochs, every, recipe, work: Path, threads):
     """Train once; returns (history (epochs,), wall time at each epoch end (epochs,), snapshot dirs)."""
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import from_options
+    from cernet_cli.training.loop import train
 
     walls, snaps = [], {}
     t0 = time.perf_counter()
@@ -180,8 +180,8 @@ def main():
     a.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     meta = {"load_before": os.getloadavg(), "threads": a.threads, "every": a.every}
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     train(TrainConfig(preset="A", epochs=2, threads=a.threads), "builtin")  # warm-up (imports, first-call costs) before timing
     for case in a.cases.split(","):

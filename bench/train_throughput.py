@@ -31,8 +31,8 @@ from harness import PAPER_DATA, matmul_peak_gflops, train_flops_per_epoch  # noq
 from cernet_cli.constants import get_preset  # noqa: E402
 from cernet_cli.data.dataset import import_raw_npy  # noqa: E402
 from cernet_cli.files import write_json  # noqa: E402
-from cernet_cli.training.bptt_adam import train  # noqa: E402
 from cernet_cli.training.config import from_options  # noqa: E402
+from cernet_cli.training.loop import train  # noqa: E402
 
 PATHS = {"torch 1t": {"kernel": "torch", "threads": 1}, "numba 1t": {"kernel": "numba", "threads": 1}, "numba": {}}
 

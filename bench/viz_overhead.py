@@ -72,8 +72,8 @@ def main():
     torch.set_num_threads(1)
     tmp = Path(tempfile.mkdtemp(prefix="cernet-viz-bench-"))
     if args.model is None:
-        from cernet_cli.training.bptt_adam import train
         from cernet_cli.training.config import TrainConfig
+        from cernet_cli.training.loop import train
 
         print("training a small E-preset model (5 epochs) on the built-in alphabet ...")
         train(TrainConfig(preset="E", seeds=1, epochs=5), "builtin", out=tmp / "model")

@@ -376,8 +376,8 @@ def check_training(epochs: int = 20) -> Check:
     import numpy as np
 
     from cernet_cli.data.alphabet import builtin_alphabet
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = builtin_alphabet(steps=30).select("abc")
     t0 = time.perf_counter()

@@ -26,7 +26,7 @@ from cernet_cli.model.memory import load_model
 from cernet_cli.progress import StepProgress
 from cernet_cli.robot.loop import session
 from cernet_cli.robot.registry import make_backend
-from cernet_cli.training.bptt_adam import train
+from cernet_cli.training.loop import train
 
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 ap.add_argument("--model", help="a run folder from `cernet train` or a .safetensors checkpoint")

@@ -30,8 +30,8 @@ def train_paper_aco(root: Path, epochs: int) -> Dataset:
     """Preset D trained briefly (lr 1e-2) on the paper's letters a, c, o into ``root/model``, from
     the data saved as ``root/train.npz`` (the model stores its path and hash); returns that dataset."""
     from cernet_cli.data.dataset import import_raw_npy, save_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     torch.set_num_threads(1)
     ds = import_raw_npy(PAPER_DATA).select("aco")
@@ -46,7 +46,7 @@ def train_paper_aco(root: Path, epochs: int) -> Dataset:
 def nan_epochs(monkeypatch, bad) -> dict:
     """The bptt rule's loss is NaN at its k-th full-batch epoch (1-based) for every k with ``bad(k)``;
     returns the counter ({"k": epochs so far}: set it to 0 to start counting again)."""
-    import cernet_cli.training.bptt_adam as B
+    import cernet_cli.training.rules.bptt as B
 
     real, n = B.bptt_epoch, {"k": 0}
 

@@ -37,8 +37,8 @@ def text(renderable, width=200) -> str:
 def tiny_model(tmp_path_factory):
     """Preset A trained for a few epochs on two built-in letters, shortened."""
     from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     root = tmp_path_factory.mktemp("tiny")
     ds = load_dataset("builtin").select(list("ab"))

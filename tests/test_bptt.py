@@ -66,8 +66,8 @@ def test_truncate_is_checked_and_recorded(tmp_path):
     import json
 
     from cernet_cli.data.alphabet import builtin_alphabet
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     net = CERNet(ModelConfig([4], [2.0], [0.1], n_classes=2), ensemble=1)
     with pytest.raises(ValueError):

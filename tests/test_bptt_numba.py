@@ -12,8 +12,8 @@ pytest.importorskip("numba")
 
 from cernet_cli.model.bptt_numba import tanh  # noqa: E402
 from cernet_cli.model.kernels import numba_loss_and_grads  # noqa: E402
-from cernet_cli.training.bptt_adam import prefix_weights  # noqa: E402
 from cernet_cli.training.config import BPTTConfig, ReleaseConfig, TrainConfig, from_options  # noqa: E402
+from cernet_cli.training.rules.bptt import prefix_weights  # noqa: E402
 
 
 def test_the_kernels_tanh_is_tanh_to_float_precision():
@@ -71,8 +71,8 @@ def test_one_observation_set_for_every_member_and_the_mean_weight():
 
 def test_training_by_either_kernel_gives_the_same_run(tmp_path):
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = load_dataset("builtin").select(list("abc"))
     runs = {
@@ -86,8 +86,8 @@ def test_training_by_either_kernel_gives_the_same_run(tmp_path):
 
 
 def test_the_kernel_is_chosen_from_the_run(tmp_path):
-    from cernet_cli.training.bptt_adam import gradient_kernel
     from cernet_cli.training.config import BPTTConfig, ConfigError, TrainConfig
+    from cernet_cli.training.parts import gradient_kernel
 
     assert gradient_kernel(TrainConfig(device="cpu")) == "numba"
     assert gradient_kernel(TrainConfig(device="cpu", dtype="float64")) == "torch"
@@ -99,7 +99,7 @@ def test_the_kernel_is_chosen_from_the_run(tmp_path):
 
 def test_mini_batches_with_take_codes_by_either_kernel_give_the_same_run():
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.loop import train
 
     ds = load_dataset("builtin").select(list("ab"))
     kw = dict(seeds=2, epochs=3, lr=1e-2, take_codes=True, batch=1, threads=1, prefix_loss=True)
@@ -111,9 +111,9 @@ def test_mini_batches_with_take_codes_by_either_kernel_give_the_same_run():
 @pytest.mark.parametrize("activation", ["leaky_relu", "tanh"])
 @pytest.mark.parametrize("clamp,learn_upper,mean", [(2.0, False, False), (None, True, True), (0.05, False, True)])
 def test_numba_release_pass_matches_local_pass(nodes, activation, clamp, learn_upper, mean):
-    """The release rule's pass (training/release.py local_pass): losses, predictions, every delta."""
+    """The release rule's pass (training/rules/release.py local_pass): losses, predictions, every delta."""
     from cernet_cli.model.kernels import numba_local_pass
-    from cernet_cli.training.release import local_pass
+    from cernet_cli.training.rules.release import local_pass
 
     torch.manual_seed(len(nodes))
     cfg = ModelConfig(
@@ -133,8 +133,8 @@ def test_numba_release_pass_matches_local_pass(nodes, activation, clamp, learn_u
 
 def test_the_release_rule_by_either_kernel_gives_the_same_run():
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = load_dataset("builtin").select(list("abc"))
     a, b = (
@@ -148,7 +148,7 @@ def test_an_almost_idle_core_counts_as_free_and_several_seeds_ask_for_it(monkeyp
     """The thread policy (cernet_cli.compute): 1.8 free cores (an idle machine's own background
     work) is two, 1.6 is one; with the compiled kernel several seeds of any size ask for them."""
     from cernet_cli import compute
-    from cernet_cli.training.loop import run_work
+    from cernet_cli.training.parts import run_work
 
     monkeypatch.delenv("CERNET_THREADS", raising=False)
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)

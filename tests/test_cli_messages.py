@@ -88,7 +88,7 @@ class _Captured(Exception):
 
 
 def _train_args(monkeypatch, args):
-    import cernet_cli.training.bptt_adam as T
+    import cernet_cli.training.loop as T
 
     seen = {}
 

@@ -219,8 +219,8 @@ def test_auto_is_resolved_from_the_recipe_only_where_not_set(monkeypatch):
 def test_config_round_trips_through_run_json(tmp_path):
     from cernet_cli.data.alphabet import builtin_alphabet
     from cernet_cli.data.dataset import save_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = str(save_dataset(builtin_alphabet().select(["a", "b"]), tmp_path / "ab.npz"))
     for rule in (BPTTConfig(lr=1e-2, schedule="cosine"), ReleaseConfig(keep="best")):
@@ -236,8 +236,8 @@ def test_config_round_trips_through_run_json(tmp_path):
 def test_cli_resume_reloads_the_saved_config(tmp_path):
     from cernet_cli.data.alphabet import builtin_alphabet
     from cernet_cli.data.dataset import save_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     class Killed(Exception):
         pass

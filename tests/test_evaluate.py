@@ -13,8 +13,8 @@ from cernet_cli.data.dataset import load_dataset, save_dataset
 from cernet_cli.experiments.tables import compare, evaluate, load_run
 from cernet_cli.metrics.dtw import dtw_matrix, dtw_score
 from cernet_cli.report.markdown import Report, fmt_p, fmt_pm
-from cernet_cli.training.bptt_adam import train
 from cernet_cli.training.config import TrainConfig
+from cernet_cli.training.loop import train
 
 LETTERS = "bem"
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -78,8 +78,8 @@ def test_model_fidelity_of_a_trained_model(tmp_path):
     from cernet_cli.data.dataset import Dataset
     from cernet_cli.experiments.fidelity import describe, model_fidelity
     from cernet_cli.model.memory import load_model
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = toy_dataset(3, 30)
     two = Dataset(np.concatenate([ds.trajectories, ds.trajectories * 1.05]), ds.labels * 2, ds.dt, dict(ds.metadata))

@@ -236,8 +236,8 @@ def test_takes_reproduces_each_training_take_from_its_own_learnt_vector(model_di
 
     from cernet_cli import load_model
     from cernet_cli.cli import app
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = takes(2)  # a b c a b c
     data = save_dataset(ds, tmp_path / "two.npz")

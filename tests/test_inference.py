@@ -25,8 +25,8 @@ def trained(tmp_path_factory):
     if not DATA.exists():
         pytest.skip("paper data ../shared/data/reachy_alphabet_26x100x3.npy not found")
     from cernet_cli.data.dataset import import_raw_npy
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     torch.set_num_threads(1)
     ds = import_raw_npy(DATA).select(LETTERS)

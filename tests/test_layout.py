@@ -246,7 +246,7 @@ def _names_a_module(dotted: str) -> bool:
     import importlib.util
 
     parts = dotted.split(".")
-    for i in range(len(parts), 1, -1):  # cernet_cli.training.bptt_adam.train: the module part
+    for i in range(len(parts), 1, -1):  # cernet_cli.training.loop.train: the module part
         try:
             if importlib.util.find_spec(".".join(parts[:i])) is not None:
                 return True

@@ -237,8 +237,8 @@ def test_several_data_files_and_resampling(recording, tmp_path):
 
 
 def test_generation_steps_export_with_actions(recording, tmp_path):
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     train(TrainConfig(preset="A", epochs=3, threads=1), load_dataset(recording), out=tmp_path / "model")
     r = cli("generate", "--model", tmp_path / "model", "--letters", "ab", "--out", tmp_path / "gen")
@@ -410,8 +410,8 @@ def _third_party(root, version="v3.0", ee=False, fps=20, lengths=(80, 95, 110, 1
 
 
 def test_third_party_dataset_imports_and_trains(tmp_path):
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     root, eps = _third_party(tmp_path / "theirs")
     r = cli("data", "import", root, "--urdf", URDF, "--tip-frame", TIP_FRAME, "--out", tmp_path / "mine.npz")

@@ -287,8 +287,8 @@ def _gen(model, *args):
 @pytest.fixture(scope="module")
 def data_model(tmp_path_factory):
     from cernet_cli.data.dataset import Dataset, load_dataset, save_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = load_dataset("builtin").select(list("ab"))
     idx = np.linspace(0, ds.steps - 1, 30).round().astype(int)
@@ -361,8 +361,8 @@ def test_evaluate_on_physics_adds_columns_beside_the_kinematic_one(tmp_path):
     from cernet_cli.data.dataset import load_dataset, save_dataset
     from cernet_cli.experiments.tables import evaluate
     from cernet_cli.metrics.recovery import Perturbation
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     data = save_dataset(load_dataset("builtin").select("bem"), tmp_path / "three.npz")
     for p in "AD":

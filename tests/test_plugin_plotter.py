@@ -390,8 +390,8 @@ def test_cernet_record_through_the_plotter(plugin, letters, tmp_path):
 @pytest.fixture(scope="module")
 def model_dir(letters, tmp_path_factory):
     from cernet_cli.data.dataset import save_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     out = tmp_path_factory.mktemp("plotter_model")
     data = save_dataset(letters, out.parent / "plotter_letters.npz")  # on disk, as a user's data is: --reference auto finds it

@@ -55,8 +55,8 @@ def calm(r) -> None:
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     d = tmp_path_factory.mktemp("model")
     train(TrainConfig(preset="A", epochs=2, save_every=None), toy_dataset(3, 30), out=d / "m")

@@ -13,8 +13,8 @@ from test_cli_messages import _train_args
 
 from cernet_cli.data.alphabet import builtin_alphabet
 from cernet_cli.data.dataset import Dataset, save_dataset
-from cernet_cli.training.bptt_adam import train
 from cernet_cli.training.config import BPTTConfig, TrainConfig, from_options, resolve
+from cernet_cli.training.loop import train
 from cernet_cli.training.recipe import BATCH, MAX_EPOCHS, MIN_BATCH_EPOCHS, auto_recipe, data_size
 
 
@@ -130,8 +130,8 @@ def test_epochs_scale_trains_the_recipe_longer_with_its_own_schedule(tmp_path):
 
     from cernet_cli.cli.train import config_for
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import from_options
+    from cernet_cli.training.loop import train
 
     cfg = config_for(load_dataset(data), data=data, epochs_scale=0.01, save_every=5)
     with pytest.raises(Killed):
@@ -195,9 +195,9 @@ def test_api_fills_only_the_options_left_auto(tmp_path):
 
 @pytest.mark.parametrize("k", [1, 3])
 def test_take_codes_train_and_keep_each_class_centred(k, tmp_path):
-    from cernet_cli.training.bptt_adam import BPTTRule
     from cernet_cli.training.config import from_options, resolve
-    from cernet_cli.training.loop import RunData
+    from cernet_cli.training.parts import RunData
+    from cernet_cli.training.rules.bptt import BPTTRule
 
     ds = takes(k)
     config = resolve(from_options("bptt", data=ds, preset="A", epochs=5, lr=1e-2, take_codes=True, threads=1, device="cpu"), ds)
@@ -216,8 +216,8 @@ def test_a_run_with_take_codes_resumes_exactly(batch, tmp_path):
     the resumed epochs draw the same order)."""
     from test_resume import Killed, _same_run, stop_at
 
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import from_options
+    from cernet_cli.training.loop import train
 
     data = str(save_dataset(takes(2), tmp_path / "two.npz"))
     kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=4, threads=1, batch=batch)
@@ -242,8 +242,8 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
     from cernet_cli import load_model
     from cernet_cli.inference.calibration import find_calibration
     from cernet_cli.inference.config import InferConfig
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = takes(2)
     data = save_dataset(ds, tmp_path / "two.npz")
@@ -276,9 +276,9 @@ def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeyp
     every take exactly once, in an order that changes from epoch to epoch; the take codes of a
     batch's takes only move in its step."""
     from cernet_cli.model import bptt
-    from cernet_cli.training import bptt_adam
     from cernet_cli.training.config import from_options, resolve
-    from cernet_cli.training.loop import RunData
+    from cernet_cli.training.parts import RunData
+    from cernet_cli.training.rules import bptt as rules_bptt
 
     ds = takes(3)  # 9 takes
     config = resolve(
@@ -287,7 +287,7 @@ def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeyp
         ),
         ds,
     )
-    r = bptt_adam.BPTTRule(config, RunData.load(config, ds), None)
+    r = rules_bptt.BPTTRule(config, RunData.load(config, ds), None)
     x = r.x[0].numpy()
     seen, real = [], bptt.loss_and_grads
 
@@ -297,7 +297,7 @@ def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeyp
         seen.append(([int(np.flatnonzero((x == t).all(axis=(1, 2)))[0]) for t in y[0].numpy()], before))
         return real(net, C, y, *a, **kw)
 
-    monkeypatch.setattr(bptt_adam, "loss_and_grads", spy)
+    monkeypatch.setattr(rules_bptt, "loss_and_grads", spy)
     steps = []
     for e in range(3):
         n0 = len(seen)
@@ -318,9 +318,9 @@ def test_with_mini_batches_best_so_far_keeps_what_its_best_epoch_started_from_an
     batches' losses (weighted by their takes), and a new best keeps the weights, take codes and
     Adam moments the epoch started from (the weights its first batch's loss is exactly that of)."""
     from cernet_cli.model import bptt
-    from cernet_cli.training import bptt_adam
     from cernet_cli.training.config import from_options, resolve
-    from cernet_cli.training.loop import RunData
+    from cernet_cli.training.parts import RunData
+    from cernet_cli.training.rules import bptt as rules_bptt
 
     ds = takes(3)  # 9 takes: batches of 4, 4, 1
     config = resolve(
@@ -339,7 +339,7 @@ def test_with_mini_batches_best_so_far_keeps_what_its_best_epoch_started_from_an
         ),
         ds,
     )
-    r = bptt_adam.BPTTRule(config, RunData.load(config, ds), None)
+    r = rules_bptt.BPTTRule(config, RunData.load(config, ds), None)
     losses, real = [], bptt.loss_and_grads
 
     def spy(net, C, y, *a, **kw):
@@ -347,7 +347,7 @@ def test_with_mini_batches_best_so_far_keeps_what_its_best_epoch_started_from_an
         losses.append((out[0].double(), y.shape[1]))
         return out
 
-    monkeypatch.setattr(bptt_adam, "loss_and_grads", spy)
+    monkeypatch.setattr(rules_bptt, "loss_and_grads", spy)
     started = []
     for e in range(6):
         started.append(
@@ -372,8 +372,8 @@ def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_pa
 
     from cernet_cli import load_model
     from cernet_cli.model.checkpoint import CheckpointError
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     ds = takes(2)
     train(
@@ -390,7 +390,7 @@ def test_a_checkpoint_whose_take_codes_do_not_match_its_labels_is_refused(tmp_pa
 
 
 def test_prefix_weights_are_the_mean_over_prefix_lengths_of_each_prefixs_mean_loss():
-    from cernet_cli.training.bptt_adam import prefix_weights
+    from cernet_cli.training.rules.bptt import prefix_weights
 
     T, B = 12, 3
     terms = torch.rand(B, T, dtype=torch.float64)
@@ -411,8 +411,8 @@ def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_p
     than the unweighted loss of the same weights; the best epoch's loss is its batches' mean)."""
     from cernet_cli import load_model
     from cernet_cli.model.bptt import loss_and_grads
-    from cernet_cli.training.bptt_adam import prefix_weights, train
     from cernet_cli.training.config import from_options
+    from cernet_cli.training.rules.bptt import prefix_weights
 
     ds = takes(2)
     data = save_dataset(ds, tmp_path / "two.npz")
@@ -440,13 +440,13 @@ def test_a_stop_inside_a_mini_batch_epoch_waits_for_its_end_and_resumes_exactly(
     from test_resume import _same_run
 
     from cernet_cli.signals import handle_stops
-    from cernet_cli.training import bptt_adam
+    from cernet_cli.training.rules import bptt as rules_bptt
 
     data = str(save_dataset(takes(2), tmp_path / "two.npz"))  # 6 takes: 2 batches of 4 an epoch
     kw = dict(preset="A", lr=1e-2, take_codes=True, seeds=1, epochs=8, save_every=100, threads=1, batch=4, kernel="torch")
     a, b = tmp_path / "straight", tmp_path / "stopped"
-    ra = bptt_adam.train(from_options(**kw), data, out=a)
-    steps, real = [], bptt_adam.loss_and_grads
+    ra = train(from_options(**kw), data, out=a)
+    steps, real = [], rules_bptt.loss_and_grads
 
     def spy(*args, **k):
         if k.get("want_params") is not False:
@@ -455,11 +455,11 @@ def test_a_stop_inside_a_mini_batch_epoch_waits_for_its_end_and_resumes_exactly(
                 os.kill(os.getpid(), signal.SIGTERM)
         return real(*args, **k)
 
-    monkeypatch.setattr(bptt_adam, "loss_and_grads", spy)
+    monkeypatch.setattr(rules_bptt, "loss_and_grads", spy)
     with handle_stops():
-        stopped = bptt_adam.train(from_options(**kw), data, out=b)
+        stopped = train(from_options(**kw), data, out=b)
     monkeypatch.undo()
     assert stopped.interrupted and stopped.epochs_done == 4 and len(steps) == 8
-    rb = bptt_adam.train(from_options(**kw), data, out=b, resume=True)
+    rb = train(from_options(**kw), data, out=b, resume=True)
     assert rb.resumed_from == 4
     _same_run(a, b, ra, rb)

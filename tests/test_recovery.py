@@ -11,9 +11,10 @@ from test_recipe import takes
 
 from cernet_cli.data.dataset import save_dataset
 from cernet_cli.training import recovery as R
-from cernet_cli.training.bptt_adam import BPTTRule, train
 from cernet_cli.training.config import from_options, resolve
-from cernet_cli.training.loop import RunData
+from cernet_cli.training.loop import train
+from cernet_cli.training.parts import RunData
+from cernet_cli.training.rules.bptt import BPTTRule
 
 
 def rule(batch=None, recover=True, take_codes=True) -> BPTTRule:
@@ -122,7 +123,7 @@ def test_a_one_epoch_spike_is_left_alone_and_a_non_finite_loss_goes_back_at_once
 def test_going_back_stops_after_max_backs_and_a_nan_run_then_stops_as_diverged(monkeypatch, tmp_path):
     """A loss that is NaN for good: each epoch sends the seed back, at most MAX_BACKS times; then the
     run stops as diverged with the last finite weights kept (as without recover, MAX_BACKS epochs later)."""
-    import cernet_cli.training.bptt_adam as B
+    import cernet_cli.training.rules.bptt as B
 
     n = nan_epochs(monkeypatch, lambda k: k > 3)
     data = str(save_dataset(takes(1), tmp_path / "one.npz"))

@@ -1,11 +1,12 @@
-"""The reference rule (the released training regime, the facts in cernet_cli/training/release.py) against hand computations."""
+"""The reference rule (the released training regime, the facts in cernet_cli/training/rules/release.py) against hand computations."""
 
 import numpy as np
 import pytest
 import torch
 
 from cernet_cli.model.network import CERNet, ModelConfig
-from cernet_cli.training.release import ReferenceConfig, ReferenceRule, clip_deltas, group_lrs, local_pass, reference_init
+from cernet_cli.training.config import ReleaseConfig
+from cernet_cli.training.rules.release import ReferenceRule, clip_deltas, group_lrs, local_pass, reference_init
 from cernet_cli.training.schedules import alpha_x_at, decay_end_epoch
 
 SLOPE = 0.01
@@ -173,7 +174,7 @@ def test_upper_recurrent_weights_learn_only_when_asked(learn_upper):
     net = reference_init(cfg, [0, 1])
     W1, W2, W0 = (net.W_r[i].detach().clone() for i in (1, 2, 0))
     C, y = torch.eye(2)[None], torch.randn(1, 2, 5, 2)
-    rule = ReferenceRule(net, C, y, epochs=5, rc=ReferenceConfig(learn_upper_recurrent=learn_upper))
+    rule = ReferenceRule(net, C, y, epochs=5, rc=ReleaseConfig(learn_upper_recurrent=learn_upper))
     for e in range(5):
         rule.epoch(e)
     assert not torch.equal(net.W_r[0], W0)
@@ -334,7 +335,7 @@ def test_cli_reference_run_reports_both_losses_and_freezes_upper_w_r(tmp_path):
 def test_cli_reference_switches_switch(tmp_path):
     import json
 
-    from cernet_cli.training.bptt_adam import init_ensemble
+    from cernet_cli.training.parts import init_ensemble
 
     cfg = ModelConfig.from_preset("D", activation="leaky_relu", n_classes=3)
     # --keep best after one epoch keeps the initial weights: which init is visible
@@ -384,8 +385,8 @@ def test_cli_options_of_one_rule_are_refused_by_the_other(tmp_path):
 def test_api_interrupt_writes_the_reference_checkpoints(tmp_path):
     import json
 
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import ReleaseConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     def stop(done, loss, best):
         if done == 3:

@@ -22,8 +22,8 @@ from typer.testing import CliRunner
 
 from cernet_cli.cli import app
 from cernet_cli.training import sweep as S
-from cernet_cli.training.bptt_adam import train
 from cernet_cli.training.config import TrainConfig, from_options
+from cernet_cli.training.loop import train
 from cernet_cli.training.resume import META_FILE, STATE_FILE, ResumeError
 
 runner = CliRunner()

@@ -9,8 +9,10 @@ import torch
 from helpers import toy_dataset
 from typer.testing import CliRunner
 
-from cernet_cli.training import bptt_adam, schedules
+from cernet_cli.training import schedules
 from cernet_cli.training.config import BPTTConfig, TrainConfig
+from cernet_cli.training.loop import train
+from cernet_cli.training.rules import bptt
 from cernet_cli.training.schedules import alpha_scale_at, lr_at
 
 
@@ -60,20 +62,20 @@ def _record(monkeypatch):
             seen["lr"].append([g["lr"] for g in self.param_groups])
             return super().step(*a, **kw)
 
-    real_epoch = bptt_adam.bptt_epoch
+    real_epoch = bptt.bptt_epoch
 
     def epoch(net, *a, **kw):
         seen["alpha"].append(net.alpha.detach().clone().numpy())
         return real_epoch(net, *a, **kw)
 
     monkeypatch.setattr(torch.optim, "Adam", RecordingAdam)
-    monkeypatch.setattr(bptt_adam, "bptt_epoch", epoch)
+    monkeypatch.setattr(bptt, "bptt_epoch", epoch)
     return seen, lambda done, loss, best: seen["done"].append(done)
 
 
 def test_train_applies_the_lr_schedule_every_epoch(monkeypatch, tmp_path):
     seen, progress = _record(monkeypatch)
-    bptt_adam.train(
+    train(
         TrainConfig(preset="D", epochs=10, rule=BPTTConfig(lr=0.1, schedule="onecycle", warmup=4)),
         toy_dataset(T=20),
         progress=progress,
@@ -90,7 +92,7 @@ def test_train_applies_the_lr_schedule_every_epoch(monkeypatch, tmp_path):
 
 def test_train_decays_alpha_and_restores_it_in_the_checkpoint(monkeypatch, tmp_path):
     seen, progress = _record(monkeypatch)
-    res = bptt_adam.train(
+    res = train(
         TrainConfig(preset="E", epochs=10, rule=BPTTConfig(lr=1e-2, alpha_decay_at=0.5)),
         toy_dataset(T=20),
         progress=progress,
@@ -109,7 +111,7 @@ def test_train_decays_alpha_and_restores_it_in_the_checkpoint(monkeypatch, tmp_p
 
 def test_hold_holds_the_rate_until_the_feedback_is_zero(monkeypatch, tmp_path):
     seen, progress = _record(monkeypatch)
-    bptt_adam.train(
+    train(
         TrainConfig(preset="E", epochs=10, rule=BPTTConfig(lr=1e-2, schedule="hold", alpha_decay_at=0.6)),
         toy_dataset(T=20),
         progress=progress,
@@ -125,17 +127,17 @@ def test_hold_holds_the_rate_until_the_feedback_is_zero(monkeypatch, tmp_path):
 
 def test_defaults_leave_training_unchanged(monkeypatch):
     ds = toy_dataset(T=20)
-    default = bptt_adam.train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2)), ds).history
+    default = train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2)), ds).history
 
     class NoSchedule(schedules.EpochSchedule):  # training as before the hook
         def __call__(self, epoch):
             pass
 
     monkeypatch.setattr(schedules, "EpochSchedule", NoSchedule)
-    before = bptt_adam.train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2)), ds).history
+    before = train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2)), ds).history
     np.testing.assert_array_equal(default, before)
     monkeypatch.undo()
-    cosine = bptt_adam.train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2, schedule="cosine")), ds).history
+    cosine = train(TrainConfig(preset="E", epochs=8, rule=BPTTConfig(lr=1e-2, schedule="cosine")), ds).history
     assert not np.array_equal(cosine[2:], default[2:])  # ... and a schedule does change it
 
 

@@ -216,7 +216,7 @@ def test_status_says_what_is_finished_in_flight_stopped_and_left(tmp_path, data)
     """`cernet sweep --status DIR`: every run's state from the folder alone, and the time left
     projected from the rates the finished runs measured."""
     from cernet_cli.files import output_lock
-    from cernet_cli.training.bptt_adam import train
+    from cernet_cli.training.loop import train
 
     out = tmp_path / "sw"
     r = runner.invoke(

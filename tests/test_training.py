@@ -10,8 +10,8 @@ from helpers import toy_dataset
 
 from cernet_cli.model.checkpoint import CheckpointError, Scaler
 from cernet_cli.model.memory import load_model
-from cernet_cli.training.bptt_adam import train
 from cernet_cli.training.config import BPTTConfig, TrainConfig
+from cernet_cli.training.loop import train
 
 
 def test_training_reduces_loss_and_keeps_the_best_epoch(tmp_path):
@@ -123,3 +123,17 @@ def test_missing_model_and_seed(run_dir, tmp_path):
     os.remove(run_dir / "seed_00.json")
     with pytest.raises(CheckpointError, match="missing"):
         load_model(run_dir / "seed_00.safetensors")
+
+
+def test_the_rules_live_in_training_rules_one_file_each_and_train_in_the_loop():
+    import importlib
+
+    import cernet_cli
+    from cernet_cli.training import loop
+    from cernet_cli.training.rules.bptt import BPTTRule
+    from cernet_cli.training.rules.release import ReferenceRule, ReleaseRun
+
+    assert cernet_cli.train is loop.train and all(hasattr(c, "epoch") for c in (BPTTRule, ReleaseRun, ReferenceRule))
+    for old in ("bptt_adam", "release", "release_run"):  # their old homes are gone, no re-export
+        with pytest.raises(ImportError):
+            importlib.import_module(f"cernet_cli.training.{old}")

@@ -525,8 +525,8 @@ def test_takes_draw_each_run_against_its_own_take():
 def tiny_model(tmp_path_factory):
     from cernet_cli.data.dataset import load_dataset
     from cernet_cli.model.memory import load_model
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import BPTTConfig, TrainConfig
+    from cernet_cli.training.loop import train
 
     torch.manual_seed(0)
     ds = load_dataset("builtin").select(list("ab"))

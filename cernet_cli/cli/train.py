@@ -167,7 +167,8 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     Ctrl-C stops early and still writes the checkpoints so far; [bold]--resume[/] goes on from
     where it stopped, with the options the run was started with (options given must agree).
     """
-    import cernet_cli.training.bptt_adam as T
+    import cernet_cli.training.loop as L
+    import cernet_cli.training.parts as T
     from cernet_cli.compute import choose_threads
     from cernet_cli.model.network import n_params
 
@@ -211,7 +212,7 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
                 if why:
                     console.print(why, soft_wrap=True, highlight=False)
                 progress = projected_progress(bar, epochs, scalable=bool(why))
-                res = T.train(config, ds, out=out, progress=progress, resume=resume)
+                res = L.train(config, ds, out=out, progress=progress, resume=resume)
         _report(res, config.data, out, json_out, ds, progress.projected_s, calibrate)
 
 
@@ -322,7 +323,7 @@ def _signature():
             annotation=Annotated[
                 Optional[Rule],
                 typer.Option(
-                    help="bptt: back-propagation through time on Eq. 7 (the paper's text) | release (formerly reference): the authors' released regime (local deltas, no backprop; training/release.py). Default bptt, or the run's with --resume."
+                    help="bptt: back-propagation through time on Eq. 7 (the paper's text) | release (formerly reference): the authors' released regime (local deltas, no backprop; training/rules/release.py). Default bptt, or the run's with --resume."
                 ),
             ],
         ),

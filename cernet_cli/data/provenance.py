@@ -1,6 +1,6 @@
 """The data a model was trained on: the one place every consumer finds it.
 
-Training stores ``info["data"] = {source, builtin, path, sha256, n}`` (``training.bptt_adam.
+Training stores ``info["data"] = {source, builtin, path, sha256, n}`` (``training.parts.
 data_identity``, both rules).  ``resolve(mem)`` finds those trajectories again, and only those:
 
 * the built-in alphabet is recognised by its content (the stored sha256 is the built-in

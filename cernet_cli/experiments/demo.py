@@ -183,7 +183,7 @@ class _Demo:
         from cernet_cli.model.memory import load_model
         from cernet_cli.model.network import n_params
         from cernet_cli.progress import train_callback
-        from cernet_cli.training.bptt_adam import train
+        from cernet_cli.training.loop import train
 
         tc, rep = self.training, self.rep
         _stage(self.log, f"1/4 train {tc.preset or 'custom'} on {tc.data}")

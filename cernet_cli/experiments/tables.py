@@ -6,7 +6,7 @@ seeds) and measures, for every preset:
 - **Table II**: the minimum training loss of each seed (``seed_NN.json``, read by
   ``training.runs.load_run``), mean ± sd over seeds.
   Our loss is Eq. 7 averaged over time steps and letters, in the scaled units ([-0.9, 0.9]) the
-  network is trained in (see ``training/bptt_adam.py``); the paper does not state its normalisation.
+  network is trained in (see ``training/rules/bptt.py``); the paper does not state its normalisation.
 - **Table III, simulation column**: every seed generates every letter in *closed loop* on the
   backend (``experiments.generate.generate``: the model predicts, the simulated arm moves, the
   measured tip position is fed back), and the generated (measured) path is compared with the training letter

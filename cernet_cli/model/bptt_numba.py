@@ -261,7 +261,7 @@ def member(e, weights, data, flags, out, grads, ws):
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
 def release_member(e, weights, C, y, flags, out, deltas, ws):
-    """The released regime's pass of member e (training/release.py ``local_pass``): the forward
+    """The released regime's pass of member e (training/rules/release.py ``local_pass``): the forward
     pass above with the released posterior (``weights``' rates are [alpha_x, alpha_h, ...], the
     bottom posterior clamped), then the local deltas, each summed over all T*B samples:
     dW_o = eps^T f(h_p[0]), db_o = sum eps, dW_c = (sum_t e_h[top])^T C, dW_r[n] = e_h[n]^T f(h_q[n]_{t-1})

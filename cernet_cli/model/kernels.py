@@ -263,7 +263,7 @@ def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, 
 
 
 def numba_local_pass(net, C: torch.Tensor, y: torch.Tensor, alpha_x: float, alpha_h: float, clamp, learn_upper: bool, mean: bool):
-    """``training.release.local_pass`` by the compiled kernel (model/bptt_numba.py
+    """``training.rules.release.local_pass`` by the compiled kernel (model/bptt_numba.py
     ``release_member``): (released loss (E,), Eq. 7 loss (E,), {name: delta}, predictions)."""
     from cernet_cli.model.bptt_numba import release_member
 

@@ -1,1 +1,1 @@
-"""Training rules.  bptt_adam.py: the paper's Eq. 7 by back-propagation through time with Adam."""
+"""Training: the configuration (config.py), the loop both rules share and ``train`` (loop.py), the rules (rules/)."""

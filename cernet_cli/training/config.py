@@ -2,7 +2,7 @@
 
     cfg = TrainConfig(data="letters.npz", preset="F", seeds=10, epochs=10_000,
                       rule=BPTTConfig(lr=3e-3, schedule="cosine", warmup=100))
-    res = train(cfg, out="runs/F")                       # cernet_cli.training.bptt_adam.train
+    res = train(cfg, out="runs/F")                       # cernet_cli.training.loop.train
 
 Each field of ``TrainConfig`` and of its rule (``BPTTConfig`` | ``ReleaseConfig``) carries an
 ``Option`` (its type, range, choices, help text).  Everything else is derived from them:
@@ -176,7 +176,7 @@ def coerce(name: str, o: Option, v):
 # --- the rules ------------------------------------------------------------------------------------
 @dataclass
 class BPTTConfig:
-    """BPTT + Adam on Eq. 7 (training/bptt_adam.py), the paper's text."""
+    """BPTT + Adam on Eq. 7 (training/rules/bptt.py), the paper's text."""
 
     lr: float | None = opt(
         None,
@@ -294,7 +294,7 @@ class BPTTConfig:
 
 @dataclass
 class ReleaseConfig:
-    """The authors' released regime (training/release.py); each field that departs from the
+    """The authors' released regime (training/rules/release.py); each field that departs from the
     paper's text is an ablation switch, and the defaults reproduce the release."""
 
     learn_upper_recurrent: bool = opt(

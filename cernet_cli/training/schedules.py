@@ -13,7 +13,7 @@ Learning rate (``lr_at``), with ``base`` the ``--lr`` and ``W`` the warm-up epoc
              ``EpochSchedule`` holds until the posterior feedback reaches 0 (``alpha_decay``; half
              the epochs without it), so the open-loop epochs are the ones whose rate falls.
 
-Posterior feedback (``alpha_scale_at``): the released code's schedule (training/release.py, alpha_x
+Posterior feedback (``alpha_scale_at``): the released code's schedule (training/rules/release.py, alpha_x
 falls linearly to 0 at epoch 8,000 of 10,000, i.e. ``decay`` = 0.8). Every layer's alpha is
 multiplied by 1 - e / E0, 0 from E0 = round(decay * epochs) on (as the reference rule); ``decay`` None (or 0) leaves alpha as it is.
 With the bottom alpha at 0 no error reaches any layer, so scaling all layers equals the

@@ -3,7 +3,7 @@
     specs = expand_grid({"preset": ["A", "D"], "rule": ["bptt"], "lr": [3e-3, 1e-2], "seeds": 10})
     res = run_sweep(specs, out="runs/sweep", data="builtin", engine="ray", workers=2)
 
-Every run is one call of ``training.bptt_adam.train`` (the seeds of one preset batched inside it)
+Every run is one call of ``training.loop.train`` (the seeds of one preset batched inside it)
 writing ``<out>/<name>/`` (seed_NN.safetensors + .json, run.json), which ``cernet evaluate --runs
 <out>`` reads.  Engines: ``ray`` (a local Ray with one task per core and one torch thread per task,
 or an existing cluster by ``address`` / RAY_ADDRESS) and ``local`` (the same runs, one after the
@@ -258,7 +258,7 @@ def train_one(
         if threads == 1:
             os.environ.setdefault("OMP_NUM_THREADS", "1")
         from cernet_cli.files import output_lock
-        from cernet_cli.training.bptt_adam import train
+        from cernet_cli.training.loop import train
         from cernet_cli.training.resume import ResumeError, has_state
 
         conf = replace(TrainConfig.from_dict(config), data=data, save_every=save_every, device=device, threads=threads)

@@ -26,8 +26,8 @@ def data_file(tmp_path_factory):
 @pytest.fixture(scope="session")
 def model_dir(tmp_path_factory, data_file):
     """Preset A trained for a few epochs on ``data_file``: a real checkpoint, quickly."""
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     out = tmp_path_factory.mktemp("model") / "run"
     train(TrainConfig(preset="A", seeds=1, epochs=5, threads=1), str(data_file), out=out)

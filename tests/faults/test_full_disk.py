@@ -51,7 +51,7 @@ def test_generate_disk_full_at_the_figure_says_what_is_kept(model_dir, disk, mon
 
 def test_train_disk_full_keeps_the_last_checkpoint(data_file, disk, monkeypatch):
     # before: SafetensorError traceback at the first checkpoint, exit 1
-    import cernet_cli.training.bptt_adam as B
+    import cernet_cli.training.rules.bptt as B
 
     SignalAt(monkeypatch, B, "bptt_epoch", 4, None, action=disk.fill)  # after the epoch-2 checkpoint
     r = invoke(

@@ -75,7 +75,7 @@ def test_source_text_is_not_a_reference(model_dir, tmp_path):
 
 
 def test_builtin_model_uses_builtin(tmp_path):
-    from cernet_cli.training.bptt_adam import data_identity
+    from cernet_cli.training.parts import data_identity
 
     d = data_identity("builtin", load_dataset("builtin"))
     assert d["builtin"] and d["path"] is None

@@ -63,7 +63,7 @@ def test_generate_sigterm_on_physics_keeps_finished_letters(model_dir, tmp_path,
 
 def test_train_sigterm_keeps_best_so_far(data_file, tmp_path, monkeypatch):
     # before: SIGTERM at 12 s left nothing on disk (only the periodic checkpoint every 500 epochs)
-    import cernet_cli.training.bptt_adam as B
+    import cernet_cli.training.rules.bptt as B
 
     SignalAt(monkeypatch, B, "bptt_epoch", 4, signal.SIGTERM)
     r = invoke(

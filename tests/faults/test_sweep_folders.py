@@ -103,7 +103,7 @@ def test_sweep_refuses_a_folder_a_running_train_holds(data_file, tmp_path):
 
 def test_train_into_a_folder_the_sweep_holds_is_refused(data_file, tmp_path, monkeypatch):
     """The other way round: the sweep's run holds its folder while it trains."""
-    import cernet_cli.training.bptt_adam as B
+    import cernet_cli.training.rules.bptt as B
 
     out = tmp_path / "sw"
     seen = []
@@ -138,8 +138,8 @@ def test_train_into_a_folder_the_sweep_holds_is_refused(data_file, tmp_path, mon
 def test_an_unfinished_run_it_did_not_write_is_resumed_never_cleared(data_file, tmp_path):
     """A `cernet train` killed in OUT/A_bptt: the sweep goes on from its state when the settings
     match; with other settings it refuses that run (said, files untouched) unless --overwrite."""
-    from cernet_cli.training.bptt_adam import train
     from cernet_cli.training.config import TrainConfig
+    from cernet_cli.training.loop import train
 
     class Killed(Exception):
         pass

@@ -13,28 +13,24 @@ in the scaled units ([-0.9, 0.9]) the network is trained in.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 
 from cernet_cli import constants as K
-from cernet_cli.data.dataset import Dataset, load_dataset
 from cernet_cli.model.bptt import loss_and_grads
-from cernet_cli.model.checkpoint import MAX_PARAMS, TAKE_CODES
-from cernet_cli.model.network import CERNet, ModelConfig, n_params
+from cernet_cli.model.checkpoint import TAKE_CODES
+from cernet_cli.model.network import CERNet
 from cernet_cli.training.config import TrainConfig
-from cernet_cli.training.loop import (  # noqa: F401 -- BestSoFar, TrainResult, init_ensemble, data_identity: their old home
+from cernet_cli.training.parts import (
     BestSoFar,
     RunData,
     TrainingDiverged,
     TrainResult,
     _only,
-    data_identity,
+    check_settings,
     gradient_kernel,
     init_ensemble,
-    run_rule,
-    run_work,
     saved_config,
     write_checkpoints,
 )
@@ -105,55 +101,6 @@ def bptt_epoch(
     for name, p in named:
         p.grad = grads[name]
     return per_seed.detach()
-
-
-def train(
-    config: TrainConfig,
-    data: Dataset | str | Path | None = None,
-    out: str | Path | None = None,
-    progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
-    resume: bool = False,
-) -> TrainResult:
-    """Train the run of ``config`` (a ``training.config.TrainConfig``) on ``data`` (a Dataset or a
-    file the caller already has; None: ``config.data``); checkpoints and run.json to ``out`` if given.
-
-    An option left None is auto: ``training.config.resolve`` fills it from the data's recipe, once
-    (a config the caller resolved already, as ``cernet train`` does to say what trains, is taken
-    as it is).  ``config.rule``: a ``BPTTConfig`` (this module) or a ``ReleaseConfig``, the
-    authors' released regime (``training/release.py``).
-
-    On Ctrl-C the best checkpoints so far are written and the result is returned with
-    ``interrupted=True`` (the caller decides whether to re-raise).  Every ``save_every`` epochs
-    and on Ctrl-C the run also keeps its resume state in ``out`` (``training/resume.py``);
-    ``resume=True`` continues the run from it (same settings required), exactly as if it had not
-    stopped; a finished run removes it.
-    """
-    from cernet_cli.training.config import resolve
-
-    if not isinstance(config, TrainConfig):
-        raise TypeError(f"train(config, data=None, out=None, ...): config is a TrainConfig, not {type(config).__name__}")
-    if not config.resolved:
-        config.validate()
-    spec = config.data if data is None else data
-    ds = spec if isinstance(spec, Dataset) else load_dataset(spec)
-    config = resolve(config, ds)
-    if progress is None:  # the API logs through `logging` (logger cernet.progress, quiet by default)
-        from cernet_cli.progress import log_progress, train_callback
-
-        progress = train_callback(log_progress("train", config.epochs))
-    if config.device == "auto":
-        from cernet_cli.compute import resolve_device
-
-        config.device = resolve_device("auto")
-    run_data = RunData.load(config, ds, spec)
-    if config.rule_name == "reference":
-        from cernet_cli.training.release_run import ReleaseRun as rule_class
-    else:
-        rule_class = BPTTRule
-    out = Path(out) if out is not None else None
-    rule = rule_class(config, run_data, out)
-    saved = saved_config(config, run_data.identity)
-    return run_rule(rule, saved, run_data.identity, out, progress, config.save_every, resume)
 
 
 class BPTTRule:
@@ -358,16 +305,3 @@ class BPTTRule:
             + (f"the last finite checkpoints are in {self.out}; " if self.out and kept else "nothing finite to keep; ")
             + "try a smaller --lr"
         )
-
-
-def check_settings(cfg: ModelConfig, lr: float | None) -> None:
-    """Refuse before training what can only train to NaN: a non-finite or non-positive rate,
-    time constant or posterior rate, or a model too large to hold (``lr`` None: a rule without one)."""
-    if lr is not None and not (np.isfinite(lr) and lr > 0):
-        raise ValueError(f"learning rate must be a finite number > 0, got {lr}")
-    if not all(np.isfinite(t) and t >= 1 for t in cfg.tau):
-        raise ValueError(f"time constants tau must be finite and >= 1 step, got {list(cfg.tau)}")
-    if not all(np.isfinite(a) and a >= 0 for a in cfg.alpha):
-        raise ValueError(f"posterior rates alpha must be finite and >= 0, got {list(cfg.alpha)}")
-    if n_params(cfg) > MAX_PARAMS:
-        raise ValueError(f"{cfg.nodes}: {n_params(cfg):,} parameters is more than cernet trains ({MAX_PARAMS:,})")
