@@ -29,14 +29,14 @@ from cernet_cli.data.dataset import load_dataset
 from cernet_cli.experiments.generate import LiveOptions, generate
 from cernet_cli.model.memory import load_model
 from cernet_cli.robot.loop import session
-from cernet_cli.viz.logger import open_viz
+from cernet_cli.viz.logger import VizConfig, open_viz
 from cernet_cli.viz.loop import LoopViz
 
 
 def one_run(mem, labels, steps, spec, reference, horizon, future_every):
     stamps, hook_wall, hook_cpu = [], [], []
     with session(SimBackend()) as be:
-        vz = open_viz(spec, classes=mem.classes)
+        vz = open_viz(spec, config=VizConfig(classes=mem.classes))
         hook = LoopViz(vz, be, reference=reference, horizon=horizon, future_every=future_every) if vz.enabled else None
 
         def on_step(label, t, rec):

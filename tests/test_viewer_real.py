@@ -245,12 +245,13 @@ def record_session(path, T: int = 30, classes=("a", "b")):
     ``T`` steps a letter: the viewer plays them all before its picture settles (~1 s a step under load)."""
     from cernet_backends.reachy2021 import TIP_FRAME, URDF
     from cernet_backends.sim import SimBackend
-    from cernet_cli.viz import open_viz
+    from cernet_cli.viz import Frame, VizConfig, open_viz
 
     classes = list(classes)
     be = SimBackend()
     be.connect()
-    viz = open_viz(f"save:{path}", classes=classes, arm_urdf=URDF, tip_frame=TIP_FRAME, dt=0.05, title="cernet viewer test")
+    cfg = VizConfig(classes=classes, arm_urdf=URDF, tip_frame=TIP_FRAME, dt=0.05, title="cernet viewer test")
+    viz = open_viz(f"save:{path}", config=cfg)
     try:
         be.home()
         for k, label in enumerate(classes):
@@ -265,8 +266,7 @@ def record_session(path, T: int = 30, classes=("a", "b")):
                 be.tick()
                 obs = be.observe()
                 pred = ref[t] + [0.0, 0.0, 0.012]  # a prediction a little above the paper: two paths to see
-                viz.step(
-                    t,
+                frame = Frame(
                     observed=obs,
                     predicted=pred,
                     future=ref[t : t + 10],
@@ -275,6 +275,7 @@ def record_session(path, T: int = 30, classes=("a", "b")):
                     disturbance=(k == 1 and 20 <= t < 26) or None,
                     joints=be.joint_positions(),
                 )
+                viz.step(t, frame)
     finally:
         viz.close()
         be.close()

@@ -11,7 +11,7 @@ from rerun.chunk import RrdReader
 
 from cernet_cli import viz as V
 from cernet_cli.viz import sinks as S
-from cernet_cli.viz.logger import NULL, open_viz
+from cernet_cli.viz.logger import NULL, Frame, VizConfig, open_viz
 from cernet_cli.viz.loop import LoopViz
 from cernet_cli.viz.sinks import Sink, VizError, parse_sink
 
@@ -222,10 +222,10 @@ def test_off_creates_no_stream(monkeypatch):
         raise AssertionError("a recording stream was created for --rerun off")
 
     monkeypatch.setattr(rr, "RecordingStream", boom)
-    v = open_viz("off", classes=list("ab"))
+    v = open_viz("off", config=VizConfig(classes=list("ab")))
     assert v is NULL and not v.enabled
     v.begin("a")
-    v.step(0, observed=[0, 0, 0], predicted=[1, 1, 1], class_vector=[1, 0], joints={"j": 0.0})
+    v.step(0, Frame(observed=[0, 0, 0], predicted=[1, 1, 1], class_vector=[1, 0], joints={"j": 0.0}))
     v.close()
 
 
@@ -262,12 +262,12 @@ def test_serve_listens_with_a_memory_limit(monkeypatch):
 
     monkeypatch.setattr(rr, "GrpcServerSink", spy)
     port = _free_port()
-    v = open_viz(f"serve:{port}", classes=list("ab"))
+    v = open_viz(f"serve:{port}", config=VizConfig(classes=list("ab")))
     try:
         assert seen["server_memory_limit"] == V.SERVE_MEMORY_LIMIT and seen["port"] == port
         assert seen["bind_ip"] == "127.0.0.1"  # this machine only (tests/faults/test_ports.py)
         assert S._listening(f"rerun+http://127.0.0.1:{port}/proxy")
-        v.step(0, observed=[0.1, 0.2, 0.3])
+        v.step(0, Frame(observed=[0.1, 0.2, 0.3]))
     finally:
         v.close()
 
@@ -282,13 +282,12 @@ def test_saved_session_reads_back(tmp_path):
     obs, pred = rng.uniform(-0.5, 0.5, (12, 3)), rng.uniform(-0.5, 0.5, (12, 3))
     err = rng.uniform(0, 1, (12, 3))
     C = rng.normal(size=(12, 3))
-    v = open_viz(f"save:{path}", classes=classes, arm_urdf=URDF, tip_frame=TIP_FRAME)
+    v = open_viz(f"save:{path}", config=VizConfig(classes=classes, arm_urdf=URDF, tip_frame=TIP_FRAME))
     v.begin("b", mode="infer", reference=obs)
     zero = dict.fromkeys(JOINTS, 0.0)
     for t in range(12):
         top = list(np.argsort(-C[t]))
-        v.step(
-            t,
+        frame = Frame(
             observed=obs[t],
             predicted=pred[t],
             future=obs[t : t + 3],
@@ -300,6 +299,7 @@ def test_saved_session_reads_back(tmp_path):
             disturbance=4 <= t <= 6,
             joints=zero if t < 11 else {**zero, "l_elbow_pitch": -np.pi / 2},
         )
+        v.step(t, frame)
     v.close()
 
     r = Rrd(path)
@@ -399,13 +399,13 @@ def test_a_given_class_vector_is_logged_every_step(tmp_path):
     """No ramps: the C plot holds each one-hot for its whole letter; the bar chart and the Top-1 log
     get one row per change, saying which class was given."""
     path = tmp_path / "g.rrd"
-    v = open_viz(f"save:{path}", classes=list("ab"))
+    v = open_viz(f"save:{path}", config=VizConfig(classes=list("ab")))
     v.begin("a")
     for t in range(5):
-        v.step(t, observed=[0, 0, t], class_vector=[1.0, 0.0])
+        v.step(t, Frame(observed=[0, 0, t], class_vector=[1.0, 0.0]))
     v.begin("b")
     for t in range(5):
-        v.step(t, observed=[0, 0, t], class_vector=[0.0, 1.0], disturbance=t == 4)
+        v.step(t, Frame(observed=[0, 0, t], class_vector=[0.0, 1.0], disturbance=t == 4))
     v.close()
     r = Rrd(path)
     rows = r.rows("/class/C", "Scalars:scalars")
@@ -470,7 +470,7 @@ def test_the_clock_and_the_plots_window_follow_the_backend(tmp_path, simulated, 
         joint_positions=lambda: None,
         arm_description=lambda: None,
     )
-    v = open_viz(f"save:{path}", classes=list("ab"))
+    v = open_viz(f"save:{path}", config=VizConfig(classes=list("ab")))
     hook = LoopViz(v, backend, reference=SimpleNamespace(classes=["a"], trajectories=[np.zeros((37, 3))]))
     for t in range(3):
         z = np.zeros(3)
@@ -545,7 +545,7 @@ def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     path = tmp_path / "gen.rrd"
     T = 30
     p = Perturbation("offset", 0.03, "x", start=10, end=12)
-    v = open_viz(f"save:{path}", classes=mem.classes)
+    v = open_viz(f"save:{path}", config=VizConfig(classes=mem.classes))
     hook = LoopViz(v, reference=ds, perturbation=p, horizon=8, future_every=5)
     with session(SimBackend()) as be:
         hook.backend = be
@@ -595,7 +595,7 @@ def test_recognition_steps_and_replayed_trials(tmp_path):
     path = tmp_path / "inf.rrd"
     classes = list("abcd")
     rng = np.random.default_rng(1)
-    v = open_viz(f"save:{path}", classes=classes)
+    v = open_viz(f"save:{path}", config=VizConfig(classes=classes))
     hook = LoopViz(v, mode="infer")
     hook.on_letter("c")
     Cs = rng.normal(size=(6, 4))
@@ -641,17 +641,17 @@ def test_preview_draws_a_saved_recording(tmp_path):
     import matplotlib.image as mpimg
 
     path = tmp_path / "p.rrd"
-    v = open_viz(f"save:{path}", classes=list("ab"))
+    v = open_viz(f"save:{path}", config=VizConfig(classes=list("ab")))
     v.begin("a", reference=np.zeros((5, 3)))
     for t in range(5):
-        v.step(
-            t,
+        frame = Frame(
             observed=[0.3, 0.2, -0.4 + 0.01 * t],
             predicted=[0.3, 0.2, -0.4],
             layer_errors=[0.1, 0.01],
             class_vector=[1.0, 0.0],
             disturbance=t == 2,
         )
+        v.step(t, frame)
     v.close()
     png = V.preview(path, tmp_path / "p.png")
     img = mpimg.imread(png)
@@ -782,24 +782,86 @@ def test_infer_takes_rerun(tmp_path, tiny_model):
     assert [l for l in r.texts("/log") if l.startswith("start")] == ["start a (trial 1)", "start b (trial 2)"]
 
 
-def test_config_and_frame_objects_are_the_keyword_form(tmp_path):
-    """open_viz(spec, config=VizConfig(...)) and step(t, Frame(...)) log what the keyword forms log;
-    a keyword that is no field is refused with its name, by the no-op logger too."""
-    from cernet_cli.viz.logger import Frame, VizConfig
+def test_viz_settings_and_steps_go_in_one_way(tmp_path):
+    """open_viz, RerunViz and Viz.step take a VizConfig / a Frame, never their fields as keywords
+    (a TypeError, by the no-op logger too), nor a dict of them."""
+    from cernet_cli.viz.logger import RerunViz
 
-    a, b = tmp_path / "kw.rrd", tmp_path / "obj.rrd"
-    v = open_viz(f"save:{a}", classes=list("ab"), title="t")
-    w = open_viz(f"save:{b}", config=VizConfig(classes=list("ab"), title="t"))
-    for t in range(4):
-        v.step(t, observed=[0, 0, t], predicted=[0, 0.1, t], class_vector=[1.0, 0.0], disturbance=t == 2)
-        w.step(t, Frame(observed=[0, 0, t], predicted=[0, 0.1, t], class_vector=[1.0, 0.0], disturbance=t == 2))
-    v.close()
-    w.close()
-    ra, rb = Rrd(a), Rrd(b)
-    for path, col in (("/tip/z", "Scalars:scalars"), ("/class/C", "Scalars:scalars"), ("/perturb/active", "Scalars:scalars")):
-        assert len(ra.rows(path, col)) == 4 and ra.rows(path, col) == rb.rows(path, col)
-    assert ra.texts("/log") == rb.texts("/log")
-    with pytest.raises(TypeError, match="observd"):
-        NULL.step(0, observd=[0, 0, 0])
-    with pytest.raises(TypeError, match="clases"):
-        open_viz("off", clases=list("ab"))
+    with pytest.raises(TypeError, match="classes"):
+        open_viz("off", classes=list("ab"))
+    with pytest.raises(TypeError, match="title"):
+        RerunViz(parse_sink(f"save:{tmp_path / 'r.rrd'}"), title="t")
+    with pytest.raises(TypeError, match="VizConfig"):
+        open_viz("off", config={"classes": list("ab")})
+    with pytest.raises(TypeError, match="observed"):
+        NULL.step(0, observed=[0, 0, 0])
+    with pytest.raises(TypeError, match="Frame"):
+        NULL.step(0, {"observed": [0, 0, 0]})
+    v = open_viz(f"save:{tmp_path / 's.rrd'}", config=VizConfig(classes=list("ab")))
+    with v, pytest.raises(TypeError, match="observed"):
+        v.step(0, observed=[0, 0, 0])
+
+
+@pytest.mark.parametrize(
+    "settings, field",
+    [
+        ({"classes": "ab"}, "classes"),
+        ({"arm_urdf": 3}, "arm_urdf"),
+        ({"tip_frame": 1}, "tip_frame"),
+        ({"dt": 0}, "dt"),
+        ({"dt": "fast"}, "dt"),
+        ({"title": ["t"]}, "title"),
+        ({"blueprint": "yes"}, "blueprint"),
+        ({"console": object()}, "console"),
+    ],
+)
+def test_a_viz_config_is_checked_once_when_built(settings, field):
+    with pytest.raises(VizError, match=f"^VizConfig: {field} must be") as e:
+        VizConfig(**settings)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "values, field",
+    [
+        ({"observed": [0, 0]}, "observed"),
+        ({"predicted": [[0, 0, 0], [1, 1, 1]]}, "predicted"),
+        ({"future": np.zeros((4, 2))}, "future"),
+        ({"past": np.zeros(3)}, "past"),
+        ({"layer_errors": np.zeros((2, 2))}, "layer_errors"),
+        ({"class_vector": ["a", "b"]}, "class_vector"),
+        ({"top": [0.5]}, "top"),
+        ({"confidence": "low"}, "confidence"),
+        ({"disturbance": "on"}, "disturbance"),
+        ({"joints": [0.1, 0.2]}, "joints"),
+        ({"forces": [(np.zeros(3), np.zeros(2))]}, "forces"),
+        ({"forces": [np.zeros(3)]}, "forces"),
+    ],
+)
+def test_a_frame_is_checked_once_when_built(values, field):
+    with pytest.raises(VizError, match=f"^Frame: {field} must be") as e:
+        Frame(**values)
+    assert "\n" not in str(e.value)
+
+
+def test_a_frame_holds_typed_values():
+    """Array-likes become float64 arrays of the documented shapes, once, in the Frame itself."""
+    f = Frame(
+        observed=[0, 0, 1],
+        predicted=np.ones((1, 3), dtype=np.float32),
+        future=[],
+        past=[[0, 0, 0], [1, 1, 1]],
+        layer_errors=0.5,
+        class_vector=[1, 0],
+        top=(np.int64(1), 0),
+        confidence=np.float32(0.25),
+        disturbance=np.bool_(True),
+        forces=[([0, 0, 0], [1, 0, 0])],
+    )
+    assert f.observed.dtype == np.float64 and f.observed.shape == (3,) and f.predicted.shape == (3,)
+    assert f.future.shape == (0, 3) and f.past.shape == (2, 3)
+    assert f.layer_errors.shape == (1,) and f.class_vector.shape == (2,)
+    assert f.top == [1, 0] and f.confidence == 0.25 and type(f.confidence) is float
+    assert f.disturbance is True
+    assert f.forces[0][1].tolist() == [1.0, 0.0, 0.0]
+    assert VizConfig(classes=("a", "b"), dt=1).classes == ["a", "b"] and VizConfig(dt=1).dt == 1.0

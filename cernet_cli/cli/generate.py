@@ -279,10 +279,10 @@ def _run(mem, be, labels, T, open_loop, live, ref, rerun, model, class_vectors=N
     from cernet_cli.experiments.generate import GenerationAborted
     from cernet_cli.experiments.generate import generate as generate_api
     from cernet_cli.robot.loop import session
-    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.logger import VizConfig, open_viz
     from cernet_cli.viz.loop import LoopViz, chain
 
-    vz = open_viz(rerun, classes=mem.classes, title=f"cernet generate --model {model}", console=console)
+    vz = open_viz(rerun, config=VizConfig(classes=mem.classes, title=f"cernet generate --model {model}", console=console))
     mode = "open loop" if open_loop else "closed loop"
     hook = LoopViz(vz, be, reference=ref, mode=mode, takes=takes) if vz.enabled else None
     result = None

@@ -567,9 +567,9 @@ def _weight_text(cfg, calibration) -> str:
 
 def _replay(rerun, mem, rec, ref):
     """Batched trials, replayed into Rerun one after the other."""
-    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.logger import VizConfig, open_viz
 
-    vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer ({rec.trials.source})", console=console)
+    vz = open_viz(rerun, config=VizConfig(classes=mem.classes, title=f"cernet infer ({rec.trials.source})", console=console))
     with vz:
         for b, label in enumerate(rec.trials.labels if vz.enabled else []):
             r = ref.trajectories[ref.classes.index(label)] if ref is not None and label in ref.classes else None
@@ -734,7 +734,7 @@ def _live(mem, backend, backend_opt, cfg, letters, person_draws, out, json_out, 
 
     from cernet_cli.experiments.live_session import LiveSession, live_session
     from cernet_cli.robot.registry import make_backend, parse_options
-    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.logger import VizConfig, open_viz
     from cernet_cli.viz.loop import LoopViz, chain
 
     be = make_backend(backend, parse_options(backend_opt))
@@ -744,7 +744,8 @@ def _live(mem, backend, backend_opt, cfg, letters, person_draws, out, json_out, 
     else:
         letter = None
         console.print("[bold]move the arm[/] along a letter; Ctrl-C stops")
-    vz = open_viz(rerun, classes=mem.classes, title=f"cernet infer --live --backend {backend}", console=console)
+    title = f"cernet infer --live --backend {backend}"
+    vz = open_viz(rerun, config=VizConfig(classes=mem.classes, title=title, console=console))
     hook = LoopViz(vz, be, mode="infer, live") if vz.enabled else None
     with vz, Live(console=console, refresh_per_second=10, transient=False) as view:
         settings = LiveSession(

@@ -226,12 +226,12 @@ def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, live, rerun
     from cernet_cli.experiments.perturb import perturb as perturb_api
     from cernet_cli.robot.backend import BackendError
     from cernet_cli.robot.loop import session
-    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.logger import VizConfig, open_viz
     from cernet_cli.viz.loop import LoopViz, chain
 
     mem = models["model"]
     results = {}
-    vz = open_viz(rerun, classes=mem.classes, title=f"cernet perturb --model {model}", console=console)
+    vz = open_viz(rerun, config=VizConfig(classes=mem.classes, title=f"cernet perturb --model {model}", console=console))
     hook = LoopViz(vz, be, reference=ref) if vz.enabled else None
     interrupted = False
     with vz, session(be):

@@ -79,7 +79,7 @@ def record(
     from cernet_cli.files import output_lock
     from cernet_cli.robot.loop import session
     from cernet_cli.robot.registry import make_backend, parse_options
-    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.logger import VizConfig, open_viz
     from cernet_cli.viz.loop import LoopViz, chain
 
     with friendly_errors():
@@ -89,7 +89,7 @@ def record(
         if not fresh and path.is_file():  # another robot's or rate's file: refused before the arm moves
             check_resume(load_dataset(path), path, be)
         simulated = be.features.simulated
-        vz = open_viz(rerun, title=f"cernet record --backend {backend}", console=console)
+        vz = open_viz(rerun, config=VizConfig(title=f"cernet record --backend {backend}", console=console))
         hook = LoopViz(vz, be) if vz.enabled else None
         lock = output_lock(path.with_name(f".{path.name}.lock"), str(path))  # one recorder per file
         res = None

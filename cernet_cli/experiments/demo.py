@@ -91,7 +91,7 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] | None = None, reporter
     from cernet_cli.progress import Reporter
     from cernet_cli.robot.loop import session
     from cernet_cli.robot.registry import make_backend
-    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.logger import VizConfig, open_viz
     from cernet_cli.viz.sinks import parse_sink
 
     # the Rerun spec is checked before any work: "save" is <out>/demo.rrd, anything else a --rerun spec
@@ -99,7 +99,7 @@ def run_demo(cfg: DemoConfig, log: Callable[[str], None] | None = None, reporter
     reporter = reporter or Reporter()
     d = _Demo(cfg, log or reporter.log, reporter)
     mem = d.train()
-    vz = open_viz(sink, classes=mem.classes, title="cernet demo")
+    vz = open_viz(sink, config=VizConfig(classes=mem.classes, title="cernet demo"))
     body = perturb_backend(cfg)
     with vz:
         with session(make_backend("sim", {"seed": cfg.seed})) as robot:

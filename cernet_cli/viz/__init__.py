@@ -2,13 +2,15 @@
 
 One small logger that every live loop calls once per step, independent of robots and models:
 
-    viz = open_viz("save:runs/gen.rrd", classes=mem.classes, arm_urdf=URDF, dt=0.05)
+    viz = open_viz("save:runs/gen.rrd", config=VizConfig(classes=mem.classes, arm_urdf=URDF, dt=0.05))
     viz.begin("a", mode="closed loop")                 # a new letter / trial
     for t in range(T):
-        viz.step(observed=x_obs, predicted=x_pred, future=fut, layer_errors=e,
-                 class_vector=C, top=["a", "d"], confidence=mse, disturbance=False,
-                 joints=backend.joint_positions())
+        viz.step(t, Frame(observed=x_obs, predicted=x_pred, future=fut, layer_errors=e,
+                          class_vector=C, top=["a", "d"], confidence=mse, disturbance=False,
+                          joints=backend.joint_positions()))
     viz.close()                                        # flushes
+
+``VizConfig`` and ``Frame`` check their values once, when built (a ``VizError`` names the field).
 
 Sinks (``--rerun`` on every live command):
 

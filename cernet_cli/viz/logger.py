@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from cernet_cli.readers import fields, is_kind, short
 from cernet_cli.viz.arm import ArmModel
 from cernet_cli.viz.blueprint import DEFAULT_WINDOW, WORLD, WORLD_FRAME, camera_for, default_blueprint
 from cernet_cli.viz.sinks import (
@@ -38,48 +41,131 @@ from cernet_cli.viz.style import (
 FORCE_SCALE = 0.01  # m of arrow per newton of an external force (world/forces)
 
 
-@dataclass
+@dataclass(frozen=True)
 class VizConfig:
     """What a logger shows besides its steps: the ``classes`` (names of C's entries), the arm
     (``arm_urdf``, ``tip_frame``), the clock (``dt`` s per step of a simulated clock; None: the wall
     clock), the session's ``title``, whether to send the default ``blueprint``, and the ``console``
-    that says where a served stream is.  ``open_viz(spec, config=VizConfig(...))`` is the API; the
-    keyword form ``open_viz(spec, classes=..., dt=...)`` sets the same fields."""
+    (anything with a ``print``) that says where a served stream is.  Checked once when built: a
+    value of the wrong kind is a ``VizError`` naming the field."""
 
-    classes: list | None = None
+    classes: list[str] | None = None
     arm_urdf: str | Path | None = None
     tip_frame: str | None = None
     dt: float | None = None
     title: str | None = None
     blueprint: bool = True
-    console: object = None
+    console: Any = None
+
+    def __post_init__(self) -> None:
+        where = "VizConfig"
+        if self.classes is not None:
+            if isinstance(self.classes, (str, bytes)) or not isinstance(self.classes, Sequence):
+                raise VizError(f"{where}: classes must be a list of class names or None, got {short(self.classes)}")
+            object.__setattr__(self, "classes", [str(c) for c in self.classes])
+        if self.arm_urdf is not None and not isinstance(self.arm_urdf, (str, Path)):
+            raise VizError(f"{where}: arm_urdf must be a path or None, got {short(self.arm_urdf)}")
+        named = {k: getattr(self, k) for k in ("tip_frame", "title") if getattr(self, k) is not None}
+        fields(
+            {**named, "blueprint": self.blueprint},
+            where,
+            {"tip_frame": ("str", None), "title": ("str", None), "blueprint": "bool"},
+            VizError,
+        )
+        if self.dt is not None:
+            if not is_kind("number", self.dt) or self.dt <= 0:
+                raise VizError(f"{where}: dt must be a positive number of seconds per step or None, got {short(self.dt)}")
+            object.__setattr__(self, "dt", float(self.dt))
+        if self.console is not None and not callable(getattr(self.console, "print", None)):
+            raise VizError(
+                f"{where}: console must be None or have a print method (a rich Console), got {type(self.console).__name__}"
+            )
 
 
-@dataclass
+def viz_config(config: VizConfig | None) -> VizConfig:
+    """``config``, or the defaults for None; anything else (a dict of fields) is a TypeError."""
+    if config is None:
+        return VizConfig()
+    if not isinstance(config, VizConfig):
+        raise TypeError(f"config must be a VizConfig, got {type(config).__name__}")
+    return config
+
+
+def _array(v, name: str, shape: tuple) -> np.ndarray:
+    """``v`` as float64 of ``shape``: (3,) a point, (-1, 3) points (empty allowed), (-1,) a vector."""
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise VizError(f"Frame: {name} must be numbers, got {short(v)}") from None
+    if shape == (3,) and a.size == 3:
+        return a.reshape(3)
+    if shape == (-1, 3) and (a.size == 0 or (a.ndim == 2 and a.shape[1] == 3)):
+        return a.reshape(-1, 3)
+    if shape == (-1,) and a.ndim <= 1:
+        return a.reshape(-1)
+    what = {(3,): "a point (x, y, z)", (-1, 3): "points of shape (n, 3)", (-1,): "a vector (n,)"}[shape]
+    raise VizError(f"Frame: {name} must be {what}, got shape {a.shape}")
+
+
+_ARRAYS = {"observed": (3,), "predicted": (3,), "future": (-1, 3), "past": (-1, 3), "layer_errors": (-1,), "class_vector": (-1,)}
+
+
+@dataclass(frozen=True)
 class Frame:
-    """One control step for ``Viz.step`` (every field optional; metres, torso frame): the observed
-    and predicted tip, the ``future`` and ``past`` paths, ``layer_errors``, the ``class_vector``,
-    the running ``top`` classes and ``confidence``, whether a ``disturbance`` is on, the
-    ``joints`` (name -> rad) and ``forces`` [(point, force N)] acting on the arm (a push)."""
+    """One control step for ``Viz.step`` (every field optional; metres, torso frame): the
+    ``observed`` and ``predicted`` tip (3,), the ``future`` and ``past`` paths (n, 3),
+    ``layer_errors`` (N,), the ``class_vector`` (K,), the running ``top`` classes (indices into the
+    logger's classes, or names; best first) and the ``confidence`` (past-reconstruction MSE),
+    whether a ``disturbance`` is on, the ``joints`` (name -> rad) and the ``forces`` [(point (3,),
+    force (3,) N)] acting on the arm (a push).  Array-likes are taken as float64 arrays and their
+    shapes checked once, when built: a wrong one is a ``VizError`` naming the field."""
 
-    observed: object = None
-    predicted: object = None
-    future: object = None
-    past: object = None
-    layer_errors: object = None
-    class_vector: object = None
-    top: object = None
-    confidence: object = None
+    observed: np.ndarray | None = None
+    predicted: np.ndarray | None = None
+    future: np.ndarray | None = None
+    past: np.ndarray | None = None
+    layer_errors: np.ndarray | None = None
+    class_vector: np.ndarray | None = None
+    top: list[int | str] | None = None
+    confidence: float | None = None
     disturbance: bool | None = None
-    joints: dict | None = None
-    forces: list | None = None
+    joints: dict[str, float] | None = None
+    forces: list[tuple[np.ndarray, np.ndarray]] | None = None
+
+    def __post_init__(self) -> None:
+        for name, shape in _ARRAYS.items():
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _array(getattr(self, name), name, shape))
+        if self.top is not None:
+            top = list(self.top)
+            if not all(isinstance(k, (int, np.integer, str)) and not isinstance(k, bool) for k in top):
+                raise VizError(f"Frame: top must be class indices or names, got {short(self.top)}")
+            object.__setattr__(self, "top", top)
+        if self.confidence is not None:
+            if not isinstance(self.confidence, (int, float, np.number)) or isinstance(self.confidence, bool):
+                raise VizError(f"Frame: confidence must be a number, got {short(self.confidence)}")
+            object.__setattr__(self, "confidence", float(self.confidence))
+        if self.disturbance is not None:
+            if not isinstance(self.disturbance, (bool, np.bool_)):
+                raise VizError(f"Frame: disturbance must be true, false or None, got {short(self.disturbance)}")
+            object.__setattr__(self, "disturbance", bool(self.disturbance))
+        if self.joints is not None and not isinstance(self.joints, dict):
+            raise VizError(f"Frame: joints must be a dict of joint name -> rad, got {short(self.joints)}")
+        if self.forces is not None:
+            try:
+                forces = [(_array(p, "forces", (3,)), _array(f, "forces", (3,))) for p, f in self.forces]
+            except (TypeError, ValueError) as e:
+                raise VizError(
+                    str(e) if isinstance(e, VizError) else f"Frame: forces must be (point, force) pairs, got {short(self.forces)}"
+                ) from None
+            object.__setattr__(self, "forces", forces)
 
 
-def _frame(frame: Frame | None, fields: dict) -> Frame:
-    """``frame`` with the keyword ``fields`` applied (a name that is not a field: TypeError)."""
-    if frame is None:
-        return Frame(**fields)
-    return replace(frame, **fields) if fields else frame
+def _frame(frame: Frame) -> Frame:
+    """``frame`` itself; anything else (a dict of fields) is a TypeError."""
+    if not isinstance(frame, Frame):
+        raise TypeError(f"step takes a Frame, got {type(frame).__name__}")
+    return frame
 
 
 # --- the no-op logger ---------------------------------------------------------------------
@@ -92,10 +178,10 @@ class Viz:
     def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
         """A new letter or trial starts: its paths restart, ``reference`` (T, 3) is drawn."""
 
-    def step(self, t: int | None = None, frame: Frame | None = None, **fields) -> None:
-        """Log one control step: a ``Frame``, or its fields as keywords (``observed=``,
-        ``predicted=``, ...; every one optional).  ``forces`` are drawn as arrows (1 cm per newton)."""
-        _frame(frame, fields)  # the same names as the logger takes
+    def step(self, t: int | None, frame: Frame) -> None:
+        """Log one control step ``t`` (None: the session's step count), its values a ``Frame``;
+        ``forces`` are drawn as arrows (1 cm per newton)."""
+        _frame(frame)  # what the logger takes, refused here too
 
     def text(self, message: str, level: str = "INFO") -> None:
         """A line in the session log."""
@@ -134,10 +220,10 @@ NULL = Viz()
 class RerunViz(Viz):
     enabled = True
 
-    def __init__(self, sink: Sink, app: str = APP_ID, config: VizConfig | None = None, **settings):
+    def __init__(self, sink: Sink, app: str = APP_ID, config: VizConfig | None = None):
         import rerun as rr
 
-        cfg = replace(config or VizConfig(), **settings)
+        cfg = viz_config(config)
         classes, dt, console = cfg.classes, cfg.dt, cfg.console
 
         self.rr, self.sink, self.console = rr, sink, console
@@ -145,7 +231,7 @@ class RerunViz(Viz):
         self.simulated = dt is not None
         self.realtime = False  # a robot's wall clock: the viewer opens on `time`
         self.rec = None
-        self.classes = [str(c) for c in classes] if classes is not None else None
+        self.classes = classes  # checked (a list of str) by VizConfig
         # the blueprint goes out with the first letter, once its length (the plots' window), the
         # clock (which timeline) and where the letter is (the camera) are known
         self._bp_pending = bool(cfg.blueprint)
@@ -369,20 +455,17 @@ class RerunViz(Viz):
         else:
             rec.log("world/reference", rr.Clear(recursive=False))
 
-    def step(self, t: int | None = None, frame: Frame | None = None, **fields) -> None:
-        f = _frame(frame, fields)
-        observed, predicted, future, past, layer_errors = f.observed, f.predicted, f.future, f.past, f.layer_errors
+    def step(self, t: int | None, frame: Frame) -> None:
+        f = _frame(frame)  # its values arrays of their shapes already (Frame checks them once)
+        o, p, future, past, layer_errors = f.observed, f.predicted, f.future, f.past, f.layer_errors
         class_vector, top, confidence, disturbance = f.class_vector, f.top, f.confidence, f.disturbance
         rr, rec = self.rr, self.rec
         if self._bp_pending:
             self._blueprint()
         self._time()
-        o = p = None
-        if observed is not None:
-            o = np.asarray(observed, dtype=np.float64).reshape(3)
+        if o is not None:
             self._n_obs = self._push(self._obs, self._n_obs, o)
-        if predicted is not None:
-            p = np.asarray(predicted, dtype=np.float64).reshape(3)
+        if p is not None:
             self._n_pred = self._push(self._pred, self._n_pred, p)
         if o is not None or p is not None:
             both = np.stack([o if o is not None else np.full(3, np.nan), p if p is not None else np.full(3, np.nan)], 1)
@@ -394,12 +477,12 @@ class RerunViz(Viz):
                 strips.append(self._pred[: self._n_pred])
             rec.log("world/paths", rr.LineStrips3D(strips), rr.Points3D(both.T if p is not None else o[None]))
         if future is not None and len(future):
-            rec.log("world/future", rr.LineStrips3D([np.asarray(future, dtype=np.float64).reshape(-1, 3)]))
+            rec.log("world/future", rr.LineStrips3D([future]))
         if past is not None and len(past):
-            rec.log("world/past", rr.LineStrips3D([np.asarray(past, dtype=np.float64).reshape(-1, 3)]))
+            rec.log("world/past", rr.LineStrips3D([past]))
         out = float(np.linalg.norm(p - o)) if o is not None and p is not None else None
         if layer_errors is not None or out is not None:
-            e = [] if layer_errors is None else np.asarray(layer_errors, dtype=np.float64).reshape(-1).tolist()
+            e = [] if layer_errors is None else layer_errors.tolist()
             if self._layers != len(e):
                 self._layers = len(e)
                 names = ["output |predicted - observed| (m)"] + [
@@ -409,7 +492,7 @@ class RerunViz(Viz):
                 rec.log("error/prediction", rr.SeriesLines(names=names, colors=[PREDICTED] + LAYER_COLORS[: len(e)]), static=True)
             rec.log("error/prediction", rr.Scalars([np.nan if out is None else out] + e))
         if class_vector is not None:
-            c = np.asarray(class_vector, dtype=np.float64).reshape(-1)
+            c = class_vector
             rec.log("class/C", rr.Scalars(c))  # every step: the plot shows C as it was, no ramps
             if self._C is None or not np.array_equal(c, self._C):  # the bar chart only when C changes
                 rec.log("class/vector", rr.BarChart(c.astype(np.float32), color=PAST))
@@ -425,19 +508,19 @@ class RerunViz(Viz):
                     )
                 self._C = c.copy()
         if confidence is not None:
-            rec.log("class/confidence", rr.Scalars(float(confidence)))
+            rec.log("class/confidence", rr.Scalars(confidence))
         if top is not None or confidence is not None:
             parts = [f"t={self.n if t is None else t}"]
             if top is not None:
-                names = [self._name(k) for k in list(top)[:2]]
+                names = [self._name(k) for k in top[:2]]
                 parts.append(f"top-1 {names[0]}")
                 if len(names) > 1:
                     parts.append(f"top-2 {names[1]}")
             if confidence is not None:
-                parts.append(f"MSE {float(confidence):.3g}")
+                parts.append(f"MSE {confidence:.3g}")
             rec.log("class/top", rr.TextLog("  ".join(parts), level="INFO"))
         if disturbance is not None:
-            d = bool(disturbance)
+            d = disturbance
             rec.log("perturb/active", rr.Scalars(1.0 if d else 0.0))
             if d and o is not None:  # the disturbed part of the path, in red
                 self._dist.append(o)
@@ -505,8 +588,8 @@ class RerunViz(Viz):
                 rec.log("world/forces", rr.Clear(recursive=False))
                 self._forces_shown = False
             return
-        pts = np.array([np.asarray(p, float).reshape(3) for p, _ in forces])
-        vec = np.array([np.asarray(f, float).reshape(3) for _, f in forces]) * FORCE_SCALE
+        pts = np.array([p for p, _ in forces])  # (3,) each, checked by Frame
+        vec = np.array([f for _, f in forces]) * FORCE_SCALE
         rec.log(
             "world/forces",
             rr.Arrows3D(origins=pts, vectors=vec, colors=[DISTURBED], labels=[f"{np.linalg.norm(f):.1f} N" for _, f in forces]),
@@ -579,11 +662,11 @@ class RerunViz(Viz):
             pass
 
 
-def open_viz(spec: "str | Sink | None" = "off", app: str = APP_ID, config: VizConfig | None = None, **settings) -> Viz:
+def open_viz(spec: "str | Sink | None" = "off", app: str = APP_ID, config: VizConfig | None = None) -> Viz:
     """A logger for ``spec`` (see the module docstring).  ``off`` returns a no-op logger.
-    ``config`` (a ``VizConfig``, or its fields as keywords: ``classes``, ``arm_urdf``,
-    ``tip_frame``, ``dt``, ``title``, ``blueprint``, ``console``)."""
-    cfg = replace(config or VizConfig(), **settings)  # an unknown name: TypeError, also for "off"
+    ``config``: what it shows (a ``VizConfig``; None: its defaults), refused when it is not one,
+    also for ``off``."""
+    cfg = viz_config(config)
     sink = parse_sink(spec)
     if sink.kind == "off":
         return NULL

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from cernet_cli.viz.arm import _forces, _joints, find_arm
-from cernet_cli.viz.logger import Viz
+from cernet_cli.viz.logger import Frame, Viz
 
 
 # --- hooks for the live loops ------------------------------------------------------------
@@ -93,20 +93,22 @@ class LoopViz:
 
     def on_record_step(self, t: int, x) -> None:
         self._clock()
-        self.viz.step(t, observed=x, joints=_joints(self.backend))
+        self.viz.step(t, Frame(observed=x, joints=_joints(self.backend)))
 
     def on_infer_step(self, t: int, r) -> None:
         """``inference.recognise_live(on_step=...)``: (t, StepResult)."""
         self._clock()
         self.viz.step(
             t,
-            observed=getattr(r, "observed", None),
-            future=getattr(r, "future", None),
-            past=getattr(r, "past", None),
-            class_vector=r.C,
-            top=r.top,
-            confidence=r.mse,
-            joints=_joints(self.backend),
+            Frame(
+                observed=getattr(r, "observed", None),
+                future=getattr(r, "future", None),
+                past=getattr(r, "past", None),
+                class_vector=r.C,
+                top=r.top,
+                confidence=r.mse,
+                joints=_joints(self.backend),
+            ),
         )
 
     @property
@@ -128,12 +130,14 @@ class LoopViz:
         p = self._active
         self.viz.step(
             t,
-            observed=rec.observed,
-            predicted=rec.prediction,
-            future=rec.future,
-            layer_errors=rec.layer_error,
-            class_vector=rec.C if len(rec.C) else None,
-            disturbance=None if p is None else p.active(t),
-            joints=_joints(self.backend),
-            forces=_forces(self.backend),
+            Frame(
+                observed=rec.observed,
+                predicted=rec.prediction,
+                future=rec.future,
+                layer_errors=rec.layer_error,
+                class_vector=rec.C if len(rec.C) else None,
+                disturbance=None if p is None else p.active(t),
+                joints=_joints(self.backend),
+                forces=_forces(self.backend),
+            ),
         )

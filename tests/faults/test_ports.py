@@ -56,10 +56,10 @@ def linux():
 def test_rerun_serve_binds_loopback_unless_told(linux, spec, bound):
     # before: --rerun serve bound 0.0.0.0 (ss) while printing rerun+http://127.0.0.1:PORT
     pytest.importorskip("rerun")
-    from cernet_cli.viz.logger import open_viz
+    from cernet_cli.viz.logger import VizConfig, open_viz
 
     port = _free_port()
-    v = open_viz(spec.format(port=port), classes=list("ab"))
+    v = open_viz(spec.format(port=port), config=VizConfig(classes=list("ab")))
     try:
         deadline = time.monotonic() + 30
         while not listening(port) and time.monotonic() < deadline:
