@@ -37,7 +37,7 @@ def main():
     ap.add_argument("--every", type=int, default=1)
     ap.add_argument("--iters", type=int, default=15)
     ap.add_argument("--window", type=int, default=50)
-    ap.add_argument("--reference", default="auto")
+    ap.add_argument("--truth", default="auto")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", default=None, help="folder to cache the simulated demonstrations")
@@ -47,16 +47,16 @@ def main():
 
     from cernet_backends.sim_world import demonstrate
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_eval
-    from cernet_cli.data.reference import reference_array, reference_for
+    from cernet_cli.data.truth import truth_array, truth_for
     from cernet_cli.inference.reconstruction import infer_batch
     from cernet_cli.metrics.recognition import summarise
     from cernet_cli.model.memory import load_model
 
     mem = load_model(a.model)
-    ref = reference_for(mem, a.reference)
+    ref = truth_for(mem, a.truth)
     labels = [c for c in mem.classes for _ in range(a.trials)]
     truth = np.array(mem.class_ids(labels))
-    R = reference_array(ref, labels, mem.steps)
+    R = truth_array(ref, labels, mem.steps)
     out = {"model": a.model, "trials": len(labels), "every": a.every, "iters": a.iters, "window": a.window, "levels": {}}
     for level in a.levels.split(","):
         cache = Path(a.cache) / f"sim_{level}_{a.trials}_{a.seed}.npy" if a.cache else None

@@ -99,7 +99,7 @@ def screen(run: Path, work: Path) -> dict:
     if js.exists():
         return json.loads(js.read_text())
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.data.reference import reference_array
+    from cernet_cli.data.truth import truth_array
     from cernet_cli.experiments.tables import closed_loop_going_on
     from cernet_cli.metrics.dtw import nearest_letters
     from cernet_cli.model.memory import load_model
@@ -114,7 +114,7 @@ def screen(run: Path, work: Path) -> dict:
         for s in load_run(run).seeds:
             mem = load_model(run, seed=s)
             labels = [c for c in mem.classes if c in ds.classes]
-            ref = reference_array(ds, labels, mem.steps)
+            ref = truth_array(ds, labels, mem.steps)
             failed: list = []
             observed = closed_loop_going_on(mem, be, labels, failed, seed=s)
             finished = np.isfinite(observed).all(axis=(1, 2))

@@ -2,7 +2,7 @@
 its peers on the same trials, per protocol, with calibration, early decisions and live step time.
 
 Peers (``--peers``, default ``dtw,gru``): DTW-1NN (prefix and open-end), a discriminative GRU
-trained on prefixes of the same training demos (``baselines/gru.py``, the upper reference), and
+trained on prefixes of the same training demos (``baselines/gru.py``, the upper bound), and
 aeon's TEASER (``baselines/early.py``; ``teaser``, needs ``pip install 'cernet[peers]'``).
 
 Protocols (``--protocols``, comma-separated):
@@ -56,7 +56,7 @@ AS_USER_TRIALS = 40  # --as-user queries per letter (sim person, recordings): en
 
 def protocol_data(name: str, trials: int, seed: int):
     """(training Dataset, test trajectories (B, T, 3) m, test labels, description); sim trials
-    are made once the model is known (they follow its reference letters)."""
+    are made once the model is known (they follow its training letters)."""
     from cernet_cli.data.dataset import Dataset, import_raw_npy
 
     if name.startswith("sim-"):

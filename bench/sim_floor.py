@@ -27,14 +27,14 @@ def main() -> None:
     ap.add_argument("--model", help="a run folder: also score its generated letters and its predictions")
     a = ap.parse_args()
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.data.reference import reference_array
+    from cernet_cli.data.truth import truth_array
     from cernet_cli.metrics.dtw import dtw_table
     from cernet_cli.robot.loop import play_through, session
     from cernet_cli.robot.registry import make_backend
 
     ds = load_dataset(a.data)
     with session(make_backend("sim", {"seed": 0})) as robot:
-        R = reference_array(ds, list(ds.classes), ds.steps)
+        R = truth_array(ds, list(ds.classes), ds.steps)
         t = dtw_table(play_through(robot, R), R, list(ds.classes))
         print(f"replay floor ({a.data}): DTW {10 * t['mean']:.3f} ± {10 * t['sd']:.3f} x1e-1")
         if a.model:
@@ -44,7 +44,7 @@ def main() -> None:
             mem = load_model(a.model)
             for closed in (True, False):
                 g = generate(mem, robot, mem.classes, closed_loop=closed)
-                Rg = reference_array(ds, g.labels, g.observed.shape[1])
+                Rg = truth_array(ds, g.labels, g.observed.shape[1])
                 m, p = (dtw_table(x, Rg, g.labels)["mean"] for x in (g.observed, g.predictions))
                 print(
                     f"{'closed' if closed else 'open'} loop: measured path {10 * m:.3f}, "

@@ -33,11 +33,11 @@ from cernet_cli.viz.logger import VizConfig, open_viz
 from cernet_cli.viz.loop import LoopViz
 
 
-def one_run(mem, labels, steps, spec, reference, horizon, future_every):
+def one_run(mem, labels, steps, spec, truth, horizon, future_every):
     stamps, hook_wall, hook_cpu = [], [], []
     with session(SimBackend()) as be:
         vz = open_viz(spec, config=VizConfig(classes=mem.classes))
-        hook = LoopViz(vz, be, reference=reference, horizon=horizon, future_every=future_every) if vz.enabled else None
+        hook = LoopViz(vz, be, truth=truth, horizon=horizon, future_every=future_every) if vz.enabled else None
 
         def on_step(label, t, rec):
             stamps.append((label, time.perf_counter(), time.process_time()))

@@ -12,7 +12,7 @@ The CLI (``cernet ...``) is a thin layer over this API::
 Where things live (one home each; see CONTRIBUTING.md):
 
     model/        the network (network.py: the paper's equations), BPTT, the numba kernel, checkpoints
-    data/         the dataset format and file I/O, the built-in alphabet, importers, references
+    data/         the dataset format and file I/O, the built-in alphabet, importers, the ground truth a model is scored against
     robot/        the backend interface, the registry of backends, the control loop and its safety limits
     training/     training rules (BPTT + Adam)
     inference/    online class inference by past reconstruction

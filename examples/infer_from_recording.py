@@ -19,7 +19,7 @@ from rich.console import Console
 from cernet_cli.cli.infer import default_config, print_batch
 from cernet_cli.cli.train import config_for, projected_progress
 from cernet_cli.data.dataset import load_dataset
-from cernet_cli.data.reference import reference_for
+from cernet_cli.data.truth import truth_for
 from cernet_cli.experiments.recognise import recognise, recorded_trials
 from cernet_cli.experiments.record import record
 from cernet_cli.model.memory import load_model
@@ -50,7 +50,7 @@ if args.recording:
     demos = load_dataset(args.recording)
 else:  # the simulated person draws each letter on the simulated arm
     with session(make_backend("sim", {"variation": "human", "seed": 1})) as robot:
-        demos = record(robot, letters, steps=memory.steps, reference="builtin").dataset
+        demos = record(robot, letters, steps=memory.steps, person_draws="builtin").dataset
 
 cfg, calibration = default_config(memory, seed=0)  # a bare `cernet infer`'s settings
 trials = recorded_trials(demos, args.recording or "simulated recording")
@@ -59,7 +59,7 @@ with StepProgress("infer", trials.observed.shape[1], console, transient=True) as
         memory,
         trials,
         cfg,
-        reference=reference_for(memory, "auto"),
+        truth=truth_for(memory, "auto"),
         calibration=calibration,
         progress=lambda done, total: bar.update(done),
     )

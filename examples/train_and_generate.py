@@ -17,7 +17,7 @@ from rich.console import Console
 from cernet_cli.cli.generate import dtw_table
 from cernet_cli.cli.train import config_for, projected_progress
 from cernet_cli.data.dataset import load_dataset
-from cernet_cli.data.reference import reference_for
+from cernet_cli.data.truth import truth_for
 from cernet_cli.experiments.generate import LiveOptions, generate
 from cernet_cli.model.memory import load_model
 from cernet_cli.progress import StepProgress
@@ -55,4 +55,4 @@ with session(make_backend("sim")) as robot, StepProgress("generate", len(labels)
     g = generate(memory, robot, labels, options=live)
 
 # 3. score it as `cernet generate` does: the paper's DTW per axis against the training letter
-console.print(dtw_table(g.score(reference_for(memory, "auto")), open_loop=False))
+console.print(dtw_table(g.score(truth_for(memory, "auto")), open_loop=False))

@@ -75,9 +75,9 @@ def test_the_reachy_sdk_import_error_gives_the_same_install():
 def test_the_physics_arms_person_writes_each_letter_the_trials_asked():
     from cernet_backends.mujoco import MujocoBackend
     from cernet_cli.data.dataset import load_dataset
-    from cernet_cli.data.reference import reference_array
+    from cernet_cli.data.truth import truth_array
 
-    ref = reference_array(load_dataset("builtin"), list("aabb"), STEPS)
+    ref = truth_array(load_dataset("builtin"), list("aabb"), STEPS)
     obs = MujocoBackend().simulate_demonstrations(ref, "human", seed=0)
     assert obs.shape == (4, STEPS, 3)
     assert np.abs(obs[0] - obs[1]).max() > 1e-4  # two trials of a letter are two takes

@@ -90,7 +90,7 @@ def test_infer_from_recording_equals_the_cli(abc, tmp_path, monkeypatch):
     model = tmp_path / "m"
     cli("train", "--data", data, "--preset", "A", "--epochs", 40, "--out", model)
     with session(make_backend("sim", {"variation": "human", "seed": 1})) as robot:
-        ds = record(robot, "abc", reference=load_dataset(data)).dataset
+        ds = record(robot, "abc", person_draws=load_dataset(data)).dataset
     rec = save_dataset(ds, tmp_path / "rec.npz")
     out = run("infer_from_recording.py", "--model", str(model), "--recording", str(rec), env=_progress_env())
     cli("infer", "--model", model, "--from", rec, "--json", tmp_path / "i.json")

@@ -116,7 +116,7 @@ def test_offset_is_added_to_the_observation_only_during_the_window():
 def test_push_moves_the_arm_and_closed_loop_recovers():
     p = Perturbation("push", 0.03, "z")
     with session(SimBackend()) as b:
-        res = perturb({"model": FakeMemory()}, b, "ab", p, reference=Dataset(_reference(), list("abc")))
+        res = perturb({"model": FakeMemory()}, b, "ab", p, truth=Dataset(_reference(), list("abc")))
     modes = res["modes"]
     assert set(modes) == {"model", "open_loop"}
     clean, pert = res["runs"]["model"]
@@ -420,7 +420,7 @@ def test_generate_and_perturb_take_their_settings_as_one_options_object():
     with session(SimBackend()) as b:
         p = Perturbation("offset", 0.03, "z")
         on_run = LiveOptions(on_run=lambda mode, pert: runs.append((mode, pert)))
-        perturb({"model": FakeMemory()}, b, "a", p, reference=Dataset(_reference(), list("abc")), options=on_run)
+        perturb({"model": FakeMemory()}, b, "a", p, truth=Dataset(_reference(), list("abc")), options=on_run)
         assert runs == [("model", False), ("model", True), ("open_loop", False), ("open_loop", True)]
         with pytest.raises(TypeError, match="approach_steps"):
             generate(FakeMemory(), b, "a", approach_steps=3)

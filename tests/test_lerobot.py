@@ -95,7 +95,7 @@ def recording(tmp_path_factory):
         40,
         "--countdown",
         0,
-        "--reference",
+        "--person-draws",
         d / "ref.npz",
         "--out",
         d / "rec",
@@ -118,16 +118,16 @@ def test_record_stores_joints_and_timestamps(recording):
 
 def test_record_resume_keeps_the_extras(tmp_path):
     with session(SimBackend(variation="none")) as b:
-        record(b, "a", steps=30, out=tmp_path, reference=_ref())
+        record(b, "a", steps=30, out=tmp_path, person_draws=_ref())
     with session(SimBackend(variation="none")) as b:
-        record(b, "ab", steps=30, out=tmp_path, reference=_ref())
+        record(b, "ab", steps=30, out=tmp_path, person_draws=_ref())
     ds = load_dataset(tmp_path / "demonstrations.npz")
     assert ds.labels == ["a", "b"] and ds.joints.shape == (2, 30, 7) and ds.timestamps.shape == (2, 30)
     # resuming a file recorded without joints: the new letters cannot complete the field, so none
     old = tmp_path / "old"
     save_dataset(Dataset(_ref(1, 30).trajectories, ["a"]), old / "demonstrations.npz")
     with session(SimBackend(variation="none")) as b:
-        res = record(b, "ab", steps=30, out=old, reference=_ref())
+        res = record(b, "ab", steps=30, out=old, person_draws=_ref())
     assert res.dataset.joints is None and len(res.dataset) == 2
 
 

@@ -69,7 +69,7 @@ def recorded(tmp_path_factory):
         2,
         "--countdown",
         0,
-        "--reference",
+        "--person-draws",
         d / "ref.npz",
         "--out",
         d / "rec",

@@ -237,7 +237,7 @@ def test_record_follows_the_person_at_20_hz(server, tmp_path):
     ref = person_letters("ab")
     server.set_person(Person(ref, variation="none", delay=0.0))
     stamps = []
-    # the rehearsal hands the person the letter being recorded (its reference at the steps
+    # the rehearsal hands the person the letter being recorded (its path at the steps
     # recorded): the first 30 steps of each, so the hand keeps a person's pace
     first30 = Dataset(ref[:, :30], list("ab"), 0.05, {"source": "test"})
     with backend(server) as be:
@@ -246,7 +246,7 @@ def test_record_follows_the_person_at_20_hz(server, tmp_path):
             "ab",
             steps=30,
             out=tmp_path / "rec.npz",
-            reference=first30,
+            person_draws=first30,
             options=RecordOptions(on_step=lambda t, x: stamps.append(time.perf_counter())),
         )
     ds = load_dataset(tmp_path / "rec.npz")
@@ -358,11 +358,11 @@ def model(tmp_path_factory):
 
 
 def _nearest_builtin_letter(take: np.ndarray) -> str:
-    from cernet_cli.data.reference import reference_array
+    from cernet_cli.data.truth import truth_array
     from cernet_cli.metrics.dtw import dtw_score
 
     ref = load_dataset("builtin").first_per_class()
-    refs = reference_array(ref, ref.classes, len(take))
+    refs = truth_array(ref, ref.classes, len(take))
     return ref.classes[int(np.argmin([dtw_score(take, r) for r in refs]))]
 
 

@@ -204,12 +204,12 @@ def test_fit_temperature_recovers_a_known_one():
 
 
 def test_seeded_recognition_run_above_chance_and_live_equals_batch(small, tmp_path):
-    from cernet_cli.data.reference import reference_array
+    from cernet_cli.data.truth import truth_array
     from cernet_cli.robot.registry import make_backend
 
     root, mem, ds = small
     labels = [c for c in "aco" for _ in range(4)]
-    obs = make_backend("sim").simulate_demonstrations(reference_array(ds, labels, mem.steps), "human", seed=3)
+    obs = make_backend("sim").simulate_demonstrations(truth_array(ds, labels, mem.steps), "human", seed=3)
     cfg = InferConfig()
     cal = Cal.calibrate(mem, ds.trajectories, ds.labels, cfg)
     res = Rec.synthesis_batch(mem, obs, cfg, cal)
@@ -358,7 +358,7 @@ def test_recognise_scoring_settings_and_keywords(small):
     assert a.dtw_nn is None and b.dtw_nn is None and a.stats["early"] == b.stats["early"]
     assert a.summary()["temperature_curve"] == {"steps": [1], "temperature": [0.05]}
     with pytest.raises(TypeError):
-        recognise(mem, trials, InferConfig(), ds)  # a Dataset where Scoring goes (reference= is a keyword)
+        recognise(mem, trials, InferConfig(), ds)  # a Dataset where Scoring goes (truth= is a keyword)
     with pytest.raises(TypeError):
         recognise(mem, trials, InferConfig(), calibration=cal, refrence=ds)
 

@@ -24,14 +24,14 @@ def _reference():
 def test_record_follows_the_reference_through_the_arm(tmp_path):
     ref = _reference()
     with session(SimBackend(variation="none")) as b:
-        res = record(b, "ab", out=tmp_path, reference=ref)
+        res = record(b, "ab", out=tmp_path, person_draws=ref)
     ds = load_dataset(tmp_path / "demonstrations.npz")
     assert ds.labels == ["a", "b"] and ds.trajectories.shape == (2, 100, 3)
     assert np.abs(ds.trajectories - ref.trajectories[:2]).max() < 2e-3
     assert ds.metadata["robot"] == "sim" and abs(ds.dt - 0.05) < 1e-12
     assert res.recorded == ["a", "b"] and not res.interrupted
     with session(SimBackend(variation="human", seed=1)) as b:
-        varied = record(b, "a", reference=ref).dataset
+        varied = record(b, "a", person_draws=ref).dataset
     assert 1e-3 < np.abs(varied.trajectories[0] - ref.trajectories[0]).max() < 0.15
 
 
@@ -46,12 +46,12 @@ def test_interrupted_session_keeps_finished_letters_and_resumes(tmp_path):
 
     b = SimBackend()
     with session(b):
-        res = record(b, "abcd", out=tmp_path / "demo.npz", reference=ref, options=RecordOptions(on_step=on_step))
+        res = record(b, "abcd", out=tmp_path / "demo.npz", person_draws=ref, options=RecordOptions(on_step=on_step))
     assert res.interrupted and res.recorded == ["a", "b"]
     assert not b.arm.compliant  # stiffened after the interruption
     assert load_dataset(tmp_path / "demo.npz").labels == ["a", "b"]
     with session(SimBackend()) as b:
-        res2 = record(b, "abcd", out=tmp_path / "demo.npz", reference=ref, options=RecordOptions(repeats=2))
+        res2 = record(b, "abcd", out=tmp_path / "demo.npz", person_draws=ref, options=RecordOptions(repeats=2))
     assert res2.skipped == [] and res2.recorded == list("abcd")
     ds = load_dataset(tmp_path / "demo.npz")
     assert sorted(ds.labels) == sorted("aabbccdd")
@@ -65,16 +65,16 @@ def test_a_resumed_recording_goes_on_with_new_takes_of_the_person(tmp_path):
     ref = _reference()
     one = tmp_path / "one.npz"
     with session(SimBackend(seed=3, noise=0.0)) as b:
-        record(b, "ab", out=one, reference=ref, options=RecordOptions(repeats=2))
+        record(b, "ab", out=one, person_draws=ref, options=RecordOptions(repeats=2))
     split = tmp_path / "split.npz"
     with session(SimBackend(seed=3, noise=0.0)) as b:
-        record(b, "a", out=split, reference=ref, options=RecordOptions(repeats=2))
+        record(b, "a", out=split, person_draws=ref, options=RecordOptions(repeats=2))
     with session(SimBackend(seed=3, noise=0.0)) as b:
-        record(b, "ab", out=split, reference=ref, options=RecordOptions(repeats=2))
+        record(b, "ab", out=split, person_draws=ref, options=RecordOptions(repeats=2))
     a, c = load_dataset(one), load_dataset(split)
     assert a.labels == c.labels == list("aabb") and np.array_equal(a.trajectories, c.trajectories)
     with session(SimBackend(seed=3, noise=0.0)) as b:
-        record(b, "ab", out=one, reference=ref, options=RecordOptions(repeats=4))
+        record(b, "ab", out=one, person_draws=ref, options=RecordOptions(repeats=4))
     ds = load_dataset(one)
     assert sorted(ds.labels) == sorted("aaaabbbb") and np.array_equal(ds.trajectories[:4], a.trajectories)
     x = ds.trajectories
@@ -85,7 +85,7 @@ def test_a_resumed_recording_goes_on_with_new_takes_of_the_person(tmp_path):
 def test_errors(tmp_path):
     with session(SimBackend()) as b:
         with pytest.raises(DatasetError, match="no letter"):
-            record(b, "az", reference=_reference())
+            record(b, "az", person_draws=_reference())
     with pytest.raises(DatasetError, match="folder or a .npz"):
         resolve_out(tmp_path / "x.csv")
 
@@ -119,7 +119,7 @@ def test_cli_record_and_backends(tmp_path):
             "abc",
             "--out",
             str(tmp_path / "rec"),
-            "--reference",
+            "--person-draws",
             str(ref),
             "-o",
             "variation=low",
@@ -223,11 +223,11 @@ def test_record_takes_its_settings_as_one_options_object():
     letters = []
     opts = RecordOptions(repeats=2, on_letter=lambda l, k: letters.append((l, k)))
     with session(SimBackend(variation="none")) as b:
-        got = record(b, "ab", steps=20, reference=ref, options=opts)
+        got = record(b, "ab", steps=20, person_draws=ref, options=opts)
     assert letters == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
     assert got.dataset.labels == list("aabb")
     with session(SimBackend(variation="none")) as b:
-        default = record(b, "ab", steps=20, reference=ref)
+        default = record(b, "ab", steps=20, person_draws=ref)
     assert default.dataset.labels == list("ab")  # RecordOptions(): one take a letter
     with pytest.raises(TypeError, match="repeats"):
         record(SimBackend(), "a", repeats=2)

@@ -40,7 +40,7 @@ def _ref(K=4, T=30):
 
 def _record(out, letters, repeats=1):
     with session(SimBackend(variation="low")) as b:
-        return record(b, letters, steps=30, out=out, reference=_ref(), options=RecordOptions(repeats=repeats))
+        return record(b, letters, steps=30, out=out, person_draws=_ref(), options=RecordOptions(repeats=repeats))
 
 
 def _times(ds):
@@ -97,7 +97,7 @@ def test_an_old_file_without_records_reads_as_sitting_0_with_no_time(tmp_path):
 def test_a_fresh_recording_starts_at_sitting_0(two_sittings, tmp_path):
     (tmp_path / "demonstrations.npz").write_bytes(two_sittings[0].read_bytes())
     with session(SimBackend(variation="low")) as b:
-        res = record(b, "a", steps=30, out=tmp_path, reference=_ref(), options=RecordOptions(resume=False))
+        res = record(b, "a", steps=30, out=tmp_path, person_draws=_ref(), options=RecordOptions(resume=False))
     assert res.sitting == 0 and take_sittings(res.dataset).tolist() == [0]
 
 
@@ -111,7 +111,7 @@ def test_a_sitting_that_is_no_whole_number_is_one_line():
 def test_record_json_says_the_sitting(tmp_path):
     save_dataset(_ref(), tmp_path / "ref.npz")
     args = ["record", "--backend", "sim", "--letters", "a", "--steps", "30", "--countdown", "0"]
-    args += ["--reference", str(tmp_path / "ref.npz"), "--out", str(tmp_path / "rec")]
+    args += ["--person-draws", str(tmp_path / "ref.npz"), "--out", str(tmp_path / "rec")]
     for sitting in (0, 1):
         r = CliRunner().invoke(app, [*args, "--repeats", str(sitting + 1), "--json", str(tmp_path / "s.json")])
         assert r.exit_code == 0, r.output

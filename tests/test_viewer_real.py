@@ -259,7 +259,7 @@ def record_session(path, T: int = 30, classes=("a", "b")):
             for _ in range(15):  # reach the start before the letter begins
                 be.command(ref[0])
                 be.tick()
-            viz.begin(label, "closed loop", reference=ref)
+            viz.begin(label, "closed loop", truth=ref)
             C = np.eye(len(classes))[k]
             for t in range(T):
                 be.command(ref[t])

@@ -283,7 +283,7 @@ def test_saved_session_reads_back(tmp_path):
     err = rng.uniform(0, 1, (12, 3))
     C = rng.normal(size=(12, 3))
     v = open_viz(f"save:{path}", config=VizConfig(classes=classes, arm_urdf=URDF, tip_frame=TIP_FRAME))
-    v.begin("b", mode="infer", reference=obs)
+    v.begin("b", mode="infer", truth=obs)
     zero = dict.fromkeys(JOINTS, 0.0)
     for t in range(12):
         top = list(np.argsort(-C[t]))
@@ -310,7 +310,7 @@ def test_saved_session_reads_back(tmp_path):
         "/world/paths",
         "/world/future",
         "/world/past",
-        "/world/reference",
+        "/world/truth",
         "/world/arm",
         "/world/arm/l_forearm",
         "/world/table",
@@ -471,7 +471,7 @@ def test_the_clock_and_the_plots_window_follow_the_backend(tmp_path, simulated, 
         arm_description=lambda: None,
     )
     v = open_viz(f"save:{path}", config=VizConfig(classes=list("ab")))
-    hook = LoopViz(v, backend, reference=SimpleNamespace(classes=["a"], trajectories=[np.zeros((37, 3))]))
+    hook = LoopViz(v, backend, truth=SimpleNamespace(classes=["a"], trajectories=[np.zeros((37, 3))]))
     for t in range(3):
         z = np.zeros(3)
         hook.on_step("a", t, GenStep("a", t, np.ones(3), z, z, z, z, np.zeros(2), np.array([1.0, 0.0])))
@@ -501,11 +501,11 @@ def test_takes_draw_each_run_against_its_own_take():
     v = SimpleNamespace(
         has_arm=True,
         set_clock=lambda *a, **k: None,
-        begin=lambda label, mode="", reference=None, note="": begun.append((label, reference, note)),
+        begin=lambda label, mode="", truth=None, note="": begun.append((label, truth, note)),
         step=lambda *a, **k: None,
     )
     takes = np.arange(4 * 5 * 3, dtype=float).reshape(4, 5, 3)
-    hook = LoopViz(v, reference=SimpleNamespace(classes=["a", "b"], trajectories=takes[:2]), takes=takes)
+    hook = LoopViz(v, truth=SimpleNamespace(classes=["a", "b"], trajectories=takes[:2]), takes=takes)
     z = np.zeros(3)
     for label in "aaba":
         for t in range(2):
@@ -514,7 +514,7 @@ def test_takes_draw_each_run_against_its_own_take():
     for (_, ref, _), own in zip(begun, takes):
         np.testing.assert_array_equal(ref, own)
     begun.clear()
-    plain = LoopViz(v, reference=SimpleNamespace(classes=["a", "b"], trajectories=takes[:2]))
+    plain = LoopViz(v, truth=SimpleNamespace(classes=["a", "b"], trajectories=takes[:2]))
     for label in "ab":
         plain.on_step(label, 0, GenStep(label, 0, z, z, z, z, z, np.zeros(2), np.zeros(2)))
     assert [n for *_, n in begun] == ["", ""] and np.array_equal(begun[1][1], takes[1])
@@ -546,7 +546,7 @@ def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     T = 30
     p = Perturbation("offset", 0.03, "x", start=10, end=12)
     v = open_viz(f"save:{path}", config=VizConfig(classes=mem.classes))
-    hook = LoopViz(v, reference=ds, perturbation=p, horizon=8, future_every=5)
+    hook = LoopViz(v, truth=ds, perturbation=p, horizon=8, future_every=5)
     with session(SimBackend()) as be:
         hook.backend = be
         hook.on_run("model", True)
@@ -586,7 +586,7 @@ def test_generation_in_the_simulator_reads_back(tmp_path, tiny_model):
     log = r.texts("/log")
     assert log[0] == "start a (model, perturbed)" and "start b (model, perturbed)" in log
     assert log[-1] == f"end b (steps {T}-{2 * T - 1})"
-    np.testing.assert_allclose(r.values("/world/reference", "LineStrips3D:strips")[0][0], ds.trajectories[0], rtol=1e-6)
+    np.testing.assert_allclose(r.values("/world/truth", "LineStrips3D:strips")[0][0], ds.trajectories[0], rtol=1e-6)
 
 
 def test_recognition_steps_and_replayed_trials(tmp_path):
@@ -642,7 +642,7 @@ def test_preview_draws_a_saved_recording(tmp_path):
 
     path = tmp_path / "p.rrd"
     v = open_viz(f"save:{path}", config=VizConfig(classes=list("ab")))
-    v.begin("a", reference=np.zeros((5, 3)))
+    v.begin("a", truth=np.zeros((5, 3)))
     for t in range(5):
         frame = Frame(
             observed=[0.3, 0.2, -0.4 + 0.01 * t],

@@ -1,6 +1,6 @@
 """A discriminative peer: a small GRU classifier trained on prefixes of the training demonstrations.
 
-The upper reference for what a discriminative model gets from the same data as CERNet (issue 12,
+The upper bound of what a discriminative model gets from the same data as CERNet (issue 12,
 "peers on the same trials"): one GRU layer (64 units) reads the trajectory step by step and a
 linear head names the class at every step.
 

@@ -148,6 +148,15 @@ def new_spelling(option: str, value: str) -> str:
     return new
 
 
+def refuse_renamed(given: dict) -> None:
+    """One line naming the new spelling when a renamed option was given by its old one: ``given``
+    maps each old spelling to (its new spelling, the value typed or None), e.g.
+    ``{"--recipe": ("--settings", old_recipe)}``; the old option stays declared, hidden, for this."""
+    for old, (new, value) in given.items():
+        if value is not None:
+            raise ValueError(f"{old} is now {new}: {new} {value}")
+
+
 def write_json(path: Path | None, data) -> None:
     """A command's ``--json`` output (``cernet_cli.files.write_json``), and a line saying where."""
     from cernet_cli.files import write_json as write

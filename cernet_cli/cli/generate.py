@@ -23,6 +23,7 @@ from cernet_cli.cli.common import (
     letters_or_all,
     output_folder,
     ranged,
+    refuse_renamed,
     resolve_device,
     write_json,
 )
@@ -35,10 +36,11 @@ if TYPE_CHECKING:  # numpy is imported when a command runs, not when the CLI sta
 LettersOpt = Annotated[
     Optional[str], typer.Option("--letters", "-l", help="Letters to generate, e.g. 'abc' (default: every class of the model).")
 ]
-ReferenceOpt = Annotated[
+TruthOpt = Annotated[
     str,
     typer.Option(
-        help="Training trajectories to score DTW against: 'auto' (the model's training data if still on disk, else builtin), 'builtin' or a dataset path."
+        "--truth",
+        help="Training trajectories to score DTW against: 'auto' (the model's training data if still on disk, else builtin), 'builtin' or a dataset path.",
     ),
 ]
 RealtimeOpt = Annotated[
@@ -63,7 +65,8 @@ def generate(
     open_loop: Annotated[
         bool, typer.Option("--open-loop", help="Play the model back without feedback (h_q = h_p), for comparison.")
     ] = False,
-    reference: ReferenceOpt = "auto",
+    truth: TruthOpt = "auto",
+    old_reference: Annotated[Optional[str], typer.Option("--reference", hidden=True)] = None,
     takes: Annotated[
         bool,
         typer.Option(
@@ -71,7 +74,7 @@ def generate(
             help="Reproduce each training take from the class vector learnt for it (models trained on several "
             "takes a class keep one per take): every take of --letters, in training order, each scored "
             "against itself (a#1, a#2, ...) and drawn over it (generated.png: a panel per take; the Rerun view: each "
-            "run's own take as its reference). Default: each class from its first take's learnt vector where "
+            "run's own take as its ground truth). Default: each class from its first take's learnt vector where "
             "the model has them (else its one-hot), scored against its first take.",
         ),
     ] = False,
@@ -106,19 +109,20 @@ def generate(
     """
     from cernet_cli.cli.common import check_output_dir
     from cernet_cli.compute import apply_threads
-    from cernet_cli.data.reference import reference_for
+    from cernet_cli.data.truth import truth_for
     from cernet_cli.experiments.generate import LiveOptions
     from cernet_cli.model.memory import load_model
     from cernet_cli.robot.registry import make_backend, parse_options
     from cernet_cli.robot.safety import SafetyLimits
 
     with friendly_errors(), ExitStack() as held:
+        refuse_renamed({"--reference": ("--truth", old_reference)})
         check_output_dir(out)  # before the arm moves: a folder we can write
         held.enter_context(output_folder(out, "the generate output folder"))  # one command writes it at a time
         apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
         mem = load_model(model, seed=seed, device=resolve_device(device))
         labels = letters_or_all(mem, letters)
-        ref = reference_for(mem, reference)
+        ref = truth_for(mem, truth)
         vectors, own = None, None
         if takes and one_hot:
             raise ValueError("--takes runs each take from its own vector; --one-hot each class from its one-hot: give one")
@@ -141,16 +145,14 @@ def generate(
         with deferred(raise_after=False):
             table = res.score(ref, own)
             (gen_path, steps_path), failed = _save(res, be, model, open_loop, out)
-            summary = _summary(
-                mem, be, res, model, open_loop, takes, vectors, T, table, limits, ref, reference, gen_path, steps_path
-            )
+            summary = _summary(mem, be, res, model, open_loop, takes, vectors, T, table, limits, ref, truth, gen_path, steps_path)
             stdout.print(dtw_table(table, open_loop))
             summary["clipping_explained"] = _explain(res, limits, ref, open_loop, out, failed, own)
             summary["error"] = str(error) if error else None
             _finish(res, error, failed, summary, json_out, gen_path, steps_path, keeper)
 
 
-def _summary(mem, be, res, model, open_loop, takes, vectors, T, table, limits, ref, reference, gen_path, steps_path) -> dict:
+def _summary(mem, be, res, model, open_loop, takes, vectors, T, table, limits, ref, truth, gen_path, steps_path) -> dict:
     """The --json summary of a generation."""
     return {
         "model": str(model),
@@ -166,7 +168,7 @@ def _summary(mem, be, res, model, open_loop, takes, vectors, T, table, limits, r
         "dtw": table,
         "clipping": res.clipping,
         "limits": limits.to_dict(),
-        "reference": str((ref.metadata or {}).get("source", reference)),
+        "truth": str((ref.metadata or {}).get("source", truth)),
         "interrupted": res.interrupted,
         "generated": str(gen_path) if gen_path else None,
         "steps_file": str(steps_path) if steps_path else None,
@@ -254,7 +256,7 @@ def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np
     model's training data, found and checked by its stored path and hash)."""
     import numpy as np
 
-    from cernet_cli.data.reference import training_data
+    from cernet_cli.data.provenance import training_data
 
     names, codes = _learnt_takes(mem)
     if codes is None:
@@ -273,7 +275,7 @@ def training_takes(mem, labels: list[str]) -> tuple[list[str], "np.ndarray", "np
 def _run(mem, be, labels, T, open_loop, live, ref, rerun, model, class_vectors=None, takes=None):
     """The live part: every letter through the backend, ``live`` (the command's ``LiveOptions``)
     with the progress and the Rerun view's hooks added (each run's own training take as its
-    reference with ``takes``, else the class's first take)."""
+    ground truth with ``takes``, else the class's first take)."""
     from dataclasses import replace
 
     from cernet_cli.experiments.generate import GenerationAborted
@@ -284,7 +286,7 @@ def _run(mem, be, labels, T, open_loop, live, ref, rerun, model, class_vectors=N
 
     vz = open_viz(rerun, config=VizConfig(classes=mem.classes, title=f"cernet generate --model {model}", console=console))
     mode = "open loop" if open_loop else "closed loop"
-    hook = LoopViz(vz, be, reference=ref, mode=mode, takes=takes) if vz.enabled else None
+    hook = LoopViz(vz, be, truth=ref, mode=mode, takes=takes) if vz.enabled else None
     result = None
     try:
         with vz, session(be), StepProgress("generate", len(labels) * T, console, transient=True) as bar:
@@ -380,7 +382,7 @@ def _save(res, be, model, open_loop, out, live: bool = False):
 
 
 def _explain(res, limits, ref, open_loop, out, failed: list, takes=None):
-    """Say why targets were clipped and whether it matters; draw the letters over the reference
+    """Say why targets were clipped and whether it matters; draw the letters over their ground truth
     (with ``takes``, the training takes in run order: a panel per take, a#1, a#2, ..., each
     regeneration over its own take; a figure that cannot be written goes into ``failed``: the
     summary is still written)."""

@@ -22,6 +22,7 @@ from cernet_cli.cli.common import (
     friendly_errors,
     letters_or_all,
     ranged,
+    refuse_renamed,
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
@@ -49,9 +50,6 @@ class Settings(str, enum.Enum):
     paper = "paper"
     release = "release"
 
-
-# old spellings of infer's options: refused with one line naming the new one
-RENAMED_OPTIONS = {"--reference": "--person-draws", "--recipe": "--settings"}
 
 # InferConfig fields a named set of settings sets; an option given on the command line still wins
 SETTINGS_FIELDS = (
@@ -295,7 +293,9 @@ def infer(
 
         check_output_dir(out)  # before the work (None: no --out)
         held.enter_context(output_folder(out, "the infer output folder"))  # one command writes it at a time
-        _refuse_old_spellings({"--reference": old_reference, "--recipe": old_recipe})
+        if old_recipe is not None and old_recipe.strip().lower() == "reference":
+            old_recipe = "release"  # the release's settings' old name, named as now
+        refuse_renamed({"--reference": ("--person-draws", old_reference), "--recipe": ("--settings", old_recipe)})
         with heartbeat(f"loading {model}", console=console):
             from cernet_cli.model.memory import load_model
 
@@ -417,15 +417,6 @@ def _calibration(mem, cfg, data):
     return cal
 
 
-def _refuse_old_spellings(given: dict) -> None:
-    """One line naming the new spelling when an old one of ``RENAMED_OPTIONS`` was given."""
-    for old, value in given.items():
-        if value is not None:
-            new = RENAMED_OPTIONS[old]
-            value = "release" if old == "--recipe" and value.strip().lower() == "reference" else value
-            raise ValueError(f"{old} is now {new}: {new} {value}")
-
-
 def _config(ctx: typer.Context, settings: Settings, n_layers: int, seed: int):
     """The InferConfig of the named ``settings``, with the options given on the command line on top."""
     from cernet_cli.inference.config import named_config
@@ -519,7 +510,7 @@ def _batch(
         mem,
         trials,
         cfg,
-        reference=ref,
+        truth=ref,
         dtw=dtw,
         calibration=calibration,
         commit_at=commit_at,
@@ -579,7 +570,7 @@ def _replay(rerun, mem, rec, ref):
                 rec.result.C_history[b],
                 rec.result.mse_history[b],
                 mode=f"trial {b + 1}",
-                reference=r,
+                truth=r,
             )
 
 
@@ -755,7 +746,7 @@ def _live(mem, backend, backend_opt, cfg, letters, person_draws, out, json_out, 
             person_draws,
             commit_at,
             out,
-            on_letter=hook and (lambda name, path: hook.on_letter(name, reference=path)),
+            on_letter=hook and (lambda name, path: hook.on_letter(name, truth=path)),
             on_step=chain(lambda t, r: view.update(_top_table(r, mem.classes)), hook and hook.on_infer_step),
         )
         rec = live_session(mem, be, settings)

@@ -26,12 +26,13 @@ from cernet_cli.cli.common import (
     letters_or_all,
     output_folder,
     ranged,
+    refuse_renamed,
     resolve_device,
     stopped_exit,
     write_json,
 )
 from cernet_cli.cli.common import out as stdout
-from cernet_cli.cli.generate import LettersOpt, MaxStepOpt, RealtimeOpt, ReferenceOpt
+from cernet_cli.cli.generate import LettersOpt, MaxStepOpt, RealtimeOpt, TruthOpt
 
 
 class Kind(str, enum.Enum):
@@ -79,7 +80,8 @@ def perturb(
     out: Annotated[
         Optional[Path], typer.Option("--out", help="Folder for the per-step runs (<kind>_<mode>_{clean,perturbed}.npz).")
     ] = None,
-    reference: ReferenceOpt = "auto",
+    truth: TruthOpt = "auto",
+    old_reference: Annotated[Optional[str], typer.Option("--reference", hidden=True)] = None,
     realtime: RealtimeOpt = False,
     max_step: MaxStepOpt = None,
     seed: SeedSelOpt = None,
@@ -95,7 +97,7 @@ def perturb(
     Example: [bold]cernet perturb --model runs/F --compare-model runs/C --letters abc --kind both --size 0.03 --json p.json[/]
     """
     from cernet_cli.compute import apply_threads
-    from cernet_cli.data.reference import reference_for
+    from cernet_cli.data.truth import truth_for
     from cernet_cli.experiments.generate import LiveOptions
     from cernet_cli.metrics.recovery import Perturbation
     from cernet_cli.model.memory import load_model
@@ -103,6 +105,7 @@ def perturb(
     from cernet_cli.robot.safety import SafetyLimits
 
     with friendly_errors(), ExitStack() as held:
+        refuse_renamed({"--reference": ("--truth", old_reference)})
         check_output_dir(out)  # before the arm moves (None: no --out)
         held.enter_context(output_folder(out, "the perturb output folder"))  # one command writes it at a time
         apply_threads(0)  # per-step loops: one thread (cernet_cli.compute)
@@ -115,7 +118,7 @@ def perturb(
         _check_window(start, end, mem.steps)
         for m in models.values():
             m.class_ids(labels)
-        ref = reference_for(mem, reference)
+        ref = truth_for(mem, truth)
         kinds = ["push", "offset"] if kind == Kind.both else [kind.value]
         perts = {k: Perturbation(k, size, direction, start, end) for k in kinds}
         be = make_backend(backend, parse_options(backend_opt))
@@ -181,14 +184,14 @@ def _save_and_print(results, summary, out, what):
 def _figures(runs_by_kind, perts, ref, labels, out) -> None:
     """One figure per disturbance kind, of the first letter, in ``out``: the main model's layer
     errors, its deviation from the clean run and the paths (the other modes' perturbed paths beside)."""
-    from cernet_cli.data.reference import reference_array
+    from cernet_cli.data.truth import truth_array
     from cernet_cli.report.figures import perturbation_figure
 
     names = {"open_loop": "open loop", "compare": "compare model"}
     for k, runs in runs_by_kind.items():
         clean, pert = runs["model"]
         p = perts[k]
-        R = reference_array(ref, labels[:1], clean.observed.shape[1])[0]
+        R = truth_array(ref, labels[:1], clean.observed.shape[1])[0]
         what = "push" if k == "push" else "observation offset"
         path = perturbation_figure(
             clean,
@@ -232,7 +235,7 @@ def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, live, rerun
     mem = models["model"]
     results = {}
     vz = open_viz(rerun, config=VizConfig(classes=mem.classes, title=f"cernet perturb --model {model}", console=console))
-    hook = LoopViz(vz, be, reference=ref) if vz.enabled else None
+    hook = LoopViz(vz, be, truth=ref) if vz.enabled else None
     interrupted = False
     with vz, session(be):
         try:
@@ -247,7 +250,7 @@ def _run_kinds(models, be, labels, perts, ref, tolerance, open_loop, live, rerun
                     be,
                     labels,
                     p,
-                    reference=ref,
+                    truth=ref,
                     tolerance=tolerance,
                     open_loop=open_loop,
                     options=replace(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 from rich.markup import escape
@@ -20,6 +20,7 @@ from cernet_cli.cli.common import (
     console,
     friendly_errors,
     ranged,
+    refuse_renamed,
     stopped_exit,
     write_json,
 )
@@ -47,9 +48,13 @@ def record(
             **ranged("count"),
         ),
     ] = 1,
-    reference: Annotated[
-        str, typer.Option(help="Simulated person only (sim, a rehearsal server): what they draw, 'builtin' or a dataset path.")
+    person_draws: Annotated[
+        str,
+        typer.Option(
+            "--person-draws", help="Simulated person only (sim, a rehearsal server): what they draw, 'builtin' or a dataset path."
+        ),
     ] = "builtin",
+    old_reference: Annotated[Optional[str], typer.Option("--reference", hidden=True)] = None,
     countdown: Annotated[
         float, typer.Option(help="Seconds of countdown before each letter on a real robot (0: none).", **ranged("seconds", True))
     ] = 3.0,
@@ -83,6 +88,7 @@ def record(
     from cernet_cli.viz.loop import LoopViz, chain
 
     with friendly_errors():
+        refuse_renamed({"--reference": ("--person-draws", old_reference)})
         be = make_backend(backend, parse_options(backend_opt))
         path = resolve_out(out)
         check_output_dir(path.parent)
@@ -127,8 +133,8 @@ def record(
                     on_letter=chain(on_letter, hook and hook.on_letter),
                     on_step=chain(lambda t, x: bar.update(task, completed=t + 1), hook and hook.on_record_step),
                 )
-                person = reference if demonstrator else None
-                res = record_api(be, letters, steps=steps, out=path, reference=person, options=options)
+                person = person_draws if demonstrator else None
+                res = record_api(be, letters, steps=steps, out=path, person_draws=person, options=options)
         except KeyboardInterrupt as e:
             if res is None:
                 raise

@@ -11,8 +11,8 @@ data_identity``, both rules).  ``resolve(mem)`` finds those trajectories again, 
   a user wrote): it is never resolved as a path.
 
 Calibration and per-demonstration hypotheses (``inference.calibration.calibration_for``), the
-DTW-1NN peer (``baselines.dtw_nn.training_templates``) and ``--reference auto``
-(``data.reference.reference_for``) all go through here; when the data is gone or changed,
+DTW-1NN peer (``baselines.dtw_nn.training_templates``) and ``--truth auto``
+(``data.truth.truth_for``) all go through here; when the data is gone or changed,
 ``resolve`` says why instead of guessing.  ``training_copies`` names the queries (``cernet infer
 --from``, ``cernet evaluate --data``) that are the training takes again.
 """
@@ -101,7 +101,7 @@ def resolve(mem) -> Provenance:
     return Provenance(None, changed or f"its training data {path} is not on disk any more", stored_path=str(path))
 
 
-def training_data(mem, hint: str = "pass --reference PATH (the training data) or --reference builtin") -> Dataset:
+def training_data(mem, hint: str = "pass --truth PATH (the training data) or --truth builtin") -> Dataset:
     """``resolve(mem).dataset``, or a DatasetError that says why and what to pass."""
     r = resolve(mem)
     if r.dataset is None:

@@ -215,9 +215,9 @@ class _Demo:
         )
         rep.text("Loss: Eq. 7 averaged over steps and sequences, in the scaled units ([-0.9, 0.9]).")
         self.labels = list(mem.classes)
-        from cernet_cli.data.reference import reference_array
+        from cernet_cli.data.truth import truth_array
 
-        self.R = reference_array(self.ds, self.labels, mem.steps)
+        self.R = truth_array(self.ds, self.labels, mem.steps)
         return mem
 
     def generate(self, mem, robot, vz):
@@ -231,7 +231,7 @@ class _Demo:
         ds, rep, summary, labels, R, out, log = self.ds, self.rep, self.summary, self.labels, self.R, self.out, self.log
         # 2. generate -------------------------------------------------------------------------
         _stage(log, f"2/4 generate {len(labels)} letters in closed loop on the simulator")
-        self.hook = hook = LoopViz(vz, robot, reference=ds, mode="closed loop") if vz.enabled else None
+        self.hook = hook = LoopViz(vz, robot, truth=ds, mode="closed loop") if vz.enabled else None
         with self.reporter.steps("generate", len(labels) * mem.steps) as bar:
             on_step = chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), hook and hook.on_step)
             g = generate(mem, robot, labels, options=LiveOptions(on_step=on_step, **(hook.future if hook else {})))
@@ -307,7 +307,7 @@ class _Demo:
                 robot,
                 pl,
                 p,
-                reference=ds,
+                truth=ds,
                 options=LiveOptions(
                     on_run=self.hook and (lambda mode, pert: self.hook.on_run(f"perturbation, {mode}", pert)),
                     on_step=chain(lambda l, t, r: bar.update(advance=1, info=f"letter {l}"), self.hook and self.hook.on_step),
@@ -425,7 +425,7 @@ class _Demo:
                 trials,
                 icfg,
                 calibration=calibration,  # None: recognise looks again and says why it is uncalibrated
-                reference=ds,
+                truth=ds,
                 dtw=False,
                 progress=lambda d, T: bar.update(d, info=f"{len(trial_labels)} trials, step {d}/{T}"),
             )

@@ -101,17 +101,17 @@ class Generation:
             joint_log={b: v for b, v in self.joint_log.items() if b < k},
         )
 
-    def score(self, reference: Dataset, takes: np.ndarray | None = None) -> dict:
-        """The paper's DTW of every finished letter against its reference (metrics.dtw.dtw_table):
-        its class's first take in ``reference``, or with ``takes`` (B, T', 3: the take each run
+    def score(self, truth: Dataset, takes: np.ndarray | None = None) -> dict:
+        """The paper's DTW of every finished letter against its truth (metrics.dtw.dtw_table):
+        its class's first take in ``truth``, or with ``takes`` (B, T', 3: the take each run
         reproduced, in run order) that take, keyed 'a#1', 'a#2', ... (``take_names``)."""
-        from cernet_cli.data.reference import reference_array, resample
+        from cernet_cli.data.truth import resample, truth_array
         from cernet_cli.metrics.dtw import dtw_table
 
         full, T = self.finished, self.observed.shape[1]
         if takes is None:
             labels = [self.labels[i] for i in full]
-            R = reference_array(reference, labels, T)
+            R = truth_array(truth, labels, T)
         else:
             names = take_names(self.labels)
             labels = [names[i] for i in full]

@@ -58,11 +58,11 @@ def person_path(mem, backend, settings: LiveSession) -> tuple[str | None, np.nda
     for a backend without one (a real person moves the arm)."""
     if not backend.features.can_demonstrate:
         return None, None
-    from cernet_cli.data.reference import reference_array
+    from cernet_cli.data.truth import truth_array
     from cernet_cli.experiments.recognise import person_draws
 
     letter = settings.letter or mem.classes[0]
-    return letter, reference_array(person_draws(mem, settings.person_draws), [letter], mem.steps)[0]
+    return letter, truth_array(person_draws(mem, settings.person_draws), [letter], mem.steps)[0]
 
 
 def live_session(mem, backend, settings: LiveSession) -> LiveRecognition:
@@ -77,7 +77,7 @@ def live_session(mem, backend, settings: LiveSession) -> LiveRecognition:
         if settings.on_letter is not None:
             settings.on_letter(letter or "live", path)
         obs, results = recognise_live(
-            mem, backend, settings.cfg, reference=path, calibration=settings.calibration, on_step=settings.on_step
+            mem, backend, settings.cfg, person_draws=path, calibration=settings.calibration, on_step=settings.on_step
         )
     if not results:
         return LiveRecognition(obs, results, letter, {})

@@ -5,7 +5,7 @@ beside the unperturbed run and open-loop playback, and measure the recovery.
 from __future__ import annotations
 
 from cernet_cli.data.dataset import Dataset
-from cernet_cli.data.reference import reference_array, reference_for
+from cernet_cli.data.truth import truth_array, truth_for
 from cernet_cli.experiments.generate import LiveOptions, generate, live_options
 from cernet_cli.metrics.dtw import dtw_table
 from cernet_cli.metrics.recovery import Perturbation, recovery_metrics, summarize_recovery
@@ -19,7 +19,7 @@ def perturb(
     backend: Backend,
     labels,
     perturbation: Perturbation,
-    reference: Dataset | None = None,
+    truth: Dataset | None = None,
     tolerance: float = 0.005,
     open_loop: bool = True,
     options: LiveOptions | None = None,
@@ -43,7 +43,7 @@ def perturb(
     if open_loop:
         modes.insert(1, ("open_loop", models[names[0]], False))
     main = models[names[0]]
-    ref = reference if reference is not None else reference_for(main)
+    ref = truth if truth is not None else truth_for(main)
     out = {"perturbation": perturbation.to_dict(), "tolerance": tolerance, "modes": {}, "runs": {}}
     for mode, mem, closed in modes:
         runs = []
@@ -55,7 +55,7 @@ def perturb(
             if g.interrupted:
                 raise KeyboardInterrupt
         clean, pert = runs
-        R = reference_array(ref, labels, clean.observed.shape[1])
+        R = truth_array(ref, labels, clean.observed.shape[1])
         per = {
             l: recovery_metrics(pert.observed[i], clean.observed[i], R[i], perturbation, tolerance) for i, l in enumerate(labels)
         }

@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from cernet_cli import constants as K
-from cernet_cli.data.reference import reference_array
+from cernet_cli.data.truth import truth_array
 from cernet_cli.experiments.generate import generate
 from cernet_cli.metrics.dtw import dtw_matrix
 
@@ -82,7 +82,7 @@ def _one_preset(r, ds, be, kin, say) -> tuple[dict, dict]:
     for s in r.seeds:
         mem = load_model(r.path, seed=s)
         labels = [c for c in mem.classes if c in ds.classes]
-        ref = reference_array(ds, labels, mem.steps)
+        ref = truth_array(ds, labels, mem.steps)
         say(f"{r.preset} seed {s}: open loop on the physics backend, closed loop on {KINEMATIC}")
         g_open = generate(mem, be, labels, closed_loop=False)
         g_kin = generate(mem, kin, labels)
@@ -91,7 +91,7 @@ def _one_preset(r, ds, be, kin, say) -> tuple[dict, dict]:
         opened.append(dtw_matrix(g_open.observed, ref))
         kinematic.append(dtw_matrix(g_kin.observed, ref))
         if s == r.seeds[int(np.argmin(r.min_loss))]:
-            figs = {"labels": labels, "open": g_open.observed, "kinematic": g_kin.observed, "reference": ref, "mem": mem}
+            figs = {"labels": labels, "open": g_open.observed, "kinematic": g_kin.observed, "truth": ref, "mem": mem}
     O, Kd = np.stack(opened), np.stack(kinematic)  # (S, K, 3)
     (om, osd), (km, ksd) = _mean_sd(O), _mean_sd(Kd)
     return {
@@ -148,7 +148,7 @@ def physics_columns(
             if figs:
                 idx = [figs["labels"].index(c) for c in figure_letters if c in figs["labels"]]
                 rows.update(_figure_rows(figs, be, backend, r.preset, figure_letters))
-                res.setdefault("_fig_ref", (figs["reference"][idx], "".join(figs["labels"][i] for i in idx)))
+                res.setdefault("_fig_ref", (figs["truth"][idx], "".join(figs["labels"][i] for i in idx)))
     ref = res.pop("_fig_ref", None)
     if rows and ref is not None:
         from cernet_cli.report.figures import letters_figure

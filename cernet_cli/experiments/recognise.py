@@ -5,7 +5,7 @@ the default, or the paper's past reconstruction), scored, beside the DTW nearest
 ``cernet infer --letter-trials N`` / ``--from FILE`` and the demo's recognition stage both run it:
 
     trials = simulated_trials(mem, ref, labels, backend=make_backend("sim"), variation="human", seed=0)
-    rec = recognise(mem, trials, InferConfig(), reference=ref)
+    rec = recognise(mem, trials, InferConfig(), Scoring(truth=ref))
     rec.summary()["top1"], rec.save("out/")
 """
 
@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 
 from cernet_cli.data.dataset import Dataset
-from cernet_cli.data.reference import reference_array, reference_for
+from cernet_cli.data.truth import truth_array, truth_for
 from cernet_cli.inference.config import InferConfig, InferResult
 
 
@@ -128,12 +128,12 @@ def person_draws(mem, source: str | Path | Dataset = "auto") -> Dataset:
         from cernet_cli.data.provenance import training_data
 
         source = training_data(mem, PERSON_DRAWS_HINT)
-    return reference_for(mem, source)
+    return truth_for(mem, source)
 
 
-def simulated_trials(mem, reference: Dataset, labels: list[str], backend, variation="human", seed: int | None = 0) -> Trials:
-    """The backend's built-in demonstrator (a simulated person) performs each label's reference."""
-    R = reference_array(reference, labels, mem.steps)
+def simulated_trials(mem, person_draws: Dataset, labels: list[str], backend, variation="human", seed: int | None = 0) -> Trials:
+    """The backend's built-in demonstrator (a simulated person) draws each label's path in ``person_draws``."""
+    R = truth_array(person_draws, labels, mem.steps)
     observed = backend.simulate_demonstrations(R, variation, seed=seed)
     return Trials(np.asarray(observed, dtype=np.float64), list(labels), f"{backend.name} demonstrator, variation {variation}")
 
@@ -149,9 +149,9 @@ def recorded_trials(ds: Dataset, source: str) -> Trials:
 class Scoring:
     """What ``recognise`` scores beside the recogniser: the DTW nearest-neighbour peer (``dtw``)
     against ``templates`` (default: every training demonstration of the model, else
-    ``reference``), and with ``commit_at`` P the early decisions."""
+    ``truth``), and with ``commit_at`` P the early decisions."""
 
-    reference: Dataset | None = None
+    truth: Dataset | None = None
     dtw: bool = True
     templates: Dataset | None = None
     commit_at: float | None = None
@@ -170,7 +170,7 @@ def recognise(
 ) -> Recognition:
     """Recognise every trial (batched), score it when its labels are the model's classes, and run
     the DTW nearest-neighbour peer on the same trials (``Scoring``; its fields may also be given as
-    keywords: ``reference=``, ``dtw=``, ``templates=``, ``commit_at=``).
+    keywords: ``truth=``, ``dtw=``, ``templates=``, ``commit_at=``).
 
     Synthesis uses ``calibration`` (default: the one stored beside the checkpoint, fitted on the
     training data now if missing; ``rec.calibrated`` says whether one was used, and if not,
@@ -190,7 +190,7 @@ def recognise(
     from cernet_cli.metrics.recognition import summarise
 
     if scoring is not None and not isinstance(scoring, Scoring):
-        raise TypeError(f"recognise(): scoring must be a Scoring, got {type(scoring).__name__} (reference= is a keyword)")
+        raise TypeError(f"recognise(): scoring must be a Scoring, got {type(scoring).__name__} (truth= is a keyword)")
     sc = replace(scoring or Scoring(), **scoring_keywords)  # a TypeError names an unknown keyword
     cfg = cfg or InferConfig()
     T = trials.observed.shape[1]
@@ -219,7 +219,7 @@ def recognise(
         if sc.commit_at is not None:
             e = early_decisions(res.probabilities, truth, sc.commit_at)
             rec.stats["early"] = {k: v for k, v in e.items() if k not in ("step", "pred")}
-        tpl = sc.templates if sc.templates is not None else training_templates(mem, sc.reference)
+        tpl = sc.templates if sc.templates is not None else training_templates(mem, sc.truth)
         if sc.dtw and tpl is not None:
             x, lab = tpl.trajectories.astype(np.float64), list(tpl.labels)
             busy = reporter.busy(f"DTW nearest-neighbour peer on {len(lab)} templates", start=True) if reporter else nullcontext()

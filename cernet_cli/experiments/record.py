@@ -7,7 +7,7 @@ written to disk at once (atomically, ``save_dataset``), so an interrupted record
 finished letters and a second run resumes where it stopped.
 
 On a simulator with a demonstrator (``features.can_demonstrate``), the person is simulated: it
-moves the arm along the ``reference`` alphabet with the backend's variation.
+moves the arm along the ``person_draws`` alphabet with the backend's variation.
 
 Beside the tip positions, every sample keeps the joint positions (``backend.joint_positions()``,
 where the backend reports them) and its timestamp (seconds since the letter's first sample:
@@ -39,7 +39,7 @@ import numpy as np
 from cernet_cli.constants import MIN_TAKE_EXTENT, STEPS_PER_LETTER
 from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
 from cernet_cli.data.provenance import next_sitting
-from cernet_cli.data.reference import reference_array
+from cernet_cli.data.truth import truth_array
 from cernet_cli.robot.backend import Backend
 from cernet_cli.robot.loop import ControlLoop
 
@@ -83,7 +83,7 @@ class RecordResult:
 def record_one(
     backend: Backend,
     steps: int = STEPS_PER_LETTER,
-    reference: np.ndarray | None = None,
+    person_draws: np.ndarray | None = None,
     countdown: Callable[[], None] | None = None,
     on_step: Callable[[int, np.ndarray], None] | None = None,
     loop: ControlLoop | None = None,
@@ -97,7 +97,7 @@ def record_one(
     (s since the first sample), one per sample."""
     loop = loop or ControlLoop(backend)
     out = np.empty((steps, 3))
-    with loop.handed_over(reference, countdown, "record", take):
+    with loop.handed_over(person_draws, countdown, "record", take):
         start = time.perf_counter()
         for t in range(steps):
             out[t] = loop.observe()
@@ -216,14 +216,14 @@ def _save(ds: Dataset, path: Path, before: Dataset | None) -> None:
         ) from None
 
 
-def _demonstrated(backend: Backend, reference, letters) -> Dataset | None:
+def _demonstrated(backend: Backend, person_draws, letters) -> Dataset | None:
     """What the backend's simulated person draws (one trajectory per letter), or None (a real person)."""
     if not backend.features.can_demonstrate:
         return None
-    ref = load_dataset("builtin" if reference is None else reference).first_per_class()
+    ref = load_dataset("builtin" if person_draws is None else person_draws).first_per_class()
     missing = [l for l in letters if l not in ref.classes]
     if missing:
-        raise DatasetError(f"the reference has no letter(s) {''.join(missing)}; it has {''.join(ref.classes)}")
+        raise DatasetError(f"what the simulated person draws has no letter(s) {''.join(missing)}; it has {''.join(ref.classes)}")
     return ref
 
 
@@ -334,12 +334,12 @@ def record(
     letters,
     steps: int = STEPS_PER_LETTER,
     out: str | Path | None = None,
-    reference: str | Path | Dataset | None = None,
+    person_draws: str | Path | Dataset | None = None,
     options: RecordOptions | None = None,
 ) -> RecordResult:
     """Record ``options.repeats`` demonstrations of each letter on a connected ``backend``.
 
-    ``reference`` (``builtin``, a dataset path or a Dataset): what the simulated person draws;
+    ``person_draws`` (``builtin``, a dataset path or a Dataset): what the simulated person draws;
     needed on a simulator, ignored on a real robot (the person there is real).  With ``out``,
     each finished demonstration is saved at once and existing ones are kept (``resume``).
     ``options`` (a ``RecordOptions``; None: its defaults): the repeats, resume, metadata, the
@@ -357,7 +357,7 @@ def record(
         raise DatasetError("no letters to record")
     if steps < 2:  # repeats: checked by RecordOptions
         raise DatasetError("need steps >= 2")
-    ref = _demonstrated(backend, reference, letters)
+    ref = _demonstrated(backend, person_draws, letters)
     path = resolve_out(out) if out is not None else None
     trajs: list[np.ndarray] = []
     labels: list[str] = []
@@ -398,7 +398,7 @@ def record(
             for k in range(have, repeats):
                 if o.on_letter is not None:
                     o.on_letter(letter, k)
-                r = None if ref is None else reference_array(ref, [letter], steps)[0]
+                r = None if ref is None else truth_array(ref, [letter], steps)[0]
                 cd = None if countdown is None else (lambda l=letter, i=k: countdown(l, i))
 
                 def take(r=r, cd=cd):

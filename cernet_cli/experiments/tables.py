@@ -39,7 +39,7 @@ import numpy as np
 
 from cernet_cli import constants as K
 from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset
-from cernet_cli.data.reference import reference_array
+from cernet_cli.data.truth import truth_array
 from cernet_cli.experiments.generate import generate
 from cernet_cli.experiments.physics import physics_columns, physics_report, wants_physics_columns
 from cernet_cli.files import write_json
@@ -294,7 +294,7 @@ def _table3(runs, ds, be, backend, figure_letters, say):
             labels = [c for c in mem.classes if c in ds.classes]
             if not labels:
                 raise DatasetError(f"{r.path}: the data have none of this model's classes")
-            ref = reference_array(ds, labels, mem.steps)
+            ref = truth_array(ds, labels, mem.steps)
             say(f"{r.preset} seed {s}: closed loop on {backend} ({len(labels)} letters)")
             t0 = time.perf_counter()
             observed = closed_loop_going_on(mem, be, labels, failed, seed=s)
@@ -371,7 +371,7 @@ def _perturbation(runs, ds, be, cfg: EvaluateConfig, out, say):
     from cernet_cli.robot.backend import BackendError
 
     try:
-        res = perturb_api(models, be, letters, p, reference=ds, open_loop=True)
+        res = perturb_api(models, be, letters, p, truth=ds, open_loop=True)
     except BackendError as e:
         if not (be.features.simulated and _safety_stop(e)):
             raise
@@ -398,7 +398,7 @@ def _perturbation(runs, ds, be, cfg: EvaluateConfig, out, say):
 
     clean, pert = (one(x) for x in res["runs"][names[0]])
     others = {n: tuple(one(x) for x in res["runs"][n]) for n in names[1:]}
-    ref_l = reference_array(ds, [letters[li]], clean.observed.shape[1])[0]
+    ref_l = truth_array(ds, [letters[li]], clean.observed.shape[1])[0]
     perturb_fig = perturbation_figure(
         clean,
         pert,
@@ -420,7 +420,7 @@ def _peers(ds, be, cfg: EvaluateConfig, say):
 
     peers = {}
     if cfg.dmp or cfg.promp:
-        ref_all = reference_array(ds, ds.classes, ds.steps)
+        ref_all = truth_array(ds, ds.classes, ds.steps)
         for method in [m for m, on in (("dmp", cfg.dmp), ("promp", cfg.promp)) if on]:
             say(f"{method.upper()} peer: fitting {len(ds.classes)} letters")
             res = reproduce(ref_all, ds.dt, method, cfg.dmp_weights or DEFAULT_WEIGHTS)
@@ -590,7 +590,7 @@ def _perturbation_section(rep: Report, pert: dict | None, figs: dict, out: Path)
     if p["kind"] == "offset":
         rep.text(
             "The offset is added to the observation the model sees (as in the paper); the open-loop "
-            "playback ignores observations, so it is the unaffected reference."
+            "playback ignores observations, so it is the unaffected baseline."
         )
     rows = []
     first = next(iter(pert["modes"]))

@@ -16,14 +16,14 @@ def recognise_live(
     backend,
     cfg: InferConfig | None = None,
     steps: int | None = None,
-    reference: np.ndarray | None = None,
+    person_draws: np.ndarray | None = None,
     on_step=None,
     countdown=None,
     calibration=None,
 ) -> tuple[np.ndarray, list[StepResult]]:
     """One live trial through the shared control loop: (steps, 3) observed, the per-step results.
 
-    The arm is made compliant (a simulator with a demonstrator follows ``reference``), each tick
+    The arm is made compliant (a simulator with a demonstrator follows ``person_draws``), each tick
     the measured tip goes to the ``Recogniser``; the arm is stiffened again on exit, Ctrl-C
     included (the steps done so far are returned).  The recogniser is ``cfg.method``'s
     (synthesis with ``calibration``, or the paper's past reconstruction).
@@ -40,7 +40,7 @@ def recognise_live(
     rec = make_recogniser(mem, cfg, T, calibration)
     obs, results = [], []
     try:
-        with loop.handed_over(reference, countdown, "recognise what a person draws"):
+        with loop.handed_over(person_draws, countdown, "recognise what a person draws"):
             for t in range(T):
                 x = loop.observe()
                 r = rec.observe(x)

@@ -6,12 +6,12 @@ import numpy as np
 
 
 # --- DTW, the paper's convention ------------------------------------------------------------
-def dtw_score(generated, reference) -> float:
+def dtw_score(generated, truth) -> float:
     """Mean over the 3 axes of dtaidistance ``dtw.distance`` (metres) between two (T, 3) paths."""
     from dtaidistance import dtw
 
     g = np.ascontiguousarray(generated, dtype=np.double)
-    r = np.ascontiguousarray(reference, dtype=np.double)
+    r = np.ascontiguousarray(truth, dtype=np.double)
     if g.ndim != 2 or r.ndim != 2 or g.shape[1] != r.shape[1]:
         raise ValueError(f"dtw_score needs two (T, D) arrays with the same D, got {g.shape} and {r.shape}")
     return float(
@@ -21,41 +21,41 @@ def dtw_score(generated, reference) -> float:
     )
 
 
-def dtw_per_axis(generated, reference) -> np.ndarray:
+def dtw_per_axis(generated, truth) -> np.ndarray:
     from dtaidistance import dtw
 
-    g, r = np.asarray(generated, np.double), np.asarray(reference, np.double)
+    g, r = np.asarray(generated, np.double), np.asarray(truth, np.double)
     return np.array(
         [dtw.distance(np.ascontiguousarray(g[:, d]), np.ascontiguousarray(r[:, d]), use_c=True) for d in range(g.shape[1])]
     )
 
 
-def dtw_table(generated: np.ndarray, reference: np.ndarray, labels) -> dict:
-    per = {l: dtw_score(g, r) for l, g, r in zip(labels, generated, reference)}
+def dtw_table(generated: np.ndarray, truth: np.ndarray, labels) -> dict:
+    per = {l: dtw_score(g, r) for l, g, r in zip(labels, generated, truth)}
     v = np.array(list(per.values()))
     return {"per_letter": per, "mean": float(v.mean()) if len(v) else None, "sd": float(v.std()) if len(v) else None}
 
 
 # --- DTW ------------------------------------------------------------------------------------
-def dtw_matrix(generated: np.ndarray, reference: np.ndarray) -> np.ndarray:
+def dtw_matrix(generated: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """(K, 3) paper DTW of each letter and axis (``dtw_per_axis`` of each), metres."""
-    generated, reference = np.asarray(generated), np.asarray(reference)
-    if generated.shape[0] != reference.shape[0]:
-        raise ValueError(f"{generated.shape[0]} generated letters for {reference.shape[0]} references")
-    return np.stack([dtw_per_axis(g, r) for g, r in zip(generated, reference)])
+    generated, truth = np.asarray(generated), np.asarray(truth)
+    if generated.shape[0] != truth.shape[0]:
+        raise ValueError(f"{generated.shape[0]} generated letters for {truth.shape[0]} ground-truth letters")
+    return np.stack([dtw_per_axis(g, r) for g, r in zip(generated, truth)])
 
 
 # --- reading generated letters --------------------------------------------------------------
-def nearest_letters(generated, reference, labels) -> tuple[list[str], np.ndarray]:
+def nearest_letters(generated, truth, labels) -> tuple[list[str], np.ndarray]:
     """The DTW nearest neighbour (``dtw_score``, the paper's per-axis DTW) of each generated path.
 
-    ``generated`` (B, T, 3), ``reference`` (K, T', 3) with ``labels`` (K,): e.g. the training
-    letters. Returns the label of each path's nearest reference and the (B, K) distances (metres).
+    ``generated`` (B, T, 3), ``truth`` (K, T', 3) with ``labels`` (K,): e.g. the training
+    letters. Returns the label of each path's nearest ground truth and the (B, K) distances (metres).
     """
-    generated, reference, labels = np.asarray(generated), np.asarray(reference), list(labels)
-    if len(labels) != len(reference):
-        raise ValueError(f"{len(labels)} labels for {len(reference)} reference paths")
-    D = np.array([[dtw_score(g, r) for r in reference] for g in generated]).reshape(len(generated), len(reference))
+    generated, truth, labels = np.asarray(generated), np.asarray(truth), list(labels)
+    if len(labels) != len(truth):
+        raise ValueError(f"{len(labels)} labels for {len(truth)} ground-truth paths")
+    D = np.array([[dtw_score(g, r) for r in truth] for g in generated]).reshape(len(generated), len(truth))
     return [labels[int(i)] for i in D.argmin(axis=1)], D
 
 

@@ -66,7 +66,7 @@ class Perturbation:
 
 # --- perturbation metrics -------------------------------------------------------------------
 def recovery_metrics(
-    perturbed: np.ndarray, unperturbed: np.ndarray, reference: np.ndarray, p: Perturbation, tolerance: float = 0.005
+    perturbed: np.ndarray, unperturbed: np.ndarray, truth: np.ndarray, p: Perturbation, tolerance: float = 0.005
 ) -> dict:
     """Metrics of one letter: deviation = |perturbed - unperturbed| (m) of the measured paths."""
     dev = np.linalg.norm(perturbed - unperturbed, axis=-1)
@@ -87,9 +87,9 @@ def recovery_metrics(
         "peak_step": peak_step,
         "recovery_steps": recovery,
         "deviation_at_end": float(dev[-1]),
-        "dtw_after": dtw_score(perturbed[p.start :], reference[p.start :]),
-        "dtw_after_unperturbed": dtw_score(unperturbed[p.start :], reference[p.start :]),
-        "dtw": dtw_score(perturbed, reference),
+        "dtw_after": dtw_score(perturbed[p.start :], truth[p.start :]),
+        "dtw_after_unperturbed": dtw_score(unperturbed[p.start :], truth[p.start :]),
+        "dtw": dtw_score(perturbed, truth),
     }
 
 

@@ -73,18 +73,18 @@ def _draw_path(ax, traj, color, lw, label=None, alpha=1.0):
     ax.plot(u[0], v[0], "o", color=color, ms=2.5, alpha=alpha)
 
 
-def letters_figure(rows: dict[str, np.ndarray], reference: np.ndarray, letters: str, path: Path, title: str = "") -> Path:
+def letters_figure(rows: dict[str, np.ndarray], truth: np.ndarray, letters: str, path: Path, title: str = "") -> Path:
     """A grid: one row per preset (``rows`` = {label: (L, T, 3) generated}), one column per letter,
     training letter in blue, generated in orange; top view, upright, one scale for every panel."""
     plt = _plt()
-    cu, cv, span = panel_frame(reference)  # the training letters set the scale, as `data show`
+    cu, cv, span = panel_frame(truth)  # the training letters set the scale, as `data show`
     cut = any(_leaves(g, cu, cv, span) for g in rows.values())
     R, L = len(rows), len(letters)
     fig, axes = plt.subplots(R, L, figsize=(1.6 * L + 0.6, 1.6 * R + 0.5), squeeze=False)
     for i, (name, gen) in enumerate(rows.items()):
         for j, letter in enumerate(letters):
             ax = axes[i, j]
-            _draw_path(ax, reference[j], "C0", 1.8, "training" if (i, j) == (0, 0) else None)
+            _draw_path(ax, truth[j], "C0", 1.8, "training" if (i, j) == (0, 0) else None)
             _draw_path(ax, gen[j], "C1", 1.2, "generated" if (i, j) == (0, 0) else None, 0.9)
             ax.set_xlim(cu - span, cu + span)
             ax.set_ylim(cv - span, cv + span)
@@ -129,7 +129,7 @@ def loss_figure(runs: list[Run], path: Path) -> Path:
 
 
 def perturbation_figure(
-    clean, pert, reference: np.ndarray, p: Perturbation, path: Path, title: str = "", others: dict | None = None
+    clean, pert, truth: np.ndarray, p: Perturbation, path: Path, title: str = "", others: dict | None = None
 ) -> Path:
     """Layer errors |e^n| over time (disturbance shaded) and the path, for one letter.
 
@@ -169,7 +169,7 @@ def perturbation_figure(
     # the perturbed path rejoins the clean one after the disturbance: drawn wide and pale first, the
     # clean one thin and dashed on top, so both stay visible where they coincide
     for label, traj, c, kw in [
-        ("training", reference, "C0", {"lw": 1.4, "zorder": 2}),
+        ("training", truth, "C0", {"lw": 1.4, "zorder": 2}),
         ("perturbed", pert.observed[0], "C3", {"lw": 3.2, "alpha": 0.45, "zorder": 3}),
         ("clean (on top)", clean.observed[0], "C2", {"lw": 1.1, "ls": "--", "zorder": 5}),
     ]:

@@ -10,7 +10,7 @@ readable record next to its JSON):
     rep.image(fig, "loss curves")
     rep.write()                                # -> reports/eval/report.md
 
-Figures are referenced by paths relative to the report, so the folder can be moved or zipped.
+Figures are linked by paths relative to the report, so the folder can be moved or zipped.
 """
 
 from __future__ import annotations

@@ -124,17 +124,17 @@ class ControlLoop:
             self._pacer.wait()
 
     @contextmanager
-    def handed_over(self, reference=None, countdown=None, why: str = "record", take: int | None = None):
+    def handed_over(self, person_draws=None, countdown=None, why: str = "record", take: int | None = None):
         """The arm handed to a person for the with-block: home, then compliant (or, on a backend
-        with a built-in demonstrator and a ``reference`` (T, 3), the simulated person takes it:
+        with a built-in demonstrator and a ``person_draws`` (T, 3), the simulated person takes it:
         ``take`` as ``Backend.start_demonstration``), the clock restarted; stiffened again on
         leaving, on errors and Ctrl-C too."""
         b = self.backend
         if not b.features.can_compliant:
             raise BackendError(f"backend {b.name!r} cannot be made compliant, so it cannot {why}")
         b.home()
-        if reference is not None and b.features.can_demonstrate:
-            b.start_demonstration(reference, take=take)  # compliant + the simulated person at the start
+        if person_draws is not None and b.features.can_demonstrate:
+            b.start_demonstration(person_draws, take=take)  # compliant + the simulated person at the start
         else:
             b.set_compliant(True)
         if countdown is not None:

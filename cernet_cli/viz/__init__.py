@@ -37,7 +37,7 @@ view draws in ``tf#/world``, the frame every 3-D entity below resolves to.  Enti
     world/disturbed                    Points3D, the observed tip during the disturbance window (red)
     world/future                       LineStrips3D, the prediction of the next steps under the current C
     world/past                         LineStrips3D, the past reconstruction over the inference window
-    world/reference                    LineStrips3D, the training trajectory of the letter (if given)
+    world/truth                        LineStrips3D, the training trajectory of the letter (if given)
     world                              ViewCoordinates (z up): the robot's base frame, tf#/world
     world/arm                          Transform3D (static): the URDF's root link under tf#/world
     world/arm/<link>                   each link drawn in its own frame (CoordinateFrame <link>)

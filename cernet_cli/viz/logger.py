@@ -34,8 +34,8 @@ from cernet_cli.viz.style import (
     OBSERVED,
     PAST,
     PREDICTED,
-    REFERENCE,
     TABLE,
+    TRUTH,
 )
 
 FORCE_SCALE = 0.01  # m of arrow per newton of an external force (world/forces)
@@ -175,8 +175,8 @@ class Viz:
     enabled = False
     sink = Sink("off")
 
-    def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
-        """A new letter or trial starts: its paths restart, ``reference`` (T, 3) is drawn."""
+    def begin(self, label: str, mode: str = "", truth=None, note: str = "") -> None:
+        """A new letter or trial starts: its paths restart, ``truth`` (T, 3) is drawn."""
 
     def step(self, t: int | None, frame: Frame) -> None:
         """Log one control step ``t`` (None: the session's step count), its values a ``Frame``;
@@ -194,7 +194,7 @@ class Viz:
         simulator's own time), real-time ones the wall clock since the logger opened."""
 
     def replay(
-        self, label: str, observed, class_vector=None, confidence=None, mode: str = "", reference=None, dt: float = 0.05
+        self, label: str, observed, class_vector=None, confidence=None, mode: str = "", truth=None, dt: float = 0.05
     ) -> None:
         """A whole finished trial at once (batched recognition): observed (T, 3), C (T, K),
         MSE (T,), logged as columns on the same timelines, cheaper than T calls to step()."""
@@ -319,7 +319,7 @@ class RerunViz(Viz):
         for path, color, radius in (
             ("world/future", FUTURE, 0.0015),
             ("world/past", PAST, 0.0015),
-            ("world/reference", REFERENCE, 0.0015),
+            ("world/truth", TRUTH, 0.0015),
         ):
             rec.log(path, rr.LineStrips3D.from_fields(colors=[color], radii=[radius]), static=True)
         rec.log("world/disturbed", rr.Points3D.from_fields(colors=[DISTURBED], radii=[0.004]), static=True)
@@ -434,10 +434,10 @@ class RerunViz(Viz):
         self._time()
         self.rec.log("log", self.rr.TextLog(message, level=level))
 
-    def begin(self, label: str, mode: str = "", reference=None, note: str = "") -> None:
+    def begin(self, label: str, mode: str = "", truth=None, note: str = "") -> None:
         rr, rec = self.rr, self.rec
         self._end_letter()
-        r = None if reference is None else np.asarray(reference, dtype=np.float32).reshape(-1, 3)
+        r = None if truth is None else np.asarray(truth, dtype=np.float32).reshape(-1, 3)
         if r is not None:
             self._table_under(r)
         self._blueprint(window=None if r is None else len(r), box=None if r is None or not len(r) else (r.min(0), r.max(0)))
@@ -451,9 +451,9 @@ class RerunViz(Viz):
         for path in ("world/future", "world/past", "world/disturbed"):
             rec.log(path, rr.Clear(recursive=False))
         if r is not None:
-            rec.log("world/reference", rr.LineStrips3D([r]))
+            rec.log("world/truth", rr.LineStrips3D([r]))
         else:
-            rec.log("world/reference", rr.Clear(recursive=False))
+            rec.log("world/truth", rr.Clear(recursive=False))
 
     def step(self, t: int | None, frame: Frame) -> None:
         f = _frame(frame)  # its values arrays of their shapes already (Frame checks them once)
@@ -535,16 +535,16 @@ class RerunViz(Viz):
         self.n += 1
 
     def replay(
-        self, label: str, observed, class_vector=None, confidence=None, mode: str = "", reference=None, dt: float = 0.05
+        self, label: str, observed, class_vector=None, confidence=None, mode: str = "", truth=None, dt: float = 0.05
     ) -> None:
         rr, rec = self.rr, self.rec
         obs = np.asarray(observed, dtype=np.float64).reshape(-1, 3)
         T = len(obs)
         if self.dt is None:  # a batch of finished trials: their own clock
             self.set_clock(dt, simulated=True)
-        if self._bp_pending and reference is None:
+        if self._bp_pending and truth is None:
             self._blueprint(window=T, box=(obs.min(0), obs.max(0)) if T else None)
-        self.begin(label, mode, reference=reference)
+        self.begin(label, mode, truth=truth)
         idx = [
             rr.TimeColumn("step", sequence=np.arange(self.n, self.n + T)),
             rr.TimeColumn("time", duration=[self._clock(n) for n in range(self.n, self.n + T)]),

@@ -26,7 +26,7 @@ class LoopViz:
     ``LiveOptions(on_run=...)``.
     ``horizon`` steps of future prediction every ``future_every`` steps are what it asks the
     generation loop for (``LiveOptions(..., **hook.future)``); the loop computes them, the hook only logs.
-    ``reference`` (a Dataset) draws each letter's training trajectory; ``takes`` ((B, T, 3), one
+    ``truth`` (a Dataset) draws each letter's training trajectory; ``takes`` ((B, T, 3), one
     per run in run order, as ``cernet generate --takes`` reproduces them) draws each run's own take
     instead, each letter's runs noted "take #1", "take #2", ... in the viewer.
     The backend's features set the logger's clock: a simulator's steps are its time (``step`` x
@@ -37,14 +37,14 @@ class LoopViz:
         self,
         viz: Viz,
         backend=None,
-        reference=None,
+        truth=None,
         perturbation=None,
         horizon: int = 20,
         future_every: int = 10,
         mode: str = "",
         takes=None,
     ):
-        self.viz, self.backend, self.reference = viz, backend, reference
+        self.viz, self.backend, self.truth = viz, backend, truth
         self.takes = takes
         self._run = -1  # the index of the generation run on_step is logging
         self._seen: dict[str, int] = {}  # runs of each label so far (take numbers)
@@ -72,7 +72,7 @@ class LoopViz:
                 self.viz.set_arm(*a)
 
     def _ref(self, label):
-        ds = self.reference
+        ds = self.truth
         if ds is None or label not in getattr(ds, "classes", ()):
             return None
         return ds.trajectories[ds.classes.index(label)]
@@ -82,12 +82,12 @@ class LoopViz:
         self._active = self.perturbation if perturbed else None
         self._label = None
 
-    def on_letter(self, letter: str, k: int = 0, reference=None) -> None:
+    def on_letter(self, letter: str, k: int = 0, truth=None) -> None:
         self._arm()
         self.viz.begin(
             letter,
             self.mode or "record",
-            reference=self._ref(letter) if reference is None else reference,
+            truth=self._ref(letter) if truth is None else truth,
             note=f"#{k + 1}" if k else "",
         )
 
@@ -122,11 +122,11 @@ class LoopViz:
             self._arm()
             self._label, self._run = label, self._run + 1
             if self.takes is None:
-                self.viz.begin(label, self.mode, reference=self._ref(label))
+                self.viz.begin(label, self.mode, truth=self._ref(label))
             else:  # --takes: each run against the take it reproduces
                 self._seen[label] = self._seen.get(label, 0) + 1
                 own = self.takes[self._run] if self._run < len(self.takes) else None
-                self.viz.begin(label, self.mode, reference=own, note=f"take #{self._seen[label]}")
+                self.viz.begin(label, self.mode, truth=own, note=f"take #{self._seen[label]}")
         p = self._active
         self.viz.step(
             t,

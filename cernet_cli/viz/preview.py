@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cernet_cli.viz.style import AXES, DISTURBED, FUTURE, OBSERVED, PAST, PREDICTED, REFERENCE
+from cernet_cli.viz.style import AXES, DISTURBED, FUTURE, OBSERVED, PAST, PREDICTED, TRUTH
 
 
 # --- a still picture of a saved recording, for where no viewer runs ---------------------------
@@ -105,7 +105,7 @@ def _draw_3d(ax3, rec: _Recording):
         if len(p):
             ax3.plot(p[:, 0], p[:, 1], p[:, 2], color=np.array(c) / 255, lw=2, label=lab)
     for entity, c, lab, ls in (
-        ("/world/reference", REFERENCE, "training trajectory", "--"),
+        ("/world/truth", TRUTH, "training trajectory", "--"),
         ("/world/future", FUTURE, "future (current C)", "-"),
         ("/world/past", PAST, "past reconstruction", "-"),
     ):

@@ -100,7 +100,7 @@ def test_model_predicting_outside_the_workspace_is_refused_before_the_arm_moves(
     cfg.write_text(json.dumps(meta))
     sent = []
     monkeypatch.setattr(SimBackend, "command", lambda self, t: sent.append(t))
-    line = one_line_error(invoke("generate", "--model", bad, "--letters", "a", "--reference", "builtin", "--out", tmp_path / "G"))
+    line = one_line_error(invoke("generate", "--model", bad, "--letters", "a", "--truth", "builtin", "--out", tmp_path / "G"))
     assert "outside the backend's workspace" in line and "Refusing to move" in line
     assert sent == []
 

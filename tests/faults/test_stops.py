@@ -185,7 +185,7 @@ def test_perturb_sigterm_keeps_finished_kinds(model_dir, tmp_path, monkeypatch):
         5,
         "--end",
         8,
-        "--reference",
+        "--truth",
         "auto",
         "--json",
         tmp_path / "p.json",

@@ -1,4 +1,4 @@
-"""No silent wrong reference (issue 13, item 5): a model remembers its training data by path and
+"""No silent wrong ground truth (issue 13, item 5): a model remembers its training data by path and
 content hash; gone or changed is an error that says so, never a quiet switch to the built-in letters."""
 
 import json
@@ -9,7 +9,7 @@ import pytest
 from conftest import invoke, one_line_error
 
 from cernet_cli.data.dataset import Dataset, DatasetError, content_hash, load_dataset, save_dataset
-from cernet_cli.data.reference import reference_for
+from cernet_cli.data.truth import truth_for
 from cernet_cli.model.memory import load_model
 
 pytestmark = pytest.mark.faults
@@ -22,8 +22,8 @@ def test_model_stores_path_and_hash(model_dir, data_file):
     assert not d["builtin"]
 
 
-def test_reference_is_the_training_data(model_dir, data_file):
-    ref = reference_for(load_model(model_dir))
+def test_truth_is_the_training_data(model_dir, data_file):
+    ref = truth_for(load_model(model_dir))
     np.testing.assert_array_equal(ref.trajectories, load_dataset(data_file).first_per_class().trajectories)
 
 
@@ -47,22 +47,22 @@ def test_changed_training_data_is_refused(model_dir, data_file, tmp_path):
 
     m = _moved(model_dir, data_file, tmp_path, change)
     with pytest.raises(DatasetError, match="has changed since"):
-        reference_for(load_model(m))
+        truth_for(load_model(m))
     line = one_line_error(invoke("generate", "--model", m, "--letters", "a", "--out", tmp_path / "G"))
-    assert "--reference" in line
+    assert "--truth" in line
 
 
 def test_missing_training_data_is_refused_not_replaced_by_builtin(model_dir, data_file, tmp_path):
-    # before: reference_for found no file and silently used the built-in alphabet
+    # before: truth_for found no file and silently used the built-in alphabet
     m = _moved(model_dir, data_file, tmp_path, lambda p: p.unlink())
     with pytest.raises(DatasetError, match="not on disk"):
-        reference_for(load_model(m))
+        truth_for(load_model(m))
     line = one_line_error(invoke("generate", "--model", m, "--letters", "a", "--out", tmp_path / "G"))
-    assert "--reference" in line
-    assert reference_for(load_model(m), "builtin").classes[:3] == list("abc")  # --reference still works
+    assert "--truth" in line
+    assert truth_for(load_model(m), "builtin").classes[:3] == list("abc")  # --truth still works
 
 
-def test_source_text_is_not_a_reference(model_dir, tmp_path):
+def test_source_text_is_not_a_truth_path(model_dir, tmp_path):
     """An older model that stored only a source text (no path): an error, not the built-in letters."""
     m = tmp_path / "m"
     shutil.copytree(model_dir, m)
@@ -71,7 +71,7 @@ def test_source_text_is_not_a_reference(model_dir, tmp_path):
     meta["data"] = {"source": "cernet record --backend sim", "n": 3}
     cfg.write_text(json.dumps(meta))
     with pytest.raises(DatasetError, match="no content hash"):
-        reference_for(load_model(m))
+        truth_for(load_model(m))
 
 
 def test_builtin_model_uses_builtin(tmp_path):
@@ -84,4 +84,4 @@ def test_builtin_model_uses_builtin(tmp_path):
         meta = {"data": d}
         classes = list("abc")
 
-    assert reference_for(M()).classes[:3] == list("abc")
+    assert truth_for(M()).classes[:3] == list("abc")
