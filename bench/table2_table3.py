@@ -114,7 +114,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(a.threads)
     from cernet_cli import constants as K
-    from cernet_cli.experiments.tables import evaluate
+    from cernet_cli.experiments.tables import EvaluateConfig, evaluate
     from cernet_cli.robot.registry import parse_options
     from cernet_cli.training.config import BPTTConfig, TrainConfig
     from cernet_cli.training.loop import train
@@ -149,10 +149,12 @@ def main(argv=None) -> int:
         "sim",
         parse_options(a.backend_opt),
         a.out / "report",
-        dmp=not a.no_dmp,
-        promp=a.promp,
+        EvaluateConfig(
+            dmp=not a.no_dmp,
+            promp=a.promp,
+            command="python bench/table2_table3.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        ),
         progress=lambda m: print("  " + m, flush=True),
-        command="python bench/table2_table3.py " + " ".join(argv if argv is not None else sys.argv[1:]),
     )
     res["bench_wall_s"] = round(time.perf_counter() - t0, 1)
     if a.json:

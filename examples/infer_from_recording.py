@@ -20,7 +20,7 @@ from cernet_cli.cli.infer import default_config, print_batch
 from cernet_cli.cli.train import config_for, projected_progress
 from cernet_cli.data.dataset import load_dataset
 from cernet_cli.data.truth import truth_for
-from cernet_cli.experiments.recognise import recognise, recorded_trials
+from cernet_cli.experiments.recognise import Scoring, recognise, recorded_trials
 from cernet_cli.experiments.record import record
 from cernet_cli.model.memory import load_model
 from cernet_cli.progress import StepProgress
@@ -59,7 +59,7 @@ with StepProgress("infer", trials.observed.shape[1], console, transient=True) as
         memory,
         trials,
         cfg,
-        truth=truth_for(memory, "auto"),
+        Scoring(truth=truth_for(memory, "auto")),
         calibration=calibration,
         progress=lambda done, total: bar.update(done),
     )

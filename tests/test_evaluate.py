@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cernet_cli.data.dataset import load_dataset, save_dataset
-from cernet_cli.experiments.tables import compare, evaluate, load_run
+from cernet_cli.experiments.tables import EvaluateConfig, compare, evaluate, load_run
 from cernet_cli.metrics.dtw import dtw_matrix, dtw_score
 from cernet_cli.report.markdown import Report, fmt_p, fmt_pm
 from cernet_cli.training.config import TrainConfig
@@ -235,7 +235,9 @@ def test_evaluate_goes_on_past_a_safety_stop_in_simulation_and_stops_on_a_robot(
 
     root, data, clean = tiny
     _wild_backends(monkeypatch, simulated=True)
-    res = evaluate([root / "runs" / "A"], str(data), "wild", out=tmp_path / "rep", dmp=False, perturb=False)
+    res = evaluate(
+        [root / "runs" / "A"], str(data), "wild", out=tmp_path / "rep", config=EvaluateConfig(dmp=False, perturb=False)
+    )
     (f,) = res["table3_sim"]["A"]["failed"]
     assert (f["seed"], f["letter"]) == (0, "e") and "left the workspace box" in f["reason"]
     D = np.array(res["table3_sim"]["A"]["dtw"])  # (seeds, letters, axes)
@@ -246,20 +248,27 @@ def test_evaluate_goes_on_past_a_safety_stop_in_simulation_and_stops_on_a_robot(
     assert "tripped a safety stop" in report and "left the workspace box" in report
     _wild_backends(monkeypatch, simulated=False)  # a real robot: the stop stays a stop
     with pytest.raises(GenerationAborted) as e:
-        evaluate([root / "runs" / "A"], str(data), "wild", out=tmp_path / "rep2", dmp=False, perturb=False)
+        evaluate([root / "runs" / "A"], str(data), "wild", out=tmp_path / "rep2", config=EvaluateConfig(dmp=False, perturb=False))
     assert isinstance(e.value.__cause__, SafetyStop)
 
 
-def test_evaluate_takes_an_evaluate_config_or_its_fields_as_keywords(monkeypatch):
+def test_evaluate_takes_its_settings_one_way_an_evaluate_config(monkeypatch):
+    import dataclasses
+
     import cernet_cli.experiments.tables as T
 
     seen = []
     monkeypatch.setattr(T, "_evaluate", lambda *a: seen.append(a) or {})
-    T.evaluate(["r"], "builtin", "sim", None, "out", dmp=False, perturb=False, command="cernet evaluate")
     want = T.EvaluateConfig(dmp=False, perturb=False, command="cernet evaluate")
     T.evaluate(["r"], "builtin", "sim", None, "out", config=want)
-    assert seen[0] == seen[1] and seen[0][5] == want and seen[0][5].promp is False and seen[0][5].dmp_weights is None
-    with pytest.raises(TypeError, match="either"):
-        T.evaluate(["r"], config=want, dmp=True)
-    with pytest.raises(TypeError, match="dmp_weight"):
-        T.evaluate(["r"], dmp_weight=3)  # a misspelt option is refused, as a keyword argument would be
+    T.evaluate(["r"], "builtin", "sim", None, "out")
+    assert seen[0][5] == want and seen[1][5] == T.EvaluateConfig()
+    with pytest.raises(TypeError):
+        T.evaluate(["r"], dmp=False)  # the keyword form is gone: a field is not a keyword of evaluate()
+    with pytest.raises(TypeError, match="EvaluateConfig"):
+        T.evaluate(["r"], config={"dmp": False})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        want.dmp = True  # checked once, when built: it does not change after
+    for bad, field in ((dict(dmp="no"), "dmp"), (dict(dmp_weights=0), "dmp_weights"), (dict(perturbation="x"), "perturbation")):
+        with pytest.raises(ValueError, match=field):
+            T.EvaluateConfig(**bad)

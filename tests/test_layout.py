@@ -188,7 +188,6 @@ def test_the_import_graph_sees_every_kind_of_import():
 # functions over 8 parameters allowed outside the CLI (settings travel as one object): the older
 # ones left, which only shrink (each with its ``**keywords`` counted)
 MANY_PARAMS_OK: set[tuple[str, str]] = {
-    ("cernet_cli/experiments/recognise.py", "recognise"),
     ("cernet_cli/model/bptt.py", "loss_and_grads"),
 }
 

@@ -359,7 +359,7 @@ def test_reachy_server_on_physics_the_sdk_sees_the_arm_sag_and_fall():
 # --- `cernet evaluate --backend mujoco`: the physics column of Table III -------------------------
 def test_evaluate_on_physics_adds_columns_beside_the_kinematic_one(tmp_path):
     from cernet_cli.data.dataset import load_dataset, save_dataset
-    from cernet_cli.experiments.tables import evaluate
+    from cernet_cli.experiments.tables import EvaluateConfig, evaluate
     from cernet_cli.metrics.recovery import Perturbation
     from cernet_cli.training.config import TrainConfig
     from cernet_cli.training.loop import train
@@ -372,8 +372,7 @@ def test_evaluate_on_physics_adds_columns_beside_the_kinematic_one(tmp_path):
         str(data),
         "mujoco",
         out=tmp_path / "rep",
-        dmp=False,
-        perturbation=Perturbation("push", 0.03, "x"),
+        config=EvaluateConfig(dmp=False, perturbation=Perturbation("push", 0.03, "x")),
     )
     ph = res["table3_physics"]
     assert ph["physics_backend"] == "mujoco" and ph["kinematic_backend"] == "sim"
@@ -387,5 +386,7 @@ def test_evaluate_on_physics_adds_columns_beside_the_kinematic_one(tmp_path):
     assert res["perturbation"]["perturbation"]["kind"] == "push"
     report = (tmp_path / "rep" / "report.md").read_text()
     assert "Table III on physics (mujoco)" in report and (tmp_path / "rep" / ph["figure"]).is_file()
-    sim = evaluate([tmp_path / "runs" / "A"], str(data), "sim", out=tmp_path / "rep_sim", dmp=False, perturb=False)
+    sim = evaluate(
+        [tmp_path / "runs" / "A"], str(data), "sim", out=tmp_path / "rep_sim", config=EvaluateConfig(dmp=False, perturb=False)
+    )
     assert sim["table3_physics"] is None  # the kinematic one alone: no extra column

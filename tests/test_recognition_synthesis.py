@@ -347,18 +347,22 @@ def test_the_velocity_weight_is_fitted_with_the_temperature(small, monkeypatch):
         p.unlink(missing_ok=True)
 
 
-def test_recognise_scoring_settings_and_keywords(small):
+def test_recognise_takes_its_scoring_one_way_a_scoring(small):
     from cernet_cli.experiments.recognise import Scoring, Trials, recognise
 
     _, mem, ds = small
     trials = Trials(ds.trajectories.astype(np.float64), list(ds.labels), "train")
     cal = Cal.Calibration(0.05)
     a = recognise(mem, trials, InferConfig(), Scoring(dtw=False, commit_at=0.9), calibration=cal)
-    b = recognise(mem, trials, InferConfig(), calibration=cal, dtw=False, commit_at=0.9)
-    assert a.dtw_nn is None and b.dtw_nn is None and a.stats["early"] == b.stats["early"]
+    assert a.dtw_nn is None and a.stats["early"]
+    with pytest.raises(TypeError):
+        recognise(mem, trials, InferConfig(), calibration=cal, dtw=False, commit_at=0.9)  # the keyword form is gone
+    for bad, field in ((dict(commit_at=1.5), "commit_at"), (dict(dtw="yes"), "dtw"), (dict(truth="builtin"), "truth")):
+        with pytest.raises(ValueError, match=field):
+            Scoring(**bad)  # checked once, when built
     assert a.summary()["temperature_curve"] == {"steps": [1], "temperature": [0.05]}
     with pytest.raises(TypeError):
-        recognise(mem, trials, InferConfig(), ds)  # a Dataset where Scoring goes (truth= is a keyword)
+        recognise(mem, trials, InferConfig(), ds)  # a Dataset where Scoring goes (a Scoring holds the truth)
     with pytest.raises(TypeError):
         recognise(mem, trials, InferConfig(), calibration=cal, refrence=ds)
 

@@ -92,6 +92,7 @@ def evaluate(
     Each run folder holds one preset (e.g. `cernet train --preset F --seeds 10 --out runs/F`);
     every seed generates every letter in closed loop (measured positions fed back).
     """
+    from cernet_cli.experiments.tables import EvaluateConfig
     from cernet_cli.experiments.tables import evaluate as evaluate_api
     from cernet_cli.metrics.recovery import Perturbation
     from cernet_cli.robot.registry import parse_options
@@ -116,13 +117,10 @@ def evaluate(
                 backend,
                 parse_options(backend_opt),
                 out,
-                dmp=dmp,
-                promp=promp,
-                dmp_weights=dmp_weights,
-                perturb=p is not None,
-                perturbation=p,
+                EvaluateConfig(
+                    dmp=dmp, promp=promp, dmp_weights=dmp_weights, perturb=p is not None, perturbation=p, command=command
+                ),
                 progress=progress,
-                command=command,
             )
         res["training_copies"] = copies
         show(res)

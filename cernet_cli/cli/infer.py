@@ -459,8 +459,8 @@ def _batch(
     verbose=False,
 ):
     from cernet_cli.data.dataset import DatasetError, load_dataset
+    from cernet_cli.experiments.recognise import Scoring, recognise, recorded_trials, simulated_trials
     from cernet_cli.experiments.recognise import person_draws as drawn
-    from cernet_cli.experiments.recognise import recognise, recorded_trials, simulated_trials
     from cernet_cli.robot.registry import make_backend, parse_options
 
     if from_file is not None and person_draws == "auto":  # recorded trials need no simulated person (replay, DTW only)
@@ -510,10 +510,8 @@ def _batch(
         mem,
         trials,
         cfg,
-        truth=ref,
-        dtw=dtw,
+        Scoring(truth=ref, dtw=dtw, commit_at=commit_at),
         calibration=calibration,
-        commit_at=commit_at,
         reporter=Reporter(console),
     )
     _replay(rerun, mem, rec, ref)

@@ -402,7 +402,7 @@ class _Demo:
 
     def recognise(self, mem):
         from cernet_cli.baselines.dtw_nn import evaluate as dtw_nn
-        from cernet_cli.experiments.recognise import recognise, simulated_trials
+        from cernet_cli.experiments.recognise import Scoring, recognise, simulated_trials
         from cernet_cli.inference.config import InferConfig
         from cernet_cli.robot.registry import make_backend
 
@@ -424,9 +424,8 @@ class _Demo:
                 mem,
                 trials,
                 icfg,
+                Scoring(truth=ds, dtw=False),
                 calibration=calibration,  # None: recognise looks again and says why it is uncalibrated
-                truth=ds,
-                dtw=False,
                 progress=lambda d, T: bar.update(d, info=f"{len(trial_labels)} trials, step {d}/{T}"),
             )
         with self.reporter.busy("recognition: DTW nearest-neighbour peer and figures"):

@@ -19,6 +19,7 @@ import numpy as np
 
 from cernet_cli.data.dataset import Dataset
 from cernet_cli.data.truth import truth_array, truth_for
+from cernet_cli.experiments.record import check_options
 from cernet_cli.inference.config import InferConfig, InferResult
 
 
@@ -148,13 +149,22 @@ def recorded_trials(ds: Dataset, source: str) -> Trials:
 @dataclass(frozen=True)
 class Scoring:
     """What ``recognise`` scores beside the recogniser: the DTW nearest-neighbour peer (``dtw``)
-    against ``templates`` (default: every training demonstration of the model, else
-    ``truth``), and with ``commit_at`` P the early decisions."""
+    against ``templates`` (default: every training take of the model, else ``truth``), and with
+    ``commit_at`` P (0 < P <= 1) the early decisions.  Checked once when built (a ValueError names
+    the field)."""
 
     truth: Dataset | None = None
     dtw: bool = True
     templates: Dataset | None = None
     commit_at: float | None = None
+
+    def __post_init__(self) -> None:
+        check_options(self, {"dtw": "bool"}, ValueError)
+        if self.commit_at is not None and (isinstance(self.commit_at, bool) or not 0 < self.commit_at <= 1):
+            raise ValueError(f"Scoring: commit_at must be in (0, 1] or None, got {self.commit_at!r}")
+        for name in ("truth", "templates"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), Dataset):
+                raise ValueError(f"Scoring: {name} must be a Dataset or None, got {type(getattr(self, name)).__name__}")
 
 
 def recognise(
@@ -166,11 +176,10 @@ def recognise(
     calibration=None,
     log=None,
     reporter=None,
-    **scoring_keywords,
 ) -> Recognition:
     """Recognise every trial (batched), score it when its labels are the model's classes, and run
-    the DTW nearest-neighbour peer on the same trials (``Scoring``; its fields may also be given as
-    keywords: ``truth=``, ``dtw=``, ``templates=``, ``commit_at=``).
+    the DTW nearest-neighbour peer on the same trials, as ``scoring`` (a ``Scoring``; None: its
+    defaults) says.
 
     Synthesis uses ``calibration`` (default: the one stored beside the checkpoint, fitted on the
     training data now if missing; ``rec.calibrated`` says whether one was used, and if not,
@@ -180,7 +189,6 @@ def recognise(
     ``reporter`` (a ``cernet_cli.progress.Reporter``): the calibration, the recognition (unless
     ``progress`` is given) and the DTW peer show their progress there."""
     from contextlib import nullcontext
-    from dataclasses import replace
 
     from cernet_cli.baselines.dtw_nn import evaluate as dtw_nn
     from cernet_cli.baselines.dtw_nn import training_templates
@@ -190,8 +198,8 @@ def recognise(
     from cernet_cli.metrics.recognition import summarise
 
     if scoring is not None and not isinstance(scoring, Scoring):
-        raise TypeError(f"recognise(): scoring must be a Scoring, got {type(scoring).__name__} (truth= is a keyword)")
-    sc = replace(scoring or Scoring(), **scoring_keywords)  # a TypeError names an unknown keyword
+        raise TypeError(f"recognise(): scoring must be a Scoring, got {type(scoring).__name__}")
+    sc = scoring if scoring is not None else Scoring()
     cfg = cfg or InferConfig()
     T = trials.observed.shape[1]
     if T > MAX_TRIAL_FACTOR * mem.steps:  # recognising (and DTW, quadratic in T) would run for hours

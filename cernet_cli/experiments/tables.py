@@ -23,7 +23,7 @@ seeds) and measures, for every preset:
 - a Markdown report (``report/markdown.py``) embedding them, and every number as a dict (``--json``).
 
 What is measured besides the tables (the peers, the perturbation, the figure letters) is an
-``EvaluateConfig``; ``evaluate``'s keywords are a convenience over it.
+``EvaluateConfig``, ``evaluate``'s one way in for them.
 
 Standard deviations are sample sd (ddof = 1) when there is more than one value.
 """
@@ -42,6 +42,7 @@ from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset
 from cernet_cli.data.truth import truth_array
 from cernet_cli.experiments.generate import generate
 from cernet_cli.experiments.physics import physics_columns, physics_report, wants_physics_columns
+from cernet_cli.experiments.record import check_options
 from cernet_cli.files import write_json
 from cernet_cli.metrics.dtw import dtw_matrix
 from cernet_cli.metrics.recovery import Perturbation
@@ -125,9 +126,10 @@ def _pick(runs: list[Run], multi: bool) -> Run | None:
     return max(cand, key=lambda r: r.params) if cand else None
 
 
-@dataclass
+@dataclass(frozen=True)
 class EvaluateConfig:
-    """What an evaluation measures besides Tables II and III (``evaluate``'s keyword options)."""
+    """What an evaluation measures besides Tables II and III (``evaluate``'s settings), checked
+    once when built (a ValueError names the field)."""
 
     dmp: bool = True  # the DMP peer
     promp: bool = False  # the ProMP peer
@@ -138,6 +140,16 @@ class EvaluateConfig:
     perturb_letter: str = PERTURB_LETTER
     command: str | None = None  # the command line the report shows
 
+    def __post_init__(self) -> None:
+        spec: dict = {"dmp": "bool", "promp": "bool", "perturb": "bool", "figure_letters": "str", "perturb_letter": "str"}
+        spec.update({"dmp_weights": ("int", None, 1)} if self.dmp_weights is not None else {})
+        spec.update({"command": "str"} if self.command is not None else {})
+        check_options(self, spec, ValueError)
+        if self.perturbation is not None and not isinstance(self.perturbation, Perturbation):
+            raise ValueError(
+                f"EvaluateConfig: perturbation must be a Perturbation or None, got {type(self.perturbation).__name__}"
+            )
+
 
 def evaluate(
     run_dirs,
@@ -147,19 +159,17 @@ def evaluate(
     out: str | Path = "reports/evaluate",
     config: EvaluateConfig | None = None,
     progress: Callable[[str], None] | None = None,
-    **options,
 ) -> dict:
     """Evaluate run folders (one preset each) on ``data`` through ``backend``; write the report.
 
-    ``config`` (an ``EvaluateConfig``) says what is measured besides the tables; its fields may
-    instead be given as keywords (``evaluate(runs, dmp=False, perturb=False)``), the convenience
-    over it.  Returns every number as a JSON-ready dict (``"report"`` is the Markdown path).
+    ``config`` (an ``EvaluateConfig``; None: its defaults) says what is measured besides the tables,
+    e.g. ``evaluate(runs, config=EvaluateConfig(dmp=False, perturb=False))``.  Returns every number as a JSON-ready dict (``"report"`` is the Markdown path).
     """
     from cernet_cli.compute import apply_threads
 
-    if config is not None and options:
-        raise TypeError("evaluate(config=...) takes the options in the config; give either an EvaluateConfig or keywords")
-    config = config or EvaluateConfig(**options)
+    if config is not None and not isinstance(config, EvaluateConfig):
+        raise TypeError(f"evaluate(): config must be an EvaluateConfig, got {type(config).__name__}")
+    config = config if config is not None else EvaluateConfig()
     apply_threads(0)  # per-step ops are tiny: one thread (see cernet_cli.compute)
     return _evaluate(run_dirs, data, backend, backend_opts, out, config, progress)
 
