@@ -31,7 +31,7 @@ from time_to_quality import recipe as named_recipe  # noqa: E402
 
 
 def recipe(name: str) -> dict:
-    """A RECIPES name of bench/time_to_quality.py, or train() keywords: lr=1.5e-2+alpha_decay=0.5+take_codes=1."""
+    """A RECIPES name of bench/time_to_quality.py, or train() keywords: lr=1.5e-2+alpha_decay_at=0.5+take_codes=1."""
     if "=" not in name:
         return named_recipe(name)
     kw: dict = {}
@@ -40,7 +40,7 @@ def recipe(name: str) -> dict:
         kw[k] = (
             v
             if k in ("schedule", "activation", "augment")
-            else (bool(int(v)) if k == "take_codes" else int(v) if k in ("warmup", "seed_offset") else float(v))
+            else (bool(int(v)) if k == "take_codes" else int(v) if k in ("warmup", "first_seed") else float(v))
         )
     return kw
 

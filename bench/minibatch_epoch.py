@@ -2,7 +2,7 @@
 
     python bench/minibatch_epoch.py [--shots 5] [--epochs 6] [--repeats 3] [--json out.json]
 
-Before the mini-batch change of docs/evaluation.md "The epoch's loss from its own batches", an epoch of mini-batches began with a loss-only pass over the whole set
+Before the mini-batch change of bench/results/training_recipe.md "The epoch's loss from its own batches", an epoch of mini-batches began with a loss-only pass over the whole set
 (best-so-far's loss); now the epoch's loss is the mean of its batches' losses and best-so-far keeps
 the weights the epoch started from.  This times, on PbDlib K-shot (from ../shared) with the
 several-take recipe's model and batch, an epoch as it is now and the same epoch plus the

@@ -1,7 +1,7 @@
-"""Cost of one reference-rule epoch against one BPTT epoch, measured in the same run (goal: <= 0.5x).
+"""Cost of one release-rule epoch against one BPTT epoch, measured in the same run (goal: <= 0.5x).
 
 Both train the same preset on the paper's Reachy letters for a few epochs through the public
-API (``cernet_cli.training.loop.train``, rule "bptt" vs "reference"), interleaved and
+API (``cernet_cli.training.loop.train``, rule "bptt" vs "release"), interleaved and
 repeated; the figure is the fastest repeat of each (seconds per epoch) and their ratio.
 
     OMP_NUM_THREADS=1 python bench/reference_epoch_cost.py --preset F --seeds 1 --epochs 20 --repeats 3
@@ -35,22 +35,22 @@ def main(argv=None) -> int:
     from cernet_cli.training.loop import train
 
     ds = import_raw_npy(PAPER_DATA)
-    best = {"bptt": float("inf"), "reference": float("inf")}
+    best = {"bptt": float("inf"), "release": float("inf")}
     for _ in range(a.repeats):
         for rule in best:
             t = time.perf_counter()
             config = from_options(rule, preset=a.preset, seeds=a.seeds, epochs=a.epochs, save_every=None, threads=a.threads)
             train(config, ds)
             best[rule] = min(best[rule], (time.perf_counter() - t) / a.epochs)
-    ratio = best["reference"] / best["bptt"]
+    ratio = best["release"] / best["bptt"]
     load = os.getloadavg()
     print(
         f"preset {a.preset}, {a.seeds} seed(s), {a.epochs} epochs x {a.repeats} repeats, {a.threads} thread(s), "
         f"load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
     )
     print(f"BPTT epoch      {best['bptt'] * 1e3:8.1f} ms")
-    print(f"reference epoch {best['reference'] * 1e3:8.1f} ms")
-    print(f"ratio reference / BPTT = {ratio:.2f}  (goal <= 0.5)")
+    print(f"release epoch   {best['release'] * 1e3:8.1f} ms")
+    print(f"ratio release / BPTT = {ratio:.2f}  (goal <= 0.5)")
     write_json(
         a.json,
         {

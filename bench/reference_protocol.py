@@ -5,7 +5,7 @@ Trains (one torch thread, sequentially) OUT/<tag>/<preset> run folders:
   bptt             --rule bptt (lr 3e-3, tanh), presets A-F, SEEDS x EPOCHS
   ref_base         reference, C and F, SEEDS x ABLATION_EPOCHS             (the ablations' baseline)
   ref_upper        ... F with --learn-upper-recurrent                       (C has no upper layer)
-  ref_nodecay      ... C and F with --no-alpha-decay
+  ref_nodecay      ... C and F with --no-alpha-x-decay
   ref_initdefault  ... C and F with --init default
   ref_tanh, ref_keepbest, ref_mean, ref_noclamp   ... --activation tanh, --keep best,
                    --mean-deltas, --no-clamp (the remaining switches)
@@ -44,7 +44,7 @@ PRESETS = "ABCDEF"
 ABLATIONS = {
     "ref_base": {},
     "ref_upper": {"learn_upper_recurrent": True},
-    "ref_nodecay": {"alpha_decay": False},
+    "ref_nodecay": {"alpha_x_decay": False},
     "ref_initdefault": {"init": "default"},
     "ref_tanh": {"activation": "tanh"},
     "ref_keepbest": {"keep": "best"},
@@ -100,7 +100,9 @@ def link_sweep(sweep: Path, out: Path) -> None:
     """OUT/<rule>/<preset> -> SWEEP/<preset>_<rule> (symlinks), the layout the evaluation reads."""
     for rule in ("reference", "bptt"):
         for p in PRESETS:
-            src, dst = (sweep / f"{p}_{rule}").resolve(), out / rule / p
+            names = (f"{p}_release", f"{p}_reference") if rule == "reference" else (f"{p}_{rule}",)  # older sweeps: _reference
+            src = next((sweep / n for n in names if (sweep / n).exists()), sweep / names[0]).resolve()
+            dst = out / rule / p
             if (src / "run.json").exists() and not dst.exists():
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 dst.symlink_to(src, target_is_directory=True)

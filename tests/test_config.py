@@ -47,7 +47,7 @@ SAMPLE = {
     "prefix_share": 0.5,
     "recover": False,
     "learn_upper_recurrent": True,
-    "alpha_decay": False,
+    "alpha_x_decay": False,
     "decay_end": 0.5,
     "init": "default",
     "mean_deltas": True,
@@ -74,7 +74,7 @@ def test_every_sweepable_option_is_a_grid_key_and_reaches_the_runs_config():
     opts = {k: v for k, v in all_options().items() if v[1].sweep}
     assert set(opts) == set(SAMPLE)  # a new field needs a sample here
     for key, (where, _) in opts.items():
-        rule = "reference" if where == "reference" else "bptt"
+        rule = "release" if where == "release" else "bptt"
         extra = {"nodes": "8:4", "tau": "2:4"} if key == "alpha" else {"nodes": "8:4"} if key == "tau" else {}
         extra.update({"nodes": "8:4"} if key == "lr_hidden" else {})
         grid = {"preset": "A", "rule": rule, "epochs": 2, **extra, key: [SAMPLE[key]]}
@@ -184,19 +184,30 @@ def test_the_api_refuses_the_same_values():
     for kw in ({"epochs": True}, {"epochs": 2.9}, {"seeds": 0}, {"lr": float("inf")}, {"preset": "Z"}, {"augment_copies": 10**8}):
         with pytest.raises(ConfigError):
             from_options("bptt", **{"preset": "A", **kw}).validate()
-    with pytest.raises(ConfigError, match="--rule reference"):
+    with pytest.raises(ConfigError, match="--rule release"):
         from_options("bptt", learn_upper_recurrent=True)
     with pytest.raises(ConfigError, match="--rule bptt"):
-        from_options("reference", lr=1e-3)
+        from_options("release", lr=1e-3)
 
 
-def test_old_spellings_are_accepted_with_a_warning():
-    with pytest.warns(DeprecationWarning, match="first_seed"):
-        c = from_options("bptt", seed_offset=4, seeds=2)
-    assert c.validate().seed_list() == [4, 5]
-    with pytest.warns(DeprecationWarning, match="alpha_decay_at"):
-        assert from_options("bptt", alpha_decay=0.5).rule.alpha_decay_at == 0.5
-    assert from_options("reference", alpha_decay=False).rule.alpha_decay is False  # the release's own switch
+@pytest.mark.parametrize(
+    "call, says",
+    [
+        (lambda: from_options("reference"), "rule 'reference' is now 'release' (--rule release)"),
+        (lambda: from_options("bptt", seed_offset=4), "seed_offset is now first_seed"),
+        (lambda: from_options("bptt", alpha_decay=0.5), "alpha_decay is now alpha_decay_at"),
+        (lambda: from_options("release", alpha_decay=False), "alpha_decay is now alpha_x_decay"),
+        (lambda: from_options("release", init="reference"), "init 'reference' is now 'release'"),
+        (lambda: S.expand_grid({"preset": "A", "rule": ["bptt", "reference"]}), "rule 'reference' is now 'release'"),
+        (lambda: S.expand_grid({"preset": "A", "rule": "release", "alpha_decay": [True, False]}), "is now alpha_x_decay"),
+        (lambda: S.expand_grid({"preset": "A", "rule": ["bptt", "release"], "alpha_decay": 0.5}), "alpha_decay_at (--rule bptt)"),
+        (lambda: S.expand_grid({"preset": "A", "seed_offset": 2}), "seed_offset is now first_seed"),
+    ],
+)
+def test_the_api_and_a_grid_refuse_an_old_spelling_naming_the_new_one(call, says):
+    with pytest.raises(ConfigError) as e:
+        call()
+    assert says in str(e.value) and "\n" not in str(e.value)
 
 
 def test_auto_is_resolved_from_the_recipe_only_where_not_set(monkeypatch):
@@ -208,7 +219,7 @@ def test_auto_is_resolved_from_the_recipe_only_where_not_set(monkeypatch):
     assert (bare.preset, bare.seeds, bare.epochs, bare.rule.lr) == ("C", 1, 2000, 1.5e-2)  # one take per class
     assert resolve(TrainConfig(epochs=30), ds).rule.lr == 3e-3  # explicit epochs keep the paper's rate
     monkeypatch.setattr(
-        recipe, "auto_recipe", lambda ds: {"preset": "B", "schedule": "cosine", "lr": 5e-3, "epochs": 40, "alpha_decay": 0.8}
+        recipe, "auto_recipe", lambda ds: {"preset": "B", "schedule": "cosine", "lr": 5e-3, "epochs": 40, "alpha_decay_at": 0.8}
     )
     c = resolve(TrainConfig(preset="C", rule=BPTTConfig(schedule="constant")), ds)
     assert (c.preset, c.epochs, c.rule.lr, c.rule.schedule, c.rule.alpha_decay_at) == ("C", 40, 5e-3, "constant", 0.8)
@@ -261,37 +272,58 @@ def test_cli_resume_reloads_the_saved_config(tmp_path):
     assert run["epochs"] == 5 and run["resumed_from"] == 2 and run["config"]["rule"]["schedule"] == "cosine"
 
 
-def test_the_release_rule_is_called_release_and_the_old_name_still_works(tmp_path):
+def test_the_release_rule_is_called_release_in_its_files_and_folders(tmp_path):
     assert isinstance(from_options("release").rule, ReleaseConfig)
-    assert {s.rule for s in S.expand_grid({"preset": "A", "rule": ["release", "bptt"]})} == {"reference", "bptt"}
+    assert {s.rule for s in S.expand_grid({"preset": "A", "rule": ["release", "bptt"]})} == {"release", "bptt"}
+    common = ["--preset", "A", "--epochs", "1", "--threads", "1"]
+    r = runner.invoke(app, ["train", "--rule", "release", *common, "--save-every", "1", "--out", str(tmp_path / "r")])
+    assert r.exit_code == 0, r.output
+    run = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert run["config"]["rule"]["name"] == "release" and run["rule"] == "release" and "release" in run
+    assert json.loads((tmp_path / "r" / "seed_00.json").read_text())["training"]["rule"] == "release"
     r = runner.invoke(
-        app, ["train", "--rule", "release", "--preset", "A", "--epochs", "1", "--threads", "1", "--out", str(tmp_path / "r")]
+        app, ["sweep", "--rule", "bptt,release", *common[:-2], "--seeds", "1", "--engine", "local", "--out", str(tmp_path / "s")]
     )
     assert r.exit_code == 0, r.output
-    assert json.loads((tmp_path / "r" / "run.json").read_text())["config"]["rule"]["name"] == "reference"
+    assert {p.name for p in (tmp_path / "s").iterdir() if p.is_dir()} == {"A_bptt", "A_release"}
+    sweep = json.loads((tmp_path / "s" / "sweep.json").read_text())
+    assert {n: r["rule"] for n, r in sweep["runs"].items()} == {"A_bptt": "bptt", "A_release": "release"}
 
 
-def test_the_cli_says_one_line_for_an_old_spelling_and_cernet_itself_uses_the_new_names(tmp_path):
-    """--rule reference / --recipe reference still work, with one yellow line naming the new
-    spelling (as the API's DeprecationWarning does); cernet's own calls (the CLI's train, the
-    sweep's runs) pass the new names, so no DeprecationWarning comes from them."""
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["train", "--rule", "reference"], "error: rule 'reference' is now 'release' (--rule release)"),
+        (["train", "--rule", "release", "--no-alpha-decay"], "error: --no-alpha-decay is now --no-alpha-x-decay"),
+        (["train", "--rule", "release", "--alpha-decay"], "error: --alpha-decay is now --alpha-x-decay"),
+        (["train", "--rule", "release", "--init", "reference"], "error: init 'reference' is now 'release'"),
+        (["sweep", "--rule", "bptt,reference", "--engine", "local"], "error: rule 'reference' is now 'release' (--rule release)"),
+        (
+            ["sweep", "--rule", "release", "--set", "alpha_decay=false", "--engine", "local"],
+            "error: alpha_decay is now alpha_x_decay",
+        ),
+        (["sweep", "--set", "seed_offset=3", "--engine", "local"], "error: seed_offset is now first_seed"),
+    ],
+)
+def test_the_cli_refuses_an_old_spelling_in_one_line_naming_the_new_one(tmp_path, args, says):
+    """An old spelling (an option's value, a flag, a --set key) is refused before anything starts:
+    one line naming the new spelling, exit 2, no folder made, no warning."""
     import warnings
 
-    line = "--rule reference is now --rule release (the old name goes in the next version)"
-    common = ["--preset", "A", "--epochs", "1"]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        r = runner.invoke(app, ["train", "--rule", "reference", *common, "--threads", "1", "--out", str(tmp_path / "r")])
-        assert r.exit_code == 0, r.output
-        assert [x for x in r.output.splitlines() if "is now" in x] == [line]
-        assert json.loads((tmp_path / "r" / "run.json").read_text())["config"]["rule"]["name"] == "reference"
-        r = runner.invoke(
-            app, ["sweep", "--rule", "bptt,reference", *common, "--seeds", "1", "--engine", "local", "--out", str(tmp_path / "s")]
-        )
-        assert r.exit_code == 0, r.output
-        assert [x for x in r.output.splitlines() if "is now" in x] == [line]
-        assert {p.name for p in (tmp_path / "s").iterdir() if p.is_dir()} == {"A_bptt", "A_reference"}  # as before
-    assert [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)] == []
+        r = runner.invoke(app, [*args, "--preset", "A", "--epochs", "1", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2, r.output
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert lines == [lines[0]] and lines[0].startswith(says), r.stderr
+    assert not (tmp_path / "o").exists() and not [w for w in caught if issubclass(w.category, DeprecationWarning)]
+
+
+def test_an_old_spelling_in_a_grid_file_is_refused_naming_the_new_one(tmp_path):
+    (tmp_path / "g.toml").write_text('preset = "A"\nrule = "release"\nalpha_decay = [true, false]\n')
+    r = runner.invoke(app, ["sweep", "--grid", str(tmp_path / "g.toml"), "--engine", "local", "--out", str(tmp_path / "sw")])
+    assert r.exit_code == 2 and r.stderr.strip() == "error: alpha_decay is now alpha_x_decay", r.output
+    assert not (tmp_path / "sw").exists()
 
 
 def test_train_takes_the_config_whole_and_the_cli_resolves_it_once(tmp_path, monkeypatch):
@@ -348,7 +380,7 @@ def test_a_sweep_run_holds_its_train_config():
     specs = S.expand_grid({"preset": "A", "rule": ["bptt", "release"], "lr": [1e-2], "keep": ["best"], "epochs": 3})
     by = {s.rule: s.config for s in specs}
     assert isinstance(by["bptt"], TrainConfig) and by["bptt"].rule.lr == 1e-2 and by["bptt"].epochs == 3
-    assert isinstance(by["reference"].rule, ReleaseConfig) and by["reference"].rule.keep == "best"
+    assert isinstance(by["release"].rule, ReleaseConfig) and by["release"].rule.keep == "best"
     assert not hasattr(S.RunSpec, "train_kwargs")
 
 

@@ -101,7 +101,7 @@ def test_recorded_file_flow_is_calibrated(recorded, tmp_path):
 
 
 def test_reference_rule_flow_is_calibrated(recorded, tmp_path):
-    m = train(recorded, tmp_path / "m", "--rule", "reference")
+    m = train(recorded, tmp_path / "m", "--rule", "release")
     d = load_model(m).meta["data"]
     assert d["path"] == str(recorded.resolve()) and d["sha256"]
     s, out = infer(m, tmp_path, "--from", recorded)

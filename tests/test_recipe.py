@@ -39,11 +39,11 @@ def test_several_takes_learn_a_vector_per_take_a_prefix_loss_and_mini_batches_wh
     # PbDlib 3-shot's size: full batch, 12,000 epochs, the rate held until the feedback is 0, half the loss on prefixes
     assert (three["schedule"], three["epochs"], three.get("batch"), three["prefix_share"]) == ("hold", 12000, None, 0.5)
     # full batches: the feedback falls to 0 at half the epochs, at the rate of one take a class
-    assert (three["alpha_decay"], three["lr"]) == (0.5, 1.5e-2)
+    assert (three["alpha_decay_at"], three["lr"]) == (0.5, 1.5e-2)
     # 5-shot's: a full batch would leave 7,200 steps, so mini-batches of 39, fewer (costlier) epochs, half on
     # prefixes too, at a higher rate with the feedback at 0 from a quarter of the epochs
     assert (five["schedule"], five["epochs"], five["batch"], five["prefix_share"]) == ("hold", 5500, BATCH, 0.5)
-    assert (BATCH, five["lr"], five["alpha_decay"]) == (39, 2e-2, 0.25)
+    assert (BATCH, five["lr"], five["alpha_decay_at"]) == (39, 2e-2, 0.25)
     ten = auto_recipe(takes(10, 26, 100))  # twice the takes: half the epochs
     assert (ten["schedule"], ten["batch"], ten["epochs"], ten["prefix_share"], ten["lr"]) == ("hold", BATCH, 2800, 0.5, 2e-2)
     assert auto_recipe(takes(4, 26, 100))["epochs"] == 9000 and "batch" not in auto_recipe(takes(4, 26, 100))

@@ -1,4 +1,4 @@
-"""The reference rule (the released training regime, the facts in cernet_cli/training/rules/release.py) against hand computations."""
+"""The release rule (the released training regime, the facts in cernet_cli/training/rules/release.py) against hand computations."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import torch
 
 from cernet_cli.model.network import CERNet, ModelConfig
 from cernet_cli.training.config import ReleaseConfig
-from cernet_cli.training.rules.release import ReferenceRule, clip_deltas, group_lrs, local_pass, reference_init
+from cernet_cli.training.rules.release import ReleaseRule, clip_deltas, group_lrs, local_pass, release_init
 from cernet_cli.training.schedules import alpha_x_at, decay_end_epoch
 
 SLOPE = 0.01
@@ -130,15 +130,15 @@ def test_learning_rates_per_group():
 
 
 @torch.no_grad()
-def test_reference_init_scale_and_seeding():
+def test_release_init_scale_and_seeding():
     cfg = ModelConfig.from_preset("F")
-    net = reference_init(cfg, [3, 4])
+    net = release_init(cfg, [3, 4])
     assert float(net.W_r[0][0].std()) == pytest.approx(1 / (10 * 250), rel=0.05)
     assert float(net.W_hh[1][0].std()) == pytest.approx(1 / (10 * 70), rel=0.1)  # the lower layer's size
     assert float(net.W_o[0].std()) == pytest.approx(1 / (10 * 250), rel=0.3)
     assert float(net.W_c[0].std()) == pytest.approx(1 / (10 * 26), rel=0.2)
     assert float(net.b_r[0][0].std()) == pytest.approx(0.01, rel=0.2)
-    alone = reference_init(cfg, [4])
+    alone = release_init(cfg, [4])
     for p, q in zip(net.parameters(), alone.parameters()):
         torch.testing.assert_close(p[1], q[0])
     assert not torch.equal(net.W_r[0][0], net.W_r[0][1])
@@ -148,7 +148,7 @@ def test_one_update_is_clipped_adam():
     net = small_net()
     C, y = torch.eye(2, dtype=torch.float64)[None], torch.randn(1, 2, 3, 2, dtype=torch.float64) * 2
     before = {k: v.detach().clone() for k, v in net.named_parameters()}
-    rule = ReferenceRule(net, C, y, epochs=10)
+    rule = ReleaseRule(net, C, y, epochs=10)
     out = local_pass(net, C, y, rule.alpha_x(0))
     norm = float(torch.sqrt(sum((v**2).sum() for v in out.deltas.values())))
     assert norm > 1.0  # so the clipping acts
@@ -171,10 +171,10 @@ def test_clip_is_per_network():
 @pytest.mark.parametrize("learn_upper", [False, True])
 def test_upper_recurrent_weights_learn_only_when_asked(learn_upper):
     cfg = ModelConfig([6, 4, 3], [2.0, 4.0, 8.0], [1e-2, 5e-4, 5e-6], n_classes=2, output_dim=2, activation="leaky_relu")
-    net = reference_init(cfg, [0, 1])
+    net = release_init(cfg, [0, 1])
     W1, W2, W0 = (net.W_r[i].detach().clone() for i in (1, 2, 0))
     C, y = torch.eye(2)[None], torch.randn(1, 2, 5, 2)
-    rule = ReferenceRule(net, C, y, epochs=5, rc=ReleaseConfig(learn_upper_recurrent=learn_upper))
+    rule = ReleaseRule(net, C, y, epochs=5, rc=ReleaseConfig(learn_upper_recurrent=learn_upper))
     for e in range(5):
         rule.epoch(e)
     assert not torch.equal(net.W_r[0], W0)
@@ -257,7 +257,7 @@ def test_engine_takes_the_released_step_on_raw_c():
     assert float((eng.C - C0).abs().max()) > 1e-4  # the step did move C
 
 
-# --- `cernet train --rule reference`: the API and the CLI switches ---------------------------------
+# --- `cernet train --rule release`: the API and the CLI switches -----------------------------------
 def toy_data(tmp_path, K=3, T=25):
     from cernet_cli.data.dataset import Dataset, save_dataset
 
@@ -310,57 +310,57 @@ def weights(out, seed):
     return {k: v.detach()[0] for k, v in net.named_parameters()}, meta
 
 
-def test_cli_reference_run_reports_both_losses_and_freezes_upper_w_r(tmp_path):
+def test_cli_release_run_reports_both_losses_and_freezes_upper_w_r(tmp_path):
     import json
 
-    r, out = cli_train(tmp_path, "ref", "--rule", "reference", "--first-seed", "1")
+    r, out = cli_train(tmp_path, "ref", "--rule", "release", "--first-seed", "1")
     assert r.exit_code == 0, r.output
     s = json.loads((out / "summary.json").read_text())
-    assert s["rule"] == "reference" and s["activation"] == "leaky_relu" and [x["seed"] for x in s["seeds"]] == [1, 2]
+    assert s["rule"] == "release" and s["activation"] == "leaky_relu" and [x["seed"] for x in s["seeds"]] == [1, 2]
     for row in s["seeds"]:
         assert 0 < row["min_loss"] < row["min_loss_released"]  # ours: 0.5 eps^2 (+ tiny alpha terms)
     W, meta = weights(out, 2)
     assert len(meta["loss_history_released"]) == 4 and meta["training"]["kept"] == "last"
     assert meta["training"]["alpha_x_zero_at_epoch"] == 3  # round(0.8 * 4)
-    init = reference_init(ModelConfig.from_preset("D", activation="leaky_relu", n_classes=3), [2])
+    init = release_init(ModelConfig.from_preset("D", activation="leaky_relu", n_classes=3), [2])
     assert torch.equal(W["W_r.1"], init.W_r[1].detach()[0]) and torch.equal(W["W_r.2"], init.W_r[2].detach()[0])
     assert not torch.equal(W["W_r.0"], init.W_r[0].detach()[0])
     assert not torch.equal(W["W_hh.1"], init.W_hh[1].detach()[0])  # upper W_hh, b_r, W_c do learn
-    r, out = cli_train(tmp_path, "upper", "--rule", "reference", "--first-seed", "1", "--learn-upper-recurrent")
+    r, out = cli_train(tmp_path, "upper", "--rule", "release", "--first-seed", "1", "--learn-upper-recurrent")
     assert r.exit_code == 0, r.output
     W, _ = weights(out, 2)
     assert not torch.equal(W["W_r.1"], init.W_r[1].detach()[0])
 
 
-def test_cli_reference_switches_switch(tmp_path):
+def test_cli_release_switches_switch(tmp_path):
     import json
 
     from cernet_cli.training.parts import init_ensemble
 
     cfg = ModelConfig.from_preset("D", activation="leaky_relu", n_classes=3)
     # --keep best after one epoch keeps the initial weights: which init is visible
-    for init, make in (("reference", reference_init), ("default", init_ensemble)):
-        r, out = cli_train(tmp_path, f"init_{init}", "--rule", "reference", "--init", init, "--keep", "best", epochs=1, seeds=1)
+    for init, make in (("release", release_init), ("default", init_ensemble)):
+        r, out = cli_train(tmp_path, f"init_{init}", "--rule", "release", "--init", init, "--keep", "best", epochs=1, seeds=1)
         assert r.exit_code == 0, r.output
         W, _ = weights(out, 0)
         torch.testing.assert_close(W["W_o"], make(cfg, [0]).W_o.detach()[0])
-    r, out = cli_train(tmp_path, "last", "--rule", "reference", "--keep", "last", epochs=1, seeds=1)
+    r, out = cli_train(tmp_path, "last", "--rule", "release", "--keep", "last", epochs=1, seeds=1)
     W, _ = weights(out, 0)
-    assert not torch.equal(W["W_o"], reference_init(cfg, [0]).W_o.detach()[0])
+    assert not torch.equal(W["W_o"], release_init(cfg, [0]).W_o.detach()[0])
     hist, W = {}, {}
     for name, args in (
         ("base", []),
-        ("nodecay", ["--no-alpha-decay"]),
+        ("nodecay", ["--no-alpha-x-decay"]),
         ("mean", ["--mean-deltas"]),
         ("noclamp", ["--no-clamp", "--alpha-h", "0.5"]),
     ):
-        r, out = cli_train(tmp_path, name, "--rule", "reference", *args, epochs=6, seeds=1)
+        r, out = cli_train(tmp_path, name, "--rule", "release", *args, epochs=6, seeds=1)
         assert r.exit_code == 0, r.output
         s = json.loads((out / "run.json").read_text())
         W[name], meta = weights(out, 0)
         hist[name] = meta["loss_history_released"]
-        assert s["reference"]["alpha_decay"] is (name != "nodecay")
-        assert s["reference"]["mean_deltas"] is (name == "mean")
+        assert s["release"]["alpha_x_decay"] is (name != "nodecay")
+        assert s["release"]["mean_deltas"] is (name == "mean")
     assert hist["nodecay"][:1] == hist["base"][:1] and hist["nodecay"][-1] != hist["base"][-1]
     # Adam is nearly blind to the deltas' scale: averaging changes the steps only through Adam's eps
     assert not torch.equal(W["mean"]["W_o"], W["base"]["W_o"])
@@ -369,10 +369,10 @@ def test_cli_reference_switches_switch(tmp_path):
 
 def test_cli_options_of_one_rule_are_refused_by_the_other(tmp_path):
     r, _ = cli_train(tmp_path, "a", "--learn-upper-recurrent", epochs=1, seeds=1)
-    assert r.exit_code != 0 and "--rule reference" in r.output
+    assert r.exit_code != 0 and "--rule release" in r.output
     r, _ = cli_train(tmp_path, "b", "--keep", "last", epochs=1, seeds=1)
     assert r.exit_code != 0
-    r, _ = cli_train(tmp_path, "c", "--rule", "reference", "--lr", "1e-3", epochs=1, seeds=1)
+    r, _ = cli_train(tmp_path, "c", "--rule", "release", "--lr", "1e-3", epochs=1, seeds=1)
     assert r.exit_code != 0 and "--rule bptt" in r.output
     r, out = cli_train(tmp_path, "d", epochs=2, seeds=1)  # the default rule is still BPTT
     assert r.exit_code == 0, r.output
@@ -382,7 +382,7 @@ def test_cli_options_of_one_rule_are_refused_by_the_other(tmp_path):
     assert s["activation"] == "tanh" and s["lr"] == 3e-3 and "rule" not in s
 
 
-def test_api_interrupt_writes_the_reference_checkpoints(tmp_path):
+def test_api_interrupt_writes_the_release_checkpoints(tmp_path):
     import json
 
     from cernet_cli.training.config import ReleaseConfig, TrainConfig
@@ -408,7 +408,7 @@ def test_cli_infer_settings_release_runs_the_local_rule(tmp_path):
 
     from cernet_cli.cli import app
 
-    r, out = cli_train(tmp_path, "model", "--rule", "reference", epochs=3, seeds=1)
+    r, out = cli_train(tmp_path, "model", "--rule", "release", epochs=3, seeds=1)
     assert r.exit_code == 0, r.output
     runner = CliRunner()
     res = {}

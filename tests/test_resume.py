@@ -49,9 +49,9 @@ def stop_at(epoch: int, exc: BaseException):
     return progress
 
 
-CASES = {  # rule -> train() keywords: bptt with a schedule (state in the epoch), reference on a 3-layer net
-    "bptt": dict(preset="A", rule="bptt", lr=1e-2, schedule="cosine", warmup=3, alpha_decay=0.5),
-    "reference": dict(preset="D", rule="reference"),
+CASES = {  # rule -> train() keywords: bptt with a schedule (state in the epoch), release on a 3-layer net
+    "bptt": dict(preset="A", rule="bptt", lr=1e-2, schedule="cosine", warmup=3, alpha_decay_at=0.5),
+    "release": dict(preset="D", rule="release"),
 }
 
 
@@ -124,7 +124,7 @@ def test_cli_train_resume(tmp_path, data):
 
 
 def test_sweep_goes_on_with_an_unfinished_run_from_its_checkpoint(tmp_path, data):
-    specs = S.expand_grid({"preset": "A", "seeds": 2, "epochs": 10, "rule": ["bptt", "reference"]})
+    specs = S.expand_grid({"preset": "A", "seeds": 2, "epochs": 10, "rule": ["bptt", "release"]})
     straight = S.run_sweep(specs, tmp_path / "straight", data, engine="local", save_every=4)
     assert straight.counts()["done"] == 2
     cut = tmp_path / "cut"

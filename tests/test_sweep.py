@@ -29,11 +29,11 @@ def _grid(**kw):
 
 
 def test_grid_from_flags_is_the_product_and_drops_options_of_the_other_rule():
-    specs = S.expand_grid({"preset": ["a", "D"], "rule": ["bptt", "reference"], "lr": [1e-2, 3e-3], "seeds": 3})
+    specs = S.expand_grid({"preset": ["a", "D"], "rule": ["bptt", "release"], "lr": [1e-2, 3e-3], "seeds": 3})
     names = sorted(s.name for s in specs)
-    # bptt: 2 presets x 2 lr; reference ignores lr, so one run per preset (no duplicates)
-    assert names == ["A_bptt_lr0.003", "A_bptt_lr0.01", "A_reference", "D_bptt_lr0.003", "D_bptt_lr0.01", "D_reference"]
-    ref = next(s for s in specs if s.name == "A_reference")
+    # bptt: 2 presets x 2 lr; release ignores lr, so one run per preset (no duplicates)
+    assert names == ["A_bptt_lr0.003", "A_bptt_lr0.01", "A_release", "D_bptt_lr0.003", "D_bptt_lr0.01", "D_release"]
+    ref = next(s for s in specs if s.name == "A_release")
     assert "lr" not in ref.options and ref.seeds == 3
     assert ref.config.rule.keep == "last"
     assert next(s for s in specs if s.name == "D_bptt_lr0.003").config.rule.lr == 3e-3
@@ -285,3 +285,19 @@ def test_a_local_sweep_trains_each_run_on_the_free_cores(tmp_path, data, monkeyp
         assert res.counts()["done"] == 1 and kernels.member_threads() == 2
     finally:
         kernels.set_member_threads(1)
+
+
+def test_a_sweep_of_fewer_presets_into_the_same_folder_keeps_listing_the_earlier_runs(tmp_path, data):
+    """sweep.json lists every run of its folder: a second sweep of a subset (A,D then D) updates
+    its own runs and keeps the others, so --status (and bench/paper_protocol.py) still sees them."""
+    out = tmp_path / "sw"
+    first = S.run_sweep(S.expand_grid(_grid(preset=["A", "D"], seeds=1, epochs=2)), out, data, engine="local")
+    assert first.counts()["done"] == 2
+    again = S.run_sweep(S.expand_grid(_grid(preset="D", seeds=1, epochs=3)), out, data, engine="local")
+    assert set(again.runs) == {"D_bptt"} and again.runs["D_bptt"]["status"] == "done"  # D again (3 epochs)
+    runs = json.loads((out / "sweep.json").read_text())["runs"]
+    assert set(runs) == {"A_bptt", "D_bptt"} and runs["A_bptt"]["status"] == "done" and runs["D_bptt"]["epochs"] == 3
+    st = S.sweep_status(out)
+    assert {r["run"]: (r["state"], r["epochs"]) for r in st["runs"]} == {"A_bptt": ("finished", 2), "D_bptt": ("finished", 3)}
+    r = runner.invoke(app, ["sweep", "--status", str(out)])
+    assert r.exit_code == 0 and "2 finished" in " ".join(r.output.split()) and "A_bptt" in r.output, r.output

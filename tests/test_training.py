@@ -131,9 +131,9 @@ def test_the_rules_live_in_training_rules_one_file_each_and_train_in_the_loop():
     import cernet_cli
     from cernet_cli.training import loop
     from cernet_cli.training.rules.bptt import BPTTRule
-    from cernet_cli.training.rules.release import ReferenceRule, ReleaseRun
+    from cernet_cli.training.rules.release import ReleaseRule, ReleaseRun
 
-    assert cernet_cli.train is loop.train and all(hasattr(c, "epoch") for c in (BPTTRule, ReleaseRun, ReferenceRule))
+    assert cernet_cli.train is loop.train and all(hasattr(c, "epoch") for c in (BPTTRule, ReleaseRun, ReleaseRule))
     for old in ("bptt_adam", "release", "release_run"):  # their old homes are gone, no re-export
         with pytest.raises(ImportError):
             importlib.import_module(f"cernet_cli.training.{old}")

@@ -133,21 +133,6 @@ def letters_or_all(mem, letters: str | None) -> list[str]:
     return labels
 
 
-def new_spelling(option: str, value: str) -> str:
-    """``value`` of ``option`` as named now: an old spelling the user typed (``--rule reference``)
-    gives its new name (``release``) and one yellow line saying so; it still works, as the API's old
-    keywords do (with a DeprecationWarning).  Any other value comes back as given."""
-    from cernet_cli.training.config import OLD_NAMES
-
-    new = OLD_NAMES.get(str(value).strip().lower())
-    if new is None:
-        return value
-    console.print(
-        f"[yellow]{option} {escape(str(value))} is now {option} {new} (the old name goes in the next version)[/]", soft_wrap=True
-    )
-    return new
-
-
 def refuse_renamed(given: dict) -> None:
     """One line naming the new spelling when a renamed option was given by its old one: ``given``
     maps each old spelling to (its new spelling, the value typed or None), e.g.

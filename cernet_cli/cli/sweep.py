@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 from rich.markup import escape
 
-from cernet_cli.cli.common import JsonOpt, check_output_dir, console, friendly_errors, new_spelling, write_json
+from cernet_cli.cli.common import JsonOpt, check_output_dir, console, friendly_errors, write_json
 from cernet_cli.progress import StepProgress
 
 
@@ -71,7 +71,7 @@ def sweep(
         typer.Option(
             "--set",
             "-s",
-            help="Any train option as an axis, KEY=V1,V2 (repeatable): truncate=10,20, schedule=cosine, augment=human, activation=tanh,leaky_relu, alpha_decay=true,false ...",
+            help="Any train option as an axis, KEY=V1,V2 (repeatable): truncate=10,20, schedule=cosine, augment=human, activation=tanh,leaky_relu, alpha_x_decay=true,false ...",
         ),
     ] = None,
     data: Annotated[
@@ -136,8 +136,6 @@ def sweep(
         return
     with friendly_errors():
         check_output_dir(out)  # before the work: a folder (a device, FIFO or file is refused)
-        if rule is not None:
-            rule = ",".join(new_spelling("--rule", r) for r in rule.split(","))
         flags = {"preset": preset, "rule": rule, "lr": lr, "seeds": seeds, "first_seed": first_seed, "epochs": epochs}
         grid, settings = build_grid(grid_file, flags, set_ or [])
         specs = expand_grid(grid)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import enum
 import inspect
 import re
 from pathlib import Path
@@ -16,7 +15,6 @@ from cernet_cli.cli.common import (
     ThreadsOpt,
     console,
     friendly_errors,
-    new_spelling,
     resolve_device,
     run_folder,
     stopped_exit,
@@ -65,15 +63,9 @@ def projected_progress(bar: StepProgress, epochs: int, scalable: bool = False):
     return progress
 
 
-class Rule(str, enum.Enum):
-    bptt = "bptt"
-    release = "release"
-    reference = "reference"  # the release's old name
-
-
 METAVAR = {"int": "INTEGER", "float": "FLOAT", "ints": "LIST", "floats": "LIST", "level": "LEVEL", "str": "TEXT"}
 FROM_DATA = "chosen from the data"  # the help's default of an option training.recipe.auto_recipe fills
-# the options the recipe fills (its keys; alpha_decay is the bptt rule's alpha_decay_at), and the defaults
+# the options the recipe fills (its keys), and the defaults
 # of those it does not fill where the config's None means something (training.config.FALLBACK, resolve)
 RECIPE_FIELDS = ("preset", "nodes", "tau", "alpha", "epochs", "lr", "schedule", "alpha_decay_at", "take_codes", "batch")
 RECIPE_FIELDS += ("prefix_loss", "prefix_share")
@@ -140,7 +132,9 @@ def config_options() -> list[inspect.Parameter]:
     return params
 
 
-def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, device, json_out, calibrate, **given):
+def _command(
+    ctx: typer.Context, paper, rule, out, overwrite, resume, threads, device, json_out, calibrate, old_alpha_decay, **given
+):
     """Train CERNet: by BPTT on Eq. 7 (Adam, clipping 1.0, lowest-loss epoch kept), or by the
     authors' released regime (--rule release: local deltas, last epoch kept).
 
@@ -150,12 +144,12 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     --tau 10 --alpha 1e-2; a --preset or --nodes given replaces it), a learnt class vector per take (--take-codes),
     --alpha-decay-at 0.5, --schedule hold, half the loss weighting the first steps most (--prefix-loss
     --prefix-share 0.5: recognition scores prefixes; --no-prefix-loss regenerates whole takes more
-    faithfully), and 93.6M / (takes x steps) full-batch epochs rounded to 100 (at most 12,000; PbDlib
-    3-shot 12,000, ~14 min on one core); where that is under 9,000, mini-batches of 39 (--batch 39) at
-    lr 2e-2 with --alpha-decay-at 0.25 for 71.5M / (takes x steps) epochs (at least 300; PbDlib 5-shot
-    5,500, ~14 min; 10-shot 2,800). A seed whose loss
+    faithfully), and 93.6M / (takes x steps) full-batch epochs rounded to 100 (at most 12,000); where
+    that is under 9,000, mini-batches of 39 (--batch 39) at lr 2e-2 with --alpha-decay-at 0.25 for
+    71.5M / (takes x steps) epochs (at least 300). What each gives, and in how long: docs/evaluation.md
+    "Memory fidelity and defaults from the data". A seed whose loss
     blows up goes back to its best weights (--no-recover: not). [bold]--epochs-scale K[/]: the same
-    recipe K times longer (or shorter), for a memory closer to each take (docs/evaluation.md).
+    recipe K times longer (or shorter), for a memory closer to each take.
     [bold]--paper[/]: F, 10 seeds, 10,000 epochs. It ends with the memory fidelity (docs/evaluation.md).
 
     Examples:
@@ -175,7 +169,10 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
     with friendly_errors():
         if resume and overwrite:
             raise ValueError("--resume and --overwrite contradict each other: choose one")
-        rule = Rule(new_spelling("--rule", rule.value)) if rule is not None else None
+        from cernet_cli.training.config import rule_name
+
+        _refuse_old_flags(old_alpha_decay)
+        rule = rule_name(rule) if rule is not None else None  # --rule reference: one line naming --rule release
         config = cli_config(
             rule,
             given,
@@ -216,6 +213,13 @@ def _command(ctx: typer.Context, paper, rule, out, overwrite, resume, threads, d
         _report(res, config.data, out, json_out, ds, progress.projected_s, calibrate)
 
 
+def _refuse_old_flags(old_alpha_decay) -> None:
+    """The release's switch was --alpha-decay/--no-alpha-decay: one line naming its name now."""
+    if old_alpha_decay is not None:
+        no = "" if old_alpha_decay else "no-"
+        raise ValueError(f"--{no}alpha-decay is now --{no}alpha-x-decay (--rule release; bptt's is --alpha-decay-at)")
+
+
 def chosen_line(config, ds, given: dict, paper: bool, resume: bool) -> str | None:
     """What the data's recipe chose (training.recipe) and why that many epochs, with how to trade
     time for a closer memory (--epochs-scale); None when the epochs were given (or --paper, --resume,
@@ -240,7 +244,7 @@ def chosen_line(config, ds, given: dict, paper: bool, resume: bool) -> str | Non
 def cli_config(rule, given: dict, paper: bool, threads, device, saved):
     """The TrainConfig of the options given (None: not given), over the saved run's (--resume) or
     --paper's; options of the other rule are refused (ConfigError, one line)."""
-    from cernet_cli.training.config import api_rule_name, from_options, paper_config, rule_name
+    from cernet_cli.training.config import from_options, paper_config
 
     given = {k: v for k, v in given.items() if v is not None}
     given.update({k: v for k, v in (("threads", threads), ("device", device)) if v is not None})
@@ -248,14 +252,14 @@ def cli_config(rule, given: dict, paper: bool, threads, device, saved):
     if saved is not None:
         from dataclasses import replace
 
-        if rule is not None and rule_name(rule.value) != saved.rule.name:
-            raise ValueError(f"--resume: the run was started with --rule {api_rule_name(saved.rule.name)}, not {rule.value}")
+        if rule is not None and rule != saved.rule.name:
+            raise ValueError(f"--resume: the run was started with --rule {saved.rule.name}, not {rule}")
         base = saved
         if "epochs_scale" in given:  # the saved epochs are the scaled ones: the scale given says them again
             base = replace(saved, epochs=None)  # (resolve recomputes them; a different scale is refused by the resume check)
     elif paper:
-        base = paper_config((rule or Rule.bptt).value)
-    return from_options(rule.value if rule is not None else None, base=base, **given)
+        base = paper_config(rule or "bptt")
+    return from_options(rule, base=base, **given)
 
 
 def config_for(ds, **given):
@@ -286,12 +290,14 @@ def saved_config(out: Path):
 def describe(config) -> str:
     """How the run trains, in one phrase (the rule's settings)."""
     r = config.rule
-    if config.rule_name == "reference":
+    if config.rule_name == "release":
         from cernet_cli.training.schedules import decay_end_epoch
 
-        decay = f"alpha_x 0.01 -> 0 at epoch {decay_end_epoch(config.epochs, r.decay_end)}" if r.alpha_decay else "alpha_x fixed"
+        decay = (
+            f"alpha_x 0.01 -> 0 at epoch {decay_end_epoch(config.epochs, r.decay_end)}" if r.alpha_x_decay else "alpha_x fixed"
+        )
         return (
-            f"reference rule ({decay}, upper W_r {'learnt' if r.learn_upper_recurrent else 'frozen'}, "
+            f"release rule ({decay}, upper W_r {'learnt' if r.learn_upper_recurrent else 'frozen'}, "
             f"init {r.init}, deltas {'averaged' if r.mean_deltas else 'summed'}, "
             f"clamp {'[-2, 2]' if r.clamp else 'off'}, alpha_h {r.alpha_h:g}, keep {r.keep})"
         )
@@ -321,9 +327,10 @@ def _signature():
             P.KEYWORD_ONLY,
             default=None,
             annotation=Annotated[
-                Optional[Rule],
+                Optional[str],
                 typer.Option(
-                    help="bptt: back-propagation through time on Eq. 7 (the paper's text) | release (formerly reference): the authors' released regime (local deltas, no backprop; training/rules/release.py). Default bptt, or the run's with --resume."
+                    metavar="[bptt|release]",
+                    help="bptt: back-propagation through time on Eq. 7 (the paper's text) | release: the authors' released regime (local deltas, no backprop; training/rules/release.py). Default bptt, or the run's with --resume.",
                 ),
             ],
         ),
@@ -372,7 +379,13 @@ def _signature():
             ],
         ),
     ]
-    return inspect.Signature(own + config_options())
+    old = P(
+        "old_alpha_decay",
+        P.KEYWORD_ONLY,
+        default=None,
+        annotation=Annotated[Optional[bool], typer.Option("--alpha-decay/--no-alpha-decay", hidden=True)],
+    )
+    return inspect.Signature(own + [old] + config_options())
 
 
 def train(ctx: typer.Context, **kw):

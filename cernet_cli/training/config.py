@@ -23,7 +23,6 @@ No torch here: ``import cernet_cli.cli`` reads this module to build ``--help``.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, ClassVar
 
@@ -41,7 +40,7 @@ KERNELS = ("auto", "numba", "torch")
 
 # the recipe's training settings, tuned for its own epochs: with epochs given (--epochs, --paper, an
 # API call with epochs=) they give way and the run trains as before the recipe (training/recipe.py)
-WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay", "alpha_decay_at", "take_codes", "batch", "prefix_loss", "prefix_share")
+WITH_EPOCHS = ("lr", "schedule", "warmup", "alpha_decay_at", "take_codes", "batch", "prefix_loss", "prefix_share")
 
 # --paper: the paper's protocol, for the options not given (the learning rate: bptt's)
 PAPER = {"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_RATE}
@@ -68,11 +67,10 @@ class Option:
     none_means: str = "auto"
     cli: bool = True  # an option of `cernet train`
     sweep: bool = True  # an axis of `cernet sweep`
-    flag: str | None = None  # the CLI spelling when not --field-name ("--alpha-decay/--no-alpha-decay")
+    flag: str | None = None  # the CLI spelling when not --field-name ("--alpha-x-decay/--no-alpha-x-decay")
     short: str | None = None
     on_off: tuple | None = None  # an on/off switch for a value: (value when on, value when off)
     auto: Any = None  # the value of an auto (None) option no recipe sets
-    aliases: tuple[str, ...] = ()  # old spellings (API keywords, sweep keys), accepted with a warning
 
 
 def opt(default, kind: str, help: str, **kw) -> Any:
@@ -167,6 +165,8 @@ def coerce(name: str, o: Option, v):
         raise ConfigError(f"{label} must be text, not {_show(v)}")
     if o.choices:
         low = v.strip().lower()
+        if low not in o.choices and renamed(name, value=low):
+            raise ConfigError(renamed(name, value=low))
         if low not in o.choices:
             raise ConfigError(f"{label} must be one of {', '.join(o.choices)}, not {v!r}")
         return low
@@ -222,7 +222,6 @@ class BPTTConfig:
         lo=0.0,
         hi=1.0,
         none=True,
-        aliases=("alpha_decay",),
     )
     take_codes: bool | None = opt(
         None,
@@ -300,43 +299,43 @@ class ReleaseConfig:
     learn_upper_recurrent: bool = opt(
         False,
         "bool",
-        "reference: also learn the upper layers' W_r (the released code never does: their stored posterior is zero).",
+        "release: also learn the upper layers' W_r (the released code never does: their stored posterior is zero).",
         flag="--learn-upper-recurrent",
     )
-    alpha_decay: bool = opt(
+    alpha_x_decay: bool = opt(
         True,
         "bool",
-        "reference: alpha_x falls linearly from 0.01 to 0 at 80 % of the epochs "
-        "(epoch 8,000 of 10,000), as released; --no-alpha-decay keeps it.",
-        flag="--alpha-decay/--no-alpha-decay",
+        "release: alpha_x falls linearly from 0.01 to 0 at 80 % of the epochs "
+        "(epoch 8,000 of 10,000), as released; --no-alpha-x-decay keeps it.",
+        flag="--alpha-x-decay/--no-alpha-x-decay",
     )
     decay_end: float = opt(
-        0.8, "float", "reference: the fraction of the epochs at which alpha_x reaches 0.", lo=0.0, open_lo=True, hi=1.0, cli=False
+        0.8, "float", "release: the fraction of the epochs at which alpha_x reaches 0.", lo=0.0, open_lo=True, hi=1.0, cli=False
     )
     init: str = opt(
-        "reference",
+        "release",
         "str",
-        "reference: weights N(0,1)/(10 rows), biases N(0,1)/100 (the released init) | "
+        "release: weights N(0,1)/(10 rows), biases N(0,1)/100 (the released init) | "
         "default: the model's own uniform init (as bptt).",
-        choices=("reference", "default"),
+        choices=("release", "default"),
     )
     mean_deltas: bool = opt(
         False,
         "bool",
-        "reference: average the local deltas over the T x letters samples instead of summing them (released: summed).",
+        "release: average the local deltas over the T x letters samples instead of summing them (released: summed).",
         flag="--mean-deltas",
     )
     keep: str = opt(
         "last",
         "str",
         "Weights kept: best (lowest-loss epoch; bptt's only choice) | last (the last "
-        "epoch's; the released code, default of reference).",
+        "epoch's; the released code, default of release).",
         choices=("last", "best"),
     )
     clamp: float | None = opt(
         2.0,
         "float",
-        "reference: clamp the bottom posterior to [-2, 2] (released).",
+        "release: clamp the bottom posterior to [-2, 2] (released).",
         lo=0.0,
         open_lo=True,
         hi=1e6,
@@ -348,7 +347,7 @@ class ReleaseConfig:
     alpha_x: float | None = opt(
         None,
         "float",
-        "reference: the bottom posterior rate (default: the model's alpha[0]).",
+        "release: the bottom posterior rate (default: the model's alpha[0]).",
         lo=0.0,
         hi=1e3,
         none=True,
@@ -357,17 +356,17 @@ class ReleaseConfig:
     alpha_h: float = opt(
         0.05,
         "float",
-        "reference: posterior rate of every upper layer (released 0.05; the paper's presets: 5e-4, 5e-6).",
+        "release: posterior rate of every upper layer (released 0.05; the paper's presets: 5e-4, 5e-6).",
         lo=0.0,
         hi=1e3,
         flag="--alpha-h",
     )
-    lr_out: float = opt(0.01, "float", "reference: learning rate of W_o, b_o.", lo=0.0, open_lo=True, hi=MAX_LR, cli=False)
-    lr_c: float = opt(0.005, "float", "reference: learning rate of W_c.", lo=0.0, open_lo=True, hi=MAX_LR, cli=False)
+    lr_out: float = opt(0.01, "float", "release: learning rate of W_o, b_o.", lo=0.0, open_lo=True, hi=MAX_LR, cli=False)
+    lr_c: float = opt(0.005, "float", "release: learning rate of W_c.", lo=0.0, open_lo=True, hi=MAX_LR, cli=False)
     lr_hidden: list[float] | None = opt(
         None,
         "floats",
-        "reference: learning rates per layer bottom -> top (default the released ones).",
+        "release: learning rates per layer bottom -> top (default the released ones).",
         lo=0.0,
         open_lo=True,
         hi=MAX_LR,
@@ -375,10 +374,10 @@ class ReleaseConfig:
         cli=False,
     )
     clip: float = opt(
-        1.0, "float", "reference: L2 norm the deltas of one network are clipped to.", lo=0.0, open_lo=True, hi=1e6, cli=False
+        1.0, "float", "release: L2 norm the deltas of one network are clipped to.", lo=0.0, open_lo=True, hi=1e6, cli=False
     )
 
-    name = "reference"
+    name = "release"
     run_defaults: ClassVar[dict] = {"activation": "leaky_relu"}  # the released code's activation
 
     def __post_init__(self):
@@ -392,26 +391,72 @@ class ReleaseConfig:
         return asdict(self)
 
 
-RULES = {"bptt": BPTTConfig, "reference": ReleaseConfig}
-RULE_ALIASES = {"release": "reference"}  # the release's own name (issue 25), accepted for the rule
-OLD_NAMES = {"reference": "release"}  # an old spelling of --rule / --recipe -> its name now (issue 25)
+RULES = {"bptt": BPTTConfig, "release": ReleaseConfig}
+
+# Old spellings a user can still type (an API keyword, a --set / grid key, a config-file key, a
+# value): each is refused with one line naming the new one (``renamed``), never taken.
+RENAMED_KEYS = {"seed_offset": "first_seed"}
+RENAMED_KEYS_OF_RULE = {  # alpha_decay was both bptt's fraction and the release's on/off switch
+    "bptt": {"alpha_decay": "alpha_decay_at"},
+    "release": {"alpha_decay": "alpha_x_decay"},
+}
+RENAMED_VALUES = {("rule", "reference"): "release", ("init", "reference"): "release"}
+# What files written before those names hold (run.json, resume.json, sweep.json, a seed's
+# checkpoint config): read in today's names (``current_names``), so that older runs read and resume.
+STORED_RELEASE = "reference"  # the release rule's name, its settings block's key, its init's name
+
+
+def renamed(key: str, rule: str | None = None, value=None) -> str | None:
+    """The one-line refusal of an old spelling: option ``key`` (of ``rule``; None: either) or its
+    ``value``; None when neither is old."""
+    if value is not None and isinstance(value, str) and (key, value.strip().lower()) in RENAMED_VALUES:
+        return f"{key} {value.strip()!r} is now {RENAMED_VALUES[key, value.strip().lower()]!r}"
+    if key in RENAMED_KEYS:
+        return f"{key} is now {RENAMED_KEYS[key]}"
+    new = {r: names[key] for r, names in RENAMED_KEYS_OF_RULE.items() if key in names and rule in (None, r)}
+    if not new:
+        return None
+    if len(new) == 1:
+        return f"{key} is now {next(iter(new.values()))}"
+    return f"{key} is now {' or '.join(f'{n} (--rule {r})' for r, n in new.items())}"
 
 
 def rule_name(rule: str) -> str:
-    """The rule's name as run folders record it ("bptt" | "reference"); "release" is the release
-    rule's name from now on, and the files keep "reference" so that older runs read the same."""
+    """The rule a user named ("bptt" | "release"); the old name of the release ("reference") is
+    refused with one line naming the new one, as any other name."""
     r = str(rule).strip().lower()
-    r = RULE_ALIASES.get(r, r)
+    if r == STORED_RELEASE:
+        raise ConfigError("rule 'reference' is now 'release' (--rule release)")
     if r not in RULES:
-        raise ConfigError(f"rule must be bptt or release (formerly reference), not {rule!r}")
+        raise ConfigError(f"rule must be bptt or release, not {rule!r}")
     return r
 
 
-def api_rule_name(rule: str) -> str:
-    """The rule's name in the API and on the command line ("bptt" | "release"), of either spelling:
-    what cernet's own calls pass (the old spelling would warn)."""
-    r = rule_name(rule)
-    return OLD_NAMES.get(r, r)
+def stored_rule_name(rule) -> str:
+    """A rule's name as a file holds it: files written before the release rule was named "release"
+    hold "reference", read as "release"."""
+    return "release" if str(rule).strip().lower() == STORED_RELEASE else rule_name(rule)
+
+
+def current_names(doc):
+    """A document an older cernet wrote (a run.json, its "config", a resume state's settings, a
+    checkpoint's "training" block) in today's names: the release rule stored as "reference" (its
+    name, its settings block's key and its init), its on/off switch ``alpha_decay`` (a bool; bptt's
+    ``alpha_decay`` is a fraction) as ``alpha_x_decay``.  A current document comes back equal."""
+    if isinstance(doc, list):
+        return [current_names(v) for v in doc]
+    if not isinstance(doc, dict):
+        return doc
+    out = {}
+    for k, v in doc.items():
+        if k in ("rule", "name", "init") and v == STORED_RELEASE:
+            v = "release"
+        elif k == STORED_RELEASE and isinstance(v, dict):
+            k = "release"
+        elif k == "alpha_decay" and isinstance(v, bool):
+            k = "alpha_x_decay"
+        out[k] = current_names(v)
+    return out
 
 
 # --- the run --------------------------------------------------------------------------------------
@@ -461,7 +506,7 @@ class TrainConfig:
     activation: str | None = opt(
         None,
         "str",
-        "tanh (the paper; default of bptt) or leaky_relu (the released code; default of reference).",
+        "tanh (the paper; default of bptt) or leaky_relu (the released code; default of release).",
         choices=("tanh", "leaky_relu"),
         none=True,
         auto="tanh",
@@ -475,7 +520,6 @@ class TrainConfig:
         "Seed of the first network; seeds are first_seed, first_seed+1, ...",
         lo=0,
         hi=2**31 - 1,
-        aliases=("seed_offset",),
     )
     epochs: int | None = opt(
         None, "int", "Training epochs. Default 1,500, or 10,000 with --paper.", lo=1, hi=MAX_EPOCHS, none=True, auto=1500
@@ -485,9 +529,8 @@ class TrainConfig:
         "float",
         "Train the recipe this many times longer: the epochs chosen from the data times this, with the "
         "recipe's rate and schedules (fractions of the epochs). A more faithful memory of each take for "
-        "more time: PbDlib 3-shot 2 gives 8,000 epochs, memory fidelity 0.55 instead of 0.83 (2.5: "
-        "10,000 and 0.50, 25 min on one core; 4: 16,000 and 0.31), the same recognition "
-        "(docs/evaluation.md). Not with --epochs or --paper.",
+        "more time (measured: docs/evaluation.md 'Memory fidelity and defaults from the data'). Not with "
+        "--epochs or --paper.",
         lo=0.0,
         open_lo=True,
         hi=100.0,
@@ -591,17 +634,18 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
-        """The inverse of ``to_dict`` (a saved run's config, for --resume); unknown keys refused."""
+        """The inverse of ``to_dict`` (a saved run's config, for --resume); unknown keys refused.
+        A config an older cernet saved reads in today's names (``current_names``)."""
         if not isinstance(d, dict):
             raise ConfigError(f"a train config is a table of options, not {_show(d)}")
-        d = dict(d)
+        d = current_names(d)
         rd = d.pop("rule", {}) or {}
         if not isinstance(rd, dict):
             raise ConfigError(f"the config's rule is a table, not {_show(rd)}")
         rd = dict(rd)
         if d.get("data", "") is None:
             d.pop("data")  # trained on an object, not a file: the resume check compares its hash
-        rule_cls = RULES[rule_name(rd.pop("name", "bptt"))]
+        rule_cls = RULES[stored_rule_name(rd.pop("name", "bptt"))]
         return cls(**_known(cls, d), rule=rule_cls(**_known(rule_cls, rd))).validate()
 
     def model_config(self, n_classes: int | None = None):
@@ -635,20 +679,11 @@ def _known(cls, d: dict) -> dict:
 
 
 def all_options() -> dict[str, tuple[str, Option]]:
-    """Every option by name -> (where: "run" | "bptt" | "reference", its Option), the run's first."""
+    """Every option by name -> (where: "run" | "bptt" | "release", its Option), the run's first."""
     out = {f.name: ("run", f.metadata["opt"]) for f in fields(TrainConfig) if f.name != "rule"}
     for where, cls in RULES.items():
         for f in fields(cls):
             out.setdefault(f.name, (where, f.metadata["opt"]))
-    return out
-
-
-def aliases() -> dict[str, str]:
-    """Old spelling -> the option's name."""
-    out = {}
-    for f in [*fields(TrainConfig), *fields(BPTTConfig), *fields(ReleaseConfig)]:
-        for a in f.metadata.get("opt", Option("str", "")).aliases:
-            out[a] = f.name
     return out
 
 
@@ -657,37 +692,23 @@ def auto_of(name: str, cls=None):
     return next(f for f in fields(cls or TrainConfig) if f.name == name).metadata["opt"].auto
 
 
-def warn_old_name(message: str) -> None:
-    """A DeprecationWarning for an old spelling, attributed to the first caller outside cernet_cli
-    (the line that used the old name, however deep in cernet the name arrives)."""
-    import sys
-
-    level, frame = 2, sys._getframe(1)
-    while frame is not None and frame.f_globals.get("__name__", "").startswith("cernet_cli."):
-        level, frame = level + 1, frame.f_back
-    warnings.warn(message, DeprecationWarning, stacklevel=level)
-
-
 def from_options(rule: str | None = None, base: TrainConfig | None = None, **kw) -> TrainConfig:
     """A TrainConfig from flat options (the options given to ``cernet train``, a sweep grid's
-    values): run options and the rule's options (old spellings with a one-line deprecation
-    warning), over ``base`` (a saved run's config for --resume, ``paper_config()``); validated.
+    values): run options and the rule's options, over ``base`` (a saved run's config for --resume,
+    ``paper_config()``); validated.  An old spelling is refused in one line naming the new one.
     ``rule``: bptt | release (None: the base's rule, else bptt)."""
     r = rule_name(rule) if rule is not None else (base.rule.name if base is not None else "bptt")
-    old = aliases()
-    flat: dict[str, Any] = {}
-    for k, v in kw.items():
-        if k in old and not (k == "alpha_decay" and r == "reference"):
-            warn_old_name(f"{k}= is now {old[k]}= (the old name goes in the next version)")
-            k = old[k]
-        flat[k] = v
+    for k in kw:
+        if renamed(k, r):
+            raise ConfigError(renamed(k, r))
+    flat: dict[str, Any] = dict(kw)
     run_names = {f.name for f in fields(TrainConfig)} - {"rule"}
     rule_cls = RULES[r]
     rule_names = {f.name for f in fields(rule_cls)}
     other = {f.name for c in RULES.values() for f in fields(c)} - rule_names
     wrong = sorted(k for k in flat if k in other and k not in run_names and flat[k] is not None)
     if wrong:
-        raise ConfigError(f"{wrong[0]} applies to --rule {'release (--rule reference)' if r == 'bptt' else 'bptt'} only")
+        raise ConfigError(f"{wrong[0]} applies to --rule {'release' if r == 'bptt' else 'bptt'} only")
     unknown = sorted(set(flat) - run_names - rule_names - other)
     if unknown:
         raise ConfigError(f"unknown train option(s) {', '.join(unknown)}")
@@ -736,9 +757,7 @@ def resolve(cfg: TrainConfig, ds) -> TrainConfig:
             setattr(out, key, value)
     run_names = {f.name for f in fields(TrainConfig)} - {"rule"}
     rule_names = {f.name for f in fields(out.rule)}
-    old = aliases()
     for key, value in recipe.items():
-        key = old.get(key, key)
         if key in run_names and getattr(out, key) is None:
             setattr(out, key, value)
         elif key in rule_names and getattr(out.rule, key) is None:

@@ -69,7 +69,7 @@ def train(
 
         config.device = resolve_device("auto")
     run_data = RunData.load(config, ds, spec)
-    if config.rule_name == "reference":
+    if config.rule_name == "release":
         from cernet_cli.training.rules.release import ReleaseRun as rule_class
     else:
         from cernet_cli.training.rules.bptt import BPTTRule as rule_class

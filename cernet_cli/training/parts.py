@@ -171,7 +171,7 @@ class RunData:
         """``ds`` loaded from ``spec`` (what the caller gave: a file, "builtin" or the Dataset; None: ``config.data``)."""
         from cernet_cli.compute import apply_threads
 
-        # the file as given: the reference is the unaugmented data
+        # the file as given: the identity is that of the unaugmented data
         identity = data_identity(config.data if spec is None else spec, ds)
         if config.augment is not None:
             from cernet_cli.data.augment import augment_dataset
@@ -238,7 +238,7 @@ def saved_config(config: TrainConfig, identity: dict) -> dict:
 
 def data_identity(spec, ds: Dataset) -> dict:
     """What the model remembers of its training data: the resolved file and a content hash of
-    its trajectories (data.reference refuses a reference that is gone or changed)."""
+    its trajectories (data/provenance.py finds the data again by them)."""
     from cernet_cli.data.dataset import content_hash
 
     path = getattr(ds, "path", None)

@@ -15,8 +15,8 @@ from before, but every epoch after is lost.  ``Recovery`` watches each seed's lo
   still keeps its best, and a run whose every seed is not finite stops as diverged).
 
 A one-epoch spike (the first epochs of a run, a mini-batch's bad step) is left alone: it comes
-back down by itself within ``PATIENCE`` epochs.  Measured in docs/evaluation.md "Going back
-after a blow-up".
+back down by itself within ``PATIENCE`` epochs.  Measured in bench/results/training_recipe.md
+"Going back after a blow-up".
 """
 
 from __future__ import annotations

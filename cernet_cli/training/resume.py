@@ -28,6 +28,7 @@ from cernet_cli import readers
 from cernet_cli.files import atomic_write, json_plain, write_json
 from cernet_cli.run_layout import RESUME_META as META_FILE
 from cernet_cli.run_layout import RESUME_STATE as STATE_FILE
+from cernet_cli.training.config import current_names
 
 FORMAT = "cernet-resume/1"
 RESUME_FIELDS = {
@@ -79,7 +80,8 @@ def load_state(out: str | Path, settings: dict) -> tuple[int, dict[str, torch.Te
     )
     if doc.get("format") != FORMAT:
         raise ResumeError(f"{out / META_FILE} is not a cernet resume state (format {doc.get('format')!r})")
-    diff = differences(doc.get("settings", {}), _plain(settings))
+    # a state an older cernet wrote reads in today's names (the release rule stored as "reference")
+    diff = differences(current_names(doc.get("settings", {})), _plain(settings))
     if diff:
         raise ResumeError(
             f"the run in {out} was started with other settings ({'; '.join(diff[:4])}): "

@@ -16,6 +16,7 @@ from cernet_cli import constants as K
 from cernet_cli import readers
 from cernet_cli.data.dataset import DatasetError
 from cernet_cli.run_layout import RUN_JSON, seed_configs
+from cernet_cli.training.config import current_names, stored_rule_name
 
 
 @dataclass
@@ -36,6 +37,13 @@ class Run:
     @property
     def is_multi(self) -> bool:
         return len(self.nodes) > 1
+
+    @property
+    def rule(self) -> str:
+        """The rule that trained it ("bptt" | "release"), from run.json (bptt without one)."""
+        rule = (self.summary.get("config") or {}).get("rule") if isinstance(self.summary.get("config"), dict) else None
+        name = rule.get("name") if isinstance(rule, dict) else self.summary.get("rule")
+        return stored_rule_name(name) if isinstance(name, str) else "bptt"
 
 
 SEED_FIELDS = {
@@ -75,7 +83,7 @@ def load_run(path: str | Path) -> Run:
     summary = {}
     if (path / RUN_JSON).exists():
         try:
-            summary = readers.read_json(path / RUN_JSON, "run summary")
+            summary = current_names(readers.read_json(path / RUN_JSON, "run summary"))  # an older run: today's names
         except ValueError:
             summary = {}
     pid = cfg.preset or path.name

@@ -15,7 +15,7 @@ Learning rate (``lr_at``), with ``base`` the ``--lr`` and ``W`` the warm-up epoc
 
 Posterior feedback (``alpha_scale_at``): the released code's schedule (training/rules/release.py, alpha_x
 falls linearly to 0 at epoch 8,000 of 10,000, i.e. ``decay`` = 0.8). Every layer's alpha is
-multiplied by 1 - e / E0, 0 from E0 = round(decay * epochs) on (as the reference rule); ``decay`` None (or 0) leaves alpha as it is.
+multiplied by 1 - e / E0, 0 from E0 = round(decay * epochs) on (as the release rule); ``decay`` None (or 0) leaves alpha as it is.
 With the bottom alpha at 0 no error reaches any layer, so scaling all layers equals the
 released code's scaling of alpha_x alone; the loss of those epochs is the open-loop loss.
 """
@@ -82,7 +82,7 @@ def lr_at(epoch: int, epochs: int, base: float, kind: str = "constant", warmup: 
 
 
 def alpha_scale_at(epoch: int, epochs: int, decay: float | None = None) -> float:
-    """The factor on every layer's alpha at (0-based) ``epoch``: the reference rule's linear decay, 1 to 0."""
+    """The factor on every layer's alpha at (0-based) ``epoch``: the release rule's linear decay, 1 to 0."""
     if not decay:
         return 1.0
     if not 0 < decay <= 1:

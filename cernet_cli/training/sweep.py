@@ -31,15 +31,17 @@ from typing import Callable
 from cernet_cli.run_layout import LOCK, RESUME_META, RUN_JSON, SWEEP_JSON, foreign_files
 from cernet_cli.training.config import (
     RULES,
+    STORED_RELEASE,
     ConfigError,
     Option,
     TrainConfig,
     all_options,
-    api_rule_name,
     auto_of,
     coerce,
     from_options,
+    renamed,
     rule_name,
+    stored_rule_name,
 )
 
 RAY_HINT = "cernet sweep runs on Ray, which is not installed: pip install 'cernet[sweep]' (or use --engine local)"
@@ -92,6 +94,11 @@ def _check_keys(grid: dict) -> None:
     if not isinstance(grid, dict):
         raise ConfigError(f"a sweep grid is a table of keys, not {type(grid).__name__}")
     unknown = sorted(set(grid) - set(grid_options()) - {"rule"})
+    rules = _as_list(grid.get("rule", DEFAULTS["rule"]))
+    one = rules[0] if len(rules) == 1 and rules[0] in RULES else None
+    for k in unknown:  # an old spelling: one line naming the new one
+        if renamed(k, one):
+            raise ConfigError(renamed(k, one))
     if unknown:
         raise ConfigError(f"unknown sweep key(s) {', '.join(unknown)}; known: {', '.join(['rule', *grid_options()])}")
     for k, v in grid.items():
@@ -125,7 +132,7 @@ def run_name(preset: str, rule: str, varying: dict) -> str:
 
 def expand_grid(grid: dict) -> list[RunSpec]:
     """Every combination of the grid's list-valued keys as a RunSpec (options that do not apply
-    to a run's rule are dropped, so a bptt x reference grid has no duplicate reference runs).
+    to a run's rule are dropped, so a bptt x release grid has no duplicate release runs).
 
     Every run's values are checked by its TrainConfig before anything starts: a grid whose every
     run is refused raises ConfigError (one line); otherwise the refused runs carry their ``error``
@@ -141,7 +148,7 @@ def expand_grid(grid: dict) -> list[RunSpec]:
         c = dict(zip(axes, combo))
         rule = rule_name(c["rule"]) if isinstance(c["rule"], str) else c["rule"]
         if rule not in RULES:
-            raise ConfigError(f"rule must be bptt or release (formerly reference), not {rule!r}")
+            raise ConfigError(f"rule must be bptt or release, not {rule!r}")
         opts = {k: c[k] for k in c if k in TRAIN_OPTIONS and _applies(rule, k)}
         name = run_name(str(c["preset"]), rule, {k: c[k] for k in several if _applies(rule, k)})
         if name in specs:
@@ -364,17 +371,37 @@ def claim(out: Path, specs: list[RunSpec], overwrite: bool = False) -> tuple[lis
     return todo, status, resume_only
 
 
-def _listed(out: Path) -> set[str]:
-    """The runs a previous sweep into ``out`` wrote (its sweep.json), which it may train again; not
-    those it refused (``foreign``: another process held them, or they held a run it did not write)."""
+def _listed_runs(out: Path) -> dict[str, dict]:
+    """The runs the sweep.json of ``out`` lists (name -> its record), none when there is none."""
     try:
         from cernet_cli.readers import read_json
 
         doc = read_json(out / SWEEP_JSON, "sweep summary")
-        runs = doc.get("runs") if isinstance(doc, dict) else None
-        return {n for n, r in runs.items() if isinstance(r, dict) and not r.get("foreign")} if isinstance(runs, dict) else set()
     except (OSError, ValueError, RecursionError):
-        return set()
+        return {}
+    runs = doc.get("runs") if isinstance(doc, dict) else None
+    return {n: r for n, r in runs.items() if isinstance(r, dict)} if isinstance(runs, dict) else {}
+
+
+def _listed(out: Path) -> set[str]:
+    """The runs a previous sweep into ``out`` wrote (its sweep.json), which it may train again; not
+    those it refused (``foreign``: another process held them, or they held a run it did not write)."""
+    return {n for n, r in _listed_runs(out).items() if not r.get("foreign")}
+
+
+def old_folder_names(out: Path, specs: list[RunSpec]) -> list[RunSpec]:
+    """``specs`` with each release run named as the folder an earlier sweep into ``out`` gave it:
+    sweeps before the release rule was stored as "release" named its folders ``<preset>_reference...``;
+    a sweep.json that lists such a folder (and not the new name) goes on in it."""
+    listed = _listed(out)
+    out_specs = []
+    for s in specs:
+        head, sep, tail = s.name.partition("_release")  # run_name: <preset>_<rule>[_<key><value>...]
+        old = f"{head}_{STORED_RELEASE}{tail}"
+        if s.rule == "release" and sep and s.name not in listed and old in listed:
+            s = replace(s, name=old)
+        out_specs.append(s)
+    return out_specs
 
 
 def _quiet(done, loss, best) -> None:
@@ -399,12 +426,17 @@ class SweepResult:
 
 
 class Status:
-    """``<out>/sweep.json``, rewritten (atomically) on every change, and the progress callback."""
+    """``<out>/sweep.json``, rewritten (atomically) on every change, and the progress callback.
+
+    The runs an earlier sweep into ``out`` listed and this one does not (a sweep of fewer presets
+    or values into the same folder) stay listed as they were: sweep.json lists every run of the
+    folder, so ``sweep_status`` (``cernet sweep --status``) still reports them."""
 
     def __init__(self, out: Path, specs: list[RunSpec], meta: dict, on_change: Callable | None):
         self.out, self.meta, self.on_change = out, meta, on_change
         self.specs = {s.name: s for s in specs}
         self.res = SweepResult(out, {s.name: {"status": "pending"} for s in specs})
+        self.earlier = {n: r for n, r in _listed_runs(out).items() if n not in self.specs}
         self.t0 = time.perf_counter()
 
     def set(self, name: str, **info) -> None:
@@ -421,7 +453,7 @@ class Status:
             **self.meta,
             "counts": self.res.counts(),
             "wall_s": self.res.wall_s,
-            "runs": {n: {**self.specs[n].record(), **r} for n, r in self.res.runs.items()},
+            "runs": {**self.earlier, **{n: {**self.specs[n].record(), **r} for n, r in self.res.runs.items()}},
         }
         write_json(self.out / SWEEP_JSON, doc, indent=2, unknown=str, own=True)
 
@@ -461,6 +493,7 @@ def run_sweep(
     data = str(Path(data).resolve()) if str(data) != "builtin" else "builtin"  # tasks may run elsewhere
     run = _Engine(engine, workers, options.get("address"), float(options.get("gpus_per_task") or 0.0), save_every)
     with output_lock(out / ".sweep.lock", f"the sweep in {out}"):
+        specs = old_folder_names(out, specs)
         todo, status, keep = claim(out, [s for s in specs if not s.error], bool(options.get("overwrite")))
         return _sweep(specs, todo, status, keep, out, data, run, on_change)
 
@@ -565,7 +598,7 @@ STEP_OVERHEAD = 5_000
 
 def epoch_cost(nodes: list[int], seeds: int, rule: str) -> float:
     sq = sum(h * h for h in nodes) + 2 * sum(a * b for a, b in zip(nodes[:-1], nodes[1:]))
-    return seeds * (sq + STEP_OVERHEAD) * (0.5 if api_rule_name(rule) == "release" else 1.0)
+    return seeds * (sq + STEP_OVERHEAD) * (0.5 if stored_rule_name(rule) == "release" else 1.0)
 
 
 def _run_state(folder: Path, spec: RunSpec) -> dict:
@@ -609,6 +642,7 @@ def sweep_status(out: str | Path) -> dict:
         if not isinstance(r, dict):
             continue
         spec = RunSpec(**{k: r[k] for k in ("name", "preset", "rule", "seeds", "first_seed", "epochs", "options") if k in r})
+        spec = replace(spec, rule=stored_rule_name(spec.rule))  # an older sweep.json: the release as "reference"
         row = {"run": name, "preset": spec.preset, "rule": spec.rule, "epochs": spec.epochs, **_run_state(out / name, spec)}
         if r.get("status") == "failed" and row["state"] != "finished":
             row["state"], row["error"] = "failed", r.get("error")

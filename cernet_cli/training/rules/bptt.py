@@ -85,7 +85,7 @@ def bptt_epoch(
     ``by``: what computes them, "numba" | "torch" (``gradients``) or "autograd" (the check).
     ``codes`` (training/take_codes.py): the per-take class vectors replace ``C``; dL/dC goes to ``codes.grad``.
     ``weight``: per-step loss weights (``prefix_weights``; None: the mean)."""
-    if by == "autograd":  # reference path
+    if by == "autograd":  # torch autograd: the check of the hand-written gradients
         if codes is not None:
             raise ValueError("take_codes is implemented in the hand-written BPTT only (autograd=False)")
         _, terms, _ = net(C, x)
@@ -212,7 +212,7 @@ class BPTTRule:
         losses (each taken by its step's forward pass, weighted by the batch's takes), and the
         weights, take codes and Adam moments best-so-far keeps for it are those the epoch started
         from (copied then: O(parameters)).  No pass over the whole set of its own: it cost a
-        third of the epoch (5-shot, docs/evaluation.md "The epoch's loss from its own batches")."""
+        third of the epoch (5-shot, bench/results/training_recipe.md "The epoch's loss from its own batches")."""
         N = self.x.shape[1]
         start = ([t.detach().clone() for t in self.tracked], self.recovery.moments() if self.recovery is not None else None)
         order = torch.randperm(N, generator=torch.Generator().manual_seed(self.seed_list[0] * 1_000_003 + epoch))

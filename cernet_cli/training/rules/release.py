@@ -1,4 +1,4 @@
-"""The authors' released training regime ("reference rule"), written from the facts below.
+"""The authors' released training regime (the release rule), written from the facts below.
 
 No back-propagation.  Each epoch is one full-batch pass over all letters (h0 = 0, C the fixed
 one-hot of each letter), with posterior feedback at every step, followed by one update from
@@ -100,7 +100,7 @@ def _rows(name: str, cfg: ModelConfig) -> int:
     raise KeyError(name)
 
 
-def reference_init(cfg: ModelConfig, seeds: list[int]) -> CERNet:
+def release_init(cfg: ModelConfig, seeds: list[int]) -> CERNet:
     """An ensemble initialised as the released code does; member i depends on seeds[i] only."""
     net = CERNet(cfg, len(seeds))
     with torch.no_grad():
@@ -137,7 +137,7 @@ class LocalPass:
     loss: torch.Tensor  # (E,) Eq. 7 averaged over (t, letter), the rates of this pass
     deltas: dict[str, torch.Tensor] | None = None
     pred: torch.Tensor | None = field(default=None, repr=False)  # (E, B, T, D)
-    grad_norm: torch.Tensor | None = None  # (E,) L2 norm of all deltas before clipping (set by ReferenceRule)
+    grad_norm: torch.Tensor | None = None  # (E,) L2 norm of all deltas before clipping (set by ReleaseRule)
 
 
 def _activation_derivative(net: CERNet):
@@ -302,7 +302,7 @@ class Adam:
 
 
 # --- the rule ------------------------------------------------------------------------------------
-class ReferenceRule:
+class ReleaseRule:
     """The released regime on an ensemble ``net``: ``epoch(e)`` = one pass + one update."""
 
     def __init__(self, net: CERNet, C: torch.Tensor, y: torch.Tensor, epochs: int, rc: ReleaseConfig | None = None):
@@ -314,11 +314,11 @@ class ReferenceRule:
         self.alpha_x0 = float(self.rc.alpha_x if self.rc.alpha_x is not None else net.cfg.alpha[0])
 
     def alpha_x(self, epoch: int) -> float:
-        return alpha_x_at(epoch, self.epochs, self.alpha_x0, self.rc.alpha_decay, self.rc.decay_end)
+        return alpha_x_at(epoch, self.epochs, self.alpha_x0, self.rc.alpha_x_decay, self.rc.decay_end)
 
     @property
     def decay_end_epoch(self) -> int | None:
-        return decay_end_epoch(self.epochs, self.rc.decay_end) if self.rc.alpha_decay else None
+        return decay_end_epoch(self.epochs, self.rc.decay_end) if self.rc.alpha_x_decay else None
 
     kernel = "torch"  # "numba": the compiled pass (model/kernels.numba_local_pass), the same numbers to float tolerance
 
@@ -345,8 +345,8 @@ class ReferenceRule:
 
 
 def init_network(cfg: ModelConfig, seeds: list[int], rc: ReleaseConfig) -> CERNet:
-    if rc.init == "reference":
-        return reference_init(cfg, seeds)
+    if rc.init == "release":
+        return release_init(cfg, seeds)
     return init_ensemble(cfg, seeds)
 
 
@@ -357,20 +357,18 @@ LOSS_RELEASED = "mean over (t, letter) of the sum over axes of (x - x_obs)^2 (th
 
 
 @dataclass
-class ReferenceResult(TrainResult):
-    """A reference-rule run: ``min_loss``/``history`` in our normalisation, ``*_released`` in the release's."""
+class ReleaseResult(TrainResult):
+    """A release-rule run: ``min_loss``/``history`` in our normalisation, ``*_released`` in the release's."""
 
     min_loss_released: list[float] = None
     last_loss: list[float] = None
     last_loss_released: list[float] = None
     history_released: np.ndarray = None
-    reference: dict = None
+    release: dict = None  # the run's ReleaseConfig
 
     def summary(self) -> dict:
         s = super().summary()
-        s.update(
-            rule="reference", lr=None, reference=self.reference, loss={"min_loss": LOSS_OURS, "min_loss_released": LOSS_RELEASED}
-        )
+        s.update(rule="release", lr=None, release=self.release, loss={"min_loss": LOSS_OURS, "min_loss_released": LOSS_RELEASED})
         for row, mr, ll, llr in zip(s["seeds"], self.min_loss_released, self.last_loss, self.last_loss_released):
             row.update(min_loss_released=mr, last_loss=ll, last_loss_released=llr)
         return s
@@ -405,12 +403,12 @@ class _Record:
         }
 
 
-def _info(rule: ReferenceRule, epochs: int, device: str) -> dict:
+def _info(rule: ReleaseRule, epochs: int, device: str) -> dict:
     rc = rule.rc
     return {
-        "rule": "reference",
+        "rule": "release",
         "epochs": epochs,
-        "reference": rc.to_dict(),
+        "release": rc.to_dict(),
         "lrs": rule.lrs,
         "alpha_x0": rule.alpha_x0,
         "alpha_x_zero_at_epoch": rule.decay_end_epoch,
@@ -431,12 +429,12 @@ class ReleaseRun:
         rc, cfg = config.rule, data.cfg
         self.cfg, self.epochs, self.out, self.seed_list, self.rc = cfg, config.epochs, out, data.seed_list, rc
         self.net = init_network(cfg, self.seed_list, rc).to(device=config.device, dtype=data.dtype)
-        self.rule = ReferenceRule(self.net, data.C, data.x, self.epochs, rc)
+        self.rule = ReleaseRule(self.net, data.C, data.x, self.epochs, rc)
         self.rule.kernel = gradient_kernel(config)  # numba | torch: what computes the pass
         self.rec = _Record(list(self.net.parameters()), self.epochs)
         self.names = list(self.rule.params)
         self.info = {**data.info(), "training": _info(self.rule, self.epochs, config.device)}
-        self.settings = data.settings("reference", saved_config(config, data.identity), self.info)
+        self.settings = data.settings("release", saved_config(config, data.identity), self.info)
 
     def epoch(self, epoch: int):
         p = self.rule.forward(epoch)  # losses of the current weights, and their deltas
@@ -472,10 +470,10 @@ class ReleaseRun:
         rec.min_ours[:] = t["min_ours"].numpy()
         rec.done = done
 
-    def result(self, done: int, wall: float, interrupted: bool, resumed_from: int | None) -> ReferenceResult:
+    def result(self, done: int, wall: float, interrupted: bool, resumed_from: int | None) -> ReleaseResult:
         rec = self.rec
         info_i = [rec.seed_info(i) for i in range(len(self.seed_list))]
-        return ReferenceResult(
+        return ReleaseResult(
             self.out,
             self.cfg,
             self.seed_list,
@@ -492,7 +490,7 @@ class ReleaseRun:
             last_loss=[r["last_loss"] for r in info_i],
             last_loss_released=[r["last_loss_released"] for r in info_i],
             history_released=rec.best.history[: rec.done],
-            reference=self.rc.to_dict(),
+            release=self.rc.to_dict(),
         )
 
     def diverged(self, epoch: int) -> Exception:
