@@ -23,3 +23,13 @@ def test_reference_is_refused_with_one_line_naming_the_new_option(tmp_path, comm
     assert not (tmp_path / "out").exists()  # refused before anything was written
     r = runner.invoke(app, [command, "--help"], env={"COLUMNS": "200"})
     assert new in r.output and "--reference" not in r.output
+
+
+@pytest.mark.parametrize("command", ["record", "infer", "generate", "perturb", "evaluate"])
+def test_help_calls_a_recorded_example_a_take(command):
+    """ "take" names a recorded example in the commands' help ("demonstration" and "demo" did too;
+    `cernet demo` is the demo command, another thing)."""
+    r = runner.invoke(app, [command, "--help"], env={"COLUMNS": "400"})
+    assert r.exit_code == 0
+    text = r.output.replace("demonstrations.npz", "")  # the file name a recording folder keeps, so that older ones resume
+    assert "demonstration" not in text.lower() and "training demo " not in text

@@ -91,7 +91,7 @@ def infer(
         typer.Option(
             "--letter-trials",
             "-n",
-            help="Simulated trials per letter (sim backend): each a fresh random C start and a fresh demonstration.",
+            help="Simulated trials per letter (sim backend): each a fresh random C start and a fresh simulated take.",
             **ranged("count"),
         ),
     ] = 10,
@@ -129,7 +129,7 @@ def infer(
     hypotheses: Annotated[
         Hypotheses,
         typer.Option(
-            help="synthesis: onehot (one per class) | demos (one fitted C per training demo) | both | auto (demos when the calibration has them)."
+            help="synthesis: onehot (one per class) | demos (one fitted C per training take) | both | auto (demos when the calibration has them)."
         ),
     ] = Hypotheses.auto,
     velocity_weight: Annotated[
@@ -259,7 +259,7 @@ def infer(
     dtw: Annotated[
         bool, typer.Option("--dtw/--no-dtw", help="Also score the nearest-neighbour DTW peer on the same trials.")
     ] = True,
-    seed: Annotated[int, typer.Option(help="Seed of the C starts and the simulated demonstrations.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of the C starts and the simulated takes.")] = 0,
     model_seed: SeedSelOpt = None,
     out: Annotated[
         Optional[Path],
@@ -482,8 +482,8 @@ def _batch(
                 "use --live for a robot or --from a recording"
             )
         labels = [l for l in letters_or_all(mem, letters) for _ in range(letter_trials)]
-        console.print(f"simulating {len(labels)} demonstrations (variation {variation}, seed {seed}) ...")
-        with heartbeat("simulating demonstrations", console=console):
+        console.print(f"simulating {len(labels)} takes (variation {variation}, seed {seed}) ...")
+        with heartbeat("simulating takes", console=console):
             trials = simulated_trials(mem, ref, labels, robot, variation, seed=seed)
     observed, labels = trials.observed, trials.labels
     if cfg.method == "synthesis":

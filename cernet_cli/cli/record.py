@@ -1,4 +1,4 @@
-"""`cernet record`: kinesthetic demonstrations (compliant arm, 20 Hz, 100 steps per letter)."""
+"""`cernet record`: kinesthetic takes, a recorded example each (compliant arm, 20 Hz, 100 steps per letter)."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def record(
     repeats: Annotated[
         int,
         typer.Option(
-            help="Demonstrations per letter; a file holding fewer gets the rest, so re-running with a larger number adds takes (new ones, from a simulated person too).",
+            help="Takes per letter; a file holding fewer gets the rest, so re-running with a larger number adds takes (new ones, from a simulated person too).",
             **ranged("count"),
         ),
     ] = 1,
@@ -70,7 +70,7 @@ def record(
     rerun: RerunOpt = "off",
     json_out: JsonOpt = None,
 ):
-    """Record demonstrations: for each letter the arm goes home, turns compliant, and its tip is
+    """Record takes (a recorded example of a letter each): for each letter the arm goes home, turns compliant, and its tip is
     sampled while it is moved by hand; then it stiffens and goes home.  Each finished letter is
     saved at once, so Ctrl-C keeps every finished letter and re-running resumes.
 
