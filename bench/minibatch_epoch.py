@@ -27,7 +27,7 @@ from harness import SHARED  # noqa: E402
 
 from cernet_cli.data.dataset import Dataset  # noqa: E402
 from cernet_cli.data.pbdlib import import_pbdlib  # noqa: E402
-from cernet_cli.model.bptt import loss_and_grads  # noqa: E402
+from cernet_cli.model.bptt import Want, loss_and_grads  # noqa: E402
 from cernet_cli.training.config import from_options, resolve  # noqa: E402
 from cernet_cli.training.parts import RunData  # noqa: E402
 from cernet_cli.training.rules.bptt import BPTTRule  # noqa: E402
@@ -59,7 +59,7 @@ def main() -> None:
     every = torch.arange(rule.x.shape[1])
 
     def whole_set_pass() -> None:  # what each epoch used to begin with
-        loss_and_grads(rule.net, rule.class_vectors(every), rule.x, want_params=False, weight=rule.weight(len(every)))
+        loss_and_grads(rule.net, rule.class_vectors(every), rule.x, Want(want_params=False), weight=rule.weight(len(every)))
 
     now, before, e = [], [], 0
     rule.epoch(e)  # warm-up

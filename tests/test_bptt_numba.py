@@ -46,10 +46,10 @@ def test_numba_kernel_matches_the_torch_path(nodes, activation, feedback, trunca
 
     kernels.set_member_threads(threads)  # the members on 1 or 2 threads
     try:
-        l1, g1, d1, p1 = numba_loss_and_grads(net, C, y, feedback, w, truncate, Want(True, True))
+        l1, g1, d1, p1 = numba_loss_and_grads(net, C, y, Want(True, True, feedback, truncate), w)
     finally:
         kernels.set_member_threads(1)
-    l0, g0, d0, p0 = loss_and_grads(net, C, y, feedback=feedback, truncate=truncate, weight=w, want_C=True)
+    l0, g0, d0, p0 = loss_and_grads(net, C, y, Want(want_C=True, feedback=feedback, truncate=truncate), weight=w)
     assert _rel(l1, l0) < 1e-5
     assert _rel(p1, p0) < 1e-5
     assert _rel(d1, d0) < 1e-4
@@ -63,7 +63,7 @@ def test_one_observation_set_for_every_member_and_the_mean_weight():
     torch.manual_seed(0)
     net = CERNet(ModelConfig([6], [3.0], [0.1], n_classes=3), 2)
     C, y = torch.eye(3).expand(2, 3, 3), torch.rand(1, 3, 8, 3)
-    l1, g1, d1, _ = numba_loss_and_grads(net, C, y, True, None, None, Want(True, False))
+    l1, g1, d1, _ = numba_loss_and_grads(net, C, y, Want(True, False))
     l0, g0, _, _ = loss_and_grads(net, C, y)
     assert d1 is None and _rel(l1, l0) < 1e-5
     assert all(_rel(g1[k], g0[k]) < 1e-4 for k in g0)

@@ -11,7 +11,7 @@ import torch
 
 from cernet_cli.inference.config import InferConfig
 from cernet_cli.inference.reconstruction import PastReconstruction, Recogniser, infer_batch
-from cernet_cli.model.bptt import loss_and_grads
+from cernet_cli.model.bptt import Want, loss_and_grads
 from cernet_cli.model.memory import MotorMemory, load_model
 from cernet_cli.model.network import CERNet, ModelConfig
 
@@ -58,9 +58,8 @@ def test_window_gradient_matches_autograd():
             pred, _, _ = net(Cg, steps=L, h0=h0)
             terms = 0.5 * (pred - y).pow(2).sum(-1)
         (terms.mean(dim=2).sum()).backward()
-        _, _, dC, _ = loss_and_grads(
-            net, C, y, feedback=feedback, h0=h0, weight=torch.full((L,), 1.0 / L), want_params=False, want_C=True
-        )
+        want = Want(want_params=False, want_C=True, feedback=feedback)
+        _, _, dC, _ = loss_and_grads(net, C, y, want, h0=h0, weight=torch.full((L,), 1.0 / L))
         assert torch.allclose(dC, Cg.grad, rtol=1e-4, atol=1e-6), feedback
 
 
@@ -83,11 +82,9 @@ def test_numba_kernel_matches_torch(activation):
             net,
             C.unsqueeze(0),
             y.unsqueeze(0),
-            feedback=feedback,
+            Want(want_params=False, want_C=True, feedback=feedback),
             h0=[s.unsqueeze(0) for s in h0],
             weight=w,
-            want_params=False,
-            want_C=True,
         )
         l2, dC2, p2 = nw.batch(C, y, h0, w, feedback)
         assert torch.allclose(dC[0], dC2, rtol=1e-4, atol=1e-7)

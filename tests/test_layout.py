@@ -187,9 +187,7 @@ def test_the_import_graph_sees_every_kind_of_import():
 
 # functions over 8 parameters allowed outside the CLI (settings travel as one object): the older
 # ones left, which only shrink (each with its ``**keywords`` counted)
-MANY_PARAMS_OK: set[tuple[str, str]] = {
-    ("cernet_cli/model/bptt.py", "loss_and_grads"),
-}
+MANY_PARAMS_OK: set[tuple[str, str]] = set()
 
 
 def _parameters(node) -> int:

@@ -259,11 +259,11 @@ def test_the_take_codes_of_the_best_epoch_are_stored_and_become_the_recognisers_
     assert np.abs(codes - onehot).max() > 1e-3  # learnt, not the one-hot
     assert mem.take_codes(list(reversed(ds.labels))) is None  # other takes: not these vectors
     # the stored vectors are the best epoch's: the loss of the stored weights with them is the best loss
-    from cernet_cli.model.bptt import loss_and_grads
+    from cernet_cli.model.bptt import Want, loss_and_grads
 
     y = torch.as_tensor(mem.to_norm(np.asarray(ds.trajectories, dtype=np.float64)), dtype=mem.net.W_o.dtype)
     C = torch.as_tensor(codes, dtype=mem.net.W_o.dtype).unsqueeze(0)
-    loss = float(loss_and_grads(mem.net, C, y.unsqueeze(0), want_params=False)[0][0])
+    loss = float(loss_and_grads(mem.net, C, y.unsqueeze(0), Want(want_params=False))[0][0])
     assert loss == pytest.approx(r.min_loss[0], rel=1e-6 if batch is None else 0.1)
     assert "take_codes" in load_file(str(tmp_path / "r" / "seed_00.safetensors"))
     cal, why = find_calibration(mem, InferConfig(), save=False)
@@ -292,7 +292,7 @@ def test_mini_batches_visit_every_take_once_per_epoch_one_adam_step_each(monkeyp
     seen, real = [], bptt.loss_and_grads
 
     def spy(net, C, y, *a, **kw):
-        assert kw.get("want_params") is not False  # no pass over the whole set of its own: steps only
+        assert kw["want"].want_params  # no pass over the whole set of its own: steps only
         before = r.codes.m.clone()
         seen.append(([int(np.flatnonzero((x == t).all(axis=(1, 2)))[0]) for t in y[0].numpy()], before))
         return real(net, C, y, *a, **kw)
@@ -410,7 +410,7 @@ def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_p
     stored weights and take codes give exactly the best of it (mini-batches: close to it, nearer
     than the unweighted loss of the same weights; the best epoch's loss is its batches' mean)."""
     from cernet_cli import load_model
-    from cernet_cli.model.bptt import loss_and_grads
+    from cernet_cli.model.bptt import Want, loss_and_grads
     from cernet_cli.training.config import from_options
     from cernet_cli.training.rules.bptt import prefix_weights
 
@@ -424,10 +424,10 @@ def test_prefix_loss_trains_on_the_weighted_loss_and_keeps_its_best(batch, tmp_p
     y = torch.as_tensor(mem.to_norm(np.asarray(ds.trajectories, dtype=np.float64)), dtype=mem.net.W_o.dtype).unsqueeze(0)
     C = torch.as_tensor(mem.take_codes(ds.labels), dtype=mem.net.W_o.dtype).unsqueeze(0)
     w = prefix_weights(y.shape[2], y.shape[1])
-    loss = float(loss_and_grads(mem.net, C, y, want_params=False, weight=w)[0][0])
+    loss = float(loss_and_grads(mem.net, C, y, Want(want_params=False), weight=w)[0][0])
     assert loss == pytest.approx(r.min_loss[0], rel=1e-5 if batch is None else 0.1)
     if batch is not None:
-        unweighted = float(loss_and_grads(mem.net, C, y, want_params=False)[0][0])
+        unweighted = float(loss_and_grads(mem.net, C, y, Want(want_params=False))[0][0])
         assert abs(loss - r.min_loss[0]) < abs(unweighted - r.min_loss[0]) / 5
 
 
@@ -449,7 +449,7 @@ def test_a_stop_inside_a_mini_batch_epoch_waits_for_its_end_and_resumes_exactly(
     steps, real = [], rules_bptt.loss_and_grads
 
     def spy(*args, **k):
-        if k.get("want_params") is not False:
+        if k["want"].want_params:
             steps.append(1)
             if len(steps) == 7:  # epoch 3's first batch: its second still to come
                 os.kill(os.getpid(), signal.SIGTERM)

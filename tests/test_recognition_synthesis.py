@@ -170,7 +170,7 @@ def test_offset_in_closed_form_is_the_map_translation(small):
 
 
 def test_demo_C_gradient_matches_autograd(small):
-    from cernet_cli.model.bptt import loss_and_grads
+    from cernet_cli.model.bptt import Want, loss_and_grads
 
     _, mem, ds = small
     net = mem.net
@@ -180,7 +180,7 @@ def test_demo_C_gradient_matches_autograd(small):
     )
     T = y.shape[1]
     _, _, dC, _ = loss_and_grads(
-        net, C.unsqueeze(0), y.unsqueeze(0), feedback=False, want_params=False, want_C=True, weight=1.0 / T
+        net, C.unsqueeze(0), y.unsqueeze(0), Want(want_params=False, want_C=True, feedback=False), weight=1.0 / T
     )
     Ca = C.clone().requires_grad_(True)
     pred, _, _ = net(Ca.unsqueeze(0), steps=T)

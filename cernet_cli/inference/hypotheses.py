@@ -52,7 +52,7 @@ def fit_demo_C(mem, y: np.ndarray, cls, iters: int = 300, lr: float = 0.05, prog
     the open-loop generation from the zero state reconstructs the whole demo (y (J, T, D) scaled;
     the loss is the mean over steps of 0.5 ||x - y||^2, gradients by the hand-written BPTT);
     ``progress(i)`` after each Adam step i = 1..iters."""
-    from cernet_cli.model.bptt import loss_and_grads
+    from cernet_cli.model.bptt import Want, loss_and_grads
 
     net = mem.net
     dt, dev = net.W_o.dtype, net.W_o.device
@@ -60,9 +60,9 @@ def fit_demo_C(mem, y: np.ndarray, cls, iters: int = 300, lr: float = 0.05, prog
     K = net.cfg.n_classes
     C = torch.nn.functional.one_hot(torch.as_tensor(np.asarray(cls), device=dev), K).to(dt)
     m, v = torch.zeros_like(C), torch.zeros_like(C)
-    T = yt.shape[2]
+    T, want = yt.shape[2], Want(want_params=False, want_C=True, feedback=False)
     for i in range(1, int(iters) + 1):
-        _, _, dC, _ = loss_and_grads(net, C.unsqueeze(0), yt, feedback=False, want_params=False, want_C=True, weight=1.0 / T)
+        _, _, dC, _ = loss_and_grads(net, C.unsqueeze(0), yt, want, weight=1.0 / T)
         g = dC[0]
         m.mul_(0.9).add_(g, alpha=0.1)
         v.mul_(0.999).addcmul_(g, g, value=0.001)

@@ -49,7 +49,7 @@ import numpy as np
 import torch
 
 from cernet_cli.inference.config import ONEHOT_LOGIT, InferConfig, InferResult, StepResult, _numba_available
-from cernet_cli.model.bptt import loss_and_grads
+from cernet_cli.model.bptt import Want, loss_and_grads
 from cernet_cli.model.kernels import NumbaWindow
 
 
@@ -159,11 +159,9 @@ class PastReconstruction:
                 self.net,
                 C.unsqueeze(0),
                 win.y.unsqueeze(0),
-                feedback=win.feedback,
+                Want(want_params=False, want_C=True, feedback=win.feedback),
                 h0=None if win.h0 is None else [s.unsqueeze(0) for s in win.h0],
                 weight=win.w,
-                want_params=False,
-                want_C=True,
             )
             dC, pred = dC[0], pred[0]
         if self.cfg.param == "softmax":  # chain rule through C = softmax(z)

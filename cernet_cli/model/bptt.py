@@ -12,7 +12,8 @@ S_n the error signal reaching layer n, e_n = alpha_n d_n S_n, and Q_n = dL/dh_q[
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from numbers import Integral
 from typing import Any
 
 import torch
@@ -173,14 +174,39 @@ def _weight_grads(tp: _Tape, C, dcd, feedback: bool) -> dict:
 
 @dataclass(frozen=True)
 class Want:
-    """What ``loss_and_grads`` computes beyond the loss: the weight gradients (``want_params``,
-    training) and dL/dC (``want_C``, class inference); the keyword form sets the same fields."""
+    """What ``loss_and_grads`` computes, checked once when built (a ValueError names the field):
+    the weight gradients (``want_params``, training) and dL/dC (``want_C``, class inference);
+    ``feedback``: the posterior update at every step (training regime) or not (open-loop
+    regeneration: h_q = h_p, loss on eps only); ``truncate`` K: truncated BPTT in chunks [0, K),
+    [K, 2K), ...: no gradient flows from one chunk into the states of the one before (K = 1: each
+    step's error trains only through that step, a learning rule local in time; None: full BPTT)."""
 
     want_params: bool = True
     want_C: bool = False
+    feedback: bool = True
+    truncate: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("want_params", "want_C", "feedback"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"Want: {name} must be True or False, got {getattr(self, name)!r}")
+        t = self.truncate
+        if t is not None:
+            if not isinstance(t, Integral) or isinstance(t, bool) or t < 1:
+                raise ValueError(f"Want: truncate must be a whole number >= 1 (or None for full BPTT), got {t!r}")
+            object.__setattr__(self, "truncate", int(t))
 
 
 _WANT = Want()
+
+
+def want_of(want: Want | None) -> Want:
+    """``want``, or the defaults for None; anything else (a dict of fields) is a TypeError."""
+    if want is None:
+        return _WANT
+    if not isinstance(want, Want):
+        raise TypeError(f"want must be a Want, got {type(want).__name__}")
+    return want
 
 
 @torch.no_grad()
@@ -188,28 +214,20 @@ def loss_and_grads(
     net: CERNet,
     C: torch.Tensor,
     y: torch.Tensor,
-    feedback: bool = True,
+    want: Want | None = None,
     h0: list[torch.Tensor] | None = None,
     weight: torch.Tensor | float | None = None,
-    truncate: int | None = None,
-    want: Want | None = None,
-    **wants: bool,
 ):
     """Loss of Eq. 7 and its gradients.
 
-    C (E, B, K); y (E or 1, B, T, D) observations; ``feedback`` applies the posterior update at
-    every step (training regime) or not (open-loop regeneration: h_q = h_p, loss on eps only).
+    C (E, B, K); y (E or 1, B, T, D) observations; ``want`` (a ``Want``; None: its defaults,
+    the weight gradients of the training regime by full BPTT) says what is computed: with or
+    without feedback, truncated or not, which gradients.  ``h0`` the start state (default zero);
     ``weight`` scales each step's loss (scalar or (T,) tensor); default 1/(B*T), i.e. the mean.
-    ``truncate`` K: truncated BPTT in chunks [0, K), [K, 2K), ...: no gradient flows from one
-    chunk into the states of the one before (K = 1: each step's error trains only through that
-    step, a learning rule local in time; None: full BPTT).
-    ``want`` (a ``Want``, or its fields as keywords ``want_params=``, ``want_C=``): which gradients.
     Returns (loss per member (E,), {param name: grad} or None, dL/dC or None, predictions (E,B,T,D)).
     """
-    w = replace(want or _WANT, **wants) if wants else want or _WANT
-    want_params, want_C = w.want_params, w.want_C
-    if truncate is not None and int(truncate) < 1:
-        raise ValueError(f"truncate must be >= 1 (or None for full BPTT), got {truncate}")
+    w = want_of(want)
+    want_params, want_C, feedback, truncate = w.want_params, w.want_C, w.feedback, w.truncate
     E, B, T = net.E, C.shape[1], y.shape[2]
     y = y.expand(E, B, T, y.shape[-1])
     if weight is None:

@@ -12,7 +12,7 @@ import torch
 # --- the numba kernel: one trial's window forward + backward, no torch op overhead ------------
 # At batch 1 torch is op-overhead bound (~3-7 us per op, ~60 ops per network step, ~750 network
 # steps per control step with W = 50 and 15 iterations).  This kernel computes exactly what
-# ``bptt.loss_and_grads(..., want_params=False, want_C=True)`` computes for one trial (tanh or leaky ReLU),
+# ``bptt.loss_and_grads(..., Want(want_params=False, want_C=True))`` computes for one trial (tanh or leaky ReLU),
 # with BLAS matrix-vector products called from compiled code.  numba is optional
 # (``pip install numba``); it is imported only when kernel="numba" is asked for.
 _NUMBA_FN = None
@@ -239,9 +239,10 @@ def _inputs(net, C: torch.Tensor, y: torch.Tensor) -> tuple[np.ndarray, np.ndarr
     return Cn, np.ascontiguousarray(y.detach().numpy().transpose(0, 2, 1, 3))
 
 
-def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, weight, truncate, want):
+def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, want, weight=None):
     """``bptt.loss_and_grads`` (zero start state, float32, CPU) by the compiled ensemble kernel
-    (model/bptt_numba.py): the same (loss (E,), {name: grad} or None, dL/dC or None, predictions)."""
+    (model/bptt_numba.py): the same ``want`` (a ``bptt.Want``: feedback, truncation, which
+    gradients) and ``weight``, the same (loss (E,), {name: grad} or None, dL/dC or None, predictions)."""
     from cernet_cli.model.bptt_numba import member
 
     _one_blas_thread()
@@ -253,7 +254,7 @@ def numba_loss_and_grads(net, C: torch.Tensor, y: torch.Tensor, feedback: bool, 
     Cn, yn = _inputs(net, C, y)
     out = (np.empty(E, np.float64), np.empty((E, B, T, D), np.float32), np.zeros((E, B, C.shape[2]), np.float32))
     grads = _empty_like(weights)
-    flags = (bool(feedback), leaky(net), int(truncate or 0), bool(want.want_params), bool(want.want_C), -1.0)
+    flags = (want.feedback, leaky(net), int(want.truncate or 0), want.want_params, want.want_C, -1.0)
     nodes = list(net.cfg.nodes)
     _on_threads(lambda e, slot: member(e, weights, (Cn, yn, w), flags, out, grads, workspace(slot, nodes, B, T, D)), E)
     loss = torch.from_numpy(out[0]).to(torch.float32)
@@ -291,6 +292,6 @@ def prepare_training_kernel(n_layers: int, rule: str = "bptt") -> None:
     cfg = ModelConfig([2] * n_layers, [2.0] * n_layers, [0.1] * n_layers, n_classes=2)
     net, C, y = CERNet(cfg, 1), torch.eye(2).unsqueeze(0), torch.zeros(1, 2, 3, 3)
     if rule == "bptt":
-        numba_loss_and_grads(net, C, y, True, None, None, Want(True, True))
+        numba_loss_and_grads(net, C, y, Want(True, True))
     else:
         numba_local_pass(net, C, y, 0.01, 0.05, 2.0, False, False)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from cernet_cli import constants as K
-from cernet_cli.model.bptt import loss_and_grads
+from cernet_cli.model.bptt import Want, loss_and_grads
 from cernet_cli.model.checkpoint import TAKE_CODES
 from cernet_cli.model.network import CERNet
 from cernet_cli.training.config import TrainConfig
@@ -63,12 +63,12 @@ def prefix_weights(T: int, B: int, share: float = 1.0) -> torch.Tensor:
 
 def gradients(by: str, net: CERNet, C: torch.Tensor, x: torch.Tensor, truncate, want_C: bool, weight):
     """``bptt.loss_and_grads`` of Eq. 7 with feedback from a zero state, by the kernel ``by`` ("numba" | "torch")."""
+    want = Want(want_params=True, want_C=want_C, feedback=True, truncate=truncate)
     if by == "numba":
-        from cernet_cli.model.bptt import Want
         from cernet_cli.model.kernels import numba_loss_and_grads
 
-        return numba_loss_and_grads(net, C, x, True, weight, truncate, Want(True, want_C))
-    return loss_and_grads(net, C, x, truncate=truncate, want_C=want_C, weight=weight)
+        return numba_loss_and_grads(net, C, x, want, weight)
+    return loss_and_grads(net, C, x, want=want, weight=weight)
 
 
 def bptt_epoch(
