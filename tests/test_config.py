@@ -351,7 +351,7 @@ def test_train_takes_the_config_whole_and_the_cli_resolves_it_once(tmp_path, mon
 
 def test_the_auto_options_take_their_declared_values_where_no_recipe_sets_them(monkeypatch):
     """The values an auto option trains with when the data's recipe leaves it are declared on the
-    field (Option.auto), not written again in resolve."""
+    field (TrainOption.auto), not written again in resolve."""
     from cernet_cli import constants as K
     from cernet_cli.data.alphabet import builtin_alphabet
     from cernet_cli.training import recipe

@@ -5,7 +5,7 @@
     res = train(cfg, out="runs/F")                       # cernet_cli.training.loop.train
 
 Each field of ``TrainConfig`` and of its rule (``BPTTConfig`` | ``ReleaseConfig``) carries an
-``Option`` (its type, range, choices, help text).  Everything else is derived from them:
+``TrainOption`` (its type, range, choices, help text).  Everything else is derived from them:
 
   ``cernet train``'s options      cli/train.py builds its signature from ``cli_options()``
   ``cernet sweep``'s grid keys    training/sweep.py: every field marked ``sweep`` is an axis
@@ -47,7 +47,7 @@ PAPER = {"preset": "F", "seeds": K.SEEDS, "epochs": K.EPOCHS, "lr": K.LEARNING_R
 
 
 @dataclass(frozen=True)
-class Option:
+class TrainOption:
     """What one train option is: its type, its range, and where it appears.
 
     ``kind``: int | float | bool | str | ints | floats (a list, e.g. '120,40,20') | level (an
@@ -74,7 +74,7 @@ class Option:
 
 
 def opt(default, kind: str, help: str, **kw) -> Any:
-    o = Option(kind, help, **kw)
+    o = TrainOption(kind, help, **kw)
     if isinstance(default, list):
         return field(default_factory=lambda: list(default), metadata={"opt": o})
     return field(default=default, metadata={"opt": o})
@@ -84,11 +84,11 @@ class ConfigError(ValueError):
     """A train option with a value it cannot have (a ValueError: the CLI says it in one line, exit 2)."""
 
 
-def _label(name: str, o: Option) -> str:
+def _label(name: str, o: TrainOption) -> str:
     return f"{o.label} ({name})" if o.label else name
 
 
-def _num(name: str, o: Option, v):
+def _num(name: str, o: TrainOption, v):
     label = _label(name, o)
     if isinstance(v, bool) or not isinstance(v, (int, float, str)):
         raise ConfigError(f"{label} must be a number, not {_show(v)}")
@@ -110,7 +110,7 @@ def _num(name: str, o: Option, v):
     return v
 
 
-def _range(o: Option) -> str:
+def _range(o: TrainOption) -> str:
     kind = "a whole number" if o.kind == "int" else "a finite number"
     lo = "" if o.lo is None else f"{'>' if o.open_lo else '>='} {_n(o.lo)}"
     hi = "" if o.hi is None else f"<= {_n(o.hi)}"
@@ -129,7 +129,7 @@ def _show(v) -> str:
     return repr(v)
 
 
-def coerce(name: str, o: Option, v):
+def coerce(name: str, o: TrainOption, v):
     """``v`` (from the API, a CLI string or a sweep grid) as option ``name``'s type, in range; ConfigError if not."""
     label = _label(name, o)
     if o.on_off and isinstance(v, bool):  # the switch (--clamp/--no-clamp, clamp=true in a grid): its value
@@ -152,7 +152,7 @@ def coerce(name: str, o: Option, v):
             items = [s for s in v.replace(":", ",").replace(" ", ",").split(",") if s]
         if not isinstance(items, (list, tuple)) or not items:
             raise ConfigError(f"{label} must be a list of numbers, e.g. '120,40,20', not {_show(v)}")
-        one = Option("int" if o.kind == "ints" else "float", o.help, o.label, o.lo, o.hi, o.open_lo)
+        one = TrainOption("int" if o.kind == "ints" else "float", o.help, o.label, o.lo, o.hi, o.open_lo)
         return [_num(name, one, x) for x in items]
     if o.kind == "level":  # an augmentation level: a name or a gain
         if isinstance(v, bool) or not isinstance(v, (str, int, float)):
@@ -591,7 +591,7 @@ class TrainConfig:
                 continue
             v = getattr(self, f.name)
             if f.name == "seeds" and isinstance(v, (list, tuple)):
-                seeds = [coerce("seeds", Option("int", "", "seed", lo=0, hi=2**31 - 1), s) for s in v]
+                seeds = [coerce("seeds", TrainOption("int", "", "seed", lo=0, hi=2**31 - 1), s) for s in v]
                 if not seeds or len(seeds) > MAX_SEEDS or len(set(seeds)) != len(seeds):
                     raise ConfigError(f"seeds must be 1 to {MAX_SEEDS} different seeds, got {v}")
                 self.seeds = seeds
@@ -678,8 +678,8 @@ def _known(cls, d: dict) -> dict:
     return d
 
 
-def all_options() -> dict[str, tuple[str, Option]]:
-    """Every option by name -> (where: "run" | "bptt" | "release", its Option), the run's first."""
+def all_options() -> dict[str, tuple[str, TrainOption]]:
+    """Every option by name -> (where: "run" | "bptt" | "release", its TrainOption), the run's first."""
     out = {f.name: ("run", f.metadata["opt"]) for f in fields(TrainConfig) if f.name != "rule"}
     for where, cls in RULES.items():
         for f in fields(cls):

@@ -33,8 +33,8 @@ from cernet_cli.training.config import (
     RULES,
     STORED_RELEASE,
     ConfigError,
-    Option,
     TrainConfig,
+    TrainOption,
     all_options,
     auto_of,
     coerce,
@@ -52,8 +52,8 @@ SETTINGS = ("data", "save_every")  # of the whole sweep, not axes
 MAX_RUNS = 10_000  # runs in one sweep: a larger grid is refused up front (its every run is checked before any starts)
 
 
-def grid_options() -> dict[str, tuple[str, Option]]:
-    """Every grid key: the options of training/config.py marked ``sweep`` -> (where, Option)."""
+def grid_options() -> dict[str, tuple[str, TrainOption]]:
+    """Every grid key: the options of training/config.py marked ``sweep`` -> (where, TrainOption)."""
     return {k: v for k, v in all_options().items() if v[1].sweep}
 
 
