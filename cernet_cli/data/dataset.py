@@ -36,7 +36,6 @@ from cernet_cli.data.format import (  # noqa: F401 -- the in-memory dataset, imp
     validate_extras,
     validate_trajectories,
 )
-from cernet_cli.files import Busy, atomic_write, output_lock  # noqa: F401 -- their old home
 
 
 def regular_file(path: Path, what: str = "file") -> Path:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from conftest import invoke, one_line_error
 
-from cernet_cli.data.dataset import load_dataset, output_lock
+from cernet_cli.data.dataset import load_dataset
+from cernet_cli.files import output_lock
 from cernet_cli.model.memory import load_model
 
 pytestmark = pytest.mark.faults
