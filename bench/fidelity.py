@@ -29,6 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from recognition import protocol_data  # noqa: E402
 from time_to_quality import recipe as named_recipe  # noqa: E402
 
+from cernet_cli.run_layout import SEED_PREFIX  # noqa: E402
+
 
 def recipe(name: str) -> dict:
     """A RECIPES name of bench/time_to_quality.py, or train() keywords: lr=1.5e-2+alpha_decay_at=0.5+take_codes=1."""
@@ -59,7 +61,7 @@ def train_with_snapshots(ds, preset, epochs, every, kw, work: Path, threads):
         if done % every == 1 and done > every:  # the checkpoint of epoch done-1 was just written
             d = work / f"ep{done - 1:05d}"
             d.mkdir(parents=True, exist_ok=True)
-            for f in work.glob("seed_*"):
+            for f in work.glob(SEED_PREFIX + "*"):
                 shutil.copy2(f, d / f.name)
             snaps[done - 1] = d
 

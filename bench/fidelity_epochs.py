@@ -28,6 +28,7 @@ from cernet_cli.experiments.fidelity import model_fidelity  # noqa: E402
 from cernet_cli.inference.hypotheses import generate
 from cernet_cli.model.memory import load_model  # noqa: E402
 from cernet_cli.report.figures import to_page_xy  # noqa: E402
+from cernet_cli.run_layout import RUN_JSON
 
 
 def main() -> None:
@@ -47,7 +48,7 @@ def main() -> None:
     colours = plt.cm.viridis(np.linspace(0.05, 0.85, len(a.models)))
     for m, (path, colour) in enumerate(zip(a.models, colours)):
         mem = load_model(path)
-        run = json.loads((path / "run.json").read_text())
+        run = json.loads((path / RUN_JSON).read_text())
         fid = model_fidelity(mem, ds)
         rows.append(
             {

@@ -47,6 +47,7 @@ from harness import PAPER_DATA  # noqa: E402
 
 from cernet_cli import constants as K  # noqa: E402
 from cernet_cli.files import write_json, write_text  # noqa: E402
+from cernet_cli.run_layout import CONFIG_GLOB  # noqa: E402
 from cernet_cli.training.sweep import sweep_status  # noqa: E402
 
 PAIRS = (("A", "D"), ("B", "E"), ("C", "F"))  # single vs multi of the same size (paper Sec. 4.2)
@@ -154,7 +155,7 @@ def _screened(column: dict | None, seeds: list[int], passing: list[int]) -> dict
 
 
 def _seed_losses(run: Path, key: str) -> list[float] | None:
-    vals = [json.loads(p.read_text()).get(key) for p in sorted(run.glob("seed_*.json")) if p.stem[5:].isdigit()]
+    vals = [json.loads(p.read_text()).get(key) for p in sorted(run.glob(CONFIG_GLOB)) if p.stem[5:].isdigit()]
     return [float(v) for v in vals] if vals and all(isinstance(v, (int, float)) for v in vals) else None
 
 

@@ -47,6 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from harness import PAPER_DATA, SHARED  # noqa: E402
 
 from cernet_cli.files import write_json  # noqa: E402
+from cernet_cli.run_layout import CHECKPOINT_GLOB  # noqa: E402
 
 PBD = SHARED / "data" / "pbdlib_2Dletters"
 FRACTIONS = (0.25, 0.5, 0.75, 1.0)
@@ -86,7 +87,7 @@ def model_for(name: str, train, a) -> tuple[object, dict]:
     if key in given:
         return load_model(given[key]), {"model": given[key]}
     out = Path(a.models) / f"{key}_{a.preset}_{a.epochs}" + (f"_aug-{a.augment}" if a.augment else "")
-    if not any(out.glob("seed_*.safetensors")):
+    if not any(out.glob(CHECKPOINT_GLOB)):
         out.mkdir(parents=True, exist_ok=True)
         src = save_dataset(train, out / "train.npz")  # the model's data source: calibration, DTW templates
         train.metadata["source"] = str(src)

@@ -31,6 +31,8 @@ import sys
 import time
 from pathlib import Path
 
+from cernet_cli.run_layout import CHECKPOINT_GLOB, RECOGNITION_SUFFIX, SEED_PREFIX
+
 FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
 
@@ -126,12 +128,12 @@ def run(name: str, a, log) -> dict:
     data, queries, desc = prepare(name, work, a, log)
     model, js = work / "model", work / "infer.json"
     extra = shlex.split(a.train_args or "")
-    if not any(model.glob("seed_*.safetensors")):
+    if not any(model.glob(CHECKPOINT_GLOB)):
         shutil.rmtree(model, ignore_errors=True)
         train_s = cernet("train", "--data", data, "--out", model, *extra, log=log)
     else:
         train_s = None
-    for p in model.glob("seed_*.recognition.json"):  # calibrated by infer itself, as for a user
+    for p in model.glob(SEED_PREFIX + "*" + RECOGNITION_SUFFIX):  # calibrated by infer itself, as for a user
         p.unlink()
     infer_extra = shlex.split(a.infer_args or "")
     infer_s = cernet("infer", "--model", model, *queries, *infer_extra, "--json", js, log=log)

@@ -40,6 +40,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from harness import PAPER_DATA  # noqa: E402
 
+from cernet_cli.run_layout import CONFIG_GLOB, RUN_JSON  # noqa: E402
+
 PRESETS = "ABCDEF"
 ABLATIONS = {
     "ref_base": {},
@@ -70,7 +72,7 @@ def jobs(epochs: int, abl_epochs: int):
 
 def finished(run: Path, seeds: int, epochs: int) -> bool:
     try:
-        s = json.loads((run / "run.json").read_text())
+        s = json.loads((run / RUN_JSON).read_text())
     except (OSError, ValueError):
         return False
     return len(s.get("seeds", [])) == seeds and s.get("epochs") == epochs and not s.get("interrupted")
@@ -103,7 +105,7 @@ def link_sweep(sweep: Path, out: Path) -> None:
             names = (f"{p}_release", f"{p}_reference") if rule == "reference" else (f"{p}_{rule}",)  # older sweeps: _reference
             src = next((sweep / n for n in names if (sweep / n).exists()), sweep / names[0]).resolve()
             dst = out / rule / p
-            if (src / "run.json").exists() and not dst.exists():
+            if (src / RUN_JSON).exists() and not dst.exists():
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 dst.symlink_to(src, target_is_directory=True)
 
@@ -111,7 +113,7 @@ def link_sweep(sweep: Path, out: Path) -> None:
 def evaluate_all(out: Path) -> None:
     for tag, runs in EVALS.items():
         js = out / f"eval_{tag}.json"
-        if js.exists() or not all((out / t / p / "run.json").exists() for t, p in runs):
+        if js.exists() or not all((out / t / p / RUN_JSON).exists() for t, p in runs):
             continue
         cmd = [
             sys.executable,
@@ -143,7 +145,7 @@ def _pm(v, scale, nd=2):
 
 
 def _losses(run: Path, key: str) -> list[float]:
-    return [json.loads(p.read_text())[key] for p in sorted(run.glob("seed_*.json"))]
+    return [json.loads(p.read_text())[key] for p in sorted(run.glob(CONFIG_GLOB))]
 
 
 def _fmt_p(p: float) -> str:

@@ -28,13 +28,15 @@ from pathlib import Path
 
 import numpy as np
 
+from cernet_cli.run_layout import RUN_JSON
+
 PAPER_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reachy_alphabet_26x100x3.npy"
 
 
 def finished(run: Path, seeds: int, epochs: int, lr: float, activation: str) -> bool:
     """A finished run with the same seeds, epochs, learning rate and activation (run.json)."""
     try:
-        s = json.loads((run / "run.json").read_text())
+        s = json.loads((run / RUN_JSON).read_text())
     except (OSError, ValueError):
         return False
     return (

@@ -29,6 +29,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from harness import PAPER_DATA  # noqa: E402
 
+from cernet_cli.run_layout import SEED_PREFIX  # noqa: E402
+
 # name -> train() keyword arguments
 RECIPES = {
     "const3e-3": dict(lr=3e-3),
@@ -77,7 +79,7 @@ def train_with_snapshots(ds, preset, epochs, every, recipe, work: Path, threads)
         if done % every == 1 and done > every:  # the checkpoint of epoch done-1 was just written
             d = work / f"ep{done - 1:05d}"
             d.mkdir(parents=True, exist_ok=True)
-            for f in work.glob("seed_*"):
+            for f in work.glob(SEED_PREFIX + "*"):
                 shutil.copy2(f, d / f.name)
             snaps[done - 1] = d
 

@@ -29,9 +29,10 @@ WRITE_MODE = re.compile(r"[wax+]")
 WRITERS = {"np.savez", "np.savez_compressed", "np.save", "numpy.savez", "json.dump", "json.dumps", "os.replace", "os.rename"}
 
 
-def _modules():
-    for p in sorted(PKG.rglob("*.py")):
-        yield p.relative_to(ROOT).as_posix(), ast.parse(p.read_text(), str(p))
+def _modules(*folders):
+    for folder in folders or (PKG,):
+        for p in sorted(folder.rglob("*.py")):
+            yield p.relative_to(ROOT).as_posix(), ast.parse(p.read_text(), str(p))
 
 
 def _dotted(node) -> str:
@@ -101,8 +102,9 @@ def test_every_write_goes_through_files():
 
 
 def test_run_folder_names_have_one_home():
+    """In the package and in bench/ (which reads run folders back): the names from run_layout."""
     bad = []
-    for rel, tree in _modules():
+    for rel, tree in _modules(PKG, ROOT / "bench"):
         if rel == NAMES_HOME or rel in OLD_NAMES:
             continue
         bad += [f"{rel}:{line}: {text!r}" for line, text in names(tree)]
