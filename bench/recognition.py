@@ -29,6 +29,12 @@ builtin, recorded, lerobot, pbd1/3/5; ``--train-args`` for a shorter run, said i
 
     python bench/recognition.py --as-user --protocols builtin,recorded,lerobot,pbd3 --json bench/results/recognition_user.json
 
+and ten real people's $1 gestures, one person at a time (``dollar-person:k=3:s02``, ``dollar-sitting:s05``,
+``dollar-across:s05``, ``dollar-stranger:k=1:s05``; bench/recognition_user.py)::
+
+    python bench/recognition.py --as-user --protocols dollar-person:k=3:s02,dollar-person:k=3:s03 \\
+        --json bench/results/recognition_people.json --md bench/results/recognition_people.md
+
 A model not given with ``--model NAME=DIR`` is trained here (``--preset``, ``--epochs``,
 ``--augment``) into ``--models/NAME`` (and reused from there on the next run).
 """
@@ -313,6 +319,7 @@ def main():
     ap.add_argument("--train-args", default="", help="--as-user: extra `cernet train` options (not the defaults)")
     ap.add_argument("--infer-args", default="", help="--as-user: extra `cernet infer` options (not the defaults)")
     ap.add_argument("--letters", default=None, help="--as-user: only these letters (recorded, lerobot, pbd*)")
+    ap.add_argument("--md", default=None, help="--as-user dollar-*: the per-person table (markdown) here")
     ap.add_argument("--repeats", type=int, default=3, help="--as-user recorded/lerobot: takes per letter trained")
     ap.add_argument(
         "--query-repeats",
