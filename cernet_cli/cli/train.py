@@ -65,8 +65,8 @@ def projected_progress(bar: StepProgress, epochs: int, scalable: bool = False):
 
 METAVAR = {"int": "INTEGER", "float": "FLOAT", "ints": "LIST", "floats": "LIST", "level": "LEVEL", "str": "TEXT"}
 FROM_DATA = "chosen from the data"  # the help's default of an option training.recipe.auto_recipe fills
-# the options the recipe fills (its keys), and the defaults
-# of those it does not fill where the config's None means something (training.config.FALLBACK, resolve)
+# the options the recipe fills (its keys), and those whose None means "declared on the field"
+# (TrainOption.auto, applied by training.config.resolve)
 RECIPE_FIELDS = ("preset", "nodes", "tau", "alpha", "epochs", "lr", "schedule", "alpha_decay_at", "take_codes", "batch")
 RECIPE_FIELDS += ("prefix_loss", "prefix_share")
 SHOWN = {
