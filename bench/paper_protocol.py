@@ -277,7 +277,7 @@ def markdown(rule: str, rows: dict, found: list[dict], meta: dict) -> str:
             "",
         ]
         lines += [
-            "| preset | networks passing | stable letters | worst DTW ratio own/other | DTW physics closed ×10⁻¹, passing only |"
+            "| preset | networks passing | stable letters | worst DTW ratio own/other | DTW physics closed ×10⁻¹, passing only (sd over letters × seeds, axes averaged) |"
         ]
         lines += ["|---|---:|---:|---:|---:|"]
         for p, r in screened:
