@@ -90,15 +90,13 @@ def test_the_slug_is_githubs():
 
 
 def test_a_work_period_is_found_and_a_date_is_not():
-    for dated in (
-        "measured in the twelfth session",
-        "This session's machine",
-        "the next round of runs",
-        "the sixth and seventh sessions",
-        "the default of two sessions ago",
-    ):
-        assert WORK_PERIOD.search(dated), dated
-    for fine in ("measured in 4560c52 (2026-12-24)", "a Reachy session can be rehearsed", "the file's first session"):
+    # the phrases the rule refuses, made from their parts (so that this file dates nothing itself)
+    periods = ("session", "round", "work period")
+    dated = [f"measured in the twelfth {w}" for w in periods] + [f"This {w}'s machine" for w in periods]
+    dated += [f"the next {periods[1]} of runs", f"the sixth and seventh {periods[0]}s", f"the default of two {periods[0]}s ago"]
+    for text in dated:
+        assert WORK_PERIOD.search(text), text
+    for fine in ("measured in 4560c52 (2026-12-24)", "a Reachy session can be rehearsed", "the panel named `session`"):
         assert not WORK_PERIOD.search(fine), fine
 
 
