@@ -291,6 +291,17 @@ def get(
     return float(v) if kind == "number" else v
 
 
+def settings(value: Any, cls: type, what: str) -> Any:
+    """A function's one settings object: ``value``, or ``cls()`` (its defaults) for None; anything
+    else (a dict of its fields, say) is a TypeError naming ``what`` ("options", "recognise(): scoring")."""
+    if value is None:
+        return cls()
+    if not isinstance(value, cls):
+        article = "an" if cls.__name__[0] in "AEIOU" else "a"
+        raise TypeError(f"{what} must be {article} {cls.__name__}, got {type(value).__name__}")
+    return value
+
+
 def fields(doc: Any, where: str, spec: dict[str, Any], error: type[Exception] = ReadError) -> Any:
     """Check several keys of ``doc`` at once: ``spec`` maps a key (``"a.b"`` reaches into the table
     ``a``) to a kind, or to ``(kind, default)`` for an optional key, or ``(kind, default, lo, hi)``.

@@ -27,6 +27,7 @@ import numpy as np
 from cernet_cli.data.dataset import Dataset
 from cernet_cli.experiments.record import check_options
 from cernet_cli.metrics.recovery import Perturbation
+from cernet_cli.readers import settings
 from cernet_cli.robot.backend import Backend, BackendError
 from cernet_cli.robot.loop import ControlLoop
 from cernet_cli.robot.safety import SafetyLimits
@@ -267,11 +268,7 @@ class LiveOptions:
 
 def live_options(options: LiveOptions | None) -> LiveOptions:
     """``options``, or the defaults for None; anything else (a dict of them) is a TypeError."""
-    if options is None:
-        return LiveOptions()
-    if not isinstance(options, LiveOptions):
-        raise TypeError(f"options must be a LiveOptions, got {type(options).__name__}")
-    return options
+    return settings(options, LiveOptions, "options")
 
 
 def _check_run(mem, backend: Backend, labels: list, perturbation: Perturbation | None) -> None:

@@ -21,6 +21,7 @@ from cernet_cli.data.dataset import Dataset
 from cernet_cli.data.truth import truth_array, truth_for
 from cernet_cli.experiments.record import check_options
 from cernet_cli.inference.config import InferConfig, InferResult
+from cernet_cli.readers import settings
 
 
 @dataclass
@@ -197,9 +198,7 @@ def recognise(
     from cernet_cli.metrics.calibration import by_fraction, early_decisions
     from cernet_cli.metrics.recognition import summarise
 
-    if scoring is not None and not isinstance(scoring, Scoring):
-        raise TypeError(f"recognise(): scoring must be a Scoring, got {type(scoring).__name__}")
-    sc = scoring if scoring is not None else Scoring()
+    sc = settings(scoring, Scoring, "recognise(): scoring")
     cfg = cfg or InferConfig()
     T = trials.observed.shape[1]
     if T > MAX_TRIAL_FACTOR * mem.steps:  # recognising (and DTW, quadratic in T) would run for hours

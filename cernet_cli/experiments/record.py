@@ -40,6 +40,7 @@ from cernet_cli.constants import MIN_TAKE_EXTENT, STEPS_PER_LETTER
 from cernet_cli.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
 from cernet_cli.data.provenance import next_sitting
 from cernet_cli.data.truth import truth_array
+from cernet_cli.readers import settings
 from cernet_cli.robot.backend import Backend
 from cernet_cli.robot.loop import ControlLoop
 
@@ -348,9 +349,7 @@ def record(
     (``on_refused(letter, why)``) and asked for again; after ``RETAKES`` more a ``DatasetError``
     stops the recording.
     """
-    o = options if options is not None else RecordOptions()
-    if not isinstance(o, RecordOptions):
-        raise TypeError(f"options must be a RecordOptions, got {type(o).__name__}")
+    o = settings(options, RecordOptions, "options")
     repeats, countdown, on_step = o.repeats, o.countdown, o.on_step
     letters = list(dict.fromkeys(letters))
     if not letters:

@@ -46,6 +46,7 @@ from cernet_cli.experiments.record import check_options
 from cernet_cli.files import write_json
 from cernet_cli.metrics.dtw import dtw_matrix
 from cernet_cli.metrics.recovery import Perturbation
+from cernet_cli.readers import settings
 from cernet_cli.report.figures import letters_figure, loss_figure, perturbation_figure
 from cernet_cli.report.markdown import Report, fmt_p, fmt_pm
 from cernet_cli.robot.loop import play_through
@@ -167,9 +168,7 @@ def evaluate(
     """
     from cernet_cli.compute import apply_threads
 
-    if config is not None and not isinstance(config, EvaluateConfig):
-        raise TypeError(f"evaluate(): config must be an EvaluateConfig, got {type(config).__name__}")
-    config = config if config is not None else EvaluateConfig()
+    config = settings(config, EvaluateConfig, "evaluate(): config")
     apply_threads(0)  # per-step ops are tiny: one thread (see cernet_cli.compute)
     return _evaluate(run_dirs, data, backend, backend_opts, out, config, progress)
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from cernet_cli.readers import fields, is_kind, short
+from cernet_cli.readers import fields, is_kind, settings, short
 from cernet_cli.viz.arm import ArmModel
 from cernet_cli.viz.blueprint import DEFAULT_WINDOW, WORLD, WORLD_FRAME, camera_for, default_blueprint
 from cernet_cli.viz.sinks import (
@@ -84,11 +84,7 @@ class VizConfig:
 
 def viz_config(config: VizConfig | None) -> VizConfig:
     """``config``, or the defaults for None; anything else (a dict of fields) is a TypeError."""
-    if config is None:
-        return VizConfig()
-    if not isinstance(config, VizConfig):
-        raise TypeError(f"config must be a VizConfig, got {type(config).__name__}")
-    return config
+    return settings(config, VizConfig, "config")
 
 
 def _array(v, name: str, shape: tuple) -> np.ndarray:
