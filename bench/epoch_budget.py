@@ -48,36 +48,22 @@ def main(argv=None) -> int:
         for reps in [int(r) for r in a.repeats.split(",")]:
             d = a.out / f"{letters}_{reps}"
             train, new = d / "train" / "demonstrations.npz", d / "new" / "demonstrations.npz"
-            if not train.exists():
-                cli(
-                    "record",
-                    "--backend",
-                    "sim",
-                    "--letters",
-                    letters,
-                    "--repeats",
-                    reps,
-                    "-o",
-                    "seed=1",
-                    "--out",
-                    train.parent,
-                    env=env,
-                )
-            if not new.exists():
-                cli(
-                    "record",
-                    "--backend",
-                    "sim",
-                    "--letters",
-                    letters,
-                    "--repeats",
-                    10,
-                    "-o",
-                    "seed=2",
-                    "--out",
-                    new.parent,
-                    env=env,
-                )
+            for path, takes, seed in ((train, reps, 1), (new, 10, 2)):  # the training takes, then the queries
+                if not path.exists():
+                    cli(
+                        "record",
+                        "--backend",
+                        "sim",
+                        "--letters",
+                        letters,
+                        "--repeats",
+                        takes,
+                        "-o",
+                        f"seed={seed}",
+                        "--out",
+                        path.parent,
+                        env=env,
+                    )
             for k in [float(v) for v in a.scales.split(",")]:
                 run = d / f"x{k:g}"
                 tj, ij = run / "train.json", run / "infer.json"
