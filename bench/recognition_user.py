@@ -328,6 +328,15 @@ def table(rows: dict) -> str:
     return "\n".join(out)
 
 
+def _metric_cells(r: dict) -> str:
+    """The table's Top-1, DTW-1NN, Top-2, DTW-1NN Top-2, ECE (floor) and AUROC cells of a row (a
+    person's, or the mean over people)."""
+    cells = [" / ".join(_f(v) for v in r[key]) for key in ("top1", "dtw_nn", "top2", "dtw_nn_top2")]
+    cells.append(" / ".join(f"{_f(e)} ({_f(q)})" for e, q in zip(r["ece"], r["ece_floor"])))
+    cells.append(" / ".join(_f(v) for v in r["auroc"]))
+    return " | ".join(cells)
+
+
 def _f(v) -> str:
     return "n/a" if v is None else f"{v:.2f}"
 
@@ -392,11 +401,7 @@ def people_table(protocols: dict) -> str:
             given = "" if r["defaults"] else "; " + "; ".join(f"{c} " + " ".join(v) for c, v in r["given"].items() if v)
             out.append(
                 f"| {r['person']} ({r['trials']}{given}) | "
-                + " | ".join(" / ".join(_f(v) for v in r[key]) for key in ("top1", "dtw_nn", "top2", "dtw_nn_top2"))
-                + " | "
-                + " / ".join(f"{_f(e)} ({_f(q)})" for e, q in zip(r["ece"], r["ece_floor"]))
-                + " | "
-                + " / ".join(_f(v) for v in r["auroc"])
+                + _metric_cells(r)
                 + f" | {format(r['temperature'], '.3g') if r['calibrated'] else 'NOT calibrated'} | {r.get('epochs')} | "
                 + ("reused" if r["train_s"] is None else f"{r['train_s']:.0f} ({ld.get('train_start')}-{ld.get('train_end')})")
                 + " | "
@@ -406,11 +411,7 @@ def people_table(protocols: dict) -> str:
         m, w = sm["mean"], sm["worst"]
         out.append(
             f"| **mean over {len(rows)}** ({m['queries']}) | "
-            + " | ".join(" / ".join(_f(v) for v in m[key]) for key in ("top1", "dtw_nn", "top2", "dtw_nn_top2"))
-            + " | "
-            + " / ".join(f"{_f(e)} ({_f(q)})" for e, q in zip(m["ece"], m["ece_floor"]))
-            + " | "
-            + " / ".join(_f(v) for v in m["auroc"])
+            + _metric_cells(m)
             + " | | | "
             + " | ".join("n/a" if m[t] is None else f"{m[t]:.0f}" for t in ("train_s", "infer_s"))
             + " |"
